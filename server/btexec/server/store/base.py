@@ -1,0 +1,63 @@
+"""The store interface the executive writes its record through.
+
+Methods are synchronous and called from one writer thread (never from the
+event loop), so an implementation may block on disk. The executive publishes
+an event to watchers only after append_events has returned for it: what a
+client has seen is committed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+from google.protobuf import any_pb2
+
+from btexec.v1 import behavior_tree_pb2, executive_pb2
+
+
+@dataclass
+class OperationRecord:
+    """One operation as kept: the tree as created plus its run bookkeeping."""
+
+    operation_id: str
+    tree: behavior_tree_pb2.BehaviorTree
+    state: int = executive_pb2.OPERATION_STATE_ACCEPTED
+    create_time: float = 0.0
+    start_time: float | None = None
+    end_time: float | None = None
+    execution: int = 0
+    last_sequence: int = 0
+    failure: executive_pb2.NodeFailure | None = None
+    blackboard_keys: list[str] = field(default_factory=list)
+
+
+class Store(Protocol):
+    def save_operation(self, record: OperationRecord) -> None:
+        """Insert or replace the operation's row."""
+
+    def append_events(self, events: Sequence[executive_pb2.NodeStateEvent]) -> None:
+        """Commit a batch of events (one transaction)."""
+
+    def save_blackboard(
+        self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
+    ) -> None:
+        """Replace the kept blackboard of the operation with these values."""
+
+    def get_operation(self, operation_id: str) -> OperationRecord | None: ...
+
+    def list_operations(
+        self, states: Iterable[int] = (), limit: int = 100, after_id: str = ""
+    ) -> list[OperationRecord]:
+        """Operations ordered by (create_time, id), after the given id."""
+
+    def events(
+        self, operation_id: str, after_sequence: int = 0
+    ) -> list[executive_pb2.NodeStateEvent]: ...
+
+    def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]: ...
+
+    def delete_operation(self, operation_id: str) -> None: ...
+
+    def close(self) -> None: ...

@@ -1,0 +1,69 @@
+"""An in-memory store: the record lives as long as the process."""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterable, Mapping, Sequence
+
+from google.protobuf import any_pb2
+
+from btexec.server.store.base import OperationRecord
+from btexec.v1 import executive_pb2
+
+
+class MemoryStore:
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._operations: dict[str, OperationRecord] = {}
+        self._events: dict[str, list[executive_pb2.NodeStateEvent]] = {}
+        self._blackboards: dict[str, dict[str, any_pb2.Any]] = {}
+
+    def save_operation(self, record: OperationRecord) -> None:
+        with self._lock:
+            self._operations[record.operation_id] = record
+
+    def append_events(self, events: Sequence[executive_pb2.NodeStateEvent]) -> None:
+        with self._lock:
+            for event in events:
+                self._events.setdefault(event.operation, []).append(event)
+
+    def save_blackboard(
+        self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
+    ) -> None:
+        with self._lock:
+            self._blackboards[operation_id] = dict(values)
+
+    def get_operation(self, operation_id: str) -> OperationRecord | None:
+        with self._lock:
+            return self._operations.get(operation_id)
+
+    def list_operations(
+        self, states: Iterable[int] = (), limit: int = 100, after_id: str = ""
+    ) -> list[OperationRecord]:
+        wanted = set(states)
+        with self._lock:
+            records = sorted(self._operations.values(), key=lambda r: (r.create_time, r.operation_id))
+        if after_id:
+            ids = [r.operation_id for r in records]
+            records = records[ids.index(after_id) + 1 :] if after_id in ids else []
+        return [r for r in records if not wanted or r.state in wanted][:limit]
+
+    def events(
+        self, operation_id: str, after_sequence: int = 0
+    ) -> list[executive_pb2.NodeStateEvent]:
+        name = f"operations/{operation_id}"
+        with self._lock:
+            return [e for e in self._events.get(name, []) if e.sequence > after_sequence]
+
+    def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]:
+        with self._lock:
+            return dict(self._blackboards.get(operation_id, {}))
+
+    def delete_operation(self, operation_id: str) -> None:
+        with self._lock:
+            self._operations.pop(operation_id, None)
+            self._events.pop(f"operations/{operation_id}", None)
+            self._blackboards.pop(operation_id, None)
+
+    def close(self) -> None:
+        pass
