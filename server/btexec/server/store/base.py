@@ -14,6 +14,7 @@ from typing import Protocol
 
 from google.protobuf import any_pb2
 
+from btexec.server.events import EventRecord
 from btexec.v1 import behavior_tree_pb2, executive_pb2
 
 
@@ -37,8 +38,8 @@ class Store(Protocol):
     def save_operation(self, record: OperationRecord) -> None:
         """Insert or replace the operation's row."""
 
-    def append_events(self, events: Sequence[executive_pb2.NodeStateEvent]) -> None:
-        """Commit a batch of events (one transaction)."""
+    def append_events(self, events: Sequence[EventRecord]) -> None:
+        """Commit a batch of events (one transaction); raise if they are not durable."""
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
@@ -52,9 +53,8 @@ class Store(Protocol):
     ) -> list[OperationRecord]:
         """Operations ordered by (create_time, id), after the given id."""
 
-    def events(
-        self, operation_id: str, after_sequence: int = 0
-    ) -> list[executive_pb2.NodeStateEvent]: ...
+    def events(self, operation_id: str, after_sequence: int = 0) -> list[EventRecord]:
+        """Events of "operations/{operation_id}" with a larger sequence, in order."""
 
     def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]: ...
 

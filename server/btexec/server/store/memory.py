@@ -8,21 +8,21 @@ from collections.abc import Iterable, Mapping, Sequence
 from google.protobuf import any_pb2
 
 from btexec.server.store.base import OperationRecord
-from btexec.v1 import executive_pb2
+from btexec.server.events import EventRecord
 
 
 class MemoryStore:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._operations: dict[str, OperationRecord] = {}
-        self._events: dict[str, list[executive_pb2.NodeStateEvent]] = {}
+        self._events: dict[str, list[EventRecord]] = {}
         self._blackboards: dict[str, dict[str, any_pb2.Any]] = {}
 
     def save_operation(self, record: OperationRecord) -> None:
         with self._lock:
             self._operations[record.operation_id] = record
 
-    def append_events(self, events: Sequence[executive_pb2.NodeStateEvent]) -> None:
+    def append_events(self, events: Sequence[EventRecord]) -> None:
         with self._lock:
             for event in events:
                 self._events.setdefault(event.operation, []).append(event)
@@ -48,9 +48,7 @@ class MemoryStore:
             records = records[ids.index(after_id) + 1 :] if after_id in ids else []
         return [r for r in records if not wanted or r.state in wanted][:limit]
 
-    def events(
-        self, operation_id: str, after_sequence: int = 0
-    ) -> list[executive_pb2.NodeStateEvent]:
+    def events(self, operation_id: str, after_sequence: int = 0) -> list[EventRecord]:
         name = f"operations/{operation_id}"
         with self._lock:
             return [e for e in self._events.get(name, []) if e.sequence > after_sequence]

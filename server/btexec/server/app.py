@@ -1,0 +1,130 @@
+"""The executive process: every service on one port, plus reflection and health."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+import grpc
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+
+from btexec.server.compiler import Limits
+from btexec.server.operations import OperationManager
+from btexec.server.services.blackboard_service import BlackboardService
+from btexec.server.services.executive_service import ExecutiveService
+from btexec.server.skill_registry import SkillRegistry, SkillServerUnavailable
+from btexec.server.store.base import Store
+from btexec.server.store.memory import MemoryStore
+from btexec.v1 import blackboard_pb2, blackboard_pb2_grpc, executive_pb2, executive_pb2_grpc
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Config:
+    listen: str = "127.0.0.1:50051"
+    skill_servers: list[str] = field(default_factory=list)
+    db: str = ":memory:"
+    world: bool = True
+    world_address: str = ""
+    seed: int = 0
+    limits: Limits = field(default_factory=Limits)
+    skill_server_wait: float = 10.0
+
+
+class StartupError(Exception):
+    """The executive cannot start; the message says why and what to change."""
+
+
+def open_store(db: str) -> Store:
+    if db == ":memory:":
+        return MemoryStore()
+    from btexec.server.store.sqlite import SqliteStore  # the durable store (DESIGN §8)
+
+    return SqliteStore(db)
+
+
+class Executive:
+    """A running executive; `address` is where it listens."""
+
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        self.address = ""
+        self.server: grpc.aio.Server | None = None
+        self.registry: SkillRegistry | None = None
+        self.manager: OperationManager | None = None
+        self._world: Any = None
+
+    async def start(self) -> None:
+        config = self.config
+        store = open_store(config.db)
+        self.registry = registry = SkillRegistry(world_address=config.world_address)
+        for address in config.skill_servers:
+            await self._add_skill_server(registry, address)
+        self.manager = manager = OperationManager(registry, registry.unpack, store, config.limits)
+        await self._recover(store)
+        self.server = server = grpc.aio.server()
+        executive_pb2_grpc.add_ExecutiveServiceServicer_to_server(ExecutiveService(manager), server)
+        blackboard_pb2_grpc.add_BlackboardServiceServicer_to_server(BlackboardService(manager),
+                                                                    server)
+        from btexec.server.services.skill_registry_service import add_skill_registry_service
+
+        names = [
+            executive_pb2.DESCRIPTOR.services_by_name["ExecutiveService"].full_name,
+            blackboard_pb2.DESCRIPTOR.services_by_name["BlackboardService"].full_name,
+            add_skill_registry_service(server, registry),
+        ]
+        if config.world and not config.world_address:
+            from btexec.world.service import serve_world
+
+            self._world = await serve_world(server, seed=config.seed)
+            names.append(self._world.service_name)
+        health_servicer = health.aio.HealthServicer()
+        health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
+        names.append(health_pb2.DESCRIPTOR.services_by_name["Health"].full_name)
+        reflection.enable_server_reflection([*names, reflection.SERVICE_NAME], server)
+        try:
+            port = server.add_insecure_port(config.listen)
+        except RuntimeError as error:
+            raise StartupError(f"cannot listen on {config.listen}: {error}") from None
+        host = config.listen.rsplit(":", 1)[0]
+        self.address = f"{host}:{port}"
+        if config.world and not config.world_address:
+            registry.world_address = self.address
+        await server.start()
+        for name in ["", *names]:
+            await health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
+
+    async def _add_skill_server(self, registry: SkillRegistry, address: str) -> None:
+        """Wait a little for a skill server that is still starting, then give up clearly."""
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.config.skill_server_wait
+        while True:
+            try:
+                await registry.add_server(address)
+                return
+            except SkillServerUnavailable as error:
+                if loop.time() >= deadline:
+                    raise StartupError(f"skill server {address}: {error}") from None
+            except ValueError as error:
+                raise StartupError(f"skill server {address}: {error}") from None
+            await asyncio.sleep(0.2)
+
+    async def _recover(self, store: Store) -> None:
+        """Hook for the durable store: mark operations that were running as failed."""
+        recover = getattr(store, "recover_interrupted", None)
+        if recover is not None:
+            await asyncio.to_thread(recover)
+
+    async def stop(self, grace: float = 1.0) -> None:
+        if self.server is not None:
+            await self.server.stop(grace)
+        if self.manager is not None:
+            await self.manager.close()
+        if self._world is not None:
+            await self._world.close()
+        if self.registry is not None:
+            await self.registry.close()

@@ -1,0 +1,94 @@
+"""`btexec`: the command line. `btexec serve` starts the executive."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import os
+import signal
+import sys
+from collections.abc import Sequence
+
+from btexec.server.app import Config, Executive, StartupError
+from btexec.server.compiler import Limits
+
+
+def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    serve = sub.add_parser("serve", help="start the executive",
+                           description="Start the executive: every service on one gRPC port.")
+    serve.add_argument("--listen", default=os.environ.get("BTEXEC_LISTEN", "127.0.0.1:50051"),
+                       metavar="HOST:PORT", help="address to listen on (port 0 picks a free "
+                       "one; env BTEXEC_LISTEN; default %(default)s)")
+    env_servers = [s for s in os.environ.get("BTEXEC_SKILL_SERVERS", "").split(",") if s]
+    serve.add_argument("--skill-server", action="append", default=None, metavar="HOST:PORT",
+                       help="a skill server to register (repeatable; env BTEXEC_SKILL_SERVERS, "
+                       "comma-separated)")
+    serve.set_defaults(env_skill_servers=env_servers)
+    serve.add_argument("--db", default=os.environ.get("BTEXEC_DB", "var/btexec.db"),
+                       help="SQLite file for the record, or :memory: (env BTEXEC_DB; default "
+                       "%(default)s)")
+    serve.add_argument("--no-world", action="store_true",
+                       help="do not serve the PyBullet world in this process")
+    serve.add_argument("--world-address", default=os.environ.get("BTEXEC_WORLD_ADDRESS", ""),
+                       metavar="HOST:PORT", help="use a WorldService running elsewhere")
+    serve.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
+    serve.add_argument("--max-nodes", type=int, default=Limits.max_nodes)
+    serve.add_argument("--max-depth", type=int, default=Limits.max_depth)
+    serve.add_argument("--skill-server-wait", type=float, default=10.0,
+                       help="seconds to wait for configured skill servers at start")
+
+
+def _config(args: argparse.Namespace) -> Config:
+    return Config(
+        listen=args.listen,
+        skill_servers=args.skill_server or args.env_skill_servers,
+        db=args.db,
+        world=not args.no_world,
+        world_address=args.world_address,
+        seed=args.seed,
+        limits=Limits(max_nodes=args.max_nodes, max_depth=args.max_depth),
+        skill_server_wait=args.skill_server_wait,
+    )
+
+
+async def serve(config: Config) -> int:
+    executive = Executive(config)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        await executive.start()
+    except StartupError as error:
+        print(f"btexec serve: {error}", file=sys.stderr)
+        await executive.stop(0)
+        return 2
+    print(f"btexec executive listening on {executive.address}", flush=True)
+    await stop.wait()
+    print("btexec executive stopping", flush=True)
+    await executive.stop()
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="btexec", description="btexec: a behavior-tree "
+                                     "executive for robot cells")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    _serve_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=os.environ.get("BTEXEC_LOG", "WARNING"),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    if args.command == "serve":
+        return asyncio.run(serve(_config(args)))
+    parser.error(f"unknown command {args.command}")
+    return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,334 @@
+"""Turns a BehaviorTree message into runtime nodes, validating everything first.
+
+Every problem is reported with the path of the node or field it concerns,
+e.g. `root.sequence.children[2].task: unknown skill 'grasp'`. CEL is
+compiled here, once per tree, so a syntax error never reaches run time.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from celpy import celtypes
+from google.protobuf import any_pb2
+from google.protobuf.message import DecodeError, Message
+
+from btexec.server import conditions as cond
+from btexec.server.assignments import PathError, check_path, parse_path
+from btexec.server.cel import CelCompileError, CelError, Expression, compile_expression
+from btexec.server.cel_values import cel_type_name
+from btexec.server.context import SkillInvoker
+from btexec.server.nodes.base import RuntimeNode
+from btexec.server.nodes.choices import Branch, Fallback, Selector
+from btexec.server.nodes.composites import Parallel, Sequence
+from btexec.server.nodes.leaves import Debug, Fail, RemoveValue, SetValue
+from btexec.server.nodes.repeats import Loop, Retry
+from btexec.server.nodes.subtree import SubTree
+from btexec.server.nodes.task import Task
+from btexec.v1 import behavior_tree_pb2 as bt
+
+TREE_ID = re.compile(r"[a-zA-Z0-9][a-zA-Z0-9_-]*\Z")
+
+
+class TreeError(ValueError):
+    """A tree that cannot run; `str()` names the path and the problem."""
+
+    def __init__(self, path: str, message: str) -> None:
+        super().__init__(f"{path}: {message}")
+        self.path = path
+        self.message = message
+
+
+@dataclass
+class Limits:
+    max_nodes: int = 100_000
+    max_depth: int = 64
+
+
+@dataclass
+class CompiledTree:
+    """The runtime root plus every (message, runtime node) pair for reporting state."""
+
+    tree: bt.BehaviorTree
+    root: RuntimeNode
+    pairs: list[tuple[bt.Node, RuntimeNode]] = field(default_factory=list)
+
+    def nodes(self) -> list[RuntimeNode]:
+        return [runtime for _, runtime in self.pairs]
+
+    def render(self) -> bt.BehaviorTree:
+        """The tree with each node's current state, reason and message."""
+        for message, runtime in self.pairs:
+            message.state = runtime.state  # type: ignore[assignment]
+            message.failure_reason = runtime.failure_reason  # type: ignore[assignment]
+            message.failure_message = runtime.failure_message
+        return self.tree
+
+    def reset(self) -> None:
+        for runtime in self.nodes():
+            runtime.reset()
+
+
+AnyResolver = Callable[[any_pb2.Any], Message]
+
+
+class _Compiler:
+    def __init__(self, skills: SkillInvoker, resolve: AnyResolver, limits: Limits) -> None:
+        self.skills = skills
+        self.resolve = resolve
+        self.limits = limits
+        self.pairs: list[tuple[bt.Node, RuntimeNode]] = []
+        self.tree_ids: dict[str, str] = {}
+        self.count = 0
+
+    # -- trees ---------------------------------------------------------------
+
+    def tree(self, tree: bt.BehaviorTree, path: str, default_id: str, depth: int) -> RuntimeNode:
+        if not tree.tree_id:
+            tree.tree_id = default_id
+        elif not TREE_ID.match(tree.tree_id):
+            raise TreeError(_join(path, "tree_id"), f"'{tree.tree_id}' must match "
+                            "[a-zA-Z0-9][a-zA-Z0-9_-]*")
+        if tree.tree_id in self.tree_ids:
+            raise TreeError(_join(path, "tree_id"), f"duplicate tree id '{tree.tree_id}' "
+                            f"(also at {self.tree_ids[tree.tree_id]})")
+        self.tree_ids[tree.tree_id] = path
+        if not tree.HasField("root"):
+            raise TreeError(_join(path, "root"), "missing: a tree needs a root node")
+        ids: dict[int, str] = {}
+        return self.node(tree.root, _join(path, "root"), tree.tree_id, ids, depth)
+
+    # -- nodes ---------------------------------------------------------------
+
+    def node(self, node: bt.Node, path: str, tree_id: str, ids: dict[int, str],
+             depth: int) -> RuntimeNode:
+        self.count += 1
+        if self.count > self.limits.max_nodes:
+            raise TreeError(path, f"tree has more than {self.limits.max_nodes} nodes "
+                            "(the executive's limit)")
+        if depth > self.limits.max_depth:
+            raise TreeError(path, f"tree is deeper than {self.limits.max_depth} levels "
+                            "(the executive's limit)")
+        if node.id == 0:
+            raise TreeError(path, "node id missing (ids are non-zero and unique in their tree)")
+        if node.id in ids:
+            raise TreeError(path, f"duplicate node id {node.id} in tree '{tree_id}' "
+                            f"(also at {ids[node.id]})")
+        ids[node.id] = path
+        kind = node.WhichOneof("kind")
+        if kind is None:
+            raise TreeError(path, f"node {node.id} has no kind (set one of task, sequence, "
+                            "parallel, selector, fallback, retry, loop, branch, data, fail, "
+                            "sub_tree, debug)")
+        here = f"{path}.{kind}"
+        args = (tree_id, node.id, node.name, path)
+        child = lambda n, p: self.node(n, p, tree_id, ids, depth + 1)  # noqa: E731
+        runtime: RuntimeNode
+        if kind == "task":
+            runtime = self.task(node.task, here, args)
+        elif kind == "sequence":
+            runtime = Sequence(*args, tuple(child(c, f"{here}.children[{i}]")
+                                            for i, c in enumerate(node.sequence.children)))
+        elif kind == "parallel":
+            runtime = Parallel(*args, tuple(child(c, f"{here}.children[{i}]")
+                                            for i, c in enumerate(node.parallel.children)),
+                               node.parallel.failure_policy)
+        elif kind == "selector":
+            branches = []
+            for i, branch in enumerate(node.selector.branches):
+                bpath = f"{here}.branches[{i}]"
+                if not branch.HasField("condition"):
+                    raise TreeError(f"{bpath}.condition", "missing: a Selector branch needs a "
+                                    "condition")
+                if not branch.HasField("node"):
+                    raise TreeError(f"{bpath}.node", "missing: a Selector branch needs a node")
+                branches.append((self.condition(branch.condition, f"{bpath}.condition",
+                                                tree_id, node.id, depth),
+                                 child(branch.node, f"{bpath}.node")))
+            runtime = Selector(*args, tuple(branches))
+        elif kind == "fallback":
+            tries = []
+            for i, attempt in enumerate(node.fallback.tries):
+                tpath = f"{here}.tries[{i}]"
+                if not attempt.HasField("node"):
+                    raise TreeError(f"{tpath}.node", "missing: a Fallback try needs a node")
+                condition = (self.condition(attempt.condition, f"{tpath}.condition", tree_id,
+                                            node.id, depth)
+                             if attempt.HasField("condition") else None)
+                tries.append((condition, child(attempt.node, f"{tpath}.node")))
+            runtime = Fallback(*args, tuple(tries))
+        elif kind == "retry":
+            retry = node.retry
+            if not retry.HasField("child"):
+                raise TreeError(f"{here}.child", "missing: a Retry needs a child")
+            runtime = Retry(*args, child(retry.child, f"{here}.child"), retry.max_tries,
+                            child(retry.recovery, f"{here}.recovery")
+                            if retry.HasField("recovery") else None,
+                            retry.retry_counter_key)
+        elif kind == "loop":
+            loop = node.loop
+            if not loop.HasField("do"):
+                raise TreeError(f"{here}.do", "missing: a Loop needs a do child")
+            while_condition = (self.condition(getattr(loop, "while"), f"{here}.while", tree_id,
+                                              node.id, depth)
+                               if loop.HasField("while") else None)
+            runtime = Loop(*args, child(loop.do, f"{here}.do"), while_condition,
+                           loop.max_times, loop.loop_counter_key)
+        elif kind == "branch":
+            branch_node = node.branch
+            if not branch_node.HasField("if"):
+                raise TreeError(f"{here}.if", "missing: a Branch needs an if condition")
+            if not branch_node.HasField("then"):
+                raise TreeError(f"{here}.then", "missing: a Branch needs a then child")
+            if_condition = self.condition(getattr(branch_node, "if"), f"{here}.if", tree_id,
+                                          node.id, depth)
+            runtime = Branch(*args, if_condition, child(branch_node.then, f"{here}.then"),
+                             child(getattr(branch_node, "else"), f"{here}.else")
+                             if branch_node.HasField("else") else None)
+        elif kind == "data":
+            runtime = self.data(node.data, here, args)
+        elif kind == "fail":
+            runtime = Fail(*args, node.fail.failure_message)
+        elif kind == "sub_tree":
+            if not node.sub_tree.HasField("tree"):
+                raise TreeError(f"{here}.tree", "missing: a SubTree needs a tree")
+            sub = node.sub_tree.tree
+            root = self.tree(sub, f"{here}.tree", f"{tree_id}-{node.id}", depth + 1)
+            runtime = SubTree(*args, root, sub.tree_id)
+        else:  # debug
+            runtime = Debug(*args, node.debug.fail_on_resume)
+        if node.HasField("decorators") and node.decorators.HasField("condition"):
+            runtime.condition = self.condition(node.decorators.condition,
+                                               f"{path}.decorators.condition", tree_id, node.id,
+                                               depth)
+        self.pairs.append((node, runtime))
+        return runtime
+
+    def task(self, task: bt.TaskNode, path: str, args: tuple[str, int, str, str]) -> RuntimeNode:
+        if not task.HasField("call_behavior"):
+            raise TreeError(f"{path}.call_behavior", "missing: a Task needs call_behavior")
+        call = task.call_behavior
+        cpath = f"{path}.call_behavior"
+        if not call.skill_id:
+            raise TreeError(f"{cpath}.skill_id", "missing")
+        info = self.skills.get(call.skill_id)
+        if info is None:
+            raise TreeError(path, f"unknown skill '{call.skill_id}' (not offered by any "
+                            "registered skill server)")
+        parameter_class = info.parameter_class
+        parameters = parameter_class()
+        expected = parameter_class.DESCRIPTOR.full_name
+        if call.HasField("parameters"):
+            got = call.parameters.type_url.rsplit("/", 1)[-1]
+            if got != expected:
+                raise TreeError(f"{cpath}.parameters", f"skill '{call.skill_id}' takes "
+                                f"{expected}, got {got or 'an Any without type_url'}")
+            try:
+                parameters.ParseFromString(call.parameters.value)
+            except DecodeError as error:
+                raise TreeError(f"{cpath}.parameters", f"not a valid {expected}: {error}") \
+                    from None
+        assignments = []
+        for i, assignment in enumerate(call.assignments):
+            apath = f"{cpath}.assignments[{i}]"
+            try:
+                parsed = parse_path(assignment.parameter_path)
+                check_path(parameter_class.DESCRIPTOR, parsed)
+            except PathError as error:
+                raise TreeError(f"{apath}.parameter_path", str(error)) from None
+            expression = self.expression(assignment.cel_expression, f"{apath}.cel_expression")
+            assignments.append((assignment.parameter_path, parsed, expression))
+        timeout: float | None = None
+        if call.HasField("timeout"):
+            timeout = call.timeout.ToTimedelta().total_seconds()
+            if timeout <= 0:
+                raise TreeError(f"{cpath}.timeout", f"must be positive, got {timeout} s")
+        return Task(*args, call.skill_id, parameters, tuple(assignments), call.return_value_name,
+                    timeout)
+
+    def data(self, data: bt.DataNode, path: str, args: tuple[str, int, str, str]) -> RuntimeNode:
+        operation = data.WhichOneof("operation")
+        if operation is None:
+            raise TreeError(path, "set create_or_update or remove")
+        if operation == "remove":
+            if not data.remove.blackboard_key:
+                raise TreeError(f"{path}.remove.blackboard_key", "missing")
+            return RemoveValue(*args, data.remove.blackboard_key)
+        write = data.create_or_update
+        wpath = f"{path}.create_or_update"
+        if not write.blackboard_key:
+            raise TreeError(f"{wpath}.blackboard_key", "missing")
+        source = write.WhichOneof("value")
+        if source is None:
+            raise TreeError(wpath, "set proto or cel_expression")
+        if source == "proto":
+            try:
+                self.resolve(write.proto)
+            except (KeyError, ValueError, DecodeError) as error:
+                raise TreeError(f"{wpath}.proto", _unquote(error)) from None
+            return SetValue(*args, write.blackboard_key, write.proto, None)
+        expression = self.expression(write.cel_expression, f"{wpath}.cel_expression")
+        return SetValue(*args, write.blackboard_key, None, expression)
+
+    # -- conditions ----------------------------------------------------------
+
+    def condition(self, condition: bt.Condition, path: str, tree_id: str, owner: int,
+                  depth: int) -> cond.Condition:
+        kind = condition.WhichOneof("kind")
+        if kind is None:
+            raise TreeError(path, "empty condition (set behavior_tree, blackboard, all_of, "
+                            "any_of or not)")
+        if kind == "blackboard":
+            expression = self.expression(condition.blackboard.cel_expression,
+                                         f"{path}.blackboard.cel_expression", boolean=True)
+            return cond.CelCondition(expression)
+        if kind in ("all_of", "any_of"):
+            compound = getattr(condition, kind)
+            parts = [self.condition(c, f"{path}.{kind}.conditions[{i}]", tree_id, owner, depth)
+                     for i, c in enumerate(compound.conditions)]
+            return cond.AllOf(parts) if kind == "all_of" else cond.AnyOf(parts)
+        if kind == "not":
+            return cond.Not(self.condition(getattr(condition, "not"), f"{path}.not", tree_id,
+                                           owner, depth))
+        sub = condition.behavior_tree
+        default_id = f"{tree_id}-{owner}-condition{len(self.tree_ids)}"
+        root = self.tree(sub, f"{path}.behavior_tree", default_id, depth + 1)
+        return cond.SubTreeCondition(root, sub.tree_id)
+
+    def expression(self, text: str, path: str, boolean: bool = False) -> Expression:
+        if not text.strip():
+            raise TreeError(path, "empty CEL expression")
+        try:
+            expression = compile_expression(text)
+        except CelCompileError as error:
+            raise TreeError(path, f"CEL does not compile: {error}") from None
+        if boolean:
+            try:
+                constant = expression.evaluate({})
+            except CelError:
+                return expression  # reads the blackboard: checked when it runs
+            if not isinstance(constant, (bool, celtypes.BoolType)):
+                raise TreeError(path, f"condition '{text}' is {cel_type_name(constant)}, "
+                                "not bool")
+        return expression
+
+
+def _join(path: str, name: str) -> str:
+    return f"{path}.{name}" if path else name
+
+
+def _unquote(error: BaseException) -> str:
+    text = str(error)
+    return text[1:-1] if text.startswith("'") and text.endswith("'") else text
+
+
+def compile_tree(tree: bt.BehaviorTree, skills: SkillInvoker, resolve: AnyResolver,
+                 limits: Limits | None = None) -> CompiledTree:
+    """Validate and load a copy of the tree; raises TreeError."""
+    copy = bt.BehaviorTree()
+    copy.CopyFrom(tree)
+    compiler = _Compiler(skills, resolve, limits or Limits())
+    root = compiler.tree(copy, "", copy.tree_id or "root", 0)
+    return CompiledTree(copy, root, compiler.pairs)

@@ -1,0 +1,198 @@
+"""The one event seam: every state change of a node or an operation.
+
+Nodes emit `EventRecord`s (plain tuples: cheap on the hot path). Each
+operation's `EventLog` numbers them, hands batches to the store writer, and
+only then makes them visible to watchers, so a client is never shown an event
+that is not committed. Protobuf messages are built only for a reader
+(`to_proto`), never while the tree runs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator, Callable
+from typing import NamedTuple
+
+from google.protobuf import timestamp_pb2
+
+from btexec.v1 import behavior_tree_pb2, executive_pb2
+
+NodeState = behavior_tree_pb2.NodeState
+OperationState = executive_pb2.OperationState
+
+TERMINAL_OPERATION_STATES = frozenset(
+    {
+        executive_pb2.OPERATION_STATE_SUCCEEDED,
+        executive_pb2.OPERATION_STATE_FAILED,
+        executive_pb2.OPERATION_STATE_CANCELED,
+    }
+)
+
+
+class EventRecord(NamedTuple):
+    """One state change; node fields are empty on operation-level events."""
+
+    operation: str
+    sequence: int
+    execution: int
+    tree_id: str
+    node_id: int
+    node_name: str
+    old_state: int
+    new_state: int
+    failure_reason: int
+    failure_message: str
+    time_ns: int
+    operation_state: int = 0
+
+
+def to_proto(record: EventRecord) -> executive_pb2.NodeStateEvent:
+    """The wire form of a record."""
+    event = executive_pb2.NodeStateEvent(
+        operation=record.operation,
+        sequence=record.sequence,
+        execution=record.execution,
+        tree_id=record.tree_id,
+        node_id=record.node_id,
+        node_name=record.node_name,
+        old_state=record.old_state,  # type: ignore[arg-type]
+        new_state=record.new_state,  # type: ignore[arg-type]
+        failure_reason=record.failure_reason,  # type: ignore[arg-type]
+        failure_message=record.failure_message,
+        operation_state=record.operation_state,  # type: ignore[arg-type]
+    )
+    event.time.CopyFrom(timestamp_pb2.Timestamp(seconds=record.time_ns // 1_000_000_000,
+                                                nanos=record.time_ns % 1_000_000_000))
+    return event
+
+
+def from_proto(event: executive_pb2.NodeStateEvent) -> EventRecord:
+    return EventRecord(
+        event.operation,
+        event.sequence,
+        event.execution,
+        event.tree_id,
+        event.node_id,
+        event.node_name,
+        event.old_state,
+        event.new_state,
+        event.failure_reason,
+        event.failure_message,
+        event.time.seconds * 1_000_000_000 + event.time.nanos,
+        event.operation_state,
+    )
+
+
+Committer = Callable[[list[EventRecord], Callable[[int], None]], None]
+"""Takes a batch and a callback to call (on the loop) with the last committed sequence."""
+
+
+class EventLog:
+    """The numbered events of one operation, published once committed."""
+
+    def __init__(self, operation: str, commit: Committer, first_sequence: int = 0) -> None:
+        self.operation = operation
+        self._commit = commit
+        self.records: list[EventRecord] = []
+        self.last_sequence = first_sequence
+        self.committed_sequence = first_sequence
+        self._pending: list[EventRecord] = []
+        self._flush_scheduled = False
+        self._changed = asyncio.Event()
+        self._loop = asyncio.get_running_loop()
+        self.closed = False  # True when no more events will come (terminal state committed)
+        self._terminal_sequence = 0
+
+    def emit(
+        self,
+        execution: int,
+        tree_id: str,
+        node_id: int,
+        node_name: str,
+        old_state: int,
+        new_state: int,
+        failure_reason: int = 0,
+        failure_message: str = "",
+        operation_state: int = 0,
+    ) -> EventRecord:
+        self.last_sequence += 1
+        record = EventRecord(
+            self.operation,
+            self.last_sequence,
+            execution,
+            tree_id,
+            node_id,
+            node_name,
+            old_state,
+            new_state,
+            failure_reason,
+            failure_message,
+            time.time_ns(),
+            operation_state,
+        )
+        self.records.append(record)
+        self._pending.append(record)
+        if operation_state in TERMINAL_OPERATION_STATES:
+            self._terminal_sequence = record.sequence
+        else:
+            self._terminal_sequence = 0
+        if not self._flush_scheduled:
+            self._flush_scheduled = True
+            self._loop.call_soon(self._flush)
+        return record
+
+    def _flush(self) -> None:
+        self._flush_scheduled = False
+        if not self._pending:
+            return
+        batch, self._pending = self._pending, []
+        self._commit(batch, self._committed)
+
+    def _committed(self, sequence: int) -> None:
+        if sequence > self.committed_sequence:
+            self.committed_sequence = sequence
+        if self._terminal_sequence and self.committed_sequence >= self._terminal_sequence:
+            self.closed = True
+        self._changed.set()
+        self._changed = asyncio.Event()
+
+    def reopen(self) -> None:
+        """A rerun starts: watchers wait for the new execution's events."""
+        self.closed = False
+        self._terminal_sequence = 0
+
+    async def wait_committed(self, sequence: int) -> None:
+        while self.committed_sequence < sequence:
+            await self._changed.wait()
+
+    async def follow(self, after_sequence: int) -> AsyncIterator[EventRecord]:
+        """Committed events after the given sequence, until the execution ends."""
+        position = after_sequence
+        while True:
+            if self.committed_sequence > position:
+                start = self._index_after(position)
+                for record in self.records[start:]:
+                    if record.sequence > self.committed_sequence:
+                        break
+                    position = record.sequence
+                    yield record
+                continue
+            if self.closed:
+                return
+            await self._changed.wait()
+
+    def _index_after(self, sequence: int) -> int:
+        """Index of the first record with a larger sequence (records are sorted)."""
+        if not self.records:
+            return 0
+        first = self.records[0].sequence
+        index = max(0, sequence - first + 1)
+        # Sequences are contiguous within one log, so this is exact.
+        return min(index, len(self.records))
+
+    def first_sequence_of_execution(self, execution: int) -> int:
+        for record in self.records:
+            if record.execution == execution:
+                return record.sequence - 1
+        return self.last_sequence

@@ -1,0 +1,30 @@
+"""How a node's failure travels up the tree."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from btexec.v1 import behavior_tree_pb2 as bt
+
+R = bt.FailureReason
+
+
+@dataclass(frozen=True, slots=True)
+class Failure:
+    """A failed outcome. `origin` names the node where the failure began, so the
+    operation's error can point at it however deep it was."""
+
+    reason: int
+    message: str
+    origin_tree: str = ""
+    origin_id: int = 0
+    origin_name: str = ""
+    origin_message: str = ""
+
+    def describe_origin(self) -> str:
+        name = f"'{self.origin_name}' " if self.origin_name else ""
+        return f"node {name}(id {self.origin_id}, tree {self.origin_tree})"
+
+
+def reason_name(reason: int) -> str:
+    return R.Name(reason).removeprefix("FAILURE_REASON_")  # type: ignore[arg-type]

@@ -1,0 +1,132 @@
+"""The lifecycle every node shares.
+
+ACCEPTED (loaded) -> SELECTED (its parent picked it) -> EVALUATING_CONDITION
+(only with a decorator condition; false -> FAILED with FAILED_CONDITION, and
+the node never runs) -> RUNNING -> SUCCEEDED | FAILED. Cancellation shows
+CANCELING -> CANCELED. A node run again (Loop, Retry) goes round again; each
+transition is one event.
+
+`run` returns None on success or a Failure; subclasses implement `execute`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import TYPE_CHECKING
+
+from btexec.server.conditions import ConditionError
+from btexec.server.failures import Failure
+from btexec.v1 import behavior_tree_pb2 as bt
+
+if TYPE_CHECKING:
+    from btexec.server.conditions import Condition
+    from btexec.server.context import ExecutionContext
+
+S = bt.NodeState
+R = bt.FailureReason
+ACCEPTED = S.NODE_STATE_ACCEPTED
+SELECTED = S.NODE_STATE_SELECTED
+EVALUATING = S.NODE_STATE_EVALUATING_CONDITION
+RUNNING = S.NODE_STATE_RUNNING
+SUCCEEDED = S.NODE_STATE_SUCCEEDED
+FAILED = S.NODE_STATE_FAILED
+SUSPENDED = S.NODE_STATE_SUSPENDED
+CANCELING = S.NODE_STATE_CANCELING
+CANCELED = S.NODE_STATE_CANCELED
+
+
+class RuntimeNode:
+    """A node of a loaded tree, with its current state."""
+
+    __slots__ = (
+        "condition",
+        "failure_message",
+        "failure_reason",
+        "name",
+        "node_id",
+        "path",
+        "state",
+        "tree_id",
+    )
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str) -> None:
+        self.tree_id = tree_id
+        self.node_id = node_id
+        self.name = name
+        self.path = path
+        self.condition: Condition | None = None
+        self.state = ACCEPTED
+        self.failure_reason = 0
+        self.failure_message = ""
+
+    def label(self) -> str:
+        return f"'{self.name}' (id {self.node_id})" if self.name else f"id {self.node_id}"
+
+    def children(self) -> tuple[RuntimeNode, ...]:
+        """Child nodes (not condition subtrees), for walking the tree."""
+        return ()
+
+    def reset(self) -> None:
+        self.state = ACCEPTED
+        self.failure_reason = 0
+        self.failure_message = ""
+
+    def transition(self, ctx: ExecutionContext, new: int, reason: int = 0, message: str = "") -> None:
+        old = self.state
+        self.state = new
+        ctx.emit(self.tree_id, self.node_id, self.name, old, new, reason, message)
+
+    def fail(self, reason: int, message: str) -> Failure:
+        """A failure that starts at this node."""
+        return Failure(reason, message, self.tree_id, self.node_id, self.name, message)
+
+    async def run(self, ctx: ExecutionContext) -> Failure | None:
+        if ctx.suspend_requested:
+            await ctx.hold()
+        self.failure_reason = 0
+        self.failure_message = ""
+        self.transition(ctx, SELECTED)
+        try:
+            if self.condition is not None:
+                self.transition(ctx, EVALUATING)
+                try:
+                    holds = await self.condition.holds(ctx)
+                except ConditionError as error:
+                    return self._finish(ctx, self.fail(R.FAILURE_REASON_EXPRESSION_ERROR,
+                                                       error.message))
+                if not holds:
+                    failure = self.fail(
+                        R.FAILURE_REASON_FAILED_CONDITION,
+                        f"decorator condition {self.condition.describe()} is false",
+                    )
+                    return self._finish(ctx, failure)
+            self.transition(ctx, RUNNING)
+            return self._finish(ctx, await self.execute(ctx))
+        except asyncio.CancelledError:
+            if self.state != CANCELING:
+                self.transition(ctx, CANCELING)
+            self.transition(ctx, CANCELED)
+            raise
+
+    def _finish(self, ctx: ExecutionContext, failure: Failure | None) -> Failure | None:
+        if failure is None:
+            self.transition(ctx, SUCCEEDED)
+        else:
+            self.failure_reason = failure.reason
+            self.failure_message = failure.message
+            self.transition(ctx, FAILED, failure.reason, failure.message)
+        return failure
+
+    def child_failed(self, child: RuntimeNode, failure: Failure, what: str = "child") -> Failure:
+        """This node fails because a child did; the origin stays the child's."""
+        return Failure(
+            R.FAILURE_REASON_CHILD_FAILED,
+            f"{what} {child.label()} failed: {failure.origin_message}",
+            failure.origin_tree,
+            failure.origin_id,
+            failure.origin_name,
+            failure.origin_message,
+        )
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        raise NotImplementedError

@@ -1,0 +1,114 @@
+"""Selector, Fallback and Branch: nodes that choose what runs.
+
+Selector: evaluates branch conditions in order and runs the first branch
+whose condition holds, taking its outcome (no fall-through). No condition
+holds: fails (NO_BRANCH_SELECTED).
+
+Fallback: tries in order; a try fails when its condition is false or its node
+fails, and then the next try runs. Succeeds at the first success; fails when
+all fail (empty: fails).
+
+Branch: runs `then` when `if` holds, else `else`; a missing `else` for a
+false condition succeeds.
+
+A condition that fails to evaluate fails the node (EXPRESSION_ERROR).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from btexec.server.conditions import Condition, ConditionError
+from btexec.server.failures import Failure
+from btexec.server.nodes.base import RuntimeNode
+from btexec.v1 import behavior_tree_pb2 as bt
+
+if TYPE_CHECKING:
+    from btexec.server.context import ExecutionContext
+
+R = bt.FailureReason
+
+
+class Selector(RuntimeNode):
+    __slots__ = ("branches",)
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str,
+                 branches: tuple[tuple[Condition, RuntimeNode], ...]) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.branches = branches
+
+    def children(self) -> tuple[RuntimeNode, ...]:
+        return tuple(node for _, node in self.branches)
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        for condition, node in self.branches:
+            try:
+                holds = await condition.holds(ctx)
+            except ConditionError as error:
+                return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
+            if holds:
+                failure = await node.run(ctx)
+                return None if failure is None else self.child_failed(node, failure, "branch")
+        return self.fail(
+            R.FAILURE_REASON_NO_BRANCH_SELECTED,
+            f"none of the {len(self.branches)} branch conditions holds",
+        )
+
+
+class Fallback(RuntimeNode):
+    __slots__ = ("tries",)
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str,
+                 tries: tuple[tuple[Condition | None, RuntimeNode], ...]) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.tries = tries
+
+    def children(self) -> tuple[RuntimeNode, ...]:
+        return tuple(node for _, node in self.tries)
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        last: tuple[RuntimeNode, Failure] | None = None
+        for condition, node in self.tries:
+            if condition is not None:
+                try:
+                    if not await condition.holds(ctx):
+                        continue
+                except ConditionError as error:
+                    return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
+            failure = await node.run(ctx)
+            if failure is None:
+                return None
+            last = (node, failure)
+        if last is None:
+            return self.fail(R.FAILURE_REASON_CHILD_FAILED,
+                             f"no try could run ({len(self.tries)} tries)")
+        failed = self.child_failed(last[0], last[1], "last try")
+        return Failure(failed.reason, f"all {len(self.tries)} tries failed; {failed.message}",
+                       failed.origin_tree, failed.origin_id, failed.origin_name,
+                       failed.origin_message)
+
+
+class Branch(RuntimeNode):
+    __slots__ = ("else_node", "if_condition", "then_node")
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str, if_condition: Condition,
+                 then_node: RuntimeNode, else_node: RuntimeNode | None) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.if_condition = if_condition
+        self.then_node = then_node
+        self.else_node = else_node
+
+    def children(self) -> tuple[RuntimeNode, ...]:
+        return (self.then_node,) if self.else_node is None else (self.then_node, self.else_node)
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        try:
+            holds = await self.if_condition.holds(ctx)
+        except ConditionError as error:
+            return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
+        node = self.then_node if holds else self.else_node
+        if node is None:
+            return None
+        failure = await node.run(ctx)
+        return None if failure is None else self.child_failed(node, failure, "then" if holds
+                                                               else "else")

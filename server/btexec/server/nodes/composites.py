@@ -1,0 +1,85 @@
+"""Sequence and Parallel.
+
+Sequence: runs children in order; the first failing child fails the
+Sequence and later children never run; succeeds when all succeed (empty:
+succeeds).
+
+Parallel: runs children concurrently; succeeds when all succeed. On a child
+failure, CANCEL_SIBLINGS (the default) cancels the running siblings and
+fails; WAIT_FOR_ALL lets them finish, then fails with the first failure.
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import TYPE_CHECKING
+
+from btexec.server.failures import Failure
+from btexec.server.nodes.base import RuntimeNode
+from btexec.v1 import behavior_tree_pb2 as bt
+
+if TYPE_CHECKING:
+    from btexec.server.context import ExecutionContext
+
+WAIT_FOR_ALL = bt.ParallelNode.FailurePolicy.FAILURE_POLICY_WAIT_FOR_ALL
+
+
+class Sequence(RuntimeNode):
+    __slots__ = ("nodes",)
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str,
+                 nodes: tuple[RuntimeNode, ...]) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.nodes = nodes
+
+    def children(self) -> tuple[RuntimeNode, ...]:
+        return self.nodes
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        for child in self.nodes:
+            failure = await child.run(ctx)
+            if failure is not None:
+                return self.child_failed(child, failure)
+        return None
+
+
+class Parallel(RuntimeNode):
+    __slots__ = ("nodes", "wait_for_all")
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str,
+                 nodes: tuple[RuntimeNode, ...], policy: int) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.nodes = nodes
+        self.wait_for_all = policy == WAIT_FOR_ALL
+
+    def children(self) -> tuple[RuntimeNode, ...]:
+        return self.nodes
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        if not self.nodes:
+            return None
+        tasks = {asyncio.ensure_future(child.run(ctx)): child for child in self.nodes}
+        pending = set(tasks)
+        first: tuple[RuntimeNode, Failure] | None = None
+        try:
+            while pending:
+                done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
+                for task in done:
+                    failure = task.result()
+                    if failure is not None and first is None:
+                        first = (tasks[task], failure)
+                if first is not None and not self.wait_for_all and pending:
+                    await _cancel_all(pending)
+                    pending = set()
+        except asyncio.CancelledError:
+            await _cancel_all(pending)
+            raise
+        if first is not None:
+            return self.child_failed(first[0], first[1])
+        return None
+
+
+async def _cancel_all(tasks: set[asyncio.Future[Failure | None]]) -> None:
+    for task in tasks:
+        task.cancel()
+    await asyncio.gather(*tasks, return_exceptions=True)

@@ -1,0 +1,92 @@
+"""Data, Fail and Debug: leaves that do not call skills.
+
+Data: writes one blackboard value (a given proto, or a CEL expression's
+result) or removes one key (removing a missing key succeeds).
+Fail: always fails with its message (FAIL_NODE).
+Debug: suspends the operation when it runs; on resume succeeds, or fails
+(FAILED_ON_RESUME) when fail_on_resume is set.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from google.protobuf import any_pb2
+
+from btexec.server.cel import CelError, Expression
+from btexec.server.failures import Failure
+from btexec.server.nodes.base import RUNNING, SUSPENDED, RuntimeNode
+from btexec.v1 import behavior_tree_pb2 as bt
+
+if TYPE_CHECKING:
+    from btexec.server.context import ExecutionContext
+
+R = bt.FailureReason
+
+
+class SetValue(RuntimeNode):
+    __slots__ = ("expression", "key", "value")
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str, key: str,
+                 value: any_pb2.Any | None, expression: Expression | None) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.key = key
+        self.value = value
+        self.expression = expression
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        if self.value is not None:
+            ctx.blackboard.set_any(self.key, self.value)
+            return None
+        assert self.expression is not None
+        try:
+            result = self.expression.evaluate(ctx.blackboard)
+        except CelError as error:
+            return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR,
+                             f"expression '{self.expression.text}': {error}")
+        try:
+            ctx.blackboard.set_cel(self.key, result)
+        except (TypeError, ValueError) as error:
+            return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR,
+                             f"expression '{self.expression.text}': cannot store result: {error}")
+        return None
+
+
+class RemoveValue(RuntimeNode):
+    __slots__ = ("key",)
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str, key: str) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.key = key
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        ctx.blackboard.remove(self.key)
+        return None
+
+
+class Fail(RuntimeNode):
+    __slots__ = ("message",)
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str, message: str) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.message = message or "Fail node"
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        return self.fail(R.FAILURE_REASON_FAIL_NODE, self.message)
+
+
+class Debug(RuntimeNode):
+    __slots__ = ("fail_on_resume",)
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str,
+                 fail_on_resume: bool) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.fail_on_resume = fail_on_resume
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        self.transition(ctx, SUSPENDED)
+        await ctx.hold()
+        self.transition(ctx, RUNNING)
+        if self.fail_on_resume:
+            return self.fail(R.FAILURE_REASON_FAILED_ON_RESUME, "resumed with fail_on_resume")
+        return None

@@ -1,0 +1,122 @@
+"""Retry and Loop: nodes that run a child more than once.
+
+Retry: child succeeds -> succeeds. Child fails -> if tries are left
+(max_tries 0 = unlimited) runs the recovery (a failing recovery fails the
+Retry at once, RECOVERY_FAILED), then runs the child again; otherwise fails.
+Its 0-based counter is on the blackboard while the node runs (0 during the
+first try and its recovery) and is removed when the node ends.
+
+Loop: before every iteration, the first too, evaluates `while`; false ends
+the loop with success. `do` failing fails the loop. After `max_times`
+successful iterations: success. Neither set: loops until `do` fails. Its
+0-based counter is on the blackboard while the node runs, so `while` and
+`do` both see the current iteration (0 first). Writing the counter from
+outside moves the loop: the next iteration continues from the written value.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from btexec.server.conditions import Condition, ConditionError
+from btexec.server.failures import Failure
+from btexec.server.nodes.base import RuntimeNode
+from btexec.v1 import behavior_tree_pb2 as bt
+
+if TYPE_CHECKING:
+    from btexec.server.context import ExecutionContext
+
+R = bt.FailureReason
+
+
+class Retry(RuntimeNode):
+    __slots__ = ("child", "counter_key", "max_tries", "recovery")
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str, child: RuntimeNode,
+                 max_tries: int, recovery: RuntimeNode | None, counter_key: str) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.child = child
+        self.max_tries = max_tries
+        self.recovery = recovery
+        self.counter_key = counter_key
+
+    def children(self) -> tuple[RuntimeNode, ...]:
+        return (self.child,) if self.recovery is None else (self.child, self.recovery)
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        board = ctx.blackboard
+        key = self.counter_key
+        tries = 0
+        if key:
+            board.set_counter(key, 0)
+        try:
+            while True:
+                failure = await self.child.run(ctx)
+                if failure is None:
+                    return None
+                tries = (board.get_int(key, tries) if key else tries) + 1
+                if self.max_tries and tries >= self.max_tries:
+                    failed = self.child_failed(self.child, failure)
+                    return Failure(failed.reason, f"{tries} tries failed; {failed.message}",
+                                   failed.origin_tree, failed.origin_id, failed.origin_name,
+                                   failed.origin_message)
+                if self.recovery is not None:
+                    recovery_failure = await self.recovery.run(ctx)
+                    if recovery_failure is not None:
+                        failed = self.child_failed(self.recovery, recovery_failure, "recovery")
+                        return Failure(R.FAILURE_REASON_RECOVERY_FAILED, failed.message,
+                                       failed.origin_tree, failed.origin_id, failed.origin_name,
+                                       failed.origin_message)
+                if key:
+                    board.set_counter(key, tries)
+        finally:
+            if key:
+                board.remove(key)
+
+
+class Loop(RuntimeNode):
+    __slots__ = ("counter_key", "do", "max_times", "while_condition")
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str, do: RuntimeNode,
+                 while_condition: Condition | None, max_times: int, counter_key: str) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.do = do
+        self.while_condition = while_condition
+        self.max_times = max_times
+        self.counter_key = counter_key
+
+    def children(self) -> tuple[RuntimeNode, ...]:
+        return (self.do,)
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        board = ctx.blackboard
+        key = self.counter_key
+        iteration = 0
+        if key:
+            board.set_counter(key, 0)
+        try:
+            while True:
+                if key:
+                    iteration = board.get_int(key, iteration)
+                if self.max_times and iteration >= self.max_times:
+                    return None
+                if self.while_condition is not None:
+                    try:
+                        if not await self.while_condition.holds(ctx):
+                            return None
+                    except ConditionError as error:
+                        return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
+                failure = await self.do.run(ctx)
+                if failure is not None:
+                    failed = self.child_failed(self.do, failure)
+                    return Failure(failed.reason, f"iteration {iteration}: {failed.message}",
+                                   failed.origin_tree, failed.origin_id, failed.origin_name,
+                                   failed.origin_message)
+                if key:
+                    iteration = board.get_int(key, iteration)
+                iteration += 1
+                if key:
+                    board.set_counter(key, iteration)
+        finally:
+            if key:
+                board.remove(key)

@@ -1,0 +1,29 @@
+"""SubTree: runs a tree as a child; its outcome is the subtree's root outcome.
+The subtree's nodes have their own tree_id and node-id space."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from btexec.server.failures import Failure
+from btexec.server.nodes.base import RuntimeNode
+
+if TYPE_CHECKING:
+    from btexec.server.context import ExecutionContext
+
+
+class SubTree(RuntimeNode):
+    __slots__ = ("root", "subtree_id")
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str, root: RuntimeNode,
+                 subtree_id: str) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.root = root
+        self.subtree_id = subtree_id
+
+    def children(self) -> tuple[RuntimeNode, ...]:
+        return (self.root,)
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        failure = await self.root.run(ctx)
+        return None if failure is None else self.child_failed(self.root, failure, "subtree root")

@@ -1,0 +1,74 @@
+"""Task: calls a skill.
+
+Succeeds when the skill returns; its result goes to the blackboard under
+return_value_name. Fails, each with its own reason, on a skill error
+(SKILL_ERROR: its code and message), invalid parameters or an assignment of
+the wrong type (INVALID_PARAMETERS), an assignment expression that fails
+(EXPRESSION_ERROR), a timeout (TIMEOUT: the call is cancelled), or an
+unreachable skill server (SKILL_UNAVAILABLE). Assignments are evaluated when
+the Task starts and written into a copy of the parameters.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from google.protobuf.message import Message
+
+from btexec.server.assignments import AssignmentError, ParameterPath, assign
+from btexec.server.cel import CelError, Expression
+from btexec.server.failures import Failure
+from btexec.server.nodes.base import RuntimeNode
+from btexec.server.skill_registry import SkillCallError
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import skill_pb2
+
+if TYPE_CHECKING:
+    from btexec.server.context import ExecutionContext
+
+R = bt.FailureReason
+
+
+class Task(RuntimeNode):
+    __slots__ = ("assignments", "parameters", "return_key", "skill_id", "timeout")
+
+    def __init__(self, tree_id: str, node_id: int, name: str, path: str, skill_id: str,
+                 parameters: Message, assignments: tuple[tuple[str, ParameterPath, Expression], ...],
+                 return_key: str, timeout: float | None) -> None:
+        super().__init__(tree_id, node_id, name, path)
+        self.skill_id = skill_id
+        self.parameters = parameters
+        self.assignments = assignments
+        self.return_key = return_key
+        self.timeout = timeout
+
+    def label(self) -> str:
+        return f"{super().label()} [skill {self.skill_id}]"
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        parameters = self.parameters
+        if self.assignments:
+            parameters = type(self.parameters)()
+            parameters.CopyFrom(self.parameters)
+            for text, path, expression in self.assignments:
+                try:
+                    value = expression.evaluate(ctx.blackboard)
+                except CelError as error:
+                    return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR,
+                                     f"assignment to '{text}' from '{expression.text}': {error}")
+                try:
+                    assign(parameters, path, value)
+                except AssignmentError as error:
+                    return self.fail(R.FAILURE_REASON_INVALID_PARAMETERS,
+                                     f"assignment to '{text}' from '{expression.text}': {error}")
+        context = skill_pb2.SkillContext(
+            operation=ctx.operation, tree_id=self.tree_id, node_id=self.node_id,
+            node_name=self.name,
+        )
+        try:
+            result = await ctx.skills.call(self.skill_id, parameters, context, self.timeout)
+        except SkillCallError as error:
+            return self.fail(error.reason, error.message)
+        if self.return_key:
+            ctx.blackboard.set_any(self.return_key, result)
+        return None

@@ -1,0 +1,288 @@
+"""Operations: a loaded tree, its runs, its blackboard and its events.
+
+States: ACCEPTED -> RUNNING (<-> SUSPENDED) -> CANCELING -> CANCELED, or
+RUNNING -> SUCCEEDED | FAILED. A finished operation runs again only when
+asked explicitly (rerun); each execution starts with a cleared blackboard and
+keeps it after the end. Nothing here knows of gRPC: errors are
+OperationError with a kind the service layer maps to a status code.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+import uuid
+from collections.abc import Callable
+from enum import Enum
+
+from google.protobuf import any_pb2
+from google.protobuf.message import Message
+
+from btexec.server.blackboard import Blackboard
+from btexec.server.compiler import CompiledTree, Limits, compile_tree
+from btexec.server.context import ExecutionContext, SkillInvoker
+from btexec.server.events import TERMINAL_OPERATION_STATES, EventLog, EventRecord
+from btexec.server.failures import Failure
+from btexec.server.nodes.base import CANCELING, RUNNING
+from btexec.server.store.base import OperationRecord, Store
+from btexec.server.store.writer import StoreWriter
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import executive_pb2 as ex
+
+log = logging.getLogger(__name__)
+
+ACCEPTED = ex.OPERATION_STATE_ACCEPTED
+OP_RUNNING = ex.OPERATION_STATE_RUNNING
+SUSPENDED = ex.OPERATION_STATE_SUSPENDED
+OP_CANCELING = ex.OPERATION_STATE_CANCELING
+SUCCEEDED = ex.OPERATION_STATE_SUCCEEDED
+FAILED = ex.OPERATION_STATE_FAILED
+CANCELED = ex.OPERATION_STATE_CANCELED
+ACTIVE = frozenset({OP_RUNNING, SUSPENDED, OP_CANCELING})
+
+
+class ErrorKind(Enum):
+    INVALID = "invalid"
+    NOT_FOUND = "not_found"
+    PRECONDITION = "precondition"
+
+
+class OperationError(Exception):
+    def __init__(self, kind: ErrorKind, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+        self.message = message
+
+
+def state_name(state: int) -> str:
+    return ex.OperationState.Name(state).removeprefix("OPERATION_STATE_")  # type: ignore[arg-type]
+
+
+class Operation:
+    """One operation while the executive holds it in memory."""
+
+    def __init__(self, operation_id: str, compiled: CompiledTree, log_: EventLog,
+                 blackboard: Blackboard) -> None:
+        self.id = operation_id
+        self.name = f"operations/{operation_id}"
+        self.compiled = compiled
+        self.log = log_
+        self.blackboard = blackboard
+        self.state = ACCEPTED
+        self.create_time = time.time()
+        self.start_time: float | None = None
+        self.end_time: float | None = None
+        self.execution = 0
+        self.failure: Failure | None = None
+        self.task: asyncio.Task[None] | None = None
+        self.context: ExecutionContext | None = None
+        self.done = asyncio.Event()
+
+    @property
+    def finished(self) -> bool:
+        return self.state in TERMINAL_OPERATION_STATES
+
+    def record(self) -> OperationRecord:
+        failure = None
+        if self.failure is not None:
+            failure = _node_failure(self.failure)
+        return OperationRecord(
+            operation_id=self.id, tree=_copy(self.compiled.render()), state=self.state,
+            create_time=self.create_time, start_time=self.start_time, end_time=self.end_time,
+            execution=self.execution, last_sequence=self.log.last_sequence, failure=failure,
+            blackboard_keys=list(self.blackboard),
+        )
+
+
+def _copy(tree: bt.BehaviorTree) -> bt.BehaviorTree:
+    copy = bt.BehaviorTree()
+    copy.CopyFrom(tree)
+    return copy
+
+
+def _node_failure(failure: Failure) -> ex.NodeFailure:
+    return ex.NodeFailure(tree_id=failure.origin_tree, node_id=failure.origin_id,
+                          node_name=failure.origin_name,
+                          failure_reason=failure.reason,  # type: ignore[arg-type]
+                          failure_message=failure.origin_message or failure.message)
+
+
+class OperationManager:
+    """Creates, runs and answers for operations; the store keeps the record."""
+
+    def __init__(self, skills: SkillInvoker, resolve: Callable[[any_pb2.Any], Message],
+                 store: Store, limits: Limits | None = None) -> None:
+        self.skills = skills
+        self.resolve = resolve
+        self.limits = limits or Limits()
+        self.store = store
+        self.writer = StoreWriter(store, self._store_failed)
+        self.operations: dict[str, Operation] = {}
+
+    # -- lifecycle -----------------------------------------------------------
+
+    def create(self, tree: bt.BehaviorTree) -> Operation:
+        from btexec.server.compiler import TreeError
+
+        try:
+            compiled = compile_tree(tree, self.skills, self.resolve, self.limits)
+        except TreeError as error:
+            raise OperationError(ErrorKind.INVALID, str(error)) from None
+        operation_id = uuid.uuid4().hex
+        operation = Operation(operation_id, compiled,
+                              EventLog(f"operations/{operation_id}", self.writer.commit_events),
+                              Blackboard(self.resolve))
+        self.operations[operation_id] = operation
+        self.writer.save_operation(operation.record())
+        return operation
+
+    def get(self, operation_id: str) -> Operation:
+        operation = self.operations.get(operation_id)
+        if operation is None:
+            raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{operation_id}'")
+        return operation
+
+    def start(self, operation_id: str, rerun: bool = False) -> Operation:
+        operation = self.get(operation_id)
+        if operation.state in ACTIVE:
+            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
+                                 f"{state_name(operation.state)}; it can start only once it "
+                                 "has finished (and then with rerun)")
+        if operation.finished and not rerun:
+            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
+                                 f"{state_name(operation.state)}; set rerun to run it again "
+                                 "(its blackboard is cleared first)")
+        operation.compiled.reset()
+        operation.blackboard.clear()
+        operation.failure = None
+        operation.end_time = None
+        operation.execution += 1
+        operation.start_time = time.time()
+        operation.done = asyncio.Event()
+        operation.log.reopen()
+        context = ExecutionContext(operation.name, operation.execution, operation.blackboard,
+                                   self.skills, operation.log,
+                                   lambda held: self._held(operation, held))
+        operation.context = context
+        self._set_state(operation, OP_RUNNING)
+        operation.task = asyncio.create_task(self._run(operation, context),
+                                             name=f"operation {operation_id}")
+        return operation
+
+    async def _run(self, operation: Operation, context: ExecutionContext) -> None:
+        final = FAILED
+        try:
+            failure = await operation.compiled.root.run(context)
+            operation.failure = failure
+            final = SUCCEEDED if failure is None else FAILED
+        except asyncio.CancelledError:
+            # A store failure cancels the run after setting the failure; a user's cancel does not.
+            final = FAILED if operation.failure is not None else CANCELED
+        except Exception as error:  # a bug: fail the operation, keep the executive
+            log.exception("operation %s crashed", operation.id)
+            operation.failure = Failure(bt.FAILURE_REASON_UNSPECIFIED,
+                                        f"internal error: {error!r}")
+        operation.end_time = time.time()
+        self._set_state(operation, final)
+        self.writer.save_blackboard(operation.id, operation.execution,
+                                    operation.blackboard.snapshot())
+        operation.done.set()
+
+    def _set_state(self, operation: Operation, state: int) -> None:
+        operation.state = state
+        message = ""
+        reason = 0
+        if state == FAILED and operation.failure is not None:
+            reason = operation.failure.reason
+            message = operation.failure.message
+        operation.log.emit(operation.execution, "", 0, "", 0, 0, reason, message,
+                           operation_state=state)
+        self.writer.save_operation(operation.record())
+
+    def _held(self, operation: Operation, held: bool) -> None:
+        if operation.state in (OP_RUNNING, SUSPENDED):
+            self._set_state(operation, SUSPENDED if held else OP_RUNNING)
+
+    def cancel(self, operation_id: str) -> Operation:
+        operation = self.get(operation_id)
+        if operation.state not in ACTIVE:
+            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
+                                 f"{state_name(operation.state)}; only a running or suspended "
+                                 "operation can be cancelled")
+        if operation.state == OP_CANCELING:
+            return operation
+        self._set_state(operation, OP_CANCELING)
+        assert operation.context is not None and operation.task is not None
+        for runtime in operation.compiled.nodes():
+            if runtime.state == RUNNING:
+                runtime.transition(operation.context, CANCELING)
+        operation.task.cancel()
+        return operation
+
+    def suspend(self, operation_id: str) -> Operation:
+        operation = self.get(operation_id)
+        if operation.state != OP_RUNNING:
+            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
+                                 f"{state_name(operation.state)}; only a running operation "
+                                 "can be suspended")
+        assert operation.context is not None
+        operation.context.suspend_requested = True
+        return operation
+
+    def resume(self, operation_id: str) -> Operation:
+        operation = self.get(operation_id)
+        context = operation.context
+        if operation.state != SUSPENDED or context is None:
+            if operation.state == OP_RUNNING and context is not None \
+                    and context.suspend_requested:
+                context.suspend_requested = False  # not reached a node boundary yet
+                return operation
+            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
+                                 f"{state_name(operation.state)}; only a suspended operation "
+                                 "can be resumed")
+        context.resume()
+        return operation
+
+    async def wait(self, operation_id: str, timeout: float | None) -> Operation:
+        operation = self.get(operation_id)
+        if operation.state == ACCEPTED or operation.finished:
+            return operation
+        try:
+            await asyncio.wait_for(operation.done.wait(), timeout)
+        except TimeoutError:
+            pass
+        return operation
+
+    def delete(self, operation_id: str) -> None:
+        operation = self.get(operation_id)
+        if operation.state in ACTIVE:
+            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
+                                 f"{state_name(operation.state)}; cancel it before deleting")
+        del self.operations[operation_id]
+        self.writer.run(lambda: self.store.delete_operation(operation_id))
+
+    def list(self, states: set[int]) -> list[Operation]:
+        return [op for op in self.operations.values() if not states or op.state in states]
+
+    # -- record --------------------------------------------------------------
+
+    def _store_failed(self, operation_name: str, error: Exception) -> None:
+        operation = self.operations.get(operation_name.removeprefix("operations/"))
+        if operation is None or operation.finished:
+            return
+        log.error("failing %s: its record could not be written: %s", operation_name, error)
+        operation.failure = Failure(bt.FAILURE_REASON_UNSPECIFIED,
+                                    f"the executive could not record the operation: {error}")
+        if operation.task is not None:
+            operation.task.cancel()
+
+    async def close(self) -> None:
+        for operation in list(self.operations.values()):
+            if operation.task is not None and not operation.task.done():
+                operation.task.cancel()
+                await asyncio.gather(operation.task, return_exceptions=True)
+        await self.writer.close()
+
+
+__all__ = ["EventRecord", "Operation", "OperationError", "OperationManager"]

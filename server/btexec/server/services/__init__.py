@@ -1,0 +1,1 @@
+"""gRPC services: translate requests into calls on the interpreter, and events out of it."""

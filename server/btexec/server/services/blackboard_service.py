@@ -1,0 +1,147 @@
+"""BlackboardService: read, write and await one operation's blackboard over gRPC.
+
+Live operations answer from memory; past ones (after a restart) from the store.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import grpc
+from btexec.server import cel_values
+from btexec.server.blackboard import Blackboard
+from btexec.server.cel import CelCompileError, CelError, compile_expression
+from btexec.server.operations import ErrorKind, OperationError, OperationManager
+from btexec.server.services.errors import abort, operation_id
+from btexec.v1 import blackboard_pb2 as bb
+from btexec.v1 import blackboard_pb2_grpc
+from google.protobuf import any_pb2, empty_pb2
+
+Context = grpc.aio.ServicerContext  # type: ignore[type-arg]
+MAX_VALUE_BYTES = 4 * 1024 * 1024
+
+
+class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
+    def __init__(self, manager: OperationManager) -> None:
+        self.manager = manager
+
+    async def _board(self, name: str) -> Blackboard:
+        """The live blackboard, or one rebuilt from the store for a past operation."""
+        ident = operation_id(name, "operation")
+        operation = self.manager.operations.get(ident)
+        if operation is not None:
+            return operation.blackboard
+        record = await asyncio.to_thread(self.manager.store.get_operation, ident)
+        if record is None:
+            raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
+        board = Blackboard(self.manager.resolve)
+        for key, value in (await asyncio.to_thread(self.manager.store.blackboard, ident)).items():
+            board.set_any(key, value)
+        return board
+
+    @staticmethod
+    def _value(board: Blackboard, key: str, include: bool = True) -> bb.BlackboardValue:
+        value = bb.BlackboardValue(key=key, type_url=board.type_url(key))
+        if include:
+            value.value.CopyFrom(board.get_any(key))
+        return value
+
+    async def GetValue(self, request: bb.GetValueRequest, context: Context) -> bb.BlackboardValue:
+        try:
+            board = await self._board(request.operation)
+            if request.key not in board:
+                raise OperationError(
+                    ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}' in {request.operation}"
+                )
+        except OperationError as error:
+            await abort(context, error)
+        return self._value(board, request.key)
+
+    async def ListValues(
+        self, request: bb.ListValuesRequest, context: Context
+    ) -> bb.ListValuesResponse:
+        try:
+            board = await self._board(request.operation)
+        except OperationError as error:
+            await abort(context, error)
+        return bb.ListValuesResponse(
+            values=[self._value(board, key, request.include_values) for key in sorted(board)]
+        )
+
+    async def UpdateValue(
+        self, request: bb.UpdateValueRequest, context: Context
+    ) -> bb.BlackboardValue:
+        try:
+            ident = operation_id(request.operation, "operation")
+            board = self.manager.get(ident).blackboard
+            self._check_write(request.key, request.value)
+            board.set_any(request.key, request.value)
+        except OperationError as error:
+            await abort(context, error)
+        return self._value(board, request.key)
+
+    def _check_write(self, key: str, value: any_pb2.Any) -> None:
+        if not key:
+            raise OperationError(ErrorKind.INVALID, "key is empty")
+        if not value.type_url:
+            raise OperationError(ErrorKind.INVALID, "value: missing (an Any with a type_url)")
+        if value.ByteSize() > MAX_VALUE_BYTES:
+            raise OperationError(
+                ErrorKind.INVALID,
+                f"value is {value.ByteSize()} bytes; the limit is {MAX_VALUE_BYTES}",
+            )
+        try:
+            self.manager.resolve(value)
+        except (KeyError, ValueError) as error:
+            raise OperationError(ErrorKind.INVALID, f"value: {error}") from None
+
+    async def DeleteValue(
+        self, request: bb.DeleteValueRequest, context: Context
+    ) -> empty_pb2.Empty:
+        try:
+            board = self.manager.get(operation_id(request.operation, "operation")).blackboard
+            if not board.remove(request.key):
+                raise OperationError(ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}'")
+        except OperationError as error:
+            await abort(context, error)
+        return empty_pb2.Empty()
+
+    async def AwaitValue(
+        self, request: bb.AwaitValueRequest, context: Context
+    ) -> bb.BlackboardValue:
+        timeout = None
+        if request.HasField("timeout"):
+            timeout = request.timeout.ToTimedelta().total_seconds()
+        try:
+            board = await self._board(request.operation)
+            try:
+                await asyncio.wait_for(board.wait_for(request.key), timeout)
+            except TimeoutError:
+                await context.abort(
+                    grpc.StatusCode.DEADLINE_EXCEEDED,
+                    f"blackboard key '{request.key}' did not appear within {timeout} s",
+                )
+        except OperationError as error:
+            await abort(context, error)
+        return self._value(board, request.key)
+
+    async def Evaluate(
+        self, request: bb.EvaluateRequest, context: Context
+    ) -> bb.EvaluateResponse:
+        try:
+            board = await self._board(request.operation)
+            try:
+                expression = compile_expression(request.cel_expression)
+            except CelCompileError as error:
+                raise OperationError(ErrorKind.INVALID, f"cel_expression: {error}") from None
+            try:
+                result = expression.evaluate(board)
+            except CelError as error:
+                raise OperationError(
+                    ErrorKind.PRECONDITION, f"'{request.cel_expression}': {error}"
+                ) from None
+        except OperationError as error:
+            await abort(context, error)
+        return bb.EvaluateResponse(
+            value=cel_values.cel_to_value(result), cel_type=cel_values.cel_type_name(result)
+        )

@@ -1,0 +1,66 @@
+"""Operation -> google.longrunning.Operation (AIP-151), and back-translation helpers."""
+
+from __future__ import annotations
+
+from btexec.server.failures import reason_name
+from btexec.server.operations import CANCELED, FAILED, SUCCEEDED, Operation, _node_failure
+from btexec.server.store.base import OperationRecord
+from btexec.v1 import executive_pb2 as ex
+from google.longrunning import operations_pb2
+from google.protobuf import any_pb2, timestamp_pb2
+from google.rpc import code_pb2, status_pb2
+
+
+def _timestamp(seconds: float | None) -> timestamp_pb2.Timestamp | None:
+    if seconds is None:
+        return None
+    stamp = timestamp_pb2.Timestamp()
+    stamp.FromNanoseconds(int(seconds * 1e9))
+    return stamp
+
+
+def record_message(record: OperationRecord) -> operations_pb2.Operation:
+    """The wire form of an operation, from its record (live or stored)."""
+    metadata = ex.RunMetadata(
+        behavior_tree=record.tree,
+        state=record.state,  # type: ignore[arg-type]
+        create_time=_timestamp(record.create_time),
+        start_time=_timestamp(record.start_time),
+        end_time=_timestamp(record.end_time),
+        last_sequence=record.last_sequence,
+        execution=record.execution,
+    )
+    message = operations_pb2.Operation(name=f"operations/{record.operation_id}")
+    message.metadata.Pack(metadata)
+    message.done = record.state in (SUCCEEDED, FAILED, CANCELED)
+    if record.state == SUCCEEDED:
+        message.response.Pack(ex.RunResponse(blackboard_keys=record.blackboard_keys))
+    elif record.state == FAILED:
+        message.error.CopyFrom(failure_status(record.failure))
+    elif record.state == CANCELED:
+        message.error.CopyFrom(
+            status_pb2.Status(code=code_pb2.CANCELLED, message="the operation was cancelled")
+        )
+    return message
+
+
+def failure_status(failure: ex.NodeFailure | None) -> status_pb2.Status:
+    if failure is None:
+        return status_pb2.Status(code=code_pb2.ABORTED, message="the operation failed")
+    name = f"'{failure.node_name}' " if failure.node_name else ""
+    where = (
+        f"node {name}(id {failure.node_id}, tree {failure.tree_id})"
+        if failure.node_id
+        else "the operation"
+    )
+    text = f"{where} failed ({reason_name(failure.failure_reason)}): {failure.failure_message}"
+    detail = any_pb2.Any()
+    detail.Pack(failure)
+    return status_pb2.Status(code=code_pb2.ABORTED, message=text, details=[detail])
+
+
+def operation_message(operation: Operation) -> operations_pb2.Operation:
+    return record_message(operation.record())
+
+
+__all__ = ["_node_failure", "failure_status", "operation_message", "record_message"]

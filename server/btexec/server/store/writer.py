@@ -1,0 +1,100 @@
+"""One thread that performs every store write, in order, off the event loop.
+
+Event batches report their last sequence back to the loop once committed; a
+failed write is reported to `on_error` with the operation it concerned, so
+the executive can fail that operation with a clear reason.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import queue
+import threading
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from google.protobuf import any_pb2
+
+from btexec.server.events import EventRecord
+from btexec.server.store.base import OperationRecord, Store
+
+log = logging.getLogger(__name__)
+
+ErrorHandler = Callable[[str, Exception], None]
+
+
+class StoreWriter:
+    def __init__(self, store: Store, on_error: ErrorHandler | None = None) -> None:
+        self.store = store
+        self._on_error = on_error
+        self._loop = asyncio.get_running_loop()
+        self._jobs: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._work, name="store-writer", daemon=True)
+        self._thread.start()
+
+    def _work(self) -> None:
+        while True:
+            job = self._jobs.get()
+            if job is None:
+                return
+            job()
+
+    def _report(self, operation: str, error: Exception) -> None:
+        log.error("store write for %s failed: %s", operation, error)
+        if self._on_error is not None:
+            self._loop.call_soon_threadsafe(self._on_error, operation, error)
+
+    def commit_events(self, batch: list[EventRecord], done: Callable[[int], None]) -> None:
+        def job() -> None:
+            try:
+                self.store.append_events(batch)
+            except Exception as error:  # noqa: BLE001 - reported to the operation
+                self._report(batch[0].operation, error)
+                return
+            self._loop.call_soon_threadsafe(done, batch[-1].sequence)
+
+        self._jobs.put(job)
+
+    def save_operation(self, record: OperationRecord) -> None:
+        def job() -> None:
+            try:
+                self.store.save_operation(record)
+            except Exception as error:  # noqa: BLE001
+                self._report(f"operations/{record.operation_id}", error)
+
+        self._jobs.put(job)
+
+    def save_blackboard(
+        self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
+    ) -> None:
+        def job() -> None:
+            try:
+                self.store.save_blackboard(operation_id, execution, values)
+            except Exception as error:  # noqa: BLE001
+                self._report(f"operations/{operation_id}", error)
+
+        self._jobs.put(job)
+
+    def run(self, call: Callable[[], Any]) -> None:
+        """Any other write (delete, prune) in order with the rest."""
+
+        def job() -> None:
+            try:
+                call()
+            except Exception as error:  # noqa: BLE001
+                log.error("store job failed: %s", error)
+
+        self._jobs.put(job)
+
+    async def drain(self) -> None:
+        """Wait until every job queued so far is done."""
+        done = asyncio.Event()
+        self._jobs.put(lambda: self._loop.call_soon_threadsafe(done.set))
+        await done.wait()
+
+    async def close(self) -> None:
+        await self.drain()
+        self._jobs.put(None)
+        await asyncio.to_thread(self._thread.join)
+        self.store.close()
