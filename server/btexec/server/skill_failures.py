@@ -1,0 +1,63 @@
+"""Turning a failed ExecuteSkill call into the Task's failure reason and message."""
+
+from __future__ import annotations
+
+import grpc  # type: ignore[import-untyped]
+from btexec.server.skill_errors import SkillCallError
+from btexec.v1 import behavior_tree_pb2, skill_pb2
+from google.rpc import status_pb2
+
+R = behavior_tree_pb2.FailureReason
+_DETAILS_KEY = "grpc-status-details-bin"
+
+
+def call_failure(
+    error: grpc.aio.AioRpcError, skill_id: str, address: str, timeout: float | None
+) -> SkillCallError:
+    """The SkillCallError for an ExecuteSkill call that ended with `error`."""
+    code = error.code()
+    details = error.details() or ""
+    if code == grpc.StatusCode.ABORTED:
+        skill_error = _skill_error(error)
+        if skill_error is not None:
+            return SkillCallError(
+                R.FAILURE_REASON_SKILL_ERROR,
+                f"skill '{skill_id}' failed (code {skill_error.code}): {skill_error.message}",
+                skill_error.code,
+            )
+    elif code == grpc.StatusCode.DEADLINE_EXCEEDED:
+        limit = f" after {timeout:g} s" if timeout is not None else ""
+        return SkillCallError(
+            R.FAILURE_REASON_TIMEOUT, f"skill '{skill_id}' timed out{limit} and was cancelled"
+        )
+    elif code == grpc.StatusCode.UNAVAILABLE:
+        return SkillCallError(
+            R.FAILURE_REASON_SKILL_UNAVAILABLE,
+            f"skill server {address} for '{skill_id}' is unreachable: {details}",
+        )
+    elif code == grpc.StatusCode.INVALID_ARGUMENT:
+        return SkillCallError(
+            R.FAILURE_REASON_INVALID_PARAMETERS,
+            f"skill '{skill_id}' rejected its parameters: {details}",
+        )
+    elif code == grpc.StatusCode.NOT_FOUND:
+        return SkillCallError(
+            R.FAILURE_REASON_SKILL_UNAVAILABLE,
+            f"skill server {address} no longer serves '{skill_id}': {details}",
+        )
+    return SkillCallError(
+        R.FAILURE_REASON_SKILL_ERROR, f"skill '{skill_id}' failed ({code.name}): {details}"
+    )
+
+
+def _skill_error(error: grpc.aio.AioRpcError) -> skill_pb2.SkillError | None:
+    """The SkillError in the status details, if the skill server put one there."""
+    for key, value in error.trailing_metadata() or ():
+        if key != _DETAILS_KEY:
+            continue
+        status = status_pb2.Status.FromString(value)
+        for detail in status.details:
+            found = skill_pb2.SkillError()
+            if detail.Unpack(found):
+                return found
+    return None

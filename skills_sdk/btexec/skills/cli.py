@@ -1,0 +1,52 @@
+"""The command line of a skill server script: `main([noop, echo])`."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from collections.abc import Callable, Sequence
+
+from btexec.skills.definition import SkillDefinition
+from btexec.skills.server import serve, split_address
+
+DEFAULT_LISTEN = "127.0.0.1:50052"
+
+
+def _listen_address(value: str) -> str:
+    try:
+        split_address(value)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+    return value
+
+
+def main(
+    skills: Sequence[SkillDefinition],
+    argv: Sequence[str] | None = None,
+    *,
+    parser: argparse.ArgumentParser | None = None,
+    configure: Callable[[argparse.Namespace], None] | None = None,
+) -> None:
+    """Parses `--listen HOST:PORT` (and `--log-level`) and serves `skills` until SIGINT/SIGTERM.
+
+    A script with flags of its own passes its `parser`; `configure` gets the parsed
+    arguments before the server starts.
+    """
+    parser = parser or argparse.ArgumentParser(description="A btexec skill server.")
+    parser.add_argument(
+        "--listen",
+        type=_listen_address,
+        default=DEFAULT_LISTEN,
+        metavar="HOST:PORT",
+        help=f"address to serve on; port 0 picks a free one (default {DEFAULT_LISTEN})",
+    )
+    parser.add_argument("--log-level", default="WARNING", help="logging level (default WARNING)")
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr)
+    if configure is not None:
+        configure(args)
+    try:
+        serve(skills, args.listen)
+    except RuntimeError as error:
+        sys.exit(f"skill server: {error}")

@@ -1,0 +1,119 @@
+"""Declaring a skill: a function with a protobuf parameter message and return message."""
+
+from __future__ import annotations
+
+import asyncio
+import inspect
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, overload
+
+from btexec.skills.context import SkillContext
+from google.protobuf import empty_pb2
+from google.protobuf.message import Message
+
+SkillFunction = Callable[[Any, SkillContext], Any]
+
+
+@dataclass(frozen=True)
+class SkillDefinition:
+    """One skill as a server publishes and runs it. Made by the @skill decorator; calling it
+    calls the function, so skills stay testable as plain functions."""
+
+    name: str
+    function: SkillFunction
+    parameters: type[Message]
+    returns: type[Message]
+    description: str = ""
+    defaults: Message | None = None
+    is_async: bool = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not self.name.isidentifier():
+            raise ValueError(f"skill name {self.name!r} is not a Python identifier")
+        for role, cls in (("parameters", self.parameters), ("returns", self.returns)):
+            if not (isinstance(cls, type) and issubclass(cls, Message)):
+                raise TypeError(f"skill '{self.name}': {role} must be a protobuf message class")
+        if self.defaults is not None and not isinstance(self.defaults, self.parameters):
+            raise TypeError(
+                f"skill '{self.name}': defaults must be a {self.parameters.DESCRIPTOR.full_name},"
+                f" got {type(self.defaults).__name__}"
+            )
+        try:
+            inspect.signature(self.function).bind(None, None)
+        except TypeError as error:
+            raise TypeError(f"skill '{self.name}' must take (params, context): {error}") from None
+        object.__setattr__(self, "is_async", inspect.iscoroutinefunction(self.function))
+
+    def __call__(self, params: Any, context: SkillContext) -> Any:
+        return self.function(params, context)
+
+    def default_parameters(self) -> Message:
+        """A fresh parameter message holding the declared defaults."""
+        params = self.parameters()
+        if self.defaults is not None:
+            params.CopyFrom(self.defaults)
+        return params
+
+    async def run(self, params: Message, context: SkillContext) -> Message:
+        """Runs the function (sync ones in a thread) and checks what it returned."""
+        if self.is_async:
+            result = await self.function(params, context)
+        else:
+            result = await asyncio.to_thread(self.function, params, context)
+        if result is None:
+            return self.returns()
+        if not isinstance(result, self.returns):
+            raise TypeError(
+                f"skill '{self.name}' returned {type(result).__name__},"
+                f" expected {self.returns.DESCRIPTOR.full_name}"
+            )
+        return result
+
+
+@overload
+def skill(function: SkillFunction, /) -> SkillDefinition: ...
+
+
+@overload
+def skill(
+    *,
+    parameters: type[Message] = ...,
+    returns: type[Message] = ...,
+    description: str | None = ...,
+    name: str | None = ...,
+    defaults: Message | None = ...,
+) -> Callable[[SkillFunction], SkillDefinition]: ...
+
+
+def skill(
+    function: SkillFunction | None = None,
+    /,
+    *,
+    parameters: type[Message] = empty_pb2.Empty,
+    returns: type[Message] = empty_pb2.Empty,
+    description: str | None = None,
+    name: str | None = None,
+    defaults: Message | None = None,
+) -> SkillDefinition | Callable[[SkillFunction], SkillDefinition]:
+    """Declares a skill. `@skill` alone takes and returns google.protobuf.Empty.
+
+    The name defaults to the function's name, the description to the first line of its
+    docstring. The function takes (params, context) and returns a `returns` message (None
+    means an empty one); it may be async or sync (sync runs in a thread).
+    """
+
+    def wrap(fn: SkillFunction) -> SkillDefinition:
+        summary = " ".join((inspect.getdoc(fn) or "").split("\n\n")[0].split())
+        return SkillDefinition(
+            name=name or fn.__name__,
+            function=fn,
+            parameters=parameters,
+            returns=returns,
+            description=description if description is not None else summary,
+            defaults=defaults,
+        )
+
+    if function is not None:
+        return wrap(function)
+    return wrap

@@ -1,0 +1,114 @@
+"""A process serving skills: grpc.aio with SkillService, health and reflection."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+from collections.abc import Iterable
+from types import TracebackType
+
+import grpc  # type: ignore[import-untyped]
+from btexec.skills.definition import SkillDefinition
+from btexec.skills.service import SkillServicer
+from btexec.v1 import skill_pb2, skill_pb2_grpc
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
+
+SKILL_SERVICE = skill_pb2.DESCRIPTOR.services_by_name["SkillService"].full_name
+
+
+def split_address(address: str) -> tuple[str, int]:
+    """("host", port) of "host:port" ("[::1]:50052" keeps its brackets); ValueError otherwise."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit() or int(port) > 65535:
+        raise ValueError(f"expected HOST:PORT, got {address!r}")
+    return host, int(port)
+
+
+class SkillServer:
+    """Serves skills on one port. `run()` is the whole life of a skill server process:
+    start, print "skill server listening on HOST:PORT", serve until SIGINT/SIGTERM, stop."""
+
+    def __init__(
+        self, skills: Iterable[SkillDefinition], listen: str = "127.0.0.1:0", grace: float = 1.0
+    ) -> None:
+        self._host, self._port = split_address(listen)
+        self._servicer = SkillServicer(skills)
+        self._grace = grace
+        self._server: grpc.aio.Server | None = None
+        self._health = health.aio.HealthServicer()
+        self._address = ""
+
+    @property
+    def address(self) -> str:
+        """HOST:PORT actually bound (the port is known once started)."""
+        if not self._address:
+            raise RuntimeError("the skill server is not started")
+        return self._address
+
+    async def start(self) -> str:
+        """Binds and starts serving; returns the bound address. RuntimeError if it cannot bind."""
+        # No SO_REUSEPORT: a port already in use must fail, not be shared silently.
+        server = grpc.aio.server(options=[("grpc.so_reuseport", 0)])
+        skill_pb2_grpc.add_SkillServiceServicer_to_server(self._servicer, server)
+        health_pb2_grpc.add_HealthServicer_to_server(self._health, server)
+        reflection.enable_server_reflection(
+            (
+                SKILL_SERVICE,
+                health_pb2.DESCRIPTOR.services_by_name["Health"].full_name,
+                reflection.SERVICE_NAME,
+            ),
+            server,
+        )
+        listen = f"{self._host}:{self._port}"
+        try:
+            port = server.add_insecure_port(listen)
+        except RuntimeError as error:
+            raise RuntimeError(f"cannot listen on {listen}: {error}") from None
+        await server.start()
+        for service in ("", SKILL_SERVICE):
+            await self._health.set(service, health_pb2.HealthCheckResponse.SERVING)
+        self._server = server
+        self._address = f"{self._host}:{port}"
+        return self._address
+
+    async def stop(self, grace: float | None = None) -> None:
+        """Stops serving; calls still running after `grace` seconds are cancelled."""
+        if self._server is None:
+            return
+        server, self._server = self._server, None
+        await self._health.enter_graceful_shutdown()
+        await server.stop(self._grace if grace is None else grace)
+
+    async def run(self) -> None:
+        """Serves until SIGINT or SIGTERM, then stops cleanly."""
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        signals = (signal.SIGINT, signal.SIGTERM)
+        for sig in signals:
+            loop.add_signal_handler(sig, stop.set)
+        try:
+            address = await self.start()
+            print(f"skill server listening on {address}", flush=True)
+            await stop.wait()
+        finally:
+            for sig in signals:
+                loop.remove_signal_handler(sig)
+            await self.stop()
+
+    async def __aenter__(self) -> SkillServer:
+        await self.start()
+        return self
+
+    async def __aexit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        await self.stop()
+
+
+def serve(skills: Iterable[SkillDefinition], listen: str = "127.0.0.1:0") -> None:
+    """Runs a skill server in this process until SIGINT/SIGTERM (blocks)."""
+    asyncio.run(SkillServer(skills, listen).run())

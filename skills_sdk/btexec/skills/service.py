@@ -1,0 +1,142 @@
+"""The SkillService servicer: runs declared skills for the executive."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+from collections.abc import Iterable
+from typing import NoReturn
+
+import grpc  # type: ignore[import-untyped]
+from btexec.skills.context import SkillContext
+from btexec.skills.definition import SkillDefinition
+from btexec.skills.descriptors import describe
+from btexec.skills.errors import SkillError
+from btexec.v1 import skill_pb2, skill_pb2_grpc
+from google.protobuf import any_pb2
+from google.protobuf.message import DecodeError, Message
+from google.rpc import code_pb2, status_pb2
+from grpc_status import rpc_status
+
+log = logging.getLogger("btexec.skills")
+
+TYPE_URL_PREFIX = "type.googleapis.com/"
+
+
+class _Entry:
+    """A definition with what the call path needs precomputed."""
+
+    __slots__ = ("definition", "parameter_type", "return_type_url")
+
+    def __init__(self, definition: SkillDefinition) -> None:
+        self.definition = definition
+        self.parameter_type = definition.parameters.DESCRIPTOR.full_name
+        self.return_type_url = TYPE_URL_PREFIX + definition.returns.DESCRIPTOR.full_name
+
+
+class SkillServicer(skill_pb2_grpc.SkillServiceServicer):
+    """Serves a fixed set of skills; the call path does no descriptor work."""
+
+    def __init__(self, skills: Iterable[SkillDefinition]) -> None:
+        self._entries: dict[str, _Entry] = {}
+        for definition in skills:
+            if definition.name in self._entries:
+                raise ValueError(f"skill '{definition.name}' is declared twice")
+            self._entries[definition.name] = _Entry(definition)
+        self._description = skill_pb2.DescribeSkillsResponse(
+            skills=[describe(e.definition) for e in self._entries.values()]
+        )
+
+    async def DescribeSkills(
+        self, request: skill_pb2.DescribeSkillsRequest, context: grpc.aio.ServicerContext
+    ) -> skill_pb2.DescribeSkillsResponse:
+        return self._description
+
+    async def ExecuteSkill(
+        self, request: skill_pb2.ExecuteSkillRequest, context: grpc.aio.ServicerContext
+    ) -> skill_pb2.ExecuteSkillResponse:
+        entry = self._entries.get(request.skill_id)
+        if entry is None:
+            known = ", ".join(sorted(self._entries)) or "none"
+            message = f"unknown skill '{request.skill_id}' (this server has: {known})"
+            await _abort(context, grpc.StatusCode.NOT_FOUND, message)
+        try:
+            params = _unpack(entry, request.parameters)
+        except ValueError as error:
+            await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, str(error))
+        skill_context = SkillContext.from_proto(request.context, context.time_remaining())
+        outcome = await _run(entry.definition, params, skill_context)
+        if isinstance(outcome, SkillError):
+            await context.abort_with_status(_skill_error_status(outcome))
+            raise AssertionError("ServicerContext.abort_with_status returned")
+        if isinstance(outcome, str):
+            await _abort(context, grpc.StatusCode.INTERNAL, outcome)
+        return skill_pb2.ExecuteSkillResponse(
+            result=any_pb2.Any(type_url=entry.return_type_url, value=outcome.SerializeToString())
+        )
+
+
+async def _abort(
+    context: grpc.aio.ServicerContext, code: grpc.StatusCode, message: str
+) -> NoReturn:
+    await context.abort(code, message)
+    raise AssertionError("ServicerContext.abort returned")
+
+
+def _unpack(entry: _Entry, value: any_pb2.Any) -> Message:
+    """The parameter message; an unset Any means the declared defaults."""
+    definition = entry.definition
+    if not value.type_url and not value.value:
+        return definition.default_parameters()
+    got = value.type_url.rpartition("/")[2]
+    if got != entry.parameter_type:
+        raise ValueError(
+            f"skill '{definition.name}' expects parameters of type {entry.parameter_type},"
+            f" got {got or repr(value.type_url)}"
+        )
+    try:
+        return definition.parameters.FromString(value.value)
+    except DecodeError as error:
+        raise ValueError(
+            f"skill '{definition.name}': parameters are not a valid {got}: {error}"
+        ) from None
+
+
+async def _run(
+    definition: SkillDefinition, params: Message, context: SkillContext
+) -> Message | SkillError | str:
+    """Runs the skill in its own task so that, when the call is cancelled, `context.cancelled`
+    is set before the skill sees its CancelledError. Returns the result, the SkillError, or
+    the message of an unexpected error."""
+    task = asyncio.ensure_future(definition.run(params, context))
+    try:
+        return await asyncio.shield(task)
+    except asyncio.CancelledError:
+        current = asyncio.current_task()
+        if current is None or not current.cancelling():
+            return f"skill '{definition.name}' raised CancelledError without being cancelled"
+        context.cancelled.set()
+        task.cancel()
+        task.add_done_callback(_retrieve)
+        raise
+    except SkillError as error:
+        return error
+    except Exception as error:
+        log.exception("skill '%s' raised", definition.name)
+        return f"skill '{definition.name}' raised {type(error).__name__}: {error}"
+
+
+def _retrieve(task: asyncio.Future[Message]) -> None:
+    """Consumes the outcome of a skill that was cancelled, logging unexpected errors."""
+    if task.cancelled():
+        return
+    error = task.exception()
+    if error is not None and not isinstance(error, SkillError):
+        log.error("skill raised after cancellation: %r", error)
+
+
+def _skill_error_status(error: SkillError) -> grpc.Status:
+    detail = any_pb2.Any()
+    detail.Pack(skill_pb2.SkillError(code=error.code, message=error.message))
+    status = status_pb2.Status(code=code_pb2.ABORTED, message=error.message, details=[detail])
+    return rpc_status.to_status(status)
