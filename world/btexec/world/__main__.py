@@ -1,0 +1,72 @@
+"""`python -m btexec.world --listen HOST:PORT --seed N`: the world as its own process.
+
+Prints `world listening on HOST:PORT` once ready; stops cleanly on SIGINT or SIGTERM.
+Serves WorldService, gRPC health and (when grpcio-reflection is installed) reflection.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+import sys
+
+import grpc  # type: ignore[import-untyped]
+from btexec.world.service import serve_world
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+
+
+def _parse(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="python -m btexec.world", description=__doc__)
+    parser.add_argument("--listen", default="127.0.0.1:50061", help="HOST:PORT (port 0: any)")
+    parser.add_argument("--seed", type=int, default=0, help="scene seed (default 0)")
+    parser.add_argument(
+        "--realtime-factor",
+        type=float,
+        default=0.0,
+        help="pace motions to this multiple of real time (default 0: as fast as possible)",
+    )
+    args = parser.parse_args(argv)
+    if ":" not in args.listen:
+        parser.error(f"--listen must be HOST:PORT, got {args.listen!r}")
+    if args.seed < 0:
+        parser.error(f"--seed must be >= 0, got {args.seed}")
+    if args.realtime_factor < 0:
+        parser.error(f"--realtime-factor must be >= 0, got {args.realtime_factor}")
+    return args
+
+
+async def _serve(args: argparse.Namespace) -> None:
+    server = grpc.aio.server()
+    handle = await serve_world(server, args.seed, args.realtime_factor)
+    health_servicer = health.aio.HealthServicer()
+    health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
+    names = [handle.service_name, health.SERVICE_NAME]
+    with contextlib.suppress(ImportError):
+        from grpc_reflection.v1alpha import reflection
+
+        reflection.enable_server_reflection([*names, reflection.SERVICE_NAME], server)
+    host = args.listen.rsplit(":", 1)[0]
+    port = server.add_insecure_port(args.listen)
+    if port == 0:
+        sys.exit(f"cannot listen on {args.listen}")
+    await server.start()
+    for name in ("", handle.service_name):
+        await health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    print(f"world listening on {host}:{port}", flush=True)
+    await stop.wait()
+    await server.stop(grace=1.0)
+    await handle.close()
+
+
+def main(argv: list[str] | None = None) -> None:
+    asyncio.run(_serve(_parse(argv)))
+
+
+if __name__ == "__main__":
+    main()
