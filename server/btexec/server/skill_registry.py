@@ -97,7 +97,7 @@ class SkillRegistry:
     async def add_server(
         self,
         address: str,
-        timeout: float = 5.0,  # noqa: ASYNC109 (becomes the gRPC deadline)
+        timeout: float = 5.0,
         *,
         wait_for_ready: bool = False,
     ) -> list[skill_pb2.Skill]:
@@ -204,7 +204,7 @@ class SkillRegistry:
         skill_id: str,
         parameters: Message,
         context: skill_pb2.SkillContext,
-        timeout: float | None,  # noqa: ASYNC109 (the gRPC deadline, seen by the skill)
+        timeout: float | None,
     ) -> any_pb2.Any:
         """Runs a skill and returns its result; SkillCallError if it fails. Cancelling the
         awaiting task cancels the call (the skill sees it). The sent context gets the

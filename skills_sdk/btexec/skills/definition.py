@@ -15,6 +15,10 @@ from google.protobuf.message import Message
 SkillFunction = Callable[[Any, SkillContext], Any]
 
 
+class WrongResultType(TypeError):
+    """A skill returned something other than its declared return message."""
+
+
 @dataclass(frozen=True)
 class SkillDefinition:
     """One skill as a server publishes and runs it. Made by the @skill decorator; calling it
@@ -64,7 +68,7 @@ class SkillDefinition:
         if result is None:
             return self.returns()
         if not isinstance(result, self.returns):
-            raise TypeError(
+            raise WrongResultType(
                 f"skill '{self.name}' returned {type(result).__name__},"
                 f" expected {self.returns.DESCRIPTOR.full_name}"
             )

@@ -9,7 +9,7 @@ from typing import NoReturn
 
 import grpc  # type: ignore[import-untyped]
 from btexec.skills.context import SkillContext
-from btexec.skills.definition import SkillDefinition
+from btexec.skills.definition import SkillDefinition, WrongResultType
 from btexec.skills.descriptors import describe
 from btexec.skills.errors import SkillError
 from btexec.v1 import skill_pb2, skill_pb2_grpc
@@ -106,8 +106,11 @@ async def _run(
     definition: SkillDefinition, params: Message, context: SkillContext
 ) -> Message | SkillError | str:
     """Runs the skill in its own task so that, when the call is cancelled, `context.cancelled`
-    is set before the skill sees its CancelledError. Returns the result, the SkillError, or
-    the message of an unexpected error."""
+    is set before the skill notices. An async skill is then cancelled; a sync one (a thread)
+    cannot be, it should poll `context.cancelled`. Returns the result, the SkillError, or the
+    message of an unexpected error."""
+    if log.isEnabledFor(logging.DEBUG):
+        log.debug("skill '%s' started (%s)", definition.name, _who(context))
     task = asyncio.ensure_future(definition.run(params, context))
     try:
         return await asyncio.shield(task)
@@ -116,23 +119,32 @@ async def _run(
         if current is None or not current.cancelling():
             return f"skill '{definition.name}' raised CancelledError without being cancelled"
         context.cancelled.set()
-        task.cancel()
-        task.add_done_callback(_retrieve)
+        if definition.is_async:
+            task.cancel()
+        task.add_done_callback(lambda done: _stopped(definition.name, context, done))
         raise
     except SkillError as error:
         return error
+    except WrongResultType as error:
+        return str(error)
     except Exception as error:
-        log.exception("skill '%s' raised", definition.name)
+        log.exception("skill '%s' raised (%s)", definition.name, _who(context))
         return f"skill '{definition.name}' raised {type(error).__name__}: {error}"
 
 
-def _retrieve(task: asyncio.Future[Message]) -> None:
-    """Consumes the outcome of a skill that was cancelled, logging unexpected errors."""
+def _who(context: SkillContext) -> str:
+    return f"operation '{context.operation}', node {context.node_id} '{context.node_name}'"
+
+
+def _stopped(name: str, context: SkillContext, task: asyncio.Future[Message]) -> None:
+    """Logs that a cancelled skill has stopped, and how (consuming its outcome)."""
     if task.cancelled():
-        return
-    error = task.exception()
-    if error is not None and not isinstance(error, SkillError):
-        log.error("skill raised after cancellation: %r", error)
+        how = "cancelled"
+    elif (error := task.exception()) is not None:
+        how = f"raised {type(error).__name__}: {error}"
+    else:
+        how = "returned (its result is dropped)"
+    log.info("skill '%s' stopped after cancellation: %s (%s)", name, how, _who(context))
 
 
 def _skill_error_status(error: SkillError) -> grpc.Status:

@@ -1,0 +1,57 @@
+"""Skill server processes for the skills tests, and helpers to watch their logs."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import AsyncIterator, Iterator
+
+import grpc  # type: ignore[import-untyped]
+import pytest
+from btexec.v1 import skill_pb2_grpc
+
+from tests.support.processes import PYTHON, REPO, ServerProcess, skill_server_argv, started
+
+EXTRA_SKILLS = str(REPO / "tests" / "skills" / "extra_skills.py")
+
+
+def extra_skills_argv(*extra: str) -> list[str]:
+    return [PYTHON, EXTRA_SKILLS, "--listen", "127.0.0.1:0", *extra]
+
+
+@pytest.fixture(scope="module")
+def basic_server() -> Iterator[ServerProcess]:
+    """examples/skills/basic.py, logging at DEBUG so tests can see skills start and stop."""
+    with started(skill_server_argv("basic.py", "--log-level", "debug")) as server:
+        yield server
+
+
+@pytest.fixture(scope="module")
+def extra_server() -> Iterator[ServerProcess]:
+    with started(extra_skills_argv("--log-level", "debug")) as server:
+        yield server
+
+
+@pytest.fixture
+async def basic_stub(basic_server: ServerProcess) -> AsyncIterator[skill_pb2_grpc.SkillServiceStub]:
+    async with grpc.aio.insecure_channel(basic_server.address) as channel:
+        yield skill_pb2_grpc.SkillServiceStub(channel)
+
+
+@pytest.fixture
+async def extra_stub(extra_server: ServerProcess) -> AsyncIterator[skill_pb2_grpc.SkillServiceStub]:
+    async with grpc.aio.insecure_channel(extra_server.address) as channel:
+        yield skill_pb2_grpc.SkillServiceStub(channel)
+
+
+async def wait_for_output(server: ServerProcess, *parts: str, within: float) -> float:
+    """Waits until the server has printed a line containing every one of `parts`; returns how
+    long that took. Fails after `within` seconds, showing what it printed."""
+    start = time.monotonic()
+    while True:
+        if any(all(part in line for part in parts) for line in list(server.output)):
+            return time.monotonic() - start
+        if time.monotonic() - start > within:
+            printed = "".join(server.output[-20:])
+            pytest.fail(f"no line with {parts} within {within} s; last output:\n{printed}")
+        await asyncio.sleep(0.005)
