@@ -8,9 +8,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import grpc
-from grpc_health.v1 import health, health_pb2, health_pb2_grpc
-from grpc_reflection.v1alpha import reflection
-
 from btexec.server.compiler import Limits
 from btexec.server.operations import OperationManager
 from btexec.server.services.blackboard_service import BlackboardService
@@ -19,6 +16,8 @@ from btexec.server.skill_registry import SkillRegistry, SkillServerUnavailable
 from btexec.server.store.base import Store
 from btexec.server.store.memory import MemoryStore
 from btexec.v1 import blackboard_pb2, blackboard_pb2_grpc, executive_pb2, executive_pb2_grpc
+from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+from grpc_reflection.v1alpha import reflection
 
 log = logging.getLogger(__name__)
 
@@ -68,8 +67,9 @@ class Executive:
         await self._recover(store)
         self.server = server = grpc.aio.server()
         executive_pb2_grpc.add_ExecutiveServiceServicer_to_server(ExecutiveService(manager), server)
-        blackboard_pb2_grpc.add_BlackboardServiceServicer_to_server(BlackboardService(manager),
-                                                                    server)
+        blackboard_pb2_grpc.add_BlackboardServiceServicer_to_server(
+            BlackboardService(manager), server
+        )
         from btexec.server.services.skill_registry_service import add_skill_registry_service
 
         names = [

@@ -15,11 +15,10 @@ import asyncio
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
+from btexec.server import cel_values
 from celpy import celtypes
 from google.protobuf import any_pb2, wrappers_pb2
 from google.protobuf.message import Message
-
-from btexec.server import cel_values
 
 MessageResolver = Callable[[any_pb2.Any], Message]
 """Unpacks an Any into a message of its type (raises KeyError for unknown types)."""
@@ -31,8 +30,9 @@ INT64_TYPE_URL = "type.googleapis.com/google.protobuf.Int64Value"
 class _Entry:
     __slots__ = ("_any", "_cel", "_message", "type_url")
 
-    def __init__(self, type_url: str, message: Message | None, packed: any_pb2.Any | None,
-                 cel: Any) -> None:
+    def __init__(
+        self, type_url: str, message: Message | None, packed: any_pb2.Any | None, cel: Any
+    ) -> None:
         self.type_url = type_url
         self._message = message
         self._any = packed

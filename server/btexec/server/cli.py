@@ -4,39 +4,63 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import importlib
 import logging
 import os
+import pkgutil
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from btexec.server.app import Config, Executive, StartupError
 from btexec.server.compiler import Limits
 
 
 def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
-    serve = sub.add_parser("serve", help="start the executive",
-                           description="Start the executive: every service on one gRPC port.")
-    serve.add_argument("--listen", default=os.environ.get("BTEXEC_LISTEN", "127.0.0.1:50051"),
-                       metavar="HOST:PORT", help="address to listen on (port 0 picks a free "
-                       "one; env BTEXEC_LISTEN; default %(default)s)")
+    serve = sub.add_parser(
+        "serve",
+        help="start the executive",
+        description="Start the executive: every service on one gRPC port.",
+    )
+    serve.add_argument(
+        "--listen",
+        default=os.environ.get("BTEXEC_LISTEN", "127.0.0.1:50051"),
+        metavar="HOST:PORT",
+        help="address to listen on (port 0 picks a free "
+        "one; env BTEXEC_LISTEN; default %(default)s)",
+    )
     env_servers = [s for s in os.environ.get("BTEXEC_SKILL_SERVERS", "").split(",") if s]
-    serve.add_argument("--skill-server", action="append", default=None, metavar="HOST:PORT",
-                       help="a skill server to register (repeatable; env BTEXEC_SKILL_SERVERS, "
-                       "comma-separated)")
+    serve.add_argument(
+        "--skill-server",
+        action="append",
+        default=None,
+        metavar="HOST:PORT",
+        help="a skill server to register (repeatable; env BTEXEC_SKILL_SERVERS, comma-separated)",
+    )
     serve.set_defaults(env_skill_servers=env_servers)
-    serve.add_argument("--db", default=os.environ.get("BTEXEC_DB", "var/btexec.db"),
-                       help="SQLite file for the record, or :memory: (env BTEXEC_DB; default "
-                       "%(default)s)")
-    serve.add_argument("--no-world", action="store_true",
-                       help="do not serve the PyBullet world in this process")
-    serve.add_argument("--world-address", default=os.environ.get("BTEXEC_WORLD_ADDRESS", ""),
-                       metavar="HOST:PORT", help="use a WorldService running elsewhere")
+    serve.add_argument(
+        "--db",
+        default=os.environ.get("BTEXEC_DB", "var/btexec.db"),
+        help="SQLite file for the record, or :memory: (env BTEXEC_DB; default %(default)s)",
+    )
+    serve.add_argument(
+        "--no-world", action="store_true", help="do not serve the PyBullet world in this process"
+    )
+    serve.add_argument(
+        "--world-address",
+        default=os.environ.get("BTEXEC_WORLD_ADDRESS", ""),
+        metavar="HOST:PORT",
+        help="use a WorldService running elsewhere",
+    )
     serve.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
     serve.add_argument("--max-nodes", type=int, default=Limits.max_nodes)
     serve.add_argument("--max-depth", type=int, default=Limits.max_depth)
-    serve.add_argument("--skill-server-wait", type=float, default=10.0,
-                       help="seconds to wait for configured skill servers at start")
+    serve.add_argument(
+        "--skill-server-wait",
+        type=float,
+        default=10.0,
+        help="seconds to wait for configured skill servers at start",
+    )
 
 
 def _config(args: argparse.Namespace) -> Config:
@@ -72,22 +96,44 @@ async def serve(config: Config) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="btexec", description="btexec: a behavior-tree "
-                                     "executive for robot cells")
+    parser = argparse.ArgumentParser(
+        prog="btexec", description="btexec: a behavior-tree executive for robot cells"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _serve_parser(sub)
+    for register in _command_modules():
+        register(sub)
     return parser
+
+
+def _command_modules() -> list[Callable[[argparse._SubParsersAction], None]]:  # type: ignore[type-arg]
+    """Every other subcommand lives in btexec.server.commands.<name>, with register(sub)."""
+    try:
+        import btexec.server.commands as commands
+    except ImportError:
+        return []
+    found = []
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
+        module = importlib.import_module(f"btexec.server.commands.{info.name}")
+        register = getattr(module, "register", None)
+        if register is not None:
+            found.append(register)
+    return found
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=os.environ.get("BTEXEC_LOG", "WARNING"),
-                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    logging.basicConfig(
+        level=os.environ.get("BTEXEC_LOG", "WARNING"),
+        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
+    )
     if args.command == "serve":
         return asyncio.run(serve(_config(args)))
-    parser.error(f"unknown command {args.command}")
-    return 2
+    handler = getattr(args, "handler", None)
+    if handler is None:
+        parser.error(f"unknown command {args.command}")
+    return int(handler(args))
 
 
 if __name__ == "__main__":

@@ -10,10 +10,7 @@ from __future__ import annotations
 import re
 from collections.abc import Callable
 from dataclasses import dataclass, field
-
-from celpy import celtypes
-from google.protobuf import any_pb2
-from google.protobuf.message import DecodeError, Message
+from typing import cast
 
 from btexec.server import conditions as cond
 from btexec.server.assignments import PathError, check_path, parse_path
@@ -28,6 +25,10 @@ from btexec.server.nodes.repeats import Loop, Retry
 from btexec.server.nodes.subtree import SubTree
 from btexec.server.nodes.task import Task
 from btexec.v1 import behavior_tree_pb2 as bt
+from celpy import celtypes
+from google.protobuf import any_pb2
+from google.protobuf.descriptor import Descriptor
+from google.protobuf.message import DecodeError, Message
 
 TREE_ID = re.compile(r"[a-zA-Z0-9][a-zA-Z0-9_-]*\Z")
 
@@ -89,11 +90,14 @@ class _Compiler:
         if not tree.tree_id:
             tree.tree_id = default_id
         elif not TREE_ID.match(tree.tree_id):
-            raise TreeError(_join(path, "tree_id"), f"'{tree.tree_id}' must match "
-                            "[a-zA-Z0-9][a-zA-Z0-9_-]*")
+            raise TreeError(
+                _join(path, "tree_id"), f"'{tree.tree_id}' must match [a-zA-Z0-9][a-zA-Z0-9_-]*"
+            )
         if tree.tree_id in self.tree_ids:
-            raise TreeError(_join(path, "tree_id"), f"duplicate tree id '{tree.tree_id}' "
-                            f"(also at {self.tree_ids[tree.tree_id]})")
+            raise TreeError(
+                _join(path, "tree_id"),
+                f"duplicate tree id '{tree.tree_id}' (also at {self.tree_ids[tree.tree_id]})",
+            )
         self.tree_ids[tree.tree_id] = path
         if not tree.HasField("root"):
             raise TreeError(_join(path, "root"), "missing: a tree needs a root node")
@@ -102,51 +106,75 @@ class _Compiler:
 
     # -- nodes ---------------------------------------------------------------
 
-    def node(self, node: bt.Node, path: str, tree_id: str, ids: dict[int, str],
-             depth: int) -> RuntimeNode:
+    def node(
+        self, node: bt.Node, path: str, tree_id: str, ids: dict[int, str], depth: int
+    ) -> RuntimeNode:
         self.count += 1
         if self.count > self.limits.max_nodes:
-            raise TreeError(path, f"tree has more than {self.limits.max_nodes} nodes "
-                            "(the executive's limit)")
+            raise TreeError(
+                path, f"tree has more than {self.limits.max_nodes} nodes (the executive's limit)"
+            )
         if depth > self.limits.max_depth:
-            raise TreeError(path, f"tree is deeper than {self.limits.max_depth} levels "
-                            "(the executive's limit)")
+            raise TreeError(
+                path, f"tree is deeper than {self.limits.max_depth} levels (the executive's limit)"
+            )
         if node.id == 0:
             raise TreeError(path, "node id missing (ids are non-zero and unique in their tree)")
         if node.id in ids:
-            raise TreeError(path, f"duplicate node id {node.id} in tree '{tree_id}' "
-                            f"(also at {ids[node.id]})")
+            raise TreeError(
+                path, f"duplicate node id {node.id} in tree '{tree_id}' (also at {ids[node.id]})"
+            )
         ids[node.id] = path
         kind = node.WhichOneof("kind")
         if kind is None:
-            raise TreeError(path, f"node {node.id} has no kind (set one of task, sequence, "
-                            "parallel, selector, fallback, retry, loop, branch, data, fail, "
-                            "sub_tree, debug)")
+            raise TreeError(
+                path,
+                f"node {node.id} has no kind (set one of task, sequence, "
+                "parallel, selector, fallback, retry, loop, branch, data, fail, "
+                "sub_tree, debug)",
+            )
         here = f"{path}.{kind}"
         args = (tree_id, node.id, node.name, path)
-        child = lambda n, p: self.node(n, p, tree_id, ids, depth + 1)  # noqa: E731
+
+        def child(message: bt.Node, child_path: str) -> RuntimeNode:
+            return self.node(message, child_path, tree_id, ids, depth + 1)
+
         runtime: RuntimeNode
         if kind == "task":
             runtime = self.task(node.task, here, args)
         elif kind == "sequence":
-            runtime = Sequence(*args, tuple(child(c, f"{here}.children[{i}]")
-                                            for i, c in enumerate(node.sequence.children)))
+            runtime = Sequence(
+                *args,
+                tuple(
+                    child(c, f"{here}.children[{i}]") for i, c in enumerate(node.sequence.children)
+                ),
+            )
         elif kind == "parallel":
-            runtime = Parallel(*args, tuple(child(c, f"{here}.children[{i}]")
-                                            for i, c in enumerate(node.parallel.children)),
-                               node.parallel.failure_policy)
+            runtime = Parallel(
+                *args,
+                tuple(
+                    child(c, f"{here}.children[{i}]") for i, c in enumerate(node.parallel.children)
+                ),
+                node.parallel.failure_policy,
+            )
         elif kind == "selector":
             branches = []
             for i, branch in enumerate(node.selector.branches):
                 bpath = f"{here}.branches[{i}]"
                 if not branch.HasField("condition"):
-                    raise TreeError(f"{bpath}.condition", "missing: a Selector branch needs a "
-                                    "condition")
+                    raise TreeError(
+                        f"{bpath}.condition", "missing: a Selector branch needs a condition"
+                    )
                 if not branch.HasField("node"):
                     raise TreeError(f"{bpath}.node", "missing: a Selector branch needs a node")
-                branches.append((self.condition(branch.condition, f"{bpath}.condition",
-                                                tree_id, node.id, depth),
-                                 child(branch.node, f"{bpath}.node")))
+                branches.append(
+                    (
+                        self.condition(
+                            branch.condition, f"{bpath}.condition", tree_id, node.id, depth
+                        ),
+                        child(branch.node, f"{bpath}.node"),
+                    )
+                )
             runtime = Selector(*args, tuple(branches))
         elif kind == "fallback":
             tries = []
@@ -154,39 +182,57 @@ class _Compiler:
                 tpath = f"{here}.tries[{i}]"
                 if not attempt.HasField("node"):
                     raise TreeError(f"{tpath}.node", "missing: a Fallback try needs a node")
-                condition = (self.condition(attempt.condition, f"{tpath}.condition", tree_id,
-                                            node.id, depth)
-                             if attempt.HasField("condition") else None)
+                condition = (
+                    self.condition(attempt.condition, f"{tpath}.condition", tree_id, node.id, depth)
+                    if attempt.HasField("condition")
+                    else None
+                )
                 tries.append((condition, child(attempt.node, f"{tpath}.node")))
             runtime = Fallback(*args, tuple(tries))
         elif kind == "retry":
             retry = node.retry
             if not retry.HasField("child"):
                 raise TreeError(f"{here}.child", "missing: a Retry needs a child")
-            runtime = Retry(*args, child(retry.child, f"{here}.child"), retry.max_tries,
-                            child(retry.recovery, f"{here}.recovery")
-                            if retry.HasField("recovery") else None,
-                            retry.retry_counter_key)
+            runtime = Retry(
+                *args,
+                child(retry.child, f"{here}.child"),
+                retry.max_tries,
+                child(retry.recovery, f"{here}.recovery") if retry.HasField("recovery") else None,
+                retry.retry_counter_key,
+            )
         elif kind == "loop":
             loop = node.loop
             if not loop.HasField("do"):
                 raise TreeError(f"{here}.do", "missing: a Loop needs a do child")
-            while_condition = (self.condition(getattr(loop, "while"), f"{here}.while", tree_id,
-                                              node.id, depth)
-                               if loop.HasField("while") else None)
-            runtime = Loop(*args, child(loop.do, f"{here}.do"), while_condition,
-                           loop.max_times, loop.loop_counter_key)
+            while_condition = (
+                self.condition(getattr(loop, "while"), f"{here}.while", tree_id, node.id, depth)
+                if loop.HasField("while")
+                else None
+            )
+            runtime = Loop(
+                *args,
+                child(loop.do, f"{here}.do"),
+                while_condition,
+                loop.max_times,
+                loop.loop_counter_key,
+            )
         elif kind == "branch":
             branch_node = node.branch
             if not branch_node.HasField("if"):
                 raise TreeError(f"{here}.if", "missing: a Branch needs an if condition")
             if not branch_node.HasField("then"):
                 raise TreeError(f"{here}.then", "missing: a Branch needs a then child")
-            if_condition = self.condition(getattr(branch_node, "if"), f"{here}.if", tree_id,
-                                          node.id, depth)
-            runtime = Branch(*args, if_condition, child(branch_node.then, f"{here}.then"),
-                             child(getattr(branch_node, "else"), f"{here}.else")
-                             if branch_node.HasField("else") else None)
+            if_condition = self.condition(
+                getattr(branch_node, "if"), f"{here}.if", tree_id, node.id, depth
+            )
+            runtime = Branch(
+                *args,
+                if_condition,
+                child(branch_node.then, f"{here}.then"),
+                child(getattr(branch_node, "else"), f"{here}.else")
+                if branch_node.HasField("else")
+                else None,
+            )
         elif kind == "data":
             runtime = self.data(node.data, here, args)
         elif kind == "fail":
@@ -200,9 +246,9 @@ class _Compiler:
         else:  # debug
             runtime = Debug(*args, node.debug.fail_on_resume)
         if node.HasField("decorators") and node.decorators.HasField("condition"):
-            runtime.condition = self.condition(node.decorators.condition,
-                                               f"{path}.decorators.condition", tree_id, node.id,
-                                               depth)
+            runtime.condition = self.condition(
+                node.decorators.condition, f"{path}.decorators.condition", tree_id, node.id, depth
+            )
         self.pairs.append((node, runtime))
         return runtime
 
@@ -215,27 +261,31 @@ class _Compiler:
             raise TreeError(f"{cpath}.skill_id", "missing")
         info = self.skills.get(call.skill_id)
         if info is None:
-            raise TreeError(path, f"unknown skill '{call.skill_id}' (not offered by any "
-                            "registered skill server)")
+            raise TreeError(
+                path,
+                f"unknown skill '{call.skill_id}' (not offered by any registered skill server)",
+            )
         parameter_class = info.parameter_class
         parameters = parameter_class()
         expected = parameter_class.DESCRIPTOR.full_name
         if call.HasField("parameters"):
             got = call.parameters.type_url.rsplit("/", 1)[-1]
             if got != expected:
-                raise TreeError(f"{cpath}.parameters", f"skill '{call.skill_id}' takes "
-                                f"{expected}, got {got or 'an Any without type_url'}")
+                raise TreeError(
+                    f"{cpath}.parameters",
+                    f"skill '{call.skill_id}' takes "
+                    f"{expected}, got {got or 'an Any without type_url'}",
+                )
             try:
                 parameters.ParseFromString(call.parameters.value)
             except DecodeError as error:
-                raise TreeError(f"{cpath}.parameters", f"not a valid {expected}: {error}") \
-                    from None
+                raise TreeError(f"{cpath}.parameters", f"not a valid {expected}: {error}") from None
         assignments = []
         for i, assignment in enumerate(call.assignments):
             apath = f"{cpath}.assignments[{i}]"
             try:
                 parsed = parse_path(assignment.parameter_path)
-                check_path(parameter_class.DESCRIPTOR, parsed)
+                check_path(cast(Descriptor, parameter_class.DESCRIPTOR), parsed)
             except PathError as error:
                 raise TreeError(f"{apath}.parameter_path", str(error)) from None
             expression = self.expression(assignment.cel_expression, f"{apath}.cel_expression")
@@ -245,8 +295,9 @@ class _Compiler:
             timeout = call.timeout.ToTimedelta().total_seconds()
             if timeout <= 0:
                 raise TreeError(f"{cpath}.timeout", f"must be positive, got {timeout} s")
-        return Task(*args, call.skill_id, parameters, tuple(assignments), call.return_value_name,
-                    timeout)
+        return Task(
+            *args, call.skill_id, parameters, tuple(assignments), call.return_value_name, timeout
+        )
 
     def data(self, data: bt.DataNode, path: str, args: tuple[str, int, str, str]) -> RuntimeNode:
         operation = data.WhichOneof("operation")
@@ -274,24 +325,32 @@ class _Compiler:
 
     # -- conditions ----------------------------------------------------------
 
-    def condition(self, condition: bt.Condition, path: str, tree_id: str, owner: int,
-                  depth: int) -> cond.Condition:
+    def condition(
+        self, condition: bt.Condition, path: str, tree_id: str, owner: int, depth: int
+    ) -> cond.Condition:
         kind = condition.WhichOneof("kind")
         if kind is None:
-            raise TreeError(path, "empty condition (set behavior_tree, blackboard, all_of, "
-                            "any_of or not)")
+            raise TreeError(
+                path, "empty condition (set behavior_tree, blackboard, all_of, any_of or not)"
+            )
         if kind == "blackboard":
-            expression = self.expression(condition.blackboard.cel_expression,
-                                         f"{path}.blackboard.cel_expression", boolean=True)
+            expression = self.expression(
+                condition.blackboard.cel_expression,
+                f"{path}.blackboard.cel_expression",
+                boolean=True,
+            )
             return cond.CelCondition(expression)
         if kind in ("all_of", "any_of"):
             compound = getattr(condition, kind)
-            parts = [self.condition(c, f"{path}.{kind}.conditions[{i}]", tree_id, owner, depth)
-                     for i, c in enumerate(compound.conditions)]
+            parts = [
+                self.condition(c, f"{path}.{kind}.conditions[{i}]", tree_id, owner, depth)
+                for i, c in enumerate(compound.conditions)
+            ]
             return cond.AllOf(parts) if kind == "all_of" else cond.AnyOf(parts)
         if kind == "not":
-            return cond.Not(self.condition(getattr(condition, "not"), f"{path}.not", tree_id,
-                                           owner, depth))
+            return cond.Not(
+                self.condition(getattr(condition, "not"), f"{path}.not", tree_id, owner, depth)
+            )
         sub = condition.behavior_tree
         default_id = f"{tree_id}-{owner}-condition{len(self.tree_ids)}"
         root = self.tree(sub, f"{path}.behavior_tree", default_id, depth + 1)
@@ -310,8 +369,7 @@ class _Compiler:
             except CelError:
                 return expression  # reads the blackboard: checked when it runs
             if not isinstance(constant, (bool, celtypes.BoolType)):
-                raise TreeError(path, f"condition '{text}' is {cel_type_name(constant)}, "
-                                "not bool")
+                raise TreeError(path, f"condition '{text}' is {cel_type_name(constant)}, not bool")
         return expression
 
 
@@ -324,8 +382,9 @@ def _unquote(error: BaseException) -> str:
     return text[1:-1] if text.startswith("'") and text.endswith("'") else text
 
 
-def compile_tree(tree: bt.BehaviorTree, skills: SkillInvoker, resolve: AnyResolver,
-                 limits: Limits | None = None) -> CompiledTree:
+def compile_tree(
+    tree: bt.BehaviorTree, skills: SkillInvoker, resolve: AnyResolver, limits: Limits | None = None
+) -> CompiledTree:
     """Validate and load a copy of the tree; raises TreeError."""
     copy = bt.BehaviorTree()
     copy.CopyFrom(tree)

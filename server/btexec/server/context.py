@@ -10,12 +10,11 @@ import asyncio
 from collections.abc import Callable
 from typing import Protocol
 
-from google.protobuf import any_pb2
-from google.protobuf.message import Message
-
 from btexec.server.blackboard import Blackboard
 from btexec.server.events import EventLog
 from btexec.v1 import skill_pb2
+from google.protobuf import any_pb2
+from google.protobuf.message import Message
 
 
 class SkillInfoLike(Protocol):

@@ -10,14 +10,12 @@ OperationError with a kind the service layer maps to a status code.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 import uuid
 from collections.abc import Callable
 from enum import Enum
-
-from google.protobuf import any_pb2
-from google.protobuf.message import Message
 
 from btexec.server.blackboard import Blackboard
 from btexec.server.compiler import CompiledTree, Limits, compile_tree
@@ -29,6 +27,8 @@ from btexec.server.store.base import OperationRecord, Store
 from btexec.server.store.writer import StoreWriter
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
+from google.protobuf import any_pb2
+from google.protobuf.message import Message
 
 log = logging.getLogger(__name__)
 
@@ -62,14 +62,15 @@ def state_name(state: int) -> str:
 class Operation:
     """One operation while the executive holds it in memory."""
 
-    def __init__(self, operation_id: str, compiled: CompiledTree, log_: EventLog,
-                 blackboard: Blackboard) -> None:
+    def __init__(
+        self, operation_id: str, compiled: CompiledTree, log_: EventLog, blackboard: Blackboard
+    ) -> None:
         self.id = operation_id
         self.name = f"operations/{operation_id}"
         self.compiled = compiled
         self.log = log_
         self.blackboard = blackboard
-        self.state = ACCEPTED
+        self.state: int = ACCEPTED
         self.create_time = time.time()
         self.start_time: float | None = None
         self.end_time: float | None = None
@@ -88,9 +89,15 @@ class Operation:
         if self.failure is not None:
             failure = _node_failure(self.failure)
         return OperationRecord(
-            operation_id=self.id, tree=_copy(self.compiled.render()), state=self.state,
-            create_time=self.create_time, start_time=self.start_time, end_time=self.end_time,
-            execution=self.execution, last_sequence=self.log.last_sequence, failure=failure,
+            operation_id=self.id,
+            tree=_copy(self.compiled.render()),
+            state=self.state,
+            create_time=self.create_time,
+            start_time=self.start_time,
+            end_time=self.end_time,
+            execution=self.execution,
+            last_sequence=self.log.last_sequence,
+            failure=failure,
             blackboard_keys=list(self.blackboard),
         )
 
@@ -102,17 +109,25 @@ def _copy(tree: bt.BehaviorTree) -> bt.BehaviorTree:
 
 
 def _node_failure(failure: Failure) -> ex.NodeFailure:
-    return ex.NodeFailure(tree_id=failure.origin_tree, node_id=failure.origin_id,
-                          node_name=failure.origin_name,
-                          failure_reason=failure.reason,  # type: ignore[arg-type]
-                          failure_message=failure.origin_message or failure.message)
+    return ex.NodeFailure(
+        tree_id=failure.origin_tree,
+        node_id=failure.origin_id,
+        node_name=failure.origin_name,
+        failure_reason=failure.reason,  # type: ignore[arg-type]
+        failure_message=failure.origin_message or failure.message,
+    )
 
 
 class OperationManager:
     """Creates, runs and answers for operations; the store keeps the record."""
 
-    def __init__(self, skills: SkillInvoker, resolve: Callable[[any_pb2.Any], Message],
-                 store: Store, limits: Limits | None = None) -> None:
+    def __init__(
+        self,
+        skills: SkillInvoker,
+        resolve: Callable[[any_pb2.Any], Message],
+        store: Store,
+        limits: Limits | None = None,
+    ) -> None:
         self.skills = skills
         self.resolve = resolve
         self.limits = limits or Limits()
@@ -130,9 +145,12 @@ class OperationManager:
         except TreeError as error:
             raise OperationError(ErrorKind.INVALID, str(error)) from None
         operation_id = uuid.uuid4().hex
-        operation = Operation(operation_id, compiled,
-                              EventLog(f"operations/{operation_id}", self.writer.commit_events),
-                              Blackboard(self.resolve))
+        operation = Operation(
+            operation_id,
+            compiled,
+            EventLog(f"operations/{operation_id}", self.writer.commit_events),
+            Blackboard(self.resolve),
+        )
         self.operations[operation_id] = operation
         self.writer.save_operation(operation.record())
         return operation
@@ -146,13 +164,19 @@ class OperationManager:
     def start(self, operation_id: str, rerun: bool = False) -> Operation:
         operation = self.get(operation_id)
         if operation.state in ACTIVE:
-            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
-                                 f"{state_name(operation.state)}; it can start only once it "
-                                 "has finished (and then with rerun)")
+            raise OperationError(
+                ErrorKind.PRECONDITION,
+                f"operation '{operation_id}' is "
+                f"{state_name(operation.state)}; it can start only once it "
+                "has finished (and then with rerun)",
+            )
         if operation.finished and not rerun:
-            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
-                                 f"{state_name(operation.state)}; set rerun to run it again "
-                                 "(its blackboard is cleared first)")
+            raise OperationError(
+                ErrorKind.PRECONDITION,
+                f"operation '{operation_id}' is "
+                f"{state_name(operation.state)}; set rerun to run it again "
+                "(its blackboard is cleared first)",
+            )
         operation.compiled.reset()
         operation.blackboard.clear()
         operation.failure = None
@@ -161,13 +185,19 @@ class OperationManager:
         operation.start_time = time.time()
         operation.done = asyncio.Event()
         operation.log.reopen()
-        context = ExecutionContext(operation.name, operation.execution, operation.blackboard,
-                                   self.skills, operation.log,
-                                   lambda held: self._held(operation, held))
+        context = ExecutionContext(
+            operation.name,
+            operation.execution,
+            operation.blackboard,
+            self.skills,
+            operation.log,
+            lambda held: self._held(operation, held),
+        )
         operation.context = context
         self._set_state(operation, OP_RUNNING)
-        operation.task = asyncio.create_task(self._run(operation, context),
-                                             name=f"operation {operation_id}")
+        operation.task = asyncio.create_task(
+            self._run(operation, context), name=f"operation {operation_id}"
+        )
         return operation
 
     async def _run(self, operation: Operation, context: ExecutionContext) -> None:
@@ -181,12 +211,12 @@ class OperationManager:
             final = FAILED if operation.failure is not None else CANCELED
         except Exception as error:  # a bug: fail the operation, keep the executive
             log.exception("operation %s crashed", operation.id)
-            operation.failure = Failure(bt.FAILURE_REASON_UNSPECIFIED,
-                                        f"internal error: {error!r}")
+            operation.failure = Failure(bt.FAILURE_REASON_UNSPECIFIED, f"internal error: {error!r}")
         operation.end_time = time.time()
         self._set_state(operation, final)
-        self.writer.save_blackboard(operation.id, operation.execution,
-                                    operation.blackboard.snapshot())
+        self.writer.save_blackboard(
+            operation.id, operation.execution, operation.blackboard.snapshot()
+        )
         operation.done.set()
 
     def _set_state(self, operation: Operation, state: int) -> None:
@@ -196,8 +226,9 @@ class OperationManager:
         if state == FAILED and operation.failure is not None:
             reason = operation.failure.reason
             message = operation.failure.message
-        operation.log.emit(operation.execution, "", 0, "", 0, 0, reason, message,
-                           operation_state=state)
+        operation.log.emit(
+            operation.execution, "", 0, "", 0, 0, reason, message, operation_state=state
+        )
         self.writer.save_operation(operation.record())
 
     def _held(self, operation: Operation, held: bool) -> None:
@@ -207,9 +238,12 @@ class OperationManager:
     def cancel(self, operation_id: str) -> Operation:
         operation = self.get(operation_id)
         if operation.state not in ACTIVE:
-            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
-                                 f"{state_name(operation.state)}; only a running or suspended "
-                                 "operation can be cancelled")
+            raise OperationError(
+                ErrorKind.PRECONDITION,
+                f"operation '{operation_id}' is "
+                f"{state_name(operation.state)}; only a running or suspended "
+                "operation can be cancelled",
+            )
         if operation.state == OP_CANCELING:
             return operation
         self._set_state(operation, OP_CANCELING)
@@ -223,9 +257,12 @@ class OperationManager:
     def suspend(self, operation_id: str) -> Operation:
         operation = self.get(operation_id)
         if operation.state != OP_RUNNING:
-            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
-                                 f"{state_name(operation.state)}; only a running operation "
-                                 "can be suspended")
+            raise OperationError(
+                ErrorKind.PRECONDITION,
+                f"operation '{operation_id}' is "
+                f"{state_name(operation.state)}; only a running operation "
+                "can be suspended",
+            )
         assert operation.context is not None
         operation.context.suspend_requested = True
         return operation
@@ -234,13 +271,15 @@ class OperationManager:
         operation = self.get(operation_id)
         context = operation.context
         if operation.state != SUSPENDED or context is None:
-            if operation.state == OP_RUNNING and context is not None \
-                    and context.suspend_requested:
+            if operation.state == OP_RUNNING and context is not None and context.suspend_requested:
                 context.suspend_requested = False  # not reached a node boundary yet
                 return operation
-            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
-                                 f"{state_name(operation.state)}; only a suspended operation "
-                                 "can be resumed")
+            raise OperationError(
+                ErrorKind.PRECONDITION,
+                f"operation '{operation_id}' is "
+                f"{state_name(operation.state)}; only a suspended operation "
+                "can be resumed",
+            )
         context.resume()
         return operation
 
@@ -248,17 +287,18 @@ class OperationManager:
         operation = self.get(operation_id)
         if operation.state == ACCEPTED or operation.finished:
             return operation
-        try:
+        with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(operation.done.wait(), timeout)
-        except TimeoutError:
-            pass
         return operation
 
     def delete(self, operation_id: str) -> None:
         operation = self.get(operation_id)
         if operation.state in ACTIVE:
-            raise OperationError(ErrorKind.PRECONDITION, f"operation '{operation_id}' is "
-                                 f"{state_name(operation.state)}; cancel it before deleting")
+            raise OperationError(
+                ErrorKind.PRECONDITION,
+                f"operation '{operation_id}' is "
+                f"{state_name(operation.state)}; cancel it before deleting",
+            )
         del self.operations[operation_id]
         self.writer.run(lambda: self.store.delete_operation(operation_id))
 
@@ -272,8 +312,9 @@ class OperationManager:
         if operation is None or operation.finished:
             return
         log.error("failing %s: its record could not be written: %s", operation_name, error)
-        operation.failure = Failure(bt.FAILURE_REASON_UNSPECIFIED,
-                                    f"the executive could not record the operation: {error}")
+        operation.failure = Failure(
+            bt.FAILURE_REASON_UNSPECIFIED, f"the executive could not record the operation: {error}"
+        )
         if operation.task is not None:
             operation.task.cancel()
 

@@ -55,7 +55,7 @@ class RuntimeNode:
         self.name = name
         self.path = path
         self.condition: Condition | None = None
-        self.state = ACCEPTED
+        self.state: int = ACCEPTED
         self.failure_reason = 0
         self.failure_message = ""
 
@@ -71,7 +71,9 @@ class RuntimeNode:
         self.failure_reason = 0
         self.failure_message = ""
 
-    def transition(self, ctx: ExecutionContext, new: int, reason: int = 0, message: str = "") -> None:
+    def transition(
+        self, ctx: ExecutionContext, new: int, reason: int = 0, message: str = ""
+    ) -> None:
         old = self.state
         self.state = new
         ctx.emit(self.tree_id, self.node_id, self.name, old, new, reason, message)
@@ -92,8 +94,9 @@ class RuntimeNode:
                 try:
                     holds = await self.condition.holds(ctx)
                 except ConditionError as error:
-                    return self._finish(ctx, self.fail(R.FAILURE_REASON_EXPRESSION_ERROR,
-                                                       error.message))
+                    return self._finish(
+                        ctx, self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
+                    )
                 if not holds:
                     failure = self.fail(
                         R.FAILURE_REASON_FAILED_CONDITION,

@@ -32,8 +32,14 @@ R = bt.FailureReason
 class Selector(RuntimeNode):
     __slots__ = ("branches",)
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str,
-                 branches: tuple[tuple[Condition, RuntimeNode], ...]) -> None:
+    def __init__(
+        self,
+        tree_id: str,
+        node_id: int,
+        name: str,
+        path: str,
+        branches: tuple[tuple[Condition, RuntimeNode], ...],
+    ) -> None:
         super().__init__(tree_id, node_id, name, path)
         self.branches = branches
 
@@ -58,8 +64,14 @@ class Selector(RuntimeNode):
 class Fallback(RuntimeNode):
     __slots__ = ("tries",)
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str,
-                 tries: tuple[tuple[Condition | None, RuntimeNode], ...]) -> None:
+    def __init__(
+        self,
+        tree_id: str,
+        node_id: int,
+        name: str,
+        path: str,
+        tries: tuple[tuple[Condition | None, RuntimeNode], ...],
+    ) -> None:
         super().__init__(tree_id, node_id, name, path)
         self.tries = tries
 
@@ -80,19 +92,33 @@ class Fallback(RuntimeNode):
                 return None
             last = (node, failure)
         if last is None:
-            return self.fail(R.FAILURE_REASON_CHILD_FAILED,
-                             f"no try could run ({len(self.tries)} tries)")
+            return self.fail(
+                R.FAILURE_REASON_CHILD_FAILED, f"no try could run ({len(self.tries)} tries)"
+            )
         failed = self.child_failed(last[0], last[1], "last try")
-        return Failure(failed.reason, f"all {len(self.tries)} tries failed; {failed.message}",
-                       failed.origin_tree, failed.origin_id, failed.origin_name,
-                       failed.origin_message)
+        return Failure(
+            failed.reason,
+            f"all {len(self.tries)} tries failed; {failed.message}",
+            failed.origin_tree,
+            failed.origin_id,
+            failed.origin_name,
+            failed.origin_message,
+        )
 
 
 class Branch(RuntimeNode):
     __slots__ = ("else_node", "if_condition", "then_node")
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str, if_condition: Condition,
-                 then_node: RuntimeNode, else_node: RuntimeNode | None) -> None:
+    def __init__(
+        self,
+        tree_id: str,
+        node_id: int,
+        name: str,
+        path: str,
+        if_condition: Condition,
+        then_node: RuntimeNode,
+        else_node: RuntimeNode | None,
+    ) -> None:
         super().__init__(tree_id, node_id, name, path)
         self.if_condition = if_condition
         self.then_node = then_node
@@ -110,5 +136,8 @@ class Branch(RuntimeNode):
         if node is None:
             return None
         failure = await node.run(ctx)
-        return None if failure is None else self.child_failed(node, failure, "then" if holds
-                                                               else "else")
+        return (
+            None
+            if failure is None
+            else self.child_failed(node, failure, "then" if holds else "else")
+        )

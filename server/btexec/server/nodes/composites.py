@@ -27,8 +27,9 @@ WAIT_FOR_ALL = bt.ParallelNode.FailurePolicy.FAILURE_POLICY_WAIT_FOR_ALL
 class Sequence(RuntimeNode):
     __slots__ = ("nodes",)
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str,
-                 nodes: tuple[RuntimeNode, ...]) -> None:
+    def __init__(
+        self, tree_id: str, node_id: int, name: str, path: str, nodes: tuple[RuntimeNode, ...]
+    ) -> None:
         super().__init__(tree_id, node_id, name, path)
         self.nodes = nodes
 
@@ -46,8 +47,15 @@ class Sequence(RuntimeNode):
 class Parallel(RuntimeNode):
     __slots__ = ("nodes", "wait_for_all")
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str,
-                 nodes: tuple[RuntimeNode, ...], policy: int) -> None:
+    def __init__(
+        self,
+        tree_id: str,
+        node_id: int,
+        name: str,
+        path: str,
+        nodes: tuple[RuntimeNode, ...],
+        policy: int,
+    ) -> None:
         super().__init__(tree_id, node_id, name, path)
         self.nodes = nodes
         self.wait_for_all = policy == WAIT_FOR_ALL
@@ -58,7 +66,7 @@ class Parallel(RuntimeNode):
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         if not self.nodes:
             return None
-        tasks = {asyncio.ensure_future(child.run(ctx)): child for child in self.nodes}
+        tasks = {asyncio.create_task(child.run(ctx)): child for child in self.nodes}
         pending = set(tasks)
         first: tuple[RuntimeNode, Failure] | None = None
         try:
@@ -79,7 +87,7 @@ class Parallel(RuntimeNode):
         return None
 
 
-async def _cancel_all(tasks: set[asyncio.Future[Failure | None]]) -> None:
+async def _cancel_all(tasks: set[asyncio.Task[Failure | None]]) -> None:
     for task in tasks:
         task.cancel()
     await asyncio.gather(*tasks, return_exceptions=True)

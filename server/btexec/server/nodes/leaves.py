@@ -11,12 +11,11 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from google.protobuf import any_pb2
-
 from btexec.server.cel import CelError, Expression
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RUNNING, SUSPENDED, RuntimeNode
 from btexec.v1 import behavior_tree_pb2 as bt
+from google.protobuf import any_pb2
 
 if TYPE_CHECKING:
     from btexec.server.context import ExecutionContext
@@ -27,8 +26,16 @@ R = bt.FailureReason
 class SetValue(RuntimeNode):
     __slots__ = ("expression", "key", "value")
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str, key: str,
-                 value: any_pb2.Any | None, expression: Expression | None) -> None:
+    def __init__(
+        self,
+        tree_id: str,
+        node_id: int,
+        name: str,
+        path: str,
+        key: str,
+        value: any_pb2.Any | None,
+        expression: Expression | None,
+    ) -> None:
         super().__init__(tree_id, node_id, name, path)
         self.key = key
         self.value = value
@@ -42,13 +49,16 @@ class SetValue(RuntimeNode):
         try:
             result = self.expression.evaluate(ctx.blackboard)
         except CelError as error:
-            return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR,
-                             f"expression '{self.expression.text}': {error}")
+            return self.fail(
+                R.FAILURE_REASON_EXPRESSION_ERROR, f"expression '{self.expression.text}': {error}"
+            )
         try:
             ctx.blackboard.set_cel(self.key, result)
         except (TypeError, ValueError) as error:
-            return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR,
-                             f"expression '{self.expression.text}': cannot store result: {error}")
+            return self.fail(
+                R.FAILURE_REASON_EXPRESSION_ERROR,
+                f"expression '{self.expression.text}': cannot store result: {error}",
+            )
         return None
 
 
@@ -78,8 +88,9 @@ class Fail(RuntimeNode):
 class Debug(RuntimeNode):
     __slots__ = ("fail_on_resume",)
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str,
-                 fail_on_resume: bool) -> None:
+    def __init__(
+        self, tree_id: str, node_id: int, name: str, path: str, fail_on_resume: bool
+    ) -> None:
         super().__init__(tree_id, node_id, name, path)
         self.fail_on_resume = fail_on_resume
 

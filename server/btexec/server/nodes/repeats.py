@@ -32,8 +32,17 @@ R = bt.FailureReason
 class Retry(RuntimeNode):
     __slots__ = ("child", "counter_key", "max_tries", "recovery")
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str, child: RuntimeNode,
-                 max_tries: int, recovery: RuntimeNode | None, counter_key: str) -> None:
+    def __init__(
+        self,
+        tree_id: str,
+        node_id: int,
+        name: str,
+        path: str,
+        child: RuntimeNode,
+        max_tries: int,
+        recovery: RuntimeNode | None,
+        counter_key: str,
+    ) -> None:
         super().__init__(tree_id, node_id, name, path)
         self.child = child
         self.max_tries = max_tries
@@ -57,16 +66,26 @@ class Retry(RuntimeNode):
                 tries = (board.get_int(key, tries) if key else tries) + 1
                 if self.max_tries and tries >= self.max_tries:
                     failed = self.child_failed(self.child, failure)
-                    return Failure(failed.reason, f"{tries} tries failed; {failed.message}",
-                                   failed.origin_tree, failed.origin_id, failed.origin_name,
-                                   failed.origin_message)
+                    return Failure(
+                        failed.reason,
+                        f"{tries} tries failed; {failed.message}",
+                        failed.origin_tree,
+                        failed.origin_id,
+                        failed.origin_name,
+                        failed.origin_message,
+                    )
                 if self.recovery is not None:
                     recovery_failure = await self.recovery.run(ctx)
                     if recovery_failure is not None:
                         failed = self.child_failed(self.recovery, recovery_failure, "recovery")
-                        return Failure(R.FAILURE_REASON_RECOVERY_FAILED, failed.message,
-                                       failed.origin_tree, failed.origin_id, failed.origin_name,
-                                       failed.origin_message)
+                        return Failure(
+                            R.FAILURE_REASON_RECOVERY_FAILED,
+                            failed.message,
+                            failed.origin_tree,
+                            failed.origin_id,
+                            failed.origin_name,
+                            failed.origin_message,
+                        )
                 if key:
                     board.set_counter(key, tries)
         finally:
@@ -77,8 +96,17 @@ class Retry(RuntimeNode):
 class Loop(RuntimeNode):
     __slots__ = ("counter_key", "do", "max_times", "while_condition")
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str, do: RuntimeNode,
-                 while_condition: Condition | None, max_times: int, counter_key: str) -> None:
+    def __init__(
+        self,
+        tree_id: str,
+        node_id: int,
+        name: str,
+        path: str,
+        do: RuntimeNode,
+        while_condition: Condition | None,
+        max_times: int,
+        counter_key: str,
+    ) -> None:
         super().__init__(tree_id, node_id, name, path)
         self.do = do
         self.while_condition = while_condition
@@ -109,9 +137,14 @@ class Loop(RuntimeNode):
                 failure = await self.do.run(ctx)
                 if failure is not None:
                     failed = self.child_failed(self.do, failure)
-                    return Failure(failed.reason, f"iteration {iteration}: {failed.message}",
-                                   failed.origin_tree, failed.origin_id, failed.origin_name,
-                                   failed.origin_message)
+                    return Failure(
+                        failed.reason,
+                        f"iteration {iteration}: {failed.message}",
+                        failed.origin_tree,
+                        failed.origin_id,
+                        failed.origin_name,
+                        failed.origin_message,
+                    )
                 if key:
                     iteration = board.get_int(key, iteration)
                 iteration += 1

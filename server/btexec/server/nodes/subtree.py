@@ -15,8 +15,9 @@ if TYPE_CHECKING:
 class SubTree(RuntimeNode):
     __slots__ = ("root", "subtree_id")
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str, root: RuntimeNode,
-                 subtree_id: str) -> None:
+    def __init__(
+        self, tree_id: str, node_id: int, name: str, path: str, root: RuntimeNode, subtree_id: str
+    ) -> None:
         super().__init__(tree_id, node_id, name, path)
         self.root = root
         self.subtree_id = subtree_id

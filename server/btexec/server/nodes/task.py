@@ -13,8 +13,6 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from google.protobuf.message import Message
-
 from btexec.server.assignments import AssignmentError, ParameterPath, assign
 from btexec.server.cel import CelError, Expression
 from btexec.server.failures import Failure
@@ -22,6 +20,7 @@ from btexec.server.nodes.base import RuntimeNode
 from btexec.server.skill_registry import SkillCallError
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import skill_pb2
+from google.protobuf.message import Message
 
 if TYPE_CHECKING:
     from btexec.server.context import ExecutionContext
@@ -32,9 +31,18 @@ R = bt.FailureReason
 class Task(RuntimeNode):
     __slots__ = ("assignments", "parameters", "return_key", "skill_id", "timeout")
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str, skill_id: str,
-                 parameters: Message, assignments: tuple[tuple[str, ParameterPath, Expression], ...],
-                 return_key: str, timeout: float | None) -> None:
+    def __init__(
+        self,
+        tree_id: str,
+        node_id: int,
+        name: str,
+        path: str,
+        skill_id: str,
+        parameters: Message,
+        assignments: tuple[tuple[str, ParameterPath, Expression], ...],
+        return_key: str,
+        timeout: float | None,
+    ) -> None:
         super().__init__(tree_id, node_id, name, path)
         self.skill_id = skill_id
         self.parameters = parameters
@@ -54,15 +62,21 @@ class Task(RuntimeNode):
                 try:
                     value = expression.evaluate(ctx.blackboard)
                 except CelError as error:
-                    return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR,
-                                     f"assignment to '{text}' from '{expression.text}': {error}")
+                    return self.fail(
+                        R.FAILURE_REASON_EXPRESSION_ERROR,
+                        f"assignment to '{text}' from '{expression.text}': {error}",
+                    )
                 try:
                     assign(parameters, path, value)
                 except AssignmentError as error:
-                    return self.fail(R.FAILURE_REASON_INVALID_PARAMETERS,
-                                     f"assignment to '{text}' from '{expression.text}': {error}")
+                    return self.fail(
+                        R.FAILURE_REASON_INVALID_PARAMETERS,
+                        f"assignment to '{text}' from '{expression.text}': {error}",
+                    )
         context = skill_pb2.SkillContext(
-            operation=ctx.operation, tree_id=self.tree_id, node_id=self.node_id,
+            operation=ctx.operation,
+            tree_id=self.tree_id,
+            node_id=self.node_id,
             node_name=self.name,
         )
         try:

@@ -5,6 +5,8 @@ Live operations answer from memory; past ones (after a restart) from the store.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, TypeAlias
+
 import asyncio
 
 import grpc
@@ -17,7 +19,8 @@ from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import blackboard_pb2_grpc
 from google.protobuf import any_pb2, empty_pb2
 
-Context = grpc.aio.ServicerContext  # type: ignore[type-arg]
+if TYPE_CHECKING:
+    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 MAX_VALUE_BYTES = 4 * 1024 * 1024
 
 
@@ -125,9 +128,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             await abort(context, error)
         return self._value(board, request.key)
 
-    async def Evaluate(
-        self, request: bb.EvaluateRequest, context: Context
-    ) -> bb.EvaluateResponse:
+    async def Evaluate(self, request: bb.EvaluateRequest, context: Context) -> bb.EvaluateResponse:
         try:
             board = await self._board(request.operation)
             try:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import NoReturn
+from typing import Any, NoReturn
 
 import grpc
 from btexec.server.operations import ErrorKind, OperationError
@@ -14,7 +14,7 @@ CODES = {
 }
 
 
-async def abort(context: grpc.aio.ServicerContext, error: OperationError) -> NoReturn:  # type: ignore[type-arg]
+async def abort(context: grpc.aio.ServicerContext[Any, Any], error: OperationError) -> NoReturn:
     await context.abort(CODES[error.kind], error.message)
     raise AssertionError("unreachable")
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any, TypeAlias
+
 import asyncio
 from collections.abc import AsyncIterator
 
@@ -15,7 +17,8 @@ from btexec.v1 import executive_pb2_grpc
 from google.longrunning import operations_pb2
 from google.protobuf import empty_pb2
 
-Context = grpc.aio.ServicerContext  # type: ignore[type-arg]
+if TYPE_CHECKING:
+    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 MAX_PAGE = 1000
 
 

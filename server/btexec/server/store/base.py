@@ -12,10 +12,9 @@ from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
-from google.protobuf import any_pb2
-
 from btexec.server.events import EventRecord
 from btexec.v1 import behavior_tree_pb2, executive_pb2
+from google.protobuf import any_pb2
 
 
 @dataclass

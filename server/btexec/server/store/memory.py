@@ -5,10 +5,9 @@ from __future__ import annotations
 import threading
 from collections.abc import Iterable, Mapping, Sequence
 
-from google.protobuf import any_pb2
-
-from btexec.server.store.base import OperationRecord
 from btexec.server.events import EventRecord
+from btexec.server.store.base import OperationRecord
+from google.protobuf import any_pb2
 
 
 class MemoryStore:
@@ -42,7 +41,9 @@ class MemoryStore:
     ) -> list[OperationRecord]:
         wanted = set(states)
         with self._lock:
-            records = sorted(self._operations.values(), key=lambda r: (r.create_time, r.operation_id))
+            records = sorted(
+                self._operations.values(), key=lambda r: (r.create_time, r.operation_id)
+            )
         if after_id:
             ids = [r.operation_id for r in records]
             records = records[ids.index(after_id) + 1 :] if after_id in ids else []

@@ -14,10 +14,9 @@ import threading
 from collections.abc import Callable, Mapping
 from typing import Any
 
-from google.protobuf import any_pb2
-
 from btexec.server.events import EventRecord
 from btexec.server.store.base import OperationRecord, Store
+from google.protobuf import any_pb2
 
 log = logging.getLogger(__name__)
 
@@ -49,7 +48,7 @@ class StoreWriter:
         def job() -> None:
             try:
                 self.store.append_events(batch)
-            except Exception as error:  # noqa: BLE001 - reported to the operation
+            except Exception as error:
                 self._report(batch[0].operation, error)
                 return
             self._loop.call_soon_threadsafe(done, batch[-1].sequence)
@@ -60,7 +59,7 @@ class StoreWriter:
         def job() -> None:
             try:
                 self.store.save_operation(record)
-            except Exception as error:  # noqa: BLE001
+            except Exception as error:
                 self._report(f"operations/{record.operation_id}", error)
 
         self._jobs.put(job)
@@ -71,7 +70,7 @@ class StoreWriter:
         def job() -> None:
             try:
                 self.store.save_blackboard(operation_id, execution, values)
-            except Exception as error:  # noqa: BLE001
+            except Exception as error:
                 self._report(f"operations/{operation_id}", error)
 
         self._jobs.put(job)
@@ -82,7 +81,7 @@ class StoreWriter:
         def job() -> None:
             try:
                 call()
-            except Exception as error:  # noqa: BLE001
+            except Exception as error:
                 log.error("store job failed: %s", error)
 
         self._jobs.put(job)
@@ -90,7 +89,11 @@ class StoreWriter:
     async def drain(self) -> None:
         """Wait until every job queued so far is done."""
         done = asyncio.Event()
-        self._jobs.put(lambda: self._loop.call_soon_threadsafe(done.set))
+
+        def signal() -> None:
+            self._loop.call_soon_threadsafe(done.set)
+
+        self._jobs.put(signal)
         await done.wait()
 
     async def close(self) -> None:
