@@ -1,0 +1,139 @@
+"""Benchmark 2: control-flow overhead per node against py_trees.
+
+A tree of N non-Task nodes (Sequence, Loop, Branch on a bare boolean key,
+Data) runs in-process through the real OperationManager with every event
+recorded (numbered, committed to the store, visible to watchers); µs per node
+is compared with py_trees ticking a Sequence of N Success behaviours in the
+same process. Also shows how the per-node time changes from 100 to 10,000.
+
+    .venv/bin/python bench/control_flow.py [--repeats 7] [--store memory|sqlite]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import py_trees
+from google.protobuf import any_pb2, descriptor_pool, message_factory, wrappers_pb2
+from google.protobuf.message import Message
+
+from btexec.server.operations import OperationManager
+from btexec.server.store.base import Store
+from btexec.server.store.memory import MemoryStore
+from btexec.v1 import behavior_tree_pb2 as bt
+
+TARGET = 1.0
+
+
+class NoSkills:
+    def get(self, skill_id: str) -> None:
+        return None
+
+    async def call(self, *args: object) -> any_pb2.Any:
+        raise AssertionError("no skills in this benchmark")
+
+
+def resolve(value: any_pb2.Any) -> Message:
+    descriptor = descriptor_pool.Default().FindMessageTypeByName(value.type_url.split("/")[-1])
+    message = message_factory.GetMessageClass(descriptor)()
+    value.Unpack(message)
+    return message
+
+
+def build_tree(size: int) -> tuple[bt.BehaviorTree, int]:
+    """A Sequence of groups [Branch(flag) -> Data, Loop(max 1) -> Data]; returns (tree, nodes)."""
+    ids = iter(range(1, 10 * size + 10))
+    flag = any_pb2.Any()
+    flag.Pack(wrappers_pb2.BoolValue(value=True))
+    number = any_pb2.Any()
+    number.Pack(wrappers_pb2.Int64Value(value=7))
+
+    def data(key: str, value: any_pb2.Any) -> bt.Node:
+        write = bt.DataNode.CreateOrUpdate(blackboard_key=key, proto=value)
+        return bt.Node(id=next(ids), data=bt.DataNode(create_or_update=write))
+
+    children = [data("flag", flag)]
+    count = 2  # root + first data
+    while count + 4 <= size:
+        branch = bt.BranchNode()
+        getattr(branch, "if").blackboard.cel_expression = "flag"
+        branch.then.CopyFrom(data("x", number))
+        loop = bt.LoopNode(max_times=1)
+        loop.do.CopyFrom(data("y", number))
+        children.append(bt.Node(id=next(ids), branch=branch))
+        children.append(bt.Node(id=next(ids), loop=loop))
+        count += 4
+    while count < size:
+        children.append(data("z", number))
+        count += 1
+    root = bt.Node(id=next(ids), sequence=bt.SequenceNode(children=children))
+    return bt.BehaviorTree(name=f"control-flow-{size}", root=root), count
+
+
+async def btexec_us_per_node(size: int, repeats: int, store: Store) -> tuple[float, int]:
+    manager = OperationManager(NoSkills(), resolve, store)  # type: ignore[arg-type]
+    tree, nodes = build_tree(size)
+    operation = manager.create(tree)
+    times = []
+    for run in range(repeats):
+        started = time.perf_counter()
+        manager.start(operation.id, rerun=run > 0)
+        await operation.done.wait()
+        await operation.log.wait_committed(operation.log.last_sequence)
+        times.append(time.perf_counter() - started)
+        assert operation.failure is None, operation.failure
+    events = sum(1 for e in operation.log.records if e.execution == operation.execution)
+    await manager.close()
+    return statistics.median(times) / nodes * 1e6, events
+
+
+def py_trees_us_per_node(size: int, repeats: int) -> float:
+    children = [py_trees.behaviours.Success(name=f"s{i}") for i in range(size - 1)]
+    root = py_trees.composites.Sequence(name="root", memory=True, children=children)
+    tree = py_trees.trees.BehaviourTree(root)
+    times = []
+    for _ in range(repeats):
+        started = time.perf_counter()
+        tree.tick()
+        times.append(time.perf_counter() - started)
+        assert root.status == py_trees.common.Status.SUCCESS
+    return statistics.median(times) / size * 1e6
+
+
+def make_store(kind: str, folder: Path) -> Store:
+    if kind == "memory":
+        return MemoryStore()
+    from btexec.server.store.sqlite import SqliteStore
+
+    return SqliteStore(str(folder / f"bench-{time.monotonic_ns()}.db"))
+
+
+async def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--store", choices=["memory", "sqlite"], default="memory")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as folder:
+        print(f"store: {args.store}; median of {args.repeats} runs each")
+        print(f"{'nodes':>7} {'events':>7} {'btexec us/node':>15} {'py_trees us/node':>17} "
+              f"{'ratio':>6}")
+        ratio = 0.0
+        flat = []
+        for size in (100, 1000, 10_000):
+            ours, events = await btexec_us_per_node(size, args.repeats,
+                                                    make_store(args.store, Path(folder)))
+            theirs = py_trees_us_per_node(size, args.repeats)
+            ratio = ours / theirs
+            flat.append(ours)
+            print(f"{size:>7} {events:>7} {ours:>15.2f} {theirs:>17.2f} {ratio:>6.2f}")
+        print(f"per-node time 100 -> 10,000 nodes: x{flat[-1] / flat[0]:.2f} (flat is 1.0)")
+    print(f"bench control_flow: ratio {ratio:.2f} (target {TARGET})")
+
+
+if __name__ == "__main__":
+    asyncio.run(main())
