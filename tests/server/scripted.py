@@ -112,7 +112,9 @@ class ScriptedSkills:
 
     async def call(self, skill_id: str, parameters: Message, context: skill_pb2.SkillContext,
                    timeout: float | None) -> any_pb2.Any:
-        params = json_format.MessageToDict(parameters, preserving_proto_field_name=True)
+        params = json_format.MessageToDict(
+            parameters, preserving_proto_field_name=True, always_print_fields_with_no_presence=True
+        )
         for key in ("n", "i", "c", "attempt"):
             if key in params:
                 params[key] = int(params[key])
@@ -164,7 +166,7 @@ def node(**kind: Any) -> bt.Node:
 
 
 def task(skill: str, key: str = "", name: str = "", condition: bt.Condition | None = None,
-         timeout: float | None = None, assign: dict[str, str] | None = None,
+         timeout: float | None = None, assign: dict[str, str] | None = None, id: int = 0,
          **params: Any) -> bt.Node:
     call = bt.BehaviorCall(skill_id=skill, return_value_name=key)
     call.parameters.Pack(json_format.ParseDict(params, Params()))
@@ -172,7 +174,8 @@ def task(skill: str, key: str = "", name: str = "", condition: bt.Condition | No
         call.assignments.add(parameter_path=path, cel_expression=cel)
     if timeout is not None:
         call.timeout.FromMilliseconds(int(timeout * 1000))
-    return node(task=bt.TaskNode(call_behavior=call), name=name or skill, condition=condition)
+    return node(task=bt.TaskNode(call_behavior=call), name=name or skill, condition=condition,
+                id=id)
 
 
 def seq(*children: bt.Node, **kw: Any) -> bt.Node:

@@ -285,7 +285,7 @@ async def test_cel_condition_over_a_skill_result(harness: Harness) -> None:
                branch(cel("r.score > 0.75"), task("echo", text="high"),
                       task("echo", text="low")))
     op = await harness.run(tree(root))
-    assert [c.get("text") for c in harness.skills.called("echo")] == [None, "high"]
+    assert [c["text"] for c in harness.skills.called("echo")] == ["", "high"]
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
 
 
