@@ -12,12 +12,12 @@ from btexec.server.compiler import Limits
 from btexec.server.operations import OperationManager
 from btexec.server.services.blackboard_service import BlackboardService
 from btexec.server.services.executive_service import ExecutiveService
+from btexec.server.services.reflection import enable_reflection
 from btexec.server.skill_registry import SkillRegistry, SkillServerUnavailable
 from btexec.server.store.base import Store
 from btexec.server.store.memory import MemoryStore
 from btexec.v1 import blackboard_pb2, blackboard_pb2_grpc, executive_pb2, executive_pb2_grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
-from grpc_reflection.v1alpha import reflection
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +85,7 @@ class Executive:
         health_servicer = health.aio.HealthServicer()
         health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
         names.append(health_pb2.DESCRIPTOR.services_by_name["Health"].full_name)
-        reflection.enable_server_reflection([*names, reflection.SERVICE_NAME], server)
+        enable_reflection(server, names, lambda: getattr(registry, "descriptor_pool", None))
         try:
             port = server.add_insecure_port(config.listen)
         except RuntimeError as error:

@@ -12,7 +12,7 @@ import asyncio
 import time
 from dataclasses import dataclass
 
-import grpc  # type: ignore[import-untyped]
+import grpc
 from btexec.server.skill_errors import (
     InvalidSkillServerAddress,
     SkillCallError,
@@ -23,7 +23,7 @@ from btexec.server.skill_errors import (
 from btexec.server.skill_failures import call_failure
 from btexec.server.skill_types import SkillTypes
 from btexec.v1 import behavior_tree_pb2, skill_pb2, skill_pb2_grpc
-from google.protobuf import any_pb2
+from google.protobuf import any_pb2, descriptor_pool
 from google.protobuf.message import Message
 
 __all__ = [
@@ -62,14 +62,14 @@ class _Route:
     """What a call needs, resolved once at registration."""
 
     info: SkillInfo
-    stub: skill_pb2_grpc.SkillServiceStub
+    stub: skill_pb2_grpc.SkillServiceAsyncStub
     parameter_type_url: str
 
 
 @dataclass
 class _Server:
     channel: grpc.aio.Channel
-    stub: skill_pb2_grpc.SkillServiceStub
+    stub: skill_pb2_grpc.SkillServiceAsyncStub
     skill_ids: tuple[str, ...] = ()
 
 
@@ -140,7 +140,7 @@ class SkillRegistry:
     def _resolve(
         self,
         address: str,
-        stub: skill_pb2_grpc.SkillServiceStub,
+        stub: skill_pb2_grpc.SkillServiceAsyncStub,
         response: skill_pb2.DescribeSkillsResponse,
     ) -> list[_Route]:
         """Checks a description against the registry, then loads its descriptors."""
@@ -189,6 +189,11 @@ class SkillRegistry:
 
     def servers(self) -> list[str]:
         return list(self._servers)
+
+    @property
+    def descriptor_pool(self) -> descriptor_pool.DescriptorPool:
+        """The skills' message types (for server reflection)."""
+        return self._types.pool
 
     def message_class(self, full_name: str) -> type[Message] | None:
         """The class of a message type: the skill servers' types first, then the default pool

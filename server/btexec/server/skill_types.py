@@ -22,6 +22,10 @@ class SkillTypes:
         self._files: dict[str, tuple[bytes, str]] = {}  # name -> (serialized proto, sent by)
         self._classes: dict[str, type[Message]] = {}
 
+    @property
+    def pool(self) -> descriptor_pool.DescriptorPool:
+        return self._pool
+
     def check(self, files: descriptor_pb2.FileDescriptorSet, source: str) -> None:
         """Raises SkillServerRejected if a file conflicts with one already registered."""
         for file in files.file:

@@ -5,9 +5,8 @@ Live operations answer from memory; past ones (after a restart) from the store.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, TypeAlias
-
 import asyncio
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import grpc
 from btexec.server import cel_values

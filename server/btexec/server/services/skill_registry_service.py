@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias
 
-import grpc  # type: ignore[import-untyped]
+import grpc
 from btexec.server.skill_registry import (
     InvalidSkillServerAddress,
     SkillRegistry,
@@ -12,6 +12,9 @@ from btexec.server.skill_registry import (
     SkillServerUnavailable,
 )
 from btexec.v1 import skill_pb2, skill_pb2_grpc
+
+if TYPE_CHECKING:
+    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 
 SERVICE_NAME = skill_pb2.DESCRIPTOR.services_by_name["SkillRegistry"].full_name
 
@@ -21,7 +24,7 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
         self._registry = registry
 
     async def RegisterSkillServer(
-        self, request: skill_pb2.RegisterSkillServerRequest, context: grpc.aio.ServicerContext
+        self, request: skill_pb2.RegisterSkillServerRequest, context: Context
     ) -> skill_pb2.RegisterSkillServerResponse:
         try:
             skills = await self._registry.add_server(request.address)
@@ -34,12 +37,12 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
         return skill_pb2.RegisterSkillServerResponse(skills=skills)
 
     async def ListSkills(
-        self, request: skill_pb2.ListSkillsRequest, context: grpc.aio.ServicerContext
+        self, request: skill_pb2.ListSkillsRequest, context: Context
     ) -> skill_pb2.ListSkillsResponse:
         return skill_pb2.ListSkillsResponse(skills=self._registry.skills())
 
     async def GetSkill(
-        self, request: skill_pb2.GetSkillRequest, context: grpc.aio.ServicerContext
+        self, request: skill_pb2.GetSkillRequest, context: Context
     ) -> skill_pb2.Skill:
         if not request.id:
             await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, "id: required")
@@ -54,9 +57,7 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
         return info.skill
 
 
-async def _abort(
-    context: grpc.aio.ServicerContext, code: grpc.StatusCode, message: str
-) -> NoReturn:
+async def _abort(context: Context, code: grpc.StatusCode, message: str) -> NoReturn:
     await context.abort(code, message)
     raise AssertionError("ServicerContext.abort returned")
 
