@@ -6,7 +6,7 @@ import asyncio
 import time
 from collections.abc import AsyncIterator, Iterator
 
-import grpc  # type: ignore[import-untyped]
+import grpc
 import pytest
 from btexec.v1 import skill_pb2_grpc
 
@@ -33,13 +33,17 @@ def extra_server() -> Iterator[ServerProcess]:
 
 
 @pytest.fixture
-async def basic_stub(basic_server: ServerProcess) -> AsyncIterator[skill_pb2_grpc.SkillServiceStub]:
+async def basic_stub(
+    basic_server: ServerProcess,
+) -> AsyncIterator[skill_pb2_grpc.SkillServiceAsyncStub]:
     async with grpc.aio.insecure_channel(basic_server.address) as channel:
         yield skill_pb2_grpc.SkillServiceStub(channel)
 
 
 @pytest.fixture
-async def extra_stub(extra_server: ServerProcess) -> AsyncIterator[skill_pb2_grpc.SkillServiceStub]:
+async def extra_stub(
+    extra_server: ServerProcess,
+) -> AsyncIterator[skill_pb2_grpc.SkillServiceAsyncStub]:
     async with grpc.aio.insecure_channel(extra_server.address) as channel:
         yield skill_pb2_grpc.SkillServiceStub(channel)
 

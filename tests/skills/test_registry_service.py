@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import socket
 from collections.abc import AsyncIterator
+from typing import TYPE_CHECKING, TypeAlias
 
-import grpc  # type: ignore[import-untyped]
+import grpc
 import pytest
 from btexec.server.services.skill_registry_service import add_skill_registry_service
 from btexec.server.skill_registry import SkillRegistry
@@ -14,7 +15,8 @@ from btexec.v1 import skill_pb2, skill_pb2_grpc
 from tests.skills.test_skill_server import BASIC_SKILLS
 from tests.support.processes import ServerProcess, skill_server_argv, started
 
-Stub = skill_pb2_grpc.SkillRegistryStub
+if TYPE_CHECKING:
+    Stub: TypeAlias = skill_pb2_grpc.SkillRegistryAsyncStub
 
 
 @pytest.fixture
@@ -60,7 +62,9 @@ async def test_get_unknown_skill_is_not_found(
     with pytest.raises(grpc.aio.AioRpcError) as raised:
         await registry_stub.GetSkill(skill_pb2.GetSkillRequest(id="grasp"))
     assert raised.value.code() == grpc.StatusCode.NOT_FOUND
-    assert raised.value.details().startswith("skill 'grasp' not found (registered: dio_read_input,")
+    assert str(raised.value.details()).startswith(
+        "skill 'grasp' not found (registered: dio_read_input,"
+    )
     with pytest.raises(grpc.aio.AioRpcError) as raised:
         await registry_stub.GetSkill(skill_pb2.GetSkillRequest())
     assert (raised.value.code(), raised.value.details()) == (
@@ -88,7 +92,7 @@ async def test_register_an_unreachable_server_is_unavailable(registry_stub: Stub
     with pytest.raises(grpc.aio.AioRpcError) as raised:
         await register(registry_stub, address)
     assert raised.value.code() == grpc.StatusCode.UNAVAILABLE
-    assert raised.value.details().startswith(f"skill server {address} is unreachable")
+    assert str(raised.value.details()).startswith(f"skill server {address} is unreachable")
     listed = await registry_stub.ListSkills(skill_pb2.ListSkillsRequest())
     assert list(listed.skills) == []
 
@@ -100,4 +104,6 @@ async def test_register_a_conflicting_server_is_failed_precondition(
     with started(skill_server_argv()) as second, pytest.raises(grpc.aio.AioRpcError) as raised:
         await register(registry_stub, second.address)
     assert raised.value.code() == grpc.StatusCode.FAILED_PRECONDITION
-    assert f"offered by both {basic_server.address} and {second.address}" in raised.value.details()
+    assert f"offered by both {basic_server.address} and {second.address}" in str(
+        raised.value.details()
+    )

@@ -6,9 +6,9 @@ from __future__ import annotations
 import asyncio
 import uuid
 from datetime import UTC, datetime, timedelta
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
-import grpc  # type: ignore[import-untyped]
+import grpc
 import pytest
 from btexec.examples.v1 import basic_pb2
 from btexec.skills import (
@@ -25,7 +25,8 @@ from google.protobuf import any_pb2, empty_pb2, struct_pb2, wrappers_pb2
 from tests.skills.conftest import wait_for_output
 from tests.support.processes import ServerProcess
 
-Stub = skill_pb2_grpc.SkillServiceStub
+if TYPE_CHECKING:
+    Stub: TypeAlias = skill_pb2_grpc.SkillServiceAsyncStub
 untyped_skill: Any = skill  # for declarations the type checker would refuse
 
 

@@ -7,8 +7,9 @@ import signal
 import socket
 import subprocess
 import uuid
+from typing import TYPE_CHECKING, TypeAlias
 
-import grpc  # type: ignore[import-untyped]
+import grpc
 import pytest
 from btexec.examples.v1 import basic_pb2
 from btexec.v1 import skill_pb2, skill_pb2_grpc
@@ -29,7 +30,8 @@ BASIC_SKILLS = {
     "enable_motion",
     "estimate_pose",
 }
-Stub = skill_pb2_grpc.SkillServiceStub
+if TYPE_CHECKING:
+    Stub: TypeAlias = skill_pb2_grpc.SkillServiceAsyncStub
 
 
 def packed(message: object) -> any_pb2.Any:
@@ -170,14 +172,16 @@ async def test_undecodable_parameters_are_invalid_argument(basic_stub: Stub) -> 
     with pytest.raises(grpc.aio.AioRpcError) as raised:
         await basic_stub.ExecuteSkill(request, timeout=10)
     assert raised.value.code() == grpc.StatusCode.INVALID_ARGUMENT
-    assert "not a valid btexec.examples.v1.SleepParams" in raised.value.details()
+    assert "not a valid btexec.examples.v1.SleepParams" in str(raised.value.details())
 
 
 async def test_unknown_skill_is_not_found(basic_stub: Stub) -> None:
     with pytest.raises(grpc.aio.AioRpcError) as raised:
         await execute(basic_stub, "grasp")
     assert raised.value.code() == grpc.StatusCode.NOT_FOUND
-    assert raised.value.details().startswith("unknown skill 'grasp' (this server has: dio_read")
+    assert str(raised.value.details()).startswith(
+        "unknown skill 'grasp' (this server has: dio_read"
+    )
 
 
 async def test_dio_read_input_returns_a_list_value(basic_stub: Stub) -> None:
@@ -260,3 +264,25 @@ def test_a_malformed_listen_address_is_a_usage_error() -> None:
     )
     assert done.returncode == 2
     assert "--listen: expected HOST:PORT, got '50052'" in done.stderr
+
+
+async def test_stopping_cancels_skills_in_flight_and_tells_their_callers() -> None:
+    with started(skill_server_argv("basic.py", "--log-level", "debug")) as server:
+        async with grpc.aio.insecure_channel(server.address) as channel:
+            stub = skill_pb2_grpc.SkillServiceStub(channel)
+            request = skill_pb2.ExecuteSkillRequest(
+                skill_id="sleep", parameters=packed(basic_pb2.SleepParams(seconds=30))
+            )
+            call = stub.ExecuteSkill(request)
+            await wait_for_output(server, "skill 'sleep' started", within=5)
+            server.process.send_signal(signal.SIGTERM)
+            with pytest.raises(grpc.aio.AioRpcError) as raised:
+                await call
+        assert await asyncio.to_thread(server.process.wait, 10) == 0
+    assert (raised.value.code(), raised.value.details()) == (
+        grpc.StatusCode.UNAVAILABLE,
+        "the skill server stopped; skill 'sleep' was cancelled",
+    )
+    output = "".join(server.output)
+    assert "skill 'sleep' stopped after cancellation: cancelled" in output
+    assert "Traceback" not in output

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import grpc  # type: ignore[import-untyped]
+import grpc
 from btexec.server.skill_errors import SkillCallError
 from btexec.v1 import behavior_tree_pb2, skill_pb2
 from google.rpc import status_pb2

@@ -7,7 +7,7 @@ import signal
 from collections.abc import Iterable
 from types import TracebackType
 
-import grpc  # type: ignore[import-untyped]
+import grpc
 from btexec.skills.definition import SkillDefinition
 from btexec.skills.service import SkillServicer
 from btexec.v1 import skill_pb2, skill_pb2_grpc
@@ -73,12 +73,17 @@ class SkillServer:
         return self._address
 
     async def stop(self, grace: float | None = None) -> None:
-        """Stops serving; calls still running after `grace` seconds are cancelled."""
+        """Stops serving: health turns NOT_SERVING, calls in flight get `grace` seconds to
+        end, then their skills are cancelled and the callers get UNAVAILABLE."""
         if self._server is None:
             return
         server, self._server = self._server, None
         await self._health.enter_graceful_shutdown()
-        await server.stop(self._grace if grace is None else grace)
+        runs = self._servicer.runs
+        runs.stopping = True
+        await runs.wait_idle(self._grace if grace is None else grace)
+        runs.cancel_all()
+        await server.stop(1.0)
 
     async def run(self) -> None:
         """Serves until SIGINT or SIGTERM, then stops cleanly."""

@@ -2,25 +2,29 @@
 
 from __future__ import annotations
 
-import asyncio
-import logging
 from collections.abc import Iterable
-from typing import NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias, cast
 
-import grpc  # type: ignore[import-untyped]
+import grpc
 from btexec.skills.context import SkillContext
-from btexec.skills.definition import SkillDefinition, WrongResultType
+from btexec.skills.definition import SkillDefinition
 from btexec.skills.descriptors import describe
 from btexec.skills.errors import SkillError
+from btexec.skills.running import Failed, Failure, SkillRuns
 from btexec.v1 import skill_pb2, skill_pb2_grpc
 from google.protobuf import any_pb2
 from google.protobuf.message import DecodeError, Message
 from google.rpc import code_pb2, status_pb2
 from grpc_status import rpc_status
 
-log = logging.getLogger("btexec.skills")
+if TYPE_CHECKING:
+    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 
 TYPE_URL_PREFIX = "type.googleapis.com/"
+_FAILURE_CODES = {
+    Failure.BROKEN: grpc.StatusCode.INTERNAL,
+    Failure.STOPPING: grpc.StatusCode.UNAVAILABLE,
+}
 
 
 class _Entry:
@@ -43,17 +47,18 @@ class SkillServicer(skill_pb2_grpc.SkillServiceServicer):
             if definition.name in self._entries:
                 raise ValueError(f"skill '{definition.name}' is declared twice")
             self._entries[definition.name] = _Entry(definition)
+        self.runs = SkillRuns()
         self._description = skill_pb2.DescribeSkillsResponse(
             skills=[describe(e.definition) for e in self._entries.values()]
         )
 
     async def DescribeSkills(
-        self, request: skill_pb2.DescribeSkillsRequest, context: grpc.aio.ServicerContext
+        self, request: skill_pb2.DescribeSkillsRequest, context: Context
     ) -> skill_pb2.DescribeSkillsResponse:
         return self._description
 
     async def ExecuteSkill(
-        self, request: skill_pb2.ExecuteSkillRequest, context: grpc.aio.ServicerContext
+        self, request: skill_pb2.ExecuteSkillRequest, context: Context
     ) -> skill_pb2.ExecuteSkillResponse:
         entry = self._entries.get(request.skill_id)
         if entry is None:
@@ -65,20 +70,19 @@ class SkillServicer(skill_pb2_grpc.SkillServiceServicer):
         except ValueError as error:
             await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, str(error))
         skill_context = SkillContext.from_proto(request.context, context.time_remaining())
-        outcome = await _run(entry.definition, params, skill_context)
+        outcome = await self.runs.run(entry.definition, params, skill_context)
         if isinstance(outcome, SkillError):
             await context.abort_with_status(_skill_error_status(outcome))
             raise AssertionError("ServicerContext.abort_with_status returned")
-        if isinstance(outcome, str):
-            await _abort(context, grpc.StatusCode.INTERNAL, outcome)
+        if isinstance(outcome, Failed):
+            code = _FAILURE_CODES[outcome.kind]
+            await _abort(context, code, outcome.message)
         return skill_pb2.ExecuteSkillResponse(
             result=any_pb2.Any(type_url=entry.return_type_url, value=outcome.SerializeToString())
         )
 
 
-async def _abort(
-    context: grpc.aio.ServicerContext, code: grpc.StatusCode, message: str
-) -> NoReturn:
+async def _abort(context: Context, code: grpc.StatusCode, message: str) -> NoReturn:
     await context.abort(code, message)
     raise AssertionError("ServicerContext.abort returned")
 
@@ -102,53 +106,8 @@ def _unpack(entry: _Entry, value: any_pb2.Any) -> Message:
         ) from None
 
 
-async def _run(
-    definition: SkillDefinition, params: Message, context: SkillContext
-) -> Message | SkillError | str:
-    """Runs the skill in its own task so that, when the call is cancelled, `context.cancelled`
-    is set before the skill notices. An async skill is then cancelled; a sync one (a thread)
-    cannot be, it should poll `context.cancelled`. Returns the result, the SkillError, or the
-    message of an unexpected error."""
-    if log.isEnabledFor(logging.DEBUG):
-        log.debug("skill '%s' started (%s)", definition.name, _who(context))
-    task = asyncio.ensure_future(definition.run(params, context))
-    try:
-        return await asyncio.shield(task)
-    except asyncio.CancelledError:
-        current = asyncio.current_task()
-        if current is None or not current.cancelling():
-            return f"skill '{definition.name}' raised CancelledError without being cancelled"
-        context.cancelled.set()
-        if definition.is_async:
-            task.cancel()
-        task.add_done_callback(lambda done: _stopped(definition.name, context, done))
-        raise
-    except SkillError as error:
-        return error
-    except WrongResultType as error:
-        return str(error)
-    except Exception as error:
-        log.exception("skill '%s' raised (%s)", definition.name, _who(context))
-        return f"skill '{definition.name}' raised {type(error).__name__}: {error}"
-
-
-def _who(context: SkillContext) -> str:
-    return f"operation '{context.operation}', node {context.node_id} '{context.node_name}'"
-
-
-def _stopped(name: str, context: SkillContext, task: asyncio.Future[Message]) -> None:
-    """Logs that a cancelled skill has stopped, and how (consuming its outcome)."""
-    if task.cancelled():
-        how = "cancelled"
-    elif (error := task.exception()) is not None:
-        how = f"raised {type(error).__name__}: {error}"
-    else:
-        how = "returned (its result is dropped)"
-    log.info("skill '%s' stopped after cancellation: %s (%s)", name, how, _who(context))
-
-
 def _skill_error_status(error: SkillError) -> grpc.Status:
     detail = any_pb2.Any()
     detail.Pack(skill_pb2.SkillError(code=error.code, message=error.message))
     status = status_pb2.Status(code=code_pb2.ABORTED, message=error.message, details=[detail])
-    return rpc_status.to_status(status)
+    return cast(grpc.Status, rpc_status.to_status(status))
