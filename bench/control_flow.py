@@ -19,13 +19,12 @@ import time
 from pathlib import Path
 
 import py_trees
-from google.protobuf import any_pb2, descriptor_pool, message_factory, wrappers_pb2
-from google.protobuf.message import Message
-
 from btexec.server.operations import OperationManager
 from btexec.server.store.base import Store
 from btexec.server.store.memory import MemoryStore
 from btexec.v1 import behavior_tree_pb2 as bt
+from google.protobuf import any_pb2, descriptor_pool, message_factory, wrappers_pb2
+from google.protobuf.message import Message
 
 TARGET = 1.0
 
@@ -120,13 +119,16 @@ async def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         print(f"store: {args.store}; median of {args.repeats} runs each")
-        print(f"{'nodes':>7} {'events':>7} {'btexec us/node':>15} {'py_trees us/node':>17} "
-              f"{'ratio':>6}")
+        print(
+            f"{'nodes':>7} {'events':>7} {'btexec us/node':>15} {'py_trees us/node':>17} "
+            f"{'ratio':>6}"
+        )
         ratio = 0.0
         flat = []
         for size in (100, 1000, 10_000):
-            ours, events = await btexec_us_per_node(size, args.repeats,
-                                                    make_store(args.store, Path(folder)))
+            ours, events = await btexec_us_per_node(
+                size, args.repeats, make_store(args.store, Path(folder))
+            )
             theirs = py_trees_us_per_node(size, args.repeats)
             ratio = ours / theirs
             flat.append(ours)

@@ -14,8 +14,9 @@ def main() -> int:
     verdicts = []
     for name in BENCHES:
         print(f"== {name}", flush=True)
-        result = subprocess.run([sys.executable, str(HERE / name)], text=True,
-                                stdout=subprocess.PIPE, check=False)
+        result = subprocess.run(
+            [sys.executable, str(HERE / name)], text=True, stdout=subprocess.PIPE, check=False
+        )
         print(result.stdout, end="", flush=True)
         lines = [line for line in result.stdout.splitlines() if line.startswith("bench ")]
         verdicts.append(lines[-1] if lines else f"bench {name}: FAILED (exit {result.returncode})")

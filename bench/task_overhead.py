@@ -22,9 +22,10 @@ from google.protobuf import any_pb2, empty_pb2
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from btexec.client import BT, connect  # noqa: E402
-from btexec.v1 import skill_pb2, skill_pb2_grpc  # noqa: E402
-from tests.support.processes import executive_argv, skill_server_argv, started  # noqa: E402
+from btexec.client import BT, connect
+from btexec.v1 import skill_pb2, skill_pb2_grpc
+
+from tests.support.processes import executive_argv, skill_server_argv, started
 
 TARGET = 2.0
 
@@ -63,16 +64,22 @@ def main() -> None:
     parser.add_argument("--tasks", type=int, default=500)
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
-    with started(skill_server_argv()) as skill_server, \
-            started(executive_argv(skill_server.address, extra=["--no-world"])) as executive:
+    with (
+        started(skill_server_argv()) as skill_server,
+        started(executive_argv(skill_server.address, extra=["--no-world"])) as executive,
+    ):
         raw = raw_round_trip_ms(skill_server.address, args.tasks)
         per_task = tree_ms_per_task(executive.address, args.tasks, args.repeats)
         raw_after = raw_round_trip_ms(skill_server.address, args.tasks)
     baseline = statistics.median([raw, raw_after])
-    print(f"raw unary ExecuteSkill(noop) round trip: {raw:.3f} ms before, {raw_after:.3f} ms "
-          f"after (median of {args.tasks} each)")
-    print(f"Sequence of {args.tasks} Tasks via the executive: {per_task:.3f} ms per Task "
-          f"(median of {args.repeats} runs)")
+    print(
+        f"raw unary ExecuteSkill(noop) round trip: {raw:.3f} ms before, {raw_after:.3f} ms "
+        f"after (median of {args.tasks} each)"
+    )
+    print(
+        f"Sequence of {args.tasks} Tasks via the executive: {per_task:.3f} ms per Task "
+        f"(median of {args.repeats} runs)"
+    )
     print(f"bench task_overhead: ratio {per_task / baseline:.2f} (target {TARGET})")
 
 

@@ -6,7 +6,6 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
 import pytest
-
 from btexec.server.events import EventRecord
 from btexec.server.operations import Operation, OperationManager
 from btexec.server.store.memory import MemoryStore

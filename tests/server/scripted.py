@@ -12,6 +12,9 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from btexec.server.skill_registry import SkillCallError
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import skill_pb2
 from google.protobuf import (
     any_pb2,
     descriptor_pb2,
@@ -21,19 +24,23 @@ from google.protobuf import (
 )
 from google.protobuf.message import Message
 
-from btexec.server.skill_registry import SkillCallError
-from btexec.v1 import behavior_tree_pb2 as bt
-from btexec.v1 import skill_pb2
-
 R = bt.FailureReason
 SkillFn = Callable[[dict[str, Any]], Awaitable[dict[str, Any]]]
 
 F = descriptor_pb2.FieldDescriptorProto
 _FIELDS = [
-    ("text", F.TYPE_STRING), ("number", F.TYPE_DOUBLE), ("flag", F.TYPE_BOOL),
-    ("values", F.TYPE_DOUBLE), ("tag", F.TYPE_STRING), ("n", F.TYPE_INT64),
-    ("seconds", F.TYPE_DOUBLE), ("score", F.TYPE_DOUBLE), ("i", F.TYPE_INT64),
-    ("c", F.TYPE_INT64), ("message", F.TYPE_STRING), ("attempt", F.TYPE_INT64),
+    ("text", F.TYPE_STRING),
+    ("number", F.TYPE_DOUBLE),
+    ("flag", F.TYPE_BOOL),
+    ("values", F.TYPE_DOUBLE),
+    ("tag", F.TYPE_STRING),
+    ("n", F.TYPE_INT64),
+    ("seconds", F.TYPE_DOUBLE),
+    ("score", F.TYPE_DOUBLE),
+    ("i", F.TYPE_INT64),
+    ("c", F.TYPE_INT64),
+    ("message", F.TYPE_STRING),
+    ("attempt", F.TYPE_INT64),
 ]
 
 
@@ -44,8 +51,9 @@ def _params_class() -> type[Message]:
         return message_factory.GetMessageClass(pool.FindMessageTypeByName("btexec.tests.Params"))
     except KeyError:
         pass
-    file = descriptor_pb2.FileDescriptorProto(name="btexec/tests/params.proto",
-                                              package="btexec.tests", syntax="proto3")
+    file = descriptor_pb2.FileDescriptorProto(
+        name="btexec/tests/params.proto", package="btexec.tests", syntax="proto3"
+    )
     message = file.message_type.add(name="Params")
     for number, (name, kind) in enumerate(_FIELDS, start=1):
         label = F.LABEL_REPEATED if name == "values" else F.LABEL_OPTIONAL
@@ -88,8 +96,10 @@ class ScriptedSkills:
         return params
 
     async def _fail(self, params: dict[str, Any]) -> dict[str, Any]:
-        raise SkillCallError(R.FAILURE_REASON_SKILL_ERROR,
-                             f"skill 'fail' failed (code 7): {params.get('message', 'boom')}")
+        raise SkillCallError(
+            R.FAILURE_REASON_SKILL_ERROR,
+            f"skill 'fail' failed (code 7): {params.get('message', 'boom')}",
+        )
 
     async def _fail_n_times(self, params: dict[str, Any]) -> dict[str, Any]:
         tag = params.get("tag", "")
@@ -110,8 +120,13 @@ class ScriptedSkills:
     def get(self, skill_id: str) -> Info | None:
         return Info() if skill_id in self.skills else None
 
-    async def call(self, skill_id: str, parameters: Message, context: skill_pb2.SkillContext,
-                   timeout: float | None) -> any_pb2.Any:
+    async def call(
+        self,
+        skill_id: str,
+        parameters: Message,
+        context: skill_pb2.SkillContext,
+        timeout: float | None,
+    ) -> any_pb2.Any:
         params = json_format.MessageToDict(
             parameters, preserving_proto_field_name=True, always_print_fields_with_no_presence=True
         )
@@ -122,8 +137,9 @@ class ScriptedSkills:
         try:
             result = await asyncio.wait_for(self.skills[skill_id](params), timeout)
         except TimeoutError:
-            raise SkillCallError(R.FAILURE_REASON_TIMEOUT, f"skill '{skill_id}' timed out") \
-                from None
+            raise SkillCallError(
+                R.FAILURE_REASON_TIMEOUT, f"skill '{skill_id}' timed out"
+            ) from None
         packed = any_pb2.Any()
         packed.Pack(json_format.ParseDict(result, Params()))
         return packed
@@ -165,17 +181,25 @@ def node(**kind: Any) -> bt.Node:
     return n
 
 
-def task(skill: str, key: str = "", name: str = "", condition: bt.Condition | None = None,
-         timeout: float | None = None, assign: dict[str, str] | None = None, id: int = 0,
-         **params: Any) -> bt.Node:
+def task(
+    skill: str,
+    key: str = "",
+    name: str = "",
+    condition: bt.Condition | None = None,
+    timeout: float | None = None,
+    assign: dict[str, str] | None = None,
+    id: int = 0,
+    **params: Any,
+) -> bt.Node:
     call = bt.BehaviorCall(skill_id=skill, return_value_name=key)
     call.parameters.Pack(json_format.ParseDict(params, Params()))
     for path, cel in (assign or {}).items():
         call.assignments.add(parameter_path=path, cel_expression=cel)
     if timeout is not None:
         call.timeout.FromMilliseconds(int(timeout * 1000))
-    return node(task=bt.TaskNode(call_behavior=call), name=name or skill, condition=condition,
-                id=id)
+    return node(
+        task=bt.TaskNode(call_behavior=call), name=name or skill, condition=condition, id=id
+    )
 
 
 def seq(*children: bt.Node, **kw: Any) -> bt.Node:
@@ -206,16 +230,18 @@ def subtree_condition(root: bt.Node) -> bt.Condition:
     return bt.Condition(behavior_tree=bt.BehaviorTree(root=root))
 
 
-def retry(child: bt.Node, max_tries: int = 0, recovery: bt.Node | None = None,
-          key: str = "", **kw: Any) -> bt.Node:
+def retry(
+    child: bt.Node, max_tries: int = 0, recovery: bt.Node | None = None, key: str = "", **kw: Any
+) -> bt.Node:
     r = bt.RetryNode(child=child, max_tries=max_tries, retry_counter_key=key)
     if recovery is not None:
         r.recovery.CopyFrom(recovery)
     return node(retry=r, **kw)
 
 
-def loop(do: bt.Node, max_times: int = 0, while_: bt.Condition | None = None, key: str = "",
-         **kw: Any) -> bt.Node:
+def loop(
+    do: bt.Node, max_times: int = 0, while_: bt.Condition | None = None, key: str = "", **kw: Any
+) -> bt.Node:
     lp = bt.LoopNode(max_times=max_times, loop_counter_key=key)
     lp.do.CopyFrom(do)
     if while_ is not None:
@@ -223,8 +249,9 @@ def loop(do: bt.Node, max_times: int = 0, while_: bt.Condition | None = None, ke
     return node(loop=lp, **kw)
 
 
-def branch(if_: bt.Condition, then: bt.Node | None = None, else_: bt.Node | None = None,
-           **kw: Any) -> bt.Node:
+def branch(
+    if_: bt.Condition, then: bt.Node | None = None, else_: bt.Node | None = None, **kw: Any
+) -> bt.Node:
     b = bt.BranchNode()
     getattr(b, "if").CopyFrom(if_)
     if then is not None:
@@ -235,8 +262,12 @@ def branch(if_: bt.Condition, then: bt.Node | None = None, else_: bt.Node | None
 
 
 def selector(*branches: tuple[bt.Condition, bt.Node], **kw: Any) -> bt.Node:
-    return node(selector=bt.SelectorNode(branches=[bt.SelectorNode.Branch(condition=c, node=n)
-                                                   for c, n in branches]), **kw)
+    return node(
+        selector=bt.SelectorNode(
+            branches=[bt.SelectorNode.Branch(condition=c, node=n) for c, n in branches]
+        ),
+        **kw,
+    )
 
 
 def fallback(*tries: tuple[bt.Condition | None, bt.Node], **kw: Any) -> bt.Node:
@@ -249,8 +280,12 @@ def fallback(*tries: tuple[bt.Condition | None, bt.Node], **kw: Any) -> bt.Node:
 
 
 def data_cel(key: str, text: str, **kw: Any) -> bt.Node:
-    return node(data=bt.DataNode(create_or_update=bt.DataNode.CreateOrUpdate(
-        blackboard_key=key, cel_expression=text)), **kw)
+    return node(
+        data=bt.DataNode(
+            create_or_update=bt.DataNode.CreateOrUpdate(blackboard_key=key, cel_expression=text)
+        ),
+        **kw,
+    )
 
 
 def data_proto(key: str, value: Message, **kw: Any) -> bt.Node:

@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import asyncio
 
-from google.protobuf import wrappers_pb2
-
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
+from google.protobuf import wrappers_pb2
 
 from .conftest import Harness, transitions
 from .scripted import (
@@ -39,8 +38,11 @@ R = bt.FailureReason
 
 async def test_lifecycle_of_a_task_is_selected_running_succeeded(harness: Harness) -> None:
     op = await harness.run(tree(task("echo", name="only")))
-    assert transitions(op, "only") == [S.NODE_STATE_SELECTED, S.NODE_STATE_RUNNING,
-                                       S.NODE_STATE_SUCCEEDED]
+    assert transitions(op, "only") == [
+        S.NODE_STATE_SELECTED,
+        S.NODE_STATE_RUNNING,
+        S.NODE_STATE_SUCCEEDED,
+    ]
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
 
 
@@ -52,8 +54,9 @@ async def test_never_selected_node_stays_accepted(harness: Harness) -> None:
 
 
 async def test_sequence_stops_at_first_failure_and_never_starts_later(harness: Harness) -> None:
-    root = seq(task("echo", name="a", text="1"), task("fail", name="b"),
-               task("echo", name="c", text="3"))
+    root = seq(
+        task("echo", name="a", text="1"), task("fail", name="b"), task("echo", name="c", text="3")
+    )
     op = await harness.run(tree(root))
     assert op.state == ex.OPERATION_STATE_FAILED
     assert [c["text"] for c in harness.skills.called("echo")] == ["1"]
@@ -77,8 +80,10 @@ async def test_parallel_children_run_concurrently(harness: Harness) -> None:
 
 
 async def test_parallel_cancel_siblings_cancels_running_sleep(harness: Harness) -> None:
-    root = par(task("sleep", name="long", seconds=10), seq(task("sleep", seconds=0.05),
-                                                           task("fail", name="boom")))
+    root = par(
+        task("sleep", name="long", seconds=10),
+        seq(task("sleep", seconds=0.05), task("fail", name="boom")),
+    )
     loop_ = asyncio.get_running_loop()
     started = loop_.time()
     op = await harness.run(tree(root))
@@ -89,8 +94,11 @@ async def test_parallel_cancel_siblings_cancels_running_sleep(harness: Harness) 
 
 
 async def test_parallel_wait_for_all_lets_siblings_finish(harness: Harness) -> None:
-    root = par(task("sleep", name="slow", seconds=0.1), task("fail", name="boom"),
-               policy=bt.ParallelNode.FailurePolicy.FAILURE_POLICY_WAIT_FOR_ALL)
+    root = par(
+        task("sleep", name="slow", seconds=0.1),
+        task("fail", name="boom"),
+        policy=bt.ParallelNode.FailurePolicy.FAILURE_POLICY_WAIT_FOR_ALL,
+    )
     op = await harness.run(tree(root))
     assert op.state == ex.OPERATION_STATE_FAILED
     assert transitions(op, "slow")[-1] == S.NODE_STATE_SUCCEEDED
@@ -99,9 +107,11 @@ async def test_parallel_wait_for_all_lets_siblings_finish(harness: Harness) -> N
 
 
 async def test_selector_runs_first_true_branch_without_fall_through(harness: Harness) -> None:
-    root = selector((cel("false"), task("echo", name="x", text="x")),
-                    (cel("true"), task("fail", name="chosen")),
-                    (cel("true"), task("echo", name="y", text="y")))
+    root = selector(
+        (cel("false"), task("echo", name="x", text="x")),
+        (cel("true"), task("fail", name="chosen")),
+        (cel("true"), task("echo", name="y", text="y")),
+    )
     op = await harness.run(tree(root))
     assert op.state == ex.OPERATION_STATE_FAILED
     assert harness.skills.called("echo") == []
@@ -116,9 +126,12 @@ async def test_selector_with_no_true_condition_fails(harness: Harness) -> None:
 
 
 async def test_fallback_succeeds_at_first_success(harness: Harness) -> None:
-    root = fallback((None, task("fail", name="f1")), (cel("false"), task("echo", name="skipped")),
-                    (None, task("echo", name="ok", text="ok")),
-                    (None, task("echo", name="never", text="never")))
+    root = fallback(
+        (None, task("fail", name="f1")),
+        (cel("false"), task("echo", name="skipped")),
+        (None, task("echo", name="ok", text="ok")),
+        (None, task("echo", name="never", text="never")),
+    )
     op = await harness.run(tree(root))
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
     assert [c["text"] for c in harness.skills.called("echo")] == ["ok"]
@@ -198,25 +211,30 @@ async def test_loop_while_sees_current_counter_starting_at_zero(harness: Harness
 
 
 async def test_loop_without_limits_runs_until_do_fails(harness: Harness) -> None:
-    root = loop(seq(task("echo", assign={"i": "k"}), branch(cel("k == 2"), fail("stop"))),
-                key="k")
+    root = loop(seq(task("echo", assign={"i": "k"}), branch(cel("k == 2"), fail("stop"))), key="k")
     op = await harness.run(tree(root))
     assert op.state == ex.OPERATION_STATE_FAILED
     assert [c["i"] for c in harness.skills.called("echo")] == [0, 1, 2]
 
 
 async def test_branch_then_else_and_missing_else(harness: Harness) -> None:
-    root = seq(branch(cel("true"), task("echo", text="then1"), task("echo", text="else1")),
-               branch(cel("false"), task("echo", text="then2"), task("echo", text="else2")),
-               branch(cel("false"), task("echo", text="then3")))
+    root = seq(
+        branch(cel("true"), task("echo", text="then1"), task("echo", text="else1")),
+        branch(cel("false"), task("echo", text="then2"), task("echo", text="else2")),
+        branch(cel("false"), task("echo", text="then3")),
+    )
     op = await harness.run(tree(root))
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
     assert [c["text"] for c in harness.skills.called("echo")] == ["then1", "else2"]
 
 
 async def test_data_writes_and_removes(harness: Harness) -> None:
-    root = seq(data_proto("flag", wrappers_pb2.BoolValue(value=True)), data_cel("n", "1 + 2"),
-               data_cel("gone", "'x'"), remove("gone"))
+    root = seq(
+        data_proto("flag", wrappers_pb2.BoolValue(value=True)),
+        data_cel("n", "1 + 2"),
+        data_cel("gone", "'x'"),
+        remove("gone"),
+    )
     op = await harness.run(tree(root))
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
     assert bool(op.blackboard["flag"]) is True
@@ -249,15 +267,19 @@ async def test_decorator_false_fails_with_failed_condition_and_skill_never_calle
     node = op.compiled.root
     assert node.state == S.NODE_STATE_FAILED
     assert node.failure_reason == R.FAILURE_REASON_FAILED_CONDITION
-    assert transitions(op, "guarded") == [S.NODE_STATE_SELECTED,
-                                          S.NODE_STATE_EVALUATING_CONDITION,
-                                          S.NODE_STATE_FAILED]
+    assert transitions(op, "guarded") == [
+        S.NODE_STATE_SELECTED,
+        S.NODE_STATE_EVALUATING_CONDITION,
+        S.NODE_STATE_FAILED,
+    ]
 
 
 async def test_compound_conditions_empty_rules(harness: Harness) -> None:
-    root = seq(task("echo", text="all", condition=all_of()),
-               branch(any_of(), task("echo", text="any")),
-               task("echo", text="not", condition=not_(any_of())))
+    root = seq(
+        task("echo", text="all", condition=all_of()),
+        branch(any_of(), task("echo", text="any")),
+        task("echo", text="not", condition=not_(any_of())),
+    )
     op = await harness.run(tree(root))
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
     assert [c["text"] for c in harness.skills.called("echo")] == ["all", "not"]
@@ -272,33 +294,38 @@ async def test_any_of_stops_at_first_true(harness: Harness) -> None:
 
 
 async def test_subtree_condition_true_iff_subtree_succeeds(harness: Harness) -> None:
-    root = seq(branch(subtree_condition(task("fail")), task("echo", text="a"),
-                      task("echo", text="b")),
-               branch(subtree_condition(task("echo", text="probe")), task("echo", text="c")))
+    root = seq(
+        branch(subtree_condition(task("fail")), task("echo", text="a"), task("echo", text="b")),
+        branch(subtree_condition(task("echo", text="probe")), task("echo", text="c")),
+    )
     op = await harness.run(tree(root))
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
     assert [c["text"] for c in harness.skills.called("echo")] == ["b", "probe", "c"]
 
 
 async def test_cel_condition_over_a_skill_result(harness: Harness) -> None:
-    root = seq(task("echo", key="r", score=0.9),
-               branch(cel("r.score > 0.75"), task("echo", text="high"),
-                      task("echo", text="low")))
+    root = seq(
+        task("echo", key="r", score=0.9),
+        branch(cel("r.score > 0.75"), task("echo", text="high"), task("echo", text="low")),
+    )
     op = await harness.run(tree(root))
     assert [c["text"] for c in harness.skills.called("echo")] == ["", "high"]
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
 
 
 async def test_two_instances_of_the_same_skill_write_two_keys(harness: Harness) -> None:
-    op = await harness.run(tree(seq(task("echo", key="echo_1", text="a"),
-                                    task("echo", key="echo_2", text="b"))))
+    op = await harness.run(
+        tree(seq(task("echo", key="echo_1", text="a"), task("echo", key="echo_2", text="b")))
+    )
     assert op.blackboard["echo_1"]["text"] == "a"
     assert op.blackboard["echo_2"]["text"] == "b"
 
 
 async def test_rerun_clears_the_blackboard_first(harness: Harness) -> None:
-    root = seq(branch(cel("has(marker.text)"), fail("blackboard was not cleared")),
-               task("echo", key="marker", text="here"))
+    root = seq(
+        branch(cel("has(marker.text)"), fail("blackboard was not cleared")),
+        task("echo", key="marker", text="here"),
+    )
     op = await harness.run(tree(root))
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
     op.blackboard.set_counter("stale", 1)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from btexec.v1 import behavior_tree_pb2 as bt
 
@@ -20,6 +20,11 @@ class Failure:
     origin_id: int = 0
     origin_name: str = ""
     origin_message: str = ""
+    origin_reason: int = 0
+
+    def passed_up(self, reason: int, message: str) -> Failure:
+        """The same failure as seen by an ancestor: its own reason and message, same origin."""
+        return replace(self, reason=reason, message=message)
 
     def describe_origin(self) -> str:
         name = f"'{self.origin_name}' " if self.origin_name else ""

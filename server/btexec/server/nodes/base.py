@@ -80,7 +80,7 @@ class RuntimeNode:
 
     def fail(self, reason: int, message: str) -> Failure:
         """A failure that starts at this node."""
-        return Failure(reason, message, self.tree_id, self.node_id, self.name, message)
+        return Failure(reason, message, self.tree_id, self.node_id, self.name, message, reason)
 
     async def run(self, ctx: ExecutionContext) -> Failure | None:
         if ctx.suspend_requested:
@@ -122,13 +122,9 @@ class RuntimeNode:
 
     def child_failed(self, child: RuntimeNode, failure: Failure, what: str = "child") -> Failure:
         """This node fails because a child did; the origin stays the child's."""
-        return Failure(
+        return failure.passed_up(
             R.FAILURE_REASON_CHILD_FAILED,
             f"{what} {child.label()} failed: {failure.origin_message}",
-            failure.origin_tree,
-            failure.origin_id,
-            failure.origin_name,
-            failure.origin_message,
         )
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:

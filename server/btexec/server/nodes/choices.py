@@ -96,13 +96,8 @@ class Fallback(RuntimeNode):
                 R.FAILURE_REASON_CHILD_FAILED, f"no try could run ({len(self.tries)} tries)"
             )
         failed = self.child_failed(last[0], last[1], "last try")
-        return Failure(
-            failed.reason,
-            f"all {len(self.tries)} tries failed; {failed.message}",
-            failed.origin_tree,
-            failed.origin_id,
-            failed.origin_name,
-            failed.origin_message,
+        return failed.passed_up(
+            failed.reason, f"all {len(self.tries)} tries failed; {failed.message}"
         )
 
 

@@ -66,26 +66,14 @@ class Retry(RuntimeNode):
                 tries = (board.get_int(key, tries) if key else tries) + 1
                 if self.max_tries and tries >= self.max_tries:
                     failed = self.child_failed(self.child, failure)
-                    return Failure(
-                        failed.reason,
-                        f"{tries} tries failed; {failed.message}",
-                        failed.origin_tree,
-                        failed.origin_id,
-                        failed.origin_name,
-                        failed.origin_message,
+                    return failed.passed_up(
+                        failed.reason, f"{tries} tries failed; {failed.message}"
                     )
                 if self.recovery is not None:
                     recovery_failure = await self.recovery.run(ctx)
                     if recovery_failure is not None:
                         failed = self.child_failed(self.recovery, recovery_failure, "recovery")
-                        return Failure(
-                            R.FAILURE_REASON_RECOVERY_FAILED,
-                            failed.message,
-                            failed.origin_tree,
-                            failed.origin_id,
-                            failed.origin_name,
-                            failed.origin_message,
-                        )
+                        return failed.passed_up(R.FAILURE_REASON_RECOVERY_FAILED, failed.message)
                 if key:
                     board.set_counter(key, tries)
         finally:
@@ -137,13 +125,8 @@ class Loop(RuntimeNode):
                 failure = await self.do.run(ctx)
                 if failure is not None:
                     failed = self.child_failed(self.do, failure)
-                    return Failure(
-                        failed.reason,
-                        f"iteration {iteration}: {failed.message}",
-                        failed.origin_tree,
-                        failed.origin_id,
-                        failed.origin_name,
-                        failed.origin_message,
+                    return failed.passed_up(
+                        failed.reason, f"iteration {iteration}: {failed.message}"
                     )
                 if key:
                     iteration = board.get_int(key, iteration)
