@@ -1,0 +1,42 @@
+"""The stubs one executive connection shares, and unary calls with readable errors."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import TypeVar
+
+import grpc
+from btexec.client.descriptors import ProtoRegistry
+from btexec.client.errors import rejected
+from btexec.v1 import blackboard_pb2_grpc, executive_pb2_grpc
+
+Response = TypeVar("Response")
+
+
+@dataclass(frozen=True)
+class Connection:
+    """ExecutiveService and BlackboardService on one channel, the catalog's types, a timeout."""
+
+    executive: executive_pb2_grpc.ExecutiveServiceStub
+    blackboard: blackboard_pb2_grpc.BlackboardServiceStub
+    registry: ProtoRegistry
+    rpc_timeout: float
+
+    @classmethod
+    def on(
+        cls, channel: grpc.Channel, registry: ProtoRegistry, rpc_timeout: float = 30.0
+    ) -> Connection:
+        return cls(
+            executive_pb2_grpc.ExecutiveServiceStub(channel),
+            blackboard_pb2_grpc.BlackboardServiceStub(channel),
+            registry,
+            rpc_timeout,
+        )
+
+    def call(self, rpc: str, method: Callable[..., Response], request: object) -> Response:
+        """One unary call with the default timeout; a failure raises the client's error."""
+        try:
+            return method(request, timeout=self.rpc_timeout)
+        except grpc.RpcError as error:
+            raise rejected(rpc, error) from None

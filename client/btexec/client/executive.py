@@ -1,0 +1,113 @@
+"""The executive as a notebook sees it: run a tree, follow it, read its blackboard.
+
+``run`` creates and starts an operation and follows its event stream to the
+end; ``run_async`` returns once it has started. The blackboard helpers and
+cancel/suspend/resume act on the latest operation this object started.
+"""
+
+from __future__ import annotations
+
+import grpc
+from btexec.client.blackboard import ValueRef
+from btexec.client.connection import Connection
+from btexec.client.descriptors import ProtoRegistry
+from btexec.client.errors import NoOperation
+from btexec.client.operation import Operation
+from btexec.client.states import OperationState
+from btexec.client.tree import as_tree
+from btexec.v1 import behavior_tree_pb2 as bt_pb2
+from btexec.v1 import executive_pb2
+from google.longrunning import operations_pb2
+
+
+class Executive:
+    """Runs trees on one executive."""
+
+    def __init__(
+        self,
+        channel: grpc.Channel,
+        registry: ProtoRegistry | None = None,
+        *,
+        rpc_timeout: float = 30.0,
+    ) -> None:
+        self._connection = Connection.on(
+            channel, registry if registry is not None else ProtoRegistry(), rpc_timeout
+        )
+        self._operation: Operation | None = None
+
+    def run(
+        self, tree: object, *, show_progress: bool = False, timeout: float | None = None
+    ) -> Operation:
+        """Run a tree, node, skill instance or list (a Sequence) and wait for its end.
+
+        Returns the operation on success (or when a Debug node suspends it); raises
+        ExecutionFailed naming the failing node and its message on failure.
+        """
+        operation = self.run_async(tree)
+        return operation.wait(timeout, show_progress=show_progress)
+
+    def run_async(self, tree: object) -> Operation:
+        """Create and start an operation; return it once it has started."""
+        message = tree if isinstance(tree, bt_pb2.BehaviorTree) else as_tree(tree, "run").proto()
+        created = self._connection.call(
+            "CreateOperation",
+            self._connection.executive.CreateOperation,
+            executive_pb2.CreateOperationRequest(behavior_tree=message),
+        )
+        operation = Operation(self._connection, created)
+        self._operation = operation
+        operation.proto = self._connection.call(
+            "StartOperation",
+            self._connection.executive.StartOperation,
+            executive_pb2.StartOperationRequest(name=operation.name),
+        )
+        return operation
+
+    @property
+    def operation(self) -> Operation:
+        """The latest operation this executive object started."""
+        if self._operation is None:
+            raise NoOperation("no operation yet: run a tree first (executive.run(...))")
+        return self._operation
+
+    def get_operation(self, name: str) -> Operation:
+        return Operation(self._connection, self._get(name))
+
+    def operations(self, states: list[OperationState] | None = None) -> list[Operation]:
+        """The executive's operations (first page), optionally only in some states."""
+        response = self._connection.call(
+            "ListOperations",
+            self._connection.executive.ListOperations,
+            executive_pb2.ListOperationsRequest(
+                states=[executive_pb2.OperationState.ValueType(state) for state in states or []]
+            ),
+        )
+        return [Operation(self._connection, proto) for proto in response.operations]
+
+    def _get(self, name: str) -> operations_pb2.Operation:
+        return self._connection.call(
+            "GetOperation",
+            self._connection.executive.GetOperation,
+            executive_pb2.GetOperationRequest(name=name),
+        )
+
+    def cancel(self, *, wait: bool = True, timeout: float | None = None) -> Operation:
+        return self.operation.cancel(wait=wait, timeout=timeout)
+
+    def suspend(self) -> Operation:
+        return self.operation.suspend()
+
+    def resume(self) -> Operation:
+        return self.operation.resume()
+
+    def await_value(self, value: ValueRef, *, timeout: float | None = None) -> None:
+        """Return once the value's key is on the latest operation's blackboard."""
+        self.operation.await_value(value, timeout=timeout)
+
+    def is_available(self, value: ValueRef) -> bool:
+        """Whether the value's key is on the latest operation's blackboard."""
+        return self.operation.is_available(value)
+
+    def get_value(self, value: ValueRef) -> object:
+        """A whole value as its message; a field path (``result.pose.z``) as Python data."""
+        return self.operation.get_value(value)

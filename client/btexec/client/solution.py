@@ -1,0 +1,91 @@
+"""connect(): one channel to an executive, its executive and its skills catalog."""
+
+from __future__ import annotations
+
+from types import TracebackType
+from typing import Self
+
+import grpc
+from btexec.client.errors import ExecutiveUnavailable, rejected
+from btexec.client.executive import Executive
+from btexec.client.skills import Skills
+from btexec.v1 import skill_pb2, skill_pb2_grpc
+from google.protobuf.message import Message
+
+_CHANNEL_OPTIONS = [
+    ("grpc.max_receive_message_length", 64 * 1024 * 1024),
+    ("grpc.max_send_message_length", 64 * 1024 * 1024),
+]
+
+
+class Solution:
+    """What a notebook works with: ``solution.executive`` and ``solution.skills``."""
+
+    def __init__(self, address: str, channel: grpc.Channel, skills: Skills, timeout: float) -> None:
+        self.address = address
+        self.channel = channel
+        self._timeout = timeout
+        self.skills = skills
+        self.executive = Executive(channel, skills.registry)
+
+    def update_skills(self) -> Skills:
+        """List the registry's skills again (after a skill server registered)."""
+        self.skills = _list_skills(self.channel, self.address, self._timeout)
+        self.executive = Executive(self.channel, self.skills.registry)
+        return self.skills
+
+    def message_class(self, full_name: str) -> type[Message]:
+        """A message class of the skills' descriptors (or a well-known one), e.g. for BT.Data."""
+        found = self.skills.registry.message_class(full_name)
+        if found is None:
+            raise LookupError(f"no message type {full_name} in the skills' descriptors")
+        return found
+
+    def close(self) -> None:
+        self.channel.close()
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        kind: type[BaseException] | None,
+        error: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"<Solution {self.address}: {len(self.skills)} skills>"
+
+
+def _list_skills(channel: grpc.Channel, address: str, timeout: float) -> Skills:
+    stub = skill_pb2_grpc.SkillRegistryStub(channel)
+    try:
+        response = stub.ListSkills(skill_pb2.ListSkillsRequest(), timeout=timeout)
+    except grpc.RpcError as error:
+        raise rejected(f"ListSkills at {address}", error) from None
+    return Skills.from_response(response)
+
+
+def connect(address: str, *, timeout: float = 10.0) -> Solution:
+    """Connect to the executive at host:port and load its skills catalog.
+
+    Raises ExecutiveUnavailable when nothing answers within timeout seconds.
+    """
+    channel = grpc.insecure_channel(address, options=_CHANNEL_OPTIONS)
+    try:
+        grpc.channel_ready_future(channel).result(timeout=timeout)
+    except grpc.FutureTimeoutError:
+        channel.close()
+        raise ExecutiveUnavailable(
+            "connect",
+            grpc.StatusCode.UNAVAILABLE,
+            f"no executive answered at {address} within {timeout} s",
+        ) from None
+    try:
+        skills = _list_skills(channel, address, timeout)
+    except BaseException:
+        channel.close()
+        raise
+    return Solution(address, channel, skills, timeout)
