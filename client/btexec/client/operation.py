@@ -211,7 +211,7 @@ class Operation:
         unavailable_since: float | None = None
         delay = 0.05
         tree = self.tree
-        kinds = {
+        kinds: dict[tuple[str, int], str] = {
             (tree_id, node.id): node.WhichOneof("kind") or "" for tree_id, node in _nodes(tree)
         }
         while True:
