@@ -12,7 +12,7 @@ import contextlib
 import signal
 import sys
 
-import grpc  # type: ignore[import-untyped]
+import grpc
 from btexec.world.service import serve_world
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 

@@ -4,8 +4,9 @@ The asyncio loop never calls PyBullet: it queues a command and awaits a future. 
 run as soon as the thread reaches them. A motion (a generator from Scene) is advanced one chunk
 of steps per turn, and queued commands are served between chunks, so reading inputs or poses
 while the arm moves answers within about a chunk (about a millisecond). One motion at a time:
-a second one is refused, not queued, because two moves fighting over one arm is a tree bug the
-author should hear about. Cancelling the awaiting task stops the motion at the next chunk.
+a second one waits up to BUSY_GRACE for the first to end, then is refused, because two moves
+fighting over one arm is a tree bug the author should hear about. Cancelling the awaiting
+task stops the motion at the next chunk.
 
 `stepSimulation` holds the GIL, so the thread gives isolation rather than parallelism; it
 sleeps(0) after every chunk so the event loop gets the GIL back promptly.
@@ -14,6 +15,7 @@ sleeps(0) after every chunk so the event loop gets the GIL back promptly.
 from __future__ import annotations
 
 import asyncio
+import collections
 import concurrent.futures
 import inspect
 import queue
@@ -27,6 +29,9 @@ from btexec.world.errors import ErrorKind, WorldError
 from btexec.world.scene import STEP_HZ, Scene
 
 T = TypeVar("T")
+
+# How long a motion that arrives while another runs waits before it is refused (s).
+BUSY_GRACE = 0.5
 
 
 @dataclass(eq=False)
@@ -54,14 +59,20 @@ class WorldActor:
     """Owns a Scene on its own thread; every call goes through `call` (async) or `call_sync`.
 
     realtime_factor > 0 paces motions to that multiple of real time (1.0 = real time); 0 runs
-    them as fast as the physics goes.
+    them as fast as the physics goes. busy_grace is how long (s) a motion that arrives while
+    another runs waits for it to end before being refused.
     """
 
-    def __init__(self, seed: int = 0, realtime_factor: float = 0.0) -> None:
+    def __init__(
+        self, seed: int = 0, realtime_factor: float = 0.0, busy_grace: float = BUSY_GRACE
+    ) -> None:
         if realtime_factor < 0:
             raise ValueError(f"realtime_factor must be >= 0, got {realtime_factor}")
+        if busy_grace < 0:
+            raise ValueError(f"busy_grace must be >= 0, got {busy_grace}")
         self.seed = seed
         self.realtime_factor = realtime_factor
+        self.busy_grace = busy_grace
         self._queue: queue.SimpleQueue[_Command | object] = queue.SimpleQueue()
         self._ready: concurrent.futures.Future[None] = concurrent.futures.Future()
         self._thread = threading.Thread(target=self._run, name="btexec-world", daemon=True)
@@ -106,40 +117,45 @@ class WorldActor:
         self._queue.put(command)
         return command
 
-    async def call(
-        self,
-        fn: Callable[[Scene], T | Generator[None, None, T]],
-        label: str,
-        motion: bool = False,
-        resets: bool = False,
-    ) -> T:
-        """Run fn(scene) on the world thread; if it returns a motion, run that to its end.
-
-        label names the call in errors ("move the robot"). motion=True declares that fn starts
-        a motion, so it is refused up front while another one runs; resets=True interrupts a
-        running motion instead. Cancelling the awaiting task cancels the command, or stops its
-        motion at the next chunk (the arm then holds where it is)."""
-        command = self._submit(fn, label, motion, resets)
+    async def _await(self, command: _Command) -> Any:
         try:
-            return await asyncio.wrap_future(command.future)  # type: ignore[no-any-return]
+            return await asyncio.wrap_future(command.future)
         except asyncio.CancelledError:
             command.cancel.set()
             command.future.cancel()
             raise
 
-    def call_sync(
+    async def call(self, fn: Callable[[Scene], T], label: str, resets: bool = False) -> T:
+        """Run a quick fn(scene) on the world thread, between motion chunks.
+
+        label names the call in errors ("reset the world"); resets=True ends a running motion
+        first (it fails ABORTED). Cancelling the awaiting task drops the command if it has
+        not run yet."""
+        return cast(T, await self._await(self._submit(fn, label, False, resets)))
+
+    async def run_motion(self, fn: Callable[[Scene], Generator[None, None, T]], label: str) -> T:
+        """Start the motion fn(scene) returns (fn validates eagerly) and run it to its end.
+
+        One motion at a time: while another runs this waits up to busy_grace, then fails
+        FAILED_PRECONDITION. Cancelling the awaiting task stops the motion at the next chunk;
+        the arm then holds where it is."""
+        return cast(T, await self._await(self._submit(fn, label, True, False)))
+
+    def call_sync(self, fn: Callable[[Scene], T], label: str, timeout: float | None = 60.0) -> T:
+        """`call` for synchronous callers (tests, benchmarks); never from the event loop."""
+        return cast(T, self._submit(fn, label, False, False).future.result(timeout))
+
+    def run_motion_sync(
         self,
-        fn: Callable[[Scene], T | Generator[None, None, T]],
+        fn: Callable[[Scene], Generator[None, None, T]],
         label: str,
-        motion: bool = False,
-        resets: bool = False,
         timeout: float | None = 60.0,
     ) -> T:
-        """`call` for synchronous callers (tests, benchmarks); never from the event loop."""
-        command = self._submit(fn, label, motion, resets)
-        return command.future.result(timeout)  # type: ignore[no-any-return]
+        """`run_motion` for synchronous callers (tests, benchmarks)."""
+        return cast(T, self._submit(fn, label, True, False).future.result(timeout))
 
     # ----------------------------------------------------------------- the thread
+    # Everything below runs on the world thread only.
 
     def _run(self) -> None:
         try:
@@ -148,26 +164,31 @@ class WorldActor:
             self._ready.set_exception(error)
             return
         self._ready.set_result(None)
-        active: _Active | None = None
+        self._active: _Active | None = None
+        self._parked: collections.deque[tuple[_Command, float]] = collections.deque()
         try:
             while True:
-                item = self._next(active, scene)
+                if self._active is None and self._parked:
+                    self._start(self._parked.popleft()[0], scene)
+                    continue
+                item = self._next(scene)
                 if item is _STOP:
                     break
                 if isinstance(item, _Command):
-                    active = self._handle(item, active, scene)
+                    self._handle(item, scene)
                     continue  # serve everything queued before the next chunk
-                if active is not None:
-                    active = self._advance(active)
+                if self._active is not None:
+                    self._advance(self._active)
+                    self._expire_parked()
                     time.sleep(0)
         finally:
-            if active is not None:
-                self._finish(active, WorldError(ErrorKind.UNAVAILABLE, "the world shut down"))
+            self._fail_all(WorldError(ErrorKind.UNAVAILABLE, "the world shut down"))
             self._drain_after_stop()
             scene.close()
 
-    def _next(self, active: _Active | None, scene: Scene) -> _Command | object | None:
+    def _next(self, scene: Scene) -> _Command | object | None:
         """The next queued command; None means: advance the active motion now."""
+        active = self._active
         if active is None:
             return self._queue.get()
         timeout = 0.0
@@ -182,64 +203,92 @@ class WorldActor:
         except queue.Empty:
             return None
 
-    def _handle(self, command: _Command, active: _Active | None, scene: Scene) -> _Active | None:
+    def _handle(self, command: _Command, scene: Scene) -> None:
         if not command.future.set_running_or_notify_cancel():
-            return active
-        if command.resets and active is not None:
-            self._finish(
-                active,
-                WorldError(
-                    ErrorKind.ABORTED,
-                    f"{active.command.label} was interrupted by {command.label}",
-                ),
+            return
+        active = self._active
+        if command.resets:
+            self._fail_all(
+                WorldError(ErrorKind.ABORTED, "{label} was interrupted by " + command.label)
             )
-            active = None
-        if command.motion and active is not None:
-            command.future.set_exception(
-                WorldError(
-                    ErrorKind.FAILED_PRECONDITION,
-                    f"cannot {command.label}: the world is busy with {active.command.label};"
-                    " wait for it to finish or cancel it",
-                )
-            )
-            return active
+        elif command.motion and active is not None:
+            if active.command.cancel.is_set():
+                # Its caller has gone: end it now so the new motion is not refused.
+                self._finish(active, self._cancelled(active.command))
+            else:
+                # The running motion may be about to end (or be cancelled by a caller whose
+                # cancellation is still on its way): wait a little before refusing.
+                self._parked.append((command, time.perf_counter() + self.busy_grace))
+                return
+        self._start(command, scene)
+
+    def _start(self, command: _Command, scene: Scene) -> None:
+        if command.cancel.is_set():
+            command.future.set_exception(self._cancelled(command))
+            return
         try:
             result = command.fn(scene)
         except BaseException as error:
             command.future.set_exception(error)
-            return active
+            return
         if not inspect.isgenerator(result):
             command.future.set_result(result)
-            return active
-        if active is not None:  # an undeclared motion while another runs
+            return
+        if self._active is not None:  # an undeclared motion while another runs
             result.close()
-            command.future.set_exception(
-                WorldError(ErrorKind.FAILED_PRECONDITION, f"cannot {command.label}: world busy")
-            )
-            return active
+            command.future.set_exception(self._busy(command, self._active))
+            return
         motion = cast(Generator[None, None, Any], result)
-        return _Active(command, motion, scene.step_count, time.perf_counter())
+        self._active = _Active(command, motion, scene.step_count, time.perf_counter())
 
-    def _advance(self, active: _Active) -> _Active | None:
+    def _advance(self, active: _Active) -> None:
         command = active.command
         if command.cancel.is_set():
-            self._finish(active, WorldError(ErrorKind.CANCELLED, f"{command.label} was cancelled"))
-            return None
+            self._finish(active, self._cancelled(command))
+            return
         try:
             next(active.motion)
         except StopIteration as stop:
+            self._active = None
             command.future.set_result(stop.value)
-            return None
         except BaseException as error:
+            self._active = None
             command.future.set_exception(error)
-            return None
-        return active
+
+    def _expire_parked(self) -> None:
+        now = time.perf_counter()
+        while self._parked and self._parked[0][1] <= now and self._active is not None:
+            command, _ = self._parked.popleft()
+            command.future.set_exception(self._busy(command, self._active))
 
     @staticmethod
-    def _finish(active: _Active, error: WorldError) -> None:
+    def _busy(command: _Command, active: _Active) -> WorldError:
+        return WorldError(
+            ErrorKind.FAILED_PRECONDITION,
+            f"cannot {command.label}: the world is busy with {active.command.label};"
+            " wait for it to finish or cancel it",
+        )
+
+    @staticmethod
+    def _cancelled(command: _Command) -> WorldError:
+        return WorldError(ErrorKind.CANCELLED, f"{command.label} was cancelled")
+
+    def _finish(self, active: _Active, error: WorldError) -> None:
+        self._active = None
         active.motion.close()
         if not active.command.future.done():
             active.command.future.set_exception(error)
+
+    def _fail_all(self, error: WorldError) -> None:
+        """End the running motion and refuse the parked ones ("{label}" in the message is
+        replaced by each one's label)."""
+        if self._active is not None:
+            label = self._active.command.label
+            self._finish(self._active, WorldError(error.kind, error.message.format(label=label)))
+        while self._parked:
+            command, _ = self._parked.popleft()
+            message = error.message.format(label=command.label)
+            command.future.set_exception(WorldError(error.kind, message))
 
     def _drain_after_stop(self) -> None:
         while True:

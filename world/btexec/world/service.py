@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from collections.abc import Callable, Generator
 from dataclasses import dataclass
-from typing import TypeVar
+from typing import TYPE_CHECKING, Any, TypeAlias, TypeVar
 
-import grpc  # type: ignore[import-untyped]
+import grpc
 from btexec.v1 import world_pb2 as pb
 from btexec.v1 import world_pb2_grpc
 from btexec.world.actor import WorldActor
@@ -14,6 +14,9 @@ from btexec.world.errors import ErrorKind, WorldError
 from btexec.world.scene import Scene
 
 T = TypeVar("T")
+
+if TYPE_CHECKING:
+    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 
 SERVICE_NAME: str = pb.DESCRIPTOR.services_by_name["WorldService"].full_name
 
@@ -27,61 +30,58 @@ class WorldServicer(world_pb2_grpc.WorldServiceServicer):
         self.actor = actor
 
     async def _call(
-        self,
-        context: grpc.aio.ServicerContext,
-        fn: Callable[[Scene], T | Generator[None, None, T]],
-        label: str,
-        motion: bool = False,
-        resets: bool = False,
+        self, context: Context, fn: Callable[[Scene], T], label: str, resets: bool = False
     ) -> T:
         try:
-            return await self.actor.call(fn, label, motion=motion, resets=resets)
+            return await self.actor.call(fn, label, resets=resets)
+        except WorldError as error:
+            await context.abort(_CODES[error.kind], error.message)
+            raise  # unreachable: abort raises
+
+    async def _motion(
+        self, context: Context, fn: Callable[[Scene], Generator[None, None, T]], label: str
+    ) -> T:
+        try:
+            return await self.actor.run_motion(fn, label)
         except WorldError as error:
             await context.abort(_CODES[error.kind], error.message)
             raise  # unreachable: abort raises
 
     async def ListObjects(
-        self, request: pb.ListObjectsRequest, context: grpc.aio.ServicerContext
+        self, request: pb.ListObjectsRequest, context: Context
     ) -> pb.ListObjectsResponse:
         return await self._call(context, lambda s: s.list_objects(), "list objects")
 
-    async def GetObject(
-        self, request: pb.GetObjectRequest, context: grpc.aio.ServicerContext
-    ) -> pb.WorldObject:
+    async def GetObject(self, request: pb.GetObjectRequest, context: Context) -> pb.WorldObject:
         return await self._call(context, lambda s: s.get_object(request.name), "get an object")
 
     async def SetObjectPose(
-        self, request: pb.SetObjectPoseRequest, context: grpc.aio.ServicerContext
+        self, request: pb.SetObjectPoseRequest, context: Context
     ) -> pb.WorldObject:
-        return await self._call(
+        return await self._motion(
             context,
             lambda s: s.set_object_pose(request.name, request.pose),
             f"set the pose of {request.name!r}",
-            motion=True,
         )
 
     async def GetRobotState(
-        self, request: pb.GetRobotStateRequest, context: grpc.aio.ServicerContext
+        self, request: pb.GetRobotStateRequest, context: Context
     ) -> pb.RobotState:
         return await self._call(context, lambda s: s.robot_state(), "get the robot state")
 
     async def MoveRobot(
-        self, request: pb.MoveRobotRequest, context: grpc.aio.ServicerContext
+        self, request: pb.MoveRobotRequest, context: Context
     ) -> pb.MoveRobotResponse:
-        return await self._call(context, lambda s: s.move(request), "move the robot", motion=True)
+        return await self._motion(context, lambda s: s.move(request), "move the robot")
 
-    async def Grasp(
-        self, request: pb.GraspRequest, context: grpc.aio.ServicerContext
-    ) -> pb.GraspResponse:
-        return await self._call(context, lambda s: s.grasp(request.force), "grasp", motion=True)
+    async def Grasp(self, request: pb.GraspRequest, context: Context) -> pb.GraspResponse:
+        return await self._motion(context, lambda s: s.grasp(request.force), "grasp")
 
-    async def Release(
-        self, request: pb.ReleaseRequest, context: grpc.aio.ServicerContext
-    ) -> pb.ReleaseResponse:
-        return await self._call(context, lambda s: s.release(), "release", motion=True)
+    async def Release(self, request: pb.ReleaseRequest, context: Context) -> pb.ReleaseResponse:
+        return await self._motion(context, lambda s: s.release(), "release")
 
     async def SetMotionEnabled(
-        self, request: pb.SetMotionEnabledRequest, context: grpc.aio.ServicerContext
+        self, request: pb.SetMotionEnabledRequest, context: Context
     ) -> pb.RobotState:
         return await self._call(
             context,
@@ -89,37 +89,27 @@ class WorldServicer(world_pb2_grpc.WorldServiceServicer):
             "set motion enabled",
         )
 
-    async def ReadIo(
-        self, request: pb.ReadIoRequest, context: grpc.aio.ServicerContext
-    ) -> pb.DigitalIo:
+    async def ReadIo(self, request: pb.ReadIoRequest, context: Context) -> pb.DigitalIo:
         return await self._call(context, lambda s: s.read_io(), "read I/O")
 
-    async def WriteOutputs(
-        self, request: pb.WriteOutputsRequest, context: grpc.aio.ServicerContext
-    ) -> pb.DigitalIo:
+    async def WriteOutputs(self, request: pb.WriteOutputsRequest, context: Context) -> pb.DigitalIo:
         return await self._call(
             context, lambda s: s.write_outputs(request.outputs), "write outputs"
         )
 
-    async def ForceInputs(
-        self, request: pb.ForceInputsRequest, context: grpc.aio.ServicerContext
-    ) -> pb.DigitalIo:
+    async def ForceInputs(self, request: pb.ForceInputsRequest, context: Context) -> pb.DigitalIo:
         return await self._call(context, lambda s: s.force_inputs(request.inputs), "force inputs")
 
-    async def Step(
-        self, request: pb.StepRequest, context: grpc.aio.ServicerContext
-    ) -> pb.StepResponse:
-        return await self._call(context, lambda s: s.step(request.steps), "step", motion=True)
+    async def Step(self, request: pb.StepRequest, context: Context) -> pb.StepResponse:
+        return await self._motion(context, lambda s: s.step(request.steps), "step")
 
-    async def Reset(
-        self, request: pb.ResetRequest, context: grpc.aio.ServicerContext
-    ) -> pb.ResetResponse:
+    async def Reset(self, request: pb.ResetRequest, context: Context) -> pb.ResetResponse:
         return await self._call(
             context, lambda s: s.reset(request.seed), "reset the world", resets=True
         )
 
     async def RenderSnapshot(
-        self, request: pb.RenderSnapshotRequest, context: grpc.aio.ServicerContext
+        self, request: pb.RenderSnapshotRequest, context: Context
     ) -> pb.RenderSnapshotResponse:
         return await self._call(
             context,
@@ -128,7 +118,7 @@ class WorldServicer(world_pb2_grpc.WorldServiceServicer):
         )
 
     async def EstimatePose(
-        self, request: pb.EstimatePoseRequest, context: grpc.aio.ServicerContext
+        self, request: pb.EstimatePoseRequest, context: Context
     ) -> pb.EstimatePoseResponse:
         return await self._call(
             context,
@@ -136,9 +126,7 @@ class WorldServicer(world_pb2_grpc.WorldServiceServicer):
             "estimate a pose",
         )
 
-    async def GetWorldInfo(
-        self, request: pb.GetWorldInfoRequest, context: grpc.aio.ServicerContext
-    ) -> pb.WorldInfo:
+    async def GetWorldInfo(self, request: pb.GetWorldInfoRequest, context: Context) -> pb.WorldInfo:
         return await self._call(context, lambda s: s.info(), "get world info")
 
 
