@@ -83,6 +83,7 @@ class _Compiler:
         self.pairs: list[tuple[bt.Node, RuntimeNode]] = []
         self.tree_ids: dict[str, str] = {}
         self.count = 0
+        self.compiled: dict[tuple[str, bool], Expression] = {}
 
     # -- trees ---------------------------------------------------------------
 
@@ -357,6 +358,10 @@ class _Compiler:
         return cond.SubTreeCondition(root, sub.tree_id)
 
     def expression(self, text: str, path: str, boolean: bool = False) -> Expression:
+        """Each distinct text is compiled once per tree (programs are immutable)."""
+        known = self.compiled.get((text, boolean))
+        if known is not None:
+            return known
         if not text.strip():
             raise TreeError(path, "empty CEL expression")
         try:
@@ -364,13 +369,21 @@ class _Compiler:
         except CelCompileError as error:
             raise TreeError(path, f"CEL does not compile: {error}") from None
         if boolean:
-            try:
-                constant = expression.evaluate({})
-            except CelError:
-                return expression  # reads the blackboard: checked when it runs
-            if not isinstance(constant, (bool, celtypes.BoolType)):
-                raise TreeError(path, f"condition '{text}' is {cel_type_name(constant)}, not bool")
+            self._check_boolean(expression, path)
+        self.compiled[(text, boolean)] = expression
         return expression
+
+    @staticmethod
+    def _check_boolean(expression: Expression, path: str) -> None:
+        """A condition that reads nothing is evaluated now: it must be a bool."""
+        try:
+            constant = expression.evaluate({})
+        except CelError:
+            return  # reads the blackboard: checked when it runs
+        if not isinstance(constant, (bool, celtypes.BoolType)):
+            raise TreeError(
+                path, f"condition '{expression.text}' is {cel_type_name(constant)}, not bool"
+            )
 
 
 def _join(path: str, name: str) -> str:
