@@ -181,7 +181,8 @@ async def test_without_a_deadline_in_the_context_the_grpc_deadline_is_used(
     shown = struct_pb2.Struct()
     (await _execute(extra_stub, "show_context")).Unpack(shown)
     deadline = datetime.fromisoformat(str(shown["deadline"]))
-    assert timedelta(seconds=8) < deadline - datetime.now(UTC) <= timedelta(seconds=10)
+    # gRPC sends the timeout rounded up, so the server may see slightly more than 10 s.
+    assert timedelta(seconds=8) < deadline - datetime.now(UTC) <= timedelta(seconds=11)
 
 
 async def test_declared_defaults_are_published_and_used_without_parameters(

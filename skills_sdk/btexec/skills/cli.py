@@ -41,7 +41,13 @@ def main(
         metavar="HOST:PORT",
         help=f"address to serve on; port 0 picks a free one (default {DEFAULT_LISTEN})",
     )
-    parser.add_argument("--log-level", default="WARNING", help="logging level (default WARNING)")
+    parser.add_argument(
+        "--log-level",
+        type=str.lower,
+        choices=["debug", "info", "warning", "error"],
+        default="warning",
+        help="logging level on stderr (default warning; info shows cancelled skills)",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr)
     if configure is not None:
