@@ -1,0 +1,506 @@
+"""Protobuf values <-> celpy values, driven by message descriptors.
+
+celpy knows nothing of protobuf, and ``json_format.MessageToDict`` breaks ordinary conditions
+(int64 as strings, enums as names, camelCase names, defaults dropped). This module converts
+from the descriptor instead, once per blackboard write:
+
+* field names stay snake_case; int32/int64/sint/sfixed -> int, uint/fixed -> uint,
+  float/double -> double, enums -> int, bytes -> bytes, repeated -> list, map -> map;
+* wrappers (``google.protobuf.*Value``) -> their primitive (an unset wrapper field is null),
+  Timestamp/Duration -> timestamp/duration (microsecond precision: celpy's limit),
+  Struct/Value/ListValue -> JSON-like values, Any -> unpacked through ``resolve_any``;
+* a top-level wrapper message becomes the plain primitive, so ``counter < 3`` works.
+
+A converted message is a :class:`MessageValue` holding only the fields that are *present*
+(set message/optional/oneof fields, non-empty repeated fields, non-default proto3 scalars).
+The CEL engine (``cel.py``) returns the declared default for an absent field, and answers
+``has(m.f)`` from presence, so both reading defaults and ``has()`` follow CEL's rules.
+
+The reverse direction: :func:`cel_to_value` (a ``google.protobuf.Value``, for the Evaluate RPC),
+:func:`cel_to_any` (for Data nodes) and :func:`cel_type_name` (for error messages).
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime
+import math
+from collections.abc import Callable
+from functools import partial
+from typing import Any, cast
+
+from celpy import celtypes
+from google.protobuf import (
+    any_pb2,
+    descriptor_pool,
+    duration_pb2,
+    message_factory,
+    struct_pb2,
+    timestamp_pb2,
+    wrappers_pb2,
+)
+from google.protobuf.descriptor import Descriptor, EnumDescriptor, FieldDescriptor
+from google.protobuf.message import Message
+
+__all__ = [
+    "ConversionError",
+    "MessageValue",
+    "cel_to_any",
+    "cel_to_value",
+    "cel_type_name",
+    "message_to_cel",
+]
+
+ResolveAny = Callable[[any_pb2.Any], Message]
+
+_UTC = datetime.UTC
+_EPOCH = datetime.datetime(1970, 1, 1, tzinfo=_UTC)
+_MAX_EXACT_DOUBLE_INT = 2**53
+
+
+class ConversionError(ValueError):
+    """A value that cannot be converted (an Any of an unknown type, a value CEL cannot hold)."""
+
+
+class MessageValue(celtypes.MessageType):
+    """A protobuf message as CEL sees it: a map of its present fields plus its descriptor."""
+
+    def __init__(self, descriptor: Descriptor, fields: dict[celtypes.StringType, Any]) -> None:
+        dict.__init__(self, fields)  # type: ignore[misc]
+        self.descriptor = descriptor
+
+    @property
+    def type_name(self) -> str:
+        return str(self.descriptor.full_name)
+
+    def __repr__(self) -> str:
+        return f"MessageValue({self.type_name}, {dict.__repr__(self)})"
+
+
+# --------------------------------------------------------------------------- proto -> CEL
+
+_int = partial(int.__new__, celtypes.IntType)
+_uint = partial(int.__new__, celtypes.UintType)
+_bool = partial(int.__new__, celtypes.BoolType)
+_double = partial(float.__new__, celtypes.DoubleType)
+_string = partial(str.__new__, celtypes.StringType)
+_bytes = partial(bytes.__new__, celtypes.BytesType)
+
+_T = FieldDescriptor
+_SCALAR: dict[int, Callable[[Any], Any]] = {
+    _T.TYPE_DOUBLE: _double,
+    _T.TYPE_FLOAT: _double,
+    _T.TYPE_INT32: _int,
+    _T.TYPE_INT64: _int,
+    _T.TYPE_SINT32: _int,
+    _T.TYPE_SINT64: _int,
+    _T.TYPE_SFIXED32: _int,
+    _T.TYPE_SFIXED64: _int,
+    _T.TYPE_UINT32: _uint,
+    _T.TYPE_UINT64: _uint,
+    _T.TYPE_FIXED32: _uint,
+    _T.TYPE_FIXED64: _uint,
+    _T.TYPE_BOOL: _bool,
+    _T.TYPE_STRING: _string,
+    _T.TYPE_BYTES: _bytes,
+    _T.TYPE_ENUM: _int,
+}
+
+_WRAPPERS: dict[str, Callable[[Any], Any]] = {
+    "google.protobuf.DoubleValue": _double,
+    "google.protobuf.FloatValue": _double,
+    "google.protobuf.Int32Value": _int,
+    "google.protobuf.Int64Value": _int,
+    "google.protobuf.UInt32Value": _uint,
+    "google.protobuf.UInt64Value": _uint,
+    "google.protobuf.BoolValue": _bool,
+    "google.protobuf.StringValue": _string,
+    "google.protobuf.BytesValue": _bytes,
+}
+
+# Per descriptor: field number -> (CEL name, converter(value, resolve_any)).
+_FieldPlan = tuple[celtypes.StringType, Callable[[Any, ResolveAny | None], Any]]
+_PLANS: dict[Descriptor, dict[int, _FieldPlan]] = {}
+_DEFAULTS: dict[Descriptor, dict[str, Any]] = {}
+
+
+def message_to_cel(msg: Message, resolve_any: ResolveAny | None = None) -> Any:
+    """Converts ``msg`` (any message, well-known types included) to a celpy value.
+
+    ``resolve_any`` unpacks a ``google.protobuf.Any`` into a message; without it the type is
+    looked up in the default descriptor pool. Raises :class:`ConversionError` for an Any whose
+    type is unknown.
+    """
+    return _convert_message(msg, resolve_any)
+
+
+def _convert_message(msg: Message, resolve_any: ResolveAny | None) -> Any:
+    descriptor = cast(Descriptor, msg.DESCRIPTOR)
+    special = _SPECIAL.get(descriptor.full_name)
+    if special is not None:
+        return special(msg, resolve_any)
+    plan = _PLANS.get(descriptor)
+    if plan is None:
+        plan = _plan_for(descriptor)
+    fields = {}
+    for field, value in msg.ListFields():
+        try:
+            name, convert = plan[field.number]
+        except KeyError:  # an extension: not addressable from CEL by name here
+            continue
+        fields[name] = convert(value, resolve_any)
+    return MessageValue(descriptor, fields)
+
+
+def _plan_for(descriptor: Descriptor) -> dict[int, _FieldPlan]:
+    plan = {f.number: (_string(f.name), _field_converter(f)) for f in descriptor.fields}
+    _PLANS[descriptor] = plan
+    return plan
+
+
+def message_type_of(field: FieldDescriptor) -> Descriptor:
+    """The message type of a message field."""
+    message_type = field.message_type
+    if message_type is None:  # pragma: no cover - only asked of message fields
+        raise ConversionError(f"field {field.full_name} is not a message field")
+    return message_type
+
+
+def enum_type_of(field: FieldDescriptor) -> EnumDescriptor:
+    """The enum type of an enum field."""
+    enum_type = field.enum_type
+    if enum_type is None:  # pragma: no cover - only asked of enum fields
+        raise ConversionError(f"field {field.full_name} is not an enum field")
+    return enum_type
+
+
+def is_map_field(field: FieldDescriptor) -> bool:
+    """Whether ``field`` is a protobuf map (a repeated map-entry message)."""
+    return bool(
+        field.type == _T.TYPE_MESSAGE
+        and field.message_type is not None
+        and message_type_of(field).GetOptions().map_entry
+    )
+
+
+def _element_converter(field: FieldDescriptor) -> Callable[[Any, ResolveAny | None], Any]:
+    if field.type == _T.TYPE_MESSAGE or field.type == _T.TYPE_GROUP:
+        return _convert_message
+    scalar = _SCALAR[field.type]
+    return lambda value, _resolve: scalar(value)
+
+
+def _field_converter(field: FieldDescriptor) -> Callable[[Any, ResolveAny | None], Any]:
+    if is_map_field(field):
+        key_convert = _element_converter(message_type_of(field).fields_by_name["key"])
+        value_convert = _element_converter(message_type_of(field).fields_by_name["value"])
+
+        def convert_map(value: Any, resolve: ResolveAny | None) -> celtypes.MapType:
+            result = celtypes.MapType()
+            for k, v in value.items():
+                dict.__setitem__(result, key_convert(k, resolve), value_convert(v, resolve))
+            return result
+
+        return convert_map
+    element = _element_converter(field)
+    if field.is_repeated:
+        return lambda value, resolve: celtypes.ListType([element(v, resolve) for v in value])
+    return element
+
+
+def _timestamp(msg: Any, _resolve: ResolveAny | None = None) -> celtypes.TimestampType:
+    moment = _EPOCH + datetime.timedelta(seconds=msg.seconds, microseconds=msg.nanos // 1000)
+    return celtypes.TimestampType(moment)
+
+
+def _duration(msg: Any, _resolve: ResolveAny | None = None) -> celtypes.DurationType:
+    micros = int(msg.nanos / 1000)  # truncates toward zero, like the nanos themselves
+    return celtypes.DurationType(datetime.timedelta(seconds=msg.seconds, microseconds=micros))
+
+
+def _struct(msg: Any, resolve: ResolveAny | None = None) -> celtypes.MapType:
+    result = celtypes.MapType()
+    for key, value in msg.fields.items():
+        dict.__setitem__(result, _string(key), _value(value))
+    return result
+
+
+def _list_value(msg: Any, resolve: ResolveAny | None = None) -> celtypes.ListType:
+    return celtypes.ListType([_value(v) for v in msg.values])
+
+
+def _value(msg: Any, resolve: ResolveAny | None = None) -> Any:
+    kind = msg.WhichOneof("kind")
+    if kind == "number_value":
+        return _double(msg.number_value)
+    if kind == "string_value":
+        return _string(msg.string_value)
+    if kind == "bool_value":
+        return _bool(msg.bool_value)
+    if kind == "struct_value":
+        return _struct(msg.struct_value)
+    if kind == "list_value":
+        return _list_value(msg.list_value)
+    return None  # null_value or unset
+
+
+def _any(msg: Any, resolve: ResolveAny | None) -> Any:
+    return _convert_message(unpack_any(msg, resolve), resolve)
+
+
+def unpack_any(packed: any_pb2.Any, resolve: ResolveAny | None = None) -> Message:
+    """Unpacks ``packed`` with ``resolve`` or, without it, from the default descriptor pool."""
+    if resolve is not None:
+        return resolve(packed)
+    type_name = packed.type_url.rpartition("/")[2]
+    try:
+        descriptor = descriptor_pool.Default().FindMessageTypeByName(type_name)
+    except KeyError:
+        raise ConversionError(
+            f"cannot unpack Any of type {packed.type_url!r}: the type is not known"
+        ) from None
+    message = message_factory.GetMessageClass(descriptor)()
+    if not packed.Unpack(message):  # pragma: no cover - type checked above
+        raise ConversionError(f"cannot unpack Any of type {packed.type_url!r}")
+    return message
+
+
+def _wrapper(convert: Callable[[Any], Any]) -> Callable[[Any, ResolveAny | None], Any]:
+    return lambda msg, _resolve: convert(msg.value)
+
+
+_SPECIAL: dict[str, Callable[[Any, ResolveAny | None], Any]] = {
+    **{name: _wrapper(convert) for name, convert in _WRAPPERS.items()},
+    "google.protobuf.Timestamp": _timestamp,
+    "google.protobuf.Duration": _duration,
+    "google.protobuf.Struct": _struct,
+    "google.protobuf.Value": _value,
+    "google.protobuf.ListValue": _list_value,
+    "google.protobuf.Any": _any,
+}
+
+
+# --------------------------------------------------------------------------- defaults
+
+
+def field_default(descriptor: Descriptor, name: str) -> Any:
+    """The CEL value of an absent field ``name`` of ``descriptor``; KeyError if not declared."""
+    cache = _DEFAULTS.get(descriptor)
+    if cache is None:
+        cache = _DEFAULTS[descriptor] = {}
+    try:
+        return cache[name]
+    except KeyError:
+        pass
+    field = descriptor.fields_by_name[name]  # KeyError: no such field
+    value = _default_for(field)
+    if not isinstance(value, list | dict):  # lists and maps are made fresh for every read
+        cache[name] = value
+    return value
+
+
+def has_field(descriptor: Descriptor, name: str) -> bool:
+    """Whether ``descriptor`` declares a field ``name``."""
+    return name in descriptor.fields_by_name
+
+
+def _default_for(field: FieldDescriptor) -> Any:
+    if is_map_field(field):
+        return celtypes.MapType()
+    if field.is_repeated:
+        return celtypes.ListType()
+    if field.type == _T.TYPE_MESSAGE or field.type == _T.TYPE_GROUP:
+        full_name = message_type_of(field).full_name
+        if full_name in _WRAPPERS or full_name in ("google.protobuf.Value", "google.protobuf.Any"):
+            return None
+        if full_name == "google.protobuf.Timestamp":
+            return celtypes.TimestampType(_EPOCH)
+        if full_name == "google.protobuf.Duration":
+            return celtypes.DurationType(datetime.timedelta(0))
+        if full_name == "google.protobuf.Struct":
+            return celtypes.MapType()
+        if full_name == "google.protobuf.ListValue":
+            return celtypes.ListType()
+        return MessageValue(message_type_of(field), {})
+    if field.type == _T.TYPE_ENUM:
+        return _int(field.default_value)
+    return _SCALAR[field.type](field.default_value)
+
+
+# --------------------------------------------------------------------------- CEL -> proto
+
+
+def cel_type_name(value: Any) -> str:
+    """The CEL type name of a celpy value, for messages: 'int', 'map', 'btexec.v1.Node' ..."""
+    if value is None:
+        return "null_type"
+    if isinstance(value, bool | celtypes.BoolType):
+        return "bool"
+    if isinstance(value, celtypes.UintType):
+        return "uint"
+    if isinstance(value, int):
+        return "int"
+    if isinstance(value, float):
+        return "double"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, bytes):
+        return "bytes"
+    if isinstance(value, list):
+        return "list"
+    if isinstance(value, MessageValue):
+        return value.type_name
+    if isinstance(value, dict):
+        return "map"
+    if isinstance(value, datetime.datetime):
+        return "google.protobuf.Timestamp"
+    if isinstance(value, datetime.timedelta):
+        return "google.protobuf.Duration"
+    if isinstance(value, type):
+        return "type"
+    return type(value).__name__
+
+
+def format_duration(value: datetime.timedelta) -> str:
+    """A duration in protobuf JSON form: '1.5s', '-0.000001s'."""
+    micros = (value.days * 86400 + value.seconds) * 1_000_000 + value.microseconds
+    sign = "-" if micros < 0 else ""
+    seconds, rest = divmod(abs(micros), 1_000_000)
+    return f"{sign}{seconds}.{rest:06d}".rstrip("0").rstrip(".") + "s"
+
+
+def format_timestamp(value: datetime.datetime) -> str:
+    """A timestamp in RFC 3339 UTC form, as protobuf JSON writes it."""
+    utc = value.astimezone(_UTC) if value.tzinfo is not None else value
+    text = utc.strftime("%Y-%m-%dT%H:%M:%S")
+    if utc.microsecond:
+        text += f".{utc.microsecond:06d}".rstrip("0")
+    return text + "Z"
+
+
+def cel_to_value(value: Any) -> struct_pb2.Value:
+    """Converts a celpy value to a ``google.protobuf.Value`` (JSON-like).
+
+    Integers go to ``number_value`` when a double holds them exactly (|v| <= 2**53), otherwise
+    to ``string_value`` (as protobuf JSON writes int64); bytes become base64 strings,
+    timestamps and durations their JSON strings, a message a struct of its present fields.
+    """
+    result = struct_pb2.Value()
+    fill_value(result, value)
+    return result
+
+
+def fill_value(result: struct_pb2.Value, value: Any) -> None:
+    """Sets ``result`` to the JSON-like form of celpy ``value`` (see :func:`cel_to_value`)."""
+    if value is None:
+        result.null_value = struct_pb2.NULL_VALUE
+    elif isinstance(value, bool | celtypes.BoolType):
+        result.bool_value = bool(value)
+    elif isinstance(value, int):
+        if abs(value) <= _MAX_EXACT_DOUBLE_INT:
+            result.number_value = float(value)
+        else:
+            result.string_value = str(int(value))
+    elif isinstance(value, float):
+        result.number_value = float(value)
+    elif isinstance(value, str):
+        result.string_value = str(value)
+    elif isinstance(value, bytes):
+        result.string_value = base64.b64encode(value).decode("ascii")
+    elif isinstance(value, list):
+        result.list_value.SetInParent()
+        for item in value:
+            fill_value(result.list_value.values.add(), item)
+    elif isinstance(value, dict):
+        result.struct_value.SetInParent()
+        for key, item in value.items():
+            fill_value(result.struct_value.fields[_key_text(key)], item)
+    elif isinstance(value, datetime.datetime):
+        result.string_value = format_timestamp(value)
+    elif isinstance(value, datetime.timedelta):
+        result.string_value = format_duration(value)
+    elif isinstance(value, type):
+        result.string_value = _type_value_name(value)
+    else:
+        raise ConversionError(f"cannot convert a CEL {cel_type_name(value)} to a JSON value")
+
+
+def _key_text(key: Any) -> str:
+    if isinstance(key, bool | celtypes.BoolType):
+        return "true" if key else "false"
+    return str(int(key)) if isinstance(key, int) else str(key)
+
+
+_TYPE_VALUE_NAMES: dict[type, str] = {
+    celtypes.BoolType: "bool",
+    celtypes.IntType: "int",
+    celtypes.UintType: "uint",
+    celtypes.DoubleType: "double",
+    celtypes.StringType: "string",
+    celtypes.BytesType: "bytes",
+    celtypes.ListType: "list",
+    celtypes.MapType: "map",
+    celtypes.MessageType: "map",
+    celtypes.TimestampType: "google.protobuf.Timestamp",
+    celtypes.DurationType: "google.protobuf.Duration",
+    celtypes.TypeType: "type",
+    type(None): "null_type",
+}
+
+
+def _type_value_name(value: type) -> str:
+    return _TYPE_VALUE_NAMES.get(value, value.__name__)
+
+
+def cel_to_any(value: Any) -> any_pb2.Any:
+    """Packs a celpy value for the blackboard (Data nodes).
+
+    bool -> BoolValue, int -> Int64Value, uint -> UInt64Value, double -> DoubleValue,
+    string -> StringValue, bytes -> BytesValue, list -> ListValue, map -> Struct,
+    timestamp/duration -> Timestamp/Duration, null -> Value(null), and a converted message
+    back into its own message type.
+    """
+    message: Message
+    if isinstance(value, bool | celtypes.BoolType):
+        message = wrappers_pb2.BoolValue(value=bool(value))
+    elif isinstance(value, celtypes.UintType):
+        message = wrappers_pb2.UInt64Value(value=int(value))
+    elif isinstance(value, int):
+        message = wrappers_pb2.Int64Value(value=int(value))
+    elif isinstance(value, float):
+        message = wrappers_pb2.DoubleValue(value=float(value))
+    elif isinstance(value, str):
+        message = wrappers_pb2.StringValue(value=str(value))
+    elif isinstance(value, bytes):
+        message = wrappers_pb2.BytesValue(value=bytes(value))
+    elif isinstance(value, datetime.datetime):
+        message = timestamp_pb2.Timestamp()
+        message.FromDatetime(value.astimezone(_UTC) if value.tzinfo else value)
+    elif isinstance(value, datetime.timedelta):
+        message = duration_pb2.Duration()
+        message.FromTimedelta(value)
+    elif isinstance(value, list):
+        message = struct_pb2.ListValue()
+        for item in value:
+            fill_value(message.values.add(), item)
+    elif isinstance(value, MessageValue):
+        from btexec.server.assignments import message_from_cel
+
+        message = message_from_cel(value.descriptor, value, where=value.type_name)
+    elif isinstance(value, dict):
+        message = struct_pb2.Struct()
+        for key, item in value.items():
+            fill_value(message.fields[_key_text(key)], item)
+    elif value is None:
+        message = struct_pb2.Value(null_value=struct_pb2.NULL_VALUE)
+    else:
+        raise ConversionError(f"cannot store a CEL {cel_type_name(value)} on the blackboard")
+    packed = any_pb2.Any()
+    packed.Pack(message)
+    return packed
+
+
+def is_integral(value: float) -> bool:
+    """Whether a double holds a whole number (no NaN, no infinity)."""
+    number = float(value)  # celtypes.DoubleType refuses to compare with an int
+    return math.isfinite(number) and number == math.floor(number)
