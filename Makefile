@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 PKGS   := protos client skills_sdk world server
 STAMP  := $(VENV)/.installed
 GEN    := protos/btexec/v1/executive_pb2.py
-PROTOS := $(wildcard protos/btexec/v1/*.proto)
+PROTOS := $(shell find protos -name "*.proto")
 export HOME_BUF := $(CURDIR)/build/buf-home
 
 .PHONY: install protos test lint typecheck demo bench clean
@@ -43,4 +43,4 @@ bench: install
 	$(BIN)/python bench/run_all.py
 
 clean:
-	rm -rf $(VENV) build var protos/btexec/v1/*_pb2*.py protos/btexec/v1/*_pb2*.pyi
+	find protos -name "*_pb2*.py*" -delete; rm -rf $(VENV) build var
