@@ -9,7 +9,14 @@ from __future__ import annotations
 
 from btexec.client.skills import Skills
 from btexec.v1 import executive_pb2, skill_pb2
-from google.protobuf import any_pb2, descriptor_pb2, struct_pb2, timestamp_pb2, wrappers_pb2
+from google.protobuf import (
+    any_pb2,
+    descriptor_pb2,
+    duration_pb2,
+    struct_pb2,
+    timestamp_pb2,
+    wrappers_pb2,
+)
 
 F = descriptor_pb2.FieldDescriptorProto
 PACKAGE = "test.skills.v1"
@@ -34,7 +41,14 @@ def _file() -> descriptor_pb2.FileDescriptorProto:
         name="test/skills/v1/test.proto",
         package=PACKAGE,
         syntax="proto3",
-        dependency=["google/protobuf/timestamp.proto", "google/protobuf/wrappers.proto"],
+        # struct.proto is left out of the set on purpose: the registry takes a well-known
+        # file missing from a set from the default pool.
+        dependency=[
+            "google/protobuf/timestamp.proto",
+            "google/protobuf/wrappers.proto",
+            "google/protobuf/duration.proto",
+            "google/protobuf/struct.proto",
+        ],
     )
     mode = file.enum_type.add(name="Mode")
     mode.value.add(name="MODE_UNSPECIFIED", number=0)
@@ -75,6 +89,10 @@ def _file() -> descriptor_pb2.FileDescriptorProto:
             _field("fast", 7, F.TYPE_BOOL),
             _field("slow", 8, F.TYPE_BOOL),
             _field("count", 9, F.TYPE_UINT32),
+            _field("wait", 10, F.TYPE_MESSAGE, type_name=".google.protobuf.Duration"),
+            _field("data", 11, F.TYPE_MESSAGE, type_name=".google.protobuf.Struct"),
+            _field("at", 12, F.TYPE_MESSAGE, type_name=".google.protobuf.Timestamp"),
+            _field("any", 13, F.TYPE_MESSAGE, type_name=".google.protobuf.Value"),
         ],
     }
     for name, fields in messages.items():
@@ -102,6 +120,7 @@ def file_set() -> descriptor_pb2.FileDescriptorSet:
         file=[
             _proto_of(timestamp_pb2.DESCRIPTOR),
             _proto_of(wrappers_pb2.DESCRIPTOR),
+            _proto_of(duration_pb2.DESCRIPTOR),
             _file(),
         ]
     )

@@ -67,17 +67,23 @@ class ProtoRegistry:
         for name in files:
             load(name, ())
 
-    def find_descriptor(self, full_name: str) -> Descriptor | None:
-        """The message descriptor of that name, from the skills' pools or the default one."""
-        for pool in (*self._pools, descriptor_pool.Default()):
+    def find_descriptor(
+        self, full_name: str, prefer: descriptor_pool.DescriptorPool | None = None
+    ) -> Descriptor | None:
+        """The message descriptor of that name: from the preferred pool (a skill's own),
+        else the skills' pools in order, else the default pool."""
+        pools = [prefer] if prefer is not None else []
+        for pool in (*pools, *self._pools, descriptor_pool.Default()):
             try:
                 return pool.FindMessageTypeByName(full_name)
             except KeyError:
                 continue
         return None
 
-    def message_class(self, full_name: str) -> type[Message] | None:
-        descriptor = self.find_descriptor(full_name)
+    def message_class(
+        self, full_name: str, prefer: descriptor_pool.DescriptorPool | None = None
+    ) -> type[Message] | None:
+        descriptor = self.find_descriptor(full_name, prefer)
         return None if descriptor is None else message_factory.GetMessageClass(descriptor)
 
     def unpack(self, value: any_pb2.Any) -> Message:

@@ -10,6 +10,7 @@ Every error names the skill, the parameter path and the expected type.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable, Mapping
 from datetime import datetime, timedelta
 from typing import cast
@@ -190,11 +191,7 @@ class _Filler:
                 if field.type == FieldDescriptor.TYPE_MESSAGE:
                     container.add()
                 else:
-                    container.append(
-                        field.default_value
-                        if field.type != FieldDescriptor.TYPE_ENUM
-                        else _enum_of(field).values[0].number
-                    )
+                    container.append(_zero(field))
             elif field.type == FieldDescriptor.TYPE_MESSAGE:
                 self.message(container.add(), item, item_path)
             else:
@@ -208,7 +205,7 @@ class _Filler:
         container = getattr(message, field.name)
         container.clear()
         for key, item in value.items():
-            item_path = f"{path}[{key!r}]"
+            item_path = f"{path}[{json.dumps(key) if isinstance(key, str) else key}]"
             checked_key = self.scalar(key_field, key, f"{path} (a key)")
             if isinstance(item, BlackboardValue | CelExpression):
                 raise ValueError(
@@ -299,6 +296,22 @@ class _Filler:
             f"{self.skill}: parameter {path!r} expects enum {enum.full_name} "
             f"({_enum_names(enum)}), got {_got(value)}"
         )
+
+
+def _zero(field: FieldDescriptor) -> object:
+    """The zero value of a scalar field's element, as a placeholder for an assignment."""
+    kind = field.type
+    if kind == FieldDescriptor.TYPE_BOOL:
+        return False
+    if kind in (FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT):
+        return 0.0
+    if kind == FieldDescriptor.TYPE_STRING:
+        return ""
+    if kind == FieldDescriptor.TYPE_BYTES:
+        return b""
+    if kind == FieldDescriptor.TYPE_ENUM:
+        return _enum_of(field).values[0].number
+    return 0
 
 
 def _is_seconds(value: object) -> bool:

@@ -15,7 +15,7 @@ import keyword
 import uuid
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from btexec.client.blackboard_value import BlackboardValue, check_key, descriptor_of, key_prefix
 from btexec.client.descriptors import ProtoRegistry
@@ -40,11 +40,12 @@ class SkillInfo:
 
     @classmethod
     def from_proto(cls, skill: skill_pb2.Skill, registry: ProtoRegistry) -> SkillInfo:
+        pool = None
         if skill.file_descriptor_set.file:
-            registry.add_file_set(skill.file_descriptor_set, skill.id)
+            pool = registry.add_file_set(skill.file_descriptor_set, skill.id)
         parameter_class: type[Message] | None = empty_pb2.Empty
         if skill.parameter_type:
-            parameter_class = registry.message_class(skill.parameter_type)
+            parameter_class = registry.message_class(skill.parameter_type, pool)
             if parameter_class is None:
                 raise ValueError(
                     f"skill {skill.id}: its parameter type {skill.parameter_type} is not in "
@@ -53,7 +54,7 @@ class SkillInfo:
         assert parameter_class is not None
         return_type = None
         if skill.return_type:
-            return_type = registry.find_descriptor(skill.return_type)
+            return_type = registry.find_descriptor(skill.return_type, pool)
             if return_type is None:
                 raise ValueError(
                     f"skill {skill.id}: its return type {skill.return_type} is not in its "
@@ -240,12 +241,12 @@ class Skills:
     def ids(self) -> list[str]:
         return sorted(self._classes)
 
-    def __getattr__(self, name: str) -> type[SkillCall]:
+    def __getattr__(self, name: str) -> Any:  # a generated skill class or a package namespace
         if name.startswith("__"):
             raise AttributeError(name)
         attributes = self.__dict__.get("_attributes", {})
         if name in attributes:
-            return attributes[name]  # type: ignore[no-any-return]
+            return attributes[name]
         if name in self.__dict__.get("_broken", {}):
             raise AttributeError(f"skill {name} cannot be used: {self._broken[name]}")
         raise AttributeError(
