@@ -7,6 +7,8 @@ executive as CEL and comes back as plain Python.
 
 from __future__ import annotations
 
+from typing import Any
+
 import grpc
 from btexec.client.blackboard_value import BlackboardValue, CelExpression, check_key
 from btexec.client.descriptors import ProtoRegistry
@@ -89,7 +91,7 @@ class Blackboard:
                 ) from None
             raise failure from None
 
-    def get_value(self, value: ValueRef) -> object:
+    def get_value(self, value: ValueRef) -> Any:
         """A whole value as its message; a field path (or CEL text) as a Python value."""
         key, expression = _target(value)
         if expression is None:

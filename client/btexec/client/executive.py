@@ -7,6 +7,8 @@ cancel/suspend/resume act on the latest operation this object started.
 
 from __future__ import annotations
 
+from typing import Any
+
 import grpc
 from btexec.client.blackboard import ValueRef
 from btexec.client.connection import Connection
@@ -108,6 +110,6 @@ class Executive:
         """Whether the value's key is on the latest operation's blackboard."""
         return self.operation.is_available(value)
 
-    def get_value(self, value: ValueRef) -> object:
+    def get_value(self, value: ValueRef) -> Any:
         """A whole value as its message; a field path (``result.pose.z``) as Python data."""
         return self.operation.get_value(value)

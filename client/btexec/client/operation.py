@@ -11,7 +11,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterator
-from typing import Self
+from typing import Any, Self
 
 import grpc
 from btexec.client.blackboard import Blackboard, ValueRef
@@ -169,7 +169,7 @@ class Operation:
         )
         return self.wait(timeout, show_progress=show_progress) if wait else self
 
-    def get_value(self, value: ValueRef) -> object:
+    def get_value(self, value: ValueRef) -> Any:
         return self.blackboard.get_value(value)
 
     def is_available(self, value: ValueRef) -> bool:
