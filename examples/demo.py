@@ -15,9 +15,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from launch import executive, skill_server  # noqa: E402
-
-from btexec.client import BT, connect  # noqa: E402
+from btexec.client import BT, connect
+from launch import executive, skill_server
 
 
 def build_tree(skills: object) -> object:
@@ -25,23 +24,33 @@ def build_tree(skills: object) -> object:
     inputs = s.dio_read_input()  # type: ignore[attr-defined]
     enable = s.enable_motion(clear_faults=inputs.result[0])  # type: ignore[attr-defined]
     flaky = s.fail_n_times(tag="demo", n=2)  # type: ignore[attr-defined]
-    retry = BT.Retry(max_tries=3, child=flaky,
-                     recovery=s.echo(text="recovering"))  # type: ignore[attr-defined]
-    pose = s.estimate_pose(object="cube",  # type: ignore[attr-defined]
-                           return_value_key="estimate_pose_result")
-    good = BT.Branch(if_condition=BT.Blackboard("estimate_pose_result.score > 0.5"),
-                     then_child=s.echo(text="pose is good"),  # type: ignore[attr-defined]
-                     else_child=s.echo(text="pose is poor"))  # type: ignore[attr-defined]
+    retry = BT.Retry(max_tries=3, child=flaky, recovery=s.echo(text="recovering"))  # type: ignore[attr-defined]
+    pose = s.estimate_pose(
+        object="cube",  # type: ignore[attr-defined]
+        return_value_key="estimate_pose_result",
+    )
+    good = BT.Branch(
+        if_condition=BT.Blackboard("estimate_pose_result.score > 0.5"),
+        then_child=s.echo(text="pose is good"),  # type: ignore[attr-defined]
+        else_child=s.echo(text="pose is poor"),
+    )  # type: ignore[attr-defined]
     loop = BT.Loop(max_times=3, name="three laps")
     loop.set_do_child(s.echo(text="lap", number=loop.loop_counter))  # type: ignore[attr-defined]
-    together = BT.Parallel([s.sleep(seconds=0.2),  # type: ignore[attr-defined]
-                            s.echo(text="while sleeping")], name="together")  # type: ignore[attr-defined]
+    together = BT.Parallel(
+        [
+            s.sleep(seconds=0.2),  # type: ignore[attr-defined]
+            s.echo(text="while sleeping"),
+        ],
+        name="together",
+    )  # type: ignore[attr-defined]
     return BT.Sequence([inputs, enable, retry, pose, good, loop, together], name="demo"), pose
 
 
 def main() -> int:
-    with skill_server("basic.py") as skills_address, \
-            executive(skills_address, extra=["--no-world"]) as address:
+    with (
+        skill_server("basic.py") as skills_address,
+        executive(skills_address, extra=["--no-world"]) as address,
+    ):
         solution = connect(address)
         tree, pose = build_tree(solution.skills)
         print("running the demo tree; each line is one node state change:")

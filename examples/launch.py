@@ -19,8 +19,14 @@ BIN = Path(sys.executable).parent
 @contextlib.contextmanager
 def process(argv: Sequence[str], label: str, timeout: float = 60.0) -> Iterator[str]:
     """Run argv until the block ends; yields the address it printed."""
-    child = subprocess.Popen(list(argv), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                             text=True, cwd=REPO, env=dict(os.environ, PYTHONUNBUFFERED="1"))
+    child = subprocess.Popen(
+        list(argv),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=REPO,
+        env=dict(os.environ, PYTHONUNBUFFERED="1"),
+    )
     assert child.stdout is not None
     address = ""
     deadline = time.monotonic() + timeout
@@ -46,7 +52,9 @@ def process(argv: Sequence[str], label: str, timeout: float = 60.0) -> Iterator[
         print(f"stopped {label}", flush=True)
 
 
-def executive(*skill_servers: str, extra: Sequence[str] = ()) -> contextlib.AbstractContextManager[str]:
+def executive(
+    *skill_servers: str, extra: Sequence[str] = ()
+) -> contextlib.AbstractContextManager[str]:
     argv = [str(BIN / "btexec"), "serve", "--listen", "127.0.0.1:0", "--db", ":memory:"]
     for address in skill_servers:
         argv += ["--skill-server", address]
@@ -54,6 +62,11 @@ def executive(*skill_servers: str, extra: Sequence[str] = ()) -> contextlib.Abst
 
 
 def skill_server(script: str, *extra: str) -> contextlib.AbstractContextManager[str]:
-    argv = [sys.executable, str(REPO / "examples" / "skills" / script), "--listen",
-            "127.0.0.1:0", *extra]
+    argv = [
+        sys.executable,
+        str(REPO / "examples" / "skills" / script),
+        "--listen",
+        "127.0.0.1:0",
+        *extra,
+    ]
     return process(argv, f"skill server {script}")

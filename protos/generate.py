@@ -53,7 +53,7 @@ def generate() -> None:
     ]
     plugins = _mypy_protobuf_plugins()
     if plugins:
-        args += plugins + [f"--mypy_out={HERE}", f"--mypy_grpc_out={HERE}"]
+        args += [*plugins, f"--mypy_out={HERE}", f"--mypy_grpc_out={HERE}"]
     else:
         args += [f"--pyi_out={HERE}"]
     rc = protoc.main(args + sources)

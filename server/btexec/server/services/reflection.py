@@ -47,11 +47,15 @@ class ChainedPool:
         return self._first("FindAllExtensions", message)
 
 
-def enable_reflection(server: grpc.aio.Server, service_names: Sequence[str],
-                      skill_pool: Callable[[], descriptor_pool.DescriptorPool | None]) -> None:
+def enable_reflection(
+    server: grpc.aio.Server,
+    service_names: Sequence[str],
+    skill_pool: Callable[[], descriptor_pool.DescriptorPool | None],
+) -> None:
     def pools() -> list[descriptor_pool.DescriptorPool]:
         extra = skill_pool()
         return [descriptor_pool.Default()] + ([extra] if extra is not None else [])
 
-    reflection.enable_server_reflection([*service_names, reflection.SERVICE_NAME], server,
-                                        pool=ChainedPool(pools))
+    reflection.enable_server_reflection(
+        [*service_names, reflection.SERVICE_NAME], server, pool=ChainedPool(pools)
+    )
