@@ -93,7 +93,18 @@ def test_str_and_f_strings_give_cel_text(skills: Skills) -> None:
     assert condition.proto().blackboard.cel_expression == (
         "estimate_pose_result.score > 0.75 && loop_counter_x < 3"
     )
-    assert BT.Blackboard(estimate.result.pose).cel_expression == "estimate_pose_result.pose"
+    flag = skills.echo(return_value_key="e").result.flag
+    assert BT.Blackboard(flag).cel_expression == "e.flag"
+    inputs = skills.dio_read_input(return_value_key="inputs").result
+    assert BT.Blackboard(inputs[0]).cel_expression == "inputs[0]"  # unknown type: allowed
+    with pytest.raises(
+        TypeError,
+        match=r"a condition needs a bool, and estimate_pose_result.pose "
+        r"is test.skills.v1.Pose",
+    ):
+        BT.Blackboard(estimate.result.pose)
+    with pytest.raises(TypeError, match=r"estimate_pose_result.score is double"):
+        BT.Blackboard(estimate.result.score)
 
 
 def test_references_are_read_only_and_refuse_truth_and_iteration(skills: Skills) -> None:

@@ -12,7 +12,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterable
 from typing import TYPE_CHECKING, Self
 
-from btexec.client.blackboard_value import BlackboardValue, CelExpression
+from btexec.client.blackboard_value import BlackboardValue, CelExpression, shape_of
 from btexec.client.ids import Build
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 
@@ -61,6 +61,15 @@ class Blackboard(Condition):
                 "BT.Blackboard takes CEL text or a blackboard reference, not "
                 f"{type(cel_expression).__name__}"
             )
+        if isinstance(cel_expression, BlackboardValue):
+            shape = shape_of(cel_expression)
+            is_bool = shape.kind == "scalar" and shape.cel_type == "bool"
+            if shape.kind != "dynamic" and not is_bool:
+                raise TypeError(
+                    f"BT.Blackboard({cel_expression}): a condition needs a bool, and "
+                    f"{cel_expression} is {shape.describe()}; compare it, e.g. "
+                    f"BT.Blackboard(f'{{{cel_expression}}} > 0.5')"
+                )
         self.cel_expression = str(cel_expression)
         if not self.cel_expression.strip():
             raise ValueError("BT.Blackboard: the CEL expression is empty")

@@ -44,14 +44,20 @@ class Operation:
         self.events: list[executive_pb2.NodeStateEvent] = []
         self._last_sequence = 0
         self._lock = threading.Lock()
+        self._metadata: tuple[operations_pb2.Operation, executive_pb2.RunMetadata] | None = None
 
     # --- what it is ------------------------------------------------------------------------
 
     @property
     def metadata(self) -> executive_pb2.RunMetadata:
+        """The run metadata of the latest proto (unpacked once per proto)."""
+        cached = self._metadata
+        if cached is not None and cached[0] is self.proto:
+            return cached[1]
         metadata = executive_pb2.RunMetadata()
         if self.proto.HasField("metadata"):
             self.proto.metadata.Unpack(metadata)
+        self._metadata = (self.proto, metadata)
         return metadata
 
     @property
