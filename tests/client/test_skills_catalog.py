@@ -275,7 +275,13 @@ def test_messages_live_in_a_private_pool(skills: Skills) -> None:
     # Well-known result types keep their helpers.
     result_type = skills.dio_read_input.info.return_type
     assert result_type is not None and result_type.full_name == "google.protobuf.ListValue"
-    assert isinstance(struct_pb2.ListValue(), struct_pb2.ListValue)
+    from google.protobuf import any_pb2
+
+    packed = any_pb2.Any()
+    packed.Pack(struct_pb2.ListValue(values=[struct_pb2.Value(bool_value=True)]))
+    unpacked = skills.registry.unpack(packed)
+    assert isinstance(unpacked, struct_pb2.ListValue) and unpacked.values[0].bool_value
+    assert skills.registry.unpack(any_pb2.Any(type_url="type.googleapis.com/x.Unknown")).type_url
 
 
 def test_a_skill_with_broken_descriptors_is_reported_not_fatal() -> None:

@@ -17,6 +17,7 @@ import pytest
 from btexec.client import BT, ExecutionFailed, Solution, connect
 from btexec.client.skills import SkillCall
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
+from google.protobuf import struct_pb2
 
 from tests.support.processes import executive_argv, skill_server_argv, started
 
@@ -229,6 +230,7 @@ def test_return_value_as_parameter(solution: Solution) -> None:
     consumed = executive.get_value(result_consumer.result)
     assert consumed.faults_cleared is first_input
     inputs = executive.get_value(result_provider.result)
+    assert isinstance(inputs, struct_pb2.ListValue)  # a whole value: its message
     assert inputs.values[0].bool_value is first_input
 
 

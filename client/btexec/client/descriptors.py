@@ -71,9 +71,12 @@ class ProtoRegistry:
         self, full_name: str, prefer: descriptor_pool.DescriptorPool | None = None
     ) -> Descriptor | None:
         """The message descriptor of that name: from the preferred pool (a skill's own),
-        else the skills' pools in order, else the default pool."""
+        else the skills' pools in order, else the default pool. Well-known types come
+        from the default pool first, so values are the usual classes (struct_pb2.ListValue)."""
         pools = [prefer] if prefer is not None else []
-        for pool in (*pools, *self._pools, descriptor_pool.Default()):
+        default = descriptor_pool.Default()
+        first = [default] if full_name.startswith("google.protobuf.") else []
+        for pool in (*first, *pools, *self._pools, default):
             try:
                 return pool.FindMessageTypeByName(full_name)
             except KeyError:
