@@ -281,7 +281,8 @@ def test_messages_live_in_a_private_pool(skills: Skills) -> None:
     packed.Pack(struct_pb2.ListValue(values=[struct_pb2.Value(bool_value=True)]))
     unpacked = skills.registry.unpack(packed)
     assert isinstance(unpacked, struct_pb2.ListValue) and unpacked.values[0].bool_value
-    assert skills.registry.unpack(any_pb2.Any(type_url="type.googleapis.com/x.Unknown")).type_url
+    unknown = any_pb2.Any(type_url="type.googleapis.com/x.Unknown")
+    assert skills.registry.unpack(unknown) is unknown  # an unknown type stays an Any
 
 
 def test_a_skill_with_broken_descriptors_is_reported_not_fatal() -> None:
