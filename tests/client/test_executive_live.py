@@ -68,6 +68,19 @@ def test_run_async_then_wait_prints_one_line_per_change(
     assert any(line.endswith("echo (node 3): RUNNING -> SUCCEEDED") for line in lines)
 
 
+def test_run_async_can_print_progress_in_the_background(
+    solution: Solution, capsys: pytest.CaptureFixture[str]
+) -> None:
+    operation = solution.executive.run_async(solution.skills.noop(), show_progress=True)
+    assert operation.progress_thread is not None
+    operation.progress_thread.join(30)
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-1].endswith(f"operation {operation.name}: SUCCEEDED")
+    assert len(lines) == len(operation.events) >= 5
+    assert operation.wait(timeout=30).state is OperationState.SUCCEEDED
+    assert capsys.readouterr().out == ""  # the events were printed once
+
+
 def test_run_takes_trees_nodes_skills_lists_and_protos(solution: Solution) -> None:
     skills, executive = solution.skills, solution.executive
     echo = skills.echo(text="x")

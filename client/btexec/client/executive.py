@@ -48,8 +48,11 @@ class Executive:
         operation = self.run_async(tree)
         return operation.wait(timeout, show_progress=show_progress)
 
-    def run_async(self, tree: object) -> Operation:
-        """Create and start an operation; return it once it has started."""
+    def run_async(self, tree: object, *, show_progress: bool = False) -> Operation:
+        """Create and start an operation; return it once it has started.
+
+        With show_progress a background thread prints the state changes as they come.
+        """
         message = tree if isinstance(tree, bt_pb2.BehaviorTree) else as_tree(tree, "run").proto()
         created = self._connection.call(
             "CreateOperation",
@@ -63,6 +66,8 @@ class Executive:
             self._connection.executive.StartOperation,
             executive_pb2.StartOperationRequest(name=operation.name),
         )
+        if show_progress:
+            operation.print_progress_in_background()
         return operation
 
     @property

@@ -17,6 +17,7 @@ import grpc
 from btexec.client.blackboard import Blackboard, ValueRef
 from btexec.client.connection import Connection
 from btexec.client.errors import (
+    BtexecError,
     ExecutionCanceled,
     ExecutionFailed,
     ExecutiveUnavailable,
@@ -44,6 +45,7 @@ class Operation:
         self.events: list[executive_pb2.NodeStateEvent] = []
         self._last_sequence = 0
         self._lock = threading.Lock()
+        self.progress_thread: threading.Thread | None = None
         self._metadata: tuple[operations_pb2.Operation, executive_pb2.RunMetadata] | None = None
 
     # --- what it is ------------------------------------------------------------------------
@@ -134,6 +136,20 @@ class Operation:
         """
         self._wait(timeout, show_progress, return_on_suspend)
         return self._outcome()
+
+    def print_progress_in_background(self) -> threading.Thread:
+        """Print each state change from a daemon thread until the execution ends."""
+
+        def follow() -> None:
+            try:
+                self._wait(None, True, return_on_suspend=False)
+            except BtexecError as error:
+                print(f"progress of {self.name} stopped: {error}", flush=True)
+
+        thread = threading.Thread(target=follow, name=f"progress {self.name}", daemon=True)
+        self.progress_thread = thread
+        thread.start()
+        return thread
 
     def cancel(self, *, wait: bool = True, timeout: float | None = None) -> Self:
         """Cancel the execution (in-flight skill calls too); by default wait until it ended."""
