@@ -20,12 +20,15 @@ from __future__ import annotations
 
 import datetime
 import importlib
+import importlib.util
 import math
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -84,9 +87,10 @@ def load_protos() -> ModuleType:
     if "simple" in _modules:
         return _modules["simple"]
     out = Path(tempfile.mkdtemp(prefix="btexec-celspec-"))
-    import grpc_tools
-
-    include = Path(grpc_tools.__file__).parent / "_proto"
+    tools = importlib.util.find_spec("grpc_tools")
+    if tools is None or tools.origin is None:
+        raise RuntimeError("grpc_tools (grpcio-tools) is needed to generate the cel-spec protos")
+    include = Path(tools.origin).parent / "_proto"
     command = [
         sys.executable,
         "-m",
@@ -111,6 +115,7 @@ def load_protos() -> ModuleType:
         simple = importlib.import_module("cel.expr.conformance.test.simple_pb2")
     finally:
         sys.path.remove(str(out))
+        shutil.rmtree(out, ignore_errors=True)  # the modules are loaded; leave nothing behind
     _modules["simple"] = simple
     return simple
 
@@ -199,7 +204,9 @@ def load_cases(names: list[str] | None = None) -> Iterator[Case]:
     simple = load_protos()
     for name in names or FILES:
         parsed = simple.SimpleTestFile()
-        text_format.Parse((DATA / f"{name}.textproto").read_text(), parsed)
+        with warnings.catch_warnings():  # protobuf's unescaping warns about the data's '\?'
+            warnings.simplefilter("ignore", DeprecationWarning)
+            text_format.Parse((DATA / f"{name}.textproto").read_text(), parsed)
         for section in parsed.section:
             for test in section.test:
                 yield _case(name, section.name, test)

@@ -343,7 +343,7 @@ def _set_field(message: Message, field: FieldDescriptor, value: Any, where: str)
         target = getattr(message, name)
         target.clear()
         for key, item in value.items():
-            item_where = f"{where}[{key!r}]"
+            item_where = f"{where}[{_describe(key).split(' ', 1)[-1]}]"
             converted_key = _scalar(key_field, key, item_where)
             if _is_message(value_field):
                 built = message_from_cel(message_type_of(value_field), item, item_where)
@@ -443,7 +443,9 @@ def message_from_cel(descriptor: Descriptor, value: Any, where: str) -> Message:
             )
         field = descriptor.fields_by_name.get(str(key))
         if field is None:
-            raise AssignmentError(f"parameter {where!r}: {descriptor.name} has no field {key!r}")
+            raise AssignmentError(
+                f"parameter {where!r}: {descriptor.name} has no field {str(key)!r}"
+            )
         _set_field(message, field, item, f"{where}.{key}")
     return message
 

@@ -76,7 +76,7 @@ __all__ = [
 MAX_EXPRESSION_LENGTH = 4096
 """Longest expression text accepted (characters); conditions are one-liners."""
 
-MAX_NESTING_DEPTH = 200
+MAX_NESTING_DEPTH = 400
 """Deepest (compacted) parse tree accepted; keeps evaluation well inside the recursion limit."""
 
 _MAX_TIME_TEXT = 64  # duration()/timestamp() string arguments
@@ -471,6 +471,7 @@ _WRAPPER_CLASSES: dict[type, Any] = {
 }
 
 _MACROS = {"has", "dyn"}
+_QUANTIFIERS = frozenset({"all", "exists", "exists_one"})
 _METHOD_MACROS = {"map": 2, "filter": 2, "all": 2, "exists": 2, "exists_one": 2, "reduce": 4}
 _KNOWN_FUNCTIONS = frozenset(base_functions) | frozenset(_FUNCTIONS)
 
@@ -682,18 +683,60 @@ class _Evaluator(Evaluator):
                 return dict.__getitem__(member, name)
             except KeyError:
                 return CELEvalError(f"no such field {name!r}", tree=tree)
-        if isinstance(member, celtypes.MapType):
-            try:
-                return dict.__getitem__(member, name)
-            except KeyError:
-                return CELEvalError(f"no such key {name!r} in map", tree=tree)
         if isinstance(member, CELEvalError):
             return member
         if isinstance(member, NameContainer):
             if name in member:
                 return member[name].value
             return CELEvalError(f"unknown name {name!r}", tree=tree)
+        if isinstance(member, dict):
+            try:
+                return dict.__getitem__(member, name)
+            except KeyError:
+                return CELEvalError(f"no such key {name!r} in map", tree=tree)
         return CELEvalError(f"{_tn(member)} has no fields (selecting {name!r})", tree=tree)
+
+    def member_dot_arg(self, tree: Tree) -> Any:
+        """all/exists/exists_one with CEL's error rules and short-circuits; the rest: celpy."""
+        children: Any = tree.children
+        name = children[1].value
+        if name in _QUANTIFIERS and len(children) == 3 and len(children[2].children) == 2:
+            variable, body = children[2].children
+            variable = _unwrap(variable)
+            if variable.data == "primary" and variable.children[0].data == "ident":
+                return self._quantify(name, children[0], variable.children[0].children[0], body)
+        return super().member_dot_arg(tree)
+
+    def _quantify(self, name: str, target_tree: Tree, variable: Any, body: Tree) -> Any:
+        target = self.visit(target_tree)
+        if isinstance(target, CELEvalError):
+            return target
+        if not isinstance(target, list | dict) or isinstance(target, MessageValue):
+            return CELEvalError(f"no such overload: {_tn(target)}.{name}()", token=variable)
+        nested = self.sub_evaluator(body)
+        error: CELEvalError | None = None
+        count = 0
+        for item in list(target):
+            nested.set_activation({variable.value: item})
+            value = nested.visit(body)
+            if isinstance(value, CELEvalError):
+                error = error or value
+                continue
+            if not isinstance(value, celtypes.BoolType):
+                error = error or CELEvalError(
+                    f"no such overload: the predicate of {name}() is {_tn(value)}, not bool"
+                )
+                continue
+            if name == "exists" and value:
+                return _TRUE
+            if name == "all" and not value:
+                return _FALSE
+            count += bool(value)
+        if error is not None:
+            return error
+        if name == "exists_one":
+            return _TRUE if count == 1 else _FALSE
+        return _TRUE if name == "all" else _FALSE
 
     def member_index(self, tree: Tree) -> Any:
         member_tree, index_tree = tree.children
@@ -897,6 +940,7 @@ def _depth(root: Tree) -> int:
 def _compact(root: Tree) -> Tree:
     """Drops single-child pass-through nodes (expr -> conditionalor -> ... -> member)."""
     for node in list(root.iter_subtrees()):
+        node.data = str(node.data)  # a plain str: lark's Token compares slowly
         if node.data in _KEEP_CHILDREN:
             continue
         node.children = [_unwrap(c) for c in node.children]
