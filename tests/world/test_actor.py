@@ -126,6 +126,8 @@ def test_sync_calls_and_a_seed(shared_scene: Scene) -> None:
         assert actor.call_sync(lambda s: s.info().seed, "info") == 9
         stepped = actor.run_motion_sync(lambda s: s.step(100), "step")
         assert stepped.info.step_count >= 100
+        info = actor.call_sync(lambda s: s.info(), "info")
+        assert info.busy_seconds >= info.physics_seconds > 0
     finally:
         actor.close()
 

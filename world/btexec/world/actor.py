@@ -178,7 +178,7 @@ class WorldActor:
                     self._handle(item, scene)
                     continue  # serve everything queued before the next chunk
                 if self._active is not None:
-                    self._advance(self._active)
+                    self._advance(self._active, scene)
                     self._expire_parked()
                     time.sleep(0)
         finally:
@@ -226,11 +226,15 @@ class WorldActor:
         if command.cancel.is_set():
             command.future.set_exception(self._cancelled(command))
             return
+        started = time.perf_counter()
         try:
             result = command.fn(scene)
         except BaseException as error:
             command.future.set_exception(error)
             return
+        finally:
+            if not command.resets:  # a reset zeroes the counter itself
+                scene.busy_seconds += time.perf_counter() - started
         if not inspect.isgenerator(result):
             command.future.set_result(result)
             return
@@ -241,11 +245,12 @@ class WorldActor:
         motion = cast(Generator[None, None, Any], result)
         self._active = _Active(command, motion, scene.step_count, time.perf_counter())
 
-    def _advance(self, active: _Active) -> None:
+    def _advance(self, active: _Active, scene: Scene) -> None:
         command = active.command
         if command.cancel.is_set():
             self._finish(active, self._cancelled(command))
             return
+        started = time.perf_counter()
         try:
             next(active.motion)
         except StopIteration as stop:
@@ -254,6 +259,8 @@ class WorldActor:
         except BaseException as error:
             self._active = None
             command.future.set_exception(error)
+        finally:
+            scene.busy_seconds += time.perf_counter() - started
 
     def _expire_parked(self) -> None:
         now = time.perf_counter()

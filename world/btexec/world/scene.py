@@ -193,6 +193,7 @@ class Scene:
         self._perception_rng = random.Random(seed + 1_000_003)
         self.step_count = 0
         self.physics_seconds = 0.0
+        self.busy_seconds = 0.0  # kept by the WorldActor
         self._reset_wall = time.perf_counter()
         self.plane = p("loadURDF", "plane.urdf")
         self.table = p("loadURDF", "table/table.urdf", [0.5, 0.0, 0.0], useFixedBase=True)
@@ -238,6 +239,7 @@ class Scene:
         self.forced_inputs: dict[int, bool] = {}
         self.outputs = [False] * OUTPUT_COUNT
         run_to_end(self._settle(min_steps=24, max_steps=480))
+        self.busy_seconds = self.physics_seconds  # the settling; the actor adds the rest
         return pb.ResetResponse(objects=self._object_list(), info=self.info())
 
     # ----------------------------------------------------------------- stepping
@@ -259,6 +261,7 @@ class Scene:
                 self.step_count / self.physics_seconds if self.physics_seconds > 0 else 0.0
             ),
             wall_seconds=time.perf_counter() - self._reset_wall,
+            busy_seconds=self.busy_seconds,
         )
 
     def step(self, steps: int) -> Motion[pb.StepResponse]:
@@ -446,10 +449,11 @@ class Scene:
     # ----------------------------------------------------------------- moves
 
     def _solve_ik(
-        self, pos: Sequence[float], orn: Sequence[float]
+        self, pos: Sequence[float], orn: Sequence[float], good_enough: float = 1e-4
     ) -> tuple[list[float], float, float]:
-        """IK with joint limits and rest poses, refined from its own answer; returns the joint
-        solution and the position and orientation error of its forward kinematics."""
+        """IK with joint limits and rest poses, refined from its own answer until its forward
+        kinematics is within good_enough (metres); returns the joint solution and the position
+        and orientation error of its forward kinematics."""
         p = self._p
         saved = p("getJointStates", self.robot, ARM_JOINTS)
         lower = [*self._lower, 0.0, 0.0]
@@ -484,7 +488,7 @@ class Scene:
                 orn_err = _angle_between(fk_orn, orn)
                 if best is None or err + 0.1 * orn_err < best[1] + 0.1 * best[2]:
                     best = (arm, err, orn_err)
-                if err < 1e-4 and orn_err < 1e-3:
+                if err < good_enough and orn_err < 0.01:
                     break
         finally:
             for j, s in zip(ARM_JOINTS, saved, strict=True):
@@ -531,7 +535,7 @@ class Scene:
                     f"pose.z={pos[2]:.3f} is below the table top ({TABLE_TOP} + 5 mm clearance)",
                 )
             self._require_motion("move")
-            q, err, orn_err = self._solve_ik(pos, orn)
+            q, err, orn_err = self._solve_ik(pos, orn, good_enough=tolerance / 4)
             if err > REACH_TOLERANCE or orn_err > ORIENTATION_TOLERANCE:
                 shoulder = (0.0, 0.0, TABLE_TOP + 0.333)
                 raise WorldError(
