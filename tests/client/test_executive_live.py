@@ -24,6 +24,7 @@ from btexec.client import (
     OperationState,
     Solution,
     Timeout,
+    WrongState,
     connect,
 )
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
@@ -213,6 +214,26 @@ def test_watch_reconnects_after_a_dropped_connection(executive_process: ServerPr
         sequences = [event.sequence for event in operation.events]
         assert sequences == list(range(1, len(sequences) + 1))  # nothing lost, nothing twice
         assert solution.executive.get_value(done.result.text) == "done"
+
+
+def test_register_a_skill_server_then_use_its_skills() -> None:
+    with (
+        started(executive_argv(extra=["--no-world"])) as executive,
+        connect(executive.address) as solution,
+        started(skill_server_argv()) as skill_server,
+        started(skill_server_argv()) as twin,
+    ):
+        assert len(solution.skills) == 0
+        with pytest.raises(AttributeError, match=r"no skill 'echo'; the executive has: no skills"):
+            _ = solution.skills.echo
+        skills = solution.register_skill_server(skill_server.address)
+        assert skills is solution.skills and "echo" in skills
+        echo = skills.echo(text="late")
+        solution.executive.run(echo, timeout=30)
+        assert solution.executive.get_value(echo.result.text) == "late"
+        assert solution.register_skill_server(skill_server.address).ids() == skills.ids()
+        with pytest.raises(WrongState, match=r"RegisterSkillServer .*: FAILED_PRECONDITION"):
+            solution.register_skill_server(twin.address)  # the same ids, served elsewhere
 
 
 def test_unreachable_executive_during_a_call() -> None:

@@ -30,9 +30,18 @@ class Solution:
 
     def update_skills(self) -> Skills:
         """List the registry's skills again (after a skill server registered)."""
-        self.skills = _list_skills(self.channel, self.address, self._timeout)
-        self.executive = Executive(self.channel, self.skills.registry)
+        self.skills = _list_skills(self.channel, self.address, self._timeout, self.skills)
         return self.skills
+
+    def register_skill_server(self, address: str) -> Skills:
+        """Have the executive add a skill server (host:port), then reload the catalog."""
+        stub = skill_pb2_grpc.SkillRegistryStub(self.channel)
+        request = skill_pb2.RegisterSkillServerRequest(address=address)
+        try:
+            stub.RegisterSkillServer(request, timeout=self._timeout)
+        except grpc.RpcError as error:
+            raise rejected(f"RegisterSkillServer {address}", error) from None
+        return self.update_skills()
 
     def message_class(self, full_name: str) -> type[Message]:
         """A message class of the skills' descriptors (or a well-known one), e.g. for BT.Data."""
@@ -59,13 +68,16 @@ class Solution:
         return f"<Solution {self.address}: {len(self.skills)} skills>"
 
 
-def _list_skills(channel: grpc.Channel, address: str, timeout: float) -> Skills:
+def _list_skills(
+    channel: grpc.Channel, address: str, timeout: float, previous: Skills | None = None
+) -> Skills:
+    """The catalog; a refresh keeps the previous catalog's pool, which the executive uses."""
     stub = skill_pb2_grpc.SkillRegistryStub(channel)
     try:
         response = stub.ListSkills(skill_pb2.ListSkillsRequest(), timeout=timeout)
     except grpc.RpcError as error:
         raise rejected(f"ListSkills at {address}", error) from None
-    return Skills.from_response(response)
+    return Skills.from_response(response, previous.registry if previous is not None else None)
 
 
 def connect(address: str, *, timeout: float = 10.0) -> Solution:
