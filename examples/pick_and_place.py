@@ -1,8 +1,9 @@
 """The pick-and-place demo tree: every cube into the tray, driven by a behavior tree.
 
     .venv/bin/python examples/pick_and_place.py [--seed 0] [--out var/demo]
-    .venv/bin/python examples/pick_and_place.py --executive HOST:PORT   (an executive already
-        running with its world and the robot skill server registered)
+    .venv/bin/python examples/pick_and_place.py --executive HOST:PORT [--world HOST:PORT]
+        (an executive already running with the robot skill server registered; --world when
+        its world runs as its own process, otherwise the executive serves it)
 
 For each object: estimate_pose under a Retry whose recovery moves the wrist camera above the
 rough estimate while the score is not above 0.75; a Branch skips objects already in the tray;
@@ -181,13 +182,14 @@ def _cell_processes(seed: int) -> Iterator[str]:
         yield address
 
 
-def run(address: str, out: Path) -> int:
+def run(address: str, out: Path, world: str = "") -> int:
+    world = world or address
     solution = connect(address)
-    cell = Cell.read(address)
+    cell = Cell.read(world)
     tree = build_tree(solution.skills, cell, out.resolve())
     print(f"running the pick-and-place tree on {len(cell.objects)} objects:", flush=True)
     solution.executive.run(tree, show_progress=True)
-    with grpc.insecure_channel(address) as channel:
+    with grpc.insecure_channel(world) as channel:
         listed = world_pb2_grpc.WorldServiceStub(channel).ListObjects(
             world_pb2.ListObjectsRequest(), timeout=30
         )
@@ -202,11 +204,14 @@ def run(address: str, out: Path) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--executive", metavar="HOST:PORT", help="use a running executive")
+    parser.add_argument(
+        "--world", metavar="HOST:PORT", default="", help="the WorldService (default: --executive)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
     parser.add_argument("--out", type=Path, default=REPO / "var" / "demo", help="snapshot folder")
     args = parser.parse_args(argv)
     if args.executive:
-        return run(args.executive, args.out)
+        return run(args.executive, args.out, args.world)
     with _cell_processes(args.seed) as address:
         return run(address, args.out)
 

@@ -27,6 +27,7 @@ from btexec.v1 import executive_pb2, executive_pb2_grpc, world_pb2, world_pb2_gr
 from btexec.world.png import decode_png_size
 
 from tests.support.processes import (
+    PYTHON,
     REPO,
     ServerProcess,
     executive_argv,
@@ -264,3 +265,18 @@ def test_events_keep_flowing_during_a_long_move(
     assert len(latencies) > 50, f"only {len(latencies)} events during the move"
     median = statistics.median(latencies)
     assert median < 0.050, f"median event latency {median * 1000:.1f} ms during the move"
+
+
+def test_demo_against_a_world_in_its_own_process(robot: ServerProcess) -> None:
+    world_argv = [PYTHON, "-m", "btexec.world", "--listen", "127.0.0.1:0", "--seed", str(SEED)]
+    with (
+        started(world_argv) as world_process,
+        started(
+            executive_argv(robot.address, extra=["--world-address", world_process.address])
+        ) as executive,
+        grpc.insecure_channel(world_process.address) as channel,
+    ):
+        solution = connect(executive.address)
+        tree = demo.build_tree(solution.skills, demo.Cell.read(world_process.address))
+        solution.executive.run(tree, timeout=120)
+        assert final_poses(world_pb2_grpc.WorldServiceStub(channel))[1]
