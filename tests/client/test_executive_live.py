@@ -107,11 +107,16 @@ def test_failure_names_node_reason_and_message(solution: Solution) -> None:
     assert raised.value.operation.state is OperationState.FAILED
 
 
-def test_debug_suspends_run_and_resume_continues(solution: Solution) -> None:
+def test_debug_suspends_run_and_resume_continues(
+    solution: Solution, capsys: pytest.CaptureFixture[str]
+) -> None:
     skills, executive = solution.skills, solution.executive
     after = skills.echo(text="after")
-    operation = executive.run([BT.Debug(name="pause"), after], timeout=30)
+    operation = executive.run([BT.Debug(name="pause"), after], timeout=30, show_progress=True)
     assert operation.state is OperationState.SUSPENDED
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[-1].endswith(f"operation {operation.name}: SUSPENDED")
+    assert len(lines) == len(operation.events)
     assert not executive.is_available(after.result)
     executive.resume()
     assert operation.wait(timeout=30).state is OperationState.SUCCEEDED

@@ -213,6 +213,8 @@ class Operation:
                     self._follow(deadline, show_progress, None)
                 return
             if return_on_suspend and state == OperationState.SUSPENDED:
+                if show_progress and self._last_sequence < history_end:
+                    self._follow(deadline, show_progress, None, stop_at=history_end)
                 return
             seen = self._last_sequence
             suspended = self._follow(
@@ -227,9 +229,14 @@ class Operation:
                 self._sleep(0.2, deadline)
 
     def _follow(
-        self, deadline: float | None, show_progress: bool, suspend_after: int | None
+        self,
+        deadline: float | None,
+        show_progress: bool,
+        suspend_after: int | None,
+        stop_at: int | None = None,
     ) -> bool:
-        """Read events until the stream ends (False) or a suspension after suspend_after (True)."""
+        """Read events until the stream ends (False), or a suspension after suspend_after
+        or the event numbered stop_at (True)."""
         unavailable_since: float | None = None
         delay = 0.05
         tree = self.tree
@@ -248,6 +255,9 @@ class Operation:
                 for event in stream:
                     unavailable_since = None
                     self._record(event, show_progress, tree.tree_id, kinds)
+                    if stop_at is not None and event.sequence >= stop_at:
+                        stream.cancel()
+                        return True
                     if (
                         suspend_after is not None
                         and event.operation_state == executive_pb2.OPERATION_STATE_SUSPENDED
