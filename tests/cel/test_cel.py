@@ -468,3 +468,10 @@ def test_string_and_bytes_literal_escapes() -> None:
     assert ev("'''a\nb'''") == "a\nb"
     assert ev(r"b'\xff\000'") == b"\xff\x00"
     assert ev(r"r'\n'") == "\\n"
+
+
+@pytest.mark.parametrize("text", ["nofn(1)", "'\\q'", "[" * 500 + "]" * 500, "a +"])
+def test_every_compile_error_carries_the_expression(text: str) -> None:
+    with pytest.raises(CelCompileError) as caught:
+        compile_expression(text)
+    assert caught.value.expression == text

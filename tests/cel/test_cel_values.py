@@ -302,3 +302,24 @@ def test_cel_to_any_lists_maps_and_messages() -> None:
 def test_cel_to_any_rejects_what_it_cannot_store() -> None:
     with pytest.raises(ConversionError, match=r"cannot store a CEL type on the blackboard"):
         cel_to_any(ct.IntType)
+
+
+def test_a_resolver_error_becomes_a_conversion_error() -> None:
+    def resolve(item: any_pb2.Any) -> Any:
+        raise KeyError(item.type_url)
+
+    packed = any_pb2.Any()
+    packed.Pack(Point(x=1.0))
+    with pytest.raises(ConversionError, match="cannot unpack Any of type .*btexec.test.cel.v1"):
+        message_to_cel(Sample(payload=packed), resolve_any=resolve)
+
+
+def test_an_unreadable_blackboard_value_is_an_evaluation_error() -> None:
+    from btexec.server.cel import CelEvaluationError, compile_expression
+
+    class Board(dict[str, Any]):
+        def __getitem__(self, key: str) -> Any:
+            raise ConversionError("cannot unpack Any of type 'x': the type is not known")
+
+    with pytest.raises(CelEvaluationError, match="^cannot unpack Any of type 'x'"):
+        compile_expression("m.x > 1").evaluate(Board())

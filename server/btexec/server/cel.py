@@ -15,9 +15,15 @@ What btexec adds to celpy 0.5.0 (see ../shared/notes/cel.md):
 * Bounded cost: expressions over :data:`MAX_EXPRESSION_LENGTH` characters or nested deeper
   than :data:`MAX_NESTING_DEPTH` are rejected at compile time; ``duration()`` parses its
   string with a linear-time pattern instead of celpy's exponential one; ``timestamp()``
-  strings are length-limited. Unknown functions and malformed macros are compile errors.
+  strings are length-limited. Unknown functions and malformed macros are compile errors
+  (what a type checker would say; unchecked CEL makes them run-time errors, ``check=False``).
+  ``matches()`` still uses Python's backtracking ``re`` on the pattern given: not bounded.
 * Messages (``cel_values.MessageValue``) read absent fields as their defaults and answer
-  ``has(m.f)`` from field presence.
+  ``has(m.f)`` from field presence; ``all``/``exists``/``exists_one`` follow CEL's error
+  rules; comprehension variables shadow blackboard keys; ``0.0/0.0`` is NaN; string and
+  bytes literals decode every CEL escape (celpy 0.5.0 drops some, and newlines in '''...''').
+* Blackboard keys must be CEL identifiers; a plain ``dict`` with dotted names ("a.b") is
+  still resolved the celpy way (the conformance tests use that).
 * Speed: literal conditions (``true``, ``false``, a bare key) skip celpy; the parse tree is
   compacted (pass-through grammar nodes removed) and literals pre-built at compile time;
   the variables mapping is read lazily, per name, never copied; ``&&``/``||`` short-circuit.
@@ -46,6 +52,7 @@ from typing import Any, Protocol, cast
 import celpy
 import lark
 from btexec.server.cel_values import (
+    ConversionError,
     MessageValue,
     cel_type_name,
     field_default,
@@ -125,10 +132,6 @@ _BOOLS = (bool, celtypes.BoolType)
 
 def _tn(value: Any) -> str:
     return cel_type_name(value)
-
-
-def _num(value: Any) -> int | float:
-    return float(value) if isinstance(value, float) else int(value)
 
 
 def _order_kind(value: Any) -> str | None:
@@ -1186,18 +1189,19 @@ def compile_expression(
             raise CelCompileError(_syntax_message(ex), text) from None
         except (lark.exceptions.LarkError, RecursionError) as ex:
             raise CelCompileError(f"syntax error: {str(ex)[:120]}", text) from None
-    ast = _compact(ast)
-    compacted = _depth(ast)
-    if compacted > MAX_NESTING_DEPTH:
-        raise CelCompileError(
-            f"expression nests too deeply ({compacted} levels, limit {MAX_NESTING_DEPTH})", text
-        )
-    if check:
-        try:
+    try:
+        ast = _compact(ast)
+        compacted = _depth(ast)
+        if compacted > MAX_NESTING_DEPTH:
+            raise CelCompileError(
+                f"expression nests too deeply ({compacted} levels, limit {MAX_NESTING_DEPTH})"
+            )
+        if check:
             _check(ast)
-        except CelCompileError as ex:
-            raise CelCompileError(ex.message, text) from None
-    runner = _Runner(environment, ast, _literals(ast))
+        literals = _literals(ast)
+    except CelCompileError as ex:
+        raise CelCompileError(ex.message, text) from None
+    runner = _Runner(environment, ast, literals)
     compiled = _Compiled(text, runner)
     if container is None and _IDENTIFIER.fullmatch(stripped) and stripped not in _RESERVED:
         return _Key(text, stripped, compiled)
@@ -1247,6 +1251,8 @@ class _Compiled:
             raise CelEvaluationError("expression nests too deeply to evaluate", self.text) from None
         except CelError:
             raise
+        except ConversionError as ex:  # a blackboard value that cannot be read (an Any ...)
+            raise CelEvaluationError(str(ex), self.text) from None
         except Exception as ex:  # a celpy bug (e.g. a Python error inside a macro)
             detail = f"{type(ex).__name__}: {ex}"
             raise CelEvaluationError(f"evaluation failed: {detail[:200]}", self.text) from None

@@ -251,7 +251,14 @@ def _any(msg: Any, resolve: ResolveAny | None) -> Any:
 def unpack_any(packed: any_pb2.Any, resolve: ResolveAny | None = None) -> Message:
     """Unpacks ``packed`` with ``resolve`` or, without it, from the default descriptor pool."""
     if resolve is not None:
-        return resolve(packed)
+        try:
+            return resolve(packed)
+        except ConversionError:
+            raise
+        except Exception as ex:  # a resolver's KeyError must not look like a missing key
+            raise ConversionError(
+                f"cannot unpack Any of type {packed.type_url!r}: {ex!s}"[:200]
+            ) from None
     type_name = packed.type_url.rpartition("/")[2]
     try:
         descriptor = descriptor_pool.Default().FindMessageTypeByName(type_name)
