@@ -1,0 +1,94 @@
+"""The SQLite record's layout, its version and the path from older versions.
+
+The file says what it is in its header: `PRAGMA application_id` is APPLICATION_ID
+(so a foreign SQLite file is refused rather than written into) and
+`PRAGMA user_version` is the schema version. A file at an older version is
+brought up to date at start by the MIGRATIONS steps, each in one transaction;
+a newer one is refused (an older executive must not write a layout it does not
+know).
+
+Version 1:
+
+- ``operations``: one row per operation. ``tree`` is the serialized
+  btexec.v1.BehaviorTree, ``failure`` a serialized btexec.v1.NodeFailure
+  (its reason and message are also columns, for reading the file with plain
+  SQL), ``blackboard_keys`` a JSON list, times are Unix seconds.
+- ``event_batches``: the node-state events, one row per committed batch of one
+  operation: ``first_sequence``..``last_sequence`` (contiguous, ``count``
+  events), ``data`` every field of every event in sqlite.FIELDS order, as one
+  flat tuple (see sqlite.py: `encode_events`). A row per batch rather than per
+  event is what keeps the record near the in-memory store's speed
+  (bench/control_flow.py; the figures are in sqlite.py's docstring).
+- ``blackboards``: the blackboard of the last execution as it stood at the end
+  (key, type URL, serialized value).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from sqlite_utils import Database
+
+APPLICATION_ID = 0x62746578  # "btex"
+VERSION = 1
+EVENTS_FORMAT = 1
+"""event_batches.format: 1 = marshal (version 4) of the flat tuple of fields (sqlite.FIELDS)."""
+
+
+def create(db: Database) -> None:
+    """Create the current layout in an empty file (inside the caller's transaction)."""
+    db.table("operations").create(
+        {
+            "id": str,
+            "tree_name": str,
+            "tree": bytes,
+            "state": int,
+            "create_time": float,
+            "start_time": float,
+            "end_time": float,
+            "execution": int,
+            "last_sequence": int,
+            "failure_reason": int,
+            "failure_message": str,
+            "failure": bytes,
+            "blackboard_keys": str,
+        },
+        pk="id",
+        not_null={"tree", "state", "create_time", "execution", "last_sequence"},
+        strict=True,
+    )
+    db.table("operations").create_index(["create_time", "id"], index_name="operations_by_time")
+    db.table("operations").create_index(["state"], index_name="operations_by_state")
+    db.table("event_batches").create(
+        {
+            "operation_id": str,
+            "first_sequence": int,
+            "last_sequence": int,
+            "count": int,
+            "format": int,
+            "data": bytes,
+        },
+        pk=("operation_id", "first_sequence"),
+        not_null={"last_sequence", "count", "format", "data"},
+        strict=True,
+    )
+    db.table("blackboards").create(
+        {
+            "operation_id": str,
+            "execution": int,
+            "key": str,
+            "type_url": str,
+            "value": bytes,
+        },
+        pk=("operation_id", "key"),
+        not_null={"execution", "type_url", "value"},
+        strict=True,
+    )
+
+
+Migration = Callable[[Database], None]
+
+MIGRATIONS: dict[int, Migration] = {}
+"""MIGRATIONS[n] brings a file from version n to n + 1 (runs inside one transaction)."""
+
+TABLES = frozenset({"operations", "event_batches", "blackboards"})

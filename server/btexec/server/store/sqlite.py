@@ -1,0 +1,638 @@
+"""The durable record: operations, events and blackboards in one SQLite file (DESIGN §8).
+
+Written through sqlite-utils, WAL mode, synchronous=NORMAL: a committed
+transaction is in the WAL file when `append_events` returns, so it survives
+the process being killed (SIGKILL included); only a power loss can take the
+last commits back. The executive publishes an event only after its batch is
+committed, so a watcher is never shown an event the record then lacks.
+
+Threads: every write comes from the executive's one writer thread (and the
+start-up recovery), on one connection under `_write_lock`. Reads come from any
+thread (the services call them through asyncio.to_thread); each thread gets its
+own query-only connection, so a read never waits for a write and sees the last
+commit.
+
+One executive per file: `PATH.lock` next to the file is flock()ed while the
+store is open. The kernel drops the lock when the process ends however it ends,
+so a killed executive never leaves a stale lock, and a second one refuses to
+start instead of interleaving writes with the first.
+
+Where this goes below sqlite-utils, and why:
+
+- `append_events` inserts its batch rows with the connection's `executemany`
+  (inside `db.atomic()`): `Table.insert` costs about 60 us a call in Python (it
+  rebuilds its SQL and checks the columns each time), and the writer makes one
+  call per batch, often hundreds a second.
+- Events are kept one row per committed batch, the fields as marshalled column
+  tuples, not one row per event: a row per event costs 1.7 us an event even
+  with raw executemany (8 us with `insert_all`), against about 2.3 us an event
+  for the interpreter itself, which would make the record 1.7x slower than
+  memory; a batch row costs about 0.4 us an event.
+- The header PRAGMAs (application_id, user_version, auto_vacuum, quick_check)
+  are plain statements: sqlite-utils has no API for them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import marshal
+import os
+import sqlite3
+import threading
+import time
+from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
+from itertools import chain
+from typing import IO, Any
+
+from btexec.server.events import EventRecord
+from btexec.server.store import schema
+from btexec.server.store.base import OperationRecord
+from btexec.v1 import behavior_tree_pb2, executive_pb2
+from google.protobuf import any_pb2
+from google.protobuf.message import DecodeError
+from sqlite_utils import Database
+from sqlite_utils.db import NotFoundError
+
+FIELDS = (
+    "operation",
+    "sequence",
+    "execution",
+    "tree_id",
+    "node_id",
+    "node_name",
+    "old_state",
+    "new_state",
+    "failure_reason",
+    "failure_message",
+    "time_ns",
+    "operation_state",
+)
+"""The stored layout of an event: a batch is the flat tuple of its events' fields in this order."""
+
+WIDTH = len(FIELDS)
+_SAME_LAYOUT = EventRecord._fields == FIELDS
+
+ACTIVE = (
+    executive_pb2.OPERATION_STATE_RUNNING,
+    executive_pb2.OPERATION_STATE_SUSPENDED,
+    executive_pb2.OPERATION_STATE_CANCELING,
+)
+TERMINAL = (
+    executive_pb2.OPERATION_STATE_SUCCEEDED,
+    executive_pb2.OPERATION_STATE_FAILED,
+    executive_pb2.OPERATION_STATE_CANCELED,
+)
+RESTARTED = behavior_tree_pb2.FAILURE_REASON_EXECUTIVE_RESTARTED
+RESTARTED_MESSAGE = "executive restarted"
+SQLITE_HEADER = b"SQLite format 3\x00"
+PRUNE_CHUNK = 100
+
+
+class StoreError(Exception):
+    """The record cannot be opened or written; the message names the file and what to do."""
+
+
+def _flatten(events: Iterable[EventRecord]) -> tuple[Any, ...]:
+    """Every field of every event, in FIELDS order (chain and tuple run in C)."""
+    if _SAME_LAYOUT:
+        return tuple(chain.from_iterable(events))
+    return tuple(chain.from_iterable(tuple(getattr(e, name) for name in FIELDS) for e in events))
+
+
+def encode_events(events: Iterable[EventRecord]) -> bytes:
+    """A batch as stored in event_batches.data (marshal of the flat tuple: ~0.4 us an event)."""
+    return marshal.dumps(_flatten(events), 4)
+
+
+def decode_events(operation: str, data: bytes, count: int) -> list[EventRecord]:
+    """The events of one batch row, checked for shape (the file may be damaged)."""
+    try:
+        flat = marshal.loads(data)
+    except (EOFError, ValueError, TypeError) as error:
+        raise StoreError(f"events of {operation} are unreadable: {error}") from None
+    if (
+        not isinstance(flat, tuple)
+        or len(flat) != count * WIDTH
+        or flat[0::WIDTH].count(operation) != count
+    ):
+        raise StoreError(f"events of {operation} are damaged (a batch of {count} does not parse)")
+    rows = zip(*[iter(flat)] * WIDTH, strict=True)
+    if _SAME_LAYOUT:
+        return list(map(EventRecord._make, rows))
+    return [EventRecord(**dict(zip(FIELDS, row, strict=True))) for row in rows]
+
+
+class SqliteStore:
+    """The Store protocol on an SQLite file; raises StoreError with a clear message."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = os.fspath(path)
+        self._write_lock = threading.Lock()
+        self._local = threading.local()
+        self._readers: list[sqlite3.Connection] = []
+        self._readers_lock = threading.Lock()
+        self._trees_written: set[str] = set()
+        self._last_sequence: dict[str, int] = {}
+        self._closed = False
+        self._lock_file = _lock(self.path)
+        try:
+            self.db = self._open()
+        except BaseException:
+            self._lock_file.close()
+            raise
+
+    # -- opening ---------------------------------------------------------------
+
+    def _open(self) -> Database:
+        path = self.path
+        if os.path.isdir(path):
+            raise StoreError(f"{path} is a directory; --db needs a file path")
+        _check_header(path)
+        try:
+            conn = sqlite3.connect(path, timeout=10.0, check_same_thread=False)
+        except sqlite3.Error as error:
+            raise StoreError(f"cannot open the record {path}: {error}") from None
+        db = Database(conn, execute_plugins=False)
+        try:
+            self._prepare(db)
+        except sqlite3.Error as error:
+            conn.close()
+            raise StoreError(_explain(path, error)) from None
+        except BaseException:
+            conn.close()
+            raise
+        return db
+
+    def _prepare(self, db: Database) -> None:
+        path = self.path
+        application_id = db.execute("PRAGMA application_id").fetchone()[0]
+        version = db.execute("PRAGMA user_version").fetchone()[0]
+        tables = set(db.table_names())
+        if application_id == 0 and not tables:
+            db.execute("PRAGMA auto_vacuum = INCREMENTAL")  # only possible before any table
+            db.enable_wal()
+            with db.atomic():
+                schema.create(db)
+                db.execute(f"PRAGMA application_id = {schema.APPLICATION_ID}")
+                db.execute(f"PRAGMA user_version = {schema.VERSION}")
+        elif application_id != schema.APPLICATION_ID:
+            listed = ", ".join(sorted(tables)) or "none"
+            raise StoreError(
+                f"{path} is an SQLite database but not a btexec record (application_id "
+                f"{application_id:#x}, tables: {listed}); pass another --db"
+            )
+        elif version > schema.VERSION:
+            raise StoreError(
+                f"{path} was written by a newer btexec (record schema {version}; this one "
+                f"knows up to {schema.VERSION}); upgrade btexec or pass another --db"
+            )
+        else:
+            db.enable_wal()
+            _migrate(db, version, path)
+            missing = schema.TABLES - set(db.table_names())
+            if missing:
+                raise StoreError(
+                    f"{path} is a damaged btexec record (missing tables: "
+                    f"{', '.join(sorted(missing))}); restore it from a backup or pass another --db"
+                )
+            with db.atomic():  # proves the file is writable before any operation depends on it
+                db.execute(f"PRAGMA user_version = {schema.VERSION}")
+        if db.journal_mode != "wal":
+            raise StoreError(f"{path}: cannot switch the record to WAL mode")
+        db.execute("PRAGMA synchronous = NORMAL")
+        problems = [row[0] for row in db.execute("PRAGMA quick_check(5)").fetchall()]
+        if problems != ["ok"]:
+            raise StoreError(
+                f"{path} is damaged ({'; '.join(problems)}); restore it from a backup "
+                "or pass another --db"
+            )
+
+    def _reader(self) -> Database:
+        """This thread's query-only connection (reads run on arbitrary threads)."""
+        db: Database | None = getattr(self._local, "db", None)
+        if db is None:
+            if self._closed:
+                raise StoreError(f"the record {self.path} is closed")
+            conn = sqlite3.connect(self.path, timeout=10.0, check_same_thread=False)
+            conn.execute("PRAGMA query_only = ON")
+            db = Database(conn, execute_plugins=False)
+            with self._readers_lock:
+                self._readers.append(conn)
+            self._local.db = db
+        return db
+
+    @contextlib.contextmanager
+    def _writing(self, what: str) -> Iterator[Database]:
+        """The write connection in one transaction; SQLite errors become StoreError."""
+        with self._write_lock:
+            if self._closed:
+                raise StoreError(f"the record {self.path} is closed")
+            try:
+                with self.db.atomic():
+                    yield self.db
+            except sqlite3.Error as error:
+                raise StoreError(f"cannot record {what} in {self.path}: {error}") from None
+
+    # -- writes (the writer thread) -----------------------------------------------
+
+    def save_operation(self, record: OperationRecord) -> None:
+        ident = record.operation_id
+        failure = record.failure
+        row: dict[str, Any] = {
+            "id": ident,
+            "tree_name": record.tree.name,
+            "state": record.state,
+            "create_time": record.create_time,
+            "start_time": record.start_time,
+            "end_time": record.end_time,
+            "execution": record.execution,
+            "last_sequence": record.last_sequence,
+            "failure_reason": failure.failure_reason if failure is not None else None,
+            "failure_message": failure.failure_message if failure is not None else None,
+            "failure": failure.SerializeToString() if failure is not None else None,
+            "blackboard_keys": json.dumps(record.blackboard_keys),
+        }
+        # A tree never changes after CreateOperation: write it once, not at every state change.
+        with self._writing(f"operation {ident}") as db:
+            table = db.table("operations")
+            updated = False
+            if ident in self._trees_written:
+                try:
+                    table.update(ident, row)
+                    updated = True
+                except NotFoundError:  # deleted meanwhile (a prune racing a rerun)
+                    pass
+            if not updated:
+                row["tree"] = record.tree.SerializeToString()
+                table.insert(row, replace=True)
+        self._trees_written.add(ident)
+
+    def append_events(self, events: Sequence[EventRecord]) -> None:
+        if not events:
+            return
+        rows: list[tuple[str, int, int, int, int, bytes]] = []
+        for name, flat in _batches(events):
+            ident = name.removeprefix("operations/")
+            sequences = flat[1::WIDTH]
+            first, last = sequences[0], sequences[-1]
+            if sequences != tuple(range(first, last + 1)):
+                raise StoreError(f"events {first}..{last} of {name} are not contiguous")
+            data = marshal.dumps(flat, 4)
+            rows.append((ident, first, last, len(sequences), schema.EVENTS_FORMAT, data))
+        with self._writing(f"events of {events[0].operation}") as db:
+            for ident, first, last, *_ in rows:
+                known = self._known_sequence(db, ident)
+                if first <= known:
+                    raise StoreError(
+                        f"events {first}..{last} of operations/{ident}: the record already "
+                        f"has them up to {known}"
+                    )
+            db.conn.executemany(
+                "INSERT INTO event_batches (operation_id, first_sequence, last_sequence, "
+                "count, format, data) VALUES (?, ?, ?, ?, ?, ?)",
+                rows,
+            )
+        self._last_sequence.update((row[0], row[2]) for row in rows)
+
+    def _known_sequence(self, db: Database, ident: str) -> int:
+        known = self._last_sequence.get(ident)
+        if known is None:
+            row = db.execute(
+                "SELECT max(last_sequence) FROM event_batches WHERE operation_id = ?", [ident]
+            ).fetchone()
+            known = self._last_sequence[ident] = row[0] or 0
+        return known
+
+    def save_blackboard(
+        self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
+    ) -> None:
+        rows = [
+            {
+                "operation_id": operation_id,
+                "execution": execution,
+                "key": key,
+                "type_url": value.type_url,
+                "value": value.value,
+            }
+            for key, value in values.items()
+        ]
+        with self._writing(f"the blackboard of operation {operation_id}") as db:
+            db.table("blackboards").delete_where("operation_id = ?", [operation_id])
+            if rows:
+                db.table("blackboards").insert_all(rows)
+
+    def delete_operation(self, operation_id: str) -> None:
+        with self._writing(f"the deletion of operation {operation_id}") as db:
+            _delete(db, [operation_id])
+        self._forget([operation_id])
+
+    def recover_interrupted(self) -> list[str]:
+        """Fail what was running when the executive died; returns their ids.
+
+        Each gets one operation event (FAILED, FAILURE_REASON_EXECUTIVE_RESTARTED)
+        right after its last committed one, so its sequence stays contiguous and a
+        watcher resuming after the restart gets the rest and then the end.
+        """
+        marks = ", ".join("?" * len(ACTIVE))
+        with self._writing("the recovery of interrupted operations") as db:
+            rows = db.execute(
+                f"SELECT id, execution FROM operations WHERE state IN ({marks}) "
+                "ORDER BY create_time, id",
+                ACTIVE,
+            ).fetchall()
+        interrupted = [(str(ident), int(execution)) for ident, execution in rows]
+        failure = executive_pb2.NodeFailure(
+            failure_reason=RESTARTED, failure_message=RESTARTED_MESSAGE
+        )
+        for ident, execution in interrupted:
+            with self._writing(f"the recovery of operation {ident}") as db:
+                self._last_sequence.pop(ident, None)
+                sequence = self._known_sequence(db, ident) + 1
+                now = time.time_ns()
+                event = EventRecord(
+                    f"operations/{ident}",
+                    sequence,
+                    execution,
+                    "",
+                    0,
+                    "",
+                    0,
+                    0,
+                    RESTARTED,
+                    RESTARTED_MESSAGE,
+                    now,
+                    executive_pb2.OPERATION_STATE_FAILED,
+                )
+                db.table("event_batches").insert(
+                    {
+                        "operation_id": ident,
+                        "first_sequence": sequence,
+                        "last_sequence": sequence,
+                        "count": 1,
+                        "format": schema.EVENTS_FORMAT,
+                        "data": encode_events([event]),
+                    }
+                )
+                db.table("operations").update(
+                    ident,
+                    {
+                        "state": executive_pb2.OPERATION_STATE_FAILED,
+                        "end_time": now / 1e9,
+                        "last_sequence": sequence,
+                        "failure_reason": RESTARTED,
+                        "failure_message": RESTARTED_MESSAGE,
+                        "failure": failure.SerializeToString(),
+                    },
+                )
+            self._last_sequence[ident] = sequence
+        return [ident for ident, _ in interrupted]
+
+    def prune(
+        self,
+        keep_operations: int = 0,
+        keep_seconds: float = 0.0,
+        protect: Collection[str] = (),
+    ) -> list[str]:
+        """Delete finished operations beyond the newest `keep_operations` or ended more
+        than `keep_seconds` ago (0 = no limit); returns their ids.
+
+        Never touches an operation that is not finished or is in `protect`. Works in
+        transactions of PRUNE_CHUNK operations, releasing the write lock between
+        them, so it never holds up a running operation's events for long.
+        """
+        if keep_operations <= 0 and keep_seconds <= 0:
+            return []
+        marks = ", ".join("?" * len(TERMINAL))
+        conditions = []
+        parameters: list[Any] = list(TERMINAL)
+        if keep_operations > 0:
+            conditions.append(
+                "id NOT IN (SELECT id FROM operations ORDER BY create_time DESC, id DESC LIMIT ?)"
+            )
+            parameters.append(keep_operations)
+        if keep_seconds > 0:
+            conditions.append("end_time < ?")
+            parameters.append(time.time() - keep_seconds)
+        with self._writing("the choice of operations to prune") as db:
+            rows = db.execute(
+                f"SELECT id FROM operations WHERE state IN ({marks}) "
+                f"AND ({' OR '.join(conditions)}) ORDER BY create_time, id",
+                parameters,
+            ).fetchall()
+        doomed = [str(row[0]) for row in rows if row[0] not in protect]
+        for start in range(0, len(doomed), PRUNE_CHUNK):
+            chunk = doomed[start : start + PRUNE_CHUNK]
+            with self._writing(f"the pruning of {len(chunk)} operations") as db:
+                _delete(db, chunk)
+            self._forget(chunk)
+        if doomed:
+            with self._write_lock, contextlib.suppress(sqlite3.Error):
+                self.db.execute("PRAGMA incremental_vacuum")  # give the pages back to the disk
+        return doomed
+
+    def _forget(self, idents: Iterable[str]) -> None:
+        for ident in idents:
+            self._trees_written.discard(ident)
+            self._last_sequence.pop(ident, None)
+
+    # -- reads (any thread) ---------------------------------------------------------
+
+    def get_operation(self, operation_id: str) -> OperationRecord | None:
+        rows = self._read(
+            "SELECT * FROM operations WHERE id = ?", [operation_id], f"operation {operation_id}"
+        )
+        return _record(self.path, rows[0]) if rows else None
+
+    def list_operations(
+        self, states: Iterable[int] = (), limit: int = 100, after_id: str = ""
+    ) -> list[OperationRecord]:
+        wanted = sorted(set(states))
+        conditions = []
+        parameters: list[Any] = []
+        if wanted:
+            conditions.append(f"state IN ({', '.join('?' * len(wanted))})")
+            parameters += wanted
+        if after_id:
+            conditions.append(
+                "(create_time, id) > (SELECT create_time, id FROM operations WHERE id = ?)"
+            )
+            parameters.append(after_id)
+        where = f"WHERE {' AND '.join(conditions)}" if conditions else ""
+        parameters.append(limit)
+        rows = self._read(
+            f"SELECT * FROM operations {where} ORDER BY create_time, id LIMIT ?",
+            parameters,
+            "the list of operations",
+        )
+        return [_record(self.path, row) for row in rows]
+
+    def events(self, operation_id: str, after_sequence: int = 0) -> list[EventRecord]:
+        rows = self._read(
+            "SELECT first_sequence, count, format, data FROM event_batches "
+            "WHERE operation_id = ? AND last_sequence > ? ORDER BY first_sequence",
+            [operation_id, after_sequence],
+            f"the events of operation {operation_id}",
+        )
+        name = f"operations/{operation_id}"
+        events: list[EventRecord] = []
+        for row in rows:
+            if row["format"] != schema.EVENTS_FORMAT:
+                raise StoreError(
+                    f"events of {name} are in format {row['format']}, which this btexec cannot read"
+                )
+            batch = decode_events(name, row["data"], row["count"])
+            skip = max(0, after_sequence - row["first_sequence"] + 1)
+            events.extend(batch[skip:] if skip else batch)
+        return events
+
+    def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]:
+        rows = self._read(
+            "SELECT key, type_url, value FROM blackboards WHERE operation_id = ? ORDER BY key",
+            [operation_id],
+            f"the blackboard of operation {operation_id}",
+        )
+        return {
+            row["key"]: any_pb2.Any(type_url=row["type_url"], value=row["value"]) for row in rows
+        }
+
+    def _read(self, sql: str, parameters: Sequence[Any], what: str) -> list[dict[str, Any]]:
+        try:
+            cursor = self._reader().conn.execute(sql, parameters)
+            names = [column[0] for column in cursor.description]
+            return [dict(zip(names, values, strict=True)) for values in cursor.fetchall()]
+        except sqlite3.Error as error:
+            raise StoreError(f"cannot read {what} from {self.path}: {error}") from None
+
+    def close(self) -> None:
+        with self._write_lock:
+            if self._closed:
+                return
+            self._closed = True
+            with self._readers_lock:
+                readers, self._readers = self._readers, []
+            for conn in readers:
+                conn.close()
+            self.db.close()  # the last connection: SQLite checkpoints and removes the WAL
+            self._lock_file.close()
+
+
+def _batches(events: Sequence[EventRecord]) -> Iterator[tuple[str, tuple[Any, ...]]]:
+    """Each operation's run of events, flattened (a batch is normally one operation's)."""
+    flat = _flatten(events)
+    operations = flat[0::WIDTH]
+    if operations.count(operations[0]) == len(operations):  # C speed, and the usual case
+        yield operations[0], flat
+        return
+    start = 0
+    for index in range(1, len(operations) + 1):
+        if index == len(operations) or operations[index] != operations[start]:
+            yield operations[start], flat[start * WIDTH : index * WIDTH]
+            start = index
+
+
+def _delete(db: Database, idents: Sequence[str]) -> None:
+    marks = ", ".join("?" * len(idents))
+    for table in ("event_batches", "blackboards"):
+        db.execute(f"DELETE FROM {table} WHERE operation_id IN ({marks})", idents)
+    db.execute(f"DELETE FROM operations WHERE id IN ({marks})", idents)
+
+
+def _record(path: str, row: Mapping[str, Any]) -> OperationRecord:
+    ident = row["id"]
+    try:
+        tree = behavior_tree_pb2.BehaviorTree.FromString(row["tree"])
+        failure = (
+            executive_pb2.NodeFailure.FromString(row["failure"])
+            if row["failure"] is not None
+            else None
+        )
+        keys = json.loads(row["blackboard_keys"]) if row["blackboard_keys"] else []
+    except (DecodeError, ValueError) as error:
+        raise StoreError(f"operation {ident} in {path} is damaged: {error}") from None
+    return OperationRecord(
+        operation_id=ident,
+        tree=tree,
+        state=row["state"],
+        create_time=row["create_time"],
+        start_time=row["start_time"],
+        end_time=row["end_time"],
+        execution=row["execution"],
+        last_sequence=row["last_sequence"],
+        failure=failure,
+        blackboard_keys=list(keys),
+    )
+
+
+def _lock(path: str) -> IO[str]:
+    """Hold PATH.lock for the life of the store, or say who holds it."""
+    lock_path = f"{path}.lock"
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        os.makedirs(folder, exist_ok=True)
+        handle = open(lock_path, "a+")  # noqa: SIM115 - held open until close()
+    except OSError as error:
+        raise StoreError(
+            f"cannot use {path} for the record: {error.strerror} ({error.filename}); "
+            "pass a --db in a writable folder"
+        ) from None
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handle.seek(0)
+        holder = handle.read().strip() or "unknown"
+        handle.close()
+        raise StoreError(
+            f"{path} is in use by another executive (pid {holder}, lock {lock_path}); "
+            "stop it or pass another --db"
+        ) from None
+    except OSError as error:
+        handle.close()
+        raise StoreError(f"cannot lock {lock_path}: {error.strerror}") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"{os.getpid()}\n")
+    handle.flush()
+    return handle
+
+
+def _check_header(path: str) -> None:
+    """Refuse a file that is not SQLite before SQLite gets a chance to misreport it."""
+    try:
+        with open(path, "rb") as handle:
+            header = handle.read(len(SQLITE_HEADER))
+    except FileNotFoundError:
+        return
+    except OSError as error:
+        raise StoreError(f"cannot read {path}: {error.strerror}") from None
+    if header and header != SQLITE_HEADER:
+        raise StoreError(
+            f"{path} is not a btexec record (not an SQLite database: it starts with "
+            f"{header[:8]!r}); move it away or pass another --db"
+        )
+
+
+def _migrate(db: Database, version: int, path: str) -> None:
+    while version < schema.VERSION:
+        step = schema.MIGRATIONS.get(version)
+        if step is None:
+            raise StoreError(
+                f"{path} is at record schema {version} and this btexec has no migration "
+                f"from it; pass another --db"
+            )
+        with db.atomic():
+            step(db)
+            version += 1
+            db.execute(f"PRAGMA user_version = {version}")
+
+
+def _explain(path: str, error: sqlite3.Error) -> str:
+    name = getattr(error, "sqlite_errorname", "")
+    if name in ("SQLITE_NOTADB", "SQLITE_CORRUPT"):
+        return f"{path} is damaged or not a btexec record ({error}); pass another --db"
+    if name.startswith("SQLITE_READONLY") or name.startswith("SQLITE_CANTOPEN"):
+        return f"{path} cannot be written ({error}); pass a --db on a writable disk"
+    if name == "SQLITE_FULL":
+        return f"{path}: the disk is full ({error}); free some space or pass another --db"
+    return f"cannot open the record {path}: {error}"
