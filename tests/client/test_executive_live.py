@@ -29,6 +29,7 @@ from btexec.client import (
 )
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2
+from google.protobuf import wrappers_pb2
 
 from tests.support.processes import ServerProcess, executive_argv, skill_server_argv, started
 
@@ -126,6 +127,24 @@ def test_debug_suspends_run_and_resume_continues(
     executive.resume()
     with pytest.raises(ExecutionFailed, match=r"'stop here'.*FAILED_ON_RESUME"):
         executive.operation.wait(timeout=30)
+
+
+def test_counters_read_as_ints_while_a_debug_node_holds_the_loop(solution: Solution) -> None:
+    executive = solution.executive
+    loop = BT.Loop(max_times=2, do_child=BT.Debug(name="look"))
+    operation = executive.run(loop, timeout=30)
+    assert executive.get_value(loop.loop_counter) == 0
+    assert isinstance(executive.get_value(loop.loop_counter), int)
+    message = operation.blackboard.get_message(loop.loop_counter_key)
+    assert isinstance(message, wrappers_pb2.Int64Value) and message.value == 0
+    assert executive.get_value(f"{loop.loop_counter} + 10") == 10
+    executive.resume()
+    operation.wait(timeout=30)
+    assert operation.state is OperationState.SUSPENDED
+    assert executive.get_value(loop.loop_counter) == 1
+    executive.resume()
+    assert operation.wait(timeout=30).state is OperationState.SUCCEEDED
+    assert not executive.is_available(loop.loop_counter)
 
 
 def test_suspend_at_the_next_node_boundary(solution: Solution) -> None:

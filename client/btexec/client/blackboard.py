@@ -7,7 +7,7 @@ executive as CEL and comes back as plain Python.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import grpc
 from btexec.client.blackboard_value import BlackboardValue, CelExpression, check_key
@@ -19,6 +19,11 @@ from google.protobuf import any_pb2
 from google.protobuf.message import Message
 
 ValueRef = BlackboardValue | CelExpression | str
+
+_WRAPPERS = frozenset(
+    f"google.protobuf.{name}Value"
+    for name in ("Double", "Float", "Int64", "UInt64", "Int32", "UInt32", "Bool", "String", "Bytes")
+)
 
 
 def _target(value: ValueRef) -> tuple[str | None, str | None]:
@@ -92,11 +97,16 @@ class Blackboard:
             raise failure from None
 
     def get_value(self, value: ValueRef) -> Any:
-        """A whole value as its message; a field path (or CEL text) as a Python value."""
+        """A whole value as its message (a wrapper such as a counter's Int64Value as its
+        plain value, as the reference library does); a field path or CEL text as a Python
+        value. get_message(key) gives any whole value as its message."""
         key, expression = _target(value)
         if expression is None:
             assert key is not None
-            return self.get_message(key)
+            message = self.get_message(key)
+            if message.DESCRIPTOR.full_name in _WRAPPERS:
+                return cast(Any, message).value
+            return message
         request = blackboard_pb2.EvaluateRequest(
             operation=self.operation, cel_expression=expression
         )

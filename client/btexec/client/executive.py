@@ -116,5 +116,6 @@ class Executive:
         return self.operation.is_available(value)
 
     def get_value(self, value: ValueRef) -> Any:
-        """A whole value as its message; a field path (``result.pose.z``) as Python data."""
+        """A whole value as its message (wrappers, e.g. counters, as plain values); a field
+        path (``result.pose.z``) as Python data."""
         return self.operation.get_value(value)
