@@ -475,3 +475,14 @@ def test_every_compile_error_carries_the_expression(text: str) -> None:
     with pytest.raises(CelCompileError) as caught:
         compile_expression(text)
     assert caught.value.expression == text
+
+
+def test_nested_comprehensions_have_a_step_budget(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(cel, "MAX_COMPREHENSION_STEPS", 1000)
+    items = {"l": ct.ListType([ct.IntType(i) for i in range(20)])}
+    assert ev_bool("l.all(a, l.exists(b, b >= a))", items) is True  # 20 + 20*20/2 steps
+    with pytest.raises(CelEvaluationError) as caught:
+        ev_bool("l.all(a, l.all(b, l.all(c, true)))", items)  # 20 + 400 + 8000 steps
+    assert caught.value.message == "expression too costly: over 1000 comprehension steps"
+    with pytest.raises(CelEvaluationError, match="too costly"):
+        ev("l.map(a, l.map(b, l.map(c, c)))", items)

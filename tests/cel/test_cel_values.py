@@ -310,7 +310,7 @@ def test_a_resolver_error_becomes_a_conversion_error() -> None:
 
     packed = any_pb2.Any()
     packed.Pack(Point(x=1.0))
-    with pytest.raises(ConversionError, match="cannot unpack Any of type .*btexec.test.cel.v1"):
+    with pytest.raises(ConversionError, match=r"cannot unpack Any of type .*btexec.test.cel.v1"):
         message_to_cel(Sample(payload=packed), resolve_any=resolve)
 
 
@@ -321,5 +321,5 @@ def test_an_unreadable_blackboard_value_is_an_evaluation_error() -> None:
         def __getitem__(self, key: str) -> Any:
             raise ConversionError("cannot unpack Any of type 'x': the type is not known")
 
-    with pytest.raises(CelEvaluationError, match="^cannot unpack Any of type 'x'"):
+    with pytest.raises(CelEvaluationError, match=r"^cannot unpack Any of type 'x'"):
         compile_expression("m.x > 1").evaluate(Board())

@@ -12,7 +12,8 @@ What btexec adds to celpy 0.5.0 (see ../shared/notes/cel.md):
   (``1 + 1u``, ``1.5 + 1``) is an error, as the spec says, with a hint to convert.
 * Short, human errors: "unknown blackboard key 'foo'", "no such field 'scroe' on
   pkg.PoseResult", "index 3 out of range for a list of size 3" — never the whole activation.
-* Bounded cost: expressions over :data:`MAX_EXPRESSION_LENGTH` characters or nested deeper
+* Bounded cost: at most :data:`MAX_COMPREHENSION_STEPS` comprehension steps per evaluation;
+  expressions over :data:`MAX_EXPRESSION_LENGTH` characters or nested deeper
   than :data:`MAX_NESTING_DEPTH` are rejected at compile time; ``duration()`` parses its
   string with a linear-time pattern instead of celpy's exponential one; ``timestamp()``
   strings are length-limited. Unknown functions and malformed macros are compile errors
@@ -71,6 +72,7 @@ from celpy.evaluation import (
 )
 
 __all__ = [
+    "MAX_COMPREHENSION_STEPS",
     "MAX_EXPRESSION_LENGTH",
     "MAX_NESTING_DEPTH",
     "CelCompileError",
@@ -85,6 +87,10 @@ MAX_EXPRESSION_LENGTH = 4096
 
 MAX_NESTING_DEPTH = 400
 """Deepest (compacted) parse tree accepted; keeps evaluation well inside the recursion limit."""
+
+MAX_COMPREHENSION_STEPS = 100_000
+"""Most comprehension (all/exists/map/filter ...) iterations one evaluation may take, nested
+ones included; bounds ``l.all(a, l.all(b, l.all(c, ...)))`` over long lists."""
 
 _MAX_TIME_TEXT = 64  # duration()/timestamp() string arguments
 
@@ -547,18 +553,33 @@ class _Locals(NameContainer):
 class _Evaluator(Evaluator):
     """celpy's evaluator with btexec's messages, message fields, short-circuits and speed."""
 
-    def __init__(self, ast: Tree, activation: Activation, literals: dict[int, Any]) -> None:
+    def __init__(
+        self,
+        ast: Tree,
+        activation: Activation,
+        literals: dict[int, Any],
+        budget: list[int] | None = None,
+    ) -> None:
         self.ast = ast
         self.base_activation = activation
         self.activation = activation
         self.level = 0
         self.literals = literals
+        self.budget = budget if budget is not None else [MAX_COMPREHENSION_STEPS]
 
     def sub_evaluator(self, ast: Tree) -> _Evaluator:
-        return _Evaluator(ast, self.activation, self.literals)
+        return _Evaluator(ast, self.activation, self.literals, self.budget)
 
     def set_activation(self, values: Mapping[str, Any]) -> _Evaluator:
-        """Binds a macro's variable in a new scope (celpy copies the whole scope instead)."""
+        """Binds a macro's variable in a new scope (celpy copies the whole scope instead).
+
+        Every comprehension step passes here, so this is where the step budget is spent.
+        """
+        self.budget[0] -= 1
+        if self.budget[0] < 0:
+            raise CELEvalError(
+                f"expression too costly: over {MAX_COMPREHENSION_STEPS} comprehension steps"
+            )
         base = self.base_activation
         scope = _Locals(parent=base.identifiers)
         for name, value in values.items():
