@@ -8,7 +8,7 @@ GEN    := protos/btexec/v1/executive_pb2.py
 PROTOS := $(shell find protos -name "*.proto")
 export HOME_BUF := $(CURDIR)/build/buf-home
 
-.PHONY: install protos test lint typecheck demo bench clean
+.PHONY: install protos test lint typecheck demo demo-basic bench clean
 
 install: $(STAMP) $(GEN)
 
@@ -37,6 +37,10 @@ typecheck: install
 	$(BIN)/mypy
 
 demo: install
+	$(BIN)/python examples/pick_and_place.py
+	$(BIN)/python examples/demo.py
+
+demo-basic: install
 	$(BIN)/python examples/demo.py
 
 bench: install
