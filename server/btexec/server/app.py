@@ -9,7 +9,7 @@ from typing import Any
 
 import grpc
 from btexec.server.compiler import Limits
-from btexec.server.operations import OperationManager
+from btexec.server.operations import OperationManager, Retention
 from btexec.server.services.blackboard_service import BlackboardService
 from btexec.server.services.executive_service import ExecutiveService
 from btexec.server.services.reflection import enable_reflection
@@ -32,6 +32,8 @@ class Config:
     seed: int = 0
     limits: Limits = field(default_factory=Limits)
     skill_server_wait: float = 10.0
+    keep_operations: int = 0
+    keep_seconds: float = 0.0
 
 
 class StartupError(Exception):
@@ -41,9 +43,12 @@ class StartupError(Exception):
 def open_store(db: str) -> Store:
     if db == ":memory:":
         return MemoryStore()
-    from btexec.server.store.sqlite import SqliteStore  # the durable store (DESIGN §8)
+    from btexec.server.store.sqlite import SqliteStore, StoreError  # the record (DESIGN §8)
 
-    return SqliteStore(db)
+    try:
+        return SqliteStore(db)
+    except StoreError as error:
+        raise StartupError(str(error)) from None
 
 
 class Executive:
@@ -63,8 +68,12 @@ class Executive:
         self.registry = registry = SkillRegistry(world_address=config.world_address)
         for address in config.skill_servers:
             await self._add_skill_server(registry, address)
-        self.manager = manager = OperationManager(registry, registry.unpack, store, config.limits)
+        retention = Retention(config.keep_operations, config.keep_seconds)
+        self.manager = manager = OperationManager(
+            registry, registry.unpack, store, config.limits, retention
+        )
         await self._recover(store)
+        manager.prune()
         self.server = server = grpc.aio.server()
         executive_pb2_grpc.add_ExecutiveServiceServicer_to_server(ExecutiveService(manager), server)
         blackboard_pb2_grpc.add_BlackboardServiceServicer_to_server(
@@ -117,7 +126,10 @@ class Executive:
         """Hook for the durable store: mark operations that were running as failed."""
         recover = getattr(store, "recover_interrupted", None)
         if recover is not None:
-            await asyncio.to_thread(recover)
+            try:
+                await asyncio.to_thread(recover)
+            except Exception as error:  # the store's errors name the file and what to do
+                raise StartupError(f"cannot recover the record: {error}") from None
 
     async def stop(self, grace: float = 1.0) -> None:
         if self.server is not None:

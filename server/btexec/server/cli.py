@@ -61,6 +61,51 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         default=10.0,
         help="seconds to wait for configured skill servers at start",
     )
+    serve.add_argument(
+        "--keep-operations",
+        type=_count,
+        default=os.environ.get("BTEXEC_KEEP_OPERATIONS", "0"),
+        metavar="N",
+        help="keep the N most recent operations in the record; older finished ones are "
+        "deleted (env BTEXEC_KEEP_OPERATIONS; default 0: keep all)",
+    )
+    serve.add_argument(
+        "--keep-for",
+        type=_duration,
+        default=os.environ.get("BTEXEC_KEEP_FOR", "0"),
+        metavar="DURATION",
+        help="delete finished operations that ended longer ago than this: seconds, or a "
+        "number with s, m, h or d, e.g. 12h (env BTEXEC_KEEP_FOR; default 0: forever)",
+    )
+
+
+_UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
+
+
+def _count(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"{value} is negative")
+    return value
+
+
+def _duration(text: str) -> float:
+    """'3600', '90m', '12h', '30d' -> seconds (retention ages)."""
+    number, scale = text.strip(), 1.0
+    if number[-1:].lower() in _UNITS:
+        number, scale = number[:-1], _UNITS[number[-1].lower()]
+    try:
+        value = float(number) * scale
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"'{text}' is not a duration (seconds, or a number with s, m, h or d)"
+        ) from None
+    if value < 0 or value != value or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"'{text}' is not a finite positive duration")
+    return value
 
 
 def _config(args: argparse.Namespace) -> Config:
@@ -73,6 +118,8 @@ def _config(args: argparse.Namespace) -> Config:
         seed=args.seed,
         limits=Limits(max_nodes=args.max_nodes, max_depth=args.max_depth),
         skill_server_wait=args.skill_server_wait,
+        keep_operations=args.keep_operations,
+        keep_seconds=args.keep_for,
     )
 
 

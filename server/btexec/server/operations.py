@@ -14,7 +14,8 @@ import contextlib
 import logging
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
 from enum import Enum
 
 from btexec.server.blackboard import Blackboard
@@ -118,6 +119,14 @@ def _node_failure(failure: Failure) -> ex.NodeFailure:
     )
 
 
+@dataclass(frozen=True)
+class Retention:
+    """How much of the record to keep: finished operations beyond these are deleted (0 = all)."""
+
+    keep_operations: int = 0
+    keep_seconds: float = 0.0
+
+
 class OperationManager:
     """Creates, runs and answers for operations; the store keeps the record."""
 
@@ -127,10 +136,12 @@ class OperationManager:
         resolve: Callable[[any_pb2.Any], Message],
         store: Store,
         limits: Limits | None = None,
+        retention: Retention | None = None,
     ) -> None:
         self.skills = skills
         self.resolve = resolve
         self.limits = limits or Limits()
+        self.retention = retention or Retention()
         self.store = store
         self.writer = StoreWriter(store, self._store_failed)
         self.operations: dict[str, Operation] = {}
@@ -218,6 +229,7 @@ class OperationManager:
             operation.id, operation.execution, operation.blackboard.snapshot()
         )
         operation.done.set()
+        self.prune()
 
     def _set_state(self, operation: Operation, state: int) -> None:
         operation.state = state
@@ -307,6 +319,31 @@ class OperationManager:
 
     # -- record --------------------------------------------------------------
 
+    def prune(self) -> None:
+        """Apply the retention limits: the store deletes (on the writer thread), memory forgets.
+
+        Only finished operations go; whatever is running or not yet started is protected.
+        """
+        retention = self.retention
+        prune = getattr(self.store, "prune", None)
+        if prune is None or (retention.keep_operations <= 0 and retention.keep_seconds <= 0):
+            return
+        protect = frozenset(i for i, op in self.operations.items() if not op.finished)
+        loop = asyncio.get_running_loop()
+
+        def job() -> None:
+            removed = prune(retention.keep_operations, retention.keep_seconds, protect)
+            if removed:
+                loop.call_soon_threadsafe(self._forget, removed)
+
+        self.writer.run(job)
+
+    def _forget(self, removed: Iterable[str]) -> None:
+        for ident in removed:
+            operation = self.operations.get(ident)
+            if operation is not None and operation.finished:  # not rerun meanwhile
+                del self.operations[ident]
+
     def _store_failed(self, operation_name: str, error: Exception) -> None:
         operation = self.operations.get(operation_name.removeprefix("operations/"))
         if operation is None or operation.finished:
@@ -326,4 +363,4 @@ class OperationManager:
         await self.writer.close()
 
 
-__all__ = ["EventRecord", "Operation", "OperationError", "OperationManager"]
+__all__ = ["EventRecord", "Operation", "OperationError", "OperationManager", "Retention"]
