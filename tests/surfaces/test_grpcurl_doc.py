@@ -84,3 +84,10 @@ def test_every_command_of_the_document(executive: ServerProcess, tmp_path: Path)
             env[command.assigns] = value
         problem = mismatch(command, output)
         assert problem is None, f"{where}\n{problem}; output:\n{output}"
+
+
+def test_the_tree_of_the_walk_through_is_the_demo_tree_file() -> None:
+    """The here-document that writes greet.json is examples/trees/greet.json, verbatim."""
+    (heredoc,) = [c for c in COMMANDS if c.text.startswith("cat > greet.json <<'EOF'")]
+    body = heredoc.text.split("\n", 1)[1].rsplit("\nEOF", 1)[0]
+    assert body + "\n" == (REPO / "examples" / "trees" / "greet.json").read_text()

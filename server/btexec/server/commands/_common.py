@@ -1,0 +1,279 @@
+"""What every client subcommand shares: the address option, stubs, errors as one line.
+
+Each command's handler is wrapped by ``handles_errors`` so that bad input, an
+unreachable executive or a refused request print one line on stderr
+(``btexec NAME: ...``) and return a non-zero exit status; never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import os
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import NoReturn
+
+import grpc
+from btexec.client.tree_files import (
+    TreeFileError,
+    UnknownTypeError,
+    descriptor_pool_for,
+    load_tree,
+)
+from btexec.v1 import (
+    behavior_tree_pb2,
+    blackboard_pb2_grpc,
+    executive_pb2,
+    executive_pb2_grpc,
+    skill_pb2,
+    skill_pb2_grpc,
+)
+from google.longrunning import operations_pb2
+from google.protobuf import any_pb2, descriptor_pool, json_format, message_factory
+from google.protobuf.message import DecodeError, Message
+
+DEFAULT_ADDRESS = "127.0.0.1:50051"
+ADDRESS_ENV = "BTEXEC_ADDRESS"
+# How long a unary call may take; enough for a loaded executive, short enough for a person.
+CALL_TIMEOUT = 10.0
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+EXIT_UNREACHABLE = 3
+EXIT_INTERRUPTED = 130
+
+EXIT_STATUS_HELP = (
+    "exit status: 0 success, 1 the operation failed or was cancelled, 2 bad input, "
+    "3 the executive cannot be reached or refused the request, 130 interrupted"
+)
+
+Handler = Callable[[argparse.Namespace], int]
+
+
+class CommandError(Exception):
+    """An error for the person at the terminal: one line, and the exit status to return."""
+
+    def __init__(self, message: str, status: int = EXIT_USAGE) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def add_command(
+    sub: argparse._SubParsersAction,  # type: ignore[type-arg]
+    name: str,
+    help_text: str,
+    description: str,
+    handler: Handler,
+) -> argparse.ArgumentParser:
+    """Adds subcommand `name` with the --address option, errors as one line, and `handler`."""
+    parser: argparse.ArgumentParser = sub.add_parser(
+        name,
+        help=help_text,
+        description=description,
+        epilog=EXIT_STATUS_HELP,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--address",
+        default=os.environ.get(ADDRESS_ENV, DEFAULT_ADDRESS),
+        metavar="HOST:PORT",
+        help=f"the executive (env {ADDRESS_ENV}; default %(default)s)",
+    )
+
+    def one_line_error(message: str) -> NoReturn:
+        print(f"btexec {name}: {message} (see btexec {name} --help)", file=sys.stderr)
+        sys.exit(EXIT_USAGE)
+
+    parser.error = one_line_error  # type: ignore[method-assign]
+    parser.set_defaults(handler=handles_errors(name, handler))
+    return parser
+
+
+def handles_errors(name: str, handler: Handler) -> Handler:
+    """`handler` with every expected failure turned into one stderr line and an exit status."""
+
+    @functools.wraps(handler)
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return handler(args)
+        except CommandError as error:
+            status, message = error.status, str(error)
+        except TreeFileError as error:
+            status, message = EXIT_USAGE, str(error)
+        except grpc.RpcError as error:
+            status, message = EXIT_UNREACHABLE, rpc_message(error, args.address)
+        except KeyboardInterrupt:
+            status, message = EXIT_INTERRUPTED, "interrupted"
+        except BrokenPipeError:  # e.g. `btexec events OP | head`
+            sys.stderr.close()
+            return EXIT_OK
+        print(f"btexec {name}: {message}", file=sys.stderr)
+        return status
+
+    return run
+
+
+def rpc_message(error: grpc.RpcError, address: str) -> str:
+    """A failed call as a sentence naming the executive and what it said."""
+    code = error.code() if hasattr(error, "code") else None
+    details = (error.details() if hasattr(error, "details") else None) or str(error)
+    details = " ".join(str(details).split())
+    if code == grpc.StatusCode.UNAVAILABLE:
+        return f"cannot reach the executive at {address}: {details}"
+    if code == grpc.StatusCode.DEADLINE_EXCEEDED:
+        return f"the executive at {address} did not answer in time: {details}"
+    name = code.name if code is not None else "error"
+    return f"the executive at {address} refused the request: {name}: {details}"
+
+
+def operation_name(text: str) -> str:
+    """'operations/ID' for an id given with or without the prefix."""
+    text = text.strip()
+    if not text or text == "operations/":
+        raise CommandError("an operation id is required (e.g. operations/3f9c...)")
+    return text if text.startswith("operations/") else f"operations/{text}"
+
+
+def short_name(name: str) -> str:
+    """An operation's id without the 'operations/' prefix (for tables)."""
+    return name.removeprefix("operations/")
+
+
+def enum_name(enum: object, value: int, prefix: str) -> str:
+    """A NodeState / OperationState / FailureReason value as its short name (RUNNING)."""
+    try:
+        full: str = enum.Name(value)  # type: ignore[attr-defined]
+    except ValueError:
+        return str(value)
+    return full.removeprefix(prefix)
+
+
+def node_state_name(value: int) -> str:
+    return enum_name(behavior_tree_pb2.NodeState, value, "NODE_STATE_")
+
+
+def operation_state_name(value: int) -> str:
+    return enum_name(executive_pb2.OperationState, value, "OPERATION_STATE_")
+
+
+def failure_reason_name(value: int) -> str:
+    return enum_name(behavior_tree_pb2.FailureReason, value, "FAILURE_REASON_")
+
+
+@dataclass
+class Client:
+    """Stubs for one executive, sharing one channel."""
+
+    address: str
+    channel: grpc.Channel
+    executive: executive_pb2_grpc.ExecutiveServiceStub
+    blackboard: blackboard_pb2_grpc.BlackboardServiceStub
+    skills: skill_pb2_grpc.SkillRegistryStub
+    _pool: descriptor_pool.DescriptorPool | None = None
+
+    @classmethod
+    def connect(cls, address: str) -> Client:
+        if not address or ":" not in address:
+            raise CommandError(f"--address must be HOST:PORT, got {address!r}")
+        channel = grpc.insecure_channel(address)
+        return cls(
+            address,
+            channel,
+            executive_pb2_grpc.ExecutiveServiceStub(channel),
+            blackboard_pb2_grpc.BlackboardServiceStub(channel),
+            skill_pb2_grpc.SkillRegistryStub(channel),
+        )
+
+    def close(self) -> None:
+        self.channel.close()
+
+    def list_skills(self) -> list[skill_pb2.Skill]:
+        response = self.skills.ListSkills(skill_pb2.ListSkillsRequest(), timeout=CALL_TIMEOUT)
+        return list(response.skills)
+
+    def pool(self) -> descriptor_pool.DescriptorPool:
+        """The skills' message types (parameters, results), fetched once from the registry."""
+        if self._pool is None:
+            self._pool = descriptor_pool_for(s.file_descriptor_set for s in self.list_skills())
+        return self._pool
+
+    def get_operation(self, name: str) -> operations_pb2.Operation:
+        request = executive_pb2.GetOperationRequest(name=name)
+        result: operations_pb2.Operation = self.executive.GetOperation(
+            request, timeout=CALL_TIMEOUT
+        )
+        return result
+
+
+def load_tree_file(path: str, client: Client | None) -> behavior_tree_pb2.BehaviorTree:
+    """The tree in `path`; the skills' types come from the executive when the file needs them.
+
+    The file is parsed first without the executive, so a malformed file is reported as such
+    even when no executive is running.
+    """
+    try:
+        return load_tree(path)
+    except UnknownTypeError as first:
+        if client is None:
+            raise
+        try:
+            pool = client.pool()
+        except grpc.RpcError as error:
+            raise CommandError(
+                f"{first}; the skills' types come from the executive, but: "
+                f"{rpc_message(error, client.address)}",
+                EXIT_UNREACHABLE,
+            ) from None
+        return load_tree(path, pool)
+
+
+def metadata(operation: operations_pb2.Operation) -> executive_pb2.RunMetadata:
+    """The RunMetadata of an operation (empty if it carries none)."""
+    meta = executive_pb2.RunMetadata()
+    if operation.HasField("metadata"):
+        operation.metadata.Unpack(meta)
+    return meta
+
+
+def node_failure(operation: operations_pb2.Operation) -> executive_pb2.NodeFailure | None:
+    """The NodeFailure in a failed operation's error details, if any."""
+    for detail in operation.error.details:
+        if detail.Is(executive_pb2.NodeFailure.DESCRIPTOR):
+            failure = executive_pb2.NodeFailure()
+            detail.Unpack(failure)
+            return failure
+    return None
+
+
+def unpack_any(value: any_pb2.Any, pool: descriptor_pool.DescriptorPool | None) -> Message | None:
+    """The message in `value`, from `pool` or the default pool; None if neither knows it."""
+    full_name = value.type_url.rsplit("/", 1)[-1]
+    for candidate in (pool, descriptor_pool.Default()):
+        if candidate is None:
+            continue
+        try:
+            descriptor = candidate.FindMessageTypeByName(full_name)
+        except KeyError:
+            continue
+        message = message_factory.GetMessageClass(descriptor)()
+        try:
+            message.ParseFromString(value.value)
+        except DecodeError:
+            return None
+        return message
+    return None
+
+
+def any_to_json(value: any_pb2.Any, pool: descriptor_pool.DescriptorPool | None) -> object:
+    """An Any as JSON data: the unpacked message as protobuf JSON (proto field names).
+
+    A type neither pool knows is shown as its type URL and size rather than failing.
+    """
+    message = unpack_any(value, pool)
+    if message is None:
+        return {"@type": value.type_url, "@unknown_type_bytes": len(value.value)}
+    data: object = json_format.MessageToDict(message, preserving_proto_field_name=True)
+    return data

@@ -1,0 +1,70 @@
+"""`btexec blackboard OP [KEY]`: an operation's blackboard values, rendered as JSON.
+
+Without KEY: an object of every key and its value. With KEY: that value.
+Values are shown as protobuf JSON of their message (field names as in the
+.proto); the skills' types come from the executive's skill catalog.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import grpc
+from btexec.server.commands._common import (
+    CALL_TIMEOUT,
+    EXIT_OK,
+    EXIT_UNREACHABLE,
+    Client,
+    CommandError,
+    add_command,
+    any_to_json,
+    operation_name,
+)
+from btexec.v1 import blackboard_pb2 as bb
+from rich.console import Console
+from rich.json import JSON
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    parser = add_command(sub, "blackboard", "show blackboard values", __doc__ or "", handle)
+    parser.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
+    parser.add_argument("key", nargs="?", metavar="KEY", help="one key (default: all)")
+    parser.add_argument("--types", action="store_true", help="show each value's type URL beside it")
+
+
+def handle(args: argparse.Namespace) -> int:
+    name = operation_name(args.operation)
+    client = Client.connect(args.address)
+    try:
+        try:
+            if args.key:
+                value = client.blackboard.GetValue(
+                    bb.GetValueRequest(operation=name, key=args.key), timeout=CALL_TIMEOUT
+                )
+                values = [value]
+            else:
+                response = client.blackboard.ListValues(
+                    bb.ListValuesRequest(operation=name, include_values=True),
+                    timeout=CALL_TIMEOUT,
+                )
+                values = list(response.values)
+        except grpc.RpcError as error:
+            if error.code() == grpc.StatusCode.NOT_FOUND:
+                raise CommandError(str(error.details()), EXIT_UNREACHABLE) from None
+            raise
+        pool = client.pool()
+    finally:
+        client.close()
+    rendered: dict[str, object] = {}
+    for value in values:
+        data = any_to_json(value.value, pool)
+        rendered[value.key] = {"type": value.type_url, "value": data} if args.types else data
+    output: object = rendered[args.key] if args.key else rendered
+    text = json.dumps(output, indent=2)
+    if sys.stdout.isatty():
+        Console().print(JSON(text))
+    else:
+        print(text)
+    return EXIT_OK

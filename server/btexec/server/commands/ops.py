@@ -1,0 +1,157 @@
+"""`btexec ops`: the operations, oldest first, with state, tree and times.
+
+Filters: --state (repeatable: running, succeeded, failed, ...), --tree (a
+substring of the tree's name), --limit (the newest N).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from btexec.server.commands._common import (
+    CALL_TIMEOUT,
+    EXIT_OK,
+    Client,
+    CommandError,
+    add_command,
+    metadata,
+    operation_state_name,
+)
+from btexec.server.commands._view import format_duration, timestamp_text
+from btexec.v1 import executive_pb2 as ex
+from google.longrunning import operations_pb2
+from rich.console import Console
+from rich.table import Table
+
+STATES = [
+    value.name.removeprefix("OPERATION_STATE_").lower()
+    for value in ex.OperationState.DESCRIPTOR.values
+    if value.number != ex.OPERATION_STATE_UNSPECIFIED
+]
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    parser = add_command(sub, "ops", "list operations", __doc__ or "", handle)
+    parser.add_argument(
+        "--state",
+        action="append",
+        default=[],
+        metavar="STATE",
+        help=f"only operations in this state (repeatable): {', '.join(STATES)}",
+    )
+    parser.add_argument("--tree", default="", help="only trees whose name contains this")
+    parser.add_argument("--limit", type=int, default=0, help="only the newest N")
+    parser.add_argument("--json", action="store_true", help="one JSON object per operation")
+
+
+def _states(given: list[str]) -> list[ex.OperationState.ValueType]:
+    states: list[ex.OperationState.ValueType] = []
+    for text in given:
+        for part in text.split(","):
+            key = part.strip().lower().removeprefix("operation_state_")
+            if key not in STATES:
+                raise CommandError(f"--state {part!r}: not a state; use one of {', '.join(STATES)}")
+            states.append(ex.OperationState.Value(f"OPERATION_STATE_{key.upper()}"))
+    return states
+
+
+def _all(
+    client: Client, states: list[ex.OperationState.ValueType]
+) -> list[operations_pb2.Operation]:
+    operations: list[operations_pb2.Operation] = []
+    token = ""
+    while True:
+        response = client.executive.ListOperations(
+            ex.ListOperationsRequest(states=states, page_size=500, page_token=token),
+            timeout=CALL_TIMEOUT,
+        )
+        operations += response.operations
+        token = response.next_page_token
+        if not token:
+            return operations
+
+
+def handle(args: argparse.Namespace) -> int:
+    if args.limit < 0:
+        raise CommandError(f"--limit must be >= 0, got {args.limit}")
+    states = _states(args.state)
+    client = Client.connect(args.address)
+    try:
+        operations = _all(client, states)
+    finally:
+        client.close()
+    rows = []
+    for operation in operations:
+        meta = metadata(operation)
+        if args.tree and args.tree not in meta.behavior_tree.name:
+            continue
+        duration = ""
+        if meta.HasField("start_time"):
+            end = meta.end_time if meta.HasField("end_time") else None
+            if end is not None:
+                nanos = end.ToNanoseconds() - meta.start_time.ToNanoseconds()
+                duration = format_duration(nanos / 1e9)
+            else:
+                duration = "running"
+        rows.append(
+            {
+                "operation": operation.name,
+                "state": operation_state_name(meta.state),
+                "tree": meta.behavior_tree.name,
+                "created": timestamp_text(meta.create_time),
+                "started": timestamp_text(meta.start_time),
+                "ended": timestamp_text(meta.end_time),
+                "duration": duration,
+                "executions": meta.execution,
+                "error": operation.error.message if operation.HasField("error") else "",
+            }
+        )
+    if args.limit:
+        rows = rows[-args.limit :]
+    if args.json:
+        for row in rows:
+            print(json.dumps(row))
+    elif sys.stdout.isatty():
+        table = Table(title=f"{len(rows)} operations")
+        for column in ("operation", "state", "tree", "created", "started", "duration", "error"):
+            table.add_column(column, no_wrap=column != "error")
+        for row in rows:
+            table.add_row(
+                *(
+                    str(row[c])
+                    for c in (
+                        "operation",
+                        "state",
+                        "tree",
+                        "created",
+                        "started",
+                        "duration",
+                        "error",
+                    )
+                ),
+                style=_ROW_STYLES.get(str(row["state"]), ""),
+            )
+        Console().print(table)
+    else:
+        print("OPERATION\tSTATE\tTREE\tCREATED\tSTARTED\tDURATION\tERROR")
+        for row in rows:
+            print(
+                "\t".join(
+                    str(row[c])
+                    for c in (
+                        "operation",
+                        "state",
+                        "tree",
+                        "created",
+                        "started",
+                        "duration",
+                        "error",
+                    )
+                )
+            )
+    return EXIT_OK
+
+
+_ROW_STYLES = {"RUNNING": "yellow", "FAILED": "red", "SUCCEEDED": "green", "CANCELED": "dim"}
