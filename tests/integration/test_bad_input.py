@@ -237,6 +237,10 @@ def test_blackboard_bad_requests(cell: Cell, background: str) -> None:
     with pytest.raises(grpc.RpcError) as info:
         cell.board.Evaluate(bb.EvaluateRequest(operation=background, cel_expression="1 +"))
     assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    with pytest.raises(grpc.RpcError) as info:
+        cell.board.Evaluate(bb.EvaluateRequest(operation=background, cel_expression="nokey.x"))
+    assert info.value.code() == grpc.StatusCode.NOT_FOUND
+    assert "nokey" in info.value.details()
     unknown = any_pb2.Any(type_url="type.googleapis.com/no.such.Type", value=b"")
     with pytest.raises(grpc.RpcError) as info:
         cell.board.UpdateValue(bb.UpdateValueRequest(operation=background, key="k", value=unknown))

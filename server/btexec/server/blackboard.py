@@ -128,7 +128,7 @@ class Blackboard(Mapping[str, Any]):
     def _message_of(self, entry: _Entry) -> Message:
         if entry._message is None:
             assert entry._any is not None
-            entry._message = self._resolve(entry._any)
+            entry._message = cel_values.unpack_any(entry._any, self._resolve)
         return entry._message
 
     def snapshot(self) -> dict[str, any_pb2.Any]:

@@ -115,6 +115,14 @@ class CelEvaluationError(CelError):
     """Evaluating failed: unknown key, no such field, wrong types, not a bool ..."""
 
 
+class UnknownKeyError(CelEvaluationError):
+    """The expression reads a blackboard key that is not there (`key` names it)."""
+
+    def __init__(self, key: str, expression: str | None = None) -> None:
+        super().__init__(f"unknown blackboard key {key!r}", expression)
+        self.key = key
+
+
 class Expression(Protocol):
     """A compiled expression; evaluate it any number of times."""
 
@@ -1240,6 +1248,16 @@ def _quote(text: str) -> str:
 _UNDECLARED = re.compile(r"undeclared reference to '([^']*)'")
 
 
+def _missing_key(error: CELEvalError) -> str | None:
+    """The key named by an "unknown blackboard key" error, else None."""
+    args = error.args
+    if len(args) > 2 and args[1] is KeyError and isinstance(args[2], tuple) and args[2]:
+        message = args[0] if isinstance(args[0], str) else ""
+        if message.startswith("unknown blackboard key"):
+            return str(args[2][0])
+    return None
+
+
 def _error_message(error: CELEvalError) -> str:
     message = error.args[0] if error.args and isinstance(error.args[0], str) else "error"
     undeclared = _UNDECLARED.match(message)
@@ -1267,6 +1285,9 @@ class _Compiled:
         try:
             return self.runner.evaluate(variables)
         except CELEvalError as ex:
+            missing = _missing_key(ex)
+            if missing is not None:
+                raise UnknownKeyError(missing, self.text) from None
             raise CelEvaluationError(_error_message(ex), self.text) from None
         except RecursionError:
             raise CelEvaluationError("expression nests too deeply to evaluate", self.text) from None

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 import grpc
 from btexec.server import cel_values
 from btexec.server.blackboard import Blackboard
-from btexec.server.cel import CelCompileError, CelError, compile_expression
+from btexec.server.cel import CelCompileError, CelError, UnknownKeyError, compile_expression
 from btexec.server.operations import ErrorKind, OperationError, OperationManager
 from btexec.server.services.errors import abort, operation_id
 from btexec.v1 import blackboard_pb2 as bb
@@ -136,6 +136,10 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
                 raise OperationError(ErrorKind.INVALID, f"cel_expression: {error}") from None
             try:
                 result = expression.evaluate(board)
+            except UnknownKeyError as error:
+                raise OperationError(
+                    ErrorKind.NOT_FOUND, f"'{request.cel_expression}': {error}"
+                ) from None
             except CelError as error:
                 raise OperationError(
                     ErrorKind.PRECONDITION, f"'{request.cel_expression}': {error}"
