@@ -53,7 +53,6 @@ from btexec.v1 import behavior_tree_pb2, executive_pb2
 from google.protobuf import any_pb2
 from google.protobuf.message import DecodeError
 from sqlite_utils import Database
-from sqlite_utils.db import NotFoundError
 
 FIELDS = (
     "operation",
@@ -133,7 +132,7 @@ class SqliteStore:
         self._local = threading.local()
         self._readers: list[sqlite3.Connection] = []
         self._readers_lock = threading.Lock()
-        self._trees_written: set[str] = set()
+        self._restartable: set[str] = set()  # pruned or deleted here: may be recorded anew
         self._last_sequence: dict[str, int] = {}
         self._closed = False
         self._lock_file = _lock(self.path)
@@ -253,21 +252,11 @@ class SqliteStore:
             "failure_message": failure.failure_message if failure is not None else None,
             "failure": failure.SerializeToString() if failure is not None else None,
             "blackboard_keys": json.dumps(record.blackboard_keys),
+            # The rendered tree carries each node's state: it is written at every save.
+            "tree": record.tree.SerializeToString(),
         }
-        # A tree never changes after CreateOperation: write it once, not at every state change.
         with self._writing(f"operation {ident}") as db:
-            table = db.table("operations")
-            updated = False
-            if ident in self._trees_written:
-                try:
-                    table.update(ident, row)
-                    updated = True
-                except NotFoundError:  # deleted meanwhile (a prune racing a rerun)
-                    pass
-            if not updated:
-                row["tree"] = record.tree.SerializeToString()
-                table.insert(row, replace=True)
-        self._trees_written.add(ident)
+            db.table("operations").insert(row, replace=True)
 
     def append_events(self, events: Sequence[EventRecord]) -> None:
         if not events:
@@ -282,19 +271,29 @@ class SqliteStore:
             data = marshal.dumps(flat, 4)
             rows.append((ident, first, last, len(sequences), schema.EVENTS_FORMAT, data))
         with self._writing(f"events of {events[0].operation}") as db:
+            pending: dict[str, int] = {}
             for ident, first, last, *_ in rows:
-                known = self._known_sequence(db, ident)
+                known = pending[ident] if ident in pending else self._known_sequence(db, ident)
                 if first <= known:
                     raise StoreError(
                         f"events {first}..{last} of operations/{ident}: the record already "
                         f"has them up to {known}"
                     )
+                if first != known + 1 and not (known == 0 and ident in self._restartable):
+                    # An earlier batch failed: recording later ones would leave a gap, and
+                    # the executive would show watchers events the record does not have.
+                    raise StoreError(
+                        f"events {first}..{last} of operations/{ident}: the record lacks "
+                        f"events {known + 1}..{first - 1} (an earlier write failed)"
+                    )
+                pending[ident] = last
             db.conn.executemany(
                 "INSERT INTO event_batches (operation_id, first_sequence, last_sequence, "
                 "count, format, data) VALUES (?, ?, ?, ?, ?, ?)",
                 rows,
             )
         self._last_sequence.update((row[0], row[2]) for row in rows)
+        self._restartable.difference_update(row[0] for row in rows)
 
     def _known_sequence(self, db: Database, ident: str) -> int:
         known = self._last_sequence.get(ident)
@@ -434,7 +433,7 @@ class SqliteStore:
 
     def _forget(self, idents: Iterable[str]) -> None:
         for ident in idents:
-            self._trees_written.discard(ident)
+            self._restartable.add(ident)
             self._last_sequence.pop(ident, None)
 
     # -- reads (any thread) ---------------------------------------------------------

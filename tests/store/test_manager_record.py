@@ -1,0 +1,141 @@
+"""The OperationManager writing through SqliteStore, in process: the record it leaves,
+a write error injected in the file, and retention."""
+
+from __future__ import annotations
+
+import asyncio
+from pathlib import Path
+from typing import Any
+
+from btexec.server.operations import Operation, OperationManager, Retention
+from btexec.server.store.sqlite import SqliteStore
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import executive_pb2 as ex
+
+from tests.server.scripted import ScriptedSkills, resolve, seq, task
+
+SUCCEEDED = ex.OPERATION_STATE_SUCCEEDED
+FAILED = ex.OPERATION_STATE_FAILED
+RUNNING = ex.OPERATION_STATE_RUNNING
+
+
+def manager_on(path: Path, skills: ScriptedSkills, **kw: Any) -> OperationManager:
+    return OperationManager(skills, resolve, SqliteStore(path), **kw)  # type: ignore[arg-type]
+
+
+async def run(manager: OperationManager, root: Any) -> Operation:
+
+    operation = manager.create(bt.BehaviorTree(name="t", root=root))
+    manager.start(operation.id)
+    await operation.done.wait()
+    await manager.writer.drain()
+    return operation
+
+
+def two_echoes() -> Any:
+    return seq(task("echo", key="first", text="one"), task("echo", key="second", text="two"))
+
+
+async def test_the_record_matches_what_the_executive_held(tmp_path: Path) -> None:
+    path = tmp_path / "record.db"
+    manager = manager_on(path, ScriptedSkills())
+    operation = await run(manager, two_echoes())
+    assert operation.state == SUCCEEDED
+    held = list(operation.log.records)
+    board = operation.blackboard.snapshot()
+    await manager.close()
+
+    store = SqliteStore(path)
+    try:
+        got = store.get_operation(operation.id)
+        assert got is not None and got.state == SUCCEEDED and got.execution == 1
+        assert got.tree == operation.compiled.render()
+        assert sorted(got.blackboard_keys) == ["first", "second"]
+        assert store.events(operation.id) == held
+        assert held[-1].operation_state == SUCCEEDED
+        assert store.blackboard(operation.id) == board
+    finally:
+        store.close()
+
+
+async def test_a_write_error_fails_the_operation_and_keeps_what_was_committed(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "record.db"
+    skills = ScriptedSkills()
+
+    async def block(params: dict[str, Any]) -> dict[str, Any]:
+        await asyncio.Event().wait()  # until the executive cancels it
+        return {}
+
+    skills.skills["block"] = block
+    manager = manager_on(path, skills)
+    store = manager.store
+    assert isinstance(store, SqliteStore)
+    earlier = await run(manager, two_echoes())
+    earlier_events = list(earlier.log.records)
+
+    victim = manager.create(bt.BehaviorTree(name="t", root=seq(task("echo"), task("block"))))
+    await manager.writer.drain()  # the writer is idle: the test may touch the file
+    store.db.execute(
+        "CREATE TRIGGER full_disk BEFORE INSERT ON event_batches "
+        f"WHEN NEW.operation_id = '{victim.id}' AND NEW.first_sequence > 1 "
+        "BEGIN SELECT RAISE(ABORT, 'injected write error'); END"
+    )
+    manager.start(victim.id)
+    await victim.done.wait()
+    await manager.writer.drain()
+    assert victim.state == FAILED
+    assert skills.called("block")  # it was running when the write failed
+    assert victim.failure is not None
+    assert "the executive could not record the operation" in victim.failure.message
+    assert "injected write error" in victim.failure.message
+    committed = [e for e in victim.log.records if e.sequence <= victim.log.committed_sequence]
+    store.db.execute("DROP TRIGGER full_disk")
+    await manager.close()
+
+    reopened = SqliteStore(path)
+    try:
+        assert reopened.events(earlier.id) == earlier_events
+        assert reopened.blackboard(earlier.id) == earlier.blackboard.snapshot()
+        kept = reopened.events(victim.id)
+        assert kept == committed and len(kept) >= 1
+        assert [e.sequence for e in kept] == list(range(1, len(kept) + 1))
+        got = reopened.get_operation(victim.id)
+        assert got is not None and got.state == FAILED
+        assert got.failure is not None and "injected write error" in got.failure.failure_message
+    finally:
+        reopened.close()
+
+
+async def test_retention_prunes_finished_operations_from_the_record_and_from_memory(
+    tmp_path: Path,
+) -> None:
+    path = tmp_path / "record.db"
+    skills = ScriptedSkills()
+    release = asyncio.Event()
+
+    async def block(params: dict[str, Any]) -> dict[str, Any]:
+        await release.wait()
+        return {}
+
+    skills.skills["block"] = block
+    manager = manager_on(path, skills, retention=Retention(keep_operations=2))
+
+    running = manager.create(bt.BehaviorTree(name="t", root=task("block")))
+    manager.start(running.id)
+    finished = [await run(manager, two_echoes()) for _ in range(4)]
+    await manager.writer.drain()
+    await asyncio.sleep(0)  # the writer's "forget these" callback runs on the loop
+    newest = [op.id for op in finished[-2:]]
+    store = manager.store
+    assert isinstance(store, SqliteStore)
+    kept = [r.operation_id for r in store.list_operations()]
+    # The running one is older than the limit but is never pruned; the newest two stay.
+    assert kept == [running.id, *newest]
+    assert set(manager.operations) == {running.id, *newest}
+    assert store.events(finished[0].id) == []
+    assert running.state == RUNNING
+    release.set()
+    await running.done.wait()
+    await manager.close()

@@ -1,0 +1,363 @@
+"""SqliteStore on its own: what it keeps, what it refuses, how it recovers and prunes."""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+from pathlib import Path
+
+import pytest
+from btexec.server.events import EventRecord
+from btexec.server.store import schema
+from btexec.server.store import sqlite as store_module
+from btexec.server.store.sqlite import FIELDS, SqliteStore, StoreError, decode_events
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import executive_pb2 as ex
+from google.protobuf import any_pb2, wrappers_pb2
+from sqlite_utils import Database
+
+from .conftest import FAILED, RUNNING, SUCCEEDED, events, record
+
+SUSPENDED = ex.OPERATION_STATE_SUSPENDED
+CANCELING = ex.OPERATION_STATE_CANCELING
+ACCEPTED = ex.OPERATION_STATE_ACCEPTED
+
+
+def packed(value: int) -> any_pb2.Any:
+    out = any_pb2.Any()
+    out.Pack(wrappers_pb2.Int64Value(value=value))
+    return out
+
+
+def test_the_stored_layout_is_the_event_record() -> None:
+    """The fast path stores EventRecord as is; a changed EventRecord must change FIELDS."""
+    assert EventRecord._fields == FIELDS
+
+
+def test_operation_events_and_blackboard_round_trip(store: SqliteStore, path: Path) -> None:
+    failure = ex.NodeFailure(
+        tree_id="sub", node_id=4, node_name="grip", failure_reason=3, failure_message="no"
+    )
+    store.save_operation(record("a", RUNNING, 10.0, start_time=11.0))
+    store.save_operation(
+        record("a", FAILED, 10.0, start_time=11.0, end_time=12.5, failure=failure, last_sequence=9)
+    )
+    first, second = events("a", 1, 4), events("a", 5, 5)
+    store.append_events(first)
+    store.append_events(second)
+    store.save_blackboard("a", 1, {"x": packed(1), "y": packed(2)})
+    store.save_blackboard("a", 2, {"y": packed(3)})  # replaces, not merges
+    store.close()
+
+    reopened = SqliteStore(path)
+    try:
+        got = reopened.get_operation("a")
+        assert got is not None
+        assert got.state == FAILED
+        assert (got.create_time, got.start_time, got.end_time) == (10.0, 11.0, 12.5)
+        assert got.failure == failure
+        assert got.tree == record("a").tree
+        assert got.last_sequence == 9
+        assert reopened.events("a") == first + second
+        assert reopened.events("a", 3) == (first + second)[3:]
+        assert reopened.events("a", 5) == second[1:]
+        assert reopened.events("a", 9) == []
+        assert reopened.blackboard("a") == {"y": packed(3)}
+        assert reopened.get_operation("missing") is None
+        assert reopened.events("missing") == []
+    finally:
+        reopened.close()
+
+
+def test_a_batch_of_several_operations_is_split(store: SqliteStore) -> None:
+    mixed = events("a", 1, 2) + events("b", 1, 3) + events("a", 3, 1)
+    store.append_events(mixed)
+    assert [e.sequence for e in store.events("a")] == [1, 2, 3]
+    assert [e.sequence for e in store.events("b")] == [1, 2, 3]
+
+
+def test_events_must_continue_the_sequence(store: SqliteStore) -> None:
+    store.append_events(events("a", 1, 3))
+    with pytest.raises(StoreError, match=r"events 2\.\.4 of operations/a: the record already"):
+        store.append_events(events("a", 2, 3))
+    with pytest.raises(StoreError, match="not contiguous"):
+        store.append_events(events("a", 4, 1) + events("a", 6, 1))
+    store.append_events(events("a", 4, 2))  # the refusals committed nothing
+    assert [e.sequence for e in store.events("a")] == [1, 2, 3, 4, 5]
+    # After a failed batch nothing later is recorded: no gap, and nothing a watcher
+    # could be shown that the record lacks.
+    with pytest.raises(StoreError, match=r"the record lacks events 6\.\.7 \(an earlier write"):
+        store.append_events(events("a", 8, 2))
+    with pytest.raises(StoreError, match=r"the record lacks events 1\.\.2"):
+        store.append_events(events("b", 3, 1))
+
+
+def test_list_filters_by_state_and_pages_in_creation_order(store: SqliteStore) -> None:
+    for index, state in enumerate([SUCCEEDED, FAILED, SUCCEEDED, RUNNING]):
+        store.save_operation(record(f"op{index}", state, 100.0 + index))
+    store.save_operation(record("same-time-b", SUCCEEDED, 200.0))
+    store.save_operation(record("same-time-a", SUCCEEDED, 200.0))
+    ids = [r.operation_id for r in store.list_operations()]
+    assert ids == ["op0", "op1", "op2", "op3", "same-time-a", "same-time-b"]
+    assert [r.operation_id for r in store.list_operations([SUCCEEDED], limit=2)] == [
+        "op0",
+        "op2",
+    ]
+    assert [r.operation_id for r in store.list_operations([SUCCEEDED], after_id="op2")] == [
+        "same-time-a",
+        "same-time-b",
+    ]
+    assert [r.operation_id for r in store.list_operations(after_id="same-time-a")] == [
+        "same-time-b"
+    ]
+    assert store.list_operations(after_id="nope") == []
+
+
+def test_delete_removes_every_trace(store: SqliteStore) -> None:
+    store.save_operation(record("a", SUCCEEDED))
+    store.append_events(events("a", 1, 3))
+    store.save_blackboard("a", 1, {"x": packed(1)})
+    store.delete_operation("a")
+    assert store.get_operation("a") is None
+    assert store.events("a") == []
+    assert store.blackboard("a") == {}
+
+
+def test_recovery_fails_what_was_running_with_a_contiguous_terminal_event(
+    store: SqliteStore, path: Path
+) -> None:
+    for ident, state in [("run", RUNNING), ("held", SUSPENDED), ("stopping", CANCELING)]:
+        store.save_operation(record(ident, state, last_sequence=99))  # claims more than committed
+        store.append_events(events(ident, 1, 4))
+    store.save_operation(record("done", SUCCEEDED))
+    store.append_events(events("done", 1, 2))
+    store.save_operation(record("waiting", ACCEPTED))
+    store.close()
+
+    reopened = SqliteStore(path)
+    try:
+        assert sorted(reopened.recover_interrupted()) == ["held", "run", "stopping"]
+        for ident in ("run", "held", "stopping"):
+            got = reopened.get_operation(ident)
+            assert got is not None and got.state == FAILED
+            assert got.failure == ex.NodeFailure(
+                failure_reason=bt.FAILURE_REASON_EXECUTIVE_RESTARTED,
+                failure_message="executive restarted",
+            )
+            assert got.end_time is not None and got.last_sequence == 5
+            stored = reopened.events(ident)
+            assert [e.sequence for e in stored] == [1, 2, 3, 4, 5]
+            last = stored[-1]
+            assert (last.operation_state, last.failure_reason, last.failure_message) == (
+                FAILED,
+                bt.FAILURE_REASON_EXECUTIVE_RESTARTED,
+                "executive restarted",
+            )
+            assert (last.node_id, last.execution) == (0, 1)
+        done = reopened.get_operation("done")
+        waiting = reopened.get_operation("waiting")
+        assert done is not None and done.state == SUCCEEDED and len(reopened.events("done")) == 2
+        assert waiting is not None and waiting.state == ACCEPTED
+        assert reopened.recover_interrupted() == []  # nothing left to recover
+    finally:
+        reopened.close()
+
+
+def test_prune_by_count_keeps_the_newest_and_never_what_runs(store: SqliteStore) -> None:
+    for index in range(6):
+        state = RUNNING if index == 0 else SUCCEEDED
+        store.save_operation(record(f"op{index}", state, 100.0 + index))
+        store.append_events(events(f"op{index}", 1, 3))
+        store.save_blackboard(f"op{index}", 1, {"x": packed(index)})
+    assert store.prune(keep_operations=2, protect={"op1"}) == ["op2", "op3"]
+    left = [r.operation_id for r in store.list_operations()]
+    assert left == ["op0", "op1", "op4", "op5"]
+    assert store.events("op2") == [] and store.blackboard("op3") == {}
+    assert len(store.events("op4")) == 3
+    assert store.prune() == []  # no limits, nothing goes
+
+
+def test_prune_by_age_uses_the_end_time(store: SqliteStore) -> None:
+    store.save_operation(record("old", SUCCEEDED, 100.0, end_time=200.0))
+    store.save_operation(record("new", SUCCEEDED, 100.0, end_time=4e9))
+    store.save_operation(record("running", RUNNING, 50.0))
+    assert store.prune(keep_seconds=60.0) == ["old"]
+    assert [r.operation_id for r in store.list_operations()] == ["running", "new"]
+
+
+def test_a_pruned_operation_can_be_recorded_again(store: SqliteStore) -> None:
+    """A rerun racing its own pruning: the next save re-creates the row, tree included."""
+    store.save_operation(record("a", SUCCEEDED, 1.0, end_time=2.0))
+    store.append_events(events("a", 1, 3))
+    assert store.prune(keep_seconds=1.0) == ["a"]
+    store.save_operation(record("a", RUNNING, 1.0))
+    store.append_events(events("a", 4, 2))
+    got = store.get_operation("a")
+    assert got is not None and got.tree.name == "a"
+    assert [e.sequence for e in store.events("a")] == [4, 5]
+
+
+def test_reads_from_other_threads_see_commits_while_the_writer_writes(
+    store: SqliteStore,
+) -> None:
+    store.save_operation(record("a"))
+    errors: list[BaseException] = []
+    seen: list[list[int]] = [[], [], []]
+    done = threading.Event()
+
+    def read(lengths: list[int]) -> None:
+        try:
+            while not done.is_set() or not lengths:
+                got = store.events("a")
+                assert [e.sequence for e in got] == list(range(1, len(got) + 1))
+                lengths.append(len(got))
+        except BaseException as error:
+            errors.append(error)
+
+    readers = [threading.Thread(target=read, args=(lengths,)) for lengths in seen]
+    for thread in readers:
+        thread.start()
+    for batch in range(50):
+        store.append_events(events("a", batch * 20 + 1, 20))
+    done.set()
+    for thread in readers:
+        thread.join()
+    assert errors == []
+    for lengths in seen:  # each reader saw whole batches, never going back
+        assert lengths == sorted(lengths) and all(n % 20 == 0 for n in lengths)
+    assert len(store.events("a")) == 1000
+
+
+def test_a_second_store_on_the_same_file_is_refused(store: SqliteStore, path: Path) -> None:
+    with pytest.raises(StoreError, match=r"is in use by another executive \(pid \d+, lock "):
+        SqliteStore(path)
+    store.close()
+    SqliteStore(path).close()  # the lock goes with the first store
+
+
+def test_a_file_that_is_not_sqlite_is_refused_untouched(path: Path) -> None:
+    path.parent.mkdir(parents=True)
+    content = b"these are somebody's notes, not a database\n" * 50
+    path.write_bytes(content)
+    with pytest.raises(StoreError, match="is not a btexec record \\(not an SQLite database"):
+        SqliteStore(path)
+    assert path.read_bytes() == content
+
+
+def test_a_foreign_sqlite_database_is_refused_untouched(path: Path) -> None:
+    path.parent.mkdir(parents=True)
+    foreign = sqlite3.connect(path)
+    foreign.execute("CREATE TABLE customers (name TEXT)")
+    foreign.execute("INSERT INTO customers VALUES ('ada')")
+    foreign.commit()
+    foreign.close()
+    with pytest.raises(StoreError, match=r"not a btexec record \(application_id 0x0, tables: cust"):
+        SqliteStore(path)
+    check = sqlite3.connect(path)
+    assert check.execute("SELECT name FROM customers").fetchall() == [("ada",)]
+    assert check.execute("PRAGMA journal_mode").fetchone() == ("delete",)
+    check.close()
+
+
+def test_a_record_from_a_newer_btexec_is_refused(store: SqliteStore, path: Path) -> None:
+    store.close()
+    raw = sqlite3.connect(path)
+    raw.execute("PRAGMA user_version = 99")
+    raw.close()
+    with pytest.raises(
+        StoreError, match=r"newer btexec \(record schema 99; this one knows up to 1"
+    ):
+        SqliteStore(path)
+
+
+def test_a_damaged_record_is_refused_and_says_so(store: SqliteStore, path: Path) -> None:
+    for index in range(30):
+        store.save_operation(record(f"op{index}", SUCCEEDED))
+        store.append_events(events(f"op{index}", 1, 200))
+    store.close()
+    data = bytearray(path.read_bytes())
+    page = 4096
+    data[3 * page : 3 * page + 64] = b"\xff" * 64
+    path.write_bytes(bytes(data))
+    with pytest.raises(StoreError, match="is damaged"):
+        SqliteStore(path)
+
+
+def test_a_directory_is_not_a_record(tmp_path: Path) -> None:
+    with pytest.raises(StoreError, match="is a directory"):
+        SqliteStore(tmp_path)
+
+
+def test_a_damaged_event_batch_is_an_error_not_garbage(store: SqliteStore) -> None:
+    store.append_events(events("a", 1, 3))
+    with pytest.raises(StoreError, match="events of operations/a are damaged"):
+        decode_events("operations/a", store_module.encode_events(events("a", 1, 3)), 4)
+    with pytest.raises(StoreError, match="unreadable"):
+        decode_events("operations/a", b"\x00garbage", 3)
+    store.db.execute("UPDATE event_batches SET data = ? WHERE operation_id = 'a'", [b"\xe9"])
+    with pytest.raises(StoreError, match="events of operations/a are unreadable"):
+        store.events("a")
+
+
+def test_migrations_run_in_order_and_bump_the_version(
+    store: SqliteStore, path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The path from an old file: pretend this file is at version 0 and two steps exist."""
+    store.save_operation(record("a", SUCCEEDED))
+    store.close()
+    raw = sqlite3.connect(path)
+    raw.execute("PRAGMA user_version = 0")
+    raw.close()
+    steps: list[int] = []
+
+    def step(version: int) -> schema.Migration:
+        def migrate(db: Database) -> None:
+            steps.append(version)
+            db.execute(f"CREATE TABLE migrated_{version} (x INTEGER)")
+
+        return migrate
+
+    monkeypatch.setattr(schema, "VERSION", 2)
+    monkeypatch.setattr(schema, "MIGRATIONS", {0: step(0), 1: step(1)})
+    migrated = SqliteStore(path)
+    try:
+        assert steps == [0, 1]
+        assert migrated.db.execute("PRAGMA user_version").fetchone() == (2,)
+        assert {"migrated_0", "migrated_1"} <= set(migrated.db.table_names())
+        got = migrated.get_operation("a")
+        assert got is not None and got.state == SUCCEEDED
+    finally:
+        migrated.close()
+
+
+def test_a_failing_migration_leaves_the_file_as_it_was(
+    store: SqliteStore, path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    store.close()
+    raw = sqlite3.connect(path)
+    raw.execute("PRAGMA user_version = 0")
+    raw.close()
+
+    def broken(db: Database) -> None:
+        db.execute("CREATE TABLE half_done (x INTEGER)")
+        db.execute("SELECT no_such_function()")
+
+    monkeypatch.setattr(schema, "MIGRATIONS", {0: broken})
+    with pytest.raises(StoreError, match="no such function"):
+        SqliteStore(path)
+    raw = sqlite3.connect(path)
+    assert raw.execute("PRAGMA user_version").fetchone() == (0,)
+    assert "half_done" not in {r[0] for r in raw.execute("SELECT name FROM sqlite_master")}
+    raw.close()
+    monkeypatch.setattr(schema, "MIGRATIONS", {})
+    with pytest.raises(StoreError, match="at record schema 0 and this btexec has no migration"):
+        SqliteStore(path)
+
+
+def test_the_file_is_in_wal_mode_with_the_btexec_header(store: SqliteStore, path: Path) -> None:
+    raw = sqlite3.connect(path)
+    assert raw.execute("PRAGMA journal_mode").fetchone() == ("wal",)
+    assert raw.execute("PRAGMA application_id").fetchone() == (schema.APPLICATION_ID,)
+    assert raw.execute("PRAGMA user_version").fetchone() == (schema.VERSION,)
+    raw.close()
+    assert store.db.execute("PRAGMA synchronous").fetchone() == (1,)  # NORMAL
