@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import statistics
 import tempfile
 import time
@@ -74,34 +75,56 @@ def build_tree(size: int) -> tuple[bt.BehaviorTree, int]:
     return bt.BehaviorTree(name=f"control-flow-{size}", root=root), count
 
 
-async def btexec_us_per_node(size: int, repeats: int, store: Store) -> tuple[float, int]:
-    manager = OperationManager(NoSkills(), resolve, store)  # type: ignore[arg-type]
-    tree, nodes = build_tree(size)
+async def btexec_run_seconds(manager: OperationManager, tree: bt.BehaviorTree) -> tuple[float, int]:
+    """One run of a freshly created operation, until its last event is committed."""
     operation = manager.create(tree)
-    times = []
-    for run in range(repeats):
-        started = time.perf_counter()
-        manager.start(operation.id, rerun=run > 0)
-        await operation.done.wait()
-        await operation.log.wait_committed(operation.log.last_sequence)
-        times.append(time.perf_counter() - started)
-        assert operation.failure is None, operation.failure
-    events = sum(1 for e in operation.log.records if e.execution == operation.execution)
-    await manager.close()
-    return statistics.median(times) / nodes * 1e6, events
+    await manager.writer.drain()
+    gc.collect()
+    started = time.perf_counter()
+    manager.start(operation.id)
+    await operation.done.wait()
+    await operation.log.wait_committed(operation.log.last_sequence)
+    elapsed = time.perf_counter() - started
+    assert operation.failure is None, operation.failure
+    events = len(operation.log.records)
+    manager.delete(operation.id)
+    return elapsed, events
 
 
-def py_trees_us_per_node(size: int, repeats: int) -> float:
+def py_trees_tree(size: int) -> tuple[py_trees.trees.BehaviourTree, py_trees.behaviour.Behaviour]:
     children = [py_trees.behaviours.Success(name=f"s{i}") for i in range(size - 1)]
     root = py_trees.composites.Sequence(name="root", memory=True, children=children)
-    tree = py_trees.trees.BehaviourTree(root)
-    times = []
+    return py_trees.trees.BehaviourTree(root), root
+
+
+def py_trees_run_seconds(
+    tree: py_trees.trees.BehaviourTree, root: py_trees.behaviour.Behaviour
+) -> float:
+    gc.collect()
+    started = time.perf_counter()
+    tree.tick()
+    elapsed = time.perf_counter() - started
+    assert root.status == py_trees.common.Status.SUCCESS
+    return elapsed
+
+
+async def measure(size: int, repeats: int, store: Store) -> tuple[float, float, int, int]:
+    """(btexec µs/node, py_trees µs/node, nodes, events per run), runs interleaved so that
+    noise on the machine hits both alike."""
+    manager = OperationManager(NoSkills(), resolve, store)  # type: ignore[arg-type]
+    tree, nodes = build_tree(size)
+    theirs_tree, theirs_root = py_trees_tree(nodes)
+    ours, theirs = [], []
+    events = 0
+    await btexec_run_seconds(manager, tree)  # warm up both
+    py_trees_run_seconds(theirs_tree, theirs_root)
     for _ in range(repeats):
-        started = time.perf_counter()
-        tree.tick()
-        times.append(time.perf_counter() - started)
-        assert root.status == py_trees.common.Status.SUCCESS
-    return statistics.median(times) / size * 1e6
+        elapsed, events = await btexec_run_seconds(manager, tree)
+        ours.append(elapsed)
+        theirs.append(py_trees_run_seconds(theirs_tree, theirs_root))
+    await manager.close()
+    per_node = 1e6 / nodes
+    return statistics.median(ours) * per_node, statistics.median(theirs) * per_node, nodes, events
 
 
 def make_store(kind: str, folder: Path) -> Store:
@@ -126,13 +149,11 @@ async def main() -> None:
         ratio = 0.0
         flat = []
         for size in (100, 1000, 10_000):
-            ours, events = await btexec_us_per_node(
-                size, args.repeats, make_store(args.store, Path(folder))
-            )
-            theirs = py_trees_us_per_node(size, args.repeats)
+            store = make_store(args.store, Path(folder))
+            ours, theirs, nodes, events = await measure(size, args.repeats, store)
             ratio = ours / theirs
             flat.append(ours)
-            print(f"{size:>7} {events:>7} {ours:>15.2f} {theirs:>17.2f} {ratio:>6.2f}")
+            print(f"{nodes:>7} {events:>7} {ours:>15.2f} {theirs:>17.2f} {ratio:>6.2f}")
         print(f"per-node time 100 -> 10,000 nodes: x{flat[-1] / flat[0]:.2f} (flat is 1.0)")
     print(f"bench control_flow: ratio {ratio:.2f} (target {TARGET})")
 

@@ -60,18 +60,6 @@ class ExecutionContext:
         self._resumed = asyncio.Event()
         self._on_suspend = on_suspend
 
-    def emit(
-        self,
-        tree_id: str,
-        node_id: int,
-        name: str,
-        old: int,
-        new: int,
-        reason: int = 0,
-        message: str = "",
-    ) -> None:
-        self.log.emit(self.execution, tree_id, node_id, name, old, new, reason, message)
-
     async def hold(self) -> None:
         """Suspend the operation until resume() (Debug nodes, SuspendOperation)."""
         self._resumed.clear()

@@ -46,6 +46,9 @@ class EventRecord(NamedTuple):
     operation_state: int = 0
 
 
+_new_record = tuple.__new__  # skips NamedTuple's Python-level __new__ on the hot path
+
+
 def to_proto(record: EventRecord) -> executive_pb2.NodeStateEvent:
     """The wire form of a record."""
     event = executive_pb2.NodeStateEvent(
@@ -119,26 +122,28 @@ class EventLog:
         operation_state: int = 0,
     ) -> EventRecord:
         self.last_sequence += 1
-        record = EventRecord(
-            self.operation,
-            self.last_sequence,
-            execution,
-            tree_id,
-            node_id,
-            node_name,
-            old_state,
-            new_state,
-            failure_reason,
-            failure_message,
-            time.time_ns(),
-            operation_state,
+        record = _new_record(
+            EventRecord,
+            (
+                self.operation,
+                self.last_sequence,
+                execution,
+                tree_id,
+                node_id,
+                node_name,
+                old_state,
+                new_state,
+                failure_reason,
+                failure_message,
+                time.time_ns(),
+                operation_state,
+            ),
         )
         self.records.append(record)
         self._pending.append(record)
-        if operation_state in TERMINAL_OPERATION_STATES:
-            self._terminal_sequence = record.sequence
-        else:
-            self._terminal_sequence = 0
+        if operation_state:
+            terminal = operation_state in TERMINAL_OPERATION_STATES
+            self._terminal_sequence = self.last_sequence if terminal else 0
         if not self._flush_scheduled:
             self._flush_scheduled = True
             self._loop.call_soon(self._flush)

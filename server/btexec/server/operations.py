@@ -80,18 +80,20 @@ class Operation:
         self.task: asyncio.Task[None] | None = None
         self.context: ExecutionContext | None = None
         self.done = asyncio.Event()
+        self.pristine = _copy(compiled.tree)  # read-only, shared with the store writer
 
     @property
     def finished(self) -> bool:
         return self.state in TERMINAL_OPERATION_STATES
 
-    def record(self) -> OperationRecord:
+    def record(self, with_states: bool = True) -> OperationRecord:
+        """The operation as kept; node states are rendered only when asked (it costs a copy)."""
         failure = None
         if self.failure is not None:
             failure = _node_failure(self.failure)
         return OperationRecord(
             operation_id=self.id,
-            tree=_copy(self.compiled.render()),
+            tree=_copy(self.compiled.render()) if with_states else self.pristine,
             state=self.state,
             create_time=self.create_time,
             start_time=self.start_time,
@@ -163,7 +165,7 @@ class OperationManager:
             Blackboard(self.resolve),
         )
         self.operations[operation_id] = operation
-        self.writer.save_operation(operation.record())
+        self.writer.save_operation(operation.record(with_states=False))
         return operation
 
     def get(self, operation_id: str) -> Operation:
@@ -241,7 +243,9 @@ class OperationManager:
         operation.log.emit(
             operation.execution, "", 0, "", 0, 0, reason, message, operation_state=state
         )
-        self.writer.save_operation(operation.record())
+        # Node states are part of the record at the end of a run; meanwhile the events are.
+        terminal = state in TERMINAL_OPERATION_STATES
+        self.writer.save_operation(operation.record(with_states=terminal))
 
     def _held(self, operation: Operation, held: bool) -> None:
         if operation.state in (OP_RUNNING, SUSPENDED):

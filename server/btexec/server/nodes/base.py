@@ -76,7 +76,9 @@ class RuntimeNode:
     ) -> None:
         old = self.state
         self.state = new
-        ctx.emit(self.tree_id, self.node_id, self.name, old, new, reason, message)
+        ctx.log.emit(
+            ctx.execution, self.tree_id, self.node_id, self.name, old, new, reason, message
+        )
 
     def fail(self, reason: int, message: str) -> Failure:
         """A failure that starts at this node."""
