@@ -36,7 +36,11 @@ def test_the_stored_layout_is_the_event_record() -> None:
 
 def test_operation_events_and_blackboard_round_trip(store: SqliteStore, path: Path) -> None:
     failure = ex.NodeFailure(
-        tree_id="sub", node_id=4, node_name="grip", failure_reason=3, failure_message="no"
+        tree_id="sub",
+        node_id=4,
+        node_name="grip",
+        failure_reason=bt.FAILURE_REASON_SKILL_ERROR,
+        failure_message="no",
     )
     store.save_operation(record("a", RUNNING, 10.0, start_time=11.0))
     store.save_operation(

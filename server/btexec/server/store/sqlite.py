@@ -188,6 +188,7 @@ class SqliteStore:
                 f"knows up to {schema.VERSION}); upgrade btexec or pass another --db"
             )
         else:
+            _quick_check(db, path)  # before anything is written into it
             db.enable_wal()
             _migrate(db, version, path)
             missing = schema.TABLES - set(db.table_names())
@@ -201,12 +202,6 @@ class SqliteStore:
         if db.journal_mode != "wal":
             raise StoreError(f"{path}: cannot switch the record to WAL mode")
         db.execute("PRAGMA synchronous = NORMAL")
-        problems = [row[0] for row in db.execute("PRAGMA quick_check(5)").fetchall()]
-        if problems != ["ok"]:
-            raise StoreError(
-                f"{path} is damaged ({'; '.join(problems)}); restore it from a backup "
-                "or pass another --db"
-            )
 
     def _reader(self) -> Database:
         """This thread's query-only connection (reads run on arbitrary threads)."""
@@ -609,6 +604,16 @@ def _check_header(path: str) -> None:
         raise StoreError(
             f"{path} is not a btexec record (not an SQLite database: it starts with "
             f"{header[:8]!r}); move it away or pass another --db"
+        )
+
+
+def _quick_check(db: Database, path: str) -> None:
+    """SQLite's structural check (43 ms for a 155 MB record here): a damaged file is refused."""
+    problems = [str(row[0]) for row in db.execute("PRAGMA quick_check(5)").fetchall()]
+    if problems != ["ok"]:
+        found = "; ".join(" ".join(problem.split()) for problem in problems)
+        raise StoreError(
+            f"{path} is damaged ({found}); restore it from a backup or pass another --db"
         )
 
 
