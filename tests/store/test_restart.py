@@ -61,7 +61,7 @@ class Client:
 
     def create(self, root: bt.Node) -> str:
         request = ex.CreateOperationRequest(behavior_tree=bt.BehaviorTree(name="t", root=root))
-        return self.ops.CreateOperation(request).name
+        return str(self.ops.CreateOperation(request).name)
 
     def run(self, root: bt.Node) -> operations_pb2.Operation:
         name = self.create(root)
@@ -79,7 +79,7 @@ class Client:
         request = ex.WatchOperationRequest(name=name, after_sequence=after)
         return list(self.ops.WatchOperation(request, timeout=30))
 
-    def list(self) -> list[operations_pb2.Operation]:
+    def listed(self) -> list[operations_pb2.Operation]:
         return list(self.ops.ListOperations(ex.ListOperationsRequest()).operations)
 
     def values(self, name: str) -> list[bb.BlackboardValue]:
@@ -243,7 +243,7 @@ def test_sigkill_mid_run_then_restart_keeps_the_record(
             assert resumed == stored[len(received) :]
             assert resumed and resumed[-1] == last
 
-            assert [op.name for op in client.list()] == [finished.name, interrupted]
+            assert [op.name for op in client.listed()] == [finished.name, interrupted]
         finally:
             client.close()
 
@@ -375,13 +375,13 @@ def test_retention_keeps_the_newest_operations(skills: ServerProcess, tmp_path: 
         client = Client(executive.address)
         names = [client.run(echo(ids, f"run {i}", "said")).name for i in range(4)]
         deadline = time.monotonic() + 10  # pruning runs on the writer thread after each run
-        while [op.name for op in client.list()] != names[2:]:
-            assert time.monotonic() < deadline, [op.name for op in client.list()]
+        while [op.name for op in client.listed()] != names[2:]:
+            assert time.monotonic() < deadline, [op.name for op in client.listed()]
             time.sleep(0.02)
         client.close()
     with started(executive_argv(db, skills.address)) as executive:  # and so after a restart
         client = Client(executive.address)
-        listed = client.list()
+        listed = client.listed()
         with pytest.raises(grpc.RpcError) as gone:
             client.get(names[0])
         client.close()
