@@ -37,6 +37,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import logging
 import marshal
 import os
 import sqlite3
@@ -87,6 +88,12 @@ RESTARTED = behavior_tree_pb2.FAILURE_REASON_EXECUTIVE_RESTARTED
 RESTARTED_MESSAGE = "executive restarted"
 SQLITE_HEADER = b"SQLite format 3\x00"
 PRUNE_CHUNK = 100
+CHECKPOINT_BYTES = 4 << 20
+"""Roughly how much is written to the WAL between two checkpoints (SQLite's own default)."""
+COMMIT_OVERHEAD = 3 * 4096
+"""What a commit adds to the WAL beyond its rows (index, table and header pages)."""
+
+log = logging.getLogger(__name__)
 
 
 class StoreError(Exception):
@@ -141,6 +148,7 @@ class SqliteStore:
         except BaseException:
             self._lock_file.close()
             raise
+        self._checkpointer = _Checkpointer(self.path)
 
     # -- opening ---------------------------------------------------------------
 
@@ -202,6 +210,7 @@ class SqliteStore:
         if db.journal_mode != "wal":
             raise StoreError(f"{path}: cannot switch the record to WAL mode")
         db.execute("PRAGMA synchronous = NORMAL")
+        db.execute("PRAGMA wal_autocheckpoint = 0")  # _Checkpointer does it off the commit path
 
     def _reader(self) -> Database:
         """This thread's query-only connection (reads run on arbitrary threads)."""
@@ -218,8 +227,9 @@ class SqliteStore:
         return db
 
     @contextlib.contextmanager
-    def _writing(self, what: str) -> Iterator[Database]:
-        """The write connection in one transaction; SQLite errors become StoreError."""
+    def _writing(self, what: str, size: int = 0) -> Iterator[Database]:
+        """The write connection in one transaction of about `size` bytes; SQLite errors
+        become StoreError."""
         with self._write_lock:
             if self._closed:
                 raise StoreError(f"the record {self.path} is closed")
@@ -228,6 +238,7 @@ class SqliteStore:
                     yield self.db
             except sqlite3.Error as error:
                 raise StoreError(f"cannot record {what} in {self.path}: {error}") from None
+            self._checkpointer.wrote(size + COMMIT_OVERHEAD)
 
     # -- writes (the writer thread) -----------------------------------------------
 
@@ -250,7 +261,7 @@ class SqliteStore:
             # The rendered tree carries each node's state: it is written at every save.
             "tree": record.tree.SerializeToString(),
         }
-        with self._writing(f"operation {ident}") as db:
+        with self._writing(f"operation {ident}", len(row["tree"])) as db:
             db.table("operations").insert(row, replace=True)
 
     def append_events(self, events: Sequence[EventRecord]) -> None:
@@ -265,7 +276,8 @@ class SqliteStore:
                 raise StoreError(f"events {first}..{last} of {name} are not contiguous")
             data = marshal.dumps(flat, 4)
             rows.append((ident, first, last, len(sequences), schema.EVENTS_FORMAT, data))
-        with self._writing(f"events of {events[0].operation}") as db:
+        size = sum(len(row[5]) for row in rows)
+        with self._writing(f"events of {events[0].operation}", size) as db:
             pending: dict[str, int] = {}
             for ident, first, last, *_ in rows:
                 known = pending[ident] if ident in pending else self._known_sequence(db, ident)
@@ -302,7 +314,7 @@ class SqliteStore:
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
     ) -> None:
-        rows = [
+        rows: list[dict[str, Any]] = [
             {
                 "operation_id": operation_id,
                 "execution": execution,
@@ -312,7 +324,8 @@ class SqliteStore:
             }
             for key, value in values.items()
         ]
-        with self._writing(f"the blackboard of operation {operation_id}") as db:
+        size = sum(value.ByteSize() for value in values.values())
+        with self._writing(f"the blackboard of operation {operation_id}", size) as db:
             db.table("blackboards").delete_where("operation_id = ?", [operation_id])
             if rows:
                 db.table("blackboards").insert_all(rows)
@@ -504,12 +517,57 @@ class SqliteStore:
             if self._closed:
                 return
             self._closed = True
+            self._checkpointer.close()
             with self._readers_lock:
                 readers, self._readers = self._readers, []
             for conn in readers:
                 conn.close()
             self.db.close()  # the last connection: SQLite checkpoints and removes the WAL
             self._lock_file.close()
+
+
+class _Checkpointer:
+    """Copies the WAL back into the file on its own thread and connection.
+
+    SQLite would otherwise checkpoint inside whichever commit crosses 1000 pages,
+    fsyncs included (tens of ms here), and the events of that commit would wait
+    for it. A PASSIVE checkpoint runs beside the writer without blocking it.
+    """
+
+    def __init__(self, path: str) -> None:
+        self._path = path
+        self._pending = 0
+        self._wake = threading.Event()
+        self._stopping = False
+        self._thread = threading.Thread(target=self._work, name="store-checkpoint", daemon=True)
+        self._thread.start()
+
+    def wrote(self, size: int) -> None:
+        """Called by the writer after each commit."""
+        self._pending += size
+        if self._pending >= CHECKPOINT_BYTES:
+            self._pending = 0
+            self._wake.set()
+
+    def _work(self) -> None:
+        conn = sqlite3.connect(self._path, timeout=10.0, check_same_thread=False)
+        try:
+            while True:
+                self._wake.wait()
+                self._wake.clear()
+                if self._stopping:
+                    return
+                try:
+                    conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
+                except sqlite3.Error as error:  # the next one will try again
+                    log.warning("checkpoint of %s failed: %s", self._path, error)
+        finally:
+            conn.close()
+
+    def close(self) -> None:
+        self._stopping = True
+        self._wake.set()
+        self._thread.join()
 
 
 def _batches(events: Sequence[EventRecord]) -> Iterator[tuple[str, tuple[Any, ...]]]:
