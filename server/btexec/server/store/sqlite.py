@@ -23,7 +23,7 @@ Where this goes below sqlite-utils, and why:
   (inside `db.atomic()`): `Table.insert` costs about 60 us a call in Python (it
   rebuilds its SQL and checks the columns each time), and the writer makes one
   call per batch, often hundreds a second.
-- Events are kept one row per committed batch, the fields as marshalled column
+- Events are kept one row per committed batch, the fields as one pickled
   tuples, not one row per event: a row per event costs 1.7 us an event even
   with raw executemany (8 us with `insert_all`), against about 2.3 us an event
   for the interpreter itself, which would make the record 1.7x slower than
@@ -36,10 +36,11 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import io
 import json
 import logging
-import marshal
 import os
+import pickle
 import sqlite3
 import threading
 import time
@@ -88,6 +89,7 @@ RESTARTED = behavior_tree_pb2.FAILURE_REASON_EXECUTIVE_RESTARTED
 RESTARTED_MESSAGE = "executive restarted"
 SQLITE_HEADER = b"SQLite format 3\x00"
 PRUNE_CHUNK = 100
+PICKLE_PROTOCOL = 5
 CHECKPOINT_BYTES = 4 << 20
 """Roughly how much is written to the WAL between two checkpoints (SQLite's own default)."""
 COMMIT_OVERHEAD = 3 * 4096
@@ -100,26 +102,38 @@ class StoreError(Exception):
     """The record cannot be opened or written; the message names the file and what to do."""
 
 
-def _flatten(events: Iterable[EventRecord]) -> tuple[Any, ...]:
-    """Every field of every event, in FIELDS order (chain and tuple run in C)."""
+def _flatten(events: Iterable[EventRecord]) -> list[Any]:
+    """Every field of every event, in FIELDS order (chain and list run in C)."""
     if _SAME_LAYOUT:
-        return tuple(chain.from_iterable(events))
-    return tuple(chain.from_iterable(tuple(getattr(e, name) for name in FIELDS) for e in events))
+        return list(chain.from_iterable(events))
+    return list(chain.from_iterable(tuple(getattr(e, name) for name in FIELDS) for e in events))
 
 
 def encode_events(events: Iterable[EventRecord]) -> bytes:
-    """A batch as stored in event_batches.data (marshal of the flat tuple: ~0.4 us an event)."""
-    return marshal.dumps(_flatten(events), 4)
+    """A batch as stored in event_batches.data: the flat list, pickled (protocol 5).
+
+    Pickle because it runs in C, memoizes the repeated strings (the operation name,
+    node names) and its protocols stay readable across Python versions; only
+    ints and strings in a list are stored, and `_Plain` reads nothing else.
+    """
+    return pickle.dumps(_flatten(events), PICKLE_PROTOCOL)
+
+
+class _Plain(pickle.Unpickler):
+    """Unpickles lists, ints and strings only: a damaged or crafted row cannot run code."""
+
+    def find_class(self, module: str, name: str) -> Any:
+        raise pickle.UnpicklingError(f"a stored event batch names {module}.{name}")
 
 
 def decode_events(operation: str, data: bytes, count: int) -> list[EventRecord]:
     """The events of one batch row, checked for shape (the file may be damaged)."""
     try:
-        flat = marshal.loads(data)
-    except (EOFError, ValueError, TypeError) as error:
+        flat = _Plain(io.BytesIO(data)).load()
+    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, IndexError) as error:
         raise StoreError(f"events of {operation} are unreadable: {error}") from None
     if (
-        not isinstance(flat, tuple)
+        not isinstance(flat, list)
         or len(flat) != count * WIDTH
         or flat[0::WIDTH].count(operation) != count
     ):
@@ -140,6 +154,7 @@ class SqliteStore:
         self._readers: list[sqlite3.Connection] = []
         self._readers_lock = threading.Lock()
         self._restartable: set[str] = set()  # pruned or deleted here: may be recorded anew
+        self._trees: dict[str, behavior_tree_pb2.BehaviorTree] = {}  # the last one written
         self._last_sequence: dict[str, int] = {}
         self._closed = False
         self._lock_file = _lock(self.path)
@@ -258,11 +273,28 @@ class SqliteStore:
             "failure_message": failure.failure_message if failure is not None else None,
             "failure": failure.SerializeToString() if failure is not None else None,
             "blackboard_keys": json.dumps(record.blackboard_keys),
-            # The rendered tree carries each node's state: it is written at every save.
-            "tree": record.tree.SerializeToString(),
         }
-        with self._writing(f"operation {ident}", len(row["tree"])) as db:
-            db.table("operations").insert(row, replace=True)
+        # The executive passes the same tree object until a run ends (then one with the
+        # node states): serialize and write it only when it is a different one.
+        tree = record.tree
+        unchanged = self._trees.get(ident) is tree
+        data = b"" if unchanged else tree.SerializeToString()
+        with self._writing(f"operation {ident}", len(data)) as db:
+            written = False
+            if unchanged:  # sqlite-utils' update() would read the whole row, tree and all
+                columns = [column for column in row if column != "id"]
+                cursor = db.execute(
+                    f"UPDATE operations SET {', '.join(f'{c} = ?' for c in columns)} WHERE id = ?",
+                    [*(row[c] for c in columns), ident],
+                )
+                written = cursor.rowcount == 1
+            if not written:
+                row["tree"] = data or tree.SerializeToString()
+                db.table("operations").insert(row, replace=True)
+        if record.state in TERMINAL:
+            self._trees.pop(ident, None)
+        else:
+            self._trees[ident] = tree
 
     def append_events(self, events: Sequence[EventRecord]) -> None:
         if not events:
@@ -270,12 +302,12 @@ class SqliteStore:
         rows: list[tuple[str, int, int, int, int, bytes]] = []
         for name, flat in _batches(events):
             ident = name.removeprefix("operations/")
-            sequences = flat[1::WIDTH]
-            first, last = sequences[0], sequences[-1]
-            if sequences != tuple(range(first, last + 1)):
+            count = len(flat) // WIDTH
+            first, last = flat[1], flat[-WIDTH + 1]
+            if last - first + 1 != count:  # the EventLog numbers them one by one
                 raise StoreError(f"events {first}..{last} of {name} are not contiguous")
-            data = marshal.dumps(flat, 4)
-            rows.append((ident, first, last, len(sequences), schema.EVENTS_FORMAT, data))
+            data = pickle.dumps(flat, PICKLE_PROTOCOL)
+            rows.append((ident, first, last, count, schema.EVENTS_FORMAT, data))
         size = sum(len(row[5]) for row in rows)
         with self._writing(f"events of {events[0].operation}", size) as db:
             pending: dict[str, int] = {}
@@ -442,6 +474,7 @@ class SqliteStore:
     def _forget(self, idents: Iterable[str]) -> None:
         for ident in idents:
             self._restartable.add(ident)
+            self._trees.pop(ident, None)
             self._last_sequence.pop(ident, None)
 
     # -- reads (any thread) ---------------------------------------------------------
@@ -570,7 +603,7 @@ class _Checkpointer:
         self._thread.join()
 
 
-def _batches(events: Sequence[EventRecord]) -> Iterator[tuple[str, tuple[Any, ...]]]:
+def _batches(events: Sequence[EventRecord]) -> Iterator[tuple[str, list[Any]]]:
     """Each operation's run of events, flattened (a batch is normally one operation's)."""
     flat = _flatten(events)
     operations = flat[0::WIDTH]
