@@ -48,3 +48,5 @@ bench: install
 
 clean:
 	find protos -name "*_pb2*.py*" -delete; rm -rf $(VENV) build var
+
+-include mk/*.mk

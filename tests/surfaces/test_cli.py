@@ -28,7 +28,7 @@ from .cli_support import (
     write_tree,
 )
 
-COMMANDS = ["skills", "run", "ops", "events", "blackboard", "cancel", "graph"]
+COMMANDS = ["skills", "run", "ops", "events", "blackboard", "cancel", "graph", "health"]
 EVENT_LINE = re.compile(
     r"^ *(\d+) \d\d:\d\d:\d\d\.\d{3} "
     r"(operation [A-Z]+|node #\d+ '.*' [A-Z_]+ -> [A-Z_]+( \([A-Z_]+: .*\))?)$"
@@ -314,6 +314,7 @@ def test_bad_arguments_to_a_subcommand() -> None:
         ["blackboard", "abc"],
         ["cancel", "abc"],
         ["graph", "abc"],
+        ["health"],
     ],
 )
 def test_an_unreachable_executive(args: list[str]) -> None:
@@ -322,6 +323,13 @@ def test_an_unreachable_executive(args: list[str]) -> None:
     assert result.status == 3, result
     line = _one_clean_line(result.stderr)
     assert f"cannot reach the executive at {address}" in line, line
+
+
+def test_health_reports_serving(executive: ServerProcess) -> None:
+    result = btexec(executive.address, "health", "--service", "btexec.v1.ExecutiveService")
+    assert (result.status, result.stdout) == (0, "SERVING\n")
+    missing = btexec(executive.address, "health", "--service", "btexec.v1.Nothing")
+    assert missing.status == 1 and "no service 'btexec.v1.Nothing'" in missing.stderr
 
 
 def test_an_unknown_operation(executive: ServerProcess) -> None:

@@ -1,0 +1,50 @@
+"""`btexec health`: ask the executive's gRPC health service whether it is serving.
+
+Prints the status (SERVING, NOT_SERVING, ...) and exits 0 only for SERVING, so
+it serves as a container HEALTHCHECK and in scripts. --service asks about one
+service (e.g. btexec.v1.ExecutiveService); the default is the whole server.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import grpc
+from btexec.server.commands._common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    EXIT_UNREACHABLE,
+    CommandError,
+    add_command,
+    rpc_message,
+)
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    parser = add_command(sub, "health", "check that the executive serves", __doc__ or "", handle)
+    parser.add_argument("--service", default="", help="one service's full name (default: all)")
+    parser.add_argument(
+        "--timeout", type=float, default=3.0, help="seconds to wait (default %(default)s)"
+    )
+
+
+def handle(args: argparse.Namespace) -> int:
+    if ":" not in args.address:
+        raise CommandError(f"--address must be HOST:PORT, got {args.address!r}")
+    with grpc.insecure_channel(args.address) as channel:
+        stub = health_pb2_grpc.HealthStub(channel)
+        try:
+            response = stub.Check(
+                health_pb2.HealthCheckRequest(service=args.service), timeout=args.timeout
+            )
+        except grpc.RpcError as error:
+            if error.code() == grpc.StatusCode.NOT_FOUND:
+                raise CommandError(
+                    f"the executive at {args.address} has no service {args.service!r}",
+                    EXIT_FAILED,
+                ) from None
+            raise CommandError(rpc_message(error, args.address), EXIT_UNREACHABLE) from None
+    status = health_pb2.HealthCheckResponse.ServingStatus.Name(response.status)
+    print(status)
+    return EXIT_OK if response.status == health_pb2.HealthCheckResponse.SERVING else EXIT_FAILED
