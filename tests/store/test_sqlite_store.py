@@ -136,11 +136,16 @@ def test_recovery_fails_what_was_running_with_a_contiguous_terminal_event(
     store.save_operation(record("done", SUCCEEDED))
     store.append_events(events("done", 1, 2))
     store.save_operation(record("waiting", ACCEPTED))
+    # Killed between committing its terminal event and its final row: the event says.
+    store.save_operation(record("ended", RUNNING))
+    ended = events("ended", 1, 2)
+    ended.append(ended[-1]._replace(sequence=3, node_id=0, operation_state=SUCCEEDED))
+    store.append_events(ended)
     store.close()
 
     reopened = SqliteStore(path)
     try:
-        assert sorted(reopened.recover_interrupted()) == ["held", "run", "stopping"]
+        assert sorted(reopened.recover_interrupted()) == ["ended", "held", "run", "stopping"]
         for ident in ("run", "held", "stopping"):
             got = reopened.get_operation(ident)
             assert got is not None and got.state == FAILED
@@ -158,6 +163,9 @@ def test_recovery_fails_what_was_running_with_a_contiguous_terminal_event(
                 "executive restarted",
             )
             assert (last.node_id, last.execution) == (0, 1)
+        settled = reopened.get_operation("ended")
+        assert settled is not None and settled.state == SUCCEEDED and settled.failure is None
+        assert settled.last_sequence == 3 and reopened.events("ended") == ended
         done = reopened.get_operation("done")
         waiting = reopened.get_operation("waiting")
         assert done is not None and done.state == SUCCEEDED and len(reopened.events("done")) == 2

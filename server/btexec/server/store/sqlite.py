@@ -23,11 +23,12 @@ Where this goes below sqlite-utils, and why:
   (inside `db.atomic()`): `Table.insert` costs about 60 us a call in Python (it
   rebuilds its SQL and checks the columns each time), and the writer makes one
   call per batch, often hundreds a second.
-- Events are kept one row per committed batch, the fields as one pickled
-  tuples, not one row per event: a row per event costs 1.7 us an event even
-  with raw executemany (8 us with `insert_all`), against about 2.3 us an event
-  for the interpreter itself, which would make the record 1.7x slower than
-  memory; a batch row costs about 0.4 us an event.
+- Events are kept one row per committed batch (every field of every event in
+  one pickled list), not one row per event: a row per event costs about 3 us
+  an event with raw executemany and 8 us with `insert_all` (bench/store_events.py),
+  against about 1.1 us an event for the interpreter itself
+  (bench/control_flow.py), which would make a run 3x to 8x slower than with
+  the in-memory store; a batch row costs about 0.3 us an event.
 - The header PRAGMAs (application_id, user_version, auto_vacuum, quick_check)
   are plain statements: sqlite-utils has no API for them.
 """
@@ -130,8 +131,8 @@ def decode_events(operation: str, data: bytes, count: int) -> list[EventRecord]:
     """The events of one batch row, checked for shape (the file may be damaged)."""
     try:
         flat = _Plain(io.BytesIO(data)).load()
-    except (pickle.UnpicklingError, EOFError, ValueError, TypeError, IndexError) as error:
-        raise StoreError(f"events of {operation} are unreadable: {error}") from None
+    except Exception as error:  # whatever a damaged pickle raises
+        raise StoreError(f"events of {operation} are unreadable: {error!r}") from None
     if (
         not isinstance(flat, list)
         or len(flat) != count * WIDTH
@@ -372,7 +373,9 @@ class SqliteStore:
 
         Each gets one operation event (FAILED, FAILURE_REASON_EXECUTIVE_RESTARTED)
         right after its last committed one, so its sequence stays contiguous and a
-        watcher resuming after the restart gets the rest and then the end.
+        watcher resuming after the restart gets the rest and then the end. One
+        whose terminal event was committed but not its final row takes the state
+        that event says instead.
         """
         marks = ", ".join("?" * len(ACTIVE))
         with self._writing("the recovery of interrupted operations") as db:
@@ -382,51 +385,66 @@ class SqliteStore:
                 ACTIVE,
             ).fetchall()
         interrupted = [(str(ident), int(execution)) for ident, execution in rows]
-        failure = executive_pb2.NodeFailure(
-            failure_reason=RESTARTED, failure_message=RESTARTED_MESSAGE
-        )
         for ident, execution in interrupted:
             with self._writing(f"the recovery of operation {ident}") as db:
                 self._last_sequence.pop(ident, None)
-                sequence = self._known_sequence(db, ident) + 1
-                now = time.time_ns()
-                event = EventRecord(
-                    f"operations/{ident}",
-                    sequence,
-                    execution,
-                    "",
-                    0,
-                    "",
-                    0,
-                    0,
-                    RESTARTED,
-                    RESTARTED_MESSAGE,
-                    now,
-                    executive_pb2.OPERATION_STATE_FAILED,
-                )
-                db.table("event_batches").insert(
-                    {
-                        "operation_id": ident,
-                        "first_sequence": sequence,
-                        "last_sequence": sequence,
-                        "count": 1,
-                        "format": schema.EVENTS_FORMAT,
-                        "data": encode_events([event]),
-                    }
-                )
+                last = self._last_event(db, ident)
+                if last is not None and last.operation_state in TERMINAL:
+                    event = last
+                else:
+                    event = EventRecord(
+                        f"operations/{ident}",
+                        self._known_sequence(db, ident) + 1,
+                        execution,
+                        "",
+                        0,
+                        "",
+                        0,
+                        0,
+                        RESTARTED,
+                        RESTARTED_MESSAGE,
+                        time.time_ns(),
+                        executive_pb2.OPERATION_STATE_FAILED,
+                    )
+                    db.table("event_batches").insert(
+                        {
+                            "operation_id": ident,
+                            "first_sequence": event.sequence,
+                            "last_sequence": event.sequence,
+                            "count": 1,
+                            "format": schema.EVENTS_FORMAT,
+                            "data": encode_events([event]),
+                        }
+                    )
+                failure = None
+                if event.operation_state == executive_pb2.OPERATION_STATE_FAILED:
+                    failure = executive_pb2.NodeFailure(
+                        failure_reason=event.failure_reason,  # type: ignore[arg-type]
+                        failure_message=event.failure_message,
+                    )
                 db.table("operations").update(
                     ident,
                     {
-                        "state": executive_pb2.OPERATION_STATE_FAILED,
-                        "end_time": now / 1e9,
-                        "last_sequence": sequence,
-                        "failure_reason": RESTARTED,
-                        "failure_message": RESTARTED_MESSAGE,
-                        "failure": failure.SerializeToString(),
+                        "state": event.operation_state,
+                        "end_time": event.time_ns / 1e9,
+                        "last_sequence": event.sequence,
+                        "failure_reason": failure.failure_reason if failure else None,
+                        "failure_message": failure.failure_message if failure else None,
+                        "failure": failure.SerializeToString() if failure else None,
                     },
                 )
-            self._last_sequence[ident] = sequence
+            self._last_sequence[ident] = event.sequence
         return [ident for ident, _ in interrupted]
+
+    def _last_event(self, db: Database, ident: str) -> EventRecord | None:
+        row = db.execute(
+            "SELECT count, format, data FROM event_batches WHERE operation_id = ? "
+            "ORDER BY first_sequence DESC LIMIT 1",
+            [ident],
+        ).fetchone()
+        if row is None or row[1] != schema.EVENTS_FORMAT:
+            return None
+        return decode_events(f"operations/{ident}", row[2], row[0])[-1]
 
     def prune(
         self,
