@@ -40,9 +40,7 @@ WORKDIR /srv/btexec
 FROM base AS skill-server
 COPY --from=build /src/requirements-dev.txt /tmp/constraints.txt
 COPY --from=build /wheels/ /tmp/wheels/
-# grpcio-reflection: btexec.skills.server imports it, but btexec-skills does not declare it yet.
 RUN pip install -c /tmp/constraints.txt /tmp/wheels/btexec_api-*.whl /tmp/wheels/btexec_skills-*.whl \
-        grpcio-reflection \
     && rm -rf /tmp/wheels /tmp/constraints.txt
 COPY --chown=10001:10001 examples/skills/ examples/skills/
 USER 10001:10001

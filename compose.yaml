@@ -63,6 +63,8 @@ services:
     command: ["serve"]
     environment:
       BTEXEC_LISTEN: 0.0.0.0:50051
+      # Skill servers reach the in-process world here (not at 0.0.0.0).
+      BTEXEC_ADVERTISE: executive:50051
       BTEXEC_ADDRESS: 127.0.0.1:50051
       BTEXEC_DB: /var/lib/btexec/btexec.db
       BTEXEC_SKILL_SERVERS: ${BTEXEC_SKILL_SERVERS:-skills-basic:50052}

@@ -29,11 +29,20 @@ class Config:
     db: str = ":memory:"
     world: bool = True
     world_address: str = ""
+    advertise: str = ""
     seed: int = 0
     limits: Limits = field(default_factory=Limits)
     skill_server_wait: float = 10.0
     keep_operations: int = 0
     keep_seconds: float = 0.0
+
+
+def _reachable(address: str) -> str:
+    """A listen address as a local client dials it (0.0.0.0 / [::] are not dialable)."""
+    host, _, port = address.rpartition(":")
+    if host in ("0.0.0.0", "[::]", "::", ""):
+        return f"127.0.0.1:{port}"
+    return address
 
 
 class StartupError(Exception):
@@ -102,7 +111,7 @@ class Executive:
         host = config.listen.rsplit(":", 1)[0]
         self.address = f"{host}:{port}"
         if config.world and not config.world_address:
-            registry.world_address = self.address
+            registry.world_address = config.advertise or _reachable(self.address)
         await server.start()
         for name in ["", *names]:
             await health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)

@@ -11,6 +11,7 @@ import pkgutil
 import signal
 import sys
 from collections.abc import Callable, Sequence
+from typing import NoReturn
 
 from btexec.server.app import Config, Executive, StartupError
 from btexec.server.compiler import Limits
@@ -51,6 +52,14 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         default=os.environ.get("BTEXEC_WORLD_ADDRESS", ""),
         metavar="HOST:PORT",
         help="use a WorldService running elsewhere",
+    )
+    serve.add_argument(
+        "--advertise",
+        default=os.environ.get("BTEXEC_ADVERTISE", ""),
+        metavar="HOST:PORT",
+        help="the address skill servers reach this "
+        "executive's world at (env BTEXEC_ADVERTISE; default: the listen address, "
+        "0.0.0.0 as 127.0.0.1)",
     )
     serve.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
     serve.add_argument("--max-nodes", type=int, default=Limits.max_nodes)
@@ -115,6 +124,7 @@ def _config(args: argparse.Namespace) -> Config:
         db=args.db,
         world=not args.no_world,
         world_address=args.world_address,
+        advertise=args.advertise,
         seed=args.seed,
         limits=Limits(max_nodes=args.max_nodes, max_depth=args.max_depth),
         skill_server_wait=args.skill_server_wait,
@@ -142,10 +152,15 @@ async def serve(config: Config) -> int:
     return 0
 
 
+class _Parser(argparse.ArgumentParser):
+    """Bad arguments are one line on stderr (subparsers inherit this class)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="btexec", description="btexec: a behavior-tree executive for robot cells"
-    )
+    parser = _Parser(prog="btexec", description="btexec: a behavior-tree executive for robot cells")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _serve_parser(sub)
     for register in _command_modules():

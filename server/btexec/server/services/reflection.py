@@ -35,7 +35,12 @@ class ChainedPool:
         return self._first("FindFileByName", name)
 
     def FindFileContainingSymbol(self, symbol: str) -> Any:
-        return self._first("FindFileContainingSymbol", symbol)
+        try:
+            return self._first("FindFileContainingSymbol", symbol)
+        except KeyError:
+            # A method name (pkg.Service.Method): the file of its service.
+            service = symbol.rpartition(".")[0]
+            return self._first("FindServiceByName", service).file
 
     def FindMessageTypeByName(self, name: str) -> Any:
         return self._first("FindMessageTypeByName", name)
