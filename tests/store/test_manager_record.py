@@ -7,6 +7,8 @@ import asyncio
 from pathlib import Path
 from typing import Any
 
+import pytest
+from btexec.server import operations
 from btexec.server.operations import Operation, OperationManager, Retention
 from btexec.server.store.sqlite import SqliteStore
 from btexec.v1 import behavior_tree_pb2 as bt
@@ -138,4 +140,33 @@ async def test_retention_prunes_finished_operations_from_the_record_and_from_mem
     assert running.state == RUNNING
     release.set()
     await running.done.wait()
+    await manager.close()
+
+
+async def test_a_pruning_backlog_goes_a_batch_per_writer_job(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Turning retention on over many old operations: small jobs, each behind what was queued."""
+    monkeypatch.setattr(operations, "PRUNE_BATCH", 2)
+    manager = manager_on(tmp_path / "record.db", ScriptedSkills())
+    finished = [await run(manager, two_echoes()) for _ in range(6)]
+    store = manager.store
+    assert isinstance(store, SqliteStore)
+    calls: list[int] = []
+    original = store.prune
+
+    def counted(*args: Any) -> list[str]:
+        removed = original(*args)
+        calls.append(len(removed))
+        return removed
+
+    monkeypatch.setattr(store, "prune", counted)
+    manager.retention = Retention(keep_operations=1)
+    manager.prune()
+    while not calls or calls[-1] == 2:
+        await manager.writer.drain()
+        await asyncio.sleep(0)
+    assert calls == [2, 2, 1]
+    assert [r.operation_id for r in store.list_operations()] == [finished[-1].id]
+    assert set(manager.operations) == {finished[-1].id}
     await manager.close()

@@ -182,11 +182,11 @@ def test_prune_by_count_keeps_the_newest_and_never_what_runs(store: SqliteStore)
         store.append_events(events(f"op{index}", 1, 3))
         store.save_blackboard(f"op{index}", 1, {"x": packed(index)})
     assert store.prune(keep_operations=2, protect={"op1"}) == ["op2", "op3"]
-    left = [r.operation_id for r in store.list_operations()]
-    assert left == ["op0", "op1", "op4", "op5"]
+    assert [r.operation_id for r in store.list_operations()] == ["op0", "op1", "op4", "op5"]
     assert store.events("op2") == [] and store.blackboard("op3") == {}
     assert len(store.events("op4")) == 3
     assert store.prune() == []  # no limits, nothing goes
+    assert store.prune(keep_operations=1, limit=1) == ["op1"]  # oldest first, a few at a time
 
 
 def test_prune_by_age_uses_the_end_time(store: SqliteStore) -> None:

@@ -41,6 +41,7 @@ SUCCEEDED = ex.OPERATION_STATE_SUCCEEDED
 FAILED = ex.OPERATION_STATE_FAILED
 CANCELED = ex.OPERATION_STATE_CANCELED
 ACTIVE = frozenset({OP_RUNNING, SUSPENDED, OP_CANCELING})
+PRUNE_BATCH = 100  # operations deleted per writer job when retention applies
 
 
 class ErrorKind(Enum):
@@ -336,9 +337,11 @@ class OperationManager:
         loop = asyncio.get_running_loop()
 
         def job() -> None:
-            removed = prune(retention.keep_operations, retention.keep_seconds, protect)
+            removed = prune(retention.keep_operations, retention.keep_seconds, protect, PRUNE_BATCH)
             if removed:
                 loop.call_soon_threadsafe(self._forget, removed)
+            if len(removed) == PRUNE_BATCH:  # more to go, after whatever was queued meanwhile
+                loop.call_soon_threadsafe(self.prune)
 
         self.writer.run(job)
 

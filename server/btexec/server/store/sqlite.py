@@ -45,9 +45,9 @@ import pickle
 import sqlite3
 import threading
 import time
-from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
 from itertools import chain
-from typing import IO, Any
+from typing import IO, Any, Concatenate, ParamSpec, TypeVar
 
 from btexec.server.events import EventRecord
 from btexec.server.store import schema
@@ -89,7 +89,6 @@ TERMINAL = (
 RESTARTED = behavior_tree_pb2.FAILURE_REASON_EXECUTIVE_RESTARTED
 RESTARTED_MESSAGE = "executive restarted"
 SQLITE_HEADER = b"SQLite format 3\x00"
-PRUNE_CHUNK = 100
 PICKLE_PROTOCOL = 5
 CHECKPOINT_BYTES = 4 << 20
 """Roughly how much is written to the WAL between two checkpoints (SQLite's own default)."""
@@ -97,10 +96,25 @@ COMMIT_OVERHEAD = 3 * 4096
 """What a commit adds to the WAL beyond its rows (index, table and header pages)."""
 
 log = logging.getLogger(__name__)
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 class StoreError(Exception):
     """The record cannot be opened or written; the message names the file and what to do."""
+
+
+def _serialized(
+    method: Callable[Concatenate[SqliteStore, P], R],
+) -> Callable[Concatenate[SqliteStore, P], R]:
+    """Hold the write lock for the whole method: its writes and the caches it updates."""
+
+    def locked(self: SqliteStore, /, *args: P.args, **kwargs: P.kwargs) -> R:
+        with self._write_lock:
+            return method(self, *args, **kwargs)
+
+    locked.__name__, locked.__doc__ = method.__name__, method.__doc__
+    return locked
 
 
 def _flatten(events: Iterable[EventRecord]) -> list[Any]:
@@ -150,7 +164,7 @@ class SqliteStore:
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = os.fspath(path)
-        self._write_lock = threading.Lock()
+        self._write_lock = threading.RLock()
         self._local = threading.local()
         self._readers: list[sqlite3.Connection] = []
         self._readers_lock = threading.Lock()
@@ -258,6 +272,7 @@ class SqliteStore:
 
     # -- writes (the writer thread) -----------------------------------------------
 
+    @_serialized
     def save_operation(self, record: OperationRecord) -> None:
         ident = record.operation_id
         failure = record.failure
@@ -297,6 +312,7 @@ class SqliteStore:
         else:
             self._trees[ident] = tree
 
+    @_serialized
     def append_events(self, events: Sequence[EventRecord]) -> None:
         if not events:
             return
@@ -344,6 +360,7 @@ class SqliteStore:
             known = self._last_sequence[ident] = row[0] or 0
         return known
 
+    @_serialized
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
     ) -> None:
@@ -363,11 +380,13 @@ class SqliteStore:
             if rows:
                 db.table("blackboards").insert_all(rows)
 
+    @_serialized
     def delete_operation(self, operation_id: str) -> None:
         with self._writing(f"the deletion of operation {operation_id}") as db:
             _delete(db, [operation_id])
         self._forget([operation_id])
 
+    @_serialized
     def recover_interrupted(self) -> list[str]:
         """Fail what was running when the executive died; returns their ids.
 
@@ -446,22 +465,25 @@ class SqliteStore:
             return None
         return decode_events(f"operations/{ident}", row[2], row[0])[-1]
 
+    @_serialized
     def prune(
         self,
         keep_operations: int = 0,
         keep_seconds: float = 0.0,
         protect: Collection[str] = (),
+        limit: int = 0,
     ) -> list[str]:
         """Delete finished operations beyond the newest `keep_operations` or ended more
-        than `keep_seconds` ago (0 = no limit); returns their ids.
+        than `keep_seconds` ago (0 = no limit), oldest first; returns their ids.
 
-        Never touches an operation that is not finished or is in `protect`. Works in
-        transactions of PRUNE_CHUNK operations, releasing the write lock between
-        them, so it never holds up a running operation's events for long.
+        Never touches an operation that is not finished or is in `protect`. Deletes at
+        most `limit` (0: all) in one transaction: with a batch row per event batch an
+        operation is a handful of rows, so a call of 100 takes milliseconds, and the
+        executive calls again (after whatever it queued meanwhile) while a call
+        returns a full `limit`.
         """
         if keep_operations <= 0 and keep_seconds <= 0:
             return []
-        marks = ", ".join("?" * len(TERMINAL))
         conditions = []
         parameters: list[Any] = list(TERMINAL)
         if keep_operations > 0:
@@ -472,20 +494,23 @@ class SqliteStore:
         if keep_seconds > 0:
             conditions.append("end_time < ?")
             parameters.append(time.time() - keep_seconds)
-        with self._writing("the choice of operations to prune") as db:
+        spared = ""
+        if protect:
+            spared = f"AND id NOT IN ({', '.join('?' * len(protect))}) "
+            parameters += list(protect)
+        parameters.append(limit if limit > 0 else -1)
+        with self._writing("the pruning of finished operations") as db:
             rows = db.execute(
-                f"SELECT id FROM operations WHERE state IN ({marks}) "
-                f"AND ({' OR '.join(conditions)}) ORDER BY create_time, id",
+                f"SELECT id FROM operations WHERE state IN ({', '.join('?' * len(TERMINAL))}) "
+                f"AND ({' OR '.join(conditions)}) {spared}ORDER BY create_time, id LIMIT ?",
                 parameters,
             ).fetchall()
-        doomed = [str(row[0]) for row in rows if row[0] not in protect]
-        for start in range(0, len(doomed), PRUNE_CHUNK):
-            chunk = doomed[start : start + PRUNE_CHUNK]
-            with self._writing(f"the pruning of {len(chunk)} operations") as db:
-                _delete(db, chunk)
-            self._forget(chunk)
+            doomed = [str(row[0]) for row in rows]
+            if doomed:
+                _delete(db, doomed)
+        self._forget(doomed)
         if doomed:
-            with self._write_lock, contextlib.suppress(sqlite3.Error):
+            with contextlib.suppress(sqlite3.Error):
                 self.db.execute("PRAGMA incremental_vacuum")  # give the pages back to the disk
         return doomed
 
