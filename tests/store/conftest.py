@@ -5,6 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 from btexec.server.events import EventRecord
@@ -23,13 +24,9 @@ def tree(name: str = "t") -> bt.BehaviorTree:
 
 
 def record(ident: str, state: int = RUNNING, created: float = 0.0, **kw: object) -> OperationRecord:
+    fields: dict[str, Any] = {"tree": tree(ident), "execution": 1, **kw}
     return OperationRecord(
-        operation_id=ident,
-        tree=tree(ident),
-        state=state,
-        create_time=created or time.time(),
-        execution=1,
-        **kw,  # type: ignore[arg-type]
+        operation_id=ident, state=state, create_time=created or time.time(), **fields
     )
 
 

@@ -373,3 +373,27 @@ def test_the_file_is_in_wal_mode_with_the_btexec_header(store: SqliteStore, path
     assert raw.execute("PRAGMA user_version").fetchone() == (schema.VERSION,)
     raw.close()
     assert store.db.execute("PRAGMA synchronous").fetchone() == (1,)  # NORMAL
+
+
+def test_the_final_tree_goes_in_after_the_runs_last_events(store: SqliteStore, path: Path) -> None:
+    """The tree with node states is written after the batch watchers wait for, never lost."""
+    pristine = record("a").tree
+    rendered = bt.BehaviorTree()
+    rendered.CopyFrom(pristine)
+    rendered.root.state = bt.NodeState.NODE_STATE_SUCCEEDED
+    for ident in ("a", "b"):
+        store.save_operation(record(ident, RUNNING, 1.0, tree=pristine))
+        store.save_operation(record(ident, SUCCEEDED, 1.0, tree=rendered))
+        got = store.get_operation(ident)
+        assert got is not None and got.state == SUCCEEDED and got.tree == pristine
+        store.append_events(events(ident, 1, 2))  # the run's last events
+    store.save_blackboard("a", 1, {})  # the next write writes a's (so would the thread)
+    got = store.get_operation("a")
+    assert got is not None and got.tree == rendered
+    store.close()  # and closing writes b's
+    reopened = SqliteStore(path)
+    try:
+        got = reopened.get_operation("b")
+        assert got is not None and got.tree == rendered
+    finally:
+        reopened.close()

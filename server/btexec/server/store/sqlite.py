@@ -90,6 +90,8 @@ RESTARTED = behavior_tree_pb2.FAILURE_REASON_EXECUTIVE_RESTARTED
 RESTARTED_MESSAGE = "executive restarted"
 SQLITE_HEADER = b"SQLite format 3\x00"
 PICKLE_PROTOCOL = 5
+LATE_TREE_DELAY = 0.05
+"""Seconds after the run's last events are committed before its final tree is written."""
 CHECKPOINT_BYTES = 4 << 20
 """Roughly how much is written to the WAL between two checkpoints (SQLite's own default)."""
 COMMIT_OVERHEAD = 3 * 4096
@@ -170,6 +172,8 @@ class SqliteStore:
         self._readers_lock = threading.Lock()
         self._restartable: set[str] = set()  # pruned or deleted here: may be recorded anew
         self._trees: dict[str, behavior_tree_pb2.BehaviorTree] = {}  # the last one written
+        self._late_trees: dict[str, behavior_tree_pb2.BehaviorTree] = {}  # final, not yet
+        self._late_ready: set[str] = set()  # of those, the ones whose last events are in
         self._last_sequence: dict[str, int] = {}
         self._closed = False
         self._lock_file = _lock(self.path)
@@ -178,7 +182,7 @@ class SqliteStore:
         except BaseException:
             self._lock_file.close()
             raise
-        self._checkpointer = _Checkpointer(self.path)
+        self._background = _Background(self)
 
     # -- opening ---------------------------------------------------------------
 
@@ -240,7 +244,7 @@ class SqliteStore:
         if db.journal_mode != "wal":
             raise StoreError(f"{path}: cannot switch the record to WAL mode")
         db.execute("PRAGMA synchronous = NORMAL")
-        db.execute("PRAGMA wal_autocheckpoint = 0")  # _Checkpointer does it off the commit path
+        db.execute("PRAGMA wal_autocheckpoint = 0")  # _Background does it off the commit path
 
     def _reader(self) -> Database:
         """This thread's query-only connection (reads run on arbitrary threads)."""
@@ -268,7 +272,7 @@ class SqliteStore:
                     yield self.db
             except sqlite3.Error as error:
                 raise StoreError(f"cannot record {what} in {self.path}: {error}") from None
-            self._checkpointer.wrote(size + COMMIT_OVERHEAD)
+            self._background.wrote(size + COMMIT_OVERHEAD)
 
     # -- writes (the writer thread) -----------------------------------------------
 
@@ -290,27 +294,53 @@ class SqliteStore:
             "failure": failure.SerializeToString() if failure is not None else None,
             "blackboard_keys": json.dumps(record.blackboard_keys),
         }
-        # The executive passes the same tree object until a run ends (then one with the
-        # node states): serialize and write it only when it is a different one.
+        self._write_late_trees(ident)
+        # The executive passes the same tree object until a run ends, then one with the
+        # node states: a tree is serialized and written only when it is a new one, and
+        # that final one only after the next event batch (the run's last events, which
+        # watchers are waiting for) is committed.
         tree = record.tree
         unchanged = self._trees.get(ident) is tree
-        data = b"" if unchanged else tree.SerializeToString()
+        late = not unchanged and record.state in TERMINAL and ident in self._trees
+        data = b"" if unchanged or late else tree.SerializeToString()
         with self._writing(f"operation {ident}", len(data)) as db:
-            written = False
-            if unchanged:  # sqlite-utils' update() would read the whole row, tree and all
+            updated = False
+            if unchanged or late:  # sqlite-utils' update() would read the whole row, tree and all
                 columns = [column for column in row if column != "id"]
                 cursor = db.execute(
                     f"UPDATE operations SET {', '.join(f'{c} = ?' for c in columns)} WHERE id = ?",
                     [*(row[c] for c in columns), ident],
                 )
-                written = cursor.rowcount == 1
-            if not written:
+                updated = cursor.rowcount == 1
+            if not updated:
                 row["tree"] = data or tree.SerializeToString()
                 db.table("operations").insert(row, replace=True)
         if record.state in TERMINAL:
             self._trees.pop(ident, None)
         else:
             self._trees[ident] = tree
+        if late and updated:
+            self._late_trees[ident] = tree
+
+    @_serialized
+    def _write_late_trees(self, also: str = "", everything: bool = False) -> None:
+        """The final trees whose run's last events are committed (or `also`'s, or all)."""
+        ready = [
+            ident
+            for ident in self._late_trees
+            if everything or ident == also or ident in self._late_ready
+        ]
+        if not ready:
+            return
+        rows = []
+        for ident in ready:
+            rows.append((self._late_trees.pop(ident).SerializeToString(), ident))
+            self._late_ready.discard(ident)
+        try:
+            with self._writing("final trees", sum(len(row[0]) for row in rows)) as db:
+                db.conn.executemany("UPDATE operations SET tree = ? WHERE id = ?", rows)
+        except StoreError as error:  # the record keeps the tree without node states
+            log.warning("%s", error)
 
     @_serialized
     def append_events(self, events: Sequence[EventRecord]) -> None:
@@ -326,7 +356,16 @@ class SqliteStore:
             data = pickle.dumps(flat, PICKLE_PROTOCOL)
             rows.append((ident, first, last, count, schema.EVENTS_FORMAT, data))
         size = sum(len(row[5]) for row in rows)
-        with self._writing(f"events of {events[0].operation}", size) as db:
+        self._write_late_trees()
+        self._commit_batches(rows, size, events[0].operation)
+        if self._late_trees:
+            self._late_ready.update(row[0] for row in rows if row[0] in self._late_trees)
+            self._background.soon()
+
+    def _commit_batches(
+        self, rows: list[tuple[str, int, int, int, int, bytes]], size: int, name: str
+    ) -> None:
+        with self._writing(f"events of {name}", size) as db:
             pending: dict[str, int] = {}
             for ident, first, last, *_ in rows:
                 known = pending[ident] if ident in pending else self._known_sequence(db, ident)
@@ -518,6 +557,8 @@ class SqliteStore:
         for ident in idents:
             self._restartable.add(ident)
             self._trees.pop(ident, None)
+            self._late_trees.pop(ident, None)
+            self._late_ready.discard(ident)
             self._last_sequence.pop(ident, None)
 
     # -- reads (any thread) ---------------------------------------------------------
@@ -589,11 +630,12 @@ class SqliteStore:
             raise StoreError(f"cannot read {what} from {self.path}: {error}") from None
 
     def close(self) -> None:
+        self._background.close()  # first: it may be waiting for the write lock
         with self._write_lock:
             if self._closed:
                 return
+            self._write_late_trees(everything=True)
             self._closed = True
-            self._checkpointer.close()
             with self._readers_lock:
                 readers, self._readers = self._readers, []
             for conn in readers:
@@ -602,20 +644,26 @@ class SqliteStore:
             self._lock_file.close()
 
 
-class _Checkpointer:
-    """Copies the WAL back into the file on its own thread and connection.
+class _Background:
+    """The store's second thread: WAL checkpoints and final trees, off the writer's path.
 
     SQLite would otherwise checkpoint inside whichever commit crosses 1000 pages,
-    fsyncs included (tens of ms here), and the events of that commit would wait
-    for it. A PASSIVE checkpoint runs beside the writer without blocking it.
+    fsyncs included (tens of ms here), and the events of that commit would wait for
+    it; a PASSIVE checkpoint on its own connection runs beside the writer without
+    blocking it. A run's final tree (400 KB for 10,000 nodes) is written
+    LATE_TREE_DELAY after its last events are committed, so the watchers waiting
+    for those events do not wait for the tree too (the writer also writes it first
+    thing at its next write, and at close).
     """
 
-    def __init__(self, path: str) -> None:
-        self._path = path
+    def __init__(self, store: SqliteStore) -> None:
+        self._store = store
         self._pending = 0
+        self._checkpoint_due = False
+        self._trees_due = False
         self._wake = threading.Event()
         self._stopping = False
-        self._thread = threading.Thread(target=self._work, name="store-checkpoint", daemon=True)
+        self._thread = threading.Thread(target=self._work, name="store-background", daemon=True)
         self._thread.start()
 
     def wrote(self, size: int) -> None:
@@ -623,27 +671,43 @@ class _Checkpointer:
         self._pending += size
         if self._pending >= CHECKPOINT_BYTES:
             self._pending = 0
+            self._checkpoint_due = True
             self._wake.set()
 
+    def soon(self) -> None:
+        """Final trees are ready to be written."""
+        self._trees_due = True
+        self._wake.set()
+
     def _work(self) -> None:
-        conn = sqlite3.connect(self._path, timeout=10.0, check_same_thread=False)
+        conn = sqlite3.connect(self._store.path, timeout=10.0, check_same_thread=False)
         try:
             while True:
                 self._wake.wait()
                 self._wake.clear()
                 if self._stopping:
                     return
-                try:
-                    conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
-                except sqlite3.Error as error:  # the next one will try again
-                    log.warning("checkpoint of %s failed: %s", self._path, error)
+                if self._trees_due:
+                    self._trees_due = False
+                    time.sleep(LATE_TREE_DELAY)
+                    if self._stopping:
+                        return
+                    with contextlib.suppress(StoreError):  # closed meanwhile
+                        self._store._write_late_trees()
+                if self._checkpoint_due:
+                    self._checkpoint_due = False
+                    try:
+                        conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
+                    except sqlite3.Error as error:  # the next one will try again
+                        log.warning("checkpoint of %s failed: %s", self._store.path, error)
         finally:
             conn.close()
 
     def close(self) -> None:
         self._stopping = True
         self._wake.set()
-        self._thread.join()
+        if self._thread.is_alive():
+            self._thread.join()
 
 
 def _batches(events: Sequence[EventRecord]) -> Iterator[tuple[str, list[Any]]]:
