@@ -43,9 +43,10 @@ def test_operation_events_and_blackboard_round_trip(store: SqliteStore, path: Pa
         failure_message="no",
     )
     store.save_operation(record("a", RUNNING, 10.0, start_time=11.0))
-    store.save_operation(
-        record("a", FAILED, 10.0, start_time=11.0, end_time=12.5, failure=failure, last_sequence=9)
-    )
+    final = record("a", FAILED, 10.0, start_time=11.0, end_time=12.5, failure=failure)
+    final.blackboard_keys = ["y"]
+    final.last_sequence = 9
+    store.save_operation(final)
     first, second = events("a", 1, 4), events("a", 5, 5)
     store.append_events(first)
     store.append_events(second)
@@ -56,6 +57,7 @@ def test_operation_events_and_blackboard_round_trip(store: SqliteStore, path: Pa
     reopened = SqliteStore(path)
     try:
         got = reopened.get_operation("a")
+        assert got == final and final == got  # every field, the tree too
         assert got is not None
         assert got.state == FAILED
         assert (got.create_time, got.start_time, got.end_time) == (10.0, 11.0, 12.5)
@@ -295,9 +297,15 @@ def test_a_damaged_record_is_refused_and_says_so(store: SqliteStore, path: Path)
         SqliteStore(path)
 
 
-def test_a_directory_is_not_a_record(tmp_path: Path) -> None:
+def test_a_path_that_cannot_hold_a_record_is_refused(tmp_path: Path) -> None:
     with pytest.raises(StoreError, match="is a directory"):
         SqliteStore(tmp_path)
+    (tmp_path / "notes.txt").write_text("a file, not a folder")
+    with pytest.raises(StoreError, match=r"cannot use .*notes.txt/record.db for the record: "):
+        SqliteStore(tmp_path / "notes.txt" / "record.db")
+    for empty in ("", ":memory:"):
+        with pytest.raises(StoreError, match="is not a file for the record"):
+            SqliteStore(empty)
 
 
 def test_a_damaged_event_batch_is_an_error_not_garbage(store: SqliteStore) -> None:

@@ -46,6 +46,7 @@ import sqlite3
 import threading
 import time
 from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
+from dataclasses import fields
 from itertools import chain
 from typing import IO, Any, Concatenate, ParamSpec, TypeVar
 
@@ -166,6 +167,8 @@ class SqliteStore:
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = os.fspath(path)
+        if not self.path or self.path == ":memory:":
+            raise StoreError(f"'{self.path}' is not a file for the record; give a file path")
         self._write_lock = threading.RLock()
         self._local = threading.local()
         self._readers: list[sqlite3.Connection] = []
@@ -731,10 +734,48 @@ def _delete(db: Database, idents: Sequence[str]) -> None:
     db.execute(f"DELETE FROM operations WHERE id IN ({marks})", idents)
 
 
+class StoredRecord(OperationRecord):
+    """A record read from the file; its tree is parsed when first used.
+
+    ListOperations reads every stored record to merge and sort them, and shows
+    one page: parsing only what is shown saves about 1 ms per 10,000-node tree.
+    """
+
+    def __init__(self, path: str, tree: bytes, **fields: Any) -> None:
+        self._path = path
+        self._tree_bytes: bytes | None = tree
+        self._tree: behavior_tree_pb2.BehaviorTree | None = None
+        super().__init__(tree=None, **fields)  # type: ignore[arg-type]
+
+    @property  # type: ignore[override]
+    def tree(self) -> behavior_tree_pb2.BehaviorTree:
+        if self._tree is None:
+            data, self._tree_bytes = self._tree_bytes or b"", None
+            try:
+                self._tree = behavior_tree_pb2.BehaviorTree.FromString(data)
+            except DecodeError as error:
+                raise StoreError(
+                    f"the tree of operation {self.operation_id} in {self._path} is damaged: {error}"
+                ) from None
+        return self._tree
+
+    @tree.setter
+    def tree(self, value: behavior_tree_pb2.BehaviorTree | None) -> None:
+        if value is not None:
+            self._tree, self._tree_bytes = value, None
+
+    def __eq__(self, other: object) -> bool:
+        """Equal to any OperationRecord with the same fields (not only to StoredRecords)."""
+        if not isinstance(other, OperationRecord):
+            return NotImplemented
+        return all(getattr(self, f.name) == getattr(other, f.name) for f in fields(OperationRecord))
+
+    __hash__ = None  # type: ignore[assignment]
+
+
 def _record(path: str, row: Mapping[str, Any]) -> OperationRecord:
     ident = row["id"]
     try:
-        tree = behavior_tree_pb2.BehaviorTree.FromString(row["tree"])
         failure = (
             executive_pb2.NodeFailure.FromString(row["failure"])
             if row["failure"] is not None
@@ -743,9 +784,10 @@ def _record(path: str, row: Mapping[str, Any]) -> OperationRecord:
         keys = json.loads(row["blackboard_keys"]) if row["blackboard_keys"] else []
     except (DecodeError, ValueError) as error:
         raise StoreError(f"operation {ident} in {path} is damaged: {error}") from None
-    return OperationRecord(
+    return StoredRecord(
+        path,
+        row["tree"],
         operation_id=ident,
-        tree=tree,
         state=row["state"],
         create_time=row["create_time"],
         start_time=row["start_time"],
