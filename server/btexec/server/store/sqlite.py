@@ -568,7 +568,7 @@ class SqliteStore:
 
     def get_operation(self, operation_id: str) -> OperationRecord | None:
         rows = self._read(
-            "SELECT * FROM operations WHERE id = ?", [operation_id], f"operation {operation_id}"
+            "operations", f"operation {operation_id}", where="id = ?", where_args=[operation_id]
         )
         return _record(self.path, rows[0]) if rows else None
 
@@ -586,21 +586,24 @@ class SqliteStore:
                 "(create_time, id) > (SELECT create_time, id FROM operations WHERE id = ?)"
             )
             parameters.append(after_id)
-        where = f"WHERE {' AND '.join(conditions)}" if conditions else ""
-        parameters.append(limit)
         rows = self._read(
-            f"SELECT * FROM operations {where} ORDER BY create_time, id LIMIT ?",
-            parameters,
+            "operations",
             "the list of operations",
+            where=" AND ".join(conditions) or None,
+            where_args=parameters,
+            order_by="create_time, id",
+            limit=limit,
         )
         return [_record(self.path, row) for row in rows]
 
     def events(self, operation_id: str, after_sequence: int = 0) -> list[EventRecord]:
         rows = self._read(
-            "SELECT first_sequence, count, format, data FROM event_batches "
-            "WHERE operation_id = ? AND last_sequence > ? ORDER BY first_sequence",
-            [operation_id, after_sequence],
+            "event_batches",
             f"the events of operation {operation_id}",
+            where="operation_id = ? AND last_sequence > ?",
+            where_args=[operation_id, after_sequence],
+            order_by="first_sequence",
+            select="first_sequence, count, format, data",
         )
         name = f"operations/{operation_id}"
         events: list[EventRecord] = []
@@ -616,19 +619,21 @@ class SqliteStore:
 
     def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]:
         rows = self._read(
-            "SELECT key, type_url, value FROM blackboards WHERE operation_id = ? ORDER BY key",
-            [operation_id],
+            "blackboards",
             f"the blackboard of operation {operation_id}",
+            where="operation_id = ?",
+            where_args=[operation_id],
+            order_by="key",
+            select="key, type_url, value",
         )
         return {
             row["key"]: any_pb2.Any(type_url=row["type_url"], value=row["value"]) for row in rows
         }
 
-    def _read(self, sql: str, parameters: Sequence[Any], what: str) -> list[dict[str, Any]]:
+    def _read(self, table: str, what: str, **query: Any) -> list[dict[str, Any]]:
+        """Rows through sqlite-utils on this thread's connection; errors name the file."""
         try:
-            cursor = self._reader().conn.execute(sql, parameters)
-            names = [column[0] for column in cursor.description]
-            return [dict(zip(names, values, strict=True)) for values in cursor.fetchall()]
+            return list(self._reader().table(table).rows_where(**query))
         except sqlite3.Error as error:
             raise StoreError(f"cannot read {what} from {self.path}: {error}") from None
 
@@ -730,8 +735,8 @@ def _batches(events: Sequence[EventRecord]) -> Iterator[tuple[str, list[Any]]]:
 def _delete(db: Database, idents: Sequence[str]) -> None:
     marks = ", ".join("?" * len(idents))
     for table in ("event_batches", "blackboards"):
-        db.execute(f"DELETE FROM {table} WHERE operation_id IN ({marks})", idents)
-    db.execute(f"DELETE FROM operations WHERE id IN ({marks})", idents)
+        db.table(table).delete_where(f"operation_id IN ({marks})", idents)
+    db.table("operations").delete_where(f"id IN ({marks})", idents)
 
 
 class StoredRecord(OperationRecord):
