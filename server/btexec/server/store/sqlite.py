@@ -17,20 +17,29 @@ store is open. The kernel drops the lock when the process ends however it ends,
 so a killed executive never leaves a stale lock, and a second one refuses to
 start instead of interleaving writes with the first.
 
+Layout and speed. Events are kept one row per committed batch (every field of
+every event in one pickled list; schema.py), not one row per event. Measured on
+this 2-core machine (bench/store_events.py, bench/control_flow.py): a row per
+event costs about 2.9 us an event with raw executemany and 8.5 us with
+sqlite-utils' insert_all, against about 1.2 us an event for the interpreter
+itself, so a run of control-flow nodes would take 3.4x to 8x as long as with
+the in-memory store; a batch row costs about 0.33 us an event (flatten 0.1,
+pickle 0.14, SQLite 0.08), and such a run takes about 1.4x as long. Nothing
+else waits on the commit path: WAL checkpoints and a run's final tree are
+written by a background thread (_Background).
+
 Where this goes below sqlite-utils, and why:
 
-- `append_events` inserts its batch rows with the connection's `executemany`
-  (inside `db.atomic()`): `Table.insert` costs about 60 us a call in Python (it
-  rebuilds its SQL and checks the columns each time), and the writer makes one
-  call per batch, often hundreds a second.
-- Events are kept one row per committed batch (every field of every event in
-  one pickled list), not one row per event: a row per event costs about 3 us
-  an event with raw executemany and 8 us with `insert_all` (bench/store_events.py),
-  against about 1.1 us an event for the interpreter itself
-  (bench/control_flow.py), which would make a run 3x to 8x slower than with
-  the in-memory store; a batch row costs about 0.3 us an event.
-- The header PRAGMAs (application_id, user_version, auto_vacuum, quick_check)
-  are plain statements: sqlite-utils has no API for them.
+- Batch rows are inserted with the connection's `executemany` inside
+  `db.atomic()`: `Table.insert` costs about 34 us a call (it rebuilds its SQL
+  and inspects the table each time) against 2.3 us, once per batch, and there
+  are hundreds of batches a second when skills return quickly.
+- Operation rows whose tree has not changed, and final trees, are written with
+  a plain UPDATE: `Table.update` first reads the whole row back, tree and all
+  (400 KB for a 10,000-node tree).
+- The header PRAGMAs (application_id, user_version, auto_vacuum, quick_check,
+  wal_autocheckpoint, wal_checkpoint, incremental_vacuum) are plain statements:
+  sqlite-utils has no API for them.
 """
 
 from __future__ import annotations
