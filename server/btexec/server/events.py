@@ -89,6 +89,10 @@ def from_proto(event: executive_pb2.NodeStateEvent) -> EventRecord:
     )
 
 
+class RecordBroken(Exception):
+    """The operation's events after the last committed one could not be recorded."""
+
+
 Committer = Callable[[list[EventRecord], Callable[[int], None]], None]
 """Takes a batch and a callback to call (on the loop) with the last committed sequence."""
 
@@ -108,6 +112,7 @@ class EventLog:
         self._loop = asyncio.get_running_loop()
         self.closed = False  # True when no more events will come (terminal state committed)
         self._terminal_sequence = 0
+        self.broken = ""  # why events stopped being committed, if they did
 
     def emit(
         self,
@@ -166,6 +171,7 @@ class EventLog:
 
     def reopen(self) -> None:
         """A rerun starts: watchers wait for the new execution's events."""
+        self.broken = ""
         self.closed = False
         self._terminal_sequence = 0
 
@@ -185,9 +191,17 @@ class EventLog:
                     position = record.sequence
                     yield record
                 continue
+            if self.broken:
+                raise RecordBroken(self.broken)
             if self.closed:
                 return
             await self._changed.wait()
+
+    def break_record(self, message: str) -> None:
+        """Events can no longer be committed: watchers get what was committed, then this error."""
+        self.broken = message
+        self._changed.set()
+        self._changed = asyncio.Event()
 
     def _index_after(self, sequence: int) -> int:
         """Index of the first record with a larger sequence (records are sorted)."""

@@ -48,6 +48,8 @@ class ErrorKind(Enum):
     INVALID = "invalid"
     NOT_FOUND = "not_found"
     PRECONDITION = "precondition"
+    UNAVAILABLE = "unavailable"
+    DATA_LOSS = "data_loss"
 
 
 class OperationError(Exception):
@@ -352,15 +354,29 @@ class OperationManager:
                 del self.operations[ident]
 
     def _store_failed(self, operation_name: str, error: Exception) -> None:
+        """A write for this operation failed: it cannot go on unrecorded.
+
+        A running operation is stopped and FAILED with the reason; one that had already
+        finished but whose last events did not reach the store is FAILED too (its in-memory
+        SUCCEEDED would claim more than the record holds). Watchers get every committed
+        event, then an error saying the record stops there.
+        """
         operation = self.operations.get(operation_name.removeprefix("operations/"))
-        if operation is None or operation.finished:
+        if operation is None:
             return
-        log.error("failing %s: its record could not be written: %s", operation_name, error)
-        operation.failure = Failure(
-            bt.FAILURE_REASON_UNSPECIFIED, f"the executive could not record the operation: {error}"
-        )
-        if operation.task is not None:
+        message = f"the executive could not record the operation: {error}"
+        if operation.log.broken:
+            return
+        log.error("failing %s: %s", operation_name, message)
+        operation.log.break_record(message)
+        if operation.finished and operation.log.closed:
+            return  # its whole record was committed before this write failed
+        operation.failure = Failure(bt.FAILURE_REASON_UNSPECIFIED, message)
+        if operation.task is not None and not operation.task.done():
             operation.task.cancel()
+        else:
+            operation.state = FAILED
+            operation.done.set()
 
     async def close(self) -> None:
         for operation in list(self.operations.values()):

@@ -13,7 +13,7 @@ from btexec.server import cel_values
 from btexec.server.blackboard import Blackboard
 from btexec.server.cel import CelCompileError, CelError, UnknownKeyError, compile_expression
 from btexec.server.operations import ErrorKind, OperationError, OperationManager
-from btexec.server.services.errors import abort, operation_id
+from btexec.server.services.errors import abort, operation_id, store_read
 from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import blackboard_pb2_grpc
 from google.protobuf import any_pb2, empty_pb2
@@ -33,11 +33,11 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         operation = self.manager.operations.get(ident)
         if operation is not None:
             return operation.blackboard
-        record = await asyncio.to_thread(self.manager.store.get_operation, ident)
+        record = await store_read(self.manager.store.get_operation, ident)
         if record is None:
             raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
         board = Blackboard(self.manager.resolve)
-        for key, value in (await asyncio.to_thread(self.manager.store.blackboard, ident)).items():
+        for key, value in (await store_read(self.manager.store.blackboard, ident)).items():
             board.set_any(key, value)
         return board
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any, NoReturn
+import asyncio
+from collections.abc import Callable
+from typing import Any, NoReturn, TypeVar
 
 import grpc
 from btexec.server.operations import ErrorKind, OperationError
@@ -11,7 +13,21 @@ CODES = {
     ErrorKind.INVALID: grpc.StatusCode.INVALID_ARGUMENT,
     ErrorKind.NOT_FOUND: grpc.StatusCode.NOT_FOUND,
     ErrorKind.PRECONDITION: grpc.StatusCode.FAILED_PRECONDITION,
+    ErrorKind.UNAVAILABLE: grpc.StatusCode.UNAVAILABLE,
+    ErrorKind.DATA_LOSS: grpc.StatusCode.DATA_LOSS,
 }
+
+T = TypeVar("T")
+
+
+async def store_read(read: Callable[..., T], *args: Any) -> T:
+    """A read of the record, off the event loop; a store failure is UNAVAILABLE, never UNKNOWN."""
+    try:
+        return await asyncio.to_thread(read, *args)
+    except OperationError:
+        raise
+    except Exception as error:
+        raise OperationError(ErrorKind.UNAVAILABLE, f"the record cannot be read: {error}") from None
 
 
 async def abort(context: grpc.aio.ServicerContext[Any, Any], error: OperationError) -> NoReturn:

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import asyncio
 from collections.abc import AsyncIterator
 from typing import TYPE_CHECKING, Any, TypeAlias
 
 import grpc
-from btexec.server.events import to_proto
+from btexec.server.events import RecordBroken, to_proto
 from btexec.server.operations import ErrorKind, OperationError, OperationManager
-from btexec.server.services.errors import abort, operation_id
+from btexec.server.services.errors import abort, operation_id, store_read
 from btexec.server.services.messages import operation_message, record_message
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1 import executive_pb2_grpc
@@ -52,7 +51,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
             ident = operation_id(request.name)
             if ident in self.manager.operations:
                 return operation_message(self.manager.get(ident))
-            record = await asyncio.to_thread(self.manager.store.get_operation, ident)
+            record = await store_read(self.manager.store.get_operation, ident)
             if record is None:
                 raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
         except OperationError as error:
@@ -62,31 +61,36 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
     async def ListOperations(
         self, request: ex.ListOperationsRequest, context: Context
     ) -> ex.ListOperationsResponse:
-        if request.page_size < 0:
-            await abort(context, OperationError(ErrorKind.INVALID, "page_size is negative"))
-        size = min(request.page_size or 100, MAX_PAGE)
-        states = set(request.states)
-        live = {op.id: op.record() for op in self.manager.operations.values()}
-        stored = await asyncio.to_thread(self.manager.store.list_operations, (), 1_000_000, "")
-        records = {r.operation_id: r for r in stored}
-        records.update(live)
-        ordered = sorted(records.values(), key=lambda r: (r.create_time, r.operation_id))
-        ordered = [r for r in ordered if not states or r.state in states]
-        if request.page_token:
-            ids = [r.operation_id for r in ordered]
-            if request.page_token not in ids:
-                await abort(
-                    context,
-                    OperationError(
-                        ErrorKind.INVALID, f"page_token '{request.page_token}' is not valid"
-                    ),
+        """Pages come from the store (every operation is recorded there, in creation order);
+        operations still in memory answer with their live state."""
+        try:
+            if request.page_size < 0:
+                raise OperationError(ErrorKind.INVALID, "page_size is negative")
+            size = min(request.page_size or 100, MAX_PAGE)
+            if (
+                request.page_token
+                and await store_read(self.manager.store.get_operation, request.page_token) is None
+            ):
+                raise OperationError(
+                    ErrorKind.INVALID, f"page_token '{request.page_token}' is not valid"
                 )
-            ordered = ordered[ids.index(request.page_token) + 1 :]
-        page = ordered[:size]
-        token = page[-1].operation_id if len(ordered) > size else ""
-        return ex.ListOperationsResponse(
-            operations=[record_message(r) for r in page], next_page_token=token
-        )
+            await self.manager.writer.drain()  # the store has every state change queued so far
+            records = await store_read(
+                self.manager.store.list_operations,
+                list(request.states),
+                size + 1,
+                request.page_token,
+            )
+        except OperationError as error:
+            await abort(context, error)
+        page = records[:size]
+        live = self.manager.operations
+        messages = [
+            operation_message(live[r.operation_id]) if r.operation_id in live else record_message(r)
+            for r in page
+        ]
+        token = page[-1].operation_id if len(records) > size else ""
+        return ex.ListOperationsResponse(operations=messages, next_page_token=token)
 
     async def CancelOperation(
         self, request: ex.CancelOperationRequest, context: Context
@@ -146,20 +150,27 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
             ident = operation_id(request.name)
             operation = self.manager.operations.get(ident)
             if operation is None:
-                record = await asyncio.to_thread(self.manager.store.get_operation, ident)
+                record = await store_read(self.manager.store.get_operation, ident)
                 if record is None:
                     raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
         except OperationError as error:
             await abort(context, error)
         if operation is None:
-            stored = await asyncio.to_thread(
-                self.manager.store.events, ident, request.after_sequence
-            )
+            try:
+                stored = await store_read(self.manager.store.events, ident, request.after_sequence)
+            except OperationError as error:
+                await abort(context, error)
+            if request.after_sequence == 0 and stored:
+                last = stored[-1].execution  # the current (last) execution only, as documented
+                stored = [e for e in stored if e.execution == last]
             for record_event in stored:
                 yield to_proto(record_event)
             return
         after = request.after_sequence
         if after == 0 and operation.execution > 1:
             after = operation.log.first_sequence_of_execution(operation.execution)
-        async for event in operation.log.follow(after):
-            yield to_proto(event)
+        try:
+            async for event in operation.log.follow(after):
+                yield to_proto(event)
+        except RecordBroken as broken:
+            await context.abort(grpc.StatusCode.DATA_LOSS, str(broken))
