@@ -70,6 +70,7 @@ class Executive:
         self.registry: SkillRegistry | None = None
         self.manager: OperationManager | None = None
         self._world: Any = None
+        self._pruner: asyncio.Task[None] | None = None
 
     async def start(self) -> None:
         config = self.config
@@ -83,6 +84,9 @@ class Executive:
         )
         await self._recover(store)
         manager.prune()
+        if config.keep_seconds:
+            # Age-based retention also applies to an idle executive.
+            self._pruner = asyncio.create_task(self._prune_every(min(config.keep_seconds, 60.0)))
         self.server = server = grpc.aio.server()
         executive_pb2_grpc.add_ExecutiveServiceServicer_to_server(ExecutiveService(manager), server)
         blackboard_pb2_grpc.add_BlackboardServiceServicer_to_server(
@@ -140,7 +144,15 @@ class Executive:
             except Exception as error:  # the store's errors name the file and what to do
                 raise StartupError(f"cannot recover the record: {error}") from None
 
+    async def _prune_every(self, seconds: float) -> None:
+        while True:
+            await asyncio.sleep(seconds)
+            if self.manager is not None:
+                self.manager.prune()
+
     async def stop(self, grace: float = 1.0) -> None:
+        if self._pruner is not None:
+            self._pruner.cancel()
         if self.server is not None:
             await self.server.stop(grace)
         if self.manager is not None:
