@@ -4,6 +4,8 @@
 child=...)``, ``BT.Blackboard("x.score > 0.75")``, ``node.set_decorators(BT.Decorators(...))``.
 """
 
+import os
+
 from btexec.client.blackboard_value import BlackboardValue, CelExpression
 from btexec.client.conditions import (
     AllOf,
@@ -15,7 +17,18 @@ from btexec.client.conditions import (
 )
 from btexec.client.flow import Branch, Fallback, Loop, Parallel, Retry, Selector, Sequence
 from btexec.client.nodes import Data, Debug, Decorators, Fail, Node, Task
+from btexec.client.skills import Skills
 from btexec.client.tree import BehaviorTree, SubTree
+from btexec.v1 import behavior_tree_pb2 as bt_pb2
+
+
+def load(path: str | os.PathLike[str], skills: Skills | None = None) -> bt_pb2.BehaviorTree:
+    """A tree from a .json (protobuf JSON) or .txtpb (text format) file, ready for
+    executive.run; pass the catalog (solution.skills) to read skill parameters."""
+    from btexec.client.tree_files import load_tree
+
+    return load_tree(path, skills.descriptor_pool() if skills is not None else None)
+
 
 __all__ = [
     "AllOf",
@@ -41,4 +54,5 @@ __all__ = [
     "SubTree",
     "SubTreeCondition",
     "Task",
+    "load",
 ]

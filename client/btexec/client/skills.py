@@ -22,7 +22,7 @@ from btexec.client.descriptors import ProtoRegistry
 from btexec.client.parameters import fill_parameters, type_name
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import skill_pb2
-from google.protobuf import any_pb2, empty_pb2, text_format
+from google.protobuf import any_pb2, descriptor_pool, empty_pb2, text_format
 from google.protobuf.descriptor import Descriptor
 from google.protobuf.message import Message
 
@@ -201,6 +201,8 @@ class Skills:
         self, skills: Iterable[skill_pb2.Skill] = (), registry: ProtoRegistry | None = None
     ) -> None:
         self.registry = registry if registry is not None else ProtoRegistry()
+        self._protos = list(skills)
+        self._pool: descriptor_pool.DescriptorPool | None = None
         self._classes: dict[str, type[SkillCall]] = {}
         self._broken: dict[str, str] = {}
         for skill in skills:
@@ -209,6 +211,14 @@ class Skills:
             except ValueError as error:
                 self._broken[skill.id] = str(error)
         self._attributes = self._attribute_tree()
+
+    def descriptor_pool(self) -> descriptor_pool.DescriptorPool:
+        """Every skill's message types in one pool: for reading and writing tree files."""
+        if self._pool is None:
+            from btexec.client.tree_files import descriptor_pool_for
+
+            self._pool = descriptor_pool_for(s.file_descriptor_set for s in self._protos)
+        return self._pool
 
     @classmethod
     def from_response(

@@ -6,11 +6,13 @@ built, and every tree in one build gets a distinct tree_id.
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
 from typing import Self, TypeAlias
 
 from btexec.client.ids import Build, assign_node_ids, check_tree_id
 from btexec.client.nodes import Node, as_node
-from btexec.client.skills import SkillCall
+from btexec.client.skills import SkillCall, Skills
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 
 
@@ -55,6 +57,13 @@ class BehaviorTree:
             build.leave()
         assign_node_ids(message.root, f"tree {message.tree_id} ({self.label})")
         return message
+
+    def save(self, path: str | os.PathLike[str], skills: Skills | None = None) -> Path:
+        """Writes the tree as protobuf JSON (.json) or text format (.txtpb); pass the catalog
+        (solution.skills) so skill parameters are written as readable messages."""
+        from btexec.client.tree_files import save_tree
+
+        return save_tree(self, path, skills.descriptor_pool() if skills is not None else None)
 
     def __repr__(self) -> str:
         return f"<{self.label}: {self.root!r}>"
