@@ -244,6 +244,17 @@ def test_sigkill_mid_run_then_restart_keeps_the_record(
             assert resumed and resumed[-1] == last
 
             assert [op.name for op in client.listed()] == [finished.name, interrupted]
+
+            # A past operation can be read, waited on and deleted, but not run again.
+            with pytest.raises(grpc.RpcError) as refused:
+                client.ops.StartOperation(ex.StartOperationRequest(name=interrupted, rerun=True))
+            assert refused.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+            assert "before the executive restarted" in refused.value.details()
+            assert client.ops.WaitOperation(ex.WaitOperationRequest(name=interrupted)).done
+            client.ops.DeleteOperation(ex.DeleteOperationRequest(name=interrupted))
+            with pytest.raises(grpc.RpcError) as gone:
+                client.get(interrupted)
+            assert gone.value.code() == grpc.StatusCode.NOT_FOUND
         finally:
             client.close()
 

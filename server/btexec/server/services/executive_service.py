@@ -24,6 +24,23 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
     def __init__(self, manager: OperationManager) -> None:
         self.manager = manager
 
+    async def _past(self, error: OperationError, name: str, verb: str) -> OperationError:
+        """NOT_FOUND in memory but in the record: an operation from before a restart."""
+        if error.kind != ErrorKind.NOT_FOUND or not name:
+            return error
+        ident = operation_id(name)
+        try:
+            record = await store_read(self.manager.store.get_operation, ident)
+        except OperationError as read_error:
+            return read_error
+        if record is None:
+            return error
+        return OperationError(
+            ErrorKind.PRECONDITION,
+            f"operation '{ident}' is from before the executive restarted; it can be read "
+            f"but not {verb}: create a new operation from its tree",
+        )
+
     async def CreateOperation(
         self, request: ex.CreateOperationRequest, context: Context
     ) -> operations_pb2.Operation:
@@ -41,7 +58,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         try:
             operation = self.manager.start(operation_id(request.name), request.rerun)
         except OperationError as error:
-            await abort(context, error)
+            await abort(context, await self._past(error, request.name, "started"))
         return operation_message(operation)
 
     async def GetOperation(
@@ -98,7 +115,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         try:
             operation = self.manager.cancel(operation_id(request.name))
         except OperationError as error:
-            await abort(context, error)
+            await abort(context, await self._past(error, request.name, "cancelled"))
         return operation_message(operation)
 
     async def WaitOperation(
@@ -111,7 +128,13 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         if remaining is not None:
             timeout = remaining - 0.05 if timeout is None else min(timeout, remaining - 0.05)
         try:
-            operation = await self.manager.wait(operation_id(request.name), timeout)
+            ident = operation_id(request.name)
+            if ident not in self.manager.operations:  # a past operation is done already
+                record = await store_read(self.manager.store.get_operation, ident)
+                if record is None:
+                    raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
+                return record_message(record)
+            operation = await self.manager.wait(ident, timeout)
         except OperationError as error:
             await abort(context, error)
         return operation_message(operation)
@@ -120,7 +143,14 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         self, request: ex.DeleteOperationRequest, context: Context
     ) -> empty_pb2.Empty:
         try:
-            self.manager.delete(operation_id(request.name))
+            ident = operation_id(request.name)
+            if ident in self.manager.operations:
+                self.manager.delete(ident)
+            elif await store_read(self.manager.store.get_operation, ident) is not None:
+                self.manager.writer.run(lambda: self.manager.store.delete_operation(ident))
+                await self.manager.writer.drain()
+            else:
+                raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
         except OperationError as error:
             await abort(context, error)
         return empty_pb2.Empty()
@@ -131,7 +161,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         try:
             operation = self.manager.suspend(operation_id(request.name))
         except OperationError as error:
-            await abort(context, error)
+            await abort(context, await self._past(error, request.name, "suspended"))
         return operation_message(operation)
 
     async def ResumeOperation(
@@ -140,7 +170,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         try:
             operation = self.manager.resume(operation_id(request.name))
         except OperationError as error:
-            await abort(context, error)
+            await abort(context, await self._past(error, request.name, "resumed"))
         return operation_message(operation)
 
     async def WatchOperation(
