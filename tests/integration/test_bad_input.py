@@ -17,7 +17,6 @@ from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1 import skill_pb2
 from google.protobuf import any_pb2, wrappers_pb2
-from google.rpc import status_pb2
 
 from .conftest import Cell
 from .trees import Counter, cel, echo, seq, task, tree
@@ -273,7 +272,6 @@ def test_background_operation_was_not_disturbed(cell: Cell, background: str) -> 
     assert metadata.state == ex.OPERATION_STATE_SUCCEEDED
     events = list(cell.ops.WatchOperation(ex.WatchOperationRequest(name=background)))
     assert [e.sequence for e in events] == list(range(1, len(events) + 1))
-    assert status_pb2.Status  # the module is importable for error details
 
 
 def test_skill_server_down_fails_the_task_with_unavailable() -> None:
