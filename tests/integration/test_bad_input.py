@@ -244,6 +244,16 @@ def test_blackboard_bad_requests(cell: Cell, background: str) -> None:
     with pytest.raises(grpc.RpcError) as info:
         cell.board.UpdateValue(bb.UpdateValueRequest(operation=background, key="k", value=unknown))
     assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    corrupt = any_pb2.Any(
+        type_url="type.googleapis.com/google.protobuf.Int64Value", value=b"\xff\xff\xff"
+    )
+    with pytest.raises(grpc.RpcError) as info:
+        cell.board.UpdateValue(bb.UpdateValueRequest(operation=background, key="k", value=corrupt))
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert "not a valid google.protobuf.Int64Value" in info.value.details()
+    with pytest.raises(grpc.RpcError) as info:
+        cell.board.AwaitValue(bb.AwaitValueRequest(operation=background, key=""), timeout=5)
+    assert info.value.code() == grpc.StatusCode.INVALID_ARGUMENT
     huge = any_pb2.Any()
     huge.Pack(wrappers_pb2.BytesValue(value=b"x" * (5 * 1024 * 1024)))
     with pytest.raises(grpc.RpcError) as info:

@@ -120,7 +120,10 @@ class Blackboard(Mapping[str, Any]):
         entry = self._entries.get(key)
         if entry is None:
             return default
-        value = self[key]
+        try:
+            value = self[key]
+        except cel_values.ConversionError:
+            return default  # written from outside as something that is not a number
         if isinstance(value, int) and not isinstance(value, bool):
             return int(value)
         return default
@@ -135,6 +138,14 @@ class Blackboard(Mapping[str, Any]):
         return {key: self.get_any(key) for key in self._entries}
 
     # -- waiting -------------------------------------------------------------
+
+    def close(self, reason: str) -> None:
+        """The operation is gone: whoever awaits a key gets KeyError(reason)."""
+        for waiters in self._waiters.values():
+            for waiter in waiters:
+                if not waiter.done():
+                    waiter.set_exception(KeyError(reason))
+        self._waiters.clear()
 
     async def wait_for(self, key: str) -> None:
         """Return when the key exists."""

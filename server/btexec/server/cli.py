@@ -17,6 +17,16 @@ from btexec.server.app import Config, Executive, StartupError
 from btexec.server.compiler import Limits
 
 
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
 def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     serve = sub.add_parser(
         "serve",
@@ -62,8 +72,18 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "0.0.0.0 as 127.0.0.1)",
     )
     serve.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
-    serve.add_argument("--max-nodes", type=int, default=Limits.max_nodes)
-    serve.add_argument("--max-depth", type=int, default=Limits.max_depth)
+    serve.add_argument(
+        "--max-nodes",
+        type=_positive,
+        default=Limits.max_nodes,
+        help="largest tree accepted (default %(default)s)",
+    )
+    serve.add_argument(
+        "--max-depth",
+        type=_positive,
+        default=Limits.max_depth,
+        help="deepest tree accepted (default %(default)s)",
+    )
     serve.add_argument(
         "--skill-server-wait",
         type=float,

@@ -151,6 +151,9 @@ class _Compiler:
                 ),
             )
         elif kind == "parallel":
+            policy = node.parallel.failure_policy
+            if policy not in bt.ParallelNode.FailurePolicy.values():
+                raise TreeError(f"{here}.failure_policy", f"unknown failure policy {policy}")
             runtime = Parallel(
                 *args,
                 tuple(

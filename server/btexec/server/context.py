@@ -7,6 +7,7 @@ each other or the services (no import circles, easy to test).
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Callable
 from typing import Protocol
 
@@ -15,6 +16,8 @@ from btexec.server.events import EventLog
 from btexec.v1 import skill_pb2
 from google.protobuf import any_pb2
 from google.protobuf.message import Message
+
+PACE_SECONDS = 0.005
 
 
 class SkillInfoLike(Protocol):
@@ -59,18 +62,40 @@ class ExecutionContext:
         self.suspend_requested = False
         self._resumed = asyncio.Event()
         self._on_suspend = on_suspend
+        self._holders = 0
+        self._last_yield = time.monotonic()
 
     async def hold(self) -> None:
-        """Suspend the operation until resume() (Debug nodes, SuspendOperation)."""
-        self._resumed.clear()
-        if self._on_suspend is not None:
-            self._on_suspend(True)
+        """Suspend the operation until resume() (Debug nodes, SuspendOperation).
+
+        Several nodes may be held at once (Parallel branches reaching a boundary): the
+        operation is SUSPENDED from the first hold until the last one is released.
+        """
+        self._holders += 1
+        if self._holders == 1:
+            self._resumed.clear()
+            if self._on_suspend is not None:
+                self._on_suspend(True)
         try:
             await self._resumed.wait()
         finally:
-            self.suspend_requested = False
-            if self._on_suspend is not None:
-                self._on_suspend(False)
+            self._holders -= 1
+            if self._holders == 0:
+                self.suspend_requested = False
+                if self._on_suspend is not None:
+                    self._on_suspend(False)
+
+    async def pace(self) -> None:
+        """Let the event loop run if this execution has had it for a while.
+
+        A node that never awaits anything real (a Loop over Data nodes, a Retry around a
+        Fail) would otherwise keep the loop to itself: no cancel, no health check, no
+        event delivery. Checking the clock costs ~50 ns; yielding happens every 5 ms.
+        """
+        now = time.monotonic()
+        if now - self._last_yield > PACE_SECONDS:
+            await asyncio.sleep(0)
+            self._last_yield = time.monotonic()
 
     def resume(self) -> None:
         self._resumed.set()

@@ -162,6 +162,8 @@ class EventLog:
         self._commit(batch, self._committed)
 
     def _committed(self, sequence: int) -> None:
+        if self.broken:
+            return  # nothing after a failed write is shown (the writer drops it too)
         if sequence > self.committed_sequence:
             self.committed_sequence = sequence
         if self._terminal_sequence and self.committed_sequence >= self._terminal_sequence:
@@ -171,7 +173,6 @@ class EventLog:
 
     def reopen(self) -> None:
         """A rerun starts: watchers wait for the new execution's events."""
-        self.broken = ""
         self.closed = False
         self._terminal_sequence = 0
 
@@ -196,6 +197,12 @@ class EventLog:
             if self.closed:
                 return
             await self._changed.wait()
+
+    def close_for_good(self) -> None:
+        """No events will ever come (the operation was deleted): watchers end."""
+        self.closed = True
+        self._changed.set()
+        self._changed = asyncio.Event()
 
     def break_record(self, message: str) -> None:
         """Events can no longer be committed: watchers get what was committed, then this error."""

@@ -153,13 +153,20 @@ class OperationManager:
 
     # -- lifecycle -----------------------------------------------------------
 
-    def create(self, tree: bt.BehaviorTree) -> Operation:
+    def compile(self, tree: bt.BehaviorTree) -> CompiledTree:
+        """Validate and compile a tree; touches no shared state, so it may run in a thread."""
         from btexec.server.compiler import TreeError
 
         try:
-            compiled = compile_tree(tree, self.skills, self.resolve, self.limits)
+            return compile_tree(tree, self.skills, self.resolve, self.limits)
         except TreeError as error:
             raise OperationError(ErrorKind.INVALID, str(error)) from None
+
+    def create(self, tree: bt.BehaviorTree) -> Operation:
+        return self.add(self.compile(tree))
+
+    def add(self, compiled: CompiledTree) -> Operation:
+        """A new ACCEPTED operation for a compiled tree (on the event loop)."""
         operation_id = uuid.uuid4().hex
         operation = Operation(
             operation_id,
@@ -193,6 +200,12 @@ class OperationManager:
                 f"{state_name(operation.state)}; set rerun to run it again "
                 "(its blackboard is cleared first)",
             )
+        if operation.log.broken:
+            raise OperationError(
+                ErrorKind.PRECONDITION,
+                f"operation '{operation_id}' cannot run again: {operation.log.broken}; "
+                "create a new operation",
+            )
         operation.compiled.reset()
         operation.blackboard.clear()
         operation.failure = None
@@ -214,6 +227,8 @@ class OperationManager:
         operation.task = asyncio.create_task(
             self._run(operation, context), name=f"operation {operation_id}"
         )
+        # A cancel that lands before the task's first step never enters _run: finish there.
+        operation.task.add_done_callback(lambda _: self._finish(operation, CANCELED))
         return operation
 
     async def _run(self, operation: Operation, context: ExecutionContext) -> None:
@@ -228,6 +243,14 @@ class OperationManager:
         except Exception as error:  # a bug: fail the operation, keep the executive
             log.exception("operation %s crashed", operation.id)
             operation.failure = Failure(bt.FAILURE_REASON_UNSPECIFIED, f"internal error: {error!r}")
+        self._finish(operation, final)
+
+    def _finish(self, operation: Operation, final: int) -> None:
+        """The end of an execution: final state, record, blackboard; once per execution."""
+        if operation.finished or operation.done.is_set():
+            return
+        if final == CANCELED and operation.failure is not None:
+            final = FAILED
         operation.end_time = time.time()
         self._set_state(operation, final)
         self.writer.save_blackboard(
@@ -319,6 +342,8 @@ class OperationManager:
                 f"{state_name(operation.state)}; cancel it before deleting",
             )
         del self.operations[operation_id]
+        operation.log.close_for_good()  # watchers of a never-started operation end
+        operation.blackboard.close(f"operation '{operation_id}' was deleted")
         self.writer.run(lambda: self.store.delete_operation(operation_id))
 
     def list(self, states: set[int]) -> list[Operation]:

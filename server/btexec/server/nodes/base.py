@@ -12,6 +12,7 @@ transition is one event.
 from __future__ import annotations
 
 import asyncio
+import logging
 from typing import TYPE_CHECKING
 
 from btexec.server.conditions import ConditionError
@@ -22,6 +23,7 @@ if TYPE_CHECKING:
     from btexec.server.conditions import Condition
     from btexec.server.context import ExecutionContext
 
+log = logging.getLogger(__name__)
 S = bt.NodeState
 R = bt.FailureReason
 ACCEPTED = S.NODE_STATE_ACCEPTED
@@ -87,6 +89,7 @@ class RuntimeNode:
     async def run(self, ctx: ExecutionContext) -> Failure | None:
         if ctx.suspend_requested:
             await ctx.hold()
+        await ctx.pace()
         self.failure_reason = 0
         self.failure_message = ""
         self.transition(ctx, SELECTED)
@@ -112,6 +115,10 @@ class RuntimeNode:
                 self.transition(ctx, CANCELING)
             self.transition(ctx, CANCELED)
             raise
+        except Exception as error:  # a bug or a bad value: this node fails, the rest goes on
+            log.exception("node %s of %s crashed", self.label(), self.tree_id)
+            failure = self.fail(R.FAILURE_REASON_UNSPECIFIED, f"internal error: {error!r}")
+            return self._finish(ctx, failure)
 
     def _finish(self, ctx: ExecutionContext, failure: Failure | None) -> Failure | None:
         if failure is None:

@@ -68,18 +68,19 @@ class Parallel(RuntimeNode):
             return None
         tasks = {asyncio.create_task(child.run(ctx)): child for child in self.nodes}
         pending = set(tasks)
+        order = {task: index for index, task in enumerate(tasks)}
         first: tuple[RuntimeNode, Failure] | None = None
         try:
             while pending:
                 done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
-                for task in done:
+                for task in sorted(done, key=lambda t: order[t]):  # tree order, if several
                     failure = task.result()
                     if failure is not None and first is None:
                         first = (tasks[task], failure)
                 if first is not None and not self.wait_for_all and pending:
                     await _cancel_all(pending)
                     pending = set()
-        except asyncio.CancelledError:
+        except BaseException:  # cancelled, or a bug: no child outlives its Parallel
             await _cancel_all(pending)
             raise
         if first is not None:

@@ -96,6 +96,7 @@ class Debug(RuntimeNode):
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         self.transition(ctx, SUSPENDED)
+        ctx.suspend_requested = True  # Parallel siblings stop at their next node boundary
         await ctx.hold()
         self.transition(ctx, RUNNING)
         if self.fail_on_resume:

@@ -17,6 +17,7 @@ from btexec.server.services.errors import abort, operation_id, store_read
 from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import blackboard_pb2_grpc
 from google.protobuf import any_pb2, empty_pb2
+from google.protobuf.message import DecodeError
 
 if TYPE_CHECKING:
     Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
@@ -96,6 +97,9 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             self.manager.resolve(value)
         except (KeyError, ValueError) as error:
             raise OperationError(ErrorKind.INVALID, f"value: {error}") from None
+        except DecodeError:
+            name = value.type_url.rsplit("/", 1)[-1]
+            raise OperationError(ErrorKind.INVALID, f"value: not a valid {name}") from None
 
     async def DeleteValue(
         self, request: bb.DeleteValueRequest, context: Context
@@ -115,9 +119,21 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         if request.HasField("timeout"):
             timeout = request.timeout.ToTimedelta().total_seconds()
         try:
+            if not request.key:
+                raise OperationError(ErrorKind.INVALID, "key is empty")
+            if timeout is not None and timeout < 0:
+                raise OperationError(ErrorKind.INVALID, f"timeout is negative ({timeout} s)")
+            ident = operation_id(request.operation, "operation")
             board = await self._board(request.operation)
+            if ident not in self.manager.operations and request.key not in board:
+                raise OperationError(
+                    ErrorKind.NOT_FOUND,
+                    f"no blackboard key '{request.key}' in {request.operation} (it has finished)",
+                )
             try:
                 await asyncio.wait_for(board.wait_for(request.key), timeout)
+            except KeyError as gone:
+                raise OperationError(ErrorKind.NOT_FOUND, str(gone.args[0])) from None
             except TimeoutError:
                 await context.abort(
                     grpc.StatusCode.DEADLINE_EXCEEDED,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator
 from typing import TYPE_CHECKING, Any, TypeAlias
 
@@ -47,7 +48,9 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         try:
             if not request.HasField("behavior_tree"):
                 raise OperationError(ErrorKind.INVALID, "behavior_tree: missing")
-            operation = self.manager.create(request.behavior_tree)
+            # Compiling a large tree (CEL above all) takes a while: not on the event loop.
+            compiled = await asyncio.to_thread(self.manager.compile, request.behavior_tree)
+            operation = self.manager.add(compiled)
         except OperationError as error:
             await abort(context, error)
         return operation_message(operation)

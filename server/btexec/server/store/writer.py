@@ -28,6 +28,7 @@ class StoreWriter:
         self.store = store
         self._on_error = on_error
         self._loop = asyncio.get_running_loop()
+        self._failed: set[str] = set()  # operations whose events stopped being recorded
         self._jobs: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
         self._thread = threading.Thread(target=self._work, name="store-writer", daemon=True)
         self._thread.start()
@@ -45,11 +46,16 @@ class StoreWriter:
             self._loop.call_soon_threadsafe(self._on_error, operation, error)
 
     def commit_events(self, batch: list[EventRecord], done: Callable[[int], None]) -> None:
+        operation = batch[0].operation
+
         def job() -> None:
+            if operation in self._failed:
+                return  # after a failed batch, later ones would leave a gap in the record
             try:
                 self.store.append_events(batch)
             except Exception as error:
-                self._report(batch[0].operation, error)
+                self._failed.add(operation)
+                self._report(operation, error)
                 return
             self._loop.call_soon_threadsafe(done, batch[-1].sequence)
 
