@@ -71,10 +71,11 @@ class Executive:
         self.manager: OperationManager | None = None
         self._world: Any = None
         self._pruner: asyncio.Task[None] | None = None
+        self._store: Store | None = None
 
     async def start(self) -> None:
         config = self.config
-        store = open_store(config.db)
+        store = self._store = open_store(config.db)
         self.registry = registry = SkillRegistry(world_address=config.world_address)
         for address in config.skill_servers:
             await self._add_skill_server(registry, address)
@@ -156,7 +157,9 @@ class Executive:
         if self.server is not None:
             await self.server.stop(grace)
         if self.manager is not None:
-            await self.manager.close()
+            await self.manager.close()  # closes the store after the last write
+        elif self._store is not None:
+            self._store.close()  # start failed before the manager existed: release the file
         if self._world is not None:
             await self._world.close()
         if self.registry is not None:
