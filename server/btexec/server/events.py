@@ -191,6 +191,8 @@ class EventLog:
                         break
                     position = record.sequence
                     yield record
+                    if record.operation_state in TERMINAL_OPERATION_STATES:
+                        return  # this execution ended (a rerun is another stream)
                 continue
             if self.broken:
                 raise RecordBroken(self.broken)
