@@ -9,13 +9,13 @@ from collections.abc import Iterator, Mapping
 from typing import Any
 
 import pytest
-from btexec.server import cel
 from btexec.server.cel import (
     MAX_EXPRESSION_LENGTH,
     CelCompileError,
     CelError,
     CelEvaluationError,
     compile_expression,
+    evaluator,
 )
 from btexec.server.cel_values import message_to_cel
 from celpy import celtypes as ct
@@ -341,7 +341,7 @@ def test_literal_conditions_skip_the_engine(text: str, value: bool) -> None:
 
 def test_bare_key_reads_the_key_once_without_celpy(monkeypatch: pytest.MonkeyPatch) -> None:
     expression = compile_expression("has_failed")
-    monkeypatch.setattr(cel._Runner, "evaluate", ExplodingRunner.evaluate)
+    monkeypatch.setattr(evaluator._Runner, "evaluate", ExplodingRunner.evaluate)
     blackboard = ReadOnlyBlackboard({"has_failed": ct.BoolType(False)})
     assert expression.evaluate_bool(blackboard) is False
     assert expression.evaluate(blackboard) == ct.BoolType(False)
@@ -478,7 +478,7 @@ def test_every_compile_error_carries_the_expression(text: str) -> None:
 
 
 def test_nested_comprehensions_have_a_step_budget(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(cel, "MAX_COMPREHENSION_STEPS", 1000)
+    monkeypatch.setattr(evaluator, "MAX_COMPREHENSION_STEPS", 1000)
     items = {"l": ct.ListType([ct.IntType(i) for i in range(20)])}
     assert ev_bool("l.all(a, l.exists(b, b >= a))", items) is True  # 20 + 20*20/2 steps
     with pytest.raises(CelEvaluationError) as caught:

@@ -1,0 +1,31 @@
+"""The errors btexec's CEL raises: short, human, never embedding the blackboard."""
+
+from __future__ import annotations
+
+
+class CelError(Exception):
+    """A CEL problem; ``message`` is short and human and never embeds the blackboard."""
+
+    def __init__(self, message: str, expression: str | None = None) -> None:
+        super().__init__(message)
+        self.message = message
+        self.expression = expression
+
+    def __str__(self) -> str:
+        return self.message
+
+
+class CelCompileError(CelError):
+    """The text is not a valid expression (syntax, length, unknown function ...)."""
+
+
+class CelEvaluationError(CelError):
+    """Evaluating failed: unknown key, no such field, wrong types, not a bool ..."""
+
+
+class UnknownKeyError(CelEvaluationError):
+    """The expression reads a blackboard key that is not there (`key` names it)."""
+
+    def __init__(self, key: str, expression: str | None = None) -> None:
+        super().__init__(f"unknown blackboard key {key!r}", expression)
+        self.key = key

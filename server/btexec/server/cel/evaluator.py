@@ -1,0 +1,459 @@
+"""Evaluation: celpy's evaluator and runner with btexec's name scopes, fields and speed."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any, cast
+
+import celpy
+import lark
+from btexec.server.cel.functions import _FALSE, _FUNCTIONS, _SYMBOLS, _TRUE, _tn
+from btexec.server.cel.limits import MAX_COMPREHENSION_STEPS
+from btexec.server.cel.tree import Tree, _unwrap
+from btexec.server.cel_values import (
+    MessageValue,
+    field_default,
+    has_field,
+)
+from celpy import celtypes
+from celpy.evaluation import (
+    Activation,
+    CELEvalError,
+    Evaluator,
+    NameContainer,
+    Referent,
+)
+
+# Wrapper literals: the class celpy maps the wrapper name to -> the value of an empty one.
+_WRAPPER_CLASSES: dict[type, Any] = {
+    celtypes.BoolType: _FALSE,
+    celtypes.IntType: celtypes.IntType(0),
+    celtypes.UintType: celtypes.UintType(0),
+    celtypes.DoubleType: celtypes.DoubleType(0.0),
+    celtypes.StringType: celtypes.StringType(""),
+    celtypes.BytesType: celtypes.BytesType(b""),
+}
+_QUANTIFIERS = frozenset({"all", "exists", "exists_one"})
+_MISSING = object()
+
+
+class _Variables(NameContainer):
+    """The blackboard as celpy's top name scope: read per name, on demand, never copied."""
+
+    def __init__(self, variables: Mapping[str, Any], parent: NameContainer | None) -> None:
+        dict.__init__(self)
+        self.parent = parent
+        self.variables = variables
+
+    def lookup(self, name: str) -> Referent | None:
+        try:
+            value = self.variables[name]
+        except KeyError:
+            return None
+        referent = Referent()
+        referent._value = value
+        referent._value_set = True
+        dict.__setitem__(self, name, referent)  # this evaluation reads it once
+        return referent
+
+    def __missing__(self, name: str) -> Referent:  # celpy's own name search (containers)
+        referent = self.lookup(name)
+        if referent is None:
+            raise KeyError(name)
+        return referent
+
+    def clone(self) -> _Variables:  # macros clone the scope to bind their variable
+        copy = _Variables(self.variables, self.parent)
+        for name, referent in self.items():
+            dict.__setitem__(copy, name, referent.clone())
+        return copy
+
+    def __repr__(self) -> str:
+        return "<blackboard>"
+
+
+class _Locals(NameContainer):
+    """A comprehension's variable, in front of the enclosing scopes."""
+
+    def __repr__(self) -> str:
+        return f"<locals {list(self)}>"
+
+
+class _Evaluator(Evaluator):
+    """celpy's evaluator with btexec's messages, message fields, short-circuits and speed."""
+
+    def __init__(
+        self,
+        ast: Tree,
+        activation: Activation,
+        literals: dict[int, Any],
+        budget: list[int] | None = None,
+    ) -> None:
+        self.ast = ast
+        self.base_activation = activation
+        self.activation = activation
+        self.level = 0
+        self.literals = literals
+        self.budget = budget if budget is not None else [MAX_COMPREHENSION_STEPS]
+
+    def sub_evaluator(self, ast: Tree) -> _Evaluator:
+        return _Evaluator(ast, self.activation, self.literals, self.budget)
+
+    def set_activation(self, values: Mapping[str, Any]) -> _Evaluator:
+        """Binds a macro's variable in a new scope (celpy copies the whole scope instead).
+
+        Every comprehension step passes here, so this is where the step budget is spent.
+        """
+        self.budget[0] -= 1
+        if self.budget[0] < 0:
+            raise CELEvalError(
+                f"expression too costly: over {MAX_COMPREHENSION_STEPS} comprehension steps"
+            )
+        base = self.base_activation
+        scope = _Locals(parent=base.identifiers)
+        for name, value in values.items():
+            referent = Referent()
+            referent._value = value
+            referent._value_set = True
+            dict.__setitem__(scope, name, referent)
+        activation = Activation.__new__(Activation)
+        activation.identifiers = scope
+        activation.functions = base.functions
+        activation.package = base.package
+        self.activation = activation
+        return self
+
+    # lark's dispatch, minus its visit_wrapper lookup and celpy's trace bookkeeping.
+    def visit(self, tree: Tree) -> Any:
+        return getattr(self, tree.data)(tree)
+
+    _visit_tree = visit
+
+    def visit_children(self, tree: Tree) -> list[Any]:
+        return [getattr(self, c.data)(c) if isinstance(c, lark.Tree) else c for c in tree.children]
+
+    def expr(self, tree: Tree) -> Any:
+        children = tree.children
+        if len(children) == 1:
+            return self.visit(children[0])
+        condition = self.visit(children[0])
+        if isinstance(condition, CELEvalError):
+            return condition
+        if not isinstance(condition, celtypes.BoolType):
+            return CELEvalError(
+                f"no such overload: the condition of ?: is {_tn(condition)}, not bool", tree=tree
+            )
+        return self.visit(children[1] if condition else children[2])
+
+    def conditionalor(self, tree: Tree) -> Any:
+        children = tree.children
+        if len(children) == 1:
+            return self.visit(children[0])
+        left = self.visit(children[0])
+        if isinstance(left, celtypes.BoolType) and left:
+            return left
+        right = self.visit(children[1])
+        try:
+            return celtypes.logical_or(left, right)
+        except TypeError:
+            return CELEvalError(f"no such overload: {_tn(left)} || {_tn(right)}", tree=tree)
+
+    def conditionaland(self, tree: Tree) -> Any:
+        children = tree.children
+        if len(children) == 1:
+            return self.visit(children[0])
+        left = self.visit(children[0])
+        if isinstance(left, celtypes.BoolType) and not left:
+            return left
+        right = self.visit(children[1])
+        try:
+            return celtypes.logical_and(left, right)
+        except TypeError:
+            return CELEvalError(f"no such overload: {_tn(left)} && {_tn(right)}", tree=tree)
+
+    def _binary(self, tree: Tree) -> Any:
+        children = tree.children
+        if len(children) == 1:
+            return self.visit(children[0])
+        op_tree, right_tree = children
+        left = self.visit(op_tree.children[0])
+        right = self.visit(right_tree)
+        name, symbol = _SYMBOLS[op_tree.data]
+        try:
+            return self.activation.functions[name](left, right)
+        except TypeError as ex:
+            return CELEvalError(
+                f"no such overload: {_tn(left)} {symbol} {_tn(right)}", type(ex), ex.args, tree=tree
+            )
+        except ZeroDivisionError as ex:
+            return CELEvalError("division by zero", type(ex), ex.args, tree=tree)
+        except (ValueError, OverflowError) as ex:
+            return CELEvalError(
+                f"overflow: {_tn(left)} {symbol} {_tn(right)} is out of range",
+                type(ex),
+                ex.args,
+                tree=tree,
+            )
+
+    relation = _binary
+    addition = _binary
+    multiplication = _binary
+
+    def unary(self, tree: Tree) -> Any:
+        children = tree.children
+        if len(children) == 1:
+            return self.visit(children[0])
+        op_tree, right_tree = children
+        right = self.visit(right_tree)
+        if isinstance(right, CELEvalError):
+            return right
+        name, symbol = _SYMBOLS[op_tree.data]
+        try:
+            return self.activation.functions[name](right)
+        except TypeError as ex:
+            return CELEvalError(f"no such overload: {symbol}{_tn(right)}", type(ex), ex.args)
+        except (ValueError, OverflowError) as ex:
+            return CELEvalError(f"overflow: {symbol}{_tn(right)}", type(ex), ex.args)
+
+    def member(self, tree: Tree) -> Any:
+        return self.visit(tree.children[0])
+
+    def member_dot(self, tree: Tree) -> Any:
+        member_tree, name_token = cast(list[Any], tree.children)
+        member = self.visit(member_tree)
+        name = name_token.value
+        if isinstance(member, MessageValue):
+            try:
+                return dict.__getitem__(member, name)
+            except KeyError:
+                pass
+            try:
+                return field_default(member.descriptor, name)
+            except KeyError:
+                return CELEvalError(f"no such field {name!r} on {member.type_name}", tree=tree)
+        if isinstance(member, celtypes.MessageType):
+            try:
+                return dict.__getitem__(member, name)
+            except KeyError:
+                return CELEvalError(f"no such field {name!r}", tree=tree)
+        if isinstance(member, CELEvalError):
+            return member
+        if isinstance(member, NameContainer):
+            if name in member:
+                return member[name].value
+            return CELEvalError(f"unknown name {name!r}", tree=tree)
+        if isinstance(member, dict):
+            try:
+                return dict.__getitem__(member, name)
+            except KeyError:
+                return CELEvalError(f"no such key {name!r} in map", tree=tree)
+        return CELEvalError(f"{_tn(member)} has no fields (selecting {name!r})", tree=tree)
+
+    def member_dot_arg(self, tree: Tree) -> Any:
+        """all/exists/exists_one with CEL's error rules and short-circuits; the rest: celpy."""
+        children: Any = tree.children
+        name = children[1].value
+        if name in _QUANTIFIERS and len(children) == 3 and len(children[2].children) == 2:
+            variable, body = children[2].children
+            variable = _unwrap(variable)
+            if variable.data == "primary" and variable.children[0].data == "ident":
+                return self._quantify(name, children[0], variable.children[0].children[0], body)
+        return super().member_dot_arg(tree)
+
+    def _quantify(self, name: str, target_tree: Tree, variable: Any, body: Tree) -> Any:
+        target = self.visit(target_tree)
+        if isinstance(target, CELEvalError):
+            return target
+        if not isinstance(target, list | dict) or isinstance(target, MessageValue):
+            return CELEvalError(f"no such overload: {_tn(target)}.{name}()", token=variable)
+        nested = self.sub_evaluator(body)
+        error: CELEvalError | None = None
+        count = 0
+        for item in list(target):
+            nested.set_activation({variable.value: item})
+            value = nested.visit(body)
+            if isinstance(value, CELEvalError):
+                error = error or value
+                continue
+            if not isinstance(value, celtypes.BoolType):
+                error = error or CELEvalError(
+                    f"no such overload: the predicate of {name}() is {_tn(value)}, not bool"
+                )
+                continue
+            if name == "exists" and value:
+                return _TRUE
+            if name == "all" and not value:
+                return _FALSE
+            count += bool(value)
+        if error is not None:
+            return error
+        if name == "exists_one":
+            return _TRUE if count == 1 else _FALSE
+        return _TRUE if name == "all" else _FALSE
+
+    def member_index(self, tree: Tree) -> Any:
+        member_tree, index_tree = tree.children
+        member = self.visit(member_tree)
+        index = self.visit(index_tree)
+        try:
+            return self.activation.functions["_[_]"](member, index)
+        except (TypeError, KeyError, IndexError) as ex:
+            return CELEvalError(f"no such overload: {_tn(member)}[{_tn(index)}]", type(ex))
+
+    def primary(self, tree: Tree) -> Any:
+        child = tree.children[0]
+        kind = child.data
+        if kind == "ident":
+            return self._ident(child.children[0], tree)
+        if kind == "literal":
+            return self.literal(child)
+        if kind == "paren_expr":
+            return self.visit(child.children[0])
+        if kind == "dot_ident":
+            return self._root_ident(child.children[0], tree)
+        return super().primary(tree)
+
+    def _ident(self, token: Any, tree: Tree) -> Any:
+        name = token.value
+        activation = self.activation
+        if activation.package is None:
+            scope: NameContainer | None = activation.identifiers
+            while scope is not None:
+                referent = dict.get(scope, name)
+                if referent is None and type(scope) is _Variables:
+                    referent = scope.lookup(name)
+                if referent is not None:
+                    return referent.value
+                scope = scope.parent
+            function = activation.functions.get(name)
+            if function is not None:
+                return function
+        else:
+            scope = activation.identifiers
+            while isinstance(scope, _Locals):  # comprehension variables shadow the container
+                referent = dict.get(scope, name)
+                if referent is not None:
+                    return referent.value
+                scope = scope.parent
+            try:
+                return activation.resolve_variable(name)
+            except KeyError:
+                pass
+        return CELEvalError(f"unknown blackboard key {name!r}", KeyError, (name,), tree=tree)
+
+    def _root_ident(self, token: Any, tree: Tree) -> Any:
+        """``.name``: the root scope only (no container, no comprehension variables)."""
+        name = token.value
+        scope: Any = self.activation.identifiers
+        while isinstance(scope, _Locals):
+            scope = scope.parent
+        try:
+            return scope.resolve_name(None, name).value
+        except KeyError:
+            function = self.activation.functions.get(name)
+            if function is not None:
+                return function
+        return CELEvalError(f"unknown blackboard key {name!r}", KeyError, (name,), tree=tree)
+
+    def member_object(self, tree: Tree) -> Any:
+        """``google.protobuf.Int64Value{value: 1}`` and co. are their primitive in CEL."""
+        if len(tree.children) == 2:
+            kind = self.visit(tree.children[0])
+            primitive = _WRAPPER_CLASSES.get(kind) if isinstance(kind, type) else None
+            if primitive is not None:
+                fields = self.visit(tree.children[1])
+                if isinstance(fields, CELEvalError):
+                    return fields
+                value = dict.get(fields, "value", _MISSING)
+                if isinstance(value, CELEvalError):
+                    return value
+                if value is _MISSING:
+                    return primitive
+                try:
+                    return kind(value)
+                except (TypeError, ValueError) as ex:
+                    return CELEvalError(
+                        f"no such overload: {kind.__name__}({_tn(value)})", type(ex)
+                    )
+        elif len(tree.children) == 1:
+            kind = self.visit(tree.children[0])
+            if isinstance(kind, type) and kind in _WRAPPER_CLASSES:
+                return _WRAPPER_CLASSES[kind]
+        return super().member_object(tree)
+
+    def literal(self, tree: Tree) -> Any:
+        value = self.literals.get(id(tree), _MISSING)
+        if value is _MISSING:
+            return super().literal(tree)
+        return value
+
+    def macro_has_eval(self, exprlist: Tree) -> Any:
+        target = _unwrap(exprlist.children[0]) if exprlist.children else None
+        if isinstance(target, lark.Tree) and target.data == "member_dot":
+            member_tree, name_token = cast(list[Any], target.children)
+            member = self.visit(member_tree)
+            name = name_token.value
+            if isinstance(member, MessageValue):
+                if dict.__contains__(member, name):
+                    return _TRUE
+                if has_field(member.descriptor, name):
+                    return _FALSE
+                return CELEvalError(f"no such field {name!r} on {member.type_name}")
+            if isinstance(member, celtypes.MapType):
+                return _TRUE if dict.__contains__(member, name) else _FALSE
+        return super().macro_has_eval(exprlist)
+
+    def _call(self, function: Callable[..., Any], name: str, args: list[Any], token: Any) -> Any:
+        for arg in args:
+            if isinstance(arg, CELEvalError):
+                return arg
+        try:
+            return function(*args)
+        except (TypeError, AttributeError) as ex:
+            types = ", ".join(_tn(a) for a in args)
+            return CELEvalError(f"no such overload: {name}({types})", type(ex), token=token)
+        except (ValueError, ArithmeticError, KeyError, IndexError) as ex:
+            detail = str(ex.args[0]) if ex.args else type(ex).__name__
+            return CELEvalError(f"{name}(): {detail[:120]}", type(ex), token=token)
+
+    def function_eval(self, name_token: Any, exprlist: Any = None) -> Any:
+        name = name_token.value
+        function = self.activation.functions.get(name)
+        if function is None:
+            return CELEvalError(f"unknown function {name!r}", KeyError, (name,), token=name_token)
+        if isinstance(exprlist, CELEvalError):
+            return exprlist
+        return self._call(function, name, list(exprlist or []), name_token)
+
+    def method_eval(self, object: Any, method_ident: Any, exprlist: Any = None) -> Any:
+        name = method_ident.value
+        function = self.activation.functions.get(name)
+        if function is None:
+            return CELEvalError(f"unknown function {name!r}", KeyError, (name,), token=method_ident)
+        if isinstance(exprlist, CELEvalError):
+            return exprlist
+        return self._call(function, name, [object, *(exprlist or [])], method_ident)
+
+
+class _Runner(celpy.InterpretedRunner):
+    """celpy's interpreted runner, with the name scopes built once and variables read lazily."""
+
+    def __init__(self, environment: celpy.Environment, ast: Tree, literals: dict[int, Any]) -> None:
+        super().__init__(environment, ast, _FUNCTIONS)
+        base = self.new_activation()  # loads the environment's type annotations, once
+        self.annotations = base.identifiers
+        self.function_map = base.functions
+        self.package = environment.package
+        self.literals = literals
+
+    def evaluate(self, context: Mapping[str, Any]) -> Any:
+        activation = Activation.__new__(Activation)
+        variables = _Variables(context, self.annotations)
+        if type(context) is dict and any("." in name for name in context):
+            # celpy's qualified names ("a.b.c": value) need its nested scopes; blackboard
+            # keys are plain identifiers, so only plain dicts are looked at.
+            variables.load_values({k: v for k, v in context.items() if "." in k})
+        activation.identifiers = variables
+        activation.functions = self.function_map
+        activation.package = self.package
+        return _Evaluator(self.ast, activation, self.literals).evaluate()

@@ -1,0 +1,382 @@
+"""CEL's operators and functions as btexec fixes them: comparisons, arithmetic, ``in``,
+indexing, ``duration()``/``timestamp()``; and the grammar rules that name them."""
+
+from __future__ import annotations
+
+import datetime
+import decimal
+import math
+import operator
+import re
+from collections.abc import Callable
+from typing import Any
+
+from btexec.server.cel_values import (
+    MessageValue,
+    cel_type_name,
+    is_integral,
+)
+from celpy import celtypes
+from celpy.evaluation import (
+    CELEvalError,
+    base_functions,
+)
+
+_MAX_TIME_TEXT = 64  # duration()/timestamp() string arguments
+
+
+_TRUE = celtypes.BoolType(True)
+_FALSE = celtypes.BoolType(False)
+_BOOLS = (bool, celtypes.BoolType)
+
+
+def _tn(value: Any) -> str:
+    return cel_type_name(value)
+
+
+def _order_kind(value: Any) -> str | None:
+    if isinstance(value, _BOOLS):
+        return "bool"
+    if isinstance(value, int | float):
+        return "number"
+    if isinstance(value, str):
+        return "string"
+    if isinstance(value, bytes):
+        return "bytes"
+    if isinstance(value, datetime.datetime):
+        return "timestamp"
+    if isinstance(value, datetime.timedelta):
+        return "duration"
+    return None
+
+
+def _key_candidates(key: Any) -> tuple[Any, ...]:
+    """The map keys equal to ``key`` under CEL's numeric equality (1 == 1u == 1.0)."""
+    if isinstance(key, _BOOLS) or not isinstance(key, int | float):
+        return (key,)
+    if isinstance(key, float) and not is_integral(key):
+        return ()
+    number = int(key)
+    found: list[Any] = []
+    if -(2**63) <= number < 2**63:
+        found.append(int.__new__(celtypes.IntType, number))
+    if 0 <= number < 2**64:
+        found.append(int.__new__(celtypes.UintType, number))
+    if isinstance(key, celtypes.UintType):
+        found.reverse()
+    return tuple(found)
+
+
+def _map_get(mapping: dict[Any, Any], key: Any) -> tuple[bool, Any]:
+    for candidate in _key_candidates(key):
+        try:
+            if dict.__contains__(mapping, candidate):
+                return True, mapping[candidate]
+        except TypeError:  # celpy's int/uint keys refuse to compare with each other
+            continue
+    return False, None
+
+
+def _map_equal(a: dict[Any, Any], b: dict[Any, Any]) -> bool:
+    if len(a) != len(b):
+        return False
+    for key, value in a.items():
+        found, other = _map_get(b, key)
+        if not found or not _equal(value, other):
+            return False
+    return True
+
+
+def _equal(a: Any, b: Any) -> bool:
+    """CEL equality: numbers by value across int/uint/double, other types must match."""
+    if isinstance(a, _BOOLS) or isinstance(b, _BOOLS):
+        return isinstance(a, _BOOLS) and isinstance(b, _BOOLS) and bool(a) == bool(b)
+    if isinstance(a, int | float):
+        if not isinstance(b, int | float):
+            return False
+        if isinstance(a, float) or isinstance(b, float):
+            return float(a) == float(b)
+        return int(a) == int(b)
+    if isinstance(b, int | float):
+        return False
+    if isinstance(a, str):
+        return isinstance(b, str) and str(a) == str(b)
+    if isinstance(a, bytes):
+        return isinstance(b, bytes) and bytes(a) == bytes(b)
+    if a is None or b is None:
+        return a is None and b is None
+    if isinstance(a, list):
+        return (
+            isinstance(b, list)
+            and len(a) == len(b)
+            and all(_equal(x, y) for x, y in zip(a, b, strict=True))
+        )
+    if isinstance(a, MessageValue) or isinstance(b, MessageValue):
+        return (
+            isinstance(a, MessageValue)
+            and isinstance(b, MessageValue)
+            and a.type_name == b.type_name
+            and _map_equal(a, b)
+        )
+    if isinstance(a, dict):
+        return isinstance(b, dict) and _map_equal(a, b)
+    if isinstance(a, datetime.datetime):
+        return isinstance(b, datetime.datetime) and a == b
+    if isinstance(a, datetime.timedelta):
+        return isinstance(b, datetime.timedelta) and a == b
+    if isinstance(a, type) or isinstance(b, type):
+        return a is b
+    try:
+        return bool(a == b)
+    except TypeError:
+        return False
+
+
+def _eq(a: Any, b: Any) -> Any:
+    if isinstance(a, CELEvalError):
+        return a
+    if isinstance(b, CELEvalError):
+        return b
+    return _TRUE if _equal(a, b) else _FALSE
+
+
+def _ne(a: Any, b: Any) -> Any:
+    if isinstance(a, CELEvalError):
+        return a
+    if isinstance(b, CELEvalError):
+        return b
+    return _FALSE if _equal(a, b) else _TRUE
+
+
+def _ordering(compare: Callable[[Any, Any], bool], symbol: str) -> Callable[[Any, Any], Any]:
+    def ordered(a: Any, b: Any) -> Any:
+        if isinstance(a, CELEvalError):
+            return a
+        if isinstance(b, CELEvalError):
+            return b
+        kind = _order_kind(a)
+        if kind is None or kind != _order_kind(b):
+            return CELEvalError(f"no such overload: {_tn(a)} {symbol} {_tn(b)}")
+        if kind == "number":
+            if isinstance(a, float) or isinstance(b, float):
+                return _TRUE if compare(float(a), float(b)) else _FALSE  # as cel-spec: lossy
+            return _TRUE if compare(int(a), int(b)) else _FALSE
+        return _TRUE if compare(a, b) else _FALSE
+
+    return ordered
+
+
+def _num_kind(value: Any) -> str | None:
+    if isinstance(value, _BOOLS):
+        return "bool"
+    if isinstance(value, celtypes.UintType):
+        return "uint"
+    if isinstance(value, int):
+        return "int"
+    if isinstance(value, float):
+        return "double"
+    return None
+
+
+_MAX_DURATION_SECONDS = 315_576_000_000  # google.protobuf.Duration's range
+
+
+def _arithmetic(compute: Callable[[Any, Any], Any], symbol: str) -> Callable[[Any, Any], Any]:
+    def arithmetic(a: Any, b: Any) -> Any:
+        if isinstance(a, CELEvalError):
+            return a
+        if isinstance(b, CELEvalError):
+            return b
+        kind_a, kind_b = _num_kind(a), _num_kind(b)
+        if "bool" in (kind_a, kind_b) or (
+            kind_a is not None and kind_b is not None and kind_a != kind_b
+        ):
+            hint = (
+                " (convert one side, e.g. with double() or int())"
+                if "bool" not in (kind_a, kind_b)
+                else ""
+            )
+            return CELEvalError(f"no such overload: {_tn(a)} {symbol} {_tn(b)}{hint}")
+        result = compute(a, b)
+        if isinstance(result, datetime.timedelta) and not (
+            -_MAX_DURATION_SECONDS <= result.days * 86_400 + result.seconds <= _MAX_DURATION_SECONDS
+        ):
+            return CELEvalError(f"duration out of range: {_tn(a)} {symbol} {_tn(b)}")
+        return result
+
+    return arithmetic
+
+
+def _divide(a: Any, b: Any) -> Any:
+    """Division; doubles follow IEEE 754 (celpy 0.5.0 makes 0.0/0.0 infinity)."""
+    if isinstance(a, float) and isinstance(b, float) and b == 0.0:
+        if a == 0.0 or math.isnan(a):
+            return celtypes.DoubleType(math.nan)
+        return celtypes.DoubleType(math.copysign(math.inf, a) * math.copysign(1.0, b))
+    return operator.truediv(a, b)
+
+
+def _valid_key(key: Any) -> bool:
+    return isinstance(key, int | str) or (isinstance(key, float) and is_integral(key))
+
+
+def _in(item: Any, container: Any) -> Any:
+    if isinstance(item, CELEvalError):
+        return item
+    if isinstance(container, CELEvalError):
+        return container
+    if isinstance(container, list):
+        return _TRUE if any(_equal(item, element) for element in container) else _FALSE
+    if isinstance(container, dict) and not isinstance(container, MessageValue):
+        if not _valid_key(item) and not isinstance(item, float):
+            return CELEvalError(f"no such overload: {_tn(item)} in map")
+        return _TRUE if _map_get(container, item)[0] else _FALSE
+    return CELEvalError(f"no such overload: {_tn(item)} in {_tn(container)}")
+
+
+def _short(value: Any) -> str:
+    text = repr(str(value)) if isinstance(value, str) else str(value)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _index(container: Any, index: Any) -> Any:
+    if isinstance(container, CELEvalError):
+        return container
+    if isinstance(index, CELEvalError):
+        return index
+    if isinstance(container, list):
+        if (isinstance(index, int) and not isinstance(index, _BOOLS)) or (
+            isinstance(index, float) and is_integral(index)
+        ):
+            position = int(index)
+        elif isinstance(index, float):
+            return CELEvalError(f"list index {index} is not a whole number")
+        else:
+            return CELEvalError(f"no such overload: list[{_tn(index)}]")
+        if not 0 <= position < len(container):
+            return CELEvalError(
+                f"index {position} out of range for a list of size {len(container)}"
+            )
+        return list.__getitem__(container, position)
+    if isinstance(container, MessageValue):
+        return CELEvalError(
+            f"no such overload: {container.type_name}[{_tn(index)}] (select fields with '.')"
+        )
+    if isinstance(container, dict):
+        if not _valid_key(index):
+            return CELEvalError(f"no such overload: map[{_tn(index)}]")
+        found, value = _map_get(container, index)
+        if found:
+            return value
+        return CELEvalError(f"no such key: {_short(index)}")
+    return CELEvalError(f"no such overload: {_tn(container)}[{_tn(index)}]")
+
+
+_DURATION = re.compile(r"([-+]?)((?:(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:ns|us|µs|ms|s|m|h))+)")
+_DURATION_PART = re.compile(r"([0-9]+(?:\.[0-9]*)?|\.[0-9]+)(ns|us|µs|ms|s|m|h)")
+_UNIT_NANOS = {
+    "ns": 1,
+    "us": 1_000,
+    "µs": 1_000,
+    "ms": 1_000_000,
+    "s": 1_000_000_000,
+    "m": 60_000_000_000,
+    "h": 3_600_000_000_000,
+}
+_EPOCH = datetime.datetime(1970, 1, 1, tzinfo=datetime.UTC)
+_MAX_DURATION_NANOS = 315_576_000_000 * 1_000_000_000 + 999_999_999
+
+
+def _duration(value: Any) -> Any:
+    """duration(): linear-time parsing (celpy 0.5.0's pattern is exponential on bad input)."""
+    if isinstance(value, CELEvalError):
+        return value
+    if isinstance(value, datetime.timedelta):
+        return celtypes.DurationType(value)
+    if not isinstance(value, str):
+        return CELEvalError(f"no such overload: duration({_tn(value)})")
+    text = str(value)
+    if len(text) > _MAX_TIME_TEXT:
+        return CELEvalError(f"invalid duration: {len(text)} characters (limit {_MAX_TIME_TEXT})")
+    if text in ("0", "+0", "-0"):
+        nanos = 0
+    else:
+        match = _DURATION.fullmatch(text)
+        if match is None:
+            return CELEvalError(f"invalid duration {_short(text)}")
+        total = decimal.Decimal(0)
+        for number, unit in _DURATION_PART.findall(match.group(2)):
+            total += decimal.Decimal(number) * _UNIT_NANOS[unit]
+        nanos = int(-total if match.group(1) == "-" else total)
+    if abs(nanos) > _MAX_DURATION_NANOS:
+        return CELEvalError(f"duration out of range: {_short(text)}")
+    micros = round(decimal.Decimal(nanos) / 1000)  # celpy keeps microseconds; round like it
+    return celtypes.DurationType(datetime.timedelta(microseconds=micros))
+
+
+def _timestamp(value: Any) -> Any:
+    if isinstance(value, CELEvalError):
+        return value
+    if isinstance(value, str):
+        if len(value) > _MAX_TIME_TEXT:
+            limit = _MAX_TIME_TEXT
+            return CELEvalError(f"invalid timestamp: {len(value)} characters (limit {limit})")
+        return celtypes.TimestampType(value)
+    if isinstance(value, datetime.datetime):
+        return celtypes.TimestampType(value)
+    if isinstance(value, int) and not isinstance(value, _BOOLS):
+        try:
+            moment = _EPOCH + datetime.timedelta(seconds=int(value))
+        except OverflowError:
+            return CELEvalError(f"timestamp out of range: {int(value)} seconds")
+        return celtypes.TimestampType(moment)
+    return CELEvalError(f"no such overload: timestamp({_tn(value)})")
+
+
+_FUNCTIONS: dict[str, Callable[..., Any]] = {
+    "_==_": _eq,
+    "_!=_": _ne,
+    "_<_": _ordering(operator.lt, "<"),
+    "_<=_": _ordering(operator.le, "<="),
+    "_>_": _ordering(operator.gt, ">"),
+    "_>=_": _ordering(operator.ge, ">="),
+    "_+_": _arithmetic(operator.add, "+"),
+    "_-_": _arithmetic(operator.sub, "-"),
+    "_*_": _arithmetic(operator.mul, "*"),
+    "_/_": _arithmetic(_divide, "/"),
+    "_%_": _arithmetic(operator.mod, "%"),
+    "_in_": _in,
+    "_[_]": _index,
+    "duration": _duration,
+    "timestamp": _timestamp,
+}
+
+
+def _get_milliseconds(value: Any, *args: Any) -> Any:
+    """celpy 0.5.0 returns a duration's total milliseconds; CEL wants the 0-999 part."""
+    if isinstance(value, datetime.timedelta):
+        total = (value.days * 86_400 + value.seconds) * 1000 + value.microseconds // 1000
+        part = abs(total) % 1000
+        return celtypes.IntType(-part if total < 0 else part)
+    return base_functions["getMilliseconds"](value, *args)
+
+
+_FUNCTIONS["getMilliseconds"] = _get_milliseconds
+
+
+_SYMBOLS = {
+    "relation_lt": ("_<_", "<"),
+    "relation_le": ("_<=_", "<="),
+    "relation_gt": ("_>_", ">"),
+    "relation_ge": ("_>=_", ">="),
+    "relation_eq": ("_==_", "=="),
+    "relation_ne": ("_!=_", "!="),
+    "relation_in": ("_in_", "in"),
+    "addition_add": ("_+_", "+"),
+    "addition_sub": ("_-_", "-"),
+    "multiplication_mul": ("_*_", "*"),
+    "multiplication_div": ("_/_", "/"),
+    "multiplication_mod": ("_%_", "%"),
+    "unary_not": ("!_", "!"),
+    "unary_neg": ("-_", "-"),
+}

@@ -1,0 +1,132 @@
+"""compile_expression: parse once under a lock, check, pre-build literals, pick a fast path."""
+
+from __future__ import annotations
+
+import re
+import sys
+import threading
+
+import celpy
+import lark
+from btexec.server.cel.checks import _check
+from btexec.server.cel.errors import CelCompileError
+from btexec.server.cel.evaluator import _Runner
+from btexec.server.cel.expressions import Expression, _Compiled, _Constant, _Key
+from btexec.server.cel.limits import MAX_EXPRESSION_LENGTH, MAX_NESTING_DEPTH
+from btexec.server.cel.literals import _literals
+from btexec.server.cel.tree import _compact, _depth
+from celpy import celtypes
+from celpy.celparser import CELParseError
+
+_LOCK = threading.Lock()
+_ENVIRONMENTS: dict[str | None, celpy.Environment] = {}
+
+
+def _environment(container: str | None) -> celpy.Environment:
+    environment = _ENVIRONMENTS.get(container)
+    if environment is None:
+        limit = sys.getrecursionlimit()
+        environment = celpy.Environment(
+            package=container,
+            annotations={
+                "google.protobuf.Timestamp": celtypes.TimestampType,
+                "google.protobuf.Duration": celtypes.DurationType,
+            },
+        )
+        sys.setrecursionlimit(max(limit, sys.getrecursionlimit()))
+        _ENVIRONMENTS[container] = environment
+    return environment
+
+
+def _syntax_message(error: CELParseError) -> str:
+    cause = error.__context__
+    detail = "invalid syntax"
+    if isinstance(cause, lark.exceptions.UnexpectedToken):
+        token = cause.token
+        if token.type == "$END":
+            detail = "unexpected end of expression"
+        else:
+            detail = f"unexpected {str(token)[:40]!r}"
+    elif isinstance(cause, lark.exceptions.UnexpectedCharacters):
+        detail = f"unexpected character {cause.char!r}"
+    elif error.args and isinstance(error.args[0], str) and error.line is None:
+        detail = error.args[0].splitlines()[0][:120]
+    if error.line is not None and error.column is not None:
+        return f"syntax error at line {error.line}, column {error.column}: {detail}"
+    return f"syntax error: {detail}"
+
+
+_IDENTIFIER = re.compile(r"[_a-zA-Z][_a-zA-Z0-9]*")
+_RESERVED = frozenset(
+    [
+        "true",
+        "false",
+        "null",
+        "in",
+        "as",
+        "break",
+        "const",
+        "continue",
+        "else",
+        "for",
+        "function",
+        "if",
+        "import",
+        "let",
+        "loop",
+        "package",
+        "namespace",
+        "return",
+        "var",
+        "void",
+        "while",
+    ]
+)
+
+
+def compile_expression(
+    text: str, *, container: str | None = None, check: bool = True
+) -> Expression:
+    """Compiles CEL ``text``; raises :class:`CelCompileError` with the position of the problem.
+
+    ``check`` runs btexec's static checks (what a type checker would reject: unknown
+    functions, has() without a field selection, malformed macros). ``check=False`` leaves
+    them to run time, as unchecked CEL does (conformance tests marked ``disable_check``).
+    ``container`` is CEL's namespace for name resolution (btexec conditions do not use it).
+    """
+    if not isinstance(text, str):
+        raise CelCompileError(f"an expression must be a string, not {type(text).__name__}")
+    if len(text) > MAX_EXPRESSION_LENGTH:
+        raise CelCompileError(
+            f"expression is {len(text)} characters long; the limit is {MAX_EXPRESSION_LENGTH}"
+        )
+    stripped = text.strip()
+    if not stripped:
+        raise CelCompileError("expression is empty", text)
+    if container is None and stripped in ("true", "false"):
+        return _Constant(text, stripped == "true")
+    with _LOCK:
+        environment = _environment(container)
+        try:
+            ast = environment.compile(text)
+        except CELParseError as ex:
+            raise CelCompileError(_syntax_message(ex), text) from None
+        except (lark.exceptions.LarkError, RecursionError) as ex:
+            raise CelCompileError(f"syntax error: {str(ex)[:120]}", text) from None
+    try:
+        ast = _compact(ast)
+        compacted = _depth(ast)
+        if compacted > MAX_NESTING_DEPTH:
+            raise CelCompileError(
+                f"expression nests too deeply ({compacted} levels, limit {MAX_NESTING_DEPTH})"
+            )
+        if check:
+            _check(ast)
+        literals = _literals(ast)
+    except CelCompileError as ex:
+        raise CelCompileError(ex.message, text) from None
+    runner = _Runner(environment, ast, literals)
+    compiled = _Compiled(text, runner)
+    if container is None and _IDENTIFIER.fullmatch(stripped) and stripped not in _RESERVED:
+        return _Key(text, stripped, compiled)
+    return compiled
