@@ -13,7 +13,7 @@ from the descriptor instead, once per blackboard write:
 
 A converted message is a :class:`MessageValue` holding only the fields that are *present*
 (set message/optional/oneof fields, non-empty repeated fields, non-default proto3 scalars).
-The CEL engine (``cel.py``) returns the declared default for an absent field, and answers
+The CEL engine (the ``cel`` package) returns the declared default for an absent field, and answers
 ``has(m.f)`` from presence, so both reading defaults and ``has()`` follow CEL's rules.
 
 The reverse direction: :func:`cel_to_value` (a ``google.protobuf.Value``, for the Evaluate RPC),
