@@ -37,6 +37,13 @@ class Config:
     keep_seconds: float = 0.0
 
 
+def _check_listen(address: str) -> None:
+    """HOST:PORT with a port in 0..65535 (0 picks a free one), before gRPC sees it."""
+    host, sep, port = address.rpartition(":")
+    if not sep or not host or not port.isdigit() or int(port) > 65535:
+        raise StartupError(f"--listen {address!r}: expected HOST:PORT, e.g. 127.0.0.1:50051")
+
+
 def _reachable(address: str) -> str:
     """A listen address as a local client dials it (0.0.0.0 / [::] are not dialable)."""
     host, _, port = address.rpartition(":")
@@ -109,6 +116,7 @@ class Executive:
         health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
         names.append(health_pb2.DESCRIPTOR.services_by_name["Health"].full_name)
         enable_reflection(server, names, lambda: getattr(registry, "descriptor_pool", None))
+        _check_listen(config.listen)
         try:
             port = server.add_insecure_port(config.listen)
         except RuntimeError as error:
@@ -131,7 +139,7 @@ class Executive:
                 return
             except SkillServerUnavailable as error:
                 if loop.time() >= deadline:
-                    raise StartupError(f"skill server {address}: {error}") from None
+                    raise StartupError(str(error)) from None
             except ValueError as error:
                 raise StartupError(f"skill server {address}: {error}") from None
             await asyncio.sleep(0.2)
