@@ -26,7 +26,13 @@ itself, so a run of control-flow nodes would take 3.4x to 8x as long as with
 the in-memory store; a batch row costs about 0.33 us an event (flatten 0.1,
 pickle 0.14, SQLite 0.08), and such a run takes about 1.4x as long. Nothing
 else waits on the commit path: WAL checkpoints and a run's final tree are
-written by a background thread (_Background).
+written by a background thread (maintenance.py).
+
+The parts live beside this module: errors.py (StoreError), event_batches.py
+(how a batch row is encoded and read back), file_lock.py (PATH.lock),
+opening.py (file checks and migrations), maintenance.py (the background
+thread), stored_record.py (records read back). Their public names are
+importable from here too, as they were before the split.
 
 Where this goes below sqlite-utils, and why:
 
@@ -45,8 +51,6 @@ Where this goes below sqlite-utils, and why:
 from __future__ import annotations
 
 import contextlib
-import fcntl
-import io
 import json
 import logging
 import os
@@ -55,36 +59,45 @@ import sqlite3
 import threading
 import time
 from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
-from dataclasses import fields
-from itertools import chain
-from typing import IO, Any, Concatenate, ParamSpec, TypeVar
+from typing import Any, Concatenate, ParamSpec, TypeVar
 
 from btexec.server.events import EventRecord
-from btexec.server.store import schema
+from btexec.server.store import file_lock, opening, schema
 from btexec.server.store.base import OperationRecord
+from btexec.server.store.errors import StoreError
+from btexec.server.store.event_batches import (
+    FIELDS,
+    PICKLE_PROTOCOL,
+    WIDTH,
+    batches,
+    decode_events,
+    encode_events,
+)
+from btexec.server.store.maintenance import CHECKPOINT_BYTES, LATE_TREE_DELAY, Background
+from btexec.server.store.opening import SQLITE_HEADER
+from btexec.server.store.stored_record import StoredRecord, record_from_row
 from btexec.v1 import behavior_tree_pb2, executive_pb2
 from google.protobuf import any_pb2
-from google.protobuf.message import DecodeError
 from sqlite_utils import Database
 
-FIELDS = (
-    "operation",
-    "sequence",
-    "execution",
-    "tree_id",
-    "node_id",
-    "node_name",
-    "old_state",
-    "new_state",
-    "failure_reason",
-    "failure_message",
-    "time_ns",
-    "operation_state",
-)
-"""The stored layout of an event: a batch is the flat tuple of its events' fields in this order."""
-
-WIDTH = len(FIELDS)
-_SAME_LAYOUT = EventRecord._fields == FIELDS
+__all__ = [
+    "ACTIVE",
+    "CHECKPOINT_BYTES",
+    "COMMIT_OVERHEAD",
+    "FIELDS",
+    "LATE_TREE_DELAY",
+    "PICKLE_PROTOCOL",
+    "RESTARTED",
+    "RESTARTED_MESSAGE",
+    "SQLITE_HEADER",
+    "TERMINAL",
+    "WIDTH",
+    "SqliteStore",
+    "StoreError",
+    "StoredRecord",
+    "decode_events",
+    "encode_events",
+]
 
 ACTIVE = (
     executive_pb2.OPERATION_STATE_RUNNING,
@@ -98,22 +111,12 @@ TERMINAL = (
 )
 RESTARTED = behavior_tree_pb2.FAILURE_REASON_EXECUTIVE_RESTARTED
 RESTARTED_MESSAGE = "executive restarted"
-SQLITE_HEADER = b"SQLite format 3\x00"
-PICKLE_PROTOCOL = 5
-LATE_TREE_DELAY = 0.05
-"""Seconds after the run's last events are committed before its final tree is written."""
-CHECKPOINT_BYTES = 4 << 20
-"""Roughly how much is written to the WAL between two checkpoints (SQLite's own default)."""
 COMMIT_OVERHEAD = 3 * 4096
 """What a commit adds to the WAL beyond its rows (index, table and header pages)."""
 
 log = logging.getLogger(__name__)
 P = ParamSpec("P")
 R = TypeVar("R")
-
-
-class StoreError(Exception):
-    """The record cannot be opened or written; the message names the file and what to do."""
 
 
 def _serialized(
@@ -127,48 +130,6 @@ def _serialized(
 
     locked.__name__, locked.__doc__ = method.__name__, method.__doc__
     return locked
-
-
-def _flatten(events: Iterable[EventRecord]) -> list[Any]:
-    """Every field of every event, in FIELDS order (chain and list run in C)."""
-    if _SAME_LAYOUT:
-        return list(chain.from_iterable(events))
-    return list(chain.from_iterable(tuple(getattr(e, name) for name in FIELDS) for e in events))
-
-
-def encode_events(events: Iterable[EventRecord]) -> bytes:
-    """A batch as stored in event_batches.data: the flat list, pickled (protocol 5).
-
-    Pickle because it runs in C, memoizes the repeated strings (the operation name,
-    node names) and its protocols stay readable across Python versions; only
-    ints and strings in a list are stored, and `_Plain` reads nothing else.
-    """
-    return pickle.dumps(_flatten(events), PICKLE_PROTOCOL)
-
-
-class _Plain(pickle.Unpickler):
-    """Unpickles lists, ints and strings only: a damaged or crafted row cannot run code."""
-
-    def find_class(self, module: str, name: str) -> Any:
-        raise pickle.UnpicklingError(f"a stored event batch names {module}.{name}")
-
-
-def decode_events(operation: str, data: bytes, count: int) -> list[EventRecord]:
-    """The events of one batch row, checked for shape (the file may be damaged)."""
-    try:
-        flat = _Plain(io.BytesIO(data)).load()
-    except Exception as error:  # whatever a damaged pickle raises
-        raise StoreError(f"events of {operation} are unreadable: {error!r}") from None
-    if (
-        not isinstance(flat, list)
-        or len(flat) != count * WIDTH
-        or flat[0::WIDTH].count(operation) != count
-    ):
-        raise StoreError(f"events of {operation} are damaged (a batch of {count} does not parse)")
-    rows = zip(*[iter(flat)] * WIDTH, strict=True)
-    if _SAME_LAYOUT:
-        return list(map(EventRecord._make, rows))
-    return [EventRecord(**dict(zip(FIELDS, row, strict=True))) for row in rows]
 
 
 class SqliteStore:
@@ -188,13 +149,13 @@ class SqliteStore:
         self._late_ready: set[str] = set()  # of those, the ones whose last events are in
         self._last_sequence: dict[str, int] = {}
         self._closed = False
-        self._lock_file = _lock(self.path)
+        self._lock_file = file_lock.lock(self.path)
         try:
             self.db = self._open()
         except BaseException:
             self._lock_file.close()
             raise
-        self._background = _Background(self)
+        self._background = Background(self)
 
     # -- opening ---------------------------------------------------------------
 
@@ -202,7 +163,7 @@ class SqliteStore:
         path = self.path
         if os.path.isdir(path):
             raise StoreError(f"{path} is a directory; --db needs a file path")
-        _check_header(path)
+        opening.check_header(path)
         try:
             conn = sqlite3.connect(path, timeout=10.0, check_same_thread=False)
         except sqlite3.Error as error:
@@ -212,7 +173,7 @@ class SqliteStore:
             self._prepare(db)
         except sqlite3.Error as error:
             conn.close()
-            raise StoreError(_explain(path, error)) from None
+            raise StoreError(opening.explain(path, error)) from None
         except BaseException:
             conn.close()
             raise
@@ -242,9 +203,9 @@ class SqliteStore:
                 f"knows up to {schema.VERSION}); upgrade btexec or pass another --db"
             )
         else:
-            _quick_check(db, path)  # before anything is written into it
+            opening.quick_check(db, path)  # before anything is written into it
             db.enable_wal()
-            _migrate(db, version, path)
+            opening.migrate(db, version, path)
             missing = schema.TABLES - set(db.table_names())
             if missing:
                 raise StoreError(
@@ -256,7 +217,7 @@ class SqliteStore:
         if db.journal_mode != "wal":
             raise StoreError(f"{path}: cannot switch the record to WAL mode")
         db.execute("PRAGMA synchronous = NORMAL")
-        db.execute("PRAGMA wal_autocheckpoint = 0")  # _Background does it off the commit path
+        db.execute("PRAGMA wal_autocheckpoint = 0")  # maintenance.py does it off the commit path
 
     def _reader(self) -> Database:
         """This thread's query-only connection (reads run on arbitrary threads)."""
@@ -359,7 +320,7 @@ class SqliteStore:
         if not events:
             return
         rows: list[tuple[str, int, int, int, int, bytes]] = []
-        for name, flat in _batches(events):
+        for name, flat in batches(events):
             ident = name.removeprefix("operations/")
             count = len(flat) // WIDTH
             first, last = flat[1], flat[-WIDTH + 1]
@@ -579,7 +540,7 @@ class SqliteStore:
         rows = self._read(
             "operations", f"operation {operation_id}", where="id = ?", where_args=[operation_id]
         )
-        return _record(self.path, rows[0]) if rows else None
+        return record_from_row(self.path, rows[0]) if rows else None
 
     def list_operations(
         self, states: Iterable[int] = (), limit: int = 100, after_id: str = ""
@@ -603,7 +564,7 @@ class SqliteStore:
             order_by="create_time, id",
             limit=limit,
         )
-        return [_record(self.path, row) for row in rows]
+        return [record_from_row(self.path, row) for row in rows]
 
     def events(self, operation_id: str, after_sequence: int = 0) -> list[EventRecord]:
         rows = self._read(
@@ -661,236 +622,8 @@ class SqliteStore:
             self._lock_file.close()
 
 
-class _Background:
-    """The store's second thread: WAL checkpoints and final trees, off the writer's path.
-
-    SQLite would otherwise checkpoint inside whichever commit crosses 1000 pages,
-    fsyncs included (tens of ms here), and the events of that commit would wait for
-    it; a PASSIVE checkpoint on its own connection runs beside the writer without
-    blocking it. A run's final tree (400 KB for 10,000 nodes) is written
-    LATE_TREE_DELAY after its last events are committed, so the watchers waiting
-    for those events do not wait for the tree too (the writer also writes it first
-    thing at its next write, and at close).
-    """
-
-    def __init__(self, store: SqliteStore) -> None:
-        self._store = store
-        self._pending = 0
-        self._checkpoint_due = False
-        self._trees_due = False
-        self._wake = threading.Event()
-        self._stopping = False
-        self._thread = threading.Thread(target=self._work, name="store-background", daemon=True)
-        self._thread.start()
-
-    def wrote(self, size: int) -> None:
-        """Called by the writer after each commit."""
-        self._pending += size
-        if self._pending >= CHECKPOINT_BYTES:
-            self._pending = 0
-            self._checkpoint_due = True
-            self._wake.set()
-
-    def soon(self) -> None:
-        """Final trees are ready to be written."""
-        self._trees_due = True
-        self._wake.set()
-
-    def _work(self) -> None:
-        conn = sqlite3.connect(self._store.path, timeout=10.0, check_same_thread=False)
-        try:
-            while True:
-                self._wake.wait()
-                self._wake.clear()
-                if self._stopping:
-                    return
-                if self._trees_due:
-                    self._trees_due = False
-                    time.sleep(LATE_TREE_DELAY)
-                    if self._stopping:
-                        return
-                    with contextlib.suppress(StoreError):  # closed meanwhile
-                        self._store._write_late_trees()
-                if self._checkpoint_due:
-                    self._checkpoint_due = False
-                    try:
-                        conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
-                    except sqlite3.Error as error:  # the next one will try again
-                        log.warning("checkpoint of %s failed: %s", self._store.path, error)
-        finally:
-            conn.close()
-
-    def close(self) -> None:
-        self._stopping = True
-        self._wake.set()
-        if self._thread.is_alive():
-            self._thread.join()
-
-
-def _batches(events: Sequence[EventRecord]) -> Iterator[tuple[str, list[Any]]]:
-    """Each operation's run of events, flattened (a batch is normally one operation's)."""
-    flat = _flatten(events)
-    operations = flat[0::WIDTH]
-    if operations.count(operations[0]) == len(operations):  # C speed, and the usual case
-        yield operations[0], flat
-        return
-    start = 0
-    for index in range(1, len(operations) + 1):
-        if index == len(operations) or operations[index] != operations[start]:
-            yield operations[start], flat[start * WIDTH : index * WIDTH]
-            start = index
-
-
 def _delete(db: Database, idents: Sequence[str]) -> None:
     marks = ", ".join("?" * len(idents))
     for table in ("event_batches", "blackboards"):
         db.table(table).delete_where(f"operation_id IN ({marks})", idents)
     db.table("operations").delete_where(f"id IN ({marks})", idents)
-
-
-class StoredRecord(OperationRecord):
-    """A record read from the file; its tree is parsed when first used.
-
-    ListOperations reads every stored record to merge and sort them, and shows
-    one page: parsing only what is shown saves about 1 ms per 10,000-node tree.
-    """
-
-    def __init__(self, path: str, tree: bytes, **fields: Any) -> None:
-        self._path = path
-        self._tree_bytes: bytes | None = tree
-        self._tree: behavior_tree_pb2.BehaviorTree | None = None
-        super().__init__(tree=None, **fields)  # type: ignore[arg-type]
-
-    @property  # type: ignore[override]
-    def tree(self) -> behavior_tree_pb2.BehaviorTree:
-        if self._tree is None:
-            data, self._tree_bytes = self._tree_bytes or b"", None
-            try:
-                self._tree = behavior_tree_pb2.BehaviorTree.FromString(data)
-            except DecodeError as error:
-                raise StoreError(
-                    f"the tree of operation {self.operation_id} in {self._path} is damaged: {error}"
-                ) from None
-        return self._tree
-
-    @tree.setter
-    def tree(self, value: behavior_tree_pb2.BehaviorTree | None) -> None:
-        if value is not None:
-            self._tree, self._tree_bytes = value, None
-
-    def __eq__(self, other: object) -> bool:
-        """Equal to any OperationRecord with the same fields (not only to StoredRecords)."""
-        if not isinstance(other, OperationRecord):
-            return NotImplemented
-        return all(getattr(self, f.name) == getattr(other, f.name) for f in fields(OperationRecord))
-
-    __hash__ = None  # type: ignore[assignment]
-
-
-def _record(path: str, row: Mapping[str, Any]) -> OperationRecord:
-    ident = row["id"]
-    try:
-        failure = (
-            executive_pb2.NodeFailure.FromString(row["failure"])
-            if row["failure"] is not None
-            else None
-        )
-        keys = json.loads(row["blackboard_keys"]) if row["blackboard_keys"] else []
-    except (DecodeError, ValueError) as error:
-        raise StoreError(f"operation {ident} in {path} is damaged: {error}") from None
-    return StoredRecord(
-        path,
-        row["tree"],
-        operation_id=ident,
-        state=row["state"],
-        create_time=row["create_time"],
-        start_time=row["start_time"],
-        end_time=row["end_time"],
-        execution=row["execution"],
-        last_sequence=row["last_sequence"],
-        failure=failure,
-        blackboard_keys=list(keys),
-    )
-
-
-def _lock(path: str) -> IO[str]:
-    """Hold PATH.lock for the life of the store, or say who holds it."""
-    lock_path = f"{path}.lock"
-    folder = os.path.dirname(os.path.abspath(path))
-    try:
-        os.makedirs(folder, exist_ok=True)
-        handle = open(lock_path, "a+")  # noqa: SIM115 - held open until close()
-    except OSError as error:
-        raise StoreError(
-            f"cannot use {path} for the record: {error.strerror} ({error.filename}); "
-            "pass a --db in a writable folder"
-        ) from None
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        handle.seek(0)
-        holder = handle.read().strip() or "unknown"
-        handle.close()
-        raise StoreError(
-            f"{path} is in use by another executive (pid {holder}, lock {lock_path}); "
-            "stop it or pass another --db"
-        ) from None
-    except OSError as error:
-        handle.close()
-        raise StoreError(f"cannot lock {lock_path}: {error.strerror}") from None
-    handle.seek(0)
-    handle.truncate()
-    handle.write(f"{os.getpid()}\n")
-    handle.flush()
-    return handle
-
-
-def _check_header(path: str) -> None:
-    """Refuse a file that is not SQLite before SQLite gets a chance to misreport it."""
-    try:
-        with open(path, "rb") as handle:
-            header = handle.read(len(SQLITE_HEADER))
-    except FileNotFoundError:
-        return
-    except OSError as error:
-        raise StoreError(f"cannot read {path}: {error.strerror}") from None
-    if header and header != SQLITE_HEADER:
-        raise StoreError(
-            f"{path} is not a btexec record (not an SQLite database: it starts with "
-            f"{header[:8]!r}); move it away or pass another --db"
-        )
-
-
-def _quick_check(db: Database, path: str) -> None:
-    """SQLite's structural check (43 ms for a 155 MB record here): a damaged file is refused."""
-    problems = [str(row[0]) for row in db.execute("PRAGMA quick_check(5)").fetchall()]
-    if problems != ["ok"]:
-        found = "; ".join(" ".join(problem.split()) for problem in problems)
-        raise StoreError(
-            f"{path} is damaged ({found}); restore it from a backup or pass another --db"
-        )
-
-
-def _migrate(db: Database, version: int, path: str) -> None:
-    while version < schema.VERSION:
-        step = schema.MIGRATIONS.get(version)
-        if step is None:
-            raise StoreError(
-                f"{path} is at record schema {version} and this btexec has no migration "
-                f"from it; pass another --db"
-            )
-        with db.atomic():
-            step(db)
-            version += 1
-            db.execute(f"PRAGMA user_version = {version}")
-
-
-def _explain(path: str, error: sqlite3.Error) -> str:
-    name = getattr(error, "sqlite_errorname", "")
-    if name in ("SQLITE_NOTADB", "SQLITE_CORRUPT"):
-        return f"{path} is damaged or not a btexec record ({error}); pass another --db"
-    if name.startswith("SQLITE_READONLY") or name.startswith("SQLITE_CANTOPEN"):
-        return f"{path} cannot be written ({error}); pass a --db on a writable disk"
-    if name == "SQLITE_FULL":
-        return f"{path}: the disk is full ({error}); free some space or pass another --db"
-    return f"cannot open the record {path}: {error}"
