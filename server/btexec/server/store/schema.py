@@ -15,7 +15,7 @@ Version 1:
   SQL), ``blackboard_keys`` a JSON list, times are Unix seconds.
 - ``event_batches``: the node-state events, one row per committed batch of one
   operation: ``first_sequence``..``last_sequence`` (contiguous, ``count``
-  events), ``data`` every field of every event in sqlite.FIELDS order, as one
+  events), ``data`` every field of every event in event_batches.FIELDS order, as one
   flat list (see sqlite.py: `encode_events`). A row per batch rather than per
   event is what keeps the record near the in-memory store's speed
   (bench/control_flow.py; the figures are in sqlite.py's docstring).
@@ -32,7 +32,7 @@ from sqlite_utils import Database
 APPLICATION_ID = 0x62746578  # "btex"
 VERSION = 1
 EVENTS_FORMAT = 1
-"""event_batches.format: 1 = pickle (protocol 5) of the flat list of fields (sqlite.FIELDS)."""
+"""event_batches.format: 1 = pickle (protocol 5) of the flat list of fields (event_batches.FIELDS)."""
 
 
 def create(db: Database) -> None:
