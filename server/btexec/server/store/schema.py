@@ -32,7 +32,7 @@ from sqlite_utils import Database
 APPLICATION_ID = 0x62746578  # "btex"
 VERSION = 1
 EVENTS_FORMAT = 1
-"""event_batches.format: 1 = pickle (protocol 5) of the flat list of fields (event_batches.FIELDS)."""
+"""event_batches.format: 1 = pickle (protocol 5) of the flat field list (event_batches.FIELDS)."""
 
 
 def create(db: Database) -> None:
