@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHES = ["task_overhead.py", "control_flow.py", "cel_condition.py"]
+BENCHES = ["task_overhead.py", "control_flow.py", "cel_condition.py", "store_overhead.py"]
 
 
 def main() -> int:
