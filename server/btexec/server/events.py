@@ -100,12 +100,12 @@ Committer = Callable[[list[EventRecord], Callable[[int], None]], None]
 class EventLog:
     """The numbered events of one operation, published once committed."""
 
-    def __init__(self, operation: str, commit: Committer, first_sequence: int = 0) -> None:
+    def __init__(self, operation: str, commit: Committer) -> None:
         self.operation = operation
         self._commit = commit
         self.records: list[EventRecord] = []
-        self.last_sequence = first_sequence
-        self.committed_sequence = first_sequence
+        self.last_sequence = 0
+        self.committed_sequence = 0
         self._pending: list[EventRecord] = []
         self._flush_scheduled = False
         self._changed = asyncio.Event()

@@ -21,7 +21,7 @@ from enum import Enum
 from btexec.server.blackboard import Blackboard
 from btexec.server.compiler import CompiledTree, Limits, compile_tree
 from btexec.server.context import ExecutionContext, SkillInvoker
-from btexec.server.events import TERMINAL_OPERATION_STATES, EventLog, EventRecord
+from btexec.server.events import TERMINAL_OPERATION_STATES, EventLog
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import CANCELING, RUNNING
 from btexec.server.store.base import OperationRecord, Store
@@ -49,7 +49,6 @@ class ErrorKind(Enum):
     NOT_FOUND = "not_found"
     PRECONDITION = "precondition"
     UNAVAILABLE = "unavailable"
-    DATA_LOSS = "data_loss"
 
 
 class OperationError(Exception):
@@ -411,4 +410,4 @@ class OperationManager:
         await self.writer.close()
 
 
-__all__ = ["EventRecord", "Operation", "OperationError", "OperationManager", "Retention"]
+__all__ = ["ErrorKind", "Operation", "OperationError", "OperationManager", "Retention"]

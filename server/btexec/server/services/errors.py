@@ -14,7 +14,6 @@ CODES = {
     ErrorKind.NOT_FOUND: grpc.StatusCode.NOT_FOUND,
     ErrorKind.PRECONDITION: grpc.StatusCode.FAILED_PRECONDITION,
     ErrorKind.UNAVAILABLE: grpc.StatusCode.UNAVAILABLE,
-    ErrorKind.DATA_LOSS: grpc.StatusCode.DATA_LOSS,
 }
 
 T = TypeVar("T")
