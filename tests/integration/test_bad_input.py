@@ -72,6 +72,14 @@ def _dup_ids() -> bt.Node:
     return seq(ids, task(ids, "noop", node_id=7), task(ids, "noop", node_id=7))
 
 
+def _nested_same_counter() -> bt.Node:
+    ids = Counter()
+    inner = bt.Node(
+        id=ids(), loop=bt.LoopNode(do=task(ids, "noop"), max_times=2, loop_counter_key="i")
+    )
+    return bt.Node(id=ids(), loop=bt.LoopNode(do=inner, max_times=2, loop_counter_key="i"))
+
+
 def _no_kind() -> bt.Node:
     return seq(Counter(), bt.Node(id=5, name="empty"))
 
@@ -114,6 +122,11 @@ BAD_TREES: dict[str, tuple[Callable[[], bt.BehaviorTree | bt.Node], str]] = {
     "tree deeper than the limit": (lambda: _deep(30), "deeper than 20 levels"),
     "unknown Data proto type": (_data_unknown_type, "no.such.Message"),
     "malformed tree id": (_bad_tree_id, "tree_id: 'has spaces!' must match"),
+    "nested Loop reusing its parent's counter key": (
+        _nested_same_counter,
+        "root.loop.do.loop.loop_counter_key: counter key 'i' is already the counter of the "
+        "enclosing node at root",
+    ),
 }
 
 

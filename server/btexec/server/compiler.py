@@ -7,8 +7,9 @@ compiled here, once per tree, so a syntax error never reaches run time.
 
 from __future__ import annotations
 
+import contextlib
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import cast
 
@@ -84,6 +85,7 @@ class _Compiler:
         self.tree_ids: dict[str, str] = {}
         self.count = 0
         self.compiled: dict[tuple[str, bool], Expression] = {}
+        self.counters: dict[str, str] = {}  # counter keys of the enclosing Loops/Retries
 
     # -- trees ---------------------------------------------------------------
 
@@ -197,29 +199,33 @@ class _Compiler:
             retry = node.retry
             if not retry.HasField("child"):
                 raise TreeError(f"{here}.child", "missing: a Retry needs a child")
-            runtime = Retry(
-                *args,
-                child(retry.child, f"{here}.child"),
-                retry.max_tries,
-                child(retry.recovery, f"{here}.recovery") if retry.HasField("recovery") else None,
-                retry.retry_counter_key,
-            )
+            with self.counter(retry.retry_counter_key, f"{here}.retry_counter_key"):
+                runtime = Retry(
+                    *args,
+                    child(retry.child, f"{here}.child"),
+                    retry.max_tries,
+                    child(retry.recovery, f"{here}.recovery")
+                    if retry.HasField("recovery")
+                    else None,
+                    retry.retry_counter_key,
+                )
         elif kind == "loop":
             loop = node.loop
             if not loop.HasField("do"):
                 raise TreeError(f"{here}.do", "missing: a Loop needs a do child")
-            while_condition = (
-                self.condition(getattr(loop, "while"), f"{here}.while", tree_id, node.id, depth)
-                if loop.HasField("while")
-                else None
-            )
-            runtime = Loop(
-                *args,
-                child(loop.do, f"{here}.do"),
-                while_condition,
-                loop.max_times,
-                loop.loop_counter_key,
-            )
+            with self.counter(loop.loop_counter_key, f"{here}.loop_counter_key"):
+                while_condition = (
+                    self.condition(getattr(loop, "while"), f"{here}.while", tree_id, node.id, depth)
+                    if loop.HasField("while")
+                    else None
+                )
+                runtime = Loop(
+                    *args,
+                    child(loop.do, f"{here}.do"),
+                    while_condition,
+                    loop.max_times,
+                    loop.loop_counter_key,
+                )
         elif kind == "branch":
             branch_node = node.branch
             if not branch_node.HasField("if"):
@@ -255,6 +261,24 @@ class _Compiler:
             )
         self.pairs.append((node, runtime))
         return runtime
+
+    @contextlib.contextmanager
+    def counter(self, key: str, path: str) -> Iterator[None]:
+        """A Loop/Retry counter key may not be one an enclosing Loop/Retry already uses:
+        the inner node would overwrite, then remove, the outer one's counter."""
+        if key and key in self.counters:
+            raise TreeError(
+                path,
+                f"counter key '{key}' is already the counter of the "
+                f"enclosing node at {self.counters[key]}",
+            )
+        if key:
+            self.counters[key] = path.rsplit(".", 2)[0]
+        try:
+            yield
+        finally:
+            if key:
+                del self.counters[key]
 
     def task(self, task: bt.TaskNode, path: str, args: tuple[str, int, str, str]) -> RuntimeNode:
         if not task.HasField("call_behavior"):
