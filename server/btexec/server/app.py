@@ -112,6 +112,12 @@ class Executive:
 
             self._world = await serve_world(server, seed=config.seed)
             names.append(self._world.service_name)
+        elif config.world_address:
+            from btexec.server.services.world_proxy import SERVICE, WorldProxy
+
+            self._world = WorldProxy(config.world_address)
+            server.add_generic_rpc_handlers((self._world,))
+            names.append(SERVICE)
         health_servicer = health.aio.HealthServicer()
         health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
         names.append(health_pb2.DESCRIPTOR.services_by_name["Health"].full_name)
