@@ -398,3 +398,23 @@ def test_retention_keeps_the_newest_operations(skills: ServerProcess, tmp_path: 
         client.close()
     assert [op.name for op in listed] == names[2:]
     assert gone.value.code() == grpc.StatusCode.NOT_FOUND
+
+
+def test_an_operation_created_before_a_restart_can_be_started_after_it(
+    skills: ServerProcess, tmp_path: Path
+) -> None:
+    db = tmp_path / "record.db"
+    ids = Ids()
+    with started(executive_argv(db, skills.address)) as first:
+        client = Client(first.address)
+        waiting = client.create(seq(ids, echo(ids, "after the restart", "said")))
+        client.close()
+    with started(executive_argv(db, skills.address)) as second:
+        client = Client(second.address)
+        try:
+            client.ops.StartOperation(ex.StartOperationRequest(name=waiting))
+            done = client.ops.WaitOperation(ex.WaitOperationRequest(name=waiting), timeout=30)
+            assert metadata(done).state == ex.OPERATION_STATE_SUCCEEDED
+            assert [v.key for v in client.values(waiting)] == ["said"]
+        finally:
+            client.close()

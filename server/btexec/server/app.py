@@ -9,7 +9,7 @@ from typing import Any
 
 import grpc
 from btexec.server.compiler import Limits
-from btexec.server.operations import OperationManager, Retention
+from btexec.server.operations import OperationError, OperationManager, Retention
 from btexec.server.services.blackboard_service import BlackboardService
 from btexec.server.services.executive_service import ExecutiveService
 from btexec.server.services.reflection import enable_reflection
@@ -91,6 +91,7 @@ class Executive:
             registry, registry.unpack, store, config.limits, retention
         )
         await self._recover(store)
+        await self._reload_accepted(manager, store)
         manager.prune()
         if config.keep_seconds:
             # Age-based retention also applies to an idle executive.
@@ -149,6 +150,19 @@ class Executive:
             except ValueError as error:
                 raise StartupError(f"skill server {address}: {error}") from None
             await asyncio.sleep(0.2)
+
+    async def _reload_accepted(self, manager: OperationManager, store: Store) -> None:
+        """Operations created but never started before a restart can still be started."""
+        accepted = await asyncio.to_thread(
+            store.list_operations, [executive_pb2.OPERATION_STATE_ACCEPTED], 1_000_000, ""
+        )
+        for record in accepted:
+            try:
+                compiled = await asyncio.to_thread(manager.compile, record.tree)
+            except OperationError as error:  # e.g. its skill server is no longer configured
+                log.warning("operation %s stays unstartable: %s", record.operation_id, error)
+                continue
+            manager.add(compiled, record.operation_id, record.create_time)
 
     async def _recover(self, store: Store) -> None:
         """Hook for the durable store: mark operations that were running as failed."""

@@ -164,15 +164,20 @@ class OperationManager:
     def create(self, tree: bt.BehaviorTree) -> Operation:
         return self.add(self.compile(tree))
 
-    def add(self, compiled: CompiledTree) -> Operation:
-        """A new ACCEPTED operation for a compiled tree (on the event loop)."""
-        operation_id = uuid.uuid4().hex
+    def add(
+        self, compiled: CompiledTree, operation_id: str = "", create_time: float = 0.0
+    ) -> Operation:
+        """A new ACCEPTED operation for a compiled tree (on the event loop); an id and
+        creation time are given when one is reloaded from the record after a restart."""
+        operation_id = operation_id or uuid.uuid4().hex
         operation = Operation(
             operation_id,
             compiled,
             EventLog(f"operations/{operation_id}", self.writer.commit_events),
             Blackboard(self.resolve),
         )
+        if create_time:
+            operation.create_time = create_time
         self.operations[operation_id] = operation
         self.writer.save_operation(operation.record(with_states=False))
         return operation
