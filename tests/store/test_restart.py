@@ -204,6 +204,7 @@ def test_sigkill_mid_run_then_restart_keeps_the_record(
         watcher.start()
         client.ops.StartOperation(ex.StartOperationRequest(name=interrupted))
         assert sleeping.wait(30), [e.node_name for e in seen]
+        time.sleep(1.5)  # a blackboard checkpoint of the running operation reaches the record
         first.process.kill()  # SIGKILL: no cleanup of any kind
         first.process.wait(10)
         watcher.join(30)
@@ -218,6 +219,9 @@ def test_sigkill_mid_run_then_restart_keeps_the_record(
             assert client.get(finished.name) == finished
             assert client.events(finished.name) == finished_events
             assert client.values(finished.name) == finished_values
+
+            # The interrupted one kept its blackboard as of its last checkpoint.
+            assert [v.key for v in client.values(interrupted)] == ["said"]
 
             # The interrupted one failed "executive restarted".
             after = client.get(interrupted)
