@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import NamedTuple
 
 from btexec.v1 import behavior_tree_pb2, executive_pb2
@@ -96,13 +96,22 @@ class RecordBroken(Exception):
 Committer = Callable[[list[EventRecord], Callable[[int], None]], None]
 """Takes a batch and a callback to call (on the loop) with the last committed sequence."""
 
+History = Callable[[int], Awaitable[list[EventRecord]]]
+"""Committed events after a sequence, read back from the store."""
+
+KEEP_IN_MEMORY = 50_000
+"""Committed events a log keeps in memory; older ones are read back from the store, so a long
+run (a Loop for hours) does not grow the executive without bound."""
+
 
 class EventLog:
     """The numbered events of one operation, published once committed."""
 
-    def __init__(self, operation: str, commit: Committer) -> None:
+    def __init__(self, operation: str, commit: Committer, history: History | None = None) -> None:
         self.operation = operation
         self._commit = commit
+        self._history = history  # without one, nothing is ever dropped from memory
+        self._execution_starts: dict[int, int] = {}  # execution -> sequence before its first
         self.records: list[EventRecord] = []
         self.last_sequence = 0
         self.committed_sequence = 0
@@ -168,11 +177,20 @@ class EventLog:
             self.committed_sequence = sequence
         if self._terminal_sequence and self.committed_sequence >= self._terminal_sequence:
             self.closed = True
+        if self._history is not None and len(self.records) > 2 * KEEP_IN_MEMORY:
+            self._trim()
         self._changed.set()
         self._changed = asyncio.Event()
 
-    def reopen(self) -> None:
-        """A rerun starts: watchers wait for the new execution's events."""
+    def _trim(self) -> None:
+        """Drop the oldest committed events from memory (the store has them)."""
+        drop = len(self.records) - KEEP_IN_MEMORY
+        if self.records[drop - 1].sequence <= self.committed_sequence:
+            del self.records[:drop]
+
+    def reopen(self, execution: int) -> None:
+        """An execution starts: watchers wait for its events."""
+        self._execution_starts[execution] = self.last_sequence
         self.closed = False
         self._terminal_sequence = 0
 
@@ -184,6 +202,15 @@ class EventLog:
         """Committed events after the given sequence, until the execution ends."""
         position = after_sequence
         while True:
+            if self.records and position + 1 < self.records[0].sequence and self._history:
+                for record in await self._history(position):  # dropped from memory already
+                    if record.sequence >= self.records[0].sequence:
+                        break
+                    position = record.sequence
+                    yield record
+                    if record.operation_state in TERMINAL_OPERATION_STATES:
+                        return
+                continue
             if self.committed_sequence > position:
                 start = self._index_after(position)
                 for record in self.records[start:]:
@@ -222,7 +249,5 @@ class EventLog:
         return min(index, len(self.records))
 
     def first_sequence_of_execution(self, execution: int) -> int:
-        for record in self.records:
-            if record.execution == execution:
-                return record.sequence - 1
-        return self.last_sequence
+        """The sequence just before the execution's first event."""
+        return self._execution_starts.get(execution, self.last_sequence)

@@ -14,14 +14,14 @@ import contextlib
 import logging
 import time
 import uuid
-from collections.abc import Callable, Iterable
+from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass
 from enum import Enum
 
 from btexec.server.blackboard import Blackboard
 from btexec.server.compiler import CompiledTree, Limits, compile_tree
 from btexec.server.context import ExecutionContext, SkillInvoker
-from btexec.server.events import TERMINAL_OPERATION_STATES, EventLog
+from btexec.server.events import TERMINAL_OPERATION_STATES, EventLog, EventRecord
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import CANCELING, RUNNING
 from btexec.server.store.base import OperationRecord, Store
@@ -153,6 +153,12 @@ class OperationManager:
 
     # -- lifecycle -----------------------------------------------------------
 
+    def _history_reader(self, operation_id: str) -> Callable[[int], Awaitable[list[EventRecord]]]:
+        async def read(after: int) -> list[EventRecord]:
+            return await asyncio.to_thread(self.store.events, operation_id, after)
+
+        return read
+
     def compile(self, tree: bt.BehaviorTree) -> CompiledTree:
         """Validate and compile a tree; touches no shared state, so it may run in a thread."""
         from btexec.server.compiler import TreeError
@@ -174,7 +180,11 @@ class OperationManager:
         operation = Operation(
             operation_id,
             compiled,
-            EventLog(f"operations/{operation_id}", self.writer.commit_events),
+            EventLog(
+                f"operations/{operation_id}",
+                self.writer.commit_events,
+                self._history_reader(operation_id),
+            ),
             Blackboard(self.resolve),
         )
         if create_time:
@@ -218,7 +228,7 @@ class OperationManager:
         operation.execution += 1
         operation.start_time = time.time()
         operation.done = asyncio.Event()
-        operation.log.reopen()
+        operation.log.reopen(operation.execution)
         context = ExecutionContext(
             operation.name,
             operation.execution,
