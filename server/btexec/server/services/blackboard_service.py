@@ -13,7 +13,7 @@ from btexec.server import cel_values
 from btexec.server.blackboard import Blackboard
 from btexec.server.cel import CelCompileError, CelError, UnknownKeyError, compile_expression
 from btexec.server.operations import ErrorKind, OperationError, OperationManager
-from btexec.server.services.errors import abort, operation_id, store_read
+from btexec.server.services.errors import operation_id, store_read, translated
 from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import blackboard_pb2_grpc
 from google.protobuf import any_pb2, empty_pb2
@@ -49,38 +49,35 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             value.value.CopyFrom(board.get_any(key))
         return value
 
+    def _live_board(self, name: str) -> Blackboard:
+        """Writes go to a running or finished operation in memory, never to the record."""
+        return self.manager.get(operation_id(name, "operation")).blackboard
+
+    @translated
     async def GetValue(self, request: bb.GetValueRequest, context: Context) -> bb.BlackboardValue:
-        try:
-            board = await self._board(request.operation)
-            if request.key not in board:
-                raise OperationError(
-                    ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}' in {request.operation}"
-                )
-        except OperationError as error:
-            await abort(context, error)
+        board = await self._board(request.operation)
+        if request.key not in board:
+            raise OperationError(
+                ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}' in {request.operation}"
+            )
         return self._value(board, request.key)
 
+    @translated
     async def ListValues(
         self, request: bb.ListValuesRequest, context: Context
     ) -> bb.ListValuesResponse:
-        try:
-            board = await self._board(request.operation)
-        except OperationError as error:
-            await abort(context, error)
+        board = await self._board(request.operation)
         return bb.ListValuesResponse(
             values=[self._value(board, key, request.include_values) for key in sorted(board)]
         )
 
+    @translated
     async def UpdateValue(
         self, request: bb.UpdateValueRequest, context: Context
     ) -> bb.BlackboardValue:
-        try:
-            ident = operation_id(request.operation, "operation")
-            board = self.manager.get(ident).blackboard
-            self._check_write(request.key, request.value)
-            board.set_any(request.key, request.value)
-        except OperationError as error:
-            await abort(context, error)
+        board = self._live_board(request.operation)
+        self._check_write(request.key, request.value)
+        board.set_any(request.key, request.value)
         return self._value(board, request.key)
 
     def _check_write(self, key: str, value: any_pb2.Any) -> None:
@@ -101,67 +98,60 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             name = value.type_url.rsplit("/", 1)[-1]
             raise OperationError(ErrorKind.INVALID, f"value: not a valid {name}") from None
 
+    @translated
     async def DeleteValue(
         self, request: bb.DeleteValueRequest, context: Context
     ) -> empty_pb2.Empty:
-        try:
-            board = self.manager.get(operation_id(request.operation, "operation")).blackboard
-            if not board.remove(request.key):
-                raise OperationError(ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}'")
-        except OperationError as error:
-            await abort(context, error)
+        if not self._live_board(request.operation).remove(request.key):
+            raise OperationError(ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}'")
         return empty_pb2.Empty()
 
+    @translated
     async def AwaitValue(
         self, request: bb.AwaitValueRequest, context: Context
     ) -> bb.BlackboardValue:
         timeout = None
         if request.HasField("timeout"):
             timeout = request.timeout.ToTimedelta().total_seconds()
+        if not request.key:
+            raise OperationError(ErrorKind.INVALID, "key is empty")
+        if timeout is not None and timeout < 0:
+            raise OperationError(ErrorKind.INVALID, f"timeout is negative ({timeout} s)")
+        ident = operation_id(request.operation, "operation")
+        board = await self._board(request.operation)
+        if ident not in self.manager.operations and request.key not in board:
+            raise OperationError(
+                ErrorKind.NOT_FOUND,
+                f"no blackboard key '{request.key}' in {request.operation} (it has finished)",
+            )
         try:
-            if not request.key:
-                raise OperationError(ErrorKind.INVALID, "key is empty")
-            if timeout is not None and timeout < 0:
-                raise OperationError(ErrorKind.INVALID, f"timeout is negative ({timeout} s)")
-            ident = operation_id(request.operation, "operation")
-            board = await self._board(request.operation)
-            if ident not in self.manager.operations and request.key not in board:
-                raise OperationError(
-                    ErrorKind.NOT_FOUND,
-                    f"no blackboard key '{request.key}' in {request.operation} (it has finished)",
-                )
-            try:
-                await asyncio.wait_for(board.wait_for(request.key), timeout)
-            except KeyError as gone:
-                raise OperationError(ErrorKind.NOT_FOUND, str(gone.args[0])) from None
-            except TimeoutError:
-                await context.abort(
-                    grpc.StatusCode.DEADLINE_EXCEEDED,
-                    f"blackboard key '{request.key}' did not appear within {timeout} s",
-                )
-        except OperationError as error:
-            await abort(context, error)
+            await asyncio.wait_for(board.wait_for(request.key), timeout)
+        except KeyError as gone:
+            raise OperationError(ErrorKind.NOT_FOUND, str(gone.args[0])) from None
+        except TimeoutError:
+            await context.abort(
+                grpc.StatusCode.DEADLINE_EXCEEDED,
+                f"blackboard key '{request.key}' did not appear within {timeout} s",
+            )
         return self._value(board, request.key)
 
+    @translated
     async def Evaluate(self, request: bb.EvaluateRequest, context: Context) -> bb.EvaluateResponse:
+        board = await self._board(request.operation)
         try:
-            board = await self._board(request.operation)
-            try:
-                expression = compile_expression(request.cel_expression)
-            except CelCompileError as error:
-                raise OperationError(ErrorKind.INVALID, f"cel_expression: {error}") from None
-            try:
-                result = expression.evaluate(board)
-            except UnknownKeyError as error:
-                raise OperationError(
-                    ErrorKind.NOT_FOUND, f"'{request.cel_expression}': {error}"
-                ) from None
-            except CelError as error:
-                raise OperationError(
-                    ErrorKind.PRECONDITION, f"'{request.cel_expression}': {error}"
-                ) from None
-        except OperationError as error:
-            await abort(context, error)
+            expression = compile_expression(request.cel_expression)
+        except CelCompileError as error:
+            raise OperationError(ErrorKind.INVALID, f"cel_expression: {error}") from None
+        try:
+            result = expression.evaluate(board)
+        except UnknownKeyError as error:
+            raise OperationError(
+                ErrorKind.NOT_FOUND, f"'{request.cel_expression}': {error}"
+            ) from None
+        except CelError as error:
+            raise OperationError(
+                ErrorKind.PRECONDITION, f"'{request.cel_expression}': {error}"
+            ) from None
         return bb.EvaluateResponse(
             value=cel_values.cel_to_value(result), cel_type=cel_values.cel_type_name(result)
         )

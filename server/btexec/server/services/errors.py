@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import asyncio
-from collections.abc import Callable
+import functools
+from collections.abc import Awaitable, Callable
 from typing import Any, NoReturn, TypeVar
 
 import grpc
@@ -17,6 +18,25 @@ CODES = {
 }
 
 T = TypeVar("T")
+S = TypeVar("S")
+Q = TypeVar("Q")
+R = TypeVar("R")
+Context = grpc.aio.ServicerContext[Any, Any]
+
+
+def translated(
+    handler: Callable[[S, Q, Context], Awaitable[R]],
+) -> Callable[[S, Q, Context], Awaitable[R]]:
+    """A unary handler whose OperationError becomes its status code (one place for all RPCs)."""
+
+    @functools.wraps(handler)
+    async def run(self: S, request: Q, context: Context) -> R:
+        try:
+            return await handler(self, request, context)
+        except OperationError as error:
+            await abort(context, error)
+
+    return run
 
 
 async def store_read(read: Callable[..., T], *args: Any) -> T:

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from typing import TYPE_CHECKING, Any, TypeAlias
 
 import grpc
 from btexec.server.events import RecordBroken, to_proto
-from btexec.server.operations import ErrorKind, OperationError, OperationManager
-from btexec.server.services.errors import abort, operation_id, store_read
+from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
+from btexec.server.services.errors import abort, operation_id, store_read, translated
 from btexec.server.services.messages import operation_message, record_message
+from btexec.server.store.base import OperationRecord
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1 import executive_pb2_grpc
 from google.longrunning import operations_pb2
@@ -25,84 +26,92 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
     def __init__(self, manager: OperationManager) -> None:
         self.manager = manager
 
-    async def _past(self, error: OperationError, name: str, verb: str) -> OperationError:
-        """NOT_FOUND in memory but in the record: an operation from before a restart."""
-        if error.kind != ErrorKind.NOT_FOUND or not name:
-            return error
-        ident = operation_id(name)
-        try:
-            record = await store_read(self.manager.store.get_operation, ident)
-        except OperationError as read_error:
-            return read_error
+    async def _stored(self, ident: str) -> OperationRecord:
+        """An operation the executive no longer holds in memory (e.g. from before a restart)."""
+        record = await store_read(self.manager.store.get_operation, ident)
         if record is None:
-            return error
-        return OperationError(
-            ErrorKind.PRECONDITION,
-            f"operation '{ident}' is from before the executive restarted; it can be read "
-            f"but not {verb}: create a new operation from its tree",
-        )
+            raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
+        return record
 
+    async def _control(
+        self, name: str, verb: str, action: Callable[[str], Operation]
+    ) -> operations_pb2.Operation:
+        """Start, cancel, suspend or resume; a past operation says it cannot be controlled."""
+        ident = operation_id(name)
+        if ident not in self.manager.operations:
+            await self._stored(ident)  # NOT_FOUND unless the record has it
+            raise OperationError(
+                ErrorKind.PRECONDITION,
+                f"operation '{ident}' is from before the executive restarted; it can be read "
+                f"but not {verb}: create a new operation from its tree",
+            )
+        return operation_message(action(ident))
+
+    @translated
     async def CreateOperation(
         self, request: ex.CreateOperationRequest, context: Context
     ) -> operations_pb2.Operation:
-        try:
-            if not request.HasField("behavior_tree"):
-                raise OperationError(ErrorKind.INVALID, "behavior_tree: missing")
-            # Compiling a large tree (CEL above all) takes a while: not on the event loop.
-            compiled = await asyncio.to_thread(self.manager.compile, request.behavior_tree)
-            operation = self.manager.add(compiled)
-        except OperationError as error:
-            await abort(context, error)
-        return operation_message(operation)
+        if not request.HasField("behavior_tree"):
+            raise OperationError(ErrorKind.INVALID, "behavior_tree: missing")
+        # Compiling a large tree (CEL above all) takes a while: not on the event loop.
+        compiled = await asyncio.to_thread(self.manager.compile, request.behavior_tree)
+        return operation_message(self.manager.add(compiled))
 
+    @translated
     async def StartOperation(
         self, request: ex.StartOperationRequest, context: Context
     ) -> operations_pb2.Operation:
-        try:
-            operation = self.manager.start(operation_id(request.name), request.rerun)
-        except OperationError as error:
-            await abort(context, await self._past(error, request.name, "started"))
-        return operation_message(operation)
+        return await self._control(
+            request.name, "started", lambda ident: self.manager.start(ident, request.rerun)
+        )
 
+    @translated
+    async def CancelOperation(
+        self, request: ex.CancelOperationRequest, context: Context
+    ) -> operations_pb2.Operation:
+        return await self._control(request.name, "cancelled", self.manager.cancel)
+
+    @translated
+    async def SuspendOperation(
+        self, request: ex.SuspendOperationRequest, context: Context
+    ) -> operations_pb2.Operation:
+        return await self._control(request.name, "suspended", self.manager.suspend)
+
+    @translated
+    async def ResumeOperation(
+        self, request: ex.ResumeOperationRequest, context: Context
+    ) -> operations_pb2.Operation:
+        return await self._control(request.name, "resumed", self.manager.resume)
+
+    @translated
     async def GetOperation(
         self, request: ex.GetOperationRequest, context: Context
     ) -> operations_pb2.Operation:
-        try:
-            ident = operation_id(request.name)
-            if ident in self.manager.operations:
-                return operation_message(self.manager.get(ident))
-            record = await store_read(self.manager.store.get_operation, ident)
-            if record is None:
-                raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
-        except OperationError as error:
-            await abort(context, error)
-        return record_message(record)
+        ident = operation_id(request.name)
+        if ident in self.manager.operations:
+            return operation_message(self.manager.operations[ident])
+        return record_message(await self._stored(ident))
 
+    @translated
     async def ListOperations(
         self, request: ex.ListOperationsRequest, context: Context
     ) -> ex.ListOperationsResponse:
         """Pages come from the store (every operation is recorded there, in creation order);
         operations still in memory answer with their live state."""
-        try:
-            if request.page_size < 0:
-                raise OperationError(ErrorKind.INVALID, "page_size is negative")
-            size = min(request.page_size or 100, MAX_PAGE)
-            if (
-                request.page_token
-                and await store_read(self.manager.store.get_operation, request.page_token) is None
-            ):
-                raise OperationError(
-                    ErrorKind.INVALID, f"page_token '{request.page_token}' is not valid"
-                )
-            await self.manager.writer.drain()  # the store has every state change queued so far
-            records = await store_read(
-                self.manager.store.list_operations,
-                list(request.states),
-                size + 1,
-                request.page_token,
+        if request.page_size < 0:
+            raise OperationError(ErrorKind.INVALID, "page_size is negative")
+        size = min(request.page_size or 100, MAX_PAGE)
+        if (
+            request.page_token
+            and await store_read(self.manager.store.get_operation, request.page_token) is None
+        ):
+            raise OperationError(
+                ErrorKind.INVALID, f"page_token '{request.page_token}' is not valid"
             )
-        except OperationError as error:
-            await abort(context, error)
+        await self.manager.writer.drain()  # the store has every state change queued so far
+        records = await store_read(
+            self.manager.store.list_operations, list(request.states), size + 1, request.page_token
+        )
         page = records[:size]
         live = self.manager.operations
         messages = [
@@ -112,15 +121,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         token = page[-1].operation_id if len(records) > size else ""
         return ex.ListOperationsResponse(operations=messages, next_page_token=token)
 
-    async def CancelOperation(
-        self, request: ex.CancelOperationRequest, context: Context
-    ) -> operations_pb2.Operation:
-        try:
-            operation = self.manager.cancel(operation_id(request.name))
-        except OperationError as error:
-            await abort(context, await self._past(error, request.name, "cancelled"))
-        return operation_message(operation)
-
+    @translated
     async def WaitOperation(
         self, request: ex.WaitOperationRequest, context: Context
     ) -> operations_pb2.Operation:
@@ -130,51 +131,23 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         remaining = context.time_remaining()
         if remaining is not None:
             timeout = remaining - 0.05 if timeout is None else min(timeout, remaining - 0.05)
-        try:
-            ident = operation_id(request.name)
-            if ident not in self.manager.operations:  # a past operation is done already
-                record = await store_read(self.manager.store.get_operation, ident)
-                if record is None:
-                    raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
-                return record_message(record)
-            operation = await self.manager.wait(ident, timeout)
-        except OperationError as error:
-            await abort(context, error)
-        return operation_message(operation)
+        ident = operation_id(request.name)
+        if ident not in self.manager.operations:  # a past operation is done already
+            return record_message(await self._stored(ident))
+        return operation_message(await self.manager.wait(ident, timeout))
 
+    @translated
     async def DeleteOperation(
         self, request: ex.DeleteOperationRequest, context: Context
     ) -> empty_pb2.Empty:
-        try:
-            ident = operation_id(request.name)
-            if ident in self.manager.operations:
-                self.manager.delete(ident)
-            elif await store_read(self.manager.store.get_operation, ident) is not None:
-                self.manager.writer.run(lambda: self.manager.store.delete_operation(ident))
-                await self.manager.writer.drain()
-            else:
-                raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
-        except OperationError as error:
-            await abort(context, error)
+        ident = operation_id(request.name)
+        if ident in self.manager.operations:
+            self.manager.delete(ident)
+        else:
+            await self._stored(ident)
+            self.manager.writer.run(lambda: self.manager.store.delete_operation(ident))
+            await self.manager.writer.drain()
         return empty_pb2.Empty()
-
-    async def SuspendOperation(
-        self, request: ex.SuspendOperationRequest, context: Context
-    ) -> operations_pb2.Operation:
-        try:
-            operation = self.manager.suspend(operation_id(request.name))
-        except OperationError as error:
-            await abort(context, await self._past(error, request.name, "suspended"))
-        return operation_message(operation)
-
-    async def ResumeOperation(
-        self, request: ex.ResumeOperationRequest, context: Context
-    ) -> operations_pb2.Operation:
-        try:
-            operation = self.manager.resume(operation_id(request.name))
-        except OperationError as error:
-            await abort(context, await self._past(error, request.name, "resumed"))
-        return operation_message(operation)
 
     async def WatchOperation(
         self, request: ex.WatchOperationRequest, context: Context
@@ -182,17 +155,13 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         try:
             ident = operation_id(request.name)
             operation = self.manager.operations.get(ident)
+            stored = []
             if operation is None:
-                record = await store_read(self.manager.store.get_operation, ident)
-                if record is None:
-                    raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
+                await self._stored(ident)
+                stored = await store_read(self.manager.store.events, ident, request.after_sequence)
         except OperationError as error:
             await abort(context, error)
         if operation is None:
-            try:
-                stored = await store_read(self.manager.store.events, ident, request.after_sequence)
-            except OperationError as error:
-                await abort(context, error)
             if request.after_sequence == 0 and stored:
                 last = stored[-1].execution  # the current (last) execution only, as documented
                 stored = [e for e in stored if e.execution == last]
