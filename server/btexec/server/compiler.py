@@ -137,7 +137,7 @@ class _Compiler:
                 "sub_tree, debug)",
             )
         here = f"{path}.{kind}"
-        args = (tree_id, node.id, node.name, path)
+        args = (tree_id, node.id, node.name)
 
         def child(message: bt.Node, child_path: str) -> RuntimeNode:
             return self.node(message, child_path, tree_id, ids, depth + 1)
@@ -280,7 +280,7 @@ class _Compiler:
             if key:
                 del self.counters[key]
 
-    def task(self, task: bt.TaskNode, path: str, args: tuple[str, int, str, str]) -> RuntimeNode:
+    def task(self, task: bt.TaskNode, path: str, args: tuple[str, int, str]) -> RuntimeNode:
         if not task.HasField("call_behavior"):
             raise TreeError(f"{path}.call_behavior", "missing: a Task needs call_behavior")
         call = task.call_behavior
@@ -327,7 +327,7 @@ class _Compiler:
             *args, call.skill_id, parameters, tuple(assignments), call.return_value_name, timeout
         )
 
-    def data(self, data: bt.DataNode, path: str, args: tuple[str, int, str, str]) -> RuntimeNode:
+    def data(self, data: bt.DataNode, path: str, args: tuple[str, int, str]) -> RuntimeNode:
         operation = data.WhichOneof("operation")
         if operation is None:
             raise TreeError(path, "set create_or_update or remove")

@@ -15,7 +15,6 @@ from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import NamedTuple
 
 from btexec.v1 import behavior_tree_pb2, executive_pb2
-from google.protobuf import timestamp_pb2
 
 NodeState = behavior_tree_pb2.NodeState
 OperationState = executive_pb2.OperationState
@@ -64,11 +63,7 @@ def to_proto(record: EventRecord) -> executive_pb2.NodeStateEvent:
         failure_message=record.failure_message,
         operation_state=record.operation_state,  # type: ignore[arg-type]
     )
-    event.time.CopyFrom(
-        timestamp_pb2.Timestamp(
-            seconds=record.time_ns // 1_000_000_000, nanos=record.time_ns % 1_000_000_000
-        )
-    )
+    event.time.FromNanoseconds(record.time_ns)
     return event
 
 

@@ -26,10 +26,6 @@ class Failure:
         """The same failure as seen by an ancestor: its own reason and message, same origin."""
         return replace(self, reason=reason, message=message)
 
-    def describe_origin(self) -> str:
-        name = f"'{self.origin_name}' " if self.origin_name else ""
-        return f"node {name}(id {self.origin_id}, tree {self.origin_tree})"
-
 
 def reason_name(reason: int) -> str:
     return R.Name(reason).removeprefix("FAILURE_REASON_")  # type: ignore[arg-type]

@@ -46,16 +46,14 @@ class RuntimeNode:
         "failure_reason",
         "name",
         "node_id",
-        "path",
         "state",
         "tree_id",
     )
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str) -> None:
+    def __init__(self, tree_id: str, node_id: int, name: str) -> None:
         self.tree_id = tree_id
         self.node_id = node_id
         self.name = name
-        self.path = path
         self.condition: Condition | None = None
         self.state: int = ACCEPTED
         self.failure_reason = 0
@@ -63,10 +61,6 @@ class RuntimeNode:
 
     def label(self) -> str:
         return f"'{self.name}' (id {self.node_id})" if self.name else f"id {self.node_id}"
-
-    def children(self) -> tuple[RuntimeNode, ...]:
-        """Child nodes (not condition subtrees), for walking the tree."""
-        return ()
 
     def reset(self) -> None:
         self.state = ACCEPTED

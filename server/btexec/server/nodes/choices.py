@@ -37,14 +37,10 @@ class Selector(RuntimeNode):
         tree_id: str,
         node_id: int,
         name: str,
-        path: str,
         branches: tuple[tuple[Condition, RuntimeNode], ...],
     ) -> None:
-        super().__init__(tree_id, node_id, name, path)
+        super().__init__(tree_id, node_id, name)
         self.branches = branches
-
-    def children(self) -> tuple[RuntimeNode, ...]:
-        return tuple(node for _, node in self.branches)
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         for condition, node in self.branches:
@@ -69,14 +65,10 @@ class Fallback(RuntimeNode):
         tree_id: str,
         node_id: int,
         name: str,
-        path: str,
         tries: tuple[tuple[Condition | None, RuntimeNode], ...],
     ) -> None:
-        super().__init__(tree_id, node_id, name, path)
+        super().__init__(tree_id, node_id, name)
         self.tries = tries
-
-    def children(self) -> tuple[RuntimeNode, ...]:
-        return tuple(node for _, node in self.tries)
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         last: tuple[RuntimeNode, Failure] | None = None
@@ -109,18 +101,14 @@ class Branch(RuntimeNode):
         tree_id: str,
         node_id: int,
         name: str,
-        path: str,
         if_condition: Condition,
         then_node: RuntimeNode,
         else_node: RuntimeNode | None,
     ) -> None:
-        super().__init__(tree_id, node_id, name, path)
+        super().__init__(tree_id, node_id, name)
         self.if_condition = if_condition
         self.then_node = then_node
         self.else_node = else_node
-
-    def children(self) -> tuple[RuntimeNode, ...]:
-        return (self.then_node,) if self.else_node is None else (self.then_node, self.else_node)
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         try:

@@ -28,13 +28,10 @@ class Sequence(RuntimeNode):
     __slots__ = ("nodes",)
 
     def __init__(
-        self, tree_id: str, node_id: int, name: str, path: str, nodes: tuple[RuntimeNode, ...]
+        self, tree_id: str, node_id: int, name: str, nodes: tuple[RuntimeNode, ...]
     ) -> None:
-        super().__init__(tree_id, node_id, name, path)
+        super().__init__(tree_id, node_id, name)
         self.nodes = nodes
-
-    def children(self) -> tuple[RuntimeNode, ...]:
-        return self.nodes
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         for child in self.nodes:
@@ -52,16 +49,12 @@ class Parallel(RuntimeNode):
         tree_id: str,
         node_id: int,
         name: str,
-        path: str,
         nodes: tuple[RuntimeNode, ...],
         policy: int,
     ) -> None:
-        super().__init__(tree_id, node_id, name, path)
+        super().__init__(tree_id, node_id, name)
         self.nodes = nodes
         self.wait_for_all = policy == WAIT_FOR_ALL
-
-    def children(self) -> tuple[RuntimeNode, ...]:
-        return self.nodes
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         if not self.nodes:

@@ -31,12 +31,11 @@ class SetValue(RuntimeNode):
         tree_id: str,
         node_id: int,
         name: str,
-        path: str,
         key: str,
         value: any_pb2.Any | None,
         expression: Expression | None,
     ) -> None:
-        super().__init__(tree_id, node_id, name, path)
+        super().__init__(tree_id, node_id, name)
         self.key = key
         self.value = value
         self.expression = expression
@@ -65,8 +64,8 @@ class SetValue(RuntimeNode):
 class RemoveValue(RuntimeNode):
     __slots__ = ("key",)
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str, key: str) -> None:
-        super().__init__(tree_id, node_id, name, path)
+    def __init__(self, tree_id: str, node_id: int, name: str, key: str) -> None:
+        super().__init__(tree_id, node_id, name)
         self.key = key
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
@@ -77,8 +76,8 @@ class RemoveValue(RuntimeNode):
 class Fail(RuntimeNode):
     __slots__ = ("message",)
 
-    def __init__(self, tree_id: str, node_id: int, name: str, path: str, message: str) -> None:
-        super().__init__(tree_id, node_id, name, path)
+    def __init__(self, tree_id: str, node_id: int, name: str, message: str) -> None:
+        super().__init__(tree_id, node_id, name)
         self.message = message or "Fail node"
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
@@ -88,10 +87,8 @@ class Fail(RuntimeNode):
 class Debug(RuntimeNode):
     __slots__ = ("fail_on_resume",)
 
-    def __init__(
-        self, tree_id: str, node_id: int, name: str, path: str, fail_on_resume: bool
-    ) -> None:
-        super().__init__(tree_id, node_id, name, path)
+    def __init__(self, tree_id: str, node_id: int, name: str, fail_on_resume: bool) -> None:
+        super().__init__(tree_id, node_id, name)
         self.fail_on_resume = fail_on_resume
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:

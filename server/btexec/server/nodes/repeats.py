@@ -37,20 +37,16 @@ class Retry(RuntimeNode):
         tree_id: str,
         node_id: int,
         name: str,
-        path: str,
         child: RuntimeNode,
         max_tries: int,
         recovery: RuntimeNode | None,
         counter_key: str,
     ) -> None:
-        super().__init__(tree_id, node_id, name, path)
+        super().__init__(tree_id, node_id, name)
         self.child = child
         self.max_tries = max_tries
         self.recovery = recovery
         self.counter_key = counter_key
-
-    def children(self) -> tuple[RuntimeNode, ...]:
-        return (self.child,) if self.recovery is None else (self.child, self.recovery)
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         board = ctx.blackboard
@@ -89,20 +85,16 @@ class Loop(RuntimeNode):
         tree_id: str,
         node_id: int,
         name: str,
-        path: str,
         do: RuntimeNode,
         while_condition: Condition | None,
         max_times: int,
         counter_key: str,
     ) -> None:
-        super().__init__(tree_id, node_id, name, path)
+        super().__init__(tree_id, node_id, name)
         self.do = do
         self.while_condition = while_condition
         self.max_times = max_times
         self.counter_key = counter_key
-
-    def children(self) -> tuple[RuntimeNode, ...]:
-        return (self.do,)
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         board = ctx.blackboard

@@ -16,14 +16,11 @@ class SubTree(RuntimeNode):
     __slots__ = ("root", "subtree_id")
 
     def __init__(
-        self, tree_id: str, node_id: int, name: str, path: str, root: RuntimeNode, subtree_id: str
+        self, tree_id: str, node_id: int, name: str, root: RuntimeNode, subtree_id: str
     ) -> None:
-        super().__init__(tree_id, node_id, name, path)
+        super().__init__(tree_id, node_id, name)
         self.root = root
         self.subtree_id = subtree_id
-
-    def children(self) -> tuple[RuntimeNode, ...]:
-        return (self.root,)
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         failure = await self.root.run(ctx)

@@ -36,14 +36,13 @@ class Task(RuntimeNode):
         tree_id: str,
         node_id: int,
         name: str,
-        path: str,
         skill_id: str,
         parameters: Message,
         assignments: tuple[tuple[str, ParameterPath, Expression], ...],
         return_key: str,
         timeout: float | None,
     ) -> None:
-        super().__init__(tree_id, node_id, name, path)
+        super().__init__(tree_id, node_id, name)
         self.skill_id = skill_id
         self.parameters = parameters
         self.assignments = assignments

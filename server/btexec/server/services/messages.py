@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from btexec.server.failures import reason_name
-from btexec.server.operations import CANCELED, FAILED, SUCCEEDED, Operation, _node_failure
+from btexec.server.operations import CANCELED, FAILED, SUCCEEDED, Operation
 from btexec.server.store.base import OperationRecord
 from btexec.v1 import executive_pb2 as ex
 from google.longrunning import operations_pb2
@@ -63,4 +63,4 @@ def operation_message(operation: Operation) -> operations_pb2.Operation:
     return record_message(operation.record())
 
 
-__all__ = ["_node_failure", "failure_status", "operation_message", "record_message"]
+__all__ = ["failure_status", "operation_message", "record_message"]
