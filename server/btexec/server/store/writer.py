@@ -61,28 +61,30 @@ class StoreWriter:
 
         self._jobs.put(job)
 
-    def save_operation(self, record: OperationRecord) -> None:
+    def _write(self, operation: str, call: Callable[[], Any]) -> None:
+        """Queue a write; its failure is reported to the operation it concerns."""
+
         def job() -> None:
             try:
-                self.store.save_operation(record)
+                call()
             except Exception as error:
-                self._report(f"operations/{record.operation_id}", error)
+                self._report(operation, error)
 
         self._jobs.put(job)
+
+    def save_operation(self, record: OperationRecord) -> None:
+        self._write(f"operations/{record.operation_id}", lambda: self.store.save_operation(record))
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
     ) -> None:
-        def job() -> None:
-            try:
-                self.store.save_blackboard(operation_id, execution, values)
-            except Exception as error:
-                self._report(f"operations/{operation_id}", error)
-
-        self._jobs.put(job)
+        self._write(
+            f"operations/{operation_id}",
+            lambda: self.store.save_blackboard(operation_id, execution, values),
+        )
 
     def run(self, call: Callable[[], Any]) -> None:
-        """Any other write (delete, prune) in order with the rest."""
+        """Any other write (delete, prune) in order with the rest; a failure is logged."""
 
         def job() -> None:
             try:
