@@ -13,17 +13,13 @@ import grpc
 from btexec.client.blackboard_value import BlackboardValue, CelExpression, check_key
 from btexec.client.descriptors import ProtoRegistry
 from btexec.client.errors import NotFound, Timeout, rejected
+from btexec.client.parameters import WRAPPERS
 from btexec.client.values import python_value
 from btexec.v1 import blackboard_pb2, blackboard_pb2_grpc
 from google.protobuf import any_pb2
 from google.protobuf.message import Message
 
 ValueRef = BlackboardValue | CelExpression | str
-
-_WRAPPERS = frozenset(
-    f"google.protobuf.{name}Value"
-    for name in ("Double", "Float", "Int64", "UInt64", "Int32", "UInt32", "Bool", "String", "Bytes")
-)
 
 
 def _target(value: ValueRef) -> tuple[str | None, str | None]:
@@ -104,7 +100,7 @@ class Blackboard:
         if expression is None:
             assert key is not None
             message = self.get_message(key)
-            if message.DESCRIPTOR.full_name in _WRAPPERS:
+            if message.DESCRIPTOR.full_name in WRAPPERS:
                 return cast(Any, message).value
             return message
         request = blackboard_pb2.EvaluateRequest(

@@ -369,13 +369,6 @@ class CelExpression:
         return hash(self.text)
 
 
-def cel_text(value: str | BlackboardValue | CelExpression) -> str:
-    """The CEL text of a string, reference or expression."""
-    if isinstance(value, str | BlackboardValue | CelExpression):
-        return str(value)
-    raise TypeError(f"expected CEL text or a blackboard reference, not {type(value).__name__}")
-
-
 def shape_of(value: BlackboardValue) -> Shape:
     """What is known about a reference's type (kept off the reference to leave names free)."""
     return value._shape

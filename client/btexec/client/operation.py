@@ -240,9 +240,11 @@ class Operation:
         unavailable_since: float | None = None
         delay = 0.05
         tree = self.tree
-        kinds: dict[tuple[str, int], str] = {
-            (tree_id, node.id): node.WhichOneof("kind") or "" for tree_id, node in _nodes(tree)
-        }
+        kinds: dict[tuple[str, int], str] = (
+            {(tree_id, node.id): node.WhichOneof("kind") or "" for tree_id, node in _nodes(tree)}
+            if show_progress
+            else {}
+        )
         while True:
             remaining = None if deadline is None else deadline - time.monotonic()
             if remaining is not None and remaining <= 0:

@@ -57,7 +57,7 @@ _TYPE_NAMES = {
     FieldDescriptor.TYPE_STRING: "string",
     FieldDescriptor.TYPE_BYTES: "bytes",
 }
-_WRAPPERS = frozenset(
+WRAPPERS = frozenset(
     f"google.protobuf.{name}Value"
     for name in ("Double", "Float", "Int64", "UInt64", "Int32", "UInt32", "Bool", "String", "Bytes")
 )
@@ -229,7 +229,7 @@ class _Filler:
             target.MergeFromString(value.SerializeToString())
             return
         try:
-            if name in _WRAPPERS and not isinstance(value, Mapping):
+            if name in WRAPPERS and not isinstance(value, Mapping):
                 field = descriptor.fields_by_name["value"]
                 target.value = self.scalar(field, value, path)  # type: ignore[attr-defined]
                 return

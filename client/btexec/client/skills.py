@@ -205,7 +205,7 @@ class Skills:
         self._pool: descriptor_pool.DescriptorPool | None = None
         self._classes: dict[str, type[SkillCall]] = {}
         self._broken: dict[str, str] = {}
-        for skill in skills:
+        for skill in self._protos:
             try:
                 self._classes[skill.id] = skill_class(SkillInfo.from_proto(skill, self.registry))
             except ValueError as error:

@@ -137,11 +137,6 @@ def operation_name(text: str) -> str:
     return text if text.startswith("operations/") else f"operations/{text}"
 
 
-def short_name(name: str) -> str:
-    """An operation's id without the 'operations/' prefix (for tables)."""
-    return name.removeprefix("operations/")
-
-
 def enum_name(enum: object, value: int, prefix: str) -> str:
     """A NodeState / OperationState / FailureReason value as its short name (RUNNING)."""
     try:
