@@ -23,7 +23,7 @@ Descriptor = _descriptor.Descriptor
 
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
 # CEL reserved words cannot name a variable.
-_CEL_RESERVED = frozenset(
+CEL_RESERVED = frozenset(
     [
         "true",
         "false",
@@ -85,7 +85,7 @@ _SCALARS = {
 
 def check_key(key: str, what: str = "blackboard key") -> str:
     """A blackboard key is a CEL variable: an identifier that is not a reserved word."""
-    if not isinstance(key, str) or not _IDENTIFIER.match(key) or key in _CEL_RESERVED:
+    if not isinstance(key, str) or not _IDENTIFIER.match(key) or key in CEL_RESERVED:
         raise ValueError(
             f"{what} {key!r} is not usable in CEL: it must match [A-Za-z_][A-Za-z0-9_]* "
             "and not be a CEL reserved word"
@@ -249,7 +249,7 @@ class BlackboardValue:
             return self._child(f"{self._path}.{name}", shape_of_field(field))
         if shape.kind in ("map", "dynamic"):
             element = shape.element if shape.kind == "map" and shape.element else DYNAMIC
-            if not _IDENTIFIER.match(name) or name in _CEL_RESERVED:
+            if not _IDENTIFIER.match(name) or name in CEL_RESERVED:
                 raise AttributeError(f"{name!r} cannot follow a '.' in CEL; use {self._path}[...]")
             return self._child(f"{self._path}.{name}", element)
         raise AttributeError(f"{self._path} is a {shape.describe()}; it has no field {name!r}")

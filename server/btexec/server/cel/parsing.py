@@ -8,6 +8,7 @@ import threading
 
 import celpy
 import lark
+from btexec.client.blackboard_value import CEL_RESERVED
 from btexec.server.cel.checks import _check
 from btexec.server.cel.errors import CelCompileError
 from btexec.server.cel.evaluator import _Runner
@@ -57,31 +58,7 @@ def _syntax_message(error: CELParseError) -> str:
 
 
 _IDENTIFIER = re.compile(r"[_a-zA-Z][_a-zA-Z0-9]*")
-_RESERVED = frozenset(
-    [
-        "true",
-        "false",
-        "null",
-        "in",
-        "as",
-        "break",
-        "const",
-        "continue",
-        "else",
-        "for",
-        "function",
-        "if",
-        "import",
-        "let",
-        "loop",
-        "package",
-        "namespace",
-        "return",
-        "var",
-        "void",
-        "while",
-    ]
-)
+_RESERVED = CEL_RESERVED  # one list for the client (key names) and the engine
 
 
 def compile_expression(
