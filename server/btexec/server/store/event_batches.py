@@ -32,15 +32,14 @@ FIELDS = (
 """The stored layout of an event: a batch is the flat tuple of its events' fields in this order."""
 
 WIDTH = len(FIELDS)
-_SAME_LAYOUT = EventRecord._fields == FIELDS
+if EventRecord._fields != FIELDS:  # the stored layout is the record's own: flattening is C-fast
+    raise ImportError("EventRecord's fields changed: add a new EVENTS_FORMAT and a migration")
 PICKLE_PROTOCOL = 5
 
 
 def _flatten(events: Iterable[EventRecord]) -> list[Any]:
     """Every field of every event, in FIELDS order (chain and list run in C)."""
-    if _SAME_LAYOUT:
-        return list(chain.from_iterable(events))
-    return list(chain.from_iterable(tuple(getattr(e, name) for name in FIELDS) for e in events))
+    return list(chain.from_iterable(events))
 
 
 def encode_events(events: Iterable[EventRecord]) -> bytes:
@@ -73,9 +72,7 @@ def decode_events(operation: str, data: bytes, count: int) -> list[EventRecord]:
     ):
         raise StoreError(f"events of {operation} are damaged (a batch of {count} does not parse)")
     rows = zip(*[iter(flat)] * WIDTH, strict=True)
-    if _SAME_LAYOUT:
-        return list(map(EventRecord._make, rows))
-    return [EventRecord(**dict(zip(FIELDS, row, strict=True))) for row in rows]
+    return list(map(EventRecord._make, rows))
 
 
 def batches(events: Sequence[EventRecord]) -> Iterator[tuple[str, list[Any]]]:
