@@ -13,7 +13,12 @@ from btexec.server.operations import OperationError, OperationManager, Retention
 from btexec.server.services.blackboard_service import BlackboardService
 from btexec.server.services.executive_service import ExecutiveService
 from btexec.server.services.reflection import enable_reflection
-from btexec.server.skill_registry import SkillRegistry, SkillServerUnavailable
+from btexec.server.skill_registry import (
+    InvalidSkillServerAddress,
+    SkillRegistry,
+    SkillServerUnavailable,
+    check_address,
+)
 from btexec.server.store.base import Store
 from btexec.server.store.memory import MemoryStore
 from btexec.v1 import blackboard_pb2, blackboard_pb2_grpc, executive_pb2, executive_pb2_grpc
@@ -39,9 +44,12 @@ class Config:
 
 def _check_listen(address: str) -> None:
     """HOST:PORT with a port in 0..65535 (0 picks a free one), before gRPC sees it."""
-    host, sep, port = address.rpartition(":")
-    if not sep or not host or not port.isdigit() or int(port) > 65535:
-        raise StartupError(f"--listen {address!r}: expected HOST:PORT, e.g. 127.0.0.1:50051")
+    try:
+        check_address(address, allow_zero=True)
+    except InvalidSkillServerAddress:
+        raise StartupError(
+            f"--listen {address!r}: expected HOST:PORT, e.g. 127.0.0.1:50051"
+        ) from None
 
 
 def _reachable(address: str) -> str:

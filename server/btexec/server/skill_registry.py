@@ -73,10 +73,12 @@ class _Server:
     skill_ids: tuple[str, ...] = ()
 
 
-def check_address(address: str) -> str:
-    """`address` if it is HOST:PORT with a port in 1..65535, else InvalidSkillServerAddress."""
+def check_address(address: str, allow_zero: bool = False) -> str:
+    """`address` if it is HOST:PORT with a port in 1..65535 (0 too when listening, where it
+    picks a free port), else InvalidSkillServerAddress."""
     host, sep, port = address.rpartition(":")
-    valid = sep and host and port.isdigit() and 0 < int(port) <= 65535
+    lowest = 0 if allow_zero else 1
+    valid = sep and host and port.isdigit() and lowest <= int(port) <= 65535
     if not valid or any(c.isspace() or c == "/" for c in address):
         raise InvalidSkillServerAddress(
             f"a skill server address must be HOST:PORT, got {address!r}"
