@@ -148,9 +148,10 @@ async def enable_motion(
 ) -> robot_pb2.MotionEnableResult:
     """Enables robot motion, clearing the latched fault first if asked."""
     world = world_for(context)
-    before = await world.robot_state(timeout=time_left(context))
+    cleared = ""
+    if params.clear_faults:  # only then is the fault worth reading first
+        cleared = (await world.robot_state(timeout=time_left(context))).fault
     after = await world.set_motion_enabled(True, params.clear_faults, timeout=time_left(context))
-    cleared = before.fault if params.clear_faults else ""
     return robot_pb2.MotionEnableResult(
         enabled=after.motion_enabled, faults_cleared=params.clear_faults, cleared_fault=cleared
     )

@@ -54,7 +54,7 @@ __all__ = [
 ResolveAny = Callable[[any_pb2.Any], Message]
 
 _UTC = datetime.UTC
-_EPOCH = datetime.datetime(1970, 1, 1, tzinfo=_UTC)
+EPOCH = datetime.datetime(1970, 1, 1, tzinfo=_UTC)
 _MAX_EXACT_DOUBLE_INT = 2**53
 
 
@@ -209,7 +209,7 @@ def _field_converter(field: FieldDescriptor) -> Callable[[Any, ResolveAny | None
 
 
 def _timestamp(msg: Any, _resolve: ResolveAny | None = None) -> celtypes.TimestampType:
-    moment = _EPOCH + datetime.timedelta(seconds=msg.seconds, microseconds=msg.nanos // 1000)
+    moment = EPOCH + datetime.timedelta(seconds=msg.seconds, microseconds=msg.nanos // 1000)
     return celtypes.TimestampType(moment)
 
 
@@ -321,7 +321,7 @@ def _default_for(field: FieldDescriptor) -> Any:
         if full_name in _WRAPPERS or full_name in ("google.protobuf.Value", "google.protobuf.Any"):
             return None
         if full_name == "google.protobuf.Timestamp":
-            return celtypes.TimestampType(_EPOCH)
+            return celtypes.TimestampType(EPOCH)
         if full_name == "google.protobuf.Duration":
             return celtypes.DurationType(datetime.timedelta(0))
         if full_name == "google.protobuf.Struct":

@@ -223,21 +223,18 @@ class SkillRegistry:
                 R.FAILURE_REASON_SKILL_UNAVAILABLE,
                 f"skill '{skill_id}' is not offered by any registered skill server",
             )
+        request = skill_pb2.ExecuteSkillRequest(skill_id=skill_id, context=context)
         if isinstance(parameters, any_pb2.Any):
-            packed = parameters
+            request.parameters.CopyFrom(parameters)
         elif parameters.DESCRIPTOR.full_name != route.info.skill.parameter_type:
             raise SkillCallError(
                 R.FAILURE_REASON_INVALID_PARAMETERS,
                 f"skill '{skill_id}' takes {route.info.skill.parameter_type},"
                 f" got {parameters.DESCRIPTOR.full_name}",
             )
-        else:
-            packed = any_pb2.Any(
-                type_url=route.parameter_type_url, value=parameters.SerializeToString()
-            )
-        request = skill_pb2.ExecuteSkillRequest(
-            skill_id=skill_id, parameters=packed, context=context
-        )
+        else:  # packed in place: no intermediate Any to copy
+            request.parameters.type_url = route.parameter_type_url
+            request.parameters.value = parameters.SerializeToString()
         if not context.world_address and self.world_address:
             request.context.world_address = self.world_address
         if timeout is not None:

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from btexec.server.cel_values import (
+    EPOCH,
     MessageValue,
     cel_type_name,
     is_integral,
@@ -166,16 +167,12 @@ def _ordering(compare: Callable[[Any, Any], bool], symbol: str) -> Callable[[Any
     return ordered
 
 
+_NUMBER_KINDS = frozenset({"bool", "uint", "int", "double"})
+
+
 def _num_kind(value: Any) -> str | None:
-    if isinstance(value, _BOOLS):
-        return "bool"
-    if isinstance(value, celtypes.UintType):
-        return "uint"
-    if isinstance(value, int):
-        return "int"
-    if isinstance(value, float):
-        return "double"
-    return None
+    kind = cel_type_name(value)
+    return kind if kind in _NUMBER_KINDS else None
 
 
 _MAX_DURATION_SECONDS = 315_576_000_000  # google.protobuf.Duration's range
@@ -283,8 +280,7 @@ _UNIT_NANOS = {
     "m": 60_000_000_000,
     "h": 3_600_000_000_000,
 }
-_EPOCH = datetime.datetime(1970, 1, 1, tzinfo=datetime.UTC)
-_MAX_DURATION_NANOS = 315_576_000_000 * 1_000_000_000 + 999_999_999
+_MAX_DURATION_NANOS = _MAX_DURATION_SECONDS * 1_000_000_000 + 999_999_999
 
 
 def _duration(value: Any) -> Any:
@@ -326,7 +322,7 @@ def _timestamp(value: Any) -> Any:
         return celtypes.TimestampType(value)
     if isinstance(value, int) and not isinstance(value, _BOOLS):
         try:
-            moment = _EPOCH + datetime.timedelta(seconds=int(value))
+            moment = EPOCH + datetime.timedelta(seconds=int(value))
         except OverflowError:
             return CELEvalError(f"timestamp out of range: {int(value)} seconds")
         return celtypes.TimestampType(moment)
