@@ -46,7 +46,7 @@ class Executive:
         ExecutionFailed naming the failing node and its message on failure.
         """
         operation = self.run_async(tree)
-        return operation.wait(timeout, show_progress=show_progress)
+        return operation.wait(timeout, show_progress=show_progress, refresh=False)
 
     def run_async(self, tree: object, *, show_progress: bool = False) -> Operation:
         """Create and start an operation; return it once it has started.

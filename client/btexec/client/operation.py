@@ -127,14 +127,16 @@ class Operation:
         *,
         show_progress: bool = False,
         return_on_suspend: bool = True,
+        refresh: bool = True,
     ) -> Self:
         """Follow the events until the execution ends (or is suspended, by default).
 
         Success (or suspension) returns the operation; failure raises ExecutionFailed
         naming the failing node; cancellation raises ExecutionCanceled; the timeout
-        raises Timeout and leaves the operation running.
+        raises Timeout and leaves the operation running. ``refresh=False`` trusts the state
+        the operation already holds (it was just returned by StartOperation): one call less.
         """
-        self._wait(timeout, show_progress, return_on_suspend)
+        self._wait(timeout, show_progress, return_on_suspend, refresh)
         return self._outcome()
 
     def print_progress_in_background(self) -> threading.Thread:
@@ -202,10 +204,18 @@ class Operation:
 
     # --- following the event stream --------------------------------------------------------
 
-    def _wait(self, timeout: float | None, show_progress: bool, return_on_suspend: bool) -> None:
+    def _wait(
+        self,
+        timeout: float | None,
+        show_progress: bool,
+        return_on_suspend: bool,
+        refresh: bool = True,
+    ) -> None:
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            self.update()
+            if refresh:
+                self.update()
+            refresh = True  # after following the stream, the state is always read again
             state = self.state
             history_end = self.metadata.last_sequence
             if state in TERMINAL:
