@@ -168,6 +168,7 @@ class Client:
     blackboard: blackboard_pb2_grpc.BlackboardServiceStub
     skills: skill_pb2_grpc.SkillRegistryStub
     _pool: descriptor_pool.DescriptorPool | None = None
+    _skills: list[skill_pb2.Skill] | None = None
 
     @classmethod
     def connect(cls, address: str) -> Client:
@@ -186,8 +187,11 @@ class Client:
         self.channel.close()
 
     def list_skills(self) -> list[skill_pb2.Skill]:
-        response = self.skills.ListSkills(skill_pb2.ListSkillsRequest(), timeout=CALL_TIMEOUT)
-        return list(response.skills)
+        """The registry's skills, asked for once per client."""
+        if self._skills is None:
+            request = skill_pb2.ListSkillsRequest()
+            self._skills = list(self.skills.ListSkills(request, timeout=CALL_TIMEOUT).skills)
+        return self._skills
 
     def pool(self) -> descriptor_pool.DescriptorPool:
         """The skills' message types (parameters, results), fetched once from the registry."""

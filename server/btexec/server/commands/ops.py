@@ -32,6 +32,9 @@ STATES = [
 ]
 
 
+COLUMNS = ("operation", "state", "tree", "created", "started", "duration", "error")
+
+
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     parser = add_command(sub, "ops", "list operations", __doc__ or "", handle)
     parser.add_argument(
@@ -115,42 +118,17 @@ def handle(args: argparse.Namespace) -> int:
             print(json.dumps(row))
     elif sys.stdout.isatty():
         table = Table(title=f"{len(rows)} operations")
-        for column in ("operation", "state", "tree", "created", "started", "duration", "error"):
+        for column in COLUMNS:
             table.add_column(column, no_wrap=column != "error")
         for row in rows:
             table.add_row(
-                *(
-                    str(row[c])
-                    for c in (
-                        "operation",
-                        "state",
-                        "tree",
-                        "created",
-                        "started",
-                        "duration",
-                        "error",
-                    )
-                ),
-                style=_ROW_STYLES.get(str(row["state"]), ""),
+                *(str(row[c]) for c in COLUMNS), style=_ROW_STYLES.get(str(row["state"]), "")
             )
         Console().print(table)
     else:
-        print("OPERATION\tSTATE\tTREE\tCREATED\tSTARTED\tDURATION\tERROR")
+        print("\t".join(c.upper() for c in COLUMNS))
         for row in rows:
-            print(
-                "\t".join(
-                    str(row[c])
-                    for c in (
-                        "operation",
-                        "state",
-                        "tree",
-                        "created",
-                        "started",
-                        "duration",
-                        "error",
-                    )
-                )
-            )
+            print("\t".join(str(row[c]) for c in COLUMNS))
     return EXIT_OK
 
 

@@ -10,7 +10,13 @@ import argparse
 import json
 import sys
 
-from btexec.server.commands._common import EXIT_OK, Client, add_command, any_to_json
+from btexec.server.commands._common import (
+    EXIT_OK,
+    Client,
+    CommandError,
+    add_command,
+    any_to_json,
+)
 from btexec.v1 import skill_pb2
 from google.protobuf import descriptor, descriptor_pool
 from rich.console import Console
@@ -33,8 +39,6 @@ def handle(args: argparse.Namespace) -> int:
     if args.skill:
         chosen = [s for s in skills if s.id == args.skill]
         if not chosen:
-            from btexec.server.commands._common import CommandError
-
             known = ", ".join(s.id for s in skills) or "none"
             raise CommandError(f"no skill {args.skill!r} (registered: {known})")
         skills = chosen
