@@ -20,12 +20,12 @@ import time
 from pathlib import Path
 
 import py_trees
+from btexec.server.cel_values import unpack_any
 from btexec.server.operations import OperationManager
 from btexec.server.store.base import Store
 from btexec.server.store.memory import MemoryStore
 from btexec.v1 import behavior_tree_pb2 as bt
-from google.protobuf import any_pb2, descriptor_pool, message_factory, wrappers_pb2
-from google.protobuf.message import Message
+from google.protobuf import any_pb2, wrappers_pb2
 
 TARGET = 1.0
 
@@ -38,11 +38,7 @@ class NoSkills:
         raise AssertionError("no skills in this benchmark")
 
 
-def resolve(value: any_pb2.Any) -> Message:
-    descriptor = descriptor_pool.Default().FindMessageTypeByName(value.type_url.split("/")[-1])
-    message = message_factory.GetMessageClass(descriptor)()
-    value.Unpack(message)
-    return message
+resolve = unpack_any  # the values here are well-known types, from the default pool
 
 
 def build_tree(size: int) -> tuple[bt.BehaviorTree, int]:
