@@ -298,3 +298,18 @@ async def test_two_servers_share_one_pool(
         assert noop.parameter_class is crash.parameter_class
     finally:
         await registry.close()
+
+
+def test_one_server_sending_two_versions_of_a_file_is_rejected() -> None:
+    from btexec.server.skill_registry import SkillServerRejected, _merged_files
+    from btexec.v1 import skill_pb2
+    from google.protobuf import descriptor_pb2
+
+    def skill(package: str) -> skill_pb2.Skill:
+        files = descriptor_pb2.FileDescriptorSet()
+        files.file.add(name="shared.proto", package=package)
+        return skill_pb2.Skill(id=package, file_descriptor_set=files)
+
+    assert len(_merged_files("h:1", [skill("a"), skill("a")]).file) == 1
+    with pytest.raises(SkillServerRejected, match="two different versions of 'shared.proto'"):
+        _merged_files("h:1", [skill("a"), skill("b")])

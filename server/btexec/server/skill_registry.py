@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import grpc
@@ -23,7 +24,7 @@ from btexec.server.skill_errors import (
 from btexec.server.skill_failures import call_failure
 from btexec.server.skill_types import SkillTypes
 from btexec.v1 import behavior_tree_pb2, skill_pb2, skill_pb2_grpc
-from google.protobuf import any_pb2, descriptor_pool
+from google.protobuf import any_pb2, descriptor_pb2, descriptor_pool
 from google.protobuf.message import Message
 
 __all__ = [
@@ -84,6 +85,25 @@ def check_address(address: str, allow_zero: bool = False) -> str:
             f"a skill server address must be HOST:PORT, got {address!r}"
         )
     return address
+
+
+def _merged_files(
+    address: str, skills: Iterable[skill_pb2.Skill]
+) -> descriptor_pb2.FileDescriptorSet:
+    """Every file the skills of one server send, once each (they usually share them all)."""
+    merged = descriptor_pb2.FileDescriptorSet()
+    seen: dict[str, bytes] = {}
+    for skill in skills:
+        for file in skill.file_descriptor_set.file:
+            data = file.SerializeToString(deterministic=True)
+            known = seen.setdefault(file.name, data)
+            if known is data:
+                merged.file.add().CopyFrom(file)
+            elif known != data:
+                raise SkillServerRejected(
+                    f"skill server {address} sends two different versions of '{file.name}'"
+                )
+    return merged
 
 
 class SkillRegistry:
@@ -158,10 +178,9 @@ class SkillRegistry:
                 raise SkillServerRejected(
                     f"skill '{skill.id}' is offered by both {other.info.address} and {address}"
                 )
-            self._types.check(skill.file_descriptor_set, address)
+        self._types.add(_merged_files(address, response.skills), address)  # checks them first
         routes = []
         for described in response.skills:
-            self._types.add(described.file_descriptor_set, address)
             skill = skill_pb2.Skill()
             skill.CopyFrom(described)
             skill.server_address = address
