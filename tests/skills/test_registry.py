@@ -311,5 +311,5 @@ def test_one_server_sending_two_versions_of_a_file_is_rejected() -> None:
         return skill_pb2.Skill(id=package, file_descriptor_set=files)
 
     assert len(_merged_files("h:1", [skill("a"), skill("a")]).file) == 1
-    with pytest.raises(SkillServerRejected, match="two different versions of 'shared.proto'"):
+    with pytest.raises(SkillServerRejected, match=r"two different versions of 'shared\.proto'"):
         _merged_files("h:1", [skill("a"), skill("b")])
