@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Generator
+from collections.abc import Awaitable, Callable, Generator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeAlias, TypeVar
 
@@ -23,6 +23,15 @@ SERVICE_NAME: str = pb.DESCRIPTOR.services_by_name["WorldService"].full_name
 _CODES = {kind: getattr(grpc.StatusCode, kind.value) for kind in ErrorKind}
 
 
+async def _status(context: Context, call: Awaitable[T]) -> T:
+    """The call's result, or its WorldError as the matching gRPC status."""
+    try:
+        return await call
+    except WorldError as error:
+        await context.abort(_CODES[error.kind], error.message)
+        raise  # unreachable: abort raises
+
+
 class WorldServicer(world_pb2_grpc.WorldServiceServicer):
     """Translates requests into Scene calls on the actor thread and WorldErrors into statuses."""
 
@@ -32,20 +41,12 @@ class WorldServicer(world_pb2_grpc.WorldServiceServicer):
     async def _call(
         self, context: Context, fn: Callable[[Scene], T], label: str, resets: bool = False
     ) -> T:
-        try:
-            return await self.actor.call(fn, label, resets=resets)
-        except WorldError as error:
-            await context.abort(_CODES[error.kind], error.message)
-            raise  # unreachable: abort raises
+        return await _status(context, self.actor.call(fn, label, resets=resets))
 
     async def _motion(
         self, context: Context, fn: Callable[[Scene], Generator[None, None, T]], label: str
     ) -> T:
-        try:
-            return await self.actor.run_motion(fn, label)
-        except WorldError as error:
-            await context.abort(_CODES[error.kind], error.message)
-            raise  # unreachable: abort raises
+        return await _status(context, self.actor.run_motion(fn, label))
 
     async def ListObjects(
         self, request: pb.ListObjectsRequest, context: Context

@@ -132,6 +132,17 @@ def _serialized(
     return locked
 
 
+def _failure_columns(failure: executive_pb2.NodeFailure | None) -> dict[str, Any]:
+    """An operation row's failure: reason and message to query by, the message itself."""
+    if failure is None:
+        return {"failure_reason": None, "failure_message": None, "failure": None}
+    return {
+        "failure_reason": failure.failure_reason,
+        "failure_message": failure.failure_message,
+        "failure": failure.SerializeToString(),
+    }
+
+
 class SqliteStore:
     """The Store protocol on an SQLite file; raises StoreError with a clear message."""
 
@@ -262,9 +273,7 @@ class SqliteStore:
             "end_time": record.end_time,
             "execution": record.execution,
             "last_sequence": record.last_sequence,
-            "failure_reason": failure.failure_reason if failure is not None else None,
-            "failure_message": failure.failure_message if failure is not None else None,
-            "failure": failure.SerializeToString() if failure is not None else None,
+            **_failure_columns(failure),
             "blackboard_keys": json.dumps(record.blackboard_keys),
         }
         self._write_late_trees(ident)
@@ -459,9 +468,7 @@ class SqliteStore:
                         "state": event.operation_state,
                         "end_time": event.time_ns / 1e9,
                         "last_sequence": event.sequence,
-                        "failure_reason": failure.failure_reason if failure else None,
-                        "failure_message": failure.failure_message if failure else None,
-                        "failure": failure.SerializeToString() if failure else None,
+                        **_failure_columns(failure),
                     },
                 )
             self._last_sequence[ident] = event.sequence
