@@ -53,9 +53,13 @@ class SkillInfo:
     """A registered skill: its description (server_address set) and its message classes."""
 
     skill: skill_pb2.Skill
-    address: str
     parameter_class: type[Message]
     return_class: type[Message]
+
+    @property
+    def address(self) -> str:
+        """The skill server that serves it."""
+        return self.skill.server_address
 
 
 @dataclass
@@ -196,7 +200,7 @@ class SkillRegistry:
                         f" {full_name!r}, which its descriptors do not define"
                     )
                 classes.append(cls)
-            info = SkillInfo(skill, address, classes[0], classes[1])
+            info = SkillInfo(skill, classes[0], classes[1])
             routes.append(_Route(info, stub, TYPE_URL_PREFIX + skill.parameter_type))
         return routes
 
