@@ -11,6 +11,7 @@ from typing import Any, cast
 
 import grpc
 from btexec.client.blackboard_value import BlackboardValue, CelExpression, check_key
+from btexec.client.connection import unary
 from btexec.client.descriptors import ProtoRegistry
 from btexec.client.errors import NotFound, Timeout, rejected
 from btexec.client.parameters import WRAPPERS
@@ -66,10 +67,7 @@ class Blackboard:
     def keys(self) -> list[str]:
         """The keys present now."""
         request = blackboard_pb2.ListValuesRequest(operation=self.operation)
-        try:
-            response = self._stub.ListValues(request, timeout=self._rpc_timeout)
-        except grpc.RpcError as error:
-            raise rejected("ListValues", error) from None
+        response = unary("ListValues", self._stub.ListValues, request, self._rpc_timeout)
         return [value.key for value in response.values]
 
     def is_available(self, value: ValueRef) -> bool:
@@ -106,10 +104,7 @@ class Blackboard:
         request = blackboard_pb2.EvaluateRequest(
             operation=self.operation, cel_expression=expression
         )
-        try:
-            response = self._stub.Evaluate(request, timeout=self._rpc_timeout)
-        except grpc.RpcError as error:
-            raise rejected("Evaluate", error) from None
+        response = unary("Evaluate", self._stub.Evaluate, request, self._rpc_timeout)
         return python_value(response.value, response.cel_type)
 
     def get_message(self, key: str) -> Message:
@@ -137,16 +132,10 @@ class Blackboard:
         request = blackboard_pb2.UpdateValueRequest(
             operation=self.operation, key=_key_of(value, "update_value"), value=packed
         )
-        try:
-            self._stub.UpdateValue(request, timeout=self._rpc_timeout)
-        except grpc.RpcError as error:
-            raise rejected("UpdateValue", error) from None
+        unary("UpdateValue", self._stub.UpdateValue, request, self._rpc_timeout)
 
     def delete_value(self, value: ValueRef) -> None:
         request = blackboard_pb2.DeleteValueRequest(
             operation=self.operation, key=_key_of(value, "delete_value")
         )
-        try:
-            self._stub.DeleteValue(request, timeout=self._rpc_timeout)
-        except grpc.RpcError as error:
-            raise rejected("DeleteValue", error) from None
+        unary("DeleteValue", self._stub.DeleteValue, request, self._rpc_timeout)

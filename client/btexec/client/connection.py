@@ -14,6 +14,14 @@ from btexec.v1 import blackboard_pb2_grpc, executive_pb2_grpc
 Response = TypeVar("Response")
 
 
+def unary(rpc: str, method: Callable[..., Response], request: object, timeout: float) -> Response:
+    """One unary call; a failure raises the client's error for its status."""
+    try:
+        return method(request, timeout=timeout)
+    except grpc.RpcError as error:
+        raise rejected(rpc, error) from None
+
+
 @dataclass(frozen=True)
 class Connection:
     """ExecutiveService and BlackboardService on one channel, the catalog's types, a timeout."""
@@ -36,7 +44,4 @@ class Connection:
 
     def call(self, rpc: str, method: Callable[..., Response], request: object) -> Response:
         """One unary call with the default timeout; a failure raises the client's error."""
-        try:
-            return method(request, timeout=self.rpc_timeout)
-        except grpc.RpcError as error:
-            raise rejected(rpc, error) from None
+        return unary(rpc, method, request, self.rpc_timeout)
