@@ -6,7 +6,8 @@ from types import TracebackType
 from typing import Self
 
 import grpc
-from btexec.client.errors import ExecutiveUnavailable, rejected
+from btexec.client.connection import unary
+from btexec.client.errors import ExecutiveUnavailable
 from btexec.client.executive import Executive
 from btexec.client.skills import Skills
 from btexec.v1 import skill_pb2, skill_pb2_grpc
@@ -37,10 +38,7 @@ class Solution:
         """Have the executive add a skill server (host:port), then reload the catalog."""
         stub = skill_pb2_grpc.SkillRegistryStub(self.channel)
         request = skill_pb2.RegisterSkillServerRequest(address=address)
-        try:
-            stub.RegisterSkillServer(request, timeout=self._timeout)
-        except grpc.RpcError as error:
-            raise rejected(f"RegisterSkillServer {address}", error) from None
+        unary(f"RegisterSkillServer {address}", stub.RegisterSkillServer, request, self._timeout)
         return self.update_skills()
 
     def message_class(self, full_name: str) -> type[Message]:
@@ -73,10 +71,9 @@ def _list_skills(
 ) -> Skills:
     """The catalog; a refresh keeps the previous catalog's pool, which the executive uses."""
     stub = skill_pb2_grpc.SkillRegistryStub(channel)
-    try:
-        response = stub.ListSkills(skill_pb2.ListSkillsRequest(), timeout=timeout)
-    except grpc.RpcError as error:
-        raise rejected(f"ListSkills at {address}", error) from None
+    response = unary(
+        f"ListSkills at {address}", stub.ListSkills, skill_pb2.ListSkillsRequest(), timeout
+    )
     return Skills.from_response(response, previous.registry if previous is not None else None)
 
 
