@@ -46,26 +46,7 @@ class ProtoRegistry:
     def _load(
         self, index: int, files: dict[str, descriptor_pb2.FileDescriptorProto], owner: str
     ) -> None:
-        pool, loaded = self._pools[index], self._files[index]
-
-        def load(name: str, chain: tuple[str, ...]) -> None:
-            if name in loaded:
-                return
-            if name in chain:
-                raise ValueError(f"skill {owner}: descriptor files import each other: {chain}")
-            file = files.get(name)
-            if file is None:
-                file = _default_file(name, owner)
-            for dependency in file.dependency:
-                load(dependency, (*chain, name))
-            try:
-                pool.Add(file)
-            except TypeError as error:
-                raise ValueError(f"skill {owner}: cannot load {name}: {error}") from None
-            loaded[name] = file.SerializeToString(deterministic=True)
-
-        for name in files:
-            load(name, ())
+        load_files(self._pools[index], files, self._files[index], f"skill {owner}")
 
     def find_descriptor(
         self, full_name: str, prefer: descriptor_pool.DescriptorPool | None = None
@@ -99,13 +80,43 @@ class ProtoRegistry:
         return message
 
 
+def load_files(
+    pool: descriptor_pool.DescriptorPool,
+    files: dict[str, descriptor_pb2.FileDescriptorProto],
+    loaded: dict[str, bytes],
+    owner: str,
+) -> None:
+    """Add `files` to `pool`, each after its dependencies; a dependency `files` lacks (a
+    well-known type) comes from the default pool. `loaded` records what the pool holds.
+    Raises ValueError naming `owner`."""
+
+    def load(name: str, chain: tuple[str, ...]) -> None:
+        if name in loaded:
+            return
+        if name in chain:
+            raise ValueError(f"{owner}: descriptor files import each other: {chain}")
+        file = files.get(name)
+        if file is None:
+            file = _default_file(name, owner)
+        for dependency in file.dependency:
+            load(dependency, (*chain, name))
+        try:
+            pool.Add(file)
+        except TypeError as error:
+            raise ValueError(f"{owner}: cannot load {name}: {error}") from None
+        loaded[name] = file.SerializeToString(deterministic=True)
+
+    for name in files:
+        load(name, ())
+
+
 def _default_file(name: str, owner: str) -> descriptor_pb2.FileDescriptorProto:
     """A dependency missing from a set, taken from the default pool (well-known types)."""
     try:
         found = descriptor_pool.Default().FindFileByName(name)
     except KeyError:
         raise ValueError(
-            f"skill {owner}: its descriptors import {name}, which is not in its FileDescriptorSet"
+            f"{owner}: its descriptors import {name}, which is not in its FileDescriptorSet"
         ) from None
     file = descriptor_pb2.FileDescriptorProto()
     found.CopyToProto(file)

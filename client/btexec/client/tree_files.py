@@ -21,6 +21,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Protocol
 
+from btexec.client.descriptors import load_files
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from google.protobuf import descriptor_pb2, descriptor_pool, json_format, text_format
 
@@ -90,30 +91,10 @@ def descriptor_pool_for(
         for file in fds.file:
             files.setdefault(file.name, file)
     pool = descriptor_pool.DescriptorPool()
-    added: set[str] = set()
-
-    def add(name: str, chain: tuple[str, ...]) -> None:
-        if name in added:
-            return
-        if name in chain:
-            raise TreeFileError(f"descriptor files import each other in a cycle: {name}")
-        file = files.get(name)
-        if file is None:
-            try:
-                default = descriptor_pool.Default().FindFileByName(name)
-            except KeyError:
-                raise TreeFileError(
-                    f"descriptor file {name!r} is imported but no descriptor set carries it"
-                ) from None
-            file = descriptor_pb2.FileDescriptorProto()
-            default.CopyToProto(file)
-        for dependency in file.dependency:
-            add(dependency, (*chain, name))
-        pool.Add(file)
-        added.add(name)
-
-    for name in files:
-        add(name, ())
+    try:
+        load_files(pool, files, {}, "the skills")
+    except ValueError as error:
+        raise TreeFileError(str(error)) from None
     return pool
 
 
