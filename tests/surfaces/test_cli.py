@@ -332,6 +332,16 @@ def test_health_reports_serving(executive: ServerProcess) -> None:
     assert missing.status == 1 and "no service 'btexec.v1.Nothing'" in missing.stderr
 
 
+def test_health_detail_prints_the_diagnostics(executive: ServerProcess) -> None:
+    result = btexec(executive.address, "health", "--detail")
+    assert result.status == 0, result
+    lines = result.stdout.splitlines()
+    assert lines[0] == "SERVING"
+    assert re.fullmatch(r"loop lag: max \d+\.\d ms since .* UTC, last \d+\.\d ms", lines[1])
+    assert re.fullmatch(r"operations: \d+ in memory, \d+ live", lines[2])
+    assert re.fullmatch(r"memory: \d+ MiB resident", lines[4]), lines
+
+
 def test_an_unknown_operation(executive: ServerProcess) -> None:
     for command in ("events", "blackboard", "graph"):
         result = btexec(executive.address, command, "operations/nope")

@@ -9,6 +9,7 @@ from typing import Any
 
 import grpc
 from btexec.server.compiler import Limits
+from btexec.server.loop_lag import LoopLagMonitor
 from btexec.server.operations import OperationError, OperationManager, Retention
 from btexec.server.services.blackboard_service import BlackboardService
 from btexec.server.services.executive_service import ExecutiveService
@@ -87,9 +88,11 @@ class Executive:
         self._world: Any = None
         self._pruner: asyncio.Task[None] | None = None
         self._store: Store | None = None
+        self.loop_lag = LoopLagMonitor()
 
     async def start(self) -> None:
         config = self.config
+        self.loop_lag.start()
         store = self._store = open_store(config.db)
         self.registry = registry = SkillRegistry(world_address=config.world_address)
         for address in config.skill_servers:
@@ -109,12 +112,14 @@ class Executive:
         blackboard_pb2_grpc.add_BlackboardServiceServicer_to_server(
             BlackboardService(manager), server
         )
+        from btexec.server.services.diagnostics_service import add_diagnostics_service
         from btexec.server.services.skill_registry_service import add_skill_registry_service
 
         names = [
             executive_pb2.DESCRIPTOR.services_by_name["ExecutiveService"].full_name,
             blackboard_pb2.DESCRIPTOR.services_by_name["BlackboardService"].full_name,
             add_skill_registry_service(server, registry),
+            add_diagnostics_service(server, manager, self.loop_lag, lambda: 0),
         ]
         if config.world and not config.world_address:
             from btexec.world.service import serve_world
@@ -188,6 +193,7 @@ class Executive:
                 self.manager.prune()
 
     async def stop(self, grace: float = 1.0) -> None:
+        await self.loop_lag.stop()
         if self._pruner is not None:
             self._pruner.cancel()
         if self.server is not None:

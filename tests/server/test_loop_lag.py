@@ -1,0 +1,60 @@
+"""The loop-lag probe sees a held loop, and DiagnosticsService reports it from outside."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import grpc
+from btexec.server.loop_lag import LoopLagMonitor
+from btexec.v1 import diagnostics_pb2, diagnostics_pb2_grpc
+
+from tests.support.loop_lag import loop_lag_max
+from tests.support.processes import executive_argv, started
+
+
+def _hold_loop(seconds: float) -> None:
+    """Compute without yielding, as a costly request would."""
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
+async def _next_tick(monitor: LoopLagMonitor) -> None:
+    """Wait for the probe's next measurement (the event this test waits on)."""
+    monitor.last = -1.0
+    while monitor.last == -1.0:
+        await asyncio.sleep(0)
+
+
+async def test_a_held_loop_shows_as_lag_and_reset_starts_a_new_window() -> None:
+    monitor = LoopLagMonitor(interval=0.005)
+    monitor.start()
+    try:
+        await _next_tick(monitor)
+        assert monitor.max < 0.1
+        _hold_loop(0.12)
+        await _next_tick(monitor)
+        assert monitor.max >= 0.1
+        since = monitor.since
+        monitor.reset()
+        assert monitor.max == 0.0 and monitor.since >= since
+        await _next_tick(monitor)
+        assert monitor.max < 0.1
+    finally:
+        await monitor.stop()
+
+
+async def test_diagnostics_service_reports_the_executive() -> None:
+    with started(executive_argv(extra=["--no-world"])) as executive:
+        async with grpc.aio.insecure_channel(executive.address) as channel:
+            stub = diagnostics_pb2_grpc.DiagnosticsServiceStub(channel)
+            first = await stub.GetDiagnostics(diagnostics_pb2.GetDiagnosticsRequest())
+            assert first.rss_bytes > 10_000_000  # a Python process with grpc and protobuf
+            assert first.operations_in_memory == 0 and first.live_operations == 0
+            assert first.loop_lag_since.seconds > 0
+            # An idle executive answers promptly: its lag is far below the 50 ms promise.
+            lag = await loop_lag_max(channel, reset=True)
+            assert 0.0 <= lag < 1.0
+            second = await stub.GetDiagnostics(diagnostics_pb2.GetDiagnosticsRequest())
+            assert second.loop_lag_since.ToNanoseconds() > first.loop_lag_since.ToNanoseconds()
