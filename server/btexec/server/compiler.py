@@ -47,6 +47,11 @@ class TreeError(ValueError):
 class Limits:
     max_nodes: int = 100_000
     max_depth: int = 64
+    # What a client may pile up (each a `btexec serve` flag; README "Limits").
+    max_tree_bytes: int = 2 * 1024 * 1024  # a CreateOperation request, serialized
+    max_live_operations: int = 1000  # ACCEPTED, RUNNING, SUSPENDED or CANCELING at once
+    max_watchers: int = 1000  # open WatchOperation streams, all operations together
+    max_watchers_per_operation: int = 100
 
 
 @dataclass

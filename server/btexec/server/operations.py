@@ -50,6 +50,7 @@ class ErrorKind(Enum):
     NOT_FOUND = "not_found"
     PRECONDITION = "precondition"
     UNAVAILABLE = "unavailable"
+    EXHAUSTED = "exhausted"  # a limit on what clients may pile up (RESOURCE_EXHAUSTED)
 
 
 class OperationError(Exception):
