@@ -11,8 +11,9 @@ import grpc
 from btexec.server.compiler import Limits
 from btexec.server.loop_lag import LoopLagMonitor
 from btexec.server.operations import OperationError, OperationManager, Retention
-from btexec.server.services.blackboard_service import BlackboardService
+from btexec.server.services.blackboard_service import MAX_VALUE_BYTES, BlackboardService
 from btexec.server.services.executive_service import ExecutiveService
+from btexec.server.services.limits import max_receive_bytes
 from btexec.server.services.reflection import enable_reflection
 from btexec.server.skill_registry import (
     InvalidSkillServerAddress,
@@ -41,6 +42,7 @@ class Config:
     skill_server_wait: float = 10.0
     keep_operations: int = 0
     keep_seconds: float = 0.0
+    keep_in_memory: int = Retention.keep_in_memory
 
 
 def _check_listen(address: str) -> None:
@@ -97,7 +99,7 @@ class Executive:
         self.registry = registry = SkillRegistry(world_address=config.world_address)
         for address in config.skill_servers:
             await self._add_skill_server(registry, address)
-        retention = Retention(config.keep_operations, config.keep_seconds)
+        retention = Retention(config.keep_operations, config.keep_seconds, config.keep_in_memory)
         self.manager = manager = OperationManager(
             registry, registry.unpack, store, config.limits, retention
         )
@@ -107,8 +109,12 @@ class Executive:
         if config.keep_seconds:
             # Age-based retention also applies to an idle executive.
             self._pruner = asyncio.create_task(self._prune_every(min(config.keep_seconds, 60.0)))
-        self.server = server = grpc.aio.server()
-        executive_pb2_grpc.add_ExecutiveServiceServicer_to_server(ExecutiveService(manager), server)
+        receive = max_receive_bytes(config.limits.max_tree_bytes, MAX_VALUE_BYTES)
+        self.server = server = grpc.aio.server(
+            options=[("grpc.max_receive_message_length", receive)]
+        )
+        executive_service = ExecutiveService(manager)
+        executive_pb2_grpc.add_ExecutiveServiceServicer_to_server(executive_service, server)
         blackboard_pb2_grpc.add_BlackboardServiceServicer_to_server(
             BlackboardService(manager), server
         )
@@ -119,7 +125,9 @@ class Executive:
             executive_pb2.DESCRIPTOR.services_by_name["ExecutiveService"].full_name,
             blackboard_pb2.DESCRIPTOR.services_by_name["BlackboardService"].full_name,
             add_skill_registry_service(server, registry),
-            add_diagnostics_service(server, manager, self.loop_lag, lambda: 0),
+            add_diagnostics_service(
+                server, manager, self.loop_lag, lambda: executive_service.watchers.total
+            ),
         ]
         if config.world and not config.world_address:
             from btexec.world.service import serve_world

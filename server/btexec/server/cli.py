@@ -15,6 +15,7 @@ from typing import NoReturn
 
 from btexec.server.app import Config, Executive, StartupError
 from btexec.server.compiler import Limits
+from btexec.server.operations import Retention
 
 
 def _positive(text: str) -> int:
@@ -85,6 +86,43 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="deepest tree accepted (default %(default)s)",
     )
     serve.add_argument(
+        "--max-tree-bytes",
+        type=_positive,
+        default=Limits.max_tree_bytes,
+        metavar="BYTES",
+        help="largest CreateOperation tree, serialized (default %(default)s)",
+    )
+    serve.add_argument(
+        "--max-live-operations",
+        type=_positive,
+        default=Limits.max_live_operations,
+        metavar="N",
+        help="operations accepted, running, suspended or canceling at once; past it "
+        "CreateOperation is RESOURCE_EXHAUSTED (default %(default)s)",
+    )
+    serve.add_argument(
+        "--max-watchers",
+        type=_positive,
+        default=Limits.max_watchers,
+        metavar="N",
+        help="open WatchOperation streams in total (default %(default)s)",
+    )
+    serve.add_argument(
+        "--max-watchers-per-operation",
+        type=_positive,
+        default=Limits.max_watchers_per_operation,
+        metavar="N",
+        help="open WatchOperation streams on one operation (default %(default)s)",
+    )
+    serve.add_argument(
+        "--keep-in-memory",
+        type=_count,
+        default=Retention.keep_in_memory,
+        metavar="N",
+        help="finished operations held in memory; older ones are read back from the "
+        "record (default %(default)s)",
+    )
+    serve.add_argument(
         "--skill-server-wait",
         type=float,
         default=10.0,
@@ -146,10 +184,18 @@ def _config(args: argparse.Namespace) -> Config:
         world_address=args.world_address,
         advertise=args.advertise,
         seed=args.seed,
-        limits=Limits(max_nodes=args.max_nodes, max_depth=args.max_depth),
+        limits=Limits(
+            max_nodes=args.max_nodes,
+            max_depth=args.max_depth,
+            max_tree_bytes=args.max_tree_bytes,
+            max_live_operations=args.max_live_operations,
+            max_watchers=args.max_watchers,
+            max_watchers_per_operation=args.max_watchers_per_operation,
+        ),
         skill_server_wait=args.skill_server_wait,
         keep_operations=args.keep_operations,
         keep_seconds=args.keep_for,
+        keep_in_memory=args.keep_in_memory,
     )
 
 

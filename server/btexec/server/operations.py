@@ -131,6 +131,8 @@ class Retention:
 
     keep_operations: int = 0
     keep_seconds: float = 0.0
+    # Finished operations held in memory; older ones are answered from the record.
+    keep_in_memory: int = 100
 
 
 class OperationManager:
@@ -177,6 +179,8 @@ class OperationManager:
     ) -> Operation:
         """A new ACCEPTED operation for a compiled tree (on the event loop); an id and
         creation time are given when one is reloaded from the record after a restart."""
+        if not operation_id:  # one reloaded after a restart was acknowledged already
+            self.check_room()
         operation_id = operation_id or uuid.uuid4().hex
         operation = Operation(
             operation_id,
@@ -193,6 +197,19 @@ class OperationManager:
         self.operations[operation_id] = operation
         self.writer.save_operation(operation.record(with_states=False))
         return operation
+
+    def check_room(self) -> None:
+        """Refuse a new operation while --max-live-operations are not finished (each holds
+        its tree and blackboard in memory until it ends)."""
+        limit = self.limits.max_live_operations
+        live = sum(1 for op in self.operations.values() if not op.finished)
+        if live >= limit:
+            raise OperationError(
+                ErrorKind.EXHAUSTED,
+                f"{live} operations are not finished (accepted, running, suspended or "
+                f"canceling), the executive's limit (--max-live-operations {limit}); "
+                "wait for some to end, or cancel or delete them",
+            )
 
     def get(self, operation_id: str) -> Operation:
         operation = self.operations.get(operation_id)
@@ -287,6 +304,7 @@ class OperationManager:
         )
         operation.done.set()
         self.prune()
+        self._trim_memory()
 
     def _set_state(self, operation: Operation, state: int) -> None:
         operation.state = state
@@ -400,6 +418,24 @@ class OperationManager:
                 loop.call_soon_threadsafe(self.prune)
 
         self.writer.run(job)
+
+    def _trim_memory(self) -> None:
+        """Forget the finished operations beyond --keep-in-memory, oldest end first, once the
+        record holds them (a writer job runs after every write queued before it); every RPC
+        then answers for them from the record."""
+        keep = self.retention.keep_in_memory
+        if sum(1 for op in self.operations.values() if op.finished) <= keep:
+            return
+        loop = asyncio.get_running_loop()
+        self.writer.run(lambda: loop.call_soon_threadsafe(self._forget_beyond, keep))
+
+    def _forget_beyond(self, keep: int) -> None:
+        finished = [op for op in self.operations.values() if op.finished]
+        finished.sort(key=lambda op: op.end_time or 0.0)
+        # Only operations whose every event is committed and whose record is whole.
+        for operation in finished[: max(len(finished) - keep, 0)]:
+            if operation.log.closed and not operation.log.broken:
+                del self.operations[operation.id]
 
     def _forget(self, removed: Iterable[str]) -> None:
         for ident in removed:

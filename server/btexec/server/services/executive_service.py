@@ -10,7 +10,9 @@ import grpc
 from btexec.server.events import RecordBroken, to_proto
 from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
 from btexec.server.services.errors import abort, operation_id, store_read, translated
+from btexec.server.services.limits import check_tree_bytes
 from btexec.server.services.messages import operation_message, record_message
+from btexec.server.services.watchers import Watchers
 from btexec.server.store.base import OperationRecord
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1 import executive_pb2_grpc
@@ -25,6 +27,8 @@ MAX_PAGE = 1000
 class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
     def __init__(self, manager: OperationManager) -> None:
         self.manager = manager
+        limits = manager.limits
+        self.watchers = Watchers(limits.max_watchers, limits.max_watchers_per_operation)
 
     async def _stored(self, ident: str) -> OperationRecord:
         """An operation the executive no longer holds in memory (e.g. from before a restart)."""
@@ -53,6 +57,8 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
     ) -> operations_pb2.Operation:
         if not request.HasField("behavior_tree"):
             raise OperationError(ErrorKind.INVALID, "behavior_tree: missing")
+        check_tree_bytes(request.behavior_tree.ByteSize(), self.manager.limits.max_tree_bytes)
+        self.manager.check_room()  # before compiling a tree that could not be held anyway
         # Compiling a large tree (CEL above all) takes a while: not on the event loop.
         compiled = await asyncio.to_thread(self.manager.compile, request.behavior_tree)
         return operation_message(self.manager.add(compiled))
@@ -154,6 +160,19 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
     ) -> AsyncIterator[ex.NodeStateEvent]:
         try:
             ident = operation_id(request.name)
+            self.watchers.acquire(ident)
+        except OperationError as error:
+            await abort(context, error)
+        try:
+            async for event in self._watch(ident, request, context):
+                yield event
+        finally:  # however the stream ends: done, cancelled by its client, or aborted
+            self.watchers.release(ident)
+
+    async def _watch(
+        self, ident: str, request: ex.WatchOperationRequest, context: Context
+    ) -> AsyncIterator[ex.NodeStateEvent]:
+        try:
             operation = self.manager.operations.get(ident)
             stored = []
             if operation is None:

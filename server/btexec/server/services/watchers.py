@@ -8,9 +8,7 @@ already open are untouched.
 
 from __future__ import annotations
 
-import contextlib
 from collections import Counter
-from collections.abc import Iterator
 
 from btexec.server.operations import ErrorKind, OperationError
 
@@ -24,9 +22,8 @@ class Watchers:
         self.total = 0
         self._per_operation: Counter[str] = Counter()
 
-    @contextlib.contextmanager
-    def watching(self, operation_id: str) -> Iterator[None]:
-        """Holds one slot for the stream's lifetime; raises OperationError(EXHAUSTED)."""
+    def acquire(self, operation_id: str) -> None:
+        """One slot for a new stream; raises OperationError(EXHAUSTED) past a limit."""
         if self.total >= self.max_total:
             raise OperationError(
                 ErrorKind.EXHAUSTED,
@@ -42,10 +39,10 @@ class Watchers:
             )
         self.total += 1
         self._per_operation[operation_id] += 1
-        try:
-            yield
-        finally:
-            self.total -= 1
-            self._per_operation[operation_id] -= 1
-            if not self._per_operation[operation_id]:
-                del self._per_operation[operation_id]
+
+    def release(self, operation_id: str) -> None:
+        """The stream ended (finished, cancelled by its client or failed)."""
+        self.total -= 1
+        self._per_operation[operation_id] -= 1
+        if not self._per_operation[operation_id]:
+            del self._per_operation[operation_id]

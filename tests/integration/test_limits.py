@@ -1,0 +1,220 @@
+"""What a client may pile up, against a real executive: each limit is hit, named, and the
+rest of the executive is untouched; finished operations beyond --keep-in-memory are
+answered from the record.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import grpc
+import pytest
+from btexec.examples.v1 import basic_pb2
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import blackboard_pb2 as bb
+from btexec.v1 import blackboard_pb2_grpc, diagnostics_pb2, diagnostics_pb2_grpc, executive_pb2_grpc
+from btexec.v1 import executive_pb2 as ex
+from google.protobuf import any_pb2, wrappers_pb2
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from tests.support.processes import ServerProcess, executive_argv, skill_server_argv, started
+
+from .trees import Counter, echo, seq, task, tree
+
+BIG = 16 * 1024 * 1024  # the test client's own message limits: never the one under test
+
+
+@pytest.fixture(scope="module")
+def skills() -> Iterator[ServerProcess]:
+    with started(skill_server_argv()) as server:
+        yield server
+
+
+Executive = Callable[..., "Stubs"]
+
+
+class Stubs:
+    def __init__(self, channel: grpc.Channel) -> None:
+        self.channel = channel
+        self.ops = executive_pb2_grpc.ExecutiveServiceStub(channel)
+        self.board = blackboard_pb2_grpc.BlackboardServiceStub(channel)
+        self.diagnostics = diagnostics_pb2_grpc.DiagnosticsServiceStub(channel)
+
+    def create(self, root: bt.Node) -> str:
+        return self.ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=tree(root))).name
+
+    def run(self, root: bt.Node) -> str:
+        name = self.create(root)
+        self.ops.StartOperation(ex.StartOperationRequest(name=name))
+        assert self.ops.WaitOperation(ex.WaitOperationRequest(name=name), timeout=30).done
+        return name
+
+    def diagnose(self) -> diagnostics_pb2.Diagnostics:
+        return self.diagnostics.GetDiagnostics(diagnostics_pb2.GetDiagnosticsRequest())
+
+    def until(self, what: str, holds: Callable[[diagnostics_pb2.Diagnostics], bool]) -> None:
+        """Wait for the executive to report a state (no fixed sleeps)."""
+        deadline = time.monotonic() + 10
+        while not holds(self.diagnose()):
+            assert time.monotonic() < deadline, f"the executive never reported {what}"
+            time.sleep(0.01)
+
+    def healthy(self) -> bool:
+        health = health_pb2_grpc.HealthStub(self.channel)
+        status = health.Check(health_pb2.HealthCheckRequest(), timeout=5).status
+        return status == health_pb2.HealthCheckResponse.SERVING
+
+
+@pytest.fixture
+def executive(skills: ServerProcess, tmp_path: Path) -> Iterator[Executive]:
+    """Start an executive with extra flags (SQLite record in tmp_path); stopped after."""
+    stack: list[tuple[object, grpc.Channel]] = []
+
+    def start(*flags: str) -> Stubs:
+        argv = executive_argv(
+            skills.address, extra=["--no-world", "--db", str(tmp_path / "record.db"), *flags]
+        )
+        server = started(argv)
+        process = server.__enter__()
+        options = [
+            ("grpc.max_send_message_length", BIG),
+            ("grpc.max_receive_message_length", BIG),
+        ]
+        channel = grpc.insecure_channel(process.address, options=options)
+        stack.append((server, channel))
+        return Stubs(channel)
+
+    yield start
+    for server, channel in stack:
+        channel.close()
+        server.__exit__(None, None, None)  # type: ignore[attr-defined]
+
+
+def _exhausted(error: grpc.RpcError, flag: str) -> None:
+    assert error.code() == grpc.StatusCode.RESOURCE_EXHAUSTED, error
+    assert flag in error.details(), error.details()
+
+
+def sleeper(ids: Counter, seconds: float = 30.0) -> bt.Node:
+    return task(ids, "sleep", basic_pb2.SleepParams(seconds=seconds))
+
+
+def test_live_operations_past_the_limit_are_refused_naming_it(executive: Executive) -> None:
+    cell = executive("--max-live-operations", "3")
+    ids = Counter()
+    accepted = cell.create(sleeper(ids))
+    running = cell.create(sleeper(ids))
+    cell.ops.StartOperation(ex.StartOperationRequest(name=running))
+    finished = cell.run(task(ids, "noop"))  # a finished one does not count
+    held = cell.create(sleeper(ids))
+    with pytest.raises(grpc.RpcError) as refused:
+        cell.create(task(ids, "noop"))
+    _exhausted(refused.value, "--max-live-operations 3")
+    # The others are untouched: readable, controllable, and health answers.
+    assert cell.ops.GetOperation(ex.GetOperationRequest(name=finished)).done
+    cell.ops.StartOperation(ex.StartOperationRequest(name=accepted))
+    cell.ops.CancelOperation(ex.CancelOperationRequest(name=running))
+    assert cell.ops.WaitOperation(ex.WaitOperationRequest(name=running), timeout=10).done
+    assert cell.healthy()
+    # One ended: there is room again.
+    cell.create(task(ids, "noop"))
+    with pytest.raises(grpc.RpcError) as again:
+        cell.create(task(ids, "noop"))
+    _exhausted(again.value, "--max-live-operations")
+    cell.ops.DeleteOperation(ex.DeleteOperationRequest(name=held))
+    cell.create(task(ids, "noop"))
+
+
+def _tree_of_bytes(size: int) -> bt.Node:
+    ids = Counter()
+    return seq(ids, task(ids, "echo", echo(text="x" * size)))
+
+
+def test_tree_bytes_past_the_limit_are_refused_naming_it(executive: Executive) -> None:
+    cell = executive("--max-tree-bytes", "20000")
+    cell.create(_tree_of_bytes(19_000))
+    with pytest.raises(grpc.RpcError) as refused:
+        cell.create(_tree_of_bytes(21_000))
+    assert refused.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert "--max-tree-bytes" in refused.value.details()
+    assert "20000" in refused.value.details()
+    # Far larger than any request the executive accepts: gRPC refuses it before parsing.
+    with pytest.raises(grpc.RpcError) as huge:
+        cell.create(_tree_of_bytes(6 * 1024 * 1024))
+    assert huge.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+    assert cell.healthy()
+    cell.create(_tree_of_bytes(100))
+
+
+def test_watchers_past_the_limits_are_refused_naming_them(executive: Executive) -> None:
+    cell = executive("--max-watchers", "3", "--max-watchers-per-operation", "2")
+    ids = Counter()
+    first, second = cell.create(sleeper(ids)), cell.create(sleeper(ids))
+    for name in (first, second):
+        cell.ops.StartOperation(ex.StartOperationRequest(name=name))
+
+    def watch(name: str) -> grpc.Future:
+        stream = cell.ops.WatchOperation(ex.WatchOperationRequest(name=name))
+        next(stream)  # the stream is open on the executive once an event came
+        return stream
+
+    def refused(name: str, flag: str) -> None:
+        with pytest.raises(grpc.RpcError) as error:
+            watch(name)
+        _exhausted(error.value, flag)
+
+    streams = [watch(first), watch(first)]
+    refused(first, "--max-watchers-per-operation 2")
+    streams.append(watch(second))
+    refused(second, "--max-watchers 3")
+    assert cell.diagnose().watchers == 3
+    # Open streams are untouched; a closed one frees its slot.
+    assert cell.ops.GetOperation(ex.GetOperationRequest(name=first)).name == first
+    streams[0].cancel()
+    cell.until("2 watchers", lambda d: d.watchers == 2)
+    streams.append(watch(second))
+    for name in (first, second):
+        cell.ops.CancelOperation(ex.CancelOperationRequest(name=name))
+    cell.until("no watchers once the operations ended", lambda d: d.watchers <= 1)
+
+
+def test_forgotten_operations_are_read_back_from_the_record(executive: Executive) -> None:
+    cell = executive("--keep-in-memory", "2")
+    ids = Counter()
+    names = [cell.run(task(ids, "echo", echo(text=f"run {i}"), key="said")) for i in range(5)]
+    cell.until("2 operations in memory", lambda d: d.operations_in_memory == 2)
+    oldest = names[0]
+    got = cell.ops.GetOperation(ex.GetOperationRequest(name=oldest))
+    metadata = ex.RunMetadata()
+    got.metadata.Unpack(metadata)
+    assert got.done and metadata.state == ex.OPERATION_STATE_SUCCEEDED
+    assert metadata.behavior_tree.root.state == bt.NodeState.NODE_STATE_SUCCEEDED
+    assert cell.ops.WaitOperation(ex.WaitOperationRequest(name=oldest), timeout=5).done
+    events = list(cell.ops.WatchOperation(ex.WatchOperationRequest(name=oldest), timeout=5))
+    assert events and events[-1].operation_state == ex.OPERATION_STATE_SUCCEEDED
+    assert [e.sequence for e in events] == list(range(events[0].sequence, events[-1].sequence + 1))
+    listed = cell.ops.ListOperations(ex.ListOperationsRequest()).operations
+    assert [op.name for op in listed] == names and all(op.done for op in listed)
+    value = cell.board.GetValue(bb.GetValueRequest(operation=oldest, key="said"))
+    result = basic_pb2.EchoResult()
+    value.value.Unpack(result)
+    assert result.text == "run 0"
+    keys = cell.board.ListValues(bb.ListValuesRequest(operation=oldest))
+    assert [v.key for v in keys.values] == ["said"]
+    evaluated = cell.board.Evaluate(
+        bb.EvaluateRequest(operation=oldest, cel_expression="said.text")
+    )
+    assert evaluated.value.string_value == "run 0"
+    with pytest.raises(grpc.RpcError) as rerun:
+        cell.ops.StartOperation(ex.StartOperationRequest(name=oldest, rerun=True))
+    assert rerun.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+    cell.ops.DeleteOperation(ex.DeleteOperationRequest(name=oldest))
+    with pytest.raises(grpc.RpcError) as gone:
+        cell.ops.GetOperation(ex.GetOperationRequest(name=oldest))
+    assert gone.value.code() == grpc.StatusCode.NOT_FOUND
+    # The newest are still in memory: a finished one there takes blackboard writes.
+    value_any = any_pb2.Any()
+    value_any.Pack(wrappers_pb2.Int64Value(value=7))
+    cell.board.UpdateValue(bb.UpdateValueRequest(operation=names[-1], key="n", value=value_any))
