@@ -7,8 +7,10 @@ The semantics are the executive's (DESIGN §3); each class says them in short.
 from __future__ import annotations
 
 import enum
+import math
 import uuid
 from collections.abc import Iterable
+from datetime import timedelta
 from typing import Self
 
 from btexec.client.blackboard_value import BlackboardValue, check_key
@@ -16,7 +18,7 @@ from btexec.client.conditions import Condition, ConditionLike, as_condition
 from btexec.client.ids import Build
 from btexec.client.nodes import Node, as_node, optional_node
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
-from google.protobuf import wrappers_pb2
+from google.protobuf import duration_pb2, wrappers_pb2
 
 _COUNTER_TYPE = wrappers_pb2.Int64Value.DESCRIPTOR
 
@@ -221,11 +223,84 @@ class Fallback(Node):
             entry.node.CopyFrom(attempt.node.build(build))
 
 
+_MAX_DURATION_SECONDS = 315_576_000_000  # google.protobuf.Duration's range
+
+
+def _seconds(value: float | timedelta, what: str) -> float:
+    if isinstance(value, timedelta):
+        value = value.total_seconds()
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, int | float)
+        or not 0 <= value <= _MAX_DURATION_SECONDS
+    ):
+        raise ValueError(
+            f"{what} must be seconds (or a timedelta) from 0 to {_MAX_DURATION_SECONDS}, "
+            f"not {value!r}"
+        )
+    return float(value)
+
+
+def _duration(seconds: float) -> duration_pb2.Duration:
+    message = duration_pb2.Duration()
+    message.FromNanoseconds(round(seconds * 1e9))
+    return message
+
+
 class Retry(Node):
     """Child succeeds: succeeds. Child fails: if tries are left (max_tries 0 is no
-    limit) runs the recovery, if any (its failure fails the Retry), then the child
-    again; otherwise fails. The 0-based try counter is on the blackboard while the
-    node runs, as ``retry_counter``."""
+    limit) runs the recovery, if any (its failure fails the Retry), waits its backoff,
+    then runs the child again; otherwise fails. The 0-based try counter is on the
+    blackboard while the node runs, as ``retry_counter``.
+
+    Without ``backoff`` an unlimited Retry waits 0.1 s after the first failed try,
+    doubling up to 10 s (the executive's default); a limited one tries again at once.
+    """
+
+    class Backoff:
+        """The waits between tries: ``initial_delay`` after the first failed try, each
+        next one ``multiplier`` times longer (1: constant), never more than ``max_delay``
+        (None: no maximum). Seconds or timedelta; ``Retry.Backoff()`` means no waits."""
+
+        def __init__(
+            self,
+            initial_delay: float | timedelta = 0.0,
+            multiplier: float = 1.0,
+            max_delay: float | timedelta | None = None,
+        ) -> None:
+            self.initial_delay = _seconds(initial_delay, "Retry.Backoff initial_delay")
+            if (
+                isinstance(multiplier, bool)
+                or not isinstance(multiplier, int | float)
+                or not math.isfinite(multiplier)
+                or multiplier < 1
+            ):
+                raise ValueError(
+                    f"Retry.Backoff multiplier must be a finite number of at least 1, "
+                    f"not {multiplier!r}"
+                )
+            self.multiplier = float(multiplier)
+            self.max_delay = (
+                None if max_delay is None else _seconds(max_delay, "Retry.Backoff max_delay")
+            )
+            if self.max_delay is not None and self.max_delay < self.initial_delay:
+                raise ValueError(
+                    f"Retry.Backoff max_delay ({self.max_delay} s) is shorter than "
+                    f"initial_delay ({self.initial_delay} s)"
+                )
+
+        def proto(self) -> bt_pb2.Backoff:
+            message = bt_pb2.Backoff(multiplier=self.multiplier)
+            message.initial_delay.CopyFrom(_duration(self.initial_delay))
+            if self.max_delay is not None:
+                message.max_delay.CopyFrom(_duration(self.max_delay))
+            return message
+
+        def __repr__(self) -> str:
+            return (
+                f"Retry.Backoff(initial_delay={self.initial_delay}, "
+                f"multiplier={self.multiplier}, max_delay={self.max_delay})"
+            )
 
     def __init__(
         self,
@@ -235,6 +310,7 @@ class Retry(Node):
         name: str | None = None,
         retry_counter_key: str | None = None,
         *,
+        backoff: Retry.Backoff | None = None,
         node_id: int | None = None,
     ) -> None:
         super().__init__(name, node_id=node_id)
@@ -244,6 +320,8 @@ class Retry(Node):
         self.retry_counter_key = check_key(
             retry_counter_key or f"retry_counter_{uuid.uuid4().hex}", "retry_counter_key"
         )
+        self.backoff: Retry.Backoff | None = None
+        self.set_backoff(backoff)
 
     def set_child(self, child: object) -> Self:
         self.child = as_node(child, f"{self.label} child")
@@ -251,6 +329,16 @@ class Retry(Node):
 
     def set_recovery(self, recovery: object) -> Self:
         self.recovery = optional_node(recovery, f"{self.label} recovery")
+        return self
+
+    def set_backoff(self, backoff: Retry.Backoff | None) -> Self:
+        """The waits between tries (None: the executive's default, see the class)."""
+        if backoff is not None and not isinstance(backoff, Retry.Backoff):
+            raise TypeError(
+                f"{self.label} backoff: expected Retry.Backoff(initial_delay=..., "
+                f"multiplier=..., max_delay=...), not {type(backoff).__name__}"
+            )
+        self.backoff = backoff
         return self
 
     @property
@@ -266,6 +354,8 @@ class Retry(Node):
         retry.retry_counter_key = self.retry_counter_key
         if self.recovery is not None:
             retry.recovery.CopyFrom(self.recovery.build(build))
+        if self.backoff is not None:
+            retry.backoff.CopyFrom(self.backoff.proto())
 
 
 class Loop(Node):

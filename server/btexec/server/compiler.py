@@ -18,6 +18,7 @@ from btexec.server.assignments import PathError, check_path, parse_path
 from btexec.server.cel import CelCompileError, CelError, Expression, compile_expression
 from btexec.server.cel_values import cel_type_name
 from btexec.server.context import SkillInvoker
+from btexec.server.nodes.backoff import BackoffError, backoff_of
 from btexec.server.nodes.base import RuntimeNode
 from btexec.server.nodes.choices import Branch, Fallback, Selector
 from btexec.server.nodes.composites import Parallel, Sequence
@@ -204,6 +205,10 @@ class _Compiler:
             retry = node.retry
             if not retry.HasField("child"):
                 raise TreeError(f"{here}.child", "missing: a Retry needs a child")
+            try:
+                backoff = backoff_of(retry)
+            except BackoffError as error:
+                raise TreeError(f"{here}.backoff.{error.field}", error.message) from None
             with self.counter(retry.retry_counter_key, f"{here}.retry_counter_key"):
                 runtime = Retry(
                     *args,
@@ -213,6 +218,7 @@ class _Compiler:
                     if retry.HasField("recovery")
                     else None,
                     retry.retry_counter_key,
+                    backoff,
                 )
         elif kind == "loop":
             loop = node.loop

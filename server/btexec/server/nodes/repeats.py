@@ -2,9 +2,18 @@
 
 Retry: child succeeds -> succeeds. Child fails -> if tries are left
 (max_tries 0 = unlimited) runs the recovery (a failing recovery fails the
-Retry at once, RECOVERY_FAILED), then runs the child again; otherwise fails.
-Its 0-based counter is on the blackboard while the node runs (0 during the
-first try and its recovery) and is removed when the node ends.
+Retry at once, RECOVERY_FAILED), waits its backoff, then runs the child again;
+otherwise fails. Its 0-based counter is on the blackboard while the node runs
+(0 during the first try and its recovery; the next try's number during the
+wait) and is removed when the node ends.
+
+The backoff (nodes/backoff.py): the wait after the n-th failed try is
+initial_delay * multiplier^(n-1), at most max_delay. An unlimited Retry
+(max_tries 0) without a backoff waits 0.1 s, doubling up to 10 s
+(DEFAULT_UNLIMITED), so a child that always fails costs a few tries per
+second, not hundreds of thousands of events; a limited Retry without one
+tries again at once, as before. A wait emits no event; cancel ends it at
+once, a suspension holds it.
 
 Loop: before every iteration, the first too, evaluates `while`; false ends
 the loop with success. `do` failing fails the loop. After `max_times`
@@ -20,6 +29,7 @@ from typing import TYPE_CHECKING
 
 from btexec.server.conditions import Condition, ConditionError
 from btexec.server.failures import Failure
+from btexec.server.nodes.backoff import Backoff, wait
 from btexec.server.nodes.base import RuntimeNode
 from btexec.v1 import behavior_tree_pb2 as bt
 
@@ -30,7 +40,7 @@ R = bt.FailureReason
 
 
 class Retry(RuntimeNode):
-    __slots__ = ("child", "counter_key", "max_tries", "recovery")
+    __slots__ = ("backoff", "child", "counter_key", "max_tries", "recovery")
 
     def __init__(
         self,
@@ -41,17 +51,20 @@ class Retry(RuntimeNode):
         max_tries: int,
         recovery: RuntimeNode | None,
         counter_key: str,
+        backoff: Backoff | None = None,
     ) -> None:
         super().__init__(tree_id, node_id, name)
         self.child = child
         self.max_tries = max_tries
         self.recovery = recovery
         self.counter_key = counter_key
+        self.backoff = backoff
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         board = ctx.blackboard
         key = self.counter_key
         tries = 0
+        delays = self.backoff.delays() if self.backoff is not None else None
         if key:
             board.set_counter(key, 0)
         try:
@@ -72,6 +85,8 @@ class Retry(RuntimeNode):
                         return failed.passed_up(R.FAILURE_REASON_RECOVERY_FAILED, failed.message)
                 if key:
                     board.set_counter(key, tries)
+                if delays is not None:
+                    await wait(ctx, next(delays))
         finally:
             if key:
                 board.remove(key)
