@@ -5,12 +5,15 @@ answered from the record.
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import grpc
 import pytest
+from btexec.client.blackboard import Blackboard
+from btexec.client.descriptors import ProtoRegistry
 from btexec.examples.v1 import basic_pb2
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import blackboard_pb2 as bb
@@ -20,6 +23,7 @@ from google.protobuf import any_pb2, wrappers_pb2
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from tests.support.processes import ServerProcess, executive_argv, skill_server_argv, started
+from tests.surfaces.cli_support import btexec
 
 from .trees import Counter, echo, seq, task, tree
 
@@ -36,8 +40,9 @@ Executive = Callable[..., "Stubs"]
 
 
 class Stubs:
-    def __init__(self, channel: grpc.Channel) -> None:
+    def __init__(self, channel: grpc.Channel, address: str) -> None:
         self.channel = channel
+        self.channel_address = address
         self.ops = executive_pb2_grpc.ExecutiveServiceStub(channel)
         self.board = blackboard_pb2_grpc.BlackboardServiceStub(channel)
         self.diagnostics = diagnostics_pb2_grpc.DiagnosticsServiceStub(channel)
@@ -84,7 +89,7 @@ def executive(skills: ServerProcess, tmp_path: Path) -> Iterator[Executive]:
         ]
         channel = grpc.insecure_channel(process.address, options=options)
         stack.append((server, channel))
-        return Stubs(channel)
+        return Stubs(channel, process.address)
 
     yield start
     for server, channel in stack:
@@ -218,3 +223,57 @@ def test_forgotten_operations_are_read_back_from_the_record(executive: Executive
     value_any = any_pb2.Any()
     value_any.Pack(wrappers_pb2.Int64Value(value=7))
     cell.board.UpdateValue(bb.UpdateValueRequest(operation=names[-1], key="n", value=value_any))
+
+
+def _put(cell: Stubs, operation: str, key: str, text: str) -> None:
+    value = any_pb2.Any()
+    value.Pack(wrappers_pb2.StringValue(value=text))
+    cell.board.UpdateValue(bb.UpdateValueRequest(operation=operation, key=key, value=value))
+
+
+def _pages(cell: Stubs, operation: str, **request: object) -> list[list[bb.BlackboardValue]]:
+    pages, token = [], ""
+    while True:
+        answer = cell.board.ListValues(
+            bb.ListValuesRequest(operation=operation, page_token=token, **request)  # type: ignore[arg-type]
+        )
+        pages.append(list(answer.values))
+        token = answer.next_page_token
+        if not token:
+            return pages
+
+
+def test_list_values_comes_in_pages_the_client_and_cli_read_whole(
+    executive: Executive,
+) -> None:
+    cell = executive()
+    ids = Counter()
+    name = cell.run(task(ids, "noop"))
+    small = [f"k{i:03d}" for i in range(250)]
+    for key in small:
+        _put(cell, name, key, key)
+    large = [f"z{i}" for i in range(5)]
+    for key in large:
+        _put(cell, name, key, "v" * 400_000)
+    everything = sorted(small + large)
+    # Default page size (100), an explicit one, and the byte cap (about 1 MiB per page).
+    default = _pages(cell, name)
+    assert [len(p) for p in default] == [100, 100, 55]
+    assert [v.key for p in default for v in p] == everything
+    assert all(not v.HasField("value") for p in default for v in p)
+    sized = _pages(cell, name, page_size=7)
+    assert max(len(p) for p in sized) == 7 and [v.key for p in sized for v in p] == everything
+    valued = _pages(cell, name, include_values=True, page_size=1000)
+    assert [v.key for p in valued for v in p] == everything
+    assert all(sum(v.ByteSize() for v in p) <= 1024 * 1024 for p in valued)
+    assert [len(p) for p in valued] == [252, 2, 1]  # 400 KB values: two to a page
+    with pytest.raises(grpc.RpcError) as negative:
+        cell.board.ListValues(bb.ListValuesRequest(operation=name, page_size=-1))
+    assert negative.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    # The client library and `btexec blackboard OP` read every page.
+    board = Blackboard(cell.board, name, ProtoRegistry(), 30.0)
+    assert board.keys() == everything
+    address = cell.channel_address
+    shown = btexec(address, "blackboard", name)
+    assert shown.status == 0, shown.stderr
+    assert sorted(json.loads(shown.stdout)) == everything

@@ -7,6 +7,7 @@ executive as CEL and comes back as plain Python.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any, cast
 
 import grpc
@@ -65,10 +66,21 @@ class Blackboard:
         self._rpc_timeout = rpc_timeout
 
     def keys(self) -> list[str]:
-        """The keys present now."""
-        request = blackboard_pb2.ListValuesRequest(operation=self.operation)
-        response = unary("ListValues", self._stub.ListValues, request, self._rpc_timeout)
-        return [value.key for value in response.values]
+        """The keys present now, in order (every page of ListValues)."""
+        return [value.key for value in self.values(include_values=False)]
+
+    def values(self, include_values: bool = True) -> Iterator[blackboard_pb2.BlackboardValue]:
+        """Every value (or only keys and types), in key order, fetched a page at a time."""
+        token = ""
+        while True:
+            request = blackboard_pb2.ListValuesRequest(
+                operation=self.operation, include_values=include_values, page_token=token
+            )
+            response = unary("ListValues", self._stub.ListValues, request, self._rpc_timeout)
+            yield from response.values
+            token = response.next_page_token
+            if not token:
+                return
 
     def is_available(self, value: ValueRef) -> bool:
         """Whether the value's key is on the blackboard now."""

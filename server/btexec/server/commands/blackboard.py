@@ -34,6 +34,21 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     parser.add_argument("--types", action="store_true", help="show each value's type URL beside it")
 
 
+def _all_values(client: Client, name: str) -> list[bb.BlackboardValue]:
+    """Every page of ListValues (a page holds at most 1000 values or about 1 MiB)."""
+    values: list[bb.BlackboardValue] = []
+    token = ""
+    while True:
+        response = client.blackboard.ListValues(
+            bb.ListValuesRequest(operation=name, include_values=True, page_token=token),
+            timeout=CALL_TIMEOUT,
+        )
+        values += response.values
+        token = response.next_page_token
+        if not token:
+            return values
+
+
 def handle(args: argparse.Namespace) -> int:
     name = operation_name(args.operation)
     client = Client.connect(args.address)
@@ -45,11 +60,7 @@ def handle(args: argparse.Namespace) -> int:
                 )
                 values = [value]
             else:
-                response = client.blackboard.ListValues(
-                    bb.ListValuesRequest(operation=name, include_values=True),
-                    timeout=CALL_TIMEOUT,
-                )
-                values = list(response.values)
+                values = _all_values(client, name)
         except grpc.RpcError as error:
             if error.code() == grpc.StatusCode.NOT_FOUND:
                 raise CommandError(str(error.details()), EXIT_UNREACHABLE) from None

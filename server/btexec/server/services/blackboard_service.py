@@ -14,6 +14,7 @@ from btexec.server.blackboard import Blackboard
 from btexec.server.cel import CelCompileError, CelError, UnknownKeyError, compile_expression
 from btexec.server.operations import ErrorKind, OperationError, OperationManager
 from btexec.server.services.errors import operation_id, store_read, translated
+from btexec.server.services.value_pages import page_of_values
 from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import blackboard_pb2_grpc
 from google.protobuf import any_pb2, empty_pb2
@@ -67,8 +68,11 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         self, request: bb.ListValuesRequest, context: Context
     ) -> bb.ListValuesResponse:
         board = await self._board(request.operation)
-        return bb.ListValuesResponse(
-            values=[self._value(board, key, request.include_values) for key in sorted(board)]
+        return page_of_values(
+            board,
+            lambda key: self._value(board, key, request.include_values),
+            request.page_size,
+            request.page_token,
         )
 
     @translated
