@@ -74,7 +74,9 @@ async def test_add_server_registers_every_skill_with_its_address(
         again = await registry.add_server(basic_server.address)
         assert sorted(s.id for s in again) == sorted(BASIC_SKILLS)
         assert len(registry.skills()) == len(BASIC_SKILLS)
-        assert registry.servers() == [basic_server.address]
+        assert [server.address for server in registry.servers()] == [basic_server.address]
+        assert registry.servers()[0].state == skill_pb2.SKILL_SERVER_STATE_SERVING
+        assert {s.server_state for s in registry.skills()} == {skill_pb2.SKILL_SERVER_STATE_SERVING}
         info = registry.get("echo")
         assert info is not None and info.address == basic_server.address
         assert info.parameter_class.DESCRIPTOR.full_name == "btexec.examples.v1.EchoParams"
@@ -213,8 +215,13 @@ async def test_a_stopped_skill_server_is_unavailable() -> None:
         with pytest.raises(SkillCallError) as raised:
             await call(registry, "noop")
         assert raised.value.reason == R.FAILURE_REASON_SKILL_UNAVAILABLE
+        # Before the watcher notices, the call itself finds it unreachable; after, the
+        # registry knows it is unavailable and says since when.
         assert raised.value.message.startswith(
-            f"skill server {server.address} for 'noop' is unreachable: "
+            (
+                f"skill server {server.address} for 'noop' is unreachable: ",
+                f"skill server {server.address} for 'noop' is unavailable since ",
+            )
         )
     finally:
         await registry.close()
@@ -249,7 +256,7 @@ async def test_a_skill_on_two_servers_is_refused_naming_both(
         assert message.startswith("skill '")
         assert f"is offered by both {basic_server.address} and {second.address}" in message
         assert isinstance(raised.value, ValueError)
-    assert registry.servers() == [basic_server.address]
+    assert [server.address for server in registry.servers()] == [basic_server.address]
     assert {s.server_address for s in registry.skills()} == {basic_server.address}
 
 

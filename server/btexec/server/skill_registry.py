@@ -9,9 +9,13 @@ registration, nothing but packing and one RPC per call.
 from __future__ import annotations
 
 import asyncio
+import functools
+import logging
 import time
-from collections.abc import Iterable
-from dataclasses import dataclass
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any
 
 import grpc
 from btexec.server.skill_errors import (
@@ -23,29 +27,48 @@ from btexec.server.skill_errors import (
 )
 from btexec.server.skill_failures import call_failure
 from btexec.server.skill_types import SkillTypes
+from btexec.server.skill_watch import watch
 from btexec.v1 import behavior_tree_pb2, skill_pb2, skill_pb2_grpc
 from google.protobuf import any_pb2, descriptor_pb2, descriptor_pool
 from google.protobuf.message import Message
 
 __all__ = [
+    "DEFAULT_REGISTER_TIMEOUT",
+    "MAX_PENDING_REGISTRATIONS",
+    "MAX_REGISTER_TIMEOUT",
     "InvalidSkillServerAddress",
     "SkillCallError",
     "SkillInfo",
     "SkillRegistry",
     "SkillServerRejected",
     "SkillServerUnavailable",
+    "TooManyRegistrations",
     "UnknownMessageType",
     "check_address",
 ]
 
+log = logging.getLogger(__name__)
 R = behavior_tree_pb2.FailureReason
+SERVING = skill_pb2.SKILL_SERVER_STATE_SERVING
+UNAVAILABLE = skill_pb2.SKILL_SERVER_STATE_UNAVAILABLE
 TYPE_URL_PREFIX = "type.googleapis.com/"
+# How long a registration waits for a server to describe its skills, unless the request
+# says otherwise (at most MAX_REGISTER_TIMEOUT), and how many may be pending at once.
+DEFAULT_REGISTER_TIMEOUT = 5.0
+MAX_REGISTER_TIMEOUT = 60.0
+MAX_PENDING_REGISTRATIONS = 16
 # Reconnect quickly after a skill server restarts (gRPC's default backoff grows to 120 s).
+# Not grpc.min_reconnect_backoff_ms: it is also the connect timeout, and at 200 ms a server
+# slower than that to handshake could never be reached.
 CHANNEL_OPTIONS = (
     ("grpc.initial_reconnect_backoff_ms", 200),
-    ("grpc.min_reconnect_backoff_ms", 200),
-    ("grpc.max_reconnect_backoff_ms", 2000),
+    ("grpc.max_reconnect_backoff_ms", 1000),
 )
+_QUOTED = 200  # at most this many characters of an input in an error message
+
+
+class TooManyRegistrations(Exception):
+    """MAX_PENDING_REGISTRATIONS registrations are in flight; try again later."""
 
 
 @dataclass
@@ -62,20 +85,86 @@ class SkillInfo:
         return self.skill.server_address
 
 
+@dataclass(eq=False)
+class _Server:
+    """A registered server, its channel, and what the watcher last saw of it."""
+
+    address: str
+    channel: grpc.aio.Channel
+    stub: skill_pb2_grpc.SkillServiceAsyncStub
+    skill_ids: tuple[str, ...] = ()
+    state: int = skill_pb2.SKILL_SERVER_STATE_UNSPECIFIED
+    since_ns: int = 0
+    last_error: str = ""
+    skill_set_change: str = ""
+    watcher: asyncio.Task[None] | None = field(default=None, repr=False)
+
+    def describe(self) -> skill_pb2.SkillServer:
+        described = skill_pb2.SkillServer(
+            address=self.address,
+            state=self.state,  # type: ignore[arg-type]
+            last_error=self.last_error,
+            skill_ids=self.skill_ids,
+            skill_set_change=self.skill_set_change,
+        )
+        described.since.FromNanoseconds(self.since_ns)
+        return described
+
+    def unavailable_message(self, skill_id: str) -> str:
+        since = datetime.fromtimestamp(self.since_ns / 1e9, UTC).isoformat(timespec="milliseconds")
+        return (
+            f"skill server {self.address} for '{skill_id}' is unavailable since {since}:"
+            f" {self.last_error}"
+        )
+
+
 @dataclass
 class _Route:
     """What a call needs, resolved once at registration."""
 
     info: SkillInfo
-    stub: skill_pb2_grpc.SkillServiceAsyncStub
+    server: _Server
     parameter_type_url: str
 
 
-@dataclass
-class _Server:
-    channel: grpc.aio.Channel
-    stub: skill_pb2_grpc.SkillServiceAsyncStub
-    skill_ids: tuple[str, ...] = ()
+class _Events:
+    """The watcher's reports on one server, applied to the registry."""
+
+    def __init__(self, registry: SkillRegistry, server: _Server) -> None:
+        self._registry = registry
+        self._server = server
+
+    async def serving(self) -> None:
+        await self._registry._revive(self._server)
+
+    def unavailable(self, why: str) -> None:
+        self._registry._set_state(self._server, UNAVAILABLE, why)
+
+
+def _quoted(text: str) -> str:
+    return repr(text) if len(text) <= _QUOTED else f"{text[:_QUOTED]!r}... ({len(text)} chars)"
+
+
+def _change(old: Mapping[str, skill_pb2.Skill], new: Sequence[skill_pb2.Skill]) -> str:
+    """How a server's skill set changed, in words ("" if not): what Tasks written for the
+    old one will now fail on (gone, retyped) and what is new."""
+    parts = []
+    new_by_id = {skill.id: skill for skill in new}
+    gone = sorted(set(old) - set(new_by_id))
+    if gone:
+        parts.append("no longer offers " + ", ".join(f"'{skill_id}'" for skill_id in gone))
+    for skill_id in sorted(set(old) & set(new_by_id)):
+        before, after = old[skill_id], new_by_id[skill_id]
+        for role, was, now in (
+            ("takes", before.parameter_type, after.parameter_type),
+            ("returns", before.return_type, after.return_type),
+        ):
+            if was != now:
+                parts.append(f"'{skill_id}' now {role} {now} (was {was})")
+    added = sorted(set(new_by_id) - set(old))
+    if added:
+        parts.append("now also offers " + ", ".join(f"'{skill_id}'" for skill_id in added))
+    return "; ".join(parts)
 
 
 def check_address(address: str, allow_zero: bool = False) -> str:
@@ -86,7 +175,7 @@ def check_address(address: str, allow_zero: bool = False) -> str:
     valid = sep and host and port.isdigit() and lowest <= int(port) <= 65535
     if not valid or any(c.isspace() or c == "/" for c in address):
         raise InvalidSkillServerAddress(
-            f"a skill server address must be HOST:PORT, got {address!r}"
+            f"a skill server address must be HOST:PORT, got {_quoted(address)}"
         )
     return address
 
@@ -111,65 +200,161 @@ def _merged_files(
 
 
 class SkillRegistry:
-    """The skills of the registered skill servers (one channel each, reused)."""
+    """The skills of the registered skill servers (one channel each, reused), and whether
+    each server can be reached."""
 
-    def __init__(self, world_address: str = "") -> None:
+    def __init__(
+        self,
+        world_address: str = "",
+        *,
+        register_timeout: float = DEFAULT_REGISTER_TIMEOUT,
+        max_pending: int = MAX_PENDING_REGISTRATIONS,
+    ) -> None:
         self.world_address = world_address
+        self.register_timeout = register_timeout
+        self.max_pending = max_pending
         self._types = SkillTypes()
         self._servers: dict[str, _Server] = {}
         self._routes: dict[str, _Route] = {}
-        self._lock = asyncio.Lock()
+        self._pending: dict[str, asyncio.Task[list[skill_pb2.Skill]]] = {}
 
     async def add_server(
         self,
         address: str,
-        timeout: float = 5.0,
+        timeout: float | None = None,
         *,
         wait_for_ready: bool = False,
     ) -> list[skill_pb2.Skill]:
         """Registers the skill server at `address` (again: refreshes its skills) and returns
-        its skills. InvalidSkillServerAddress for a malformed address, SkillServerUnavailable
-        if it cannot be described within `timeout` (with wait_for_ready, it may come up
-        meanwhile), SkillServerRejected (a ValueError) if a skill id is already served by
-        another server or its descriptors conflict or are incomplete; nothing changes then."""
-        check_address(address)
-        async with self._lock:
-            server = self._servers.get(address)
-            new = server is None
-            if server is None:
-                channel = grpc.aio.insecure_channel(address, options=CHANNEL_OPTIONS)
-                server = _Server(channel, skill_pb2_grpc.SkillServiceStub(channel))
-            try:
-                response = await server.stub.DescribeSkills(
-                    skill_pb2.DescribeSkillsRequest(),
-                    timeout=timeout,
-                    wait_for_ready=wait_for_ready,
-                )
-                routes = self._resolve(address, server.stub, response)
-            except grpc.aio.AioRpcError as error:
-                if new:
-                    await server.channel.close()
-                raise SkillServerUnavailable(
-                    f"skill server {address} is unreachable: {error.code().name}: {error.details()}"
-                ) from None
-            except BaseException:
-                if new:
-                    await server.channel.close()
-                raise
-            for skill_id in server.skill_ids:
-                self._routes.pop(skill_id, None)
-            self._routes.update((route.info.skill.id, route) for route in routes)
-            server.skill_ids = tuple(route.info.skill.id for route in routes)
-            self._servers[address] = server
-            return [route.info.skill for route in routes]
+        its skills; from then on it is watched. InvalidSkillServerAddress for a malformed
+        address, TooManyRegistrations when `max_pending` registrations are in flight,
+        SkillServerUnavailable if it cannot be described within `timeout` (default
+        `register_timeout`; with wait_for_ready, it may come up meanwhile),
+        SkillServerRejected (a ValueError) if a skill id is already served by another server
+        or its descriptors conflict or are incomplete; nothing changes then.
 
-    def _resolve(
-        self,
-        address: str,
-        stub: skill_pb2_grpc.SkillServiceAsyncStub,
-        response: skill_pb2.DescribeSkillsResponse,
-    ) -> list[_Route]:
+        Registrations never wait for each other (no lock is held while dialing); one to an
+        address already being registered shares that attempt."""
+        check_address(address)
+        timeout = self.register_timeout if timeout is None else timeout
+        pending = self._pending.get(address)
+        if pending is None:
+            if len(self._pending) >= self.max_pending:
+                raise TooManyRegistrations(
+                    f"{len(self._pending)} skill server registrations are already pending (the"
+                    f" limit); retry once they end (each within {self.register_timeout:g} s)"
+                )
+            pending = asyncio.create_task(self._register(address, timeout, wait_for_ready))
+            self._pending[address] = pending
+            pending.add_done_callback(functools.partial(self._registered, address))
+            return await asyncio.shield(pending)  # a caller that gives up leaves it to end
+        try:
+            return await asyncio.wait_for(asyncio.shield(pending), timeout)
+        except TimeoutError:
+            raise SkillServerUnavailable(
+                f"skill server {address} did not describe its skills within {timeout:g} s"
+            ) from None
+
+    def _registered(self, address: str, task: asyncio.Task[list[skill_pb2.Skill]]) -> None:
+        if self._pending.get(address) is task:
+            del self._pending[address]
+        if not task.cancelled():
+            task.exception()  # retrieved: its callers (if any are left) got it
+
+    async def _register(
+        self, address: str, timeout: float, wait_for_ready: bool
+    ) -> list[skill_pb2.Skill]:
+        server = self._servers.get(address)
+        if server is not None:
+            return self._apply(server, await self._describe(server, timeout, wait_for_ready))
+        channel = grpc.aio.insecure_channel(address, options=CHANNEL_OPTIONS)
+        server = _Server(address, channel, skill_pb2_grpc.SkillServiceStub(channel))
+        try:
+            skills = self._apply(server, await self._describe(server, timeout, wait_for_ready))
+        except BaseException:
+            await channel.close()
+            raise
+        server.watcher = asyncio.create_task(watch(channel, _Events(self, server)))
+        return skills
+
+    async def _describe(
+        self, server: _Server, timeout: float, wait_for_ready: bool
+    ) -> skill_pb2.DescribeSkillsResponse:
+        try:
+            response: skill_pb2.DescribeSkillsResponse = await server.stub.DescribeSkills(
+                skill_pb2.DescribeSkillsRequest(), timeout=timeout, wait_for_ready=wait_for_ready
+            )
+        except grpc.aio.AioRpcError as error:
+            if error.code() == grpc.StatusCode.DEADLINE_EXCEEDED:
+                raise SkillServerUnavailable(
+                    f"skill server {server.address} did not describe its skills within"
+                    f" {timeout:g} s"
+                ) from None
+            raise SkillServerUnavailable(
+                f"skill server {server.address} is unreachable:"
+                f" {error.code().name}: {error.details()}"
+            ) from None
+        return response
+
+    def _apply(
+        self, server: _Server, response: skill_pb2.DescribeSkillsResponse
+    ) -> list[skill_pb2.Skill]:
+        """Makes `response` the server's skill set and the server SERVING (synchronous, so
+        no other registration interleaves between the checks and the change);
+        SkillServerRejected and nothing changes if it cannot be registered."""
+        routes = self._resolve(server, response)
+        old = {skill_id: self._routes[skill_id].info.skill for skill_id in server.skill_ids}
+        if server.address in self._servers:
+            server.skill_set_change = _change(old, [route.info.skill for route in routes])
+            if server.skill_set_change:
+                log.warning(
+                    "skill server %s: skill set changed: %s",
+                    server.address,
+                    server.skill_set_change,
+                )
+        for skill_id in server.skill_ids:
+            self._routes.pop(skill_id, None)
+        self._routes.update((route.info.skill.id, route) for route in routes)
+        server.skill_ids = tuple(route.info.skill.id for route in routes)
+        self._servers[server.address] = server
+        self._set_state(server, SERVING, "")
+        return [route.info.skill for route in routes]
+
+    def _set_state(self, server: _Server, state: int, why: str) -> None:
+        """Records a state change (`since` moves only when the state does) and shows it on
+        the server's skills."""
+        if why:
+            server.last_error = why
+        if state == server.state:
+            return
+        server.state, server.since_ns = state, time.time_ns()
+        for skill_id in server.skill_ids:
+            self._routes[skill_id].info.skill.server_state = state  # type: ignore[assignment]
+        if state == SERVING:
+            log.info("skill server %s is serving", server.address)
+        else:
+            log.warning("skill server %s is unavailable: %s", server.address, why)
+
+    async def _revive(self, server: _Server) -> None:
+        """The watcher reached the server again: describe it (it may be a new process) and
+        serve it, unless its new skill set cannot be loaded."""
+        if server.state == SERVING or self._servers.get(server.address) is not server:
+            return
+        response = await self._describe(server, self.register_timeout, False)
+        try:
+            self._apply(server, response)
+        except SkillServerRejected as error:
+            self._set_state(
+                server,
+                UNAVAILABLE,
+                f"it came back with skills the executive cannot load ({error}); its skills"
+                " stay unavailable until it serves its former skills again or the executive"
+                " restarts",
+            )
+
+    def _resolve(self, server: _Server, response: skill_pb2.DescribeSkillsResponse) -> list[_Route]:
         """Checks a description against the registry, then loads its descriptors."""
+        address = server.address
         seen: set[str] = set()
         for skill in response.skills:
             if not skill.id:
@@ -200,8 +385,9 @@ class SkillRegistry:
                         f" {full_name!r}, which its descriptors do not define"
                     )
                 classes.append(cls)
+            skill.server_state = server.state  # type: ignore[assignment]
             info = SkillInfo(skill, classes[0], classes[1])
-            routes.append(_Route(info, stub, TYPE_URL_PREFIX + skill.parameter_type))
+            routes.append(_Route(info, server, TYPE_URL_PREFIX + skill.parameter_type))
         return routes
 
     def get(self, skill_id: str) -> SkillInfo | None:
@@ -212,8 +398,13 @@ class SkillRegistry:
         """Every registered skill (server_address set), by id."""
         return [self._routes[skill_id].info.skill for skill_id in sorted(self._routes)]
 
-    def servers(self) -> list[str]:
-        return list(self._servers)
+    def servers(self) -> list[skill_pb2.SkillServer]:
+        """Every registered server with its state, by address."""
+        return [self._servers[address].describe() for address in sorted(self._servers)]
+
+    def server(self, address: str) -> skill_pb2.SkillServer | None:
+        found = self._servers.get(address)
+        return found.describe() if found is not None else None
 
     @property
     def descriptor_pool(self) -> descriptor_pool.DescriptorPool:
@@ -246,6 +437,10 @@ class SkillRegistry:
                 R.FAILURE_REASON_SKILL_UNAVAILABLE,
                 f"skill '{skill_id}' is not offered by any registered skill server",
             )
+        if route.server.state != SERVING:  # fail now, not after the call's deadline
+            raise SkillCallError(
+                R.FAILURE_REASON_SKILL_UNAVAILABLE, route.server.unavailable_message(skill_id)
+            )
         request = skill_pb2.ExecuteSkillRequest(skill_id=skill_id, context=context)
         if isinstance(parameters, any_pb2.Any):
             request.parameters.CopyFrom(parameters)
@@ -265,14 +460,20 @@ class SkillRegistry:
             request.context.deadline.seconds = deadline_ns // 1_000_000_000
             request.context.deadline.nanos = deadline_ns % 1_000_000_000
         try:
-            response = await route.stub.ExecuteSkill(request, timeout=timeout)
+            response = await route.server.stub.ExecuteSkill(request, timeout=timeout)
         except grpc.aio.AioRpcError as error:
             raise call_failure(error, skill_id, route.info.address, timeout) from None
         result: any_pb2.Any = response.result
         return result
 
     async def close(self) -> None:
-        """Closes every channel; in-flight calls are cancelled."""
+        """Stops registrations and watchers and closes every channel; in-flight calls are
+        cancelled."""
+        tasks: list[asyncio.Task[Any]] = [*self._pending.values()]
+        tasks += [server.watcher for server in self._servers.values() if server.watcher]
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
         servers, self._servers = list(self._servers.values()), {}
         self._routes.clear()
         for server in servers:

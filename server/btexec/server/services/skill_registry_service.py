@@ -6,10 +6,12 @@ from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias
 
 import grpc
 from btexec.server.skill_registry import (
+    MAX_REGISTER_TIMEOUT,
     InvalidSkillServerAddress,
     SkillRegistry,
     SkillServerRejected,
     SkillServerUnavailable,
+    TooManyRegistrations,
 )
 from btexec.v1 import skill_pb2, skill_pb2_grpc
 
@@ -26,20 +28,27 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
     async def RegisterSkillServer(
         self, request: skill_pb2.RegisterSkillServerRequest, context: Context
     ) -> skill_pb2.RegisterSkillServerResponse:
+        timeout = await _timeout(request, context)
         try:
-            skills = await self._registry.add_server(request.address)
+            skills = await self._registry.add_server(request.address, timeout)
         except InvalidSkillServerAddress as error:
             await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, f"address: {error}")
         except SkillServerRejected as error:
             await _abort(context, grpc.StatusCode.FAILED_PRECONDITION, str(error))
         except SkillServerUnavailable as error:
             await _abort(context, grpc.StatusCode.UNAVAILABLE, str(error))
-        return skill_pb2.RegisterSkillServerResponse(skills=skills)
+        except TooManyRegistrations as error:
+            await _abort(context, grpc.StatusCode.RESOURCE_EXHAUSTED, str(error))
+        return skill_pb2.RegisterSkillServerResponse(
+            skills=skills, server=self._registry.server(request.address)
+        )
 
     async def ListSkills(
         self, request: skill_pb2.ListSkillsRequest, context: Context
     ) -> skill_pb2.ListSkillsResponse:
-        return skill_pb2.ListSkillsResponse(skills=self._registry.skills())
+        return skill_pb2.ListSkillsResponse(
+            skills=self._registry.skills(), servers=self._registry.servers()
+        )
 
     async def GetSkill(
         self, request: skill_pb2.GetSkillRequest, context: Context
@@ -49,12 +58,33 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
         info = self._registry.get(request.id)
         if info is None:
             known = ", ".join(skill.id for skill in self._registry.skills()) or "none"
+            shown = request.id if len(request.id) <= 200 else f"{request.id[:200]}..."
             await _abort(
                 context,
                 grpc.StatusCode.NOT_FOUND,
-                f"skill '{request.id}' not found (registered: {known})",
+                f"skill '{shown}' not found (registered: {known})",
             )
         return info.skill
+
+
+async def _timeout(request: skill_pb2.RegisterSkillServerRequest, context: Context) -> float | None:
+    """The request's registration timeout in seconds (None: the registry's default), never
+    past the caller's own deadline; INVALID_ARGUMENT if it is out of range."""
+    timeout = None
+    if request.HasField("timeout"):
+        seconds, nanos = request.timeout.seconds, request.timeout.nanos
+        timeout = seconds + nanos / 1e9
+        if not 0 <= nanos < 1_000_000_000 or not 0 < timeout <= MAX_REGISTER_TIMEOUT:
+            await _abort(
+                context,
+                grpc.StatusCode.INVALID_ARGUMENT,
+                f"timeout: must be more than 0 and at most {MAX_REGISTER_TIMEOUT:g} s, got"
+                f" {seconds} s and {nanos} ns",
+            )
+    remaining = context.time_remaining()
+    if remaining is not None and (timeout is None or remaining < timeout):
+        timeout = max(remaining, 0.001)
+    return timeout
 
 
 async def _abort(context: Context, code: grpc.StatusCode, message: str) -> NoReturn:
