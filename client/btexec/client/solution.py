@@ -7,6 +7,7 @@ from typing import Self
 
 import grpc
 from btexec.client.connection import unary
+from btexec.client.credentials import Credentials, Pem
 from btexec.client.errors import ExecutiveUnavailable
 from btexec.client.executive import Executive
 from btexec.client.skills import Skills
@@ -77,12 +78,24 @@ def _list_skills(
     return Skills.from_response(response, previous.registry if previous is not None else None)
 
 
-def connect(address: str, *, timeout: float = 10.0) -> Solution:
+def connect(
+    address: str,
+    *,
+    timeout: float = 10.0,
+    token: str | None = None,
+    ca_cert: Pem | None = None,
+    client_cert: Pem | None = None,
+    client_key: Pem | None = None,
+) -> Solution:
     """Connect to the executive at host:port and load its skills catalog.
 
+    `token` is sent as `authorization: Bearer TOKEN`; `ca_cert` (a PEM path or bytes) turns
+    TLS on, `client_cert`/`client_key` add a client certificate (mTLS). Each not given is
+    read from BTEXEC_TOKEN, BTEXEC_CA_CERT, BTEXEC_CLIENT_CERT, BTEXEC_CLIENT_KEY.
     Raises ExecutiveUnavailable when nothing answers within timeout seconds.
     """
-    channel = grpc.insecure_channel(address, options=_CHANNEL_OPTIONS)
+    credentials = Credentials.from_env(token, ca_cert, client_cert, client_key)
+    channel = credentials.channel(address, _CHANNEL_OPTIONS)
     try:
         grpc.channel_ready_future(channel).result(timeout=timeout)
     except grpc.FutureTimeoutError:
@@ -90,7 +103,12 @@ def connect(address: str, *, timeout: float = 10.0) -> Solution:
         raise ExecutiveUnavailable(
             "connect",
             grpc.StatusCode.UNAVAILABLE,
-            f"no executive answered at {address} within {timeout} s",
+            f"no executive answered at {address} within {timeout} s"
+            + (
+                " over TLS (is ca_cert the CA that signed its certificate?)"
+                if credentials.tls
+                else ""
+            ),
         ) from None
     try:
         skills = _list_skills(channel, address, timeout)

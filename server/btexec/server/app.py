@@ -11,6 +11,7 @@ import grpc
 from btexec.server.compiler import Limits
 from btexec.server.loop_lag import LoopLagMonitor
 from btexec.server.operations import OperationError, OperationManager, Retention
+from btexec.server.security.config import Security, SecurityConfig, SecurityError
 from btexec.server.services.blackboard_service import MAX_VALUE_BYTES, BlackboardService
 from btexec.server.services.executive_service import ExecutiveService
 from btexec.server.services.limits import max_receive_bytes
@@ -23,6 +24,7 @@ from btexec.server.skill_registry import (
 )
 from btexec.server.store.base import Store
 from btexec.server.store.memory import MemoryStore
+from btexec.skills.request_decoding import RequestDecoding
 from btexec.v1 import blackboard_pb2, blackboard_pb2_grpc, executive_pb2, executive_pb2_grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 
@@ -38,6 +40,7 @@ class Config:
     world_address: str = ""
     advertise: str = ""
     seed: int = 0
+    security: SecurityConfig = field(default_factory=SecurityConfig)
     limits: Limits = field(default_factory=Limits)
     skill_server_wait: float = 10.0
     keep_operations: int = 0
@@ -91,9 +94,15 @@ class Executive:
         self._pruner: asyncio.Task[None] | None = None
         self._store: Store | None = None
         self.loop_lag = LoopLagMonitor()
+        self.security: Security | None = None
 
     async def start(self) -> None:
         config = self.config
+        _check_listen(config.listen)
+        try:  # TLS files, tokens and the plaintext rule: checked before anything opens
+            self.security = security = Security(config.security, config.listen)
+        except SecurityError as error:
+            raise StartupError(str(error)) from None
         self.loop_lag.start()
         store = self._store = open_store(config.db)
         self.registry = registry = SkillRegistry(world_address=config.world_address)
@@ -111,7 +120,8 @@ class Executive:
             self._pruner = asyncio.create_task(self._prune_every(min(config.keep_seconds, 60.0)))
         receive = max_receive_bytes(config.limits.max_tree_bytes, MAX_VALUE_BYTES)
         self.server = server = grpc.aio.server(
-            options=[("grpc.max_receive_message_length", receive)]
+            options=[("grpc.max_receive_message_length", receive)],
+            interceptors=[*security.interceptors(), RequestDecoding()],
         )
         executive_service = ExecutiveService(manager)
         executive_pb2_grpc.add_ExecutiveServiceServicer_to_server(executive_service, server)
@@ -146,8 +156,8 @@ class Executive:
         enable_reflection(server, names, lambda: getattr(registry, "descriptor_pool", None))
         _check_listen(config.listen)
         try:
-            port = server.add_insecure_port(config.listen)
-        except RuntimeError as error:
+            port = security.bind(server, config.listen)
+        except (RuntimeError, ValueError) as error:
             raise StartupError(f"cannot listen on {config.listen}: {error}") from None
         host = config.listen.rsplit(":", 1)[0]
         self.address = f"{host}:{port}"
@@ -156,6 +166,11 @@ class Executive:
         await server.start()
         for name in ["", *names]:
             await health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
+
+    def reload_tokens(self) -> None:
+        """SIGHUP: re-read the --tokens file; the tokens in force stay if it is bad."""
+        if self.security is not None:
+            self.security.reload_tokens()
 
     async def _add_skill_server(self, registry: SkillRegistry, address: str) -> None:
         """Wait a little for a skill server that is still starting, then give up clearly."""

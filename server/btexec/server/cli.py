@@ -16,6 +16,7 @@ from typing import NoReturn
 from btexec.server.app import Config, Executive, StartupError
 from btexec.server.compiler import Limits
 from btexec.server.operations import Retention
+from btexec.server.security.config import add_serve_flags, security_config
 
 
 def _positive(text: str) -> int:
@@ -144,6 +145,7 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="delete finished operations that ended longer ago than this: seconds, or a "
         "number with s, m, h or d, e.g. 12h (env BTEXEC_KEEP_FOR; default 0: forever)",
     )
+    add_serve_flags(serve)  # TLS, tokens, skill-server TLS (btexec/server/security/config.py)
 
 
 _UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
@@ -184,6 +186,7 @@ def _config(args: argparse.Namespace) -> Config:
         world_address=args.world_address,
         advertise=args.advertise,
         seed=args.seed,
+        security=security_config(args),
         limits=Limits(
             max_nodes=args.max_nodes,
             max_depth=args.max_depth,
@@ -211,6 +214,7 @@ async def serve(config: Config) -> int:
         print(f"btexec serve: {error}", file=sys.stderr)
         await executive.stop(0)
         return 2
+    loop.add_signal_handler(signal.SIGHUP, executive.reload_tokens)
     print(f"btexec executive listening on {executive.address}", flush=True)
     await stop.wait()
     print("btexec executive stopping", flush=True)

@@ -9,6 +9,7 @@ from collections.abc import Callable, Sequence
 
 from btexec.skills.definition import SkillDefinition
 from btexec.skills.server import serve, split_address
+from btexec.skills.tls import TlsConfigError, add_server_flags, tls_from_args
 
 DEFAULT_LISTEN = "127.0.0.1:50052"
 
@@ -28,7 +29,9 @@ def main(
     parser: argparse.ArgumentParser | None = None,
     configure: Callable[[argparse.Namespace], None] | None = None,
 ) -> None:
-    """Parses `--listen HOST:PORT` (and `--log-level`) and serves `skills` until SIGINT/SIGTERM.
+    """Parses `--listen HOST:PORT`, the TLS flags (`--tls-cert`, `--tls-key`,
+    `--tls-client-ca`, `--insecure`) and `--log-level`, and serves `skills` until
+    SIGINT/SIGTERM. Plaintext off loopback refuses to start without --insecure (exit 2).
 
     A script with flags of its own passes its `parser`; `configure` gets the parsed
     arguments before the server starts.
@@ -48,11 +51,15 @@ def main(
         default="warning",
         help="logging level on stderr (default warning; info shows cancelled skills)",
     )
+    add_server_flags(parser, env_prefix="BTEXEC_SKILLS")
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr)
     if configure is not None:
         configure(args)
     try:
-        serve(skills, args.listen)
+        serve(skills, args.listen, tls=tls_from_args(args), insecure=args.insecure)
+    except TlsConfigError as error:
+        print(f"skill server: {error}", file=sys.stderr)
+        sys.exit(2)
     except RuntimeError as error:
         sys.exit(f"skill server: {error}")

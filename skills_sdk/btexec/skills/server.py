@@ -9,7 +9,9 @@ from types import TracebackType
 
 import grpc
 from btexec.skills.definition import SkillDefinition
+from btexec.skills.request_decoding import RequestDecoding
 from btexec.skills.service import SkillServicer
+from btexec.skills.tls import ServerTls, bind
 from btexec.v1 import skill_pb2, skill_pb2_grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
@@ -30,9 +32,18 @@ class SkillServer:
     start, print "skill server listening on HOST:PORT", serve until SIGINT/SIGTERM, stop."""
 
     def __init__(
-        self, skills: Iterable[SkillDefinition], listen: str = "127.0.0.1:0", grace: float = 1.0
+        self,
+        skills: Iterable[SkillDefinition],
+        listen: str = "127.0.0.1:0",
+        grace: float = 1.0,
+        *,
+        tls: ServerTls | None = None,
+        insecure: bool = False,
     ) -> None:
+        """`tls`: serve TLS (mTLS with its client_ca); plaintext off loopback needs
+        `insecure` (btexec.skills.tls)."""
         self._host, self._port = split_address(listen)
+        self._tls, self._insecure = tls, insecure
         self._servicer = SkillServicer(skills)
         self._grace = grace
         self._server: grpc.aio.Server | None = None
@@ -49,7 +60,9 @@ class SkillServer:
     async def start(self) -> str:
         """Binds and starts serving; returns the bound address. RuntimeError if it cannot bind."""
         # No SO_REUSEPORT: a port already in use must fail, not be shared silently.
-        server = grpc.aio.server(options=[("grpc.so_reuseport", 0)])
+        server = grpc.aio.server(
+            options=[("grpc.so_reuseport", 0)], interceptors=[RequestDecoding()]
+        )
         skill_pb2_grpc.add_SkillServiceServicer_to_server(self._servicer, server)
         health_pb2_grpc.add_HealthServicer_to_server(self._health, server)
         reflection.enable_server_reflection(
@@ -62,7 +75,7 @@ class SkillServer:
         )
         listen = f"{self._host}:{self._port}"
         try:
-            port = server.add_insecure_port(listen)
+            port = bind(server, listen, self._tls, self._insecure)
         except RuntimeError as error:
             raise RuntimeError(f"cannot listen on {listen}: {error}") from None
         await server.start()
@@ -114,6 +127,12 @@ class SkillServer:
         await self.stop()
 
 
-def serve(skills: Iterable[SkillDefinition], listen: str = "127.0.0.1:0") -> None:
+def serve(
+    skills: Iterable[SkillDefinition],
+    listen: str = "127.0.0.1:0",
+    *,
+    tls: ServerTls | None = None,
+    insecure: bool = False,
+) -> None:
     """Runs a skill server in this process until SIGINT/SIGTERM (blocks)."""
-    asyncio.run(SkillServer(skills, listen).run())
+    asyncio.run(SkillServer(skills, listen, tls=tls, insecure=insecure).run())

@@ -2,6 +2,8 @@
 
 Prints `world listening on HOST:PORT` once ready; stops cleanly on SIGINT or SIGTERM.
 Serves WorldService, gRPC health and (when grpcio-reflection is installed) reflection.
+TLS as every btexec server (--tls-cert, --tls-key, --tls-client-ca; btexec.skills.tls):
+plaintext off loopback refuses to start without --insecure.
 """
 
 from __future__ import annotations
@@ -13,6 +15,8 @@ import signal
 import sys
 
 import grpc
+from btexec.skills.request_decoding import RequestDecoding
+from btexec.skills.tls import TlsConfigError, add_server_flags, bind, tls_from_args
 from btexec.world.service import serve_world
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 
@@ -27,6 +31,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         default=0.0,
         help="pace motions to this multiple of real time (default 0: as fast as possible)",
     )
+    add_server_flags(parser, env_prefix="BTEXEC_WORLD")
     args = parser.parse_args(argv)
     if ":" not in args.listen:
         parser.error(f"--listen must be HOST:PORT, got {args.listen!r}")
@@ -34,11 +39,20 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         parser.error(f"--seed must be >= 0, got {args.seed}")
     if args.realtime_factor < 0:
         parser.error(f"--realtime-factor must be >= 0, got {args.realtime_factor}")
+    try:
+        args.tls = tls_from_args(args)
+    except TlsConfigError as error:
+        parser.error(str(error))
     return args
 
 
 async def _serve(args: argparse.Namespace) -> None:
-    server = grpc.aio.server()
+    server = grpc.aio.server(interceptors=[RequestDecoding()])
+    try:  # before the world starts: a refusal costs nothing
+        port = bind(server, args.listen, args.tls, args.insecure)
+    except TlsConfigError as error:
+        print(f"python -m btexec.world: {error}", file=sys.stderr)
+        sys.exit(2)
     handle = await serve_world(server, args.seed, args.realtime_factor)
     health_servicer = health.aio.HealthServicer()
     health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
@@ -48,7 +62,6 @@ async def _serve(args: argparse.Namespace) -> None:
 
         reflection.enable_server_reflection([*names, reflection.SERVICE_NAME], server)
     host = args.listen.rsplit(":", 1)[0]
-    port = server.add_insecure_port(args.listen)
     if port == 0:
         sys.exit(f"cannot listen on {args.listen}")
     await server.start()

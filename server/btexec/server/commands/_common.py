@@ -1,4 +1,5 @@
-"""What every client subcommand shares: the address option, stubs, errors as one line.
+"""What every client subcommand shares: the address and credential options, stubs, errors
+as one line.
 
 Each command's handler is wrapped by ``handles_errors`` so that bad input, an
 unreachable executive or a refused request print one line on stderr
@@ -16,6 +17,14 @@ from dataclasses import dataclass
 from typing import NoReturn
 
 import grpc
+from btexec.client.credentials import (
+    CA_ENV,
+    CERT_ENV,
+    KEY_ENV,
+    TOKEN_ENV,
+    Credentials,
+    CredentialsError,
+)
 from btexec.client.tree_files import (
     TreeFileError,
     UnknownTypeError,
@@ -82,6 +91,7 @@ def add_command(
         metavar="HOST:PORT",
         help=f"the executive (env {ADDRESS_ENV}; default %(default)s)",
     )
+    add_credential_flags(parser)
 
     def one_line_error(message: str) -> NoReturn:
         print(f"btexec {name}: {message} (see btexec {name} --help)", file=sys.stderr)
@@ -92,12 +102,59 @@ def add_command(
     return parser
 
 
+def add_credential_flags(parser: argparse.ArgumentParser) -> None:
+    """--token, --ca-cert, --client-cert, --client-key; the environment fills what is not
+    given, at use (so --help never shows a token)."""
+    group = parser.add_argument_group("credentials")
+    group.add_argument(
+        "--token", default=None, help=f"bearer token for the executive (env {TOKEN_ENV})"
+    )
+    group.add_argument(
+        "--ca-cert",
+        default=None,
+        metavar="PEM",
+        help=f"dial over TLS trusting this CA (env {CA_ENV})",
+    )
+    group.add_argument(
+        "--client-cert", default=None, metavar="PEM", help=f"client certificate (env {CERT_ENV})"
+    )
+    group.add_argument(
+        "--client-key", default=None, metavar="PEM", help=f"its private key (env {KEY_ENV})"
+    )
+
+
+# The credentials of the command being run (set by handles_errors from its flags).
+_credentials = Credentials()
+
+
+def credentials_from(args: argparse.Namespace) -> Credentials:
+    """The flags' credentials, the environment filling those not given."""
+    return Credentials.from_env(
+        getattr(args, "token", None),
+        getattr(args, "ca_cert", None),
+        getattr(args, "client_cert", None),
+        getattr(args, "client_key", None),
+    )
+
+
+def open_channel(address: str, credentials: Credentials | None = None) -> grpc.Channel:
+    """A channel to the executive with the command's credentials (CommandError if bad)."""
+    if not address or ":" not in address:
+        raise CommandError(f"--address must be HOST:PORT, got {address!r}")
+    try:
+        return (credentials or _credentials).channel(address)
+    except CredentialsError as error:
+        raise CommandError(str(error)) from None
+
+
 def handles_errors(name: str, handler: Handler) -> Handler:
     """`handler` with every expected failure turned into one stderr line and an exit status."""
 
     @functools.wraps(handler)
     def run(args: argparse.Namespace) -> int:
+        global _credentials
         try:
+            _credentials = credentials_from(args)
             return handler(args)
         except CommandError as error:
             status, message = error.status, str(error)
@@ -125,6 +182,8 @@ def rpc_message(error: grpc.RpcError, address: str) -> str:
         return f"cannot reach the executive at {address}: {details}"
     if code == grpc.StatusCode.DEADLINE_EXCEEDED:
         return f"the executive at {address} did not answer in time: {details}"
+    if code == grpc.StatusCode.UNAUTHENTICATED:
+        details += f" (pass --token or set {TOKEN_ENV})"
     name = code.name if code is not None else "error"
     return f"the executive at {address} refused the request: {name}: {details}"
 
@@ -171,10 +230,9 @@ class Client:
     _skills: list[skill_pb2.Skill] | None = None
 
     @classmethod
-    def connect(cls, address: str) -> Client:
-        if not address or ":" not in address:
-            raise CommandError(f"--address must be HOST:PORT, got {address!r}")
-        channel = grpc.insecure_channel(address)
+    def connect(cls, address: str, credentials: Credentials | None = None) -> Client:
+        """Stubs on one channel; `credentials` default to the running command's flags."""
+        channel = open_channel(address, credentials)
         return cls(
             address,
             channel,

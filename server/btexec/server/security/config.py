@@ -1,0 +1,143 @@
+"""`btexec serve`'s security flags and what the executive builds from them at start.
+
+Without any of these flags the executive is what it was: plaintext, no tokens, and it
+dials skill servers in plaintext. Plaintext on a non-loopback --listen needs --insecure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+from dataclasses import dataclass
+
+import grpc
+from btexec.server.security import dialing
+from btexec.server.security.interceptor import TokenAuthenticator
+from btexec.server.security.tokens import TokenFileError, load_tokens
+from btexec.skills.tls import (
+    TlsConfigError,
+    add_server_flags,
+    bind,
+    channel_credentials,
+    check_plaintext,
+    server_credentials,
+    server_tls,
+)
+
+log = logging.getLogger(__name__)
+
+SecurityError = (TlsConfigError, TokenFileError)
+
+
+@dataclass(frozen=True)
+class SkillTls:
+    """How the executive dials skill servers and a remote world: TLS when `ca` is set, with
+    its client certificate (mTLS) when `cert`/`key` are set too."""
+
+    ca: str = ""
+    cert: str = ""
+    key: str = ""
+
+
+@dataclass(frozen=True)
+class SecurityConfig:
+    """The flags as given; checked by Security at start (so errors are one startup line)."""
+
+    tls_cert: str = ""
+    tls_key: str = ""
+    tls_client_ca: str = ""
+    insecure: bool = False
+    tokens: str = ""
+    skill_tls: SkillTls = SkillTls()
+
+
+class Security:
+    """What SecurityConfig becomes once checked: interceptors, the bind, token reloads."""
+
+    def __init__(self, config: SecurityConfig, listen: str) -> None:
+        """Checks everything before the executive opens anything: TlsConfigError or
+        TokenFileError (both ValueError) with one line naming the flag and the file."""
+        self.config = config
+        self.tls = server_tls(config.tls_cert, config.tls_key, config.tls_client_ca)
+        if self.tls is None:
+            check_plaintext(listen, config.insecure)
+        else:
+            server_credentials(self.tls)  # read now: a bad file fails at start, not later
+        self.authenticator: TokenAuthenticator | None = None
+        if config.tokens:
+            table = load_tokens(config.tokens)
+            self.authenticator = TokenAuthenticator(table)
+            log.info("tokens: %d principals from %s", len(table), config.tokens)
+        skill = config.skill_tls
+        if (skill.cert or skill.key) and not skill.ca:
+            raise TlsConfigError("--skill-tls-cert/--skill-tls-key need --skill-tls-ca")
+        dialing.configure(
+            channel_credentials(skill.ca, skill.cert, skill.key, flag="--skill-tls")
+            if skill.ca
+            else None
+        )
+
+    def interceptors(self) -> list[grpc.aio.ServerInterceptor]:
+        return [self.authenticator] if self.authenticator is not None else []
+
+    def bind(self, server: grpc.aio.Server, listen: str) -> int:
+        return bind(server, listen, self.tls, self.config.insecure)
+
+    def reload_tokens(self) -> None:
+        """Re-reads the token file (SIGHUP); a bad file keeps the tokens in force."""
+        if self.authenticator is None:
+            log.warning("SIGHUP: no --tokens file to reload")
+            return
+        try:
+            table = load_tokens(self.config.tokens)
+        except TokenFileError as error:
+            log.error("SIGHUP: kept the previous tokens: %s", error)
+            return
+        self.authenticator.replace(table)
+        log.warning("SIGHUP: tokens reloaded, %d principals from %s", len(table), table.path)
+
+
+def add_serve_flags(parser: argparse.ArgumentParser) -> None:
+    """The security flags of `btexec serve` (each with a BTEXEC_ environment variable)."""
+    add_server_flags(parser, env_prefix="BTEXEC")
+    env = os.environ.get
+    group = parser.add_argument_group("tokens and skill-server TLS")
+    group.add_argument(
+        "--tokens",
+        default=env("BTEXEC_TOKENS", ""),
+        metavar="PATH",
+        help="require bearer tokens: lines 'ROLE PRINCIPAL SHA256HEX' (roles viewer, operator, "
+        "admin); re-read on SIGHUP (env BTEXEC_TOKENS)",
+    )
+    group.add_argument(
+        "--skill-tls-ca",
+        default=env("BTEXEC_SKILL_TLS_CA", ""),
+        metavar="PEM",
+        help="dial skill servers and --world-address over TLS, trusting this CA "
+        "(env BTEXEC_SKILL_TLS_CA)",
+    )
+    group.add_argument(
+        "--skill-tls-cert",
+        default=env("BTEXEC_SKILL_TLS_CERT", ""),
+        metavar="PEM",
+        help="the executive's client certificate for them (mTLS; env BTEXEC_SKILL_TLS_CERT)",
+    )
+    group.add_argument(
+        "--skill-tls-key",
+        default=env("BTEXEC_SKILL_TLS_KEY", ""),
+        metavar="PEM",
+        help="its private key (env BTEXEC_SKILL_TLS_KEY)",
+    )
+
+
+def security_config(args: argparse.Namespace) -> SecurityConfig:
+    """The SecurityConfig of parsed `btexec serve` arguments."""
+    return SecurityConfig(
+        tls_cert=args.tls_cert,
+        tls_key=args.tls_key,
+        tls_client_ca=args.tls_client_ca,
+        insecure=args.insecure,
+        tokens=args.tokens,
+        skill_tls=SkillTls(args.skill_tls_ca, args.skill_tls_cert, args.skill_tls_key),
+    )
