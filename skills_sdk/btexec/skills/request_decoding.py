@@ -1,0 +1,195 @@
+"""Requests that do not decode get INVALID_ARGUMENT, on every btexec server.
+
+grpc.aio decodes a request before the servicer sees it; when protobuf refuses the
+bytes (truncated, corrupt, bad UTF-8, nested deeper than protobuf's limit of 100
+messages) grpc answers UNKNOWN "Unexpected DecodeError" and logs an ERROR with a
+traceback: the caller learns nothing and the operator sees a crash that was not one.
+`RequestDecoding` is a server interceptor that gives each handler a deserializer
+that cannot raise: a request it cannot decode reaches the handler as `Undecodable`,
+which aborts with INVALID_ARGUMENT "request is not a valid btexec.v1.X: <reason>"
+and logs one WARNING line. It also bounds every status message it sees (`bounded`)
+so no error can grow past gRPC's metadata limit.
+
+Used by the executive (every service on its port, the world included), skill servers
+built with this SDK, and the standalone world server: pass
+`interceptors=[RequestDecoding()]` to `grpc.aio.server`. Handlers must be async (all of
+btexec's are); a sync handler keeps grpc's own decoding.
+"""
+
+from __future__ import annotations
+
+import inspect
+import logging
+from collections.abc import AsyncIterator, Awaitable, Callable
+from dataclasses import dataclass
+from typing import Any
+
+import grpc
+from btexec.skills.quoting import bounded
+
+log = logging.getLogger(__name__)
+
+PROTOBUF_DEPTH_LIMIT = 100
+"""Messages protobuf decodes inside each other (its default; not configurable in upb)."""
+
+_REASONS = {
+    "MaxDepth": f"its messages nest deeper than {PROTOBUF_DEPTH_LIMIT} levels, protobuf's "
+    "decoding limit",
+    "UTF-8": "a string field is not valid UTF-8",
+    "corrupt": "the bytes are not protobuf wire format (truncated or corrupt)",
+}
+
+Context = grpc.aio.ServicerContext[Any, Any]
+Handler = grpc.RpcMethodHandler
+
+
+@dataclass(frozen=True)
+class Undecodable:
+    """What a request that protobuf refused becomes: the message for its caller."""
+
+    message: str
+
+
+def reason(error: Exception) -> str:
+    """What is wrong with the bytes, in words (upb's own words after the type name)."""
+    text = str(error)
+    for marker, words in _REASONS.items():
+        if marker in text:
+            return words
+    detail = text.rsplit(": ", 1)[-1] if ": " in text else text
+    return detail or type(error).__name__
+
+
+def _decoder(deserialize: Callable[[bytes], Any], type_name: str) -> Callable[[bytes], Any]:
+    def decode(data: bytes) -> Any:
+        try:
+            return deserialize(data)
+        except Exception as error:  # any refusal of the bytes is the caller's to hear
+            return Undecodable(f"request is not a valid {type_name}: {reason(error)}")
+
+    return decode
+
+
+def _type_name(deserialize: Callable[[bytes], Any]) -> str:
+    """btexec.v1.GetOperationRequest for a generated FromString, else "request message"."""
+    owner = getattr(deserialize, "__self__", None)
+    descriptor = getattr(owner, "DESCRIPTOR", None)
+    return str(getattr(descriptor, "full_name", "request message"))
+
+
+class _Bounded:
+    """The servicer context, with status messages bounded and undecodable reads refused."""
+
+    def __init__(self, context: Context) -> None:
+        self._context = context
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._context, name)
+
+    async def abort(self, code: grpc.StatusCode, details: str = "", *args: Any) -> None:
+        await self._context.abort(code, bounded(details), *args)
+
+    def set_details(self, details: str) -> None:
+        self._context.set_details(bounded(details))
+
+    async def read(self) -> Any:
+        request = await self._context.read()
+        return await _checked(request, self)
+
+    async def refuse(self, request: Undecodable) -> None:
+        log.warning("refused a request: %s", request.message)
+        await self._context.abort(grpc.StatusCode.INVALID_ARGUMENT, request.message)
+
+
+async def _checked(request: Any, context: _Bounded) -> Any:
+    if isinstance(request, Undecodable):
+        await context.refuse(request)
+    return request
+
+
+async def _requests(iterator: AsyncIterator[Any], context: _Bounded) -> AsyncIterator[Any]:
+    async for request in iterator:
+        yield await _checked(request, context)
+
+
+def _wrap_unary_request(behavior: Callable[..., Any]) -> Callable[..., Any] | None:
+    """A unary-request behavior that refuses an Undecodable request before running."""
+    if inspect.isasyncgenfunction(behavior):
+
+        async def stream(request: Any, context: Context) -> AsyncIterator[Any]:
+            bounded_context = _Bounded(context)
+            await _checked(request, bounded_context)
+            async for response in behavior(request, bounded_context):
+                yield response
+
+        return stream
+    if inspect.iscoroutinefunction(behavior):
+
+        async def unary(request: Any, context: Context) -> Any:
+            bounded_context = _Bounded(context)
+            await _checked(request, bounded_context)
+            return await behavior(request, bounded_context)
+
+        return unary
+    return None
+
+
+def _wrap_stream_request(behavior: Callable[..., Any]) -> Callable[..., Any] | None:
+    """A streaming-request behavior whose request iterator refuses an Undecodable message."""
+    if inspect.isasyncgenfunction(behavior):
+
+        async def stream(requests: AsyncIterator[Any], context: Context) -> AsyncIterator[Any]:
+            bounded_context = _Bounded(context)
+            async for response in behavior(_requests(requests, bounded_context), bounded_context):
+                yield response
+
+        return stream
+    if inspect.iscoroutinefunction(behavior):
+
+        async def unary(requests: AsyncIterator[Any], context: Context) -> Any:
+            bounded_context = _Bounded(context)
+            return await behavior(_requests(requests, bounded_context), bounded_context)
+
+        return unary
+    return None
+
+
+def checked(handler: Handler) -> Handler:
+    """The handler with a deserializer that cannot raise and a behavior that refuses what it
+    could not decode; unchanged when it takes raw bytes or its behavior is not async."""
+    deserialize = handler.request_deserializer
+    if deserialize is None:
+        return handler
+    if handler.request_streaming:
+        field = "stream_stream" if handler.response_streaming else "stream_unary"
+        behavior = _wrap_stream_request(getattr(handler, field))
+    else:
+        field = "unary_stream" if handler.response_streaming else "unary_unary"
+        behavior = _wrap_unary_request(getattr(handler, field))
+    if behavior is None:
+        return handler
+    decode = _decoder(deserialize, _type_name(deserialize))
+    return handler._replace(  # type: ignore[attr-defined, no-any-return]
+        request_deserializer=decode, **{field: behavior}
+    )
+
+
+class RequestDecoding(grpc.aio.ServerInterceptor):
+    """Every method's requests decoded by `checked` (see the module docstring)."""
+
+    def __init__(self) -> None:
+        self._checked: dict[str, tuple[Handler, Handler]] = {}  # method: (original, checked)
+
+    async def intercept_service(
+        self,
+        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[Handler]],
+        handler_call_details: grpc.HandlerCallDetails,
+    ) -> Handler:
+        handler = await continuation(handler_call_details)
+        if handler is None:
+            return handler
+        method = handler_call_details.method
+        known = self._checked.get(method)
+        if known is None or known[0] is not handler:
+            known = self._checked[method] = (handler, checked(handler))
+        return known[1]
