@@ -18,6 +18,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 import grpc
+from btexec.server.security.dialing import dial
 from btexec.server.skill_errors import (
     InvalidSkillServerAddress,
     SkillCallError,
@@ -267,7 +268,7 @@ class SkillRegistry:
         server = self._servers.get(address)
         if server is not None:
             return self._apply(server, await self._describe(server, timeout, wait_for_ready))
-        channel = grpc.aio.insecure_channel(address, options=CHANNEL_OPTIONS)
+        channel = dial(address, CHANNEL_OPTIONS)  # TLS when configured
         server = _Server(address, channel, skill_pb2_grpc.SkillServiceStub(channel))
         try:
             skills = self._apply(server, await self._describe(server, timeout, wait_for_ready))

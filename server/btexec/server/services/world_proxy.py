@@ -10,6 +10,7 @@ from __future__ import annotations
 from typing import Any
 
 import grpc
+from btexec.server.security.dialing import dial
 from btexec.v1 import world_pb2
 
 SERVICE = world_pb2.DESCRIPTOR.services_by_name["WorldService"].full_name
@@ -19,7 +20,7 @@ PREFIX = f"/{SERVICE}/"
 class WorldProxy(grpc.GenericRpcHandler):
     def __init__(self, address: str) -> None:
         self.address = address
-        self.channel = grpc.aio.insecure_channel(address)
+        self.channel = dial(address)  # TLS when --skill-tls-ca is given
 
     def service(self, handler_call_details: grpc.HandlerCallDetails) -> Any:
         method = handler_call_details.method
