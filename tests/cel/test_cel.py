@@ -481,8 +481,8 @@ def test_nested_comprehensions_have_a_step_budget(monkeypatch: pytest.MonkeyPatc
     monkeypatch.setattr(evaluator, "MAX_COMPREHENSION_STEPS", 1000)
     items = {"l": ct.ListType([ct.IntType(i) for i in range(20)])}
     assert ev_bool("l.all(a, l.exists(b, b >= a))", items) is True  # 20 + 20*20/2 steps
-    with pytest.raises(CelEvaluationError) as caught:
-        ev_bool("l.all(a, l.all(b, l.all(c, true)))", items)  # 20 + 400 + 8000 steps
+    with pytest.raises(CelEvaluationError) as caught:  # 20 + 400 + 8000 steps
+        compile_expression("l.all(a, l.all(b, l.all(c, true)))").evaluate(items, max_cost=10**8)
     assert caught.value.message == "expression too costly: over 1000 comprehension steps"
     with pytest.raises(CelEvaluationError, match="too costly"):
-        ev("l.map(a, l.map(b, l.map(c, c)))", items)
+        compile_expression("l.map(a, l.map(b, l.map(c, c)))").evaluate(items, max_cost=10**8)

@@ -6,7 +6,8 @@
 - behavior_tree: holds iff the subtree succeeds (its failure is not an error).
 
 A CEL error at run time raises ConditionError; the node that evaluated the
-condition fails with it.
+condition fails with it. A costly CEL condition continues off the event loop once it
+has spent its inline share (see ``cel.Expression.evaluate_async``), within the cost limit.
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ class CelCondition:
 
     async def holds(self, ctx: ExecutionContext) -> bool:
         try:
-            return self.expression.evaluate_bool(ctx.blackboard)
+            return await self.expression.evaluate_bool_async(ctx.blackboard)
         except CelError as error:
             raise ConditionError(f"condition '{self.expression.text}': {error}") from None
 

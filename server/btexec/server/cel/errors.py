@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 
 class CelError(Exception):
     """A CEL problem; ``message`` is short and human and never embeds the blackboard."""
@@ -29,3 +31,25 @@ class UnknownKeyError(CelEvaluationError):
     def __init__(self, key: str, expression: str | None = None) -> None:
         super().__init__(f"unknown blackboard key {key!r}", expression)
         self.key = key
+
+
+class CelCostError(CelEvaluationError):
+    """An evaluation went over a cost limit or its deadline; ``limit`` names which one.
+
+    ``meter`` is the meter that ran out (the evaluator uses it to tell its inline part,
+    which may continue off the loop, from the whole budget).
+    """
+
+    def __init__(self, message: str, limit: str, meter: Any = None) -> None:
+        super().__init__(message)
+        self.limit = limit
+        self.meter = meter
+
+
+class CelCostEstimateError(CelCompileError):
+    """The compile-time estimate of an expression's worst case is over the cost limit."""
+
+    def __init__(self, message: str, estimate: float, limit: int) -> None:
+        super().__init__(message)
+        self.estimate = estimate
+        self.limit = limit

@@ -7,6 +7,7 @@ from typing import Any, cast
 
 import celpy
 import lark
+from btexec.server.cel.cost import Meter, install, size
 from btexec.server.cel.functions import _FALSE, _FUNCTIONS, _SYMBOLS, _TRUE, _tn
 from btexec.server.cel.limits import MAX_COMPREHENSION_STEPS
 from btexec.server.cel.tree import Tree, _unwrap
@@ -34,6 +35,8 @@ _WRAPPER_CLASSES: dict[type, Any] = {
     celtypes.BytesType: celtypes.BytesType(b""),
 }
 _QUANTIFIERS = frozenset({"all", "exists", "exists_one"})
+# Functions whose work grows with the size of their arguments (charged by those sizes).
+_TRAVERSING = frozenset({"contains", "startsWith", "endsWith", "string", "bytes"})
 _MISSING = object()
 
 
@@ -88,6 +91,8 @@ class _Evaluator(Evaluator):
         activation: Activation,
         literals: dict[int, Any],
         budget: list[int] | None = None,
+        meter: Meter | None = None,
+        step_costs: dict[int, int] | None = None,
     ) -> None:
         self.ast = ast
         self.base_activation = activation
@@ -95,15 +100,22 @@ class _Evaluator(Evaluator):
         self.level = 0
         self.literals = literals
         self.budget = budget if budget is not None else [MAX_COMPREHENSION_STEPS]
+        self.meter = meter if meter is not None else Meter(1 << 62, "unmetered")
+        self.step_costs = step_costs if step_costs is not None else {}
+        self.step_cost = 1 + self.step_costs.get(id(ast), 1)
 
     def sub_evaluator(self, ast: Tree) -> _Evaluator:
-        return _Evaluator(ast, self.activation, self.literals, self.budget)
+        return _Evaluator(
+            ast, self.activation, self.literals, self.budget, self.meter, self.step_costs
+        )
 
     def set_activation(self, values: Mapping[str, Any]) -> _Evaluator:
         """Binds a macro's variable in a new scope (celpy copies the whole scope instead).
 
-        Every comprehension step passes here, so this is where the step budget is spent.
+        Every comprehension step passes here, so this is where the step budget is spent,
+        and where the step pays for the nodes of the body it is about to evaluate.
         """
+        self.meter.charge(self.step_cost)
         self.budget[0] -= 1
         if self.budget[0] < 0:
             raise CELEvalError(
@@ -258,7 +270,20 @@ class _Evaluator(Evaluator):
             variable = _unwrap(variable)
             if variable.data == "primary" and variable.children[0].data == "ident":
                 return self._quantify(name, children[0], variable.children[0].children[0], body)
+        if name == "min" and len(children) == 2:
+            return self._min(children[0], tree)
         return super().member_dot_arg(tree)
+
+    def _min(self, target_tree: Tree, tree: Tree) -> Any:
+        """celpy's ``list.min()`` extension, paying for the list it scans."""
+        target = self.visit(target_tree)
+        if isinstance(target, CELEvalError):
+            return target
+        self.meter.charge(size(target))
+        try:
+            return min(target)
+        except (ValueError, TypeError) as ex:
+            return CELEvalError(f"no such overload: {_tn(target)}.min()", type(ex), tree=tree)
 
     def _quantify(self, name: str, target_tree: Tree, variable: Any, body: Tree) -> Any:
         target = self.visit(target_tree)
@@ -407,6 +432,10 @@ class _Evaluator(Evaluator):
         for arg in args:
             if isinstance(arg, CELEvalError):
                 return arg
+        if name in _TRAVERSING:
+            self.meter.charge(sum(size(a) for a in args))
+        elif name == "matches" and len(args) == 2:
+            self.meter.charge(size(args[0]) * size(args[1]))  # re2: linear in both
         try:
             return function(*args)
         except (TypeError, AttributeError) as ex:
@@ -438,15 +467,35 @@ class _Evaluator(Evaluator):
 class _Runner(celpy.InterpretedRunner):
     """celpy's interpreted runner, with the name scopes built once and variables read lazily."""
 
-    def __init__(self, environment: celpy.Environment, ast: Tree, literals: dict[int, Any]) -> None:
+    def __init__(
+        self,
+        environment: celpy.Environment,
+        ast: Tree,
+        literals: dict[int, Any],
+        nodes: int = 1,
+        step_costs: dict[int, int] | None = None,
+    ) -> None:
         super().__init__(environment, ast, _FUNCTIONS)
         base = self.new_activation()  # loads the environment's type annotations, once
         self.annotations = base.identifiers
         self.function_map = base.functions
         self.package = environment.package
         self.literals = literals
+        self.nodes = nodes  # what one evaluation pays up front
+        self.step_costs = step_costs or {}
 
-    def evaluate(self, context: Mapping[str, Any]) -> Any:
+    def evaluate(self, context: Mapping[str, Any], meter: Meter | None = None) -> Any:
+        """Evaluates over ``context``, charging ``meter`` (none: unlimited, for tools)."""
+        if meter is None:
+            meter = Meter(1 << 62, "unmetered")
+        previous = install(meter)
+        try:
+            meter.charge(self.nodes)
+            return self._evaluate(context, meter)
+        finally:
+            install(previous)
+
+    def _evaluate(self, context: Mapping[str, Any], meter: Meter) -> Any:
         activation = Activation.__new__(Activation)
         variables = _Variables(context, self.annotations)
         if type(context) is dict and any("." in name for name in context):
@@ -456,4 +505,6 @@ class _Runner(celpy.InterpretedRunner):
         activation.identifiers = variables
         activation.functions = self.function_map
         activation.package = self.package
-        return _Evaluator(self.ast, activation, self.literals).evaluate()
+        return _Evaluator(
+            self.ast, activation, self.literals, meter=meter, step_costs=self.step_costs
+        ).evaluate()

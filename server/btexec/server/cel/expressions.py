@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from typing import Any, Protocol
 
-from btexec.server.cel.errors import CelError, CelEvaluationError, UnknownKeyError
+from btexec.server.cel import worker
+from btexec.server.cel.cost import Meter
+from btexec.server.cel.errors import CelCostError, CelError, CelEvaluationError, UnknownKeyError
 from btexec.server.cel.evaluator import _Runner
 from btexec.server.cel.functions import _BOOLS, _FALSE, _TRUE
+from btexec.server.cel.limits import INLINE_COST
 from btexec.server.cel_values import (
     ConversionError,
     cel_type_name,
@@ -17,16 +20,35 @@ from celpy.evaluation import CELEvalError
 
 
 class Expression(Protocol):
-    """A compiled expression; evaluate it any number of times."""
+    """A compiled expression; evaluate it any number of times.
+
+    ``evaluate`` runs on the calling thread and may spend at most the inline cost
+    (``limits.INLINE_COST``, a few ms: what the event loop can afford). ``evaluate_async``
+    starts the same way and, past the inline cost, continues on the CEL worker thread up to the
+    max cost, so the loop keeps answering. Going over a limit raises :class:`CelCostError`
+    (a :class:`CelEvaluationError`) naming it.
+    """
 
     text: str
+    cost_estimate: float
+    """The compile-time worst case (``estimate.py``), in cost units."""
 
-    def evaluate(self, variables: Mapping[str, Any]) -> Any:
-        """The celpy value of the expression; raises :class:`CelEvaluationError`."""
+    def evaluate(self, variables: Mapping[str, Any], *, max_cost: int | None = None) -> Any:
+        """The celpy value of the expression; raises :class:`CelEvaluationError`.
+
+        ``max_cost`` (default: the inline cost) is for callers off the event loop."""
         ...
 
     def evaluate_bool(self, variables: Mapping[str, Any]) -> bool:
         """The expression as a condition; raises :class:`CelEvaluationError` if not a bool."""
+        ...
+
+    async def evaluate_async(self, variables: Mapping[str, Any]) -> Any:
+        """``evaluate`` with the whole cost limit, its costly part off the event loop."""
+        ...
+
+    async def evaluate_bool_async(self, variables: Mapping[str, Any]) -> bool:
+        """``evaluate_bool`` with the whole cost limit, its costly part off the event loop."""
         ...
 
 
@@ -59,21 +81,87 @@ def _error_message(error: CELEvalError) -> str:
     return message if len(message) <= 300 else message[:297] + "..."
 
 
+class _Snapshot(Mapping[str, Any]):
+    """The blackboard values an expression names, read on the loop for the worker thread.
+
+    The worker must not read the live blackboard (the loop may write it meanwhile); a value
+    that cannot be converted keeps its error, raised where the expression reads it.
+    """
+
+    def __init__(self, variables: Mapping[str, Any], names: frozenset[str]) -> None:
+        self.values: dict[str, Any] = {}
+        self.errors: dict[str, Exception] = {}
+        for name in names:
+            try:
+                self.values[name] = variables[name]
+            except KeyError:
+                continue
+            except ConversionError as error:
+                self.errors[name] = error
+
+    def __getitem__(self, name: str) -> Any:
+        error = self.errors.get(name)
+        if error is not None:
+            raise error
+        return self.values[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.values)
+
+    def __len__(self) -> int:
+        return len(self.values)
+
+
 class _Compiled:
     """An expression evaluated by celpy's interpreter."""
 
-    __slots__ = ("runner", "text")
+    __slots__ = ("cost_estimate", "max_cost", "names", "runner", "text")
 
-    def __init__(self, text: str, runner: _Runner) -> None:
+    def __init__(
+        self,
+        text: str,
+        runner: _Runner,
+        cost_estimate: float = 0.0,
+        max_cost: int = INLINE_COST,
+        names: frozenset[str] = frozenset(),
+    ) -> None:
         self.text = text
         self.runner = runner
+        self.cost_estimate = cost_estimate
+        self.max_cost = max_cost  # the cost limit in force when it was compiled
+        self.names = names  # every identifier it reads (blackboard keys among them)
 
     def __repr__(self) -> str:
         return f"Expression({self.text!r})"
 
-    def evaluate(self, variables: Mapping[str, Any]) -> Any:
+    def _inline_meter(self, max_cost: int | None = None) -> Meter:
+        if max_cost is not None:
+            return Meter(max_cost, "cel max cost")
+        if self.max_cost <= INLINE_COST:
+            return Meter(self.max_cost, "cel max cost")
+        return Meter(INLINE_COST, "cel inline cost")
+
+    def evaluate(self, variables: Mapping[str, Any], *, max_cost: int | None = None) -> Any:
+        return self._run(variables, self._inline_meter(max_cost))
+
+    async def evaluate_async(self, variables: Mapping[str, Any]) -> Any:
+        inline = self._inline_meter()
         try:
-            return self.runner.evaluate(variables)
+            return self._run(variables, inline)
+        except CelCostError as error:
+            if error.meter is not inline or inline.limit >= self.max_cost:
+                raise
+        # Past the loop's share: start again on the worker, with the whole limit.
+        snapshot: Mapping[str, Any] = (
+            dict(variables) if type(variables) is dict else _Snapshot(variables, self.names)
+        )
+        return await worker.run(
+            lambda meter: self._run(snapshot, meter), self.max_cost, "cel max cost"
+        )
+
+    def _run(self, variables: Mapping[str, Any], meter: Meter) -> Any:
+        try:
+            return self.runner.evaluate(variables, meter)
         except CELEvalError as ex:
             missing = _missing_key(ex)
             if missing is not None:
@@ -90,7 +178,12 @@ class _Compiled:
             raise CelEvaluationError(f"evaluation failed: {detail[:200]}", self.text) from None
 
     def evaluate_bool(self, variables: Mapping[str, Any]) -> bool:
-        value = self.evaluate(variables)
+        return self._as_bool(self.evaluate(variables))
+
+    async def evaluate_bool_async(self, variables: Mapping[str, Any]) -> bool:
+        return self._as_bool(await self.evaluate_async(variables))
+
+    def _as_bool(self, value: Any) -> bool:
         if isinstance(value, _BOOLS):
             return bool(value)
         raise CelEvaluationError(
@@ -102,6 +195,7 @@ class _Constant:
     """``true`` or ``false``: no engine needed."""
 
     __slots__ = ("text", "value")
+    cost_estimate = 1.0
 
     def __init__(self, text: str, value: bool) -> None:
         self.text = text
@@ -110,10 +204,16 @@ class _Constant:
     def __repr__(self) -> str:
         return f"Expression({self.text!r})"
 
-    def evaluate(self, variables: Mapping[str, Any]) -> Any:
+    def evaluate(self, variables: Mapping[str, Any], *, max_cost: int | None = None) -> Any:
         return _TRUE if self.value else _FALSE
 
     def evaluate_bool(self, variables: Mapping[str, Any]) -> bool:
+        return self.value
+
+    async def evaluate_async(self, variables: Mapping[str, Any]) -> Any:
+        return _TRUE if self.value else _FALSE
+
+    async def evaluate_bool_async(self, variables: Mapping[str, Any]) -> bool:
         return self.value
 
 
@@ -121,6 +221,7 @@ class _Key:
     """A bare blackboard key: read directly; celpy only when the key is missing."""
 
     __slots__ = ("compiled", "name", "text")
+    cost_estimate = 1.0
 
     def __init__(self, text: str, name: str, compiled: _Compiled) -> None:
         self.text = text
@@ -130,11 +231,17 @@ class _Key:
     def __repr__(self) -> str:
         return f"Expression({self.text!r})"
 
-    def evaluate(self, variables: Mapping[str, Any]) -> Any:
+    def evaluate(self, variables: Mapping[str, Any], *, max_cost: int | None = None) -> Any:
         try:
             return variables[self.name]
         except KeyError:
             return self.compiled.evaluate(variables)  # a type name, or the proper error
+
+    async def evaluate_async(self, variables: Mapping[str, Any]) -> Any:
+        return self.evaluate(variables)  # one read: never costly
+
+    async def evaluate_bool_async(self, variables: Mapping[str, Any]) -> bool:
+        return self.evaluate_bool(variables)
 
     def evaluate_bool(self, variables: Mapping[str, Any]) -> bool:
         try:

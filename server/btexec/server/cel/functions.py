@@ -11,6 +11,7 @@ import re
 from collections.abc import Callable
 from typing import Any
 
+from btexec.server.cel.cost import TEXT_UNIT, charge, size
 from btexec.server.cel_values import (
     EPOCH,
     MessageValue,
@@ -81,6 +82,7 @@ def _map_get(mapping: dict[Any, Any], key: Any) -> tuple[bool, Any]:
 def _map_equal(a: dict[Any, Any], b: dict[Any, Any]) -> bool:
     if len(a) != len(b):
         return False
+    charge(len(a) + 1)
     for key, value in a.items():
         found, other = _map_get(b, key)
         if not found or not _equal(value, other):
@@ -101,17 +103,22 @@ def _equal(a: Any, b: Any) -> bool:
     if isinstance(b, int | float):
         return False
     if isinstance(a, str):
-        return isinstance(b, str) and str(a) == str(b)
+        if not isinstance(b, str):
+            return False
+        charge(min(len(a), len(b)) // TEXT_UNIT + 1)
+        return str(a) == str(b)
     if isinstance(a, bytes):
-        return isinstance(b, bytes) and bytes(a) == bytes(b)
+        if not isinstance(b, bytes):
+            return False
+        charge(min(len(a), len(b)) // TEXT_UNIT + 1)
+        return bytes(a) == bytes(b)
     if a is None or b is None:
         return a is None and b is None
     if isinstance(a, list):
-        return (
-            isinstance(b, list)
-            and len(a) == len(b)
-            and all(_equal(x, y) for x, y in zip(a, b, strict=True))
-        )
+        if not isinstance(b, list) or len(a) != len(b):
+            return False
+        charge(len(a) + 1)
+        return all(_equal(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, MessageValue) or isinstance(b, MessageValue):
         return (
             isinstance(a, MessageValue)
@@ -162,6 +169,8 @@ def _ordering(compare: Callable[[Any, Any], bool], symbol: str) -> Callable[[Any
             if isinstance(a, float) or isinstance(b, float):
                 return _TRUE if compare(float(a), float(b)) else _FALSE  # as cel-spec: lossy
             return _TRUE if compare(int(a), int(b)) else _FALSE
+        if kind in ("string", "bytes"):
+            charge(min(size(a), size(b)))
         return _TRUE if compare(a, b) else _FALSE
 
     return ordered
@@ -176,6 +185,7 @@ def _num_kind(value: Any) -> str | None:
 
 
 _MAX_DURATION_SECONDS = 315_576_000_000  # google.protobuf.Duration's range
+_NUMERIC_ONLY = frozenset({"*", "/", "%"})
 
 
 def _arithmetic(compute: Callable[[Any, Any], Any], symbol: str) -> Callable[[Any, Any], Any]:
@@ -194,6 +204,12 @@ def _arithmetic(compute: Callable[[Any, Any], Any], symbol: str) -> Callable[[An
                 else ""
             )
             return CELEvalError(f"no such overload: {_tn(a)} {symbol} {_tn(b)}{hint}")
+        if symbol == "+":
+            if isinstance(a, list | str | bytes):
+                charge(size(a) + size(b))  # before the copy is made: it may be huge
+        elif symbol in _NUMERIC_ONLY and (kind_a is None or kind_b is None):
+            # Python would repeat a string or list ('x' * n) or format a string ('%s' % x).
+            return CELEvalError(f"no such overload: {_tn(a)} {symbol} {_tn(b)}")
         result = compute(a, b)
         if isinstance(result, datetime.timedelta) and not (
             -_MAX_DURATION_SECONDS <= result.days * 86_400 + result.seconds <= _MAX_DURATION_SECONDS
@@ -223,6 +239,7 @@ def _in(item: Any, container: Any) -> Any:
     if isinstance(container, CELEvalError):
         return container
     if isinstance(container, list):
+        charge(len(container) + 1)
         return _TRUE if any(_equal(item, element) for element in container) else _FALSE
     if isinstance(container, dict) and not isinstance(container, MessageValue):
         if not _valid_key(item) and not isinstance(item, float):

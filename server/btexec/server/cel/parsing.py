@@ -9,8 +9,11 @@ import threading
 import celpy
 import lark
 from btexec.client.blackboard_value import CEL_RESERVED
+from btexec.server.cel import limits
 from btexec.server.cel.checks import _check
-from btexec.server.cel.errors import CelCompileError
+from btexec.server.cel.cost import number
+from btexec.server.cel.errors import CelCompileError, CelCostEstimateError
+from btexec.server.cel.estimate import estimate
 from btexec.server.cel.evaluator import _Runner
 from btexec.server.cel.expressions import Expression, _Compiled, _Constant, _Key
 from btexec.server.cel.limits import MAX_EXPRESSION_LENGTH, MAX_NESTING_DEPTH
@@ -62,9 +65,13 @@ _RESERVED = CEL_RESERVED  # one list for the client (key names) and the engine
 
 
 def compile_expression(
-    text: str, *, container: str | None = None, check: bool = True
+    text: str, *, container: str | None = None, check: bool = True, max_cost: int | None = None
 ) -> Expression:
     """Compiles CEL ``text``; raises :class:`CelCompileError` with the position of the problem.
+
+    The worst case is estimated (``estimate.py``); over ``max_cost`` (default: the limit in
+    force, ``limits.max_cost()``) the expression is refused with :class:`CelCostEstimateError`,
+    and that limit is also what evaluating it may spend.
 
     ``check`` runs btexec's static checks (what a type checker would reject: unknown
     functions, has() without a field selection, malformed macros). ``check=False`` leaves
@@ -102,8 +109,18 @@ def compile_expression(
         literals = _literals(ast)
     except CelCompileError as ex:
         raise CelCompileError(ex.message, text) from None
-    runner = _Runner(environment, ast, literals)
-    compiled = _Compiled(text, runner)
+    limit = limits.max_cost() if max_cost is None else max_cost
+    worst = estimate(ast, literals, give_up_above=limit)
+    if worst.cost > limit:
+        raise CelCostEstimateError(
+            f"CEL cost estimate {number(worst.cost)} exceeds the limit {number(limit)}"
+            " (cel max cost)",
+            worst.cost,
+            limit,
+        )
+    runner = _Runner(environment, ast, literals, worst.nodes, worst.step_costs)
+    names = frozenset(str(n.children[0]) for n in ast.iter_subtrees() if n.data == "ident")
+    compiled = _Compiled(text, runner, worst.cost, limit, names)
     if container is None and _IDENTIFIER.fullmatch(stripped) and stripped not in _RESERVED:
         return _Key(text, stripped, compiled)
     return compiled

@@ -1,0 +1,123 @@
+"""The run-time cost meter: every evaluation pays for the work it does and the sizes it builds.
+
+Why: a comprehension-step budget alone does not bound the work done inside each step
+(``L.map(x, L.map(y, L + L))`` builds 16 million list slots in 40,000 steps). The meter charges
+in *cost units*, one unit being about one parse-tree node evaluated or one list element (or 8
+characters of text) copied, traversed or compared; the figures are in ``limits.py``.
+
+What is charged (see the callers):
+
+* each evaluation: the nodes of the expression; each comprehension step: the nodes of its body;
+* ``+`` of lists, strings and bytes: the size of the result, *before* it is built;
+* ``==``/``!=``, ``in``, ordering of text, ``contains``/``startsWith``/``endsWith``/``matches``,
+  ``string()``/``bytes()``, ``min()``: the sizes they traverse.
+
+An evaluation holds one :class:`Meter`; functions reach it through :func:`charge` (a
+thread-local, because evaluations run on the event loop thread and on the CEL worker thread).
+A meter that runs off the loop also yields the GIL and checks its deadline and cancellation
+every :data:`CHECK_EVERY` units, so the loop keeps answering while it works.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+from btexec.server.cel.errors import CelCostError
+
+CHECK_EVERY = 500
+"""Units between a worker meter's checks of its deadline and cancellation (about 1 ms)."""
+
+TEXT_UNIT = 8
+"""Characters (or bytes) of text that cost one unit, like one list element (8 bytes)."""
+
+
+def number(value: float) -> str:
+    """A limit or estimate as a person reads it: ``20000``, ``1e6``, ``3.2e9``."""
+    if value < 100_000:
+        return f"{value:.0f}"
+    mantissa, exponent = f"{value:.2e}".split("e")
+    mantissa = mantissa.rstrip("0").removesuffix(".")
+    return f"{mantissa}e{int(exponent)}"
+
+
+class Meter:
+    """The cost left to one evaluation; ``charge`` raises :class:`CelCostError` past it."""
+
+    __slots__ = ("cancelled", "deadline", "label", "limit", "next_check", "remaining", "worker")
+
+    def __init__(
+        self, limit: int, label: str, *, deadline: float | None = None, worker: bool = False
+    ) -> None:
+        self.limit = limit
+        self.label = label  # the limit's name, as errors and flags say it
+        self.remaining = limit
+        self.deadline = deadline  # time.monotonic() value, or None
+        self.worker = worker  # yields the GIL at each check (never on the event loop)
+        self.cancelled = False
+        self.next_check = limit - CHECK_EVERY if worker else 0
+
+    @property
+    def spent(self) -> int:
+        return self.limit - self.remaining
+
+    def charge(self, units: int) -> None:
+        self.remaining -= units
+        if self.remaining < self.next_check:
+            self._check()
+
+    def _check(self) -> None:
+        if self.remaining < 0:
+            raise CelCostError(
+                f"CEL evaluation cost exceeds the limit {number(self.limit)} ({self.label})",
+                self.label,
+                self,
+            )
+        if not self.worker:
+            return
+        self.next_check = max(self.remaining - CHECK_EVERY, 0)
+        time.sleep(0)  # let the event loop thread take the GIL
+        if self.cancelled:
+            raise CelCostError("CEL evaluation cancelled", "cancelled", self)
+        if self.deadline is not None and time.monotonic() > self.deadline:
+            raise CelCostError(
+                "CEL evaluation took longer than its deadline (cel evaluation deadline)",
+                "cel evaluation deadline",
+                self,
+            )
+
+
+class _Unmetered(Meter):
+    """Outside any evaluation (compile-time literal building): charges nothing."""
+
+    def charge(self, units: int) -> None:
+        return None
+
+
+class _Current(threading.local):
+    meter: Meter = _Unmetered(0, "unmetered")
+
+
+_CURRENT = _Current()
+
+
+def charge(units: int) -> None:
+    """Charges the evaluation running on this thread."""
+    _CURRENT.meter.charge(units)
+
+
+def install(meter: Meter) -> Meter:
+    """Makes ``meter`` this thread's current one; returns the previous (to restore)."""
+    previous = _CURRENT.meter
+    _CURRENT.meter = meter
+    return previous
+
+
+def size(value: Any) -> int:
+    """What traversing or copying ``value`` costs: elements, entries or text units (>= 1)."""
+    if isinstance(value, str | bytes):
+        return len(value) // TEXT_UNIT + 1
+    if isinstance(value, list | dict):
+        return len(value) + 1
+    return 1
