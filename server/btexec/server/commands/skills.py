@@ -1,7 +1,10 @@
-"""`btexec skills`: the skill catalog, with each skill's parameter and return fields.
+"""`btexec skills`: the skill catalog, with each skill's parameter and return fields, and
+the skill servers with their state.
 
 Fields come from the message descriptors the skill servers publish, so the
-catalog is exactly what a Task's parameters and a CEL expression can use.
+catalog is exactly what a Task's parameters and a CEL expression can use. A server's
+state (SERVING, or UNAVAILABLE since when and why) says whether Tasks can call its skills
+now: a Task calling a skill of an UNAVAILABLE server fails at once.
 """
 
 from __future__ import annotations
@@ -9,13 +12,18 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
+from datetime import UTC, datetime
 
+from btexec.client.tree_files import descriptor_pool_for
 from btexec.server.commands._common import (
+    CALL_TIMEOUT,
     EXIT_OK,
     Client,
     CommandError,
     add_command,
     any_to_json,
+    enum_name,
 )
 from btexec.v1 import skill_pb2
 from google.protobuf import descriptor, descriptor_pool
@@ -27,30 +35,101 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     parser = add_command(sub, "skills", "list the skills and their fields", __doc__ or "", handle)
     parser.add_argument("skill", nargs="?", metavar="SKILL", help="show only this skill")
     parser.add_argument("--json", action="store_true", help="one JSON object per skill")
+    parser.add_argument(
+        "--servers",
+        action="store_true",
+        help="list the skill servers and their state instead (with --json: one object each)",
+    )
 
 
 def handle(args: argparse.Namespace) -> int:
     client = Client.connect(args.address)
     try:
-        skills = client.list_skills()
-        pool = client.pool()
+        response = client.skills.ListSkills(skill_pb2.ListSkillsRequest(), timeout=CALL_TIMEOUT)
     finally:
         client.close()
+    skills = list(response.skills)
+    servers = {server.address: _server_row(server) for server in response.servers}
     if args.skill:
         chosen = [s for s in skills if s.id == args.skill]
         if not chosen:
             known = ", ".join(s.id for s in skills) or "none"
             raise CommandError(f"no skill {args.skill!r} (registered: {known})")
         skills = chosen
-    rows = [_describe(skill, pool) for skill in skills]
+        servers = {a: row for a, row in servers.items() if a == chosen[0].server_address}
+    if args.servers:
+        _print_servers(list(servers.values()), args.json)
+        return EXIT_OK
+    pool = descriptor_pool_for(s.file_descriptor_set for s in skills)
+    rows = [_describe(skill, pool, servers.get(skill.server_address)) for skill in skills]
     if args.json:
         for row in rows:
             print(json.dumps(row))
     elif sys.stdout.isatty():
         _table(rows)
+        _server_table(list(servers.values()))
     else:
         _plain(rows)
+        _plain_servers(list(servers.values()))
     return EXIT_OK
+
+
+def _server_row(server: skill_pb2.SkillServer) -> dict[str, object]:
+    """A server's state for people and scripts: since is ISO 8601 UTC, age in seconds."""
+    since_ns = server.since.ToNanoseconds()
+    row: dict[str, object] = {
+        "address": server.address,
+        "state": enum_name(skill_pb2.SkillServerState, server.state, "SKILL_SERVER_STATE_"),
+        "since": datetime.fromtimestamp(since_ns / 1e9, UTC).isoformat(timespec="seconds"),
+        "for_seconds": round(max(time.time_ns() - since_ns, 0) / 1e9, 1),
+        "skills": list(server.skill_ids),
+    }
+    if server.last_error:
+        row["last_error"] = server.last_error
+    if server.skill_set_change:
+        row["skill_set_change"] = server.skill_set_change
+    return row
+
+
+def _server_line(row: dict[str, object]) -> str:
+    line = f"{row['address']}  {row['state']} since {row['since']} ({row['for_seconds']} s)"
+    if row["state"] != "SERVING" and "last_error" in row:
+        line += f": {row['last_error']}"
+    if "skill_set_change" in row:
+        line += f"; skill set changed: {row['skill_set_change']}"
+    return line
+
+
+def _print_servers(rows: list[dict[str, object]], as_json: bool) -> None:
+    for row in rows:
+        print(json.dumps(row) if as_json else _server_line(row))
+
+
+def _plain_servers(rows: list[dict[str, object]]) -> None:
+    if rows:
+        print("skill servers:")
+        for row in rows:
+            print(f"  {_server_line(row)}")
+
+
+def _server_table(rows: list[dict[str, object]]) -> None:
+    if not rows:
+        return
+    table = Table(title=f"{len(rows)} skill servers")
+    for column in ("server", "state", "since", "last error"):
+        table.add_column(column, no_wrap=column != "last error")
+    for row in rows:
+        colour = "green" if row["state"] == "SERVING" else "red"
+        notes = [str(row.get("last_error", "")) if row["state"] != "SERVING" else ""]
+        if "skill_set_change" in row:
+            notes.append(f"skill set changed: {row['skill_set_change']}")
+        table.add_row(
+            str(row["address"]),
+            f"[{colour}]{row['state']}[/]",
+            f"{row['since']} ({row['for_seconds']} s)",
+            "\n".join(note for note in notes if note),
+        )
+    Console().print(table)
 
 
 def _fields(pool: descriptor_pool.DescriptorPool, full_name: str) -> list[str]:
@@ -105,7 +184,11 @@ _SCALARS = {
 }
 
 
-def _describe(skill: skill_pb2.Skill, pool: descriptor_pool.DescriptorPool) -> dict[str, object]:
+def _describe(
+    skill: skill_pb2.Skill,
+    pool: descriptor_pool.DescriptorPool,
+    server: dict[str, object] | None,
+) -> dict[str, object]:
     row: dict[str, object] = {
         "id": skill.id,
         "description": skill.description,
@@ -115,6 +198,9 @@ def _describe(skill: skill_pb2.Skill, pool: descriptor_pool.DescriptorPool) -> d
         "returns": _fields(pool, skill.return_type),
         "server": skill.server_address,
     }
+    if server is not None:
+        row["server_state"] = server["state"]
+        row["server_since"] = server["since"]
     if skill.HasField("default_parameters"):
         defaults = any_to_json(skill.default_parameters, pool)
         if defaults:
@@ -124,7 +210,8 @@ def _describe(skill: skill_pb2.Skill, pool: descriptor_pool.DescriptorPool) -> d
 
 def _plain(rows: list[dict[str, object]]) -> None:
     for row in rows:
-        print(f"{row['id']}  ({row['server']})")
+        state = f", {row['server_state']}" if "server_state" in row else ""
+        print(f"{row['id']}  ({row['server']}{state})")
         if row["description"]:
             print(f"  {row['description']}")
         for label, type_key, fields_key in (
@@ -142,14 +229,18 @@ def _plain(rows: list[dict[str, object]]) -> None:
 def _table(rows: list[dict[str, object]]) -> None:
     table = Table(title=f"{len(rows)} skills", show_lines=True)
     table.add_column("skill", style="bold cyan", no_wrap=True)
+    table.add_column("server", no_wrap=True)
     table.add_column("parameters")
     table.add_column("returns")
     table.add_column("description", style="bright_black")
     for row in rows:
         params, returns = row["parameters"], row["returns"]
         assert isinstance(params, list) and isinstance(returns, list)
+        state = row.get("server_state", "")
+        colour = "green" if state == "SERVING" else "red"
         table.add_row(
             str(row["id"]),
+            f"{row['server']}\n[{colour}]{state}[/]",
             f"[bright_black]{row['parameter_type']}[/]\n" + "\n".join(params),
             f"[bright_black]{row['return_type']}[/]\n" + "\n".join(returns),
             str(row["description"]),
