@@ -18,6 +18,7 @@ btexec's are); a sync handler keeps grpc's own decoding.
 
 from __future__ import annotations
 
+import asyncio
 import inspect
 import logging
 from collections.abc import AsyncIterator, Awaitable, Callable
@@ -112,7 +113,9 @@ async def _requests(iterator: AsyncIterator[Any], context: _Bounded) -> AsyncIte
         yield await _checked(request, context)
 
 
-def _wrap_unary_request(behavior: Callable[..., Any]) -> Callable[..., Any] | None:
+def _wrap_unary_request(
+    behavior: Callable[..., Any], response_streaming: bool
+) -> Callable[..., Any] | None:
     """A unary-request behavior that refuses an Undecodable request before running."""
     if inspect.isasyncgenfunction(behavior):
 
@@ -131,6 +134,17 @@ def _wrap_unary_request(behavior: Callable[..., Any]) -> Callable[..., Any] | No
             return await behavior(request, bounded_context)
 
         return unary
+    if not response_streaming:  # a sync method (e.g. grpc health's unimplemented List)
+
+        async def in_thread(request: Any, context: Context) -> Any:
+            bounded_context = _Bounded(context)
+            await _checked(request, bounded_context)
+            try:
+                return await asyncio.to_thread(behavior, request, bounded_context)
+            except NotImplementedError:  # a generated base method: UNIMPLEMENTED, not a crash
+                await context.abort(grpc.StatusCode.UNIMPLEMENTED, "method not implemented")
+
+        return in_thread
     return None
 
 
@@ -165,7 +179,7 @@ def checked(handler: Handler) -> Handler:
         behavior = _wrap_stream_request(getattr(handler, field))
     else:
         field = "unary_stream" if handler.response_streaming else "unary_unary"
-        behavior = _wrap_unary_request(getattr(handler, field))
+        behavior = _wrap_unary_request(getattr(handler, field), handler.response_streaming)
     if behavior is None:
         return handler
     decode = _decoder(deserialize, _type_name(deserialize))
