@@ -13,6 +13,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import NoReturn
 
+from btexec.server import cel
 from btexec.server.app import Config, Executive, StartupError
 from btexec.server.compiler import Limits
 from btexec.server.operations import Retention
@@ -26,6 +27,13 @@ def _positive(text: str) -> int:
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
+def _cel_cost(text: str) -> int:
+    value = _positive(text)
+    if value < cel.INLINE_COST:
+        raise argparse.ArgumentTypeError(f"must be at least {cel.INLINE_COST}, got {value}")
     return value
 
 
@@ -92,6 +100,15 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         default=Limits.max_tree_bytes,
         metavar="BYTES",
         help="largest CreateOperation tree, serialized (default %(default)s)",
+    )
+    serve.add_argument(
+        "--max-cel-cost",
+        type=_cel_cost,
+        default=cel.MAX_COST,
+        metavar="UNITS",
+        help="cost limit of one CEL evaluation, in units of about one node evaluated or one "
+        "list element (8 characters) built or traversed; an expression estimated over it is "
+        "refused at create time, one going over it at run time fails (default %(default)s)",
     )
     serve.add_argument(
         "--max-live-operations",
@@ -261,6 +278,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         format="%(asctime)s %(levelname)s %(name)s: %(message)s",
     )
     if args.command == "serve":
+        cel.set_max_cost(args.max_cel_cost)  # one limit for the whole process
         return asyncio.run(serve(_config(args)))
     handler = getattr(args, "handler", None)
     if handler is None:

@@ -15,7 +15,13 @@ from typing import cast
 
 from btexec.server import conditions as cond
 from btexec.server.assignments import PathError, check_path, parse_path
-from btexec.server.cel import CelCompileError, CelError, Expression, compile_expression
+from btexec.server.cel import (
+    CelCompileError,
+    CelCostEstimateError,
+    CelError,
+    Expression,
+    compile_expression,
+)
 from btexec.server.cel_values import cel_type_name
 from btexec.server.context import SkillInvoker
 from btexec.server.nodes.backoff import BackoffError, backoff_of
@@ -404,6 +410,8 @@ class _Compiler:
             raise TreeError(path, "empty CEL expression")
         try:
             expression = compile_expression(text)
+        except CelCostEstimateError as error:  # names the limit: "... (cel max cost)"
+            raise TreeError(path, str(error)) from None
         except CelCompileError as error:
             raise TreeError(path, f"CEL does not compile: {error}") from None
         if boolean:

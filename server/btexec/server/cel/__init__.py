@@ -12,13 +12,23 @@ What btexec adds to celpy 0.5.0 (see ../shared/notes/cel.md):
   (``1 + 1u``, ``1.5 + 1``) is an error, as the spec says, with a hint to convert.
 * Short, human errors: "unknown blackboard key 'foo'", "no such field 'scroe' on
   pkg.PoseResult", "index 3 out of range for a list of size 3" — never the whole activation.
-* Bounded cost: at most :data:`MAX_COMPREHENSION_STEPS` comprehension steps per evaluation;
-  expressions over :data:`MAX_EXPRESSION_LENGTH` characters or nested deeper
-  than :data:`MAX_NESTING_DEPTH` are rejected at compile time; ``duration()`` parses its
-  string with a linear-time pattern instead of celpy's exponential one; ``timestamp()``
-  strings are length-limited. Unknown functions and malformed macros are compile errors
-  (what a type checker would say; unchecked CEL makes them run-time errors, ``check=False``).
-  ``matches()`` still uses Python's backtracking ``re`` on the pattern given: not bounded.
+* Bounded cost (``cost.py``, ``estimate.py``): every evaluation pays, in cost units, for the
+  nodes it evaluates and the sizes it builds, copies, traverses and compares; past the limit
+  in force (:data:`MAX_COST` by default, "cel max cost", ``btexec serve --max-cel-cost``) it
+  fails with :class:`CelCostError` naming the limit. At compile time the worst case is
+  estimated from the sizes of literals (comprehension nesting multiplies, ``+`` costs its
+  result's size) and an expression over the limit is refused with
+  :class:`CelCostEstimateError`. ``evaluate`` may spend only :data:`INLINE_COST` (the event
+  loop's share, a few ms); ``evaluate_async`` then continues on the CEL worker thread
+  (``worker.py``), which yields the GIL as it goes and stops at a deadline. Also at most
+  :data:`MAX_COMPREHENSION_STEPS` comprehension steps per evaluation; expressions over
+  :data:`MAX_EXPRESSION_LENGTH` characters or nested deeper than :data:`MAX_NESTING_DEPTH`
+  are rejected at compile time; ``duration()`` parses its string with a linear-time pattern
+  instead of celpy's exponential one; ``timestamp()`` strings are length-limited;
+  ``matches()`` is RE2 (linear time), charged by text x pattern size; ``*``, ``/`` and ``%``
+  take numbers only (Python would repeat strings and lists, or format strings). Unknown
+  functions and malformed macros are compile errors (what a type checker would say;
+  unchecked CEL makes them run-time errors, ``check=False``).
 * Messages (``cel_values.MessageValue``) read absent fields as their defaults and answer
   ``has(m.f)`` from field presence; ``all``/``exists``/``exists_one`` follow CEL's error
   rules; comprehension variables shadow blackboard keys; ``0.0/0.0`` is NaN; string and
@@ -33,33 +43,46 @@ Engine choices: celpy's tree-walking interpreter (``InterpretedRunner`` subclass
 ``CompiledRunner`` (module globals, no custom functions). One shared ``celpy.Environment``;
 compiling holds a lock (celpy's parser stores the text on a shared object); evaluation
 builds a fresh evaluator and activation per call and touches no shared mutable state, so it
-is safe from any thread, although btexec evaluates on the asyncio loop thread only.
+is safe from any thread: btexec evaluates on the asyncio loop thread, and costly evaluations on
+the CEL worker thread over a snapshot of the blackboard values they name.
 ``celpy.Environment()`` calls ``sys.setrecursionlimit(2500)``; btexec creates it once and
 keeps the higher of that and the limit already set.
 """
 
 from btexec.server.cel.errors import (
     CelCompileError,
+    CelCostError,
+    CelCostEstimateError,
     CelError,
     CelEvaluationError,
     UnknownKeyError,
 )
 from btexec.server.cel.expressions import Expression
 from btexec.server.cel.limits import (
+    INLINE_COST,
     MAX_COMPREHENSION_STEPS,
+    MAX_COST,
     MAX_EXPRESSION_LENGTH,
     MAX_NESTING_DEPTH,
+    max_cost,
+    set_max_cost,
 )
 from btexec.server.cel.parsing import compile_expression
 
 __all__ = [
+    "INLINE_COST",
     "MAX_COMPREHENSION_STEPS",
+    "MAX_COST",
     "MAX_EXPRESSION_LENGTH",
     "MAX_NESTING_DEPTH",
     "CelCompileError",
+    "CelCostError",
+    "CelCostEstimateError",
     "CelError",
     "CelEvaluationError",
     "Expression",
     "UnknownKeyError",
     "compile_expression",
+    "max_cost",
+    "set_max_cost",
 ]

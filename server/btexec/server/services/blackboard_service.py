@@ -11,7 +11,13 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 import grpc
 from btexec.server import cel_values
 from btexec.server.blackboard import Blackboard
-from btexec.server.cel import CelCompileError, CelError, UnknownKeyError, compile_expression
+from btexec.server.cel import (
+    CelCompileError,
+    CelCostError,
+    CelError,
+    UnknownKeyError,
+    compile_expression,
+)
 from btexec.server.operations import ErrorKind, OperationError, OperationManager
 from btexec.server.services.errors import operation_id, store_read, translated
 from btexec.server.services.value_pages import page_of_values
@@ -142,12 +148,14 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
     @translated
     async def Evaluate(self, request: bb.EvaluateRequest, context: Context) -> bb.EvaluateResponse:
         board = await self._board(request.operation)
-        try:
-            expression = compile_expression(request.cel_expression)
-        except CelCompileError as error:
+        try:  # parsing 4 KB takes celpy ~0.3 s: off the loop, like CreateOperation's compile
+            expression = await asyncio.to_thread(compile_expression, request.cel_expression)
+        except CelCompileError as error:  # a cost estimate over the limit names it
             raise OperationError(ErrorKind.INVALID, f"cel_expression: {error}") from None
-        try:
-            result = expression.evaluate(board)
+        try:  # past its inline share, the evaluation continues off the loop
+            result = await expression.evaluate_async(board)
+        except CelCostError as error:
+            raise OperationError(ErrorKind.EXHAUSTED, f"cel_expression: {error}") from None
         except UnknownKeyError as error:
             raise OperationError(
                 ErrorKind.NOT_FOUND, f"'{request.cel_expression}': {error}"
@@ -156,6 +164,9 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             raise OperationError(
                 ErrorKind.PRECONDITION, f"'{request.cel_expression}': {error}"
             ) from None
-        return bb.EvaluateResponse(
-            value=cel_values.cel_to_value(result), cel_type=cel_values.cel_type_name(result)
+        value = (  # a large list or map (up to the cost limit) converts off the loop too
+            await asyncio.to_thread(cel_values.cel_to_value, result)
+            if isinstance(result, list | dict)
+            else cel_values.cel_to_value(result)
         )
+        return bb.EvaluateResponse(value=value, cel_type=cel_values.cel_type_name(result))
