@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import asyncio
+import socket
+import threading
 import time
 from collections.abc import AsyncIterator, Iterator
+from contextlib import contextmanager
 
 import grpc
 import pytest
@@ -59,3 +62,41 @@ async def wait_for_output(server: ServerProcess, *parts: str, within: float) -> 
             printed = "".join(server.output[-20:])
             pytest.fail(f"no line with {parts} within {within} s; last output:\n{printed}")
         await asyncio.sleep(0.005)
+
+
+class BlackHole:
+    """A listening socket that accepts connections and never answers: a registration to it
+    can only end at its deadline. `dialed` is set once something connected."""
+
+    def __init__(self) -> None:
+        self._socket = socket.socket()
+        self._socket.bind(("127.0.0.1", 0))
+        self._socket.listen(16)
+        self.address = f"127.0.0.1:{self._socket.getsockname()[1]}"
+        self.dialed = threading.Event()
+        self.accepted: list[socket.socket] = []
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                connection, _ = self._socket.accept()
+            except OSError:  # closed
+                return
+            self.accepted.append(connection)
+            self.dialed.set()
+
+    def close(self) -> None:
+        self._socket.close()
+        for connection in self.accepted:
+            connection.close()
+
+
+@contextmanager
+def black_holes(count: int) -> Iterator[list[BlackHole]]:
+    holes = [BlackHole() for _ in range(count)]
+    try:
+        yield holes
+    finally:
+        for hole in holes:
+            hole.close()

@@ -90,6 +90,7 @@ def test_descriptor_set_holds_transitive_dependencies_in_order() -> None:
     assert set(files[:-1]) == {
         "google/protobuf/any.proto",
         "google/protobuf/descriptor.proto",
+        "google/protobuf/duration.proto",
         "google/protobuf/timestamp.proto",
     }
     both = file_descriptor_set([basic_pb2.EchoParams, struct_pb2.ListValue, basic_pb2.Pose])

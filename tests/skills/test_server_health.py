@@ -7,9 +7,7 @@ deadline), never slept for.
 
 from __future__ import annotations
 
-import socket
 import subprocess
-import threading
 import time
 from collections.abc import Iterator
 from contextlib import ExitStack, contextmanager
@@ -22,7 +20,7 @@ from btexec.v1 import executive_pb2_grpc, skill_pb2, skill_pb2_grpc
 from google.longrunning import operations_pb2
 
 from tests.integration.trees import Counter, echo, task, tree
-from tests.skills.conftest import extra_skills_argv
+from tests.skills.conftest import black_holes, extra_skills_argv
 from tests.support.processes import (
     BTEXEC,
     PYTHON,
@@ -38,44 +36,6 @@ R = bt.FailureReason
 SERVING = skill_pb2.SKILL_SERVER_STATE_SERVING
 UNAVAILABLE = skill_pb2.SKILL_SERVER_STATE_UNAVAILABLE
 CHANGED_SKILLS = str(REPO / "tests" / "skills" / "changed_skills.py")
-
-
-class BlackHole:
-    """A listening socket that accepts connections and never answers: a registration to it
-    can only end at its deadline. `dialed` is set once something connected."""
-
-    def __init__(self) -> None:
-        self._socket = socket.socket()
-        self._socket.bind(("127.0.0.1", 0))
-        self._socket.listen(16)
-        self.address = f"127.0.0.1:{self._socket.getsockname()[1]}"
-        self.dialed = threading.Event()
-        self._accepted: list[socket.socket] = []
-        threading.Thread(target=self._accept, daemon=True).start()
-
-    def _accept(self) -> None:
-        while True:
-            try:
-                connection, _ = self._socket.accept()
-            except OSError:  # closed
-                return
-            self._accepted.append(connection)
-            self.dialed.set()
-
-    def close(self) -> None:
-        self._socket.close()
-        for connection in self._accepted:
-            connection.close()
-
-
-@contextmanager
-def black_holes(count: int) -> Iterator[list[BlackHole]]:
-    holes = [BlackHole() for _ in range(count)]
-    try:
-        yield holes
-    finally:
-        for hole in holes:
-            hole.close()
 
 
 @contextmanager
