@@ -8,7 +8,10 @@ from collections.abc import Awaitable, Callable
 from typing import Any, NoReturn, TypeVar
 
 import grpc
+from btexec.server import durations
+from btexec.server.names import MAX_NAME_CHARS, too_long
 from btexec.server.operations import ErrorKind, OperationError
+from google.protobuf import duration_pb2
 
 CODES = {
     ErrorKind.INVALID: grpc.StatusCode.INVALID_ARGUMENT,
@@ -55,8 +58,32 @@ async def abort(context: grpc.aio.ServicerContext[Any, Any], error: OperationErr
     raise AssertionError("unreachable")
 
 
+def short(value: str, field: str, limit: int = MAX_NAME_CHARS) -> str:
+    """The value when it is at most `limit` characters (btexec.server.names); otherwise
+    INVALID_ARGUMENT naming the limit, before any lookup could quote it back."""
+    problem = too_long(value, field, limit)
+    if problem is not None:
+        raise OperationError(ErrorKind.INVALID, problem)
+    return value
+
+
 def operation_id(name: str, field: str = "name") -> str:
     """'operations/abc' -> 'abc'; a bare id is accepted too."""
     if not name:
         raise OperationError(ErrorKind.INVALID, f"{field} is empty; expected operations/{{id}}")
-    return name.removeprefix("operations/")
+    return short(name, field).removeprefix("operations/")
+
+
+def blackboard_key(key: str, field: str = "key") -> str:
+    """A key a request names: not empty, at most MAX_NAME_CHARS characters."""
+    if not key:
+        raise OperationError(ErrorKind.INVALID, f"{field} is empty")
+    return short(key, field)
+
+
+def request_timeout(duration: duration_pb2.Duration, field: str = "timeout") -> float:
+    """A request's timeout in seconds (btexec.server.durations: range, signs, at most 30 days)."""
+    try:
+        return durations.timeout(duration, field)
+    except durations.DurationError as error:
+        raise OperationError(ErrorKind.INVALID, str(error)) from None
