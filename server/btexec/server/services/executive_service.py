@@ -9,7 +9,14 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 import grpc
 from btexec.server.events import RecordBroken, to_proto
 from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
-from btexec.server.services.errors import abort, operation_id, store_read, translated
+from btexec.server.services.errors import (
+    abort,
+    operation_id,
+    request_timeout,
+    short,
+    store_read,
+    translated,
+)
 from btexec.server.services.limits import check_tree_bytes
 from btexec.server.services.messages import operation_message, record_message
 from btexec.server.services.watchers import Watchers
@@ -107,6 +114,10 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         if request.page_size < 0:
             raise OperationError(ErrorKind.INVALID, "page_size is negative")
         size = min(request.page_size or 100, MAX_PAGE)
+        for state in request.states:
+            if state not in ex.OperationState.values():
+                raise OperationError(ErrorKind.INVALID, f"states: unknown state {state}")
+        short(request.page_token, "page_token")
         if (
             request.page_token
             and await store_read(self.manager.store.get_operation, request.page_token) is None
@@ -133,7 +144,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
     ) -> operations_pb2.Operation:
         timeout = None
         if request.HasField("timeout"):
-            timeout = request.timeout.ToTimedelta().total_seconds()
+            timeout = request_timeout(request.timeout)
         remaining = context.time_remaining()
         if remaining is not None:
             timeout = remaining - 0.05 if timeout is None else min(timeout, remaining - 0.05)
