@@ -19,7 +19,13 @@ from btexec.server.cel import (
     compile_expression,
 )
 from btexec.server.operations import ErrorKind, OperationError, OperationManager
-from btexec.server.services.errors import operation_id, store_read, translated
+from btexec.server.services.errors import (
+    blackboard_key,
+    operation_id,
+    request_timeout,
+    store_read,
+    translated,
+)
 from btexec.server.services.value_pages import page_of_values
 from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import blackboard_pb2_grpc
@@ -62,6 +68,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
 
     @translated
     async def GetValue(self, request: bb.GetValueRequest, context: Context) -> bb.BlackboardValue:
+        blackboard_key(request.key)
         board = await self._board(request.operation)
         if request.key not in board:
             raise OperationError(
@@ -91,8 +98,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         return self._value(board, request.key)
 
     def _check_write(self, key: str, value: any_pb2.Any) -> None:
-        if not key:
-            raise OperationError(ErrorKind.INVALID, "key is empty")
+        blackboard_key(key)
         if not value.type_url:
             raise OperationError(ErrorKind.INVALID, "value: missing (an Any with a type_url)")
         if value.ByteSize() > MAX_VALUE_BYTES:
@@ -112,6 +118,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
     async def DeleteValue(
         self, request: bb.DeleteValueRequest, context: Context
     ) -> empty_pb2.Empty:
+        blackboard_key(request.key)
         if not self._live_board(request.operation).remove(request.key):
             raise OperationError(ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}'")
         return empty_pb2.Empty()
@@ -120,13 +127,8 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
     async def AwaitValue(
         self, request: bb.AwaitValueRequest, context: Context
     ) -> bb.BlackboardValue:
-        timeout = None
-        if request.HasField("timeout"):
-            timeout = request.timeout.ToTimedelta().total_seconds()
-        if not request.key:
-            raise OperationError(ErrorKind.INVALID, "key is empty")
-        if timeout is not None and timeout < 0:
-            raise OperationError(ErrorKind.INVALID, f"timeout is negative ({timeout} s)")
+        timeout = request_timeout(request.timeout) if request.HasField("timeout") else None
+        blackboard_key(request.key)
         ident = operation_id(request.operation, "operation")
         board = await self._board(request.operation)
         if ident not in self.manager.operations and request.key not in board:
