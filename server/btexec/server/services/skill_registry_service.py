@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias
 
 import grpc
+from btexec.server.names import MAX_NAME_CHARS
 from btexec.server.skill_registry import (
     MAX_REGISTER_TIMEOUT,
     InvalidSkillServerAddress,
@@ -55,6 +56,12 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
     ) -> skill_pb2.Skill:
         if not request.id:
             await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, "id: required")
+        if len(request.id) > MAX_NAME_CHARS:
+            await _abort(
+                context,
+                grpc.StatusCode.INVALID_ARGUMENT,
+                f"id is {len(request.id):,} characters; the limit is {MAX_NAME_CHARS}",
+            )
         info = self._registry.get(request.id)
         if info is None:
             known = ", ".join(skill.id for skill in self._registry.skills()) or "none"
