@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import cast
 
 from btexec.server import conditions as cond
+from btexec.server import durations
 from btexec.server.assignments import PathError, check_path, parse_path
 from btexec.server.cel import (
     CelCompileError,
@@ -24,6 +25,7 @@ from btexec.server.cel import (
 )
 from btexec.server.cel_values import cel_type_name
 from btexec.server.context import SkillInvoker
+from btexec.server.names import too_long
 from btexec.server.nodes.backoff import BackoffError, backoff_of
 from btexec.server.nodes.base import RuntimeNode
 from btexec.server.nodes.choices import Branch, Fallback, Selector
@@ -50,10 +52,16 @@ class TreeError(ValueError):
         self.message = message
 
 
+DECODABLE_DEPTH = 47
+"""The deepest tree a request can carry, and the largest --max-depth: protobuf decodes at most
+100 nested messages, and a level of Sequence, Parallel, Retry, Loop or Branch takes 2 (SubTree,
+Selector and Fallback levels take 3, so 31 of them fit; a condition tree's level up to 5)."""
+
+
 @dataclass
 class Limits:
     max_nodes: int = 100_000
-    max_depth: int = 64
+    max_depth: int = DECODABLE_DEPTH
     # What a client may pile up (each a `btexec serve` flag; README "Limits").
     max_tree_bytes: int = 2 * 1024 * 1024  # a CreateOperation request, serialized
     max_live_operations: int = 1000  # ACCEPTED, RUNNING, SUSPENDED or CANCELING at once
@@ -104,6 +112,8 @@ class _Compiler:
     def tree(self, tree: bt.BehaviorTree, path: str, default_id: str, depth: int) -> RuntimeNode:
         if not tree.tree_id:
             tree.tree_id = default_id
+        elif problem := too_long(tree.tree_id, "tree_id"):
+            raise TreeError(path or "behavior_tree", problem)
         elif not TREE_ID.match(tree.tree_id):
             raise TreeError(
                 _join(path, "tree_id"), f"'{tree.tree_id}' must match [a-zA-Z0-9][a-zA-Z0-9_-]*"
@@ -304,6 +314,8 @@ class _Compiler:
         cpath = f"{path}.call_behavior"
         if not call.skill_id:
             raise TreeError(f"{cpath}.skill_id", "missing")
+        if problem := too_long(call.skill_id, "skill_id"):
+            raise TreeError(cpath, problem)
         info = self.skills.get(call.skill_id)
         if info is None:
             raise TreeError(
@@ -336,10 +348,11 @@ class _Compiler:
             expression = self.expression(assignment.cel_expression, f"{apath}.cel_expression")
             assignments.append((assignment.parameter_path, parsed, expression))
         timeout: float | None = None
-        if call.HasField("timeout"):
-            timeout = call.timeout.ToTimedelta().total_seconds()
-            if timeout <= 0:
-                raise TreeError(f"{cpath}.timeout", f"must be positive, got {timeout} s")
+        if call.HasField("timeout"):  # range, signs, positive, at most 30 days
+            try:
+                timeout = durations.timeout(call.timeout, f"{cpath}.timeout", positive=True)
+            except durations.DurationError as error:
+                raise TreeError(error.field, error.message) from None
         return Task(
             *args, call.skill_id, parameters, tuple(assignments), call.return_value_name, timeout
         )
