@@ -15,7 +15,7 @@ from typing import NoReturn
 
 from btexec.server import cel
 from btexec.server.app import Config, Executive, StartupError
-from btexec.server.compiler import Limits
+from btexec.server.compiler import DECODABLE_DEPTH, Limits
 from btexec.server.operations import Retention
 from btexec.server.security.config import add_serve_flags, security_config
 
@@ -27,6 +27,16 @@ def _positive(text: str) -> int:
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
+def _depth(text: str) -> int:
+    """A depth protobuf can decode: deeper trees could never arrive (DECODABLE_DEPTH)."""
+    value = _positive(text)
+    if value > DECODABLE_DEPTH:
+        raise argparse.ArgumentTypeError(
+            f"at most {DECODABLE_DEPTH} (protobuf decodes no deeper request), got {value}"
+        )
     return value
 
 
@@ -90,9 +100,10 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     )
     serve.add_argument(
         "--max-depth",
-        type=_positive,
+        type=_depth,
         default=Limits.max_depth,
-        help="deepest tree accepted (default %(default)s)",
+        help=f"deepest tree accepted, in levels (default and most: {DECODABLE_DEPTH}; SubTree, "
+        "Selector and Fallback levels count 3 toward protobuf's nesting limit, so at most 31)",
     )
     serve.add_argument(
         "--max-tree-bytes",
