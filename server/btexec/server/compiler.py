@@ -25,6 +25,7 @@ from btexec.server.cel import (
 )
 from btexec.server.cel_values import cel_type_name
 from btexec.server.context import SkillInvoker
+from btexec.server.memory import LARGE_TREE_NODES, release_free_memory
 from btexec.server.names import too_long
 from btexec.server.nodes.backoff import BackoffError, backoff_of
 from btexec.server.nodes.base import RuntimeNode
@@ -34,6 +35,7 @@ from btexec.server.nodes.leaves import Debug, Fail, RemoveValue, SetValue
 from btexec.server.nodes.repeats import Loop, Retry
 from btexec.server.nodes.subtree import SubTree
 from btexec.server.nodes.task import Task
+from btexec.server.tree_walk import count_nodes
 from btexec.v1 import behavior_tree_pb2 as bt
 from celpy import celtypes
 from google.protobuf import any_pb2
@@ -106,6 +108,7 @@ class _Compiler:
         self.count = 0
         self.compiled: dict[tuple[str, bool], Expression] = {}
         self.counters: dict[str, str] = {}  # counter keys of the enclosing Loops/Retries
+        self.parameters: dict[tuple[type[Message], bytes], Message] = {}
 
     # -- trees ---------------------------------------------------------------
 
@@ -323,8 +326,8 @@ class _Compiler:
                 f"unknown skill '{call.skill_id}' (not offered by any registered skill server)",
             )
         parameter_class = info.parameter_class
-        parameters = parameter_class()
         expected = parameter_class.DESCRIPTOR.full_name
+        data = b""
         if call.HasField("parameters"):
             got = call.parameters.type_url.rsplit("/", 1)[-1]
             if got != expected:
@@ -333,10 +336,17 @@ class _Compiler:
                     f"skill '{call.skill_id}' takes "
                     f"{expected}, got {got or 'an Any without type_url'}",
                 )
+            data = call.parameters.value
+        # Tasks with equal parameters share one message (about 600 bytes each): a Task never
+        # changes it, assignments are written into a copy.
+        parameters = self.parameters.get((parameter_class, data))
+        if parameters is None:
+            parameters = parameter_class()
             try:
-                parameters.ParseFromString(call.parameters.value)
+                parameters.ParseFromString(data)
             except DecodeError as error:
                 raise TreeError(f"{cpath}.parameters", f"not a valid {expected}: {error}") from None
+            self.parameters[(parameter_class, data)] = parameters
         assignments = []
         for i, assignment in enumerate(call.assignments):
             apath = f"{cpath}.assignments[{i}]"
@@ -458,8 +468,21 @@ def compile_tree(
     tree: bt.BehaviorTree, skills: SkillInvoker, resolve: AnyResolver, limits: Limits | None = None
 ) -> CompiledTree:
     """Validate and load a copy of the tree; raises TreeError."""
+    limits = limits or Limits()
+    # Counted before anything is built: a refused tree leaves no runtime nodes behind.
+    count = count_nodes(tree, limits.max_nodes)
+    if count > limits.max_nodes:
+        release_free_memory()  # what counting a huge tree allocated
+        raise TreeError(
+            "root",
+            f"tree has more than {limits.max_nodes} nodes (the executive's limit, --max-nodes)",
+        )
     copy = bt.BehaviorTree()
     copy.CopyFrom(tree)
-    compiler = _Compiler(skills, resolve, limits or Limits())
-    root = compiler.tree(copy, "", copy.tree_id or "root", 0)
+    compiler = _Compiler(skills, resolve, limits)
+    try:
+        root = compiler.tree(copy, "", copy.tree_id or "root", 0)
+    finally:
+        if count >= LARGE_TREE_NODES:
+            release_free_memory()  # the compiler's scratch (paths, ids), or a refused tree
     return CompiledTree(copy, root, compiler.pairs)
