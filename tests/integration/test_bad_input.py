@@ -118,7 +118,10 @@ BAD_TREES: dict[str, tuple[Callable[[], bt.BehaviorTree | bt.Node], str]] = {
         lambda: task(Counter(), "echo", assign={"values[*].x[": "1"}),
         "parameter_path",
     ),
-    "negative timeout": (lambda: task(Counter(), "noop", timeout=-1), "timeout: must be positive"),
+    "negative timeout": (
+        lambda: task(Counter(), "noop", timeout=-1),
+        "timeout: -1 s is negative; a timeout must be positive",
+    ),
     "tree deeper than the limit": (lambda: _deep(30), "deeper than 20 levels"),
     "unknown Data proto type": (_data_unknown_type, "no.such.Message"),
     "malformed tree id": (_bad_tree_id, "tree_id: 'has spaces!' must match"),
