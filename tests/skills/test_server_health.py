@@ -180,9 +180,18 @@ def test_past_sixteen_pending_registrations_is_resource_exhausted() -> None:
 
 
 @pytest.mark.parametrize(
-    ("seconds", "nanos"), [(0, 0), (-1, 0), (61, 0), (1, -5), (0, 1_000_000_000)]
+    ("seconds", "nanos", "message"),
+    [
+        (0, 0, "must be positive, got 0 s"),
+        (-1, 0, "-1 s is negative; a timeout must be positive"),
+        (61, 0, "61 s exceeds the longest timeout, 60 s"),
+        (1, -5, "seconds 1 and nanos -5 have different signs (they must agree)"),
+        (0, 1_000_000_000, "nanos 1000000000 is outside -999,999,999 to 999,999,999"),
+    ],
 )
-def test_a_registration_timeout_out_of_range_is_invalid(seconds: int, nanos: int) -> None:
+def test_a_registration_timeout_out_of_range_is_invalid(
+    seconds: int, nanos: int, message: str
+) -> None:
     with executive() as (_, channel):
         stub = skill_pb2_grpc.SkillRegistryStub(channel)
         request = skill_pb2.RegisterSkillServerRequest(address="127.0.0.1:1")
@@ -190,9 +199,7 @@ def test_a_registration_timeout_out_of_range_is_invalid(seconds: int, nanos: int
         with pytest.raises(grpc.RpcError) as raised:
             stub.RegisterSkillServer(request, timeout=10)
         assert raised.value.code() == grpc.StatusCode.INVALID_ARGUMENT
-        assert raised.value.details() == (
-            f"timeout: must be more than 0 and at most 60 s, got {seconds} s and {nanos} ns"
-        )
+        assert raised.value.details() == f"timeout: {message}"
 
 
 def test_a_killed_server_turns_unavailable_fails_tasks_at_once_and_serves_again() -> None:

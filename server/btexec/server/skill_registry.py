@@ -29,6 +29,7 @@ from btexec.server.skill_errors import (
 from btexec.server.skill_failures import call_failure
 from btexec.server.skill_types import SkillTypes
 from btexec.server.skill_watch import watch
+from btexec.skills.quoting import quote
 from btexec.v1 import behavior_tree_pb2, skill_pb2, skill_pb2_grpc
 from google.protobuf import any_pb2, descriptor_pb2, descriptor_pool
 from google.protobuf.message import Message
@@ -56,7 +57,7 @@ TYPE_URL_PREFIX = "type.googleapis.com/"
 # How long a registration waits for a server to describe its skills, unless the request
 # says otherwise (at most MAX_REGISTER_TIMEOUT), and how many may be pending at once.
 DEFAULT_REGISTER_TIMEOUT = 5.0
-MAX_REGISTER_TIMEOUT = 60.0
+MAX_REGISTER_TIMEOUT = 60
 MAX_PENDING_REGISTRATIONS = 16
 # Reconnect quickly after a skill server restarts (gRPC's default backoff grows to 120 s).
 # Not grpc.min_reconnect_backoff_ms: it is also the connect timeout, and at 200 ms a server
@@ -65,7 +66,6 @@ CHANNEL_OPTIONS = (
     ("grpc.initial_reconnect_backoff_ms", 200),
     ("grpc.max_reconnect_backoff_ms", 1000),
 )
-_QUOTED = 200  # at most this many characters of an input in an error message
 
 
 class TooManyRegistrations(Exception):
@@ -142,10 +142,6 @@ class _Events:
         self._registry._set_state(self._server, UNAVAILABLE, why)
 
 
-def _quoted(text: str) -> str:
-    return repr(text) if len(text) <= _QUOTED else f"{text[:_QUOTED]!r}... ({len(text)} chars)"
-
-
 def _change(old: Mapping[str, skill_pb2.Skill], new: Sequence[skill_pb2.Skill]) -> str:
     """How a server's skill set changed, in words ("" if not): what Tasks written for the
     old one will now fail on (gone, retyped) and what is new."""
@@ -176,7 +172,7 @@ def check_address(address: str, allow_zero: bool = False) -> str:
     valid = sep and host and port.isdigit() and lowest <= int(port) <= 65535
     if not valid or any(c.isspace() or c == "/" for c in address):
         raise InvalidSkillServerAddress(
-            f"a skill server address must be HOST:PORT, got {_quoted(address)}"
+            f"a skill server address must be HOST:PORT, got {quote(address)}"
         )
     return address
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias
 
 import grpc
+from btexec.server import durations
 from btexec.server.names import MAX_NAME_CHARS
 from btexec.server.skill_registry import (
     MAX_REGISTER_TIMEOUT,
@@ -65,11 +66,10 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
         info = self._registry.get(request.id)
         if info is None:
             known = ", ".join(skill.id for skill in self._registry.skills()) or "none"
-            shown = request.id if len(request.id) <= 200 else f"{request.id[:200]}..."
             await _abort(
                 context,
                 grpc.StatusCode.NOT_FOUND,
-                f"skill '{shown}' not found (registered: {known})",
+                f"skill '{request.id}' not found (registered: {known})",
             )
         return info.skill
 
@@ -79,15 +79,12 @@ async def _timeout(request: skill_pb2.RegisterSkillServerRequest, context: Conte
     past the caller's own deadline; INVALID_ARGUMENT if it is out of range."""
     timeout = None
     if request.HasField("timeout"):
-        seconds, nanos = request.timeout.seconds, request.timeout.nanos
-        timeout = seconds + nanos / 1e9
-        if not 0 <= nanos < 1_000_000_000 or not 0 < timeout <= MAX_REGISTER_TIMEOUT:
-            await _abort(
-                context,
-                grpc.StatusCode.INVALID_ARGUMENT,
-                f"timeout: must be more than 0 and at most {MAX_REGISTER_TIMEOUT:g} s, got"
-                f" {seconds} s and {nanos} ns",
+        try:
+            timeout = durations.timeout(
+                request.timeout, "timeout", positive=True, longest=MAX_REGISTER_TIMEOUT
             )
+        except durations.DurationError as error:
+            await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, str(error))
     remaining = context.time_remaining()
     if remaining is not None and (timeout is None or remaining < timeout):
         timeout = max(remaining, 0.001)
