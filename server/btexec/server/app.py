@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import grpc
+from btexec.server.budget import BudgetLimits
 from btexec.server.compiler import Limits
 from btexec.server.loop_lag import LoopLagMonitor
 from btexec.server.operations import OperationError, OperationManager, Retention
@@ -46,6 +47,7 @@ class Config:
     keep_operations: int = 0
     keep_seconds: float = 0.0
     keep_in_memory: int = Retention.keep_in_memory
+    budget: BudgetLimits = field(default_factory=BudgetLimits)
 
 
 def _check_listen(address: str) -> None:
@@ -110,7 +112,7 @@ class Executive:
             await self._add_skill_server(registry, address)
         retention = Retention(config.keep_operations, config.keep_seconds, config.keep_in_memory)
         self.manager = manager = OperationManager(
-            registry, registry.unpack, store, config.limits, retention
+            registry, registry.unpack, store, config.limits, retention, config.budget
         )
         await self._recover(store)
         await self._reload_accepted(manager, store)

@@ -7,6 +7,10 @@ reads a key many times pays the conversion once.
 
 The blackboard is a Mapping from key to CEL value, which is what the CEL
 engine evaluates over; a missing key raises KeyError there.
+
+It counts the bytes it holds (keys plus serialized values) for the operation's budget
+(budget.py): a write from the tree past `max_bytes` calls `on_full` (the operation
+fails); a client's write is checked first with `check_room` (refused, nothing written).
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ import asyncio
 from collections.abc import Callable, Iterator, Mapping
 from typing import Any
 
-from btexec.server import cel_values
+from btexec.server import budget, cel_values
 from celpy import celtypes
 from google.protobuf import any_pb2, wrappers_pb2
 from google.protobuf.message import Message
@@ -25,58 +29,95 @@ MessageResolver = Callable[[any_pb2.Any], Message]
 
 _UNSET: Any = object()
 INT64_TYPE_URL = "type.googleapis.com/google.protobuf.Int64Value"
+COUNTER_BYTES = 16  # a counter's share: an Int64Value, packed
+
+
+class BlackboardFull(Exception):
+    """A write would take the blackboard past its budget; the message names the limit."""
 
 
 class _Entry:
-    __slots__ = ("_any", "_cel", "_message", "type_url")
+    __slots__ = ("_any", "_cel", "_message", "size", "type_url")
 
     def __init__(
-        self, type_url: str, message: Message | None, packed: any_pb2.Any | None, cel: Any
+        self,
+        type_url: str,
+        message: Message | None,
+        packed: any_pb2.Any | None,
+        cel: Any,
+        size: int,
     ) -> None:
         self.type_url = type_url
         self._message = message
         self._any = packed
         self._cel = cel
+        self.size = size  # the key's length plus the value's serialized bytes
 
 
 class Blackboard(Mapping[str, Any]):
-    def __init__(self, resolve: MessageResolver) -> None:
+    def __init__(
+        self,
+        resolve: MessageResolver,
+        max_bytes: int = 0,
+        on_full: Callable[[str], None] | None = None,
+    ) -> None:
         self._resolve = resolve
         self._entries: dict[str, _Entry] = {}
         self._waiters: dict[str, list[asyncio.Future[None]]] = {}
         self.version = 0
+        self.bytes = 0
+        self.max_bytes = max_bytes  # 0: no limit
+        self.on_full = on_full
 
     # -- writes --------------------------------------------------------------
 
     def set_message(self, key: str, message: Message) -> None:
         url = "type.googleapis.com/" + message.DESCRIPTOR.full_name
-        self._put(key, _Entry(url, message, None, _UNSET))
+        size = len(key) + len(url) + message.ByteSize()
+        self._put(key, _Entry(url, message, None, _UNSET, size))
 
     def set_any(self, key: str, value: any_pb2.Any) -> None:
-        self._put(key, _Entry(value.type_url, None, value, _UNSET))
+        self._put(key, _Entry(value.type_url, None, value, _UNSET, len(key) + value.ByteSize()))
 
     def set_counter(self, key: str, value: int) -> None:
         """Loop and Retry counters: stored as Int64Value, seen by CEL as int."""
-        self._put(key, _Entry(INT64_TYPE_URL, None, None, celtypes.IntType(value)))
+        entry = _Entry(
+            INT64_TYPE_URL, None, None, celtypes.IntType(value), len(key) + COUNTER_BYTES
+        )
+        self._put(key, entry)
 
     def set_cel(self, key: str, value: Any) -> None:
         """A CEL result (Data nodes): packed as a wrapper, Struct or ListValue on demand."""
         packed = cel_values.cel_to_any(value)
-        self._put(key, _Entry(packed.type_url, None, packed, value))
+        self._put(key, _Entry(packed.type_url, None, packed, value, len(key) + packed.ByteSize()))
 
     def remove(self, key: str) -> bool:
-        if self._entries.pop(key, None) is None:
+        entry = self._entries.pop(key, None)
+        if entry is None:
             return False
+        self.bytes -= entry.size
         self.version += 1
         return True
 
     def clear(self) -> None:
         self._entries.clear()
+        self.bytes = 0
         self.version += 1
 
+    def check_room(self, key: str, value: any_pb2.Any) -> None:
+        """Raise BlackboardFull if writing this value under key would exceed max_bytes."""
+        old = self._entries.get(key)
+        after = self.bytes + len(key) + value.ByteSize() - (old.size if old else 0)
+        if self.max_bytes and after > self.max_bytes:
+            raise BlackboardFull(budget.blackboard_message(self.max_bytes, after, refused=True))
+
     def _put(self, key: str, entry: _Entry) -> None:
+        old = self._entries.get(key)
         self._entries[key] = entry
+        self.bytes += entry.size - (old.size if old is not None else 0)
         self.version += 1
+        if self.max_bytes and self.bytes > self.max_bytes and self.on_full is not None:
+            self.on_full(budget.blackboard_message(self.max_bytes, self.bytes))
         waiters = self._waiters.pop(key, None)
         if waiters:
             for waiter in waiters:

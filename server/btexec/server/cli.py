@@ -15,6 +15,8 @@ from typing import NoReturn
 
 from btexec.server import cel
 from btexec.server.app import Config, Executive, StartupError
+from btexec.server.budget import add_serve_flags as add_budget_flags
+from btexec.server.budget import budget_limits
 from btexec.server.compiler import DECODABLE_DEPTH, Limits
 from btexec.server.operations import Retention
 from btexec.server.security.config import add_serve_flags, security_config
@@ -174,6 +176,7 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "number with s, m, h or d, e.g. 12h (env BTEXEC_KEEP_FOR; default 0: forever)",
     )
     add_serve_flags(serve)  # TLS, tokens, skill-server TLS (btexec/server/security/config.py)
+    add_budget_flags(serve)  # per-operation budgets (btexec/server/budget.py)
 
 
 _UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
@@ -227,6 +230,7 @@ def _config(args: argparse.Namespace) -> Config:
         keep_operations=args.keep_operations,
         keep_seconds=args.keep_for,
         keep_in_memory=args.keep_in_memory,
+        budget=budget_limits(args),
     )
 
 

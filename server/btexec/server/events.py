@@ -12,9 +12,12 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
-from typing import NamedTuple
+from typing import TYPE_CHECKING, NamedTuple
 
 from btexec.v1 import behavior_tree_pb2, executive_pb2
+
+if TYPE_CHECKING:
+    from btexec.server.budget import EventBudget
 
 NodeState = behavior_tree_pb2.NodeState
 OperationState = executive_pb2.OperationState
@@ -117,6 +120,7 @@ class EventLog:
         self.closed = False  # True when no more events will come (terminal state committed)
         self._terminal_sequence = 0
         self.broken = ""  # why events stopped being committed, if they did
+        self.budget: EventBudget | None = None  # this execution's (budget.py), set at start
 
     def emit(
         self,
@@ -150,6 +154,8 @@ class EventLog:
         )
         self.records.append(record)
         self._pending.append(record)
+        if self.budget is not None:
+            self.budget.charge(failure_message)
         if operation_state:
             terminal = operation_state in TERMINAL_OPERATION_STATES
             self._terminal_sequence = self.last_sequence if terminal else 0
@@ -205,6 +211,8 @@ class EventLog:
                     yield record
                     if record.operation_state in TERMINAL_OPERATION_STATES:
                         return
+                if self.records and position + 1 < self.records[0].sequence:
+                    position = self.records[0].sequence - 1  # the record no longer has them
                 continue
             if self.committed_sequence > position:
                 start = self._index_after(position)

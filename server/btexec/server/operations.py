@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 from btexec.server.blackboard import Blackboard
+from btexec.server.budget import BudgetLimits, EventBudget
 from btexec.server.compiler import CompiledTree, Limits, compile_tree
 from btexec.server.context import ExecutionContext, SkillInvoker
 from btexec.server.events import TERMINAL_OPERATION_STATES, EventLog, EventRecord
@@ -145,11 +146,13 @@ class OperationManager:
         store: Store,
         limits: Limits | None = None,
         retention: Retention | None = None,
+        budget: BudgetLimits | None = None,
     ) -> None:
         self.skills = skills
         self.resolve = resolve
         self.limits = limits or Limits()
         self.retention = retention or Retention()
+        self.budget = budget or BudgetLimits()
         self.store = store
         self.writer = StoreWriter(store, self._store_failed)
         self.operations: dict[str, Operation] = {}
@@ -190,8 +193,9 @@ class OperationManager:
                 self.writer.commit_events,
                 self._history_reader(operation_id),
             ),
-            Blackboard(self.resolve),
+            Blackboard(self.resolve, self.budget.max_blackboard_bytes),
         )
+        operation.blackboard.on_full = lambda message: self._exhausted(operation, message)
         if create_time:
             operation.create_time = create_time
         self.operations[operation_id] = operation
@@ -247,6 +251,9 @@ class OperationManager:
         operation.start_time = time.time()
         operation.done = asyncio.Event()
         operation.log.reopen(operation.execution)
+        operation.log.budget = EventBudget(
+            self.budget, lambda message: self._exhausted(operation, message)
+        )
         context = ExecutionContext(
             operation.name,
             operation.execution,
@@ -269,8 +276,8 @@ class OperationManager:
         checkpoints = asyncio.create_task(self._checkpoint_blackboard(operation))
         try:
             failure = await operation.compiled.root.run(context)
-            operation.failure = failure
-            final = SUCCEEDED if failure is None else FAILED
+            operation.failure = operation.failure or failure  # a budget's failure stays
+            final = SUCCEEDED if operation.failure is None else FAILED
         except asyncio.CancelledError:
             # A store failure cancels the run after setting the failure; a user's cancel does not.
             final = FAILED if operation.failure is not None else CANCELED
@@ -442,6 +449,16 @@ class OperationManager:
             operation = self.operations.get(ident)
             if operation is not None and operation.finished:  # not rerun meanwhile
                 del self.operations[ident]
+
+    def _exhausted(self, operation: Operation, message: str) -> None:
+        """A budget (budget.py) ran out: the run stops at its next await and FAILS with
+        RESOURCE_EXHAUSTED; a cancel already under way or a finished run is left alone."""
+        if operation.finished or operation.state == OP_CANCELING or operation.failure:
+            return
+        log.warning("failing %s: %s", operation.name, message)
+        operation.failure = Failure(bt.FAILURE_REASON_RESOURCE_EXHAUSTED, message)
+        if operation.task is not None and not operation.task.done():
+            operation.task.cancel()
 
     def _store_failed(self, operation_name: str, error: Exception) -> None:
         """A write for this operation failed: it cannot go on unrecorded.

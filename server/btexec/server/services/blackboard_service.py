@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 
 import grpc
 from btexec.server import cel_values
-from btexec.server.blackboard import Blackboard
+from btexec.server.blackboard import Blackboard, BlackboardFull
 from btexec.server.cel import (
     CelCompileError,
     CelCostError,
@@ -94,6 +94,10 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
     ) -> bb.BlackboardValue:
         board = self._live_board(request.operation)
         self._check_write(request.key, request.value)
+        try:
+            board.check_room(request.key, request.value)
+        except BlackboardFull as full:
+            raise OperationError(ErrorKind.EXHAUSTED, str(full)) from None
         board.set_any(request.key, request.value)
         return self._value(board, request.key)
 

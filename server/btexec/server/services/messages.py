@@ -5,6 +5,7 @@ from __future__ import annotations
 from btexec.server.failures import reason_name
 from btexec.server.operations import CANCELED, FAILED, SUCCEEDED, Operation
 from btexec.server.store.base import OperationRecord
+from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from google.longrunning import operations_pb2
 from google.protobuf import any_pb2, timestamp_pb2
@@ -56,7 +57,10 @@ def failure_status(failure: ex.NodeFailure | None) -> status_pb2.Status:
     text = f"{where} failed ({reason_name(failure.failure_reason)}): {failure.failure_message}"
     detail = any_pb2.Any()
     detail.Pack(failure)
-    return status_pb2.Status(code=code_pb2.ABORTED, message=text, details=[detail])
+    code = code_pb2.ABORTED
+    if failure.failure_reason == bt.FAILURE_REASON_RESOURCE_EXHAUSTED:
+        code = code_pb2.RESOURCE_EXHAUSTED  # stopped by a budget (budget.py), not by its tree
+    return status_pb2.Status(code=code, message=text, details=[detail])
 
 
 def operation_message(operation: Operation) -> operations_pb2.Operation:

@@ -1,20 +1,32 @@
-"""An in-memory store: the record lives as long as the process."""
+"""An in-memory store: the record lives as long as the process.
+
+Its history is bounded: each operation keeps its last MAX_EVENTS_PER_OPERATION events
+(older ones are dropped, so a watcher reading from further back starts at the oldest one
+kept). A Loop that runs for days, or a flood before its budget stops it, costs a bounded
+~30 MB per operation, never the process. The SQLite store keeps everything.
+"""
 
 from __future__ import annotations
 
 import threading
+from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
+from itertools import islice
 
-from btexec.server.events import EventRecord
+from btexec.server.events import KEEP_IN_MEMORY, EventRecord
 from btexec.server.store.base import OperationRecord
 from google.protobuf import any_pb2
+
+MAX_EVENTS_PER_OPERATION = 4 * KEEP_IN_MEMORY
+"""Events kept per operation (200,000, ~150 bytes each). More than an EventLog keeps in
+memory, so what a log has dropped is still here to be read back."""
 
 
 class MemoryStore:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._operations: dict[str, OperationRecord] = {}
-        self._events: dict[str, list[EventRecord]] = {}
+        self._events: dict[str, deque[EventRecord]] = {}
         self._blackboards: dict[str, dict[str, any_pb2.Any]] = {}
 
     def save_operation(self, record: OperationRecord) -> None:
@@ -24,7 +36,10 @@ class MemoryStore:
     def append_events(self, events: Sequence[EventRecord]) -> None:
         with self._lock:
             for event in events:
-                self._events.setdefault(event.operation, []).append(event)
+                kept = self._events.get(event.operation)
+                if kept is None:
+                    kept = self._events[event.operation] = deque(maxlen=MAX_EVENTS_PER_OPERATION)
+                kept.append(event)
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
@@ -52,7 +67,11 @@ class MemoryStore:
     def events(self, operation_id: str, after_sequence: int = 0) -> list[EventRecord]:
         name = f"operations/{operation_id}"
         with self._lock:
-            return [e for e in self._events.get(name, []) if e.sequence > after_sequence]
+            kept = self._events.get(name)
+            if not kept:
+                return []
+            start = max(0, after_sequence - kept[0].sequence + 1)  # sequences are contiguous
+            return list(islice(kept, start, None))
 
     def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]:
         with self._lock:

@@ -1,0 +1,241 @@
+"""What one execution of an operation may cost the executive before it is stopped.
+
+A tree can be a flood without any bad input: a Retry with an empty backoff over a Fail, a
+Loop without an end over a Data node. Each emits events as fast as the interpreter runs
+(100,000s a second), and every event goes to memory and to the record. So each execution
+has a budget; past it the operation FAILS with FAILURE_REASON_RESOURCE_EXHAUSTED (status
+RESOURCE_EXHAUSTED) and a message naming the limit and its `btexec serve` flag, and the
+executive and the other operations go on untouched.
+
+- events: at most `max_events` per execution, and at most `max_events_per_second` on
+  average over RATE_WINDOW_SECONDS (a flood is stopped within a fraction of a second; a
+  burst of up to 10 s worth is fine);
+- record bytes: the events' estimated size in the record (EVENT_RECORD_BYTES each plus
+  their failure message) at most `max_record_bytes` per execution;
+- blackboard bytes: the keys and serialized values an operation's blackboard holds at
+  most `max_blackboard_bytes` (a tree's write past it fails the operation; a client's
+  UpdateValue past it is refused with RESOURCE_EXHAUSTED, the operation untouched).
+
+The defaults let a Loop of real skills (a motion takes 0.1 s or more, ~30 events a
+second per chain of Tasks) run for weeks, and stop an instant-node flood within ~0.3 s.
+Each check costs the hot path two integer comparisons per event.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+RATE_WINDOW_SECONDS = 10
+"""The window over which `max_events_per_second` is averaged."""
+
+EVENT_RECORD_BYTES = 64
+"""An event's fixed share of the record (numbers, state, batch overhead), measured on the
+SQLite store at ~70 bytes per event of a Retry around a Fail; its failure message is added."""
+
+KIB = 1024
+MIB = 1024 * KIB
+GIB = 1024 * MIB
+
+
+@dataclass(frozen=True)
+class BudgetLimits:
+    """Per-execution budgets (0 = no limit); each is a `btexec serve` flag."""
+
+    max_events: int = 100_000_000
+    max_events_per_second: int = 10_000
+    max_record_bytes: int = 4 * GIB
+    max_blackboard_bytes: int = 64 * MIB
+
+
+Exhausted = Callable[[str], None]
+"""Called once with the reason when a budget is exceeded."""
+
+
+class EventBudget:
+    """The events of one execution, charged by EventLog.emit."""
+
+    __slots__ = (
+        "_exhausted",
+        "_max_bytes",
+        "_next_check",
+        "_window_events",
+        "_window_start",
+        "events",
+        "exhausted",
+        "limits",
+        "record_bytes",
+    )
+
+    def __init__(self, limits: BudgetLimits, on_exhausted: Exhausted) -> None:
+        self.limits = limits
+        self._exhausted = on_exhausted
+        self.events = 0
+        self.record_bytes = 0
+        self.exhausted = ""
+        self._max_bytes = limits.max_record_bytes or sys.maxsize
+        self._window_start = time.monotonic()
+        self._window_events = 0  # events before the current window began
+        self._next_check = self._next()
+
+    def charge(self, failure_message: str) -> None:
+        """One event: cheap unless a limit is near (then `_check` decides)."""
+        self.events += 1
+        self.record_bytes += EVENT_RECORD_BYTES + len(failure_message)
+        if self.events >= self._next_check or self.record_bytes > self._max_bytes:
+            self._check()
+
+    def _next(self) -> int:
+        """The event count at which a count limit must be looked at again."""
+        limits = self.limits
+        total = limits.max_events + 1 if limits.max_events else sys.maxsize
+        if limits.max_events_per_second:
+            window = limits.max_events_per_second * RATE_WINDOW_SECONDS
+            return min(total, self._window_events + window + 1)
+        return total
+
+    def _check(self) -> None:
+        if self.exhausted:
+            return
+        limits = self.limits
+        if limits.max_events and self.events > limits.max_events:
+            self._exhaust(
+                f"the operation exceeded its budget of {limits.max_events:,} events per "
+                "execution (--max-events-per-operation)"
+            )
+        elif limits.max_record_bytes and self.record_bytes > limits.max_record_bytes:
+            self._exhaust(
+                f"the operation exceeded its budget of {size_text(limits.max_record_bytes)} "
+                "of record per execution (--max-record-bytes-per-operation)"
+            )
+        elif limits.max_events_per_second:
+            window = limits.max_events_per_second * RATE_WINDOW_SECONDS
+            now = time.monotonic()
+            if self.events - self._window_events > window:
+                if now - self._window_start < RATE_WINDOW_SECONDS:
+                    self._exhaust(
+                        f"the operation exceeded its budget of "
+                        f"{limits.max_events_per_second:,} events per second "
+                        f"({window:,} events in {now - self._window_start:.2f} s; "
+                        "--max-events-per-second)"
+                    )
+                    return
+                self._window_start = now  # a new window begins with this event
+                self._window_events = self.events - 1
+        self._next_check = self._next()
+
+    def _exhaust(self, message: str) -> None:
+        self.exhausted = message
+        self._exhausted(message)
+
+
+def blackboard_message(limit: int, holding: int, refused: bool = False) -> str:
+    """Why a blackboard write is past the budget: one the tree made, or a client's refused."""
+    if refused:
+        return (
+            f"the write would take the operation's blackboard to {holding:,} bytes, past its "
+            f"budget of {size_text(limit)} (--max-blackboard-bytes)"
+        )
+    return (
+        f"the operation exceeded its budget of {size_text(limit)} of blackboard values "
+        f"({holding:,} bytes; --max-blackboard-bytes)"
+    )
+
+
+def size_text(size: int) -> str:
+    """4294967296 -> '4 GiB'; sizes that are not whole units stay in bytes."""
+    for unit, name in ((GIB, "GiB"), (MIB, "MiB"), (KIB, "KiB")):
+        if size >= unit and size % unit == 0:
+            return f"{size // unit:,} {name}"
+    return f"{size:,} bytes"
+
+
+_SIZE_UNITS = {"": 1, "B": 1, "K": KIB, "KB": KIB, "KIB": KIB, "M": MIB, "MB": MIB}
+_SIZE_UNITS |= {"MIB": MIB, "G": GIB, "GB": GIB, "GIB": GIB}
+
+
+def parse_size(text: str) -> int:
+    """'4GiB', '64M', '1000' -> bytes (K, M, G are 1024-based); raises ValueError."""
+    stripped = text.strip().replace("_", "").replace(",", "")
+    number = stripped.rstrip("kKmMgGiIbB ")
+    unit = stripped[len(number) :].strip().upper()
+    if unit not in _SIZE_UNITS:
+        raise ValueError(f"'{text}' is not a size (bytes, or a number with K, M or G)")
+    try:
+        value = int(number) * _SIZE_UNITS[unit]
+    except ValueError:
+        raise ValueError(f"'{text}' is not a size (bytes, or a number with K, M or G)") from None
+    if value < 0:
+        raise ValueError(f"'{text}' is negative")
+    return value
+
+
+def _size_argument(text: str) -> int:
+    try:
+        return parse_size(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _count_argument(text: str) -> int:
+    try:
+        value = int(text.replace("_", "").replace(",", ""))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"'{text}' is negative")
+    return value
+
+
+def add_serve_flags(serve: argparse.ArgumentParser) -> None:
+    """The budget flags of `btexec serve` (each listed in --help with its default)."""
+    default = BudgetLimits()
+    group = serve.add_argument_group(
+        "per-operation budgets",
+        "Past one, the operation FAILS with reason RESOURCE_EXHAUSTED naming the flag; the "
+        "executive and the other operations go on. Each counts per execution (a rerun "
+        "starts afresh); 0 means no limit.",
+    )
+    group.add_argument(
+        "--max-events-per-operation",
+        type=_count_argument,
+        default=default.max_events,
+        metavar="N",
+        help="events one execution may emit (default %(default)s)",
+    )
+    group.add_argument(
+        "--max-events-per-second",
+        type=_count_argument,
+        default=default.max_events_per_second,
+        metavar="N",
+        help=f"events per second one execution may emit, on average over "
+        f"{RATE_WINDOW_SECONDS} s (default %(default)s)",
+    )
+    group.add_argument(
+        "--max-record-bytes-per-operation",
+        type=_size_argument,
+        default=default.max_record_bytes,
+        metavar="SIZE",
+        help=f"estimated bytes of record one execution's events may take, e.g. 512M "
+        f"(default {size_text(default.max_record_bytes)})",
+    )
+    group.add_argument(
+        "--max-blackboard-bytes",
+        type=_size_argument,
+        default=default.max_blackboard_bytes,
+        metavar="SIZE",
+        help=f"bytes of keys and values one operation's blackboard may hold "
+        f"(default {size_text(default.max_blackboard_bytes)})",
+    )
+
+
+def budget_limits(args: argparse.Namespace) -> BudgetLimits:
+    return BudgetLimits(
+        max_events=args.max_events_per_operation,
+        max_events_per_second=args.max_events_per_second,
+        max_record_bytes=args.max_record_bytes_per_operation,
+        max_blackboard_bytes=args.max_blackboard_bytes,
+    )
