@@ -16,7 +16,13 @@ import sys
 
 import grpc
 from btexec.skills.request_decoding import RequestDecoding
-from btexec.skills.tls import TlsConfigError, add_server_flags, bind, tls_from_args
+from btexec.skills.tls import (
+    TlsConfigError,
+    add_server_flags,
+    bind,
+    check_plaintext,
+    tls_from_args,
+)
 from btexec.world.service import serve_world
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 
@@ -41,14 +47,18 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         parser.error(f"--realtime-factor must be >= 0, got {args.realtime_factor}")
     try:
         args.tls = tls_from_args(args)
+        if args.tls is None:
+            check_plaintext(args.listen, args.insecure)
     except TlsConfigError as error:
-        parser.error(str(error))
+        # Before the world starts: a refusal costs nothing.
+        print(f"python -m btexec.world: {error}", file=sys.stderr)
+        sys.exit(2)
     return args
 
 
 async def _serve(args: argparse.Namespace) -> None:
     server = grpc.aio.server(interceptors=[RequestDecoding()])
-    try:  # before the world starts: a refusal costs nothing
+    try:  # bad certificate files are found here, before the world starts
         port = bind(server, args.listen, args.tls, args.insecure)
     except TlsConfigError as error:
         print(f"python -m btexec.world: {error}", file=sys.stderr)
