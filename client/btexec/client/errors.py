@@ -26,7 +26,17 @@ class RequestRejected(BtexecError):
 
 
 class InvalidRequest(RequestRejected, ValueError):
-    """INVALID_ARGUMENT: a bad tree, expression or value (the message names it)."""
+    """INVALID_ARGUMENT: a bad tree, expression or value (the message names it).
+
+    The client raises it itself, without sending, for what every executive refuses
+    (e.g. a tree deeper than protobuf decodes): see `before_sending`."""
+
+    @classmethod
+    def before_sending(cls, details: str, rpc: str = "CreateOperation") -> InvalidRequest:
+        """The error the executive would answer, raised by the client: nothing was sent."""
+        error = cls(rpc, grpc.StatusCode.INVALID_ARGUMENT, details)
+        error.args = (f"{rpc} (not sent): {details}",)
+        return error
 
 
 class NotFound(RequestRejected, LookupError):

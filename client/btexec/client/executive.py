@@ -12,6 +12,7 @@ from typing import Any
 import grpc
 from btexec.client.blackboard import ValueRef
 from btexec.client.connection import Connection
+from btexec.client.depth import check_request
 from btexec.client.descriptors import ProtoRegistry
 from btexec.client.errors import NoOperation
 from btexec.client.operation import Operation
@@ -53,7 +54,11 @@ class Executive:
 
         With show_progress a background thread prints the state changes as they come.
         """
-        message = tree if isinstance(tree, bt_pb2.BehaviorTree) else as_tree(tree, "run").proto()
+        if isinstance(tree, bt_pb2.BehaviorTree):
+            message = tree
+            check_request(message, "run")  # as proto() does: InvalidRequest, not DecodeError
+        else:
+            message = as_tree(tree, "run").proto()
         created = self._connection.call(
             "CreateOperation",
             self._connection.executive.CreateOperation,

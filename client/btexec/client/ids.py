@@ -38,6 +38,7 @@ class Build:
     def __init__(self) -> None:
         self._tree_ids: set[str] = set()
         self._active: list[object] = []
+        self.node_depth = -1  # of the node being built: the root is 0, as the executive counts
 
     def tree_id(self, explicit: str | None) -> str:
         """The tree id for the next tree: the given one (once) or a generated one."""

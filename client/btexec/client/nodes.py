@@ -19,6 +19,7 @@ from btexec.client.blackboard_value import (
     descriptor_of,
 )
 from btexec.client.conditions import ConditionLike, as_condition
+from btexec.client.depth import check_depth, decodable
 from btexec.client.ids import Build, assign_node_ids, check_node_id
 from btexec.client.skills import SkillCall
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
@@ -74,19 +75,23 @@ class Node(ABC):
 
     def proto(self) -> bt_pb2.Node:
         """The node as a btexec.v1.Node, its subtree numbered as one id space."""
-        message = self.build(Build())
+        with decodable(self.label):
+            message = self.build(Build())
         assign_node_ids(message, self.label)
         return message
 
     def build(self, build: Build) -> bt_pb2.Node:
         """The proto within a larger build (ids are given by the enclosing tree)."""
         build.enter(self, self.label)
+        build.node_depth += 1
         try:
+            check_depth(build.node_depth, self.label)
             message = bt_pb2.Node(id=self.node_id or 0, name=self.name or "")
             if self.decorators is not None:
                 message.decorators.CopyFrom(self.decorators.build(build))
             self._fill(message, build)
         finally:
+            build.node_depth -= 1
             build.leave()
         return message
 

@@ -10,6 +10,7 @@ import os
 from pathlib import Path
 from typing import Self, TypeAlias
 
+from btexec.client.depth import check_request, decodable
 from btexec.client.ids import Build, assign_node_ids, check_tree_id
 from btexec.client.nodes import Node, as_node
 from btexec.client.skills import SkillCall, Skills
@@ -43,8 +44,12 @@ class BehaviorTree:
         return f"BehaviorTree {self.name!r}" if self.name else "BehaviorTree"
 
     def proto(self) -> bt_pb2.BehaviorTree:
-        """The tree as a btexec.v1.BehaviorTree with every node id given."""
-        return self.build(Build())
+        """The tree as a btexec.v1.BehaviorTree with every node id given; InvalidRequest when
+        it is deeper than any executive accepts (btexec.client.depth)."""
+        with decodable(self.label):
+            message = self.build(Build())
+        check_request(message, self.label)
+        return message
 
     def build(self, build: Build) -> bt_pb2.BehaviorTree:
         if self.root is None:
