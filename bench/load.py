@@ -3,14 +3,15 @@
 Starts a real skill server (examples/skills/basic.py) and a real executive with the SQLite
 record in a temporary folder and every limit at its default. Client threads then create,
 start and wait for small operations (a Sequence of an echo Task writing a value and a
-noop) without pause for --seconds. Every half second it samples the executive's RSS
-(/proc), the record's size on disk (file and WAL) and the operations finished so far.
+noop) without pause for --seconds, while the executive's RSS (/proc) and the operations
+finished so far are sampled every half second.
 
 Printed: operations per second; RSS growth per 1,000 operations (the slope of RSS against
-operations after the first third, once the bounded in-memory retention is full, so warm-up
-is not counted); the record's growth per 1,000 operations; the largest event-loop lag
-(DiagnosticsService). The verdict's ratio is the RSS growth per 1,000 operations over
-TARGET_MB_PER_1000 (bounded memory: finished operations are not kept).
+operations in the second half, once the in-memory retention and the caches are full, so
+warm-up is not counted); the record's growth per 1,000 operations (the database file and
+its write-ahead log apart); the largest event-loop lag (DiagnosticsService). The verdict's
+ratio is the RSS growth per 1,000 operations over TARGET_MB_PER_1000: memory is bounded
+when finished operations are not kept.
 
     .venv/bin/python bench/load.py [--seconds 30] [--clients 4]
 """
@@ -59,8 +60,10 @@ def rss_bytes(pid: int) -> int:
     raise RuntimeError(f"no VmRSS for pid {pid}")
 
 
-def record_bytes(db: Path) -> int:
-    return sum(p.stat().st_size for p in db.parent.glob(db.name + "*") if p.is_file())
+def record_bytes(db: Path) -> tuple[int, int]:
+    """(the database file, its write-ahead log) in bytes."""
+    wal = db.with_name(db.name + "-wal")
+    return db.stat().st_size, wal.stat().st_size if wal.exists() else 0
 
 
 class Load:
@@ -134,31 +137,33 @@ def main() -> int:
             diagnostics.GetDiagnostics(reset)
             pid = exe.process.pid
             start_rss, start_record = rss_bytes(pid), record_bytes(db)
-            samples: list[tuple[float, int, int, int]] = []
+            samples: list[tuple[float, int, int]] = []
             began = time.monotonic()
             with Load(exe.address, args.clients) as load:
                 while (elapsed := time.monotonic() - began) < args.seconds:
                     time.sleep(SAMPLE_SECONDS)
-                    samples.append((elapsed, load.done, rss_bytes(pid), record_bytes(db)))
+                    samples.append((elapsed, load.done, rss_bytes(pid)))
             elapsed = time.monotonic() - began
             final = diagnostics.GetDiagnostics(diagnostics_pb2.GetDiagnosticsRequest())
             end_rss, end_record = rss_bytes(pid), record_bytes(db)
-    steady = [s for s in samples if s[0] >= args.seconds / 3]
+    steady = [s for s in samples if s[0] >= args.seconds / 2]
     ops_axis = [s[1] / 1000 for s in steady]
     rss_per_1000 = slope(ops_axis, [s[2] / 1e6 for s in steady])
-    record_per_1000 = (end_record - start_record) / 1e6 / max(load.done / 1000, 1e-9)
+    thousands = max(load.done / 1000, 1e-9)
+    db_per_1000 = (end_record[0] - start_record[0]) / 1e3 / thousands
+    wal_per_1000 = (end_record[1] - start_record[1]) / 1e3 / thousands
     lag = final.loop_lag_max.ToNanoseconds() / 1e6
     print(f"load: {args.clients} clients, {elapsed:.1f} s, SQLite record, default limits")
     print(f"operations: {load.done} succeeded ({load.done / elapsed:.0f}/s), {load.failed} failed")
     for error in sorted(set(load.errors))[:5]:
         print(f"  error: {error}")
     print(
-        f"RSS: {start_rss / 1e6:.1f} -> {end_rss / 1e6:.1f} MB; growth after the first third: "
+        f"RSS: {start_rss / 1e6:.1f} -> {end_rss / 1e6:.1f} MB; growth in the second half: "
         f"{rss_per_1000:.2f} MB per 1,000 operations"
     )
     print(
-        f"record: {start_record / 1e6:.2f} -> {end_record / 1e6:.2f} MB; "
-        f"{record_per_1000 * 1e3:.0f} KB per 1,000 operations"
+        f"record: database {end_record[0] / 1e6:.2f} MB ({db_per_1000:.0f} KB per 1,000 "
+        f"operations), WAL {end_record[1] / 1e6:.2f} MB ({wal_per_1000:.0f} KB per 1,000)"
     )
     print(
         f"executive holds {final.operations_in_memory} operations in memory; "

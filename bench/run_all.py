@@ -7,7 +7,14 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-BENCHES = ["task_overhead.py", "control_flow.py", "cel_condition.py", "store_overhead.py"]
+BENCHES = [
+    "task_overhead.py",
+    "control_flow.py",
+    "cel_condition.py",
+    "store_overhead.py",
+    "tree_memory.py",
+    "load.py",
+]
 
 
 def main() -> int:
