@@ -17,7 +17,6 @@ from dataclasses import dataclass
 
 import grpc
 import pytest
-from btexec.examples.v1 import basic_pb2
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import diagnostics_pb2, executive_pb2, skill_pb2, world_pb2
@@ -55,7 +54,8 @@ class Row:
     payload: bytes
     code: Code
     details: str = ""  # a regular expression the status details must match
-    stream: bool = False
+    stream: bool = False  # server streaming
+    bidi: bool = False  # both streaming (reflection)
 
 
 @dataclass
@@ -226,7 +226,15 @@ def name_rows(done: str) -> list[Row]:
     for rpc, build, stream in named:
         path = method(EXECUTIVE, rpc)
         rows += [
-            Row(f"{rpc}: unknown operation", "executive", path, build("operations/nope"), NOT_FOUND),
+            Row(
+                f"{rpc}: unknown operation",
+                "executive",
+                path,
+                build("operations/nope"),
+                NOT_FOUND,
+                "nope",
+                stream,
+            ),
             Row(f"{rpc}: empty name", "executive", path, build(""), INVALID, "name", stream),
             Row(
                 f"{rpc}: 1 MB name",
@@ -255,7 +263,9 @@ def name_rows(done: str) -> list[Row]:
     for rpc, build_board in boards:
         path = method(BLACKBOARD, rpc)
         rows += [
-            Row(f"{rpc}: unknown operation", "executive", path, build_board("nope", "k"), NOT_FOUND),
+            Row(
+                f"{rpc}: unknown operation", "executive", path, build_board("nope", "k"), NOT_FOUND
+            ),
             Row(
                 f"{rpc}: 1 MB operation",
                 "executive",
@@ -399,9 +409,7 @@ def depth_rows() -> list[Row]:
 def tree_rows() -> list[Row]:
     create = method(EXECUTIVE, "CreateOperation")
     policy = bt.Node(id=1, parallel=bt.ParallelNode(failure_policy=42))  # type: ignore[arg-type]
-    huge_skill = bt.Node(
-        id=1, task=bt.TaskNode(call_behavior=bt.BehaviorCall(skill_id=MEGABYTE))
-    )
+    huge_skill = bt.Node(id=1, task=bt.TaskNode(call_behavior=bt.BehaviorCall(skill_id=MEGABYTE)))
     assignment = bt.Node(
         id=1,
         task=bt.TaskNode(
@@ -685,8 +693,65 @@ def nested_struct(depth: int) -> any_pb2.Any:
     return any_pb2.Any(type_url="type.googleapis.com/google.protobuf.Value", value=raw)
 
 
+REFLECTION = "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo"
+
+
+def reflection_rows() -> list[Row]:
+    expected = r"request is not a valid grpc.reflection.v1alpha.ServerReflectionRequest: "
+    return [
+        Row(
+            f"{target} reflection: {kind}",
+            target,
+            REFLECTION,
+            GARBAGE[kind],
+            INVALID,
+            expected,
+            bidi=True,
+        )
+        for target in ("executive", "skills", "world")
+        for kind in ("truncated varint", "truncated length")
+    ]
+
+
+def page_rows(done: str) -> list[Row]:
+    values = method(BLACKBOARD, "ListValues")
+    return [
+        Row(
+            "ListValues: negative page size",
+            "executive",
+            values,
+            bb.ListValuesRequest(operation=done, page_size=-5).SerializeToString(),
+            INVALID,
+            "page_size",
+        ),
+        Row(
+            "ListValues: page size 2^31-1 (capped)",
+            "executive",
+            values,
+            bb.ListValuesRequest(operation=done, page_size=2**31 - 1).SerializeToString(),
+            OK,
+        ),
+        Row(
+            "ListValues: a page token past every key",
+            "executive",
+            values,
+            bb.ListValuesRequest(operation=done, page_token="zzz").SerializeToString(),
+            OK,
+        ),
+        Row(
+            "ListOperations: page size 0 (the default)",
+            "executive",
+            method(EXECUTIVE, "ListOperations"),
+            ex.ListOperationsRequest(page_size=0).SerializeToString(),
+            OK,
+        ),
+    ]
+
+
 def table(done: str) -> list[Row]:
     rows = [
+        *reflection_rows(),
+        *page_rows(done),
         *garbage_rows("executive", EXECUTIVE, tuple(GARBAGE)),
         *garbage_rows("executive", BLACKBOARD, ("truncated varint", "truncated length")),
         *garbage_rows("executive", REGISTRY, ("truncated varint", "field number 0")),
@@ -708,8 +773,9 @@ def table(done: str) -> list[Row]:
             row.name,
             row.target,
             row.method,
-            bb.UpdateValueRequest(operation=done, key="deep", value=nested_struct(150))
-            .SerializeToString(),
+            bb.UpdateValueRequest(
+                operation=done, key="deep", value=nested_struct(150)
+            ).SerializeToString(),
             row.code,
             row.details,
         )
@@ -745,7 +811,9 @@ def servers() -> Iterator[Servers]:
 
 def _answer(channel: grpc.Channel, row: Row) -> tuple[Code, str]:
     try:
-        if row.stream:
+        if row.bidi:
+            list(channel.stream_stream(row.method)(iter([row.payload]), timeout=10))
+        elif row.stream:
             list(channel.unary_stream(row.method)(row.payload, timeout=10))
         else:
             channel.unary_unary(row.method)(row.payload, timeout=10)
