@@ -84,7 +84,6 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
-    has_health = "servers" in skill_pb2.ListSkillsResponse.DESCRIPTOR.fields_by_name
     with (
         started(skill_server_argv()) as skill_server,
         started(executive_argv(extra=["--no-world"])) as executive,
@@ -95,7 +94,8 @@ def main() -> None:
         latencies = [registration_seconds(stub, skill_server.address) for _ in range(args.rounds)]
         downs, ups = [], []
         server = skill_server
-        if has_health:
+        listed = stub.ListSkills(skill_pb2.ListSkillsRequest(), timeout=10)
+        if getattr(listed, "servers", None):  # an executive that reports server health
             port, address = skill_server.port, skill_server.address
             for _ in range(args.rounds):
                 server.process.kill()
