@@ -23,7 +23,7 @@ import inspect
 import logging
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import grpc
 from btexec.skills.quoting import bounded
@@ -40,8 +40,11 @@ _REASONS = {
     "corrupt": "the bytes are not protobuf wire format (truncated or corrupt)",
 }
 
-Context = grpc.aio.ServicerContext[Any, Any]
-Handler = grpc.RpcMethodHandler
+Req = TypeVar("Req")
+Resp = TypeVar("Resp")
+if TYPE_CHECKING:  # grpc's classes are generic only in the stubs
+    Context = grpc.aio.ServicerContext[Any, Any]
+    Handler = grpc.RpcMethodHandler[Any, Any]
 
 
 @dataclass(frozen=True)
@@ -196,14 +199,16 @@ class RequestDecoding(grpc.aio.ServerInterceptor):
 
     async def intercept_service(
         self,
-        continuation: Callable[[grpc.HandlerCallDetails], Awaitable[Handler]],
+        continuation: Callable[
+            [grpc.HandlerCallDetails], Awaitable[grpc.RpcMethodHandler[Req, Resp] | None]
+        ],
         handler_call_details: grpc.HandlerCallDetails,
-    ) -> Handler:
+    ) -> grpc.RpcMethodHandler[Req, Resp] | None:
         handler = await continuation(handler_call_details)
         if handler is None:
-            return handler
+            return None
         method = handler_call_details.method
         known = self._checked.get(method)
         if known is None or known[0] is not handler:
             known = self._checked[method] = (handler, checked(handler))
-        return known[1]
+        return cast("grpc.RpcMethodHandler[Req, Resp]", known[1])
