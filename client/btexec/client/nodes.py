@@ -20,11 +20,15 @@ from btexec.client.blackboard_value import (
 )
 from btexec.client.conditions import ConditionLike, as_condition
 from btexec.client.depth import check_depth, decodable
+from btexec.client.errors import InvalidRequest
 from btexec.client.ids import Build, assign_node_ids, check_node_id
 from btexec.client.skills import SkillCall
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from google.protobuf import any_pb2, duration_pb2
 from google.protobuf.message import Message
+
+LONGEST_TIMEOUT_SECONDS = 30 * 24 * 3600
+"""The longest Task timeout an executive accepts (30 days)."""
 
 
 class Decorators:
@@ -129,6 +133,10 @@ def duration(seconds: float | timedelta, where: str) -> duration_pb2.Duration:
         seconds = seconds.total_seconds()
     if isinstance(seconds, bool) or not isinstance(seconds, int | float) or seconds <= 0:
         raise ValueError(f"{where}: a timeout is a positive number of seconds, not {seconds!r}")
+    if seconds > LONGEST_TIMEOUT_SECONDS:  # what every executive refuses, not sent
+        raise InvalidRequest.before_sending(
+            f"{where}: {seconds} s exceeds the longest timeout, 30 days"
+        )
     message = duration_pb2.Duration()
     message.FromNanoseconds(round(seconds * 1e9))
     return message
