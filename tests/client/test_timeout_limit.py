@@ -16,5 +16,6 @@ def test_the_longest_timeout_is_accepted() -> None:
 
 
 def test_a_longer_timeout_is_invalid_request_naming_the_limit() -> None:
-    with pytest.raises(InvalidRequest, match=r"9000000000\.0 s exceeds the longest timeout, 30 days"):
+    limit = r"9000000000\.0 s exceeds the longest timeout, 30 days"
+    with pytest.raises(InvalidRequest, match=limit):
         Task(bt_pb2.BehaviorCall(skill_id="noop"), timeout=9e9)
