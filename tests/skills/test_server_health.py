@@ -21,6 +21,7 @@ from google.longrunning import operations_pb2
 
 from tests.integration.trees import Counter, echo, task, tree
 from tests.skills.conftest import black_holes, extra_skills_argv
+from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_lag_max_sync
 from tests.support.processes import (
     BTEXEC,
     PYTHON,
@@ -162,8 +163,9 @@ def test_a_registration_that_never_gets_an_answer_ends_at_its_deadline() -> None
 
 
 def test_past_sixteen_pending_registrations_is_resource_exhausted() -> None:
-    with executive() as (_, channel), black_holes(17) as holes:
+    with executive() as (process, channel), black_holes(17) as holes:
         stub = skill_pb2_grpc.SkillRegistryStub(channel)
+        loop_lag_max_sync(process.address, reset=True)
         pending = [
             stub.RegisterSkillServer.future(register_request(hole.address, 30), timeout=60)
             for hole in holes[:16]
@@ -177,6 +179,9 @@ def test_past_sixteen_pending_registrations_is_resource_exhausted() -> None:
         assert not holes[16].dialed.is_set()
         for call in pending:
             call.cancel()
+        lag = loop_lag_max_sync(process.address)
+        print(f"loop lag max {lag * 1000:.1f} ms")
+        assert lag <= LOOP_LAG_LIMIT
 
 
 @pytest.mark.parametrize(
