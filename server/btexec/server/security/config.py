@@ -9,10 +9,11 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import grpc
-from btexec.server.security import dialing
+from btexec.server.security import allowlist, dialing
 from btexec.server.security.interceptor import TokenAuthenticator
 from btexec.server.security.tokens import TokenFileError, load_tokens
 from btexec.skills.tls import (
@@ -27,7 +28,7 @@ from btexec.skills.tls import (
 
 log = logging.getLogger(__name__)
 
-SecurityError = (TlsConfigError, TokenFileError)
+SecurityError = (TlsConfigError, TokenFileError, allowlist.PatternError)
 
 
 @dataclass(frozen=True)
@@ -50,14 +51,18 @@ class SecurityConfig:
     insecure: bool = False
     tokens: str = ""
     skill_tls: SkillTls = SkillTls()
+    allow_skill_servers: tuple[str, ...] = ()
 
 
 class Security:
     """What SecurityConfig becomes once checked: interceptors, the bind, token reloads."""
 
-    def __init__(self, config: SecurityConfig, listen: str) -> None:
-        """Checks everything before the executive opens anything: TlsConfigError or
-        TokenFileError (both ValueError) with one line naming the flag and the file."""
+    def __init__(
+        self, config: SecurityConfig, listen: str, skill_servers: Sequence[str] = ()
+    ) -> None:
+        """Checks everything before the executive opens anything: TlsConfigError,
+        TokenFileError or PatternError (all ValueError), one line naming the flag and file.
+        `skill_servers` (--skill-server) are always in the registration allowlist."""
         self.config = config
         self.tls = server_tls(config.tls_cert, config.tls_key, config.tls_client_ca)
         if self.tls is None:
@@ -72,6 +77,7 @@ class Security:
         skill = config.skill_tls
         if (skill.cert or skill.key) and not skill.ca:
             raise TlsConfigError("--skill-tls-cert/--skill-tls-key need --skill-tls-ca")
+        allowlist.configure(allowlist.Allowlist(config.allow_skill_servers, skill_servers))
         dialing.configure(
             channel_credentials(skill.ca, skill.cert, skill.key, flag="--skill-tls")
             if skill.ca
@@ -110,6 +116,18 @@ def add_serve_flags(parser: argparse.ArgumentParser) -> None:
         help="require bearer tokens: lines 'ROLE PRINCIPAL SHA256HEX' (roles viewer, operator, "
         "admin); re-read on SIGHUP (env BTEXEC_TOKENS)",
     )
+    env_allowed = [p for p in env("BTEXEC_ALLOW_SKILL_SERVERS", "").split(",") if p.strip()]
+    group.add_argument(
+        "--allow-skill-server",
+        action="append",
+        default=None,
+        metavar="PATTERN",
+        help="an address RegisterSkillServer may dial (repeatable): HOST:PORT, HOST:LOW-HIGH, "
+        "a CIDR like 10.1.0.0/16:50000-50100, a DNS name like *.cell.example, or a scheme "
+        "address listed exactly; default: the --skill-server addresses and loopback "
+        "(env BTEXEC_ALLOW_SKILL_SERVERS, comma-separated)",
+    )
+    parser.set_defaults(env_allow_skill_servers=env_allowed)
     group.add_argument(
         "--skill-tls-ca",
         default=env("BTEXEC_SKILL_TLS_CA", ""),
@@ -140,4 +158,5 @@ def security_config(args: argparse.Namespace) -> SecurityConfig:
         insecure=args.insecure,
         tokens=args.tokens,
         skill_tls=SkillTls(args.skill_tls_ca, args.skill_tls_cert, args.skill_tls_key),
+        allow_skill_servers=tuple(args.allow_skill_server or args.env_allow_skill_servers),
     )

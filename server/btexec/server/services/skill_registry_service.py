@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias
 import grpc
 from btexec.server import durations
 from btexec.server.names import MAX_NAME_CHARS
+from btexec.server.security.allowlist import skill_server_refusal
 from btexec.server.skill_registry import (
     MAX_REGISTER_TIMEOUT,
     InvalidSkillServerAddress,
@@ -30,6 +31,8 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
     async def RegisterSkillServer(
         self, request: skill_pb2.RegisterSkillServerRequest, context: Context
     ) -> skill_pb2.RegisterSkillServerResponse:
+        if (refusal := skill_server_refusal(request.address)) is not None:  # never dialed
+            await _abort(context, grpc.StatusCode.PERMISSION_DENIED, refusal)
         timeout = await _timeout(request, context)
         try:
             skills = await self._registry.add_server(request.address, timeout)
