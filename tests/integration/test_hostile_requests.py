@@ -338,6 +338,36 @@ def duration_rows(done: str) -> list[Row]:
                 r"timeout: .*" + expected,
             ),
         ]
+    register = method(REGISTRY, "RegisterSkillServer")
+    for label in ("9e9 s", "2^63-1 s", "negative", "nanos 1e9", "mixed signs +-"):
+        duration = BAD_DURATIONS[label][0]
+        rows.append(
+            Row(
+                f"RegisterSkillServer timeout {label}",
+                "executive",
+                register,
+                skill_pb2.RegisterSkillServerRequest(
+                    address="127.0.0.1:1", timeout=duration
+                ).SerializeToString(),
+                INVALID,
+                r"timeout: ",
+            )
+        )
+    for label in ("2^63-1 s", "-2^63 s", "negative", "nanos 1e9", "nanos -1e9", "mixed signs +-"):
+        for field in ("initial_delay", "max_delay"):
+            backoff = bt.Backoff(**{field: BAD_DURATIONS[label][0]})
+            retry = bt.Node(id=1, retry=bt.RetryNode(child=bt.Node(id=2, fail=bt.FailNode())))
+            retry.retry.backoff.CopyFrom(backoff)
+            rows.append(
+                Row(
+                    f"Retry backoff {field} {label}",
+                    "executive",
+                    create,
+                    tree_request(retry),
+                    INVALID,
+                    rf"root\.retry\.backoff\.{field}: ",
+                )
+            )
     longest = d(LONGEST_TIMEOUT)
     rows += [
         Row("Task timeout 0 s", "executive", create, task_tree(d(0)), INVALID, "positive"),
