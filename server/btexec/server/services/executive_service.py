@@ -17,7 +17,6 @@ from btexec.server.services.errors import (
     store_read,
     translated,
 )
-from btexec.server.services.limits import check_tree_bytes
 from btexec.server.services.messages import operation_message, record_message
 from btexec.server.services.watchers import Watchers
 from btexec.server.store.base import OperationRecord
@@ -64,7 +63,6 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
     ) -> operations_pb2.Operation:
         if not request.HasField("behavior_tree"):
             raise OperationError(ErrorKind.INVALID, "behavior_tree: missing")
-        check_tree_bytes(request.behavior_tree.ByteSize(), self.manager.limits.max_tree_bytes)
         self.manager.check_room()  # before compiling a tree that could not be held anyway
         # Compiling a large tree (CEL above all) takes a while: not on the event loop.
         compiled = await asyncio.to_thread(self.manager.compile, request.behavior_tree)

@@ -3,7 +3,11 @@
 Its history is bounded: each operation keeps its last MAX_EVENTS_PER_OPERATION events
 (older ones are dropped, so a watcher reading from further back starts at the oldest one
 kept). A Loop that runs for days, or a flood before its budget stops it, costs a bounded
-~30 MB per operation, never the process. The SQLite store keeps everything.
+~15 MB per operation, never the process. The SQLite store keeps everything.
+
+Events are kept as plain tuples: the garbage collector stops tracking those, while every
+EventRecord (a tuple subclass) it keeps scanning adds ~0.5 us to each full collection,
+which at 100,000 kept events would hold the event loop for 50 ms.
 """
 
 from __future__ import annotations
@@ -12,21 +16,22 @@ import threading
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from itertools import islice
+from typing import Any
 
 from btexec.server.events import KEEP_IN_MEMORY, EventRecord
 from btexec.server.store.base import OperationRecord
 from google.protobuf import any_pb2
 
-MAX_EVENTS_PER_OPERATION = 4 * KEEP_IN_MEMORY
-"""Events kept per operation (200,000, ~150 bytes each). More than an EventLog keeps in
-memory, so what a log has dropped is still here to be read back."""
+MAX_EVENTS_PER_OPERATION = 2 * KEEP_IN_MEMORY
+"""Events kept per operation (100,000, ~150 bytes each): as many as an EventLog keeps in
+memory before it drops the oldest half, so what a log has dropped is still here to read."""
 
 
 class MemoryStore:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self._operations: dict[str, OperationRecord] = {}
-        self._events: dict[str, deque[EventRecord]] = {}
+        self._events: dict[str, deque[tuple[Any, ...]]] = {}
         self._blackboards: dict[str, dict[str, any_pb2.Any]] = {}
 
     def save_operation(self, record: OperationRecord) -> None:
@@ -39,7 +44,7 @@ class MemoryStore:
                 kept = self._events.get(event.operation)
                 if kept is None:
                     kept = self._events[event.operation] = deque(maxlen=MAX_EVENTS_PER_OPERATION)
-                kept.append(event)
+                kept.append(tuple(event))
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
@@ -71,7 +76,7 @@ class MemoryStore:
             if not kept:
                 return []
             start = max(0, after_sequence - kept[0].sequence + 1)  # sequences are contiguous
-            return list(islice(kept, start, None))
+            return list(map(EventRecord._make, islice(kept, start, None)))
 
     def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]:
         with self._lock:
