@@ -269,7 +269,9 @@ def test_a_server_back_with_other_skills_says_how_they_changed() -> None:
         assert "sync_wait" in back.skill_ids and "echo" not in back.skill_ids
         failure = failure_of(start_and_wait(channel, created))
         assert failure.failure_reason == R.FAILURE_REASON_SKILL_UNAVAILABLE
-        assert "'echo' is not offered by any registered skill server" in failure.failure_message
+        assert failure.failure_message == (
+            f"skill server {address} no longer offers 'echo' (it came back with other skills)"
+        )
 
 
 def test_a_server_back_with_skills_that_cannot_be_loaded_stays_unavailable() -> None:

@@ -213,6 +213,7 @@ class SkillRegistry:
         self._types = SkillTypes()
         self._servers: dict[str, _Server] = {}
         self._routes: dict[str, _Route] = {}
+        self._dropped: dict[str, str] = {}  # skill id -> the server that stopped offering it
         self._pending: dict[str, asyncio.Task[list[skill_pb2.Skill]]] = {}
 
     async def add_server(
@@ -312,7 +313,11 @@ class SkillRegistry:
         for skill_id in server.skill_ids:
             self._routes.pop(skill_id, None)
         self._routes.update((route.info.skill.id, route) for route in routes)
-        server.skill_ids = tuple(route.info.skill.id for route in routes)
+        new_ids = tuple(route.info.skill.id for route in routes)
+        self._dropped.update((skill_id, server.address) for skill_id in set(old) - set(new_ids))
+        for skill_id in new_ids:
+            self._dropped.pop(skill_id, None)
+        server.skill_ids = new_ids
         self._servers[server.address] = server
         self._set_state(server, SERVING, "")
         return [route.info.skill for route in routes]
@@ -430,9 +435,13 @@ class SkillRegistry:
         `context` itself is not modified."""
         route = self._routes.get(skill_id)
         if route is None:
+            dropped_by = self._dropped.get(skill_id)
             raise SkillCallError(
                 R.FAILURE_REASON_SKILL_UNAVAILABLE,
-                f"skill '{skill_id}' is not offered by any registered skill server",
+                f"skill server {dropped_by} no longer offers '{skill_id}' (it came back with"
+                " other skills)"
+                if dropped_by
+                else f"skill '{skill_id}' is not offered by any registered skill server",
             )
         if route.server.state != SERVING:  # fail now, not after the call's deadline
             raise SkillCallError(
