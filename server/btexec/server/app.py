@@ -15,7 +15,7 @@ from btexec.server.operations import OperationError, OperationManager, Retention
 from btexec.server.security.config import Security, SecurityConfig, SecurityError
 from btexec.server.services.blackboard_service import MAX_VALUE_BYTES, BlackboardService
 from btexec.server.services.executive_service import ExecutiveService
-from btexec.server.services.limits import max_receive_bytes
+from btexec.server.services.limits import RequestSizeLimit, max_receive_bytes
 from btexec.server.services.reflection import enable_reflection
 from btexec.server.skill_registry import (
     InvalidSkillServerAddress,
@@ -125,7 +125,11 @@ class Executive:
         receive = max_receive_bytes(config.limits.max_tree_bytes, MAX_VALUE_BYTES)
         self.server = server = grpc.aio.server(
             options=[("grpc.max_receive_message_length", receive)],
-            interceptors=[*security.interceptors(), RequestDecoding()],
+            interceptors=[
+                *security.interceptors(),
+                RequestSizeLimit(config.limits.max_tree_bytes),  # measures, then decodes
+                RequestDecoding(),
+            ],
         )
         executive_service = ExecutiveService(manager)
         executive_pb2_grpc.add_ExecutiveServiceServicer_to_server(executive_service, server)
