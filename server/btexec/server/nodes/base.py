@@ -103,7 +103,10 @@ class RuntimeNode:
                     )
                     return self._finish(ctx, failure)
             self.transition(ctx, RUNNING)
-            return self._finish(ctx, await self.execute(ctx))
+            failure = await self.execute(ctx)
+            if self.state == CANCELING:  # marked by CancelOperation before its cancel got here
+                raise asyncio.CancelledError
+            return self._finish(ctx, failure)
         except asyncio.CancelledError:
             if self.state != CANCELING:
                 self.transition(ctx, CANCELING)

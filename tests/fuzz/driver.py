@@ -1,0 +1,287 @@
+"""Runs fuzz cases against a live executive and collects every broken promise.
+
+One `Driver` per run shares one channel; `run(case)` creates the operation, watches it,
+starts it, plays the case's plan (cancel, suspend, resume when held, rerun, delete) and checks
+the stream and the final operation with `invariants`. Every problem is a string that starts
+with the case's label (seed and index), so a failure can be replayed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import threading
+import time
+from collections import Counter
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass, field
+from typing import Any, TypeVar
+
+import grpc
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import executive_pb2 as ex
+from btexec.v1 import executive_pb2_grpc
+from google.longrunning import operations_pb2
+from grpc_health.v1 import health_pb2, health_pb2_grpc
+
+from tests.fuzz import invariants as inv
+from tests.fuzz.trees import Case
+
+C = grpc.StatusCode
+NEVER = frozenset({C.UNKNOWN, C.INTERNAL})
+RPC_TIMEOUT = 20.0
+STREAM_TIMEOUT = 30.0
+T = TypeVar("T")
+
+
+@dataclass
+class Stats:
+    """What a run did, for the printed summary."""
+
+    codes: Counter[str] = field(default_factory=Counter)
+    outcomes: Counter[str] = field(default_factory=Counter)
+    events: int = 0
+    longest: int = 0
+    costly: int = 0
+    moves: Counter[str] = field(default_factory=Counter)  # node transitions seen
+    reasons: Counter[str] = field(default_factory=Counter)  # failure reasons of failed runs
+
+
+class Driver:
+    def __init__(self, channel: grpc.aio.Channel) -> None:
+        self.ops = executive_pb2_grpc.ExecutiveServiceStub(channel)
+        self.stats = Stats()
+        self.problems: list[str] = []
+
+    async def _call(
+        self,
+        case: Case,
+        what: str,
+        request: Callable[[], Awaitable[T]],
+        allowed: frozenset[grpc.StatusCode],
+    ) -> tuple[T | None, grpc.aio.AioRpcError | None]:
+        """One RPC: its answer or its error; an error not in `allowed` is a problem."""
+        try:
+            answer = await request()
+        except grpc.aio.AioRpcError as error:
+            self.stats.codes[f"{what} {error.code().name}"] += 1
+            if error.code() in NEVER or error.code() not in allowed:
+                self.problem(case, f"{what}: {error.code().name} {error.details()!r}"[:600])
+            return None, error
+        self.stats.codes[f"{what} OK"] += 1
+        return answer, None
+
+    def problem(self, case: Case, text: str) -> None:
+        self.problems.append(f"{case.label}: {text}")
+
+    async def run(self, case: Case) -> None:
+        request = ex.CreateOperationRequest()
+        if case.tree is not None:
+            request.behavior_tree.CopyFrom(case.tree)
+        created, error = await self._call(
+            case,
+            "CreateOperation",
+            lambda: self.ops.CreateOperation(request, timeout=RPC_TIMEOUT),
+            frozenset({C.INVALID_ARGUMENT, C.RESOURCE_EXHAUSTED}),
+        )
+        if created is None:
+            assert error is not None
+            self._refused(case, error)
+            return
+        if case.expect == "invalid":
+            self.problem(case, "CreateOperation accepted a tree with a flaw")
+        name = created.name
+        outcome = await self._execution(case, name, 1, 0, previous=inv.OP_ACCEPTED)
+        if outcome is None:
+            return
+        final_state, last_sequence = outcome
+        self.stats.outcomes[inv.op_name(final_state)] += 1
+        if case.plan.wait_rpc:
+            waited, _ = await self._call(
+                case,
+                "WaitOperation",
+                lambda: self.ops.WaitOperation(ex.WaitOperationRequest(name=name), timeout=10),
+                frozenset(),
+            )
+            if waited is not None and inv.metadata(waited).state != final_state:
+                state = inv.op_name(inv.metadata(waited).state)
+                self.problem(case, f"WaitOperation says {state}, the stream said otherwise")
+        if case.plan.rerun:
+            await self._execution(case, name, 2, last_sequence, previous=final_state)
+        if case.plan.delete:
+            deleted, _ = await self._call(
+                case,
+                "DeleteOperation",
+                lambda: self.ops.DeleteOperation(ex.DeleteOperationRequest(name=name), timeout=10),
+                frozenset(),
+            )
+            if deleted is not None:
+                gone, _ = await self._call(
+                    case,
+                    "GetOperation(deleted)",
+                    lambda: self.ops.GetOperation(ex.GetOperationRequest(name=name), timeout=10),
+                    frozenset({C.NOT_FOUND}),
+                )
+                if gone is not None:
+                    self.problem(case, "GetOperation still finds it after DeleteOperation")
+
+    def _refused(self, case: Case, error: grpc.aio.AioRpcError) -> None:
+        code, details = error.code(), error.details() or ""
+        if code == C.INVALID_ARGUMENT:
+            self.stats.outcomes["refused"] += 1
+            if case.expect == "ok":
+                if "cost" in details.lower():
+                    self.stats.costly += 1  # a CEL cost estimate may refuse a valid tree
+                else:
+                    self.problem(case, f"a valid tree was refused: {details[:400]!r}")
+            if len(details) > 1000:
+                self.problem(case, f"the error quotes {len(details)} characters of input")
+        else:
+            self.stats.outcomes[code.name] += 1
+
+    async def _execution(
+        self, case: Case, name: str, execution: int, after: int, previous: int
+    ) -> tuple[int, int] | None:
+        """Start (or rerun, after an end state `previous`) and follow one execution to its end;
+        check it. Returns the final state and last sequence, or None if it could not be followed.
+        """
+        rerun = previous != inv.OP_ACCEPTED
+        held: list[asyncio.Task[Any]] = []
+        cancelled: list[bool] = []  # a CancelOperation answered OK
+        events: list[ex.NodeStateEvent] = []
+
+        async def control(verb: str, delay: float) -> None:
+            await asyncio.sleep(delay)
+            stub = getattr(self.ops, f"{verb}Operation")
+            request = getattr(ex, f"{verb}OperationRequest")(name=name)
+            answer, _ = await self._call(
+                case,
+                f"{verb}Operation",
+                lambda: stub(request, timeout=RPC_TIMEOUT),
+                frozenset({C.FAILED_PRECONDITION}),
+            )
+            if verb == "Cancel" and answer is not None:
+                cancelled.append(True)
+
+        async def follow() -> None:
+            async for event in stream:
+                events.append(event)
+                if event.operation_state == inv.OP_SUSPENDED:
+                    verb = "Cancel" if case.plan.cancel_when_suspended else "Resume"
+                    held.append(asyncio.create_task(control(verb, case.plan.resume_delay)))
+
+        start = ex.StartOperationRequest(name=name, rerun=rerun)
+        started, _ = await self._call(
+            case,
+            "StartOperation",
+            lambda: self.ops.StartOperation(start, timeout=RPC_TIMEOUT),
+            frozenset(),
+        )
+        if started is None:
+            return None
+        # Opened after the start: after_sequence 0 is the whole current execution.
+        stream = self.ops.WatchOperation(
+            ex.WatchOperationRequest(name=name), timeout=STREAM_TIMEOUT + 5
+        )
+        watcher = asyncio.create_task(follow())
+        plan = case.plan
+        if not rerun and plan.cancel_after is not None:
+            held.append(asyncio.create_task(control("Cancel", plan.cancel_after)))
+        if not rerun and plan.suspend_after is not None:
+            held.append(asyncio.create_task(control("Suspend", plan.suspend_after)))
+        try:
+            await asyncio.wait_for(watcher, STREAM_TIMEOUT)
+        except TimeoutError:
+            self.problem(
+                case, f"execution {execution}: the stream did not end in {STREAM_TIMEOUT} s"
+            )
+            await self._call(
+                case,
+                "CancelOperation(cleanup)",
+                lambda: self.ops.CancelOperation(ex.CancelOperationRequest(name=name)),
+                frozenset({C.FAILED_PRECONDITION}),
+            )
+            return None
+        except grpc.aio.AioRpcError as error:
+            self.problem(case, f"WatchOperation: {error.code().name} {error.details()!r}"[:600])
+            return None
+        finally:
+            await asyncio.gather(*held, return_exceptions=True)
+        self.stats.events += len(events)
+        self.stats.longest = max(self.stats.longest, len(events))
+        for event in events:
+            if not event.operation_state:
+                old, new = inv.node_name(event.old_state), inv.node_name(event.new_state)
+                self.stats.moves[f"{old}->{new}"] += 1
+        operation, _ = await self._call(
+            case,
+            "GetOperation",
+            lambda: self.ops.GetOperation(ex.GetOperationRequest(name=name), timeout=RPC_TIMEOUT),
+            frozenset(),
+        )
+        if operation is None:
+            return None
+        return self._check(case, execution, after, previous, events, operation, bool(cancelled))
+
+    def _check(
+        self,
+        case: Case,
+        execution: int,
+        after: int,
+        previous: int,
+        events: list[ex.NodeStateEvent],
+        operation: operations_pb2.Operation,
+        cancelled: bool,
+    ) -> tuple[int, int]:
+        meta = inv.metadata(operation)
+        known = set(inv.tree_nodes(meta.behavior_tree))
+        problems, nodes, final = inv.check_events(
+            events, operation.name, execution, after + 1, previous, known
+        )
+        last = events[-1].sequence if events else after
+        problems += inv.check_final(operation, final, last, execution, nodes)
+        if cancelled and final == inv.OP_SUCCEEDED:
+            problems.append("CancelOperation answered OK, yet the operation SUCCEEDED")
+        if final == inv.OP_FAILED and operation.error.details:
+            failure = ex.NodeFailure()
+            operation.error.details[0].Unpack(failure)
+            self.stats.reasons[bt.FailureReason.Name(failure.failure_reason)[15:]] += 1
+        for text in problems[:8]:
+            self.problem(case, f"execution {execution}: {text}")
+        return final, last
+
+
+class HealthWatch:
+    """Checks health every ~100 ms from its own thread; remembers the worst answer."""
+
+    def __init__(self, address: str, interval: float = 0.1) -> None:
+        self.address = address
+        self.interval = interval
+        self.checks = 0
+        self.worst = 0.0
+        self.failures: list[str] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="health-watch", daemon=True)
+
+    def __enter__(self) -> HealthWatch:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(30)
+
+    def _run(self) -> None:
+        with grpc.insecure_channel(self.address) as channel:
+            stub = health_pb2_grpc.HealthStub(channel)
+            while not self._stop.is_set():
+                begin = time.monotonic()
+                try:
+                    answer = stub.Check(health_pb2.HealthCheckRequest(), timeout=10)
+                    if answer.status != health_pb2.HealthCheckResponse.SERVING:
+                        self.failures.append(f"health answered {answer.status}")
+                except grpc.RpcError as error:
+                    self.failures.append(f"health check failed: {error}")
+                took = time.monotonic() - begin
+                self.checks += 1
+                self.worst = max(self.worst, took)
+                self._stop.wait(max(0.0, self.interval - took))
