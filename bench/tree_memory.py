@@ -24,8 +24,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from btexec.examples.v1 import basic_pb2
 from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import diagnostics_pb2, diagnostics_pb2_grpc, executive_pb2_grpc
 from btexec.v1 import executive_pb2 as ex
-from btexec.v1 import executive_pb2_grpc
 
 from tests.support.processes import executive_argv, skill_server_argv, started
 
@@ -84,6 +84,16 @@ def main() -> int:
         grpc.insecure_channel(executive.address, options=options) as channel,
     ):
         ops = executive_pb2_grpc.ExecutiveServiceStub(channel)
+        diagnostics = diagnostics_pb2_grpc.DiagnosticsServiceStub(channel)
+        lags: dict[str, float] = {}
+
+        def lag(phase: str) -> None:
+            """The loop lag maximum since the last call, in ms (and a new window)."""
+            answer = diagnostics.GetDiagnostics(
+                diagnostics_pb2.GetDiagnosticsRequest(reset_loop_lag_max=True)
+            )
+            lags[phase] = answer.loop_lag_max.ToNanoseconds() / 1e6
+
         pid = executive.process.pid
         tree = large_tree(args.nodes)
         size = tree.ByteSize()
@@ -91,13 +101,20 @@ def main() -> int:
         warm = ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=large_tree(100)))
         ops.DeleteOperation(ex.DeleteOperationRequest(name=warm.name))
         base = settle(pid)
+        lag("warm-up")
         created = ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=tree), timeout=120)
+        lag("CreateOperation")
         accepted = settle(pid)
         ops.StartOperation(ex.StartOperationRequest(name=created.name), timeout=60)
+        lag("StartOperation")
         running = settle(pid)
+        lag("running")
         began = time.perf_counter()
         ops.ListOperations(ex.ListOperationsRequest(), timeout=60)
         listing = time.perf_counter() - began
+        lag("ListOperations")
+        ops.GetOperation(ex.GetOperationRequest(name=created.name), timeout=60)
+        lag("GetOperation")
         before_refusal = settle(pid)
         refused = large_tree(MAX_NODES + 1)
         code = "OK"
@@ -106,6 +123,7 @@ def main() -> int:
         except grpc.RpcError as error:
             code = error.code().name
         after_refusal = settle(pid)
+        lag("refused CreateOperation")
         ops.CancelOperation(ex.CancelOperationRequest(name=created.name))
     per_node_accepted = (accepted - base) / args.nodes
     per_node_running = (running - base) / args.nodes
@@ -118,6 +136,7 @@ def main() -> int:
         f"refused {MAX_NODES + 1}-node tree ({code}): "
         f"RSS +{(after_refusal - before_refusal) / 1e6:.1f} MB left behind"
     )
+    print("loop lag max: " + ", ".join(f"{phase} {ms:.0f} ms" for phase, ms in lags.items()))
     ratio = per_node_running / TARGET_BYTES_PER_NODE
     print(f"bench tree_memory: ratio {ratio:.2f} (target 1.0)")
     return 0
