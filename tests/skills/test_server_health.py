@@ -73,7 +73,7 @@ def wait_for_state(
         if server.state == state:
             return server
         if time.monotonic() > deadline:
-            pytest.fail(f"{address} not {skill_pb2.SkillServerState.Name(state)}: {server}")
+            pytest.fail(f"{address} not in state {state}: {server}")
         time.sleep(0.01)
 
 
@@ -175,7 +175,7 @@ def test_past_sixteen_pending_registrations_is_resource_exhausted() -> None:
         with pytest.raises(grpc.RpcError) as raised:
             stub.RegisterSkillServer(register_request(holes[16].address, 30), timeout=30)
         assert raised.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
-        assert "16 skill server registrations are already pending" in raised.value.details()
+        assert "16 skill server registrations are already pending" in str(raised.value.details())
         assert not holes[16].dialed.is_set()
         for call in pending:
             call.cancel()
