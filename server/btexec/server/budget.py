@@ -9,15 +9,20 @@ executive and the other operations go on untouched.
 
 - events: at most `max_events` per execution, and at most `max_events_per_second` on
   average over RATE_WINDOW_SECONDS (a flood is stopped within a fraction of a second; a
-  burst of up to 10 s worth is fine);
+  burst of up to 2 s worth is fine);
 - record bytes: the events' estimated size in the record (EVENT_RECORD_BYTES each plus
   their failure message) at most `max_record_bytes` per execution;
 - blackboard bytes: the keys and serialized values an operation's blackboard holds at
   most `max_blackboard_bytes` (a tree's write past it fails the operation; a client's
   UpdateValue past it is refused with RESOURCE_EXHAUSTED, the operation untouched).
 
+A budget runs out inside the run (an event, a write): the run is cancelled and stops at
+its next await, at most one interpreter slice (~5 ms, context.PACE_SECONDS) later, so
+what it holds is bounded by the limit plus that slice's work.
+
 The defaults let a Loop of real skills (a motion takes 0.1 s or more, ~30 events a
-second per chain of Tasks) run for weeks, and stop an instant-node flood within ~0.3 s.
+second per chain of Tasks) run for weeks, and stop an instant-node flood within a fraction
+of a second (20,000 events).
 Each check costs the hot path two integer comparisons per event.
 """
 
@@ -29,8 +34,10 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-RATE_WINDOW_SECONDS = 10
-"""The window over which `max_events_per_second` is averaged."""
+RATE_WINDOW_SECONDS = 2
+"""The window over which `max_events_per_second` is averaged: short, so that a flood is
+stopped after 20,000 events (~3 MB) at the default rate, before the records it leaves in
+memory make garbage collections long enough to be seen as loop lag."""
 
 EVENT_RECORD_BYTES = 64
 """An event's fixed share of the record (numbers, state, batch overhead), measured on the

@@ -22,6 +22,7 @@ from btexec.server.events import KEEP_IN_MEMORY, EventRecord
 from btexec.server.store.base import OperationRecord
 from google.protobuf import any_pb2
 
+SEQUENCE = EventRecord._fields.index("sequence")
 MAX_EVENTS_PER_OPERATION = 2 * KEEP_IN_MEMORY
 """Events kept per operation (100,000, ~150 bytes each): as many as an EventLog keeps in
 memory before it drops the oldest half, so what a log has dropped is still here to read."""
@@ -75,7 +76,7 @@ class MemoryStore:
             kept = self._events.get(name)
             if not kept:
                 return []
-            start = max(0, after_sequence - kept[0].sequence + 1)  # sequences are contiguous
+            start = max(0, after_sequence - kept[0][SEQUENCE] + 1)  # sequences are contiguous
             return list(map(EventRecord._make, islice(kept, start, None)))
 
     def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]:
