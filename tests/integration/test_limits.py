@@ -9,6 +9,7 @@ import json
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import grpc
 import pytest
@@ -48,7 +49,8 @@ class Stubs:
         self.diagnostics = diagnostics_pb2_grpc.DiagnosticsServiceStub(channel)
 
     def create(self, root: bt.Node) -> str:
-        return self.ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=tree(root))).name
+        request = ex.CreateOperationRequest(behavior_tree=tree(root))
+        return str(self.ops.CreateOperation(request).name)
 
     def run(self, root: bt.Node) -> str:
         name = self.create(root)
@@ -69,7 +71,7 @@ class Stubs:
     def healthy(self) -> bool:
         health = health_pb2_grpc.HealthStub(self.channel)
         status = health.Check(health_pb2.HealthCheckRequest(), timeout=5).status
-        return status == health_pb2.HealthCheckResponse.SERVING
+        return bool(status == health_pb2.HealthCheckResponse.SERVING)
 
 
 @pytest.fixture
@@ -99,7 +101,7 @@ def executive(skills: ServerProcess, tmp_path: Path) -> Iterator[Executive]:
 
 def _exhausted(error: grpc.RpcError, flag: str) -> None:
     assert error.code() == grpc.StatusCode.RESOURCE_EXHAUSTED, error
-    assert flag in error.details(), error.details()
+    assert flag in str(error.details()), error.details()
 
 
 def sleeper(ids: Counter, seconds: float = 30.0) -> bt.Node:
@@ -143,8 +145,8 @@ def test_tree_bytes_past_the_limit_are_refused_naming_it(executive: Executive) -
     with pytest.raises(grpc.RpcError) as refused:
         cell.create(_tree_of_bytes(21_000))
     assert refused.value.code() == grpc.StatusCode.INVALID_ARGUMENT
-    assert "--max-tree-bytes" in refused.value.details()
-    assert "20000" in refused.value.details()
+    details = str(refused.value.details())
+    assert "--max-tree-bytes" in details and "20000" in details, details
     # Far larger than any request the executive accepts: gRPC refuses it before parsing.
     with pytest.raises(grpc.RpcError) as huge:
         cell.create(_tree_of_bytes(6 * 1024 * 1024))
@@ -160,7 +162,7 @@ def test_watchers_past_the_limits_are_refused_naming_them(executive: Executive) 
     for name in (first, second):
         cell.ops.StartOperation(ex.StartOperationRequest(name=name))
 
-    def watch(name: str) -> grpc.Future:
+    def watch(name: str) -> Any:  # a stream: an iterator and a grpc.Call
         stream = cell.ops.WatchOperation(ex.WatchOperationRequest(name=name))
         next(stream)  # the stream is open on the executive once an event came
         return stream
