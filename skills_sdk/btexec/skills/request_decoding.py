@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import grpc
-from btexec.skills.quoting import bounded
+from btexec.skills.quoting import LONGEST_DETAILS, bounded
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +92,12 @@ class _Bounded:
 
     async def abort(self, code: grpc.StatusCode, details: str = "", *args: Any) -> None:
         await self._context.abort(code, bounded(details), *args)
+
+    async def abort_with_status(self, status: grpc.Status) -> None:
+        replace = getattr(status, "_replace", None)  # grpc_status's statuses are namedtuples
+        if replace is not None and len(status.details or "") > LONGEST_DETAILS:
+            status = replace(details=bounded(status.details))
+        await self._context.abort_with_status(status)
 
     def set_details(self, details: str) -> None:
         self._context.set_details(bounded(details))

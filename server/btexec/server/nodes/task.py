@@ -4,8 +4,9 @@ Succeeds when the skill returns; its result goes to the blackboard under
 return_value_name. Fails, each with its own reason, on a skill error
 (SKILL_ERROR: its code and message), invalid parameters or an assignment of
 the wrong type (INVALID_PARAMETERS), an assignment expression that fails
-(EXPRESSION_ERROR), a timeout (TIMEOUT: the call is cancelled), or an
-unreachable skill server (SKILL_UNAVAILABLE). Assignments are evaluated when
+(EXPRESSION_ERROR), a timeout (TIMEOUT: the call is cancelled; the compiler
+has checked it is positive and at most 30 days, so the call's deadline cannot
+overflow), or an unreachable skill server (SKILL_UNAVAILABLE). Assignments are evaluated when
 the Task starts and written into a copy of the parameters.
 """
 
