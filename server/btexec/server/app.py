@@ -9,7 +9,7 @@ from typing import Any
 
 import grpc
 from btexec.server.budget import BudgetLimits
-from btexec.server.compiler import Limits
+from btexec.server.compiler import DECODABLE_DEPTH, Limits
 from btexec.server.loop_lag import LoopLagMonitor
 from btexec.server.operations import OperationError, OperationManager, Retention
 from btexec.server.security.config import Security, SecurityConfig, SecurityError
@@ -101,6 +101,11 @@ class Executive:
     async def start(self) -> None:
         config = self.config
         _check_listen(config.listen)
+        if config.limits.max_depth > DECODABLE_DEPTH:  # such trees could never be decoded
+            raise StartupError(
+                f"--max-depth {config.limits.max_depth}: at most {DECODABLE_DEPTH} (protobuf "
+                "decodes no deeper request)"
+            )
         try:  # TLS files, tokens and the plaintext rule: checked before anything opens
             self.security = security = Security(
                 config.security, config.listen, config.skill_servers
