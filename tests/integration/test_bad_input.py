@@ -327,3 +327,24 @@ def test_skill_server_down_fails_the_task_with_unavailable() -> None:
         )
         ops.StartOperation(ex.StartOperationRequest(name=fine.name))
         assert ops.WaitOperation(ex.WaitOperationRequest(name=fine.name), timeout=10).response
+
+
+def test_a_max_depth_protobuf_cannot_decode_is_refused_at_start_up() -> None:
+    """--max-depth above 47 could never be reached (protobuf decodes no deeper request)."""
+    import subprocess
+
+    from tests.support.processes import BTEXEC
+
+    done = subprocess.run(
+        [BTEXEC, "serve", "--listen", "127.0.0.1:0", "--db", ":memory:", "--max-depth", "48"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    errors = [line for line in done.stderr.splitlines() if "--max-depth" in line]
+    assert errors == [
+        "btexec serve: argument --max-depth: at most 47 (protobuf decodes no deeper request), "
+        "got 48 (see btexec serve --help)"
+    ], done.stderr
+    assert "listening" not in done.stdout
