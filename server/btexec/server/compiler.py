@@ -73,18 +73,20 @@ class Limits:
 
 @dataclass
 class CompiledTree:
-    """The runtime root plus every (message, runtime node) pair for reporting state."""
+    """The runtime root plus every node's message and runtime node, for reporting state
+    (two parallel lists: a pair per node cost a tuple, 56 bytes, each)."""
 
     tree: bt.BehaviorTree
     root: RuntimeNode
-    pairs: list[tuple[bt.Node, RuntimeNode]] = field(default_factory=list)
+    messages: list[bt.Node] = field(default_factory=list)
+    runtimes: list[RuntimeNode] = field(default_factory=list)  # runtimes[i] runs messages[i]
 
     def nodes(self) -> list[RuntimeNode]:
-        return [runtime for _, runtime in self.pairs]
+        return self.runtimes
 
     def render(self) -> bt.BehaviorTree:
         """The tree with each node's current state, reason and message."""
-        for message, runtime in self.pairs:
+        for message, runtime in zip(self.messages, self.runtimes, strict=True):
             message.state = runtime.state  # type: ignore[assignment]
             message.failure_reason = runtime.failure_reason  # type: ignore[assignment]
             message.failure_message = runtime.failure_message
@@ -103,7 +105,8 @@ class _Compiler:
         self.skills = skills
         self.resolve = resolve
         self.limits = limits
-        self.pairs: list[tuple[bt.Node, RuntimeNode]] = []
+        self.messages: list[bt.Node] = []
+        self.runtimes: list[RuntimeNode] = []
         self.tree_ids: dict[str, str] = {}
         self.count = 0
         self.compiled: dict[tuple[str, bool], Expression] = {}
@@ -289,7 +292,8 @@ class _Compiler:
             runtime.condition = self.condition(
                 node.decorators.condition, f"{path}.decorators.condition", tree_id, node.id, depth
             )
-        self.pairs.append((node, runtime))
+        self.messages.append(node)
+        self.runtimes.append(runtime)
         return runtime
 
     @contextlib.contextmanager
@@ -485,4 +489,4 @@ def compile_tree(
     finally:
         if count >= LARGE_TREE_NODES:
             release_free_memory()  # the compiler's scratch (paths, ids), or a refused tree
-    return CompiledTree(copy, root, compiler.pairs)
+    return CompiledTree(copy, root, compiler.messages, compiler.runtimes)
