@@ -74,8 +74,10 @@ def other_kit(tmp_path_factory: pytest.TempPathFactory) -> Kit:
 
 
 def tls_skill_server_argv(kit: Kit, mtls: bool = True, *extra: str) -> list[str]:
+    """basic.py over TLS; with mTLS, ExecuteSkill only for the executive's certificate."""
     script = str(REPO / "examples" / "skills" / "basic.py")
-    return [PYTHON, script, "--listen", "127.0.0.1:0", *kit.server_flags(mtls), *extra]
+    argv = [PYTHON, script, "--listen", "127.0.0.1:0", *kit.server_flags(mtls), *extra]
+    return [*argv, "--allow-client-subject", "btexec-executive"] if mtls else argv
 
 
 def run(argv: Sequence[str], timeout: float = 60) -> subprocess.CompletedProcess[str]:

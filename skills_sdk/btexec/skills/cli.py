@@ -52,12 +52,23 @@ def main(
         help="logging level on stderr (default warning; info shows cancelled skills)",
     )
     add_server_flags(parser, env_prefix="BTEXEC_SKILLS")
+    parser.add_argument(
+        "--allow-client-subject",
+        action="append",
+        default=[],
+        metavar="NAME",
+        help="run ExecuteSkill only for client certificates with this common name or DNS "
+        "name, e.g. btexec-executive (repeatable; needs --tls-client-ca)",
+    )
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr)
     if configure is not None:
         configure(args)
     try:
-        serve(skills, args.listen, tls=tls_from_args(args), insecure=args.insecure)
+        tls = tls_from_args(args)
+        serve(
+            skills, args.listen, tls=tls, insecure=args.insecure, callers=args.allow_client_subject
+        )
     except TlsConfigError as error:
         print(f"skill server: {error}", file=sys.stderr)
         sys.exit(2)

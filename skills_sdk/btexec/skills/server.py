@@ -8,10 +8,11 @@ from collections.abc import Iterable
 from types import TracebackType
 
 import grpc
+from btexec.skills.callers import ExecutiveOnly
 from btexec.skills.definition import SkillDefinition
 from btexec.skills.request_decoding import RequestDecoding
 from btexec.skills.service import SkillServicer
-from btexec.skills.tls import ServerTls, bind
+from btexec.skills.tls import ServerTls, TlsConfigError, bind
 from btexec.v1 import skill_pb2, skill_pb2_grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
@@ -39,11 +40,16 @@ class SkillServer:
         *,
         tls: ServerTls | None = None,
         insecure: bool = False,
+        callers: Iterable[str] = (),
     ) -> None:
         """`tls`: serve TLS (mTLS with its client_ca); plaintext off loopback needs
-        `insecure` (btexec.skills.tls)."""
+        `insecure` (btexec.skills.tls). `callers`: ExecuteSkill only from client
+        certificates naming one of them (btexec.skills.callers; needs mTLS)."""
         self._host, self._port = split_address(listen)
         self._tls, self._insecure = tls, insecure
+        self._callers = tuple(callers)
+        if self._callers and (tls is None or not tls.client_ca):
+            raise TlsConfigError("--allow-client-subject needs mTLS: pass --tls-client-ca too")
         self._servicer = SkillServicer(skills)
         self._grace = grace
         self._server: grpc.aio.Server | None = None
@@ -61,7 +67,11 @@ class SkillServer:
         """Binds and starts serving; returns the bound address. RuntimeError if it cannot bind."""
         # No SO_REUSEPORT: a port already in use must fail, not be shared silently.
         server = grpc.aio.server(
-            options=[("grpc.so_reuseport", 0)], interceptors=[RequestDecoding()]
+            options=[("grpc.so_reuseport", 0)],
+            interceptors=[
+                *([ExecutiveOnly(self._callers)] if self._callers else []),
+                RequestDecoding(),
+            ],
         )
         skill_pb2_grpc.add_SkillServiceServicer_to_server(self._servicer, server)
         health_pb2_grpc.add_HealthServicer_to_server(self._health, server)
@@ -133,6 +143,8 @@ def serve(
     *,
     tls: ServerTls | None = None,
     insecure: bool = False,
+    callers: Iterable[str] = (),
 ) -> None:
     """Runs a skill server in this process until SIGINT/SIGTERM (blocks)."""
-    asyncio.run(SkillServer(skills, listen, tls=tls, insecure=insecure).run())
+    server = SkillServer(skills, listen, tls=tls, insecure=insecure, callers=callers)
+    asyncio.run(server.run())

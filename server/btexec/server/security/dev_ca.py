@@ -172,3 +172,22 @@ def write_kit(directory: Path, hosts: Iterable[str] = (), force: bool = False) -
     except OSError as error:
         raise DevCertsError(f"cannot write into {directory}: {error.strerror}") from None
     return Issued(directory, tokens)
+
+
+def issue_client(directory: Path, common_name: str) -> tuple[Path, Path]:
+    """Another client certificate from the kit's CA in `directory` (e.g. a person's, or a
+    test's intruder): writes NAME.pem and NAME.key there and returns their paths."""
+    try:
+        ca = x509.load_pem_x509_certificate((directory / "ca.pem").read_bytes())
+        ca_key = serialization.load_pem_private_key((directory / "ca.key").read_bytes(), None)
+    except (OSError, ValueError) as error:
+        raise DevCertsError(f"cannot read the CA in {directory}: {error}") from None
+    if not isinstance(ca_key, ec.EllipticCurvePrivateKey):
+        raise DevCertsError(f"{directory}/ca.key is not an EC key written by btexec dev-certs")
+    certificate, key = _leaf(
+        common_name, ExtendedKeyUsageOID.CLIENT_AUTH, [common_name], ca_key, ca.subject
+    )
+    pem, key_path = directory / f"{common_name}.pem", directory / f"{common_name}.key"
+    _write(pem, _pem(certificate), private=False)
+    _write(key_path, _key_pem(key), private=True)
+    return pem, key_path
