@@ -49,7 +49,7 @@ class Row:
     """One hostile request: where it goes, its raw bytes, and the answer it must get."""
 
     name: str
-    target: str  # "executive", "skills" or "world"
+    target: str  # "executive", "skills", "world", or "proxy" (an executive forwarding to it)
     method: str  # "/package.Service/Method"
     payload: bytes
     code: Code
@@ -63,6 +63,7 @@ class Servers:
     executive: ServerProcess
     skills: ServerProcess
     world: ServerProcess
+    proxy: ServerProcess
     done: str  # a finished operation with blackboard key "k"
 
 
@@ -792,6 +793,7 @@ def table(done: str) -> list[Row]:
         *garbage_rows("skills", HEALTH, ("truncated varint",)),
         *garbage_rows("world", WORLD, ("truncated varint",)),
         *garbage_rows("world", HEALTH, ("field number 0",)),
+        *garbage_rows("proxy", WORLD, ("field number 0",)),
         *name_rows(done),
         *duration_rows(done),
         *depth_rows(),
@@ -824,6 +826,7 @@ def servers() -> Iterator[Servers]:
         started(skill_server_argv()) as skills,
         started(executive_argv(skills.address)) as executive,
         started([PYTHON, "-m", "btexec.world", "--listen", "127.0.0.1:0"]) as world,
+        started(executive_argv(extra=["--world-address", world.address])) as proxy,
         grpc.insecure_channel(executive.address) as channel,
     ):
         from btexec.v1 import executive_pb2_grpc
@@ -836,7 +839,7 @@ def servers() -> Iterator[Servers]:
         )
         ops.StartOperation(ex.StartOperationRequest(name=op.name), timeout=10)
         assert ops.WaitOperation(ex.WaitOperationRequest(name=op.name), timeout=10).done
-        yield Servers(executive, skills, world, op.name)
+        yield Servers(executive, skills, world, proxy, op.name)
 
 
 def _answer(channel: grpc.Channel, row: Row) -> tuple[Code, str]:
@@ -892,7 +895,12 @@ def test_every_hostile_request_gets_its_status_and_the_servers_stay_healthy(
     rows = table(servers.done)
     assert len(rows) >= 150
     assert len({row.name for row in rows}) == len(rows), "row names are unique"
-    targets = {"executive": servers.executive, "skills": servers.skills, "world": servers.world}
+    targets = {
+        "executive": servers.executive,
+        "skills": servers.skills,
+        "world": servers.world,
+        "proxy": servers.proxy,
+    }
     channels = {name: grpc.insecure_channel(server.address) for name, server in targets.items()}
     loop_lag_max_sync(servers.executive.address, reset=True)
     try:
