@@ -10,7 +10,7 @@ from typing import Any
 import pytest
 from btexec.server import operations
 from btexec.server.operations import Operation, OperationManager, Retention
-from btexec.server.store.sqlite import SqliteStore
+from btexec.server.store.sqlite import SqliteStore, StoreError
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 
@@ -103,9 +103,56 @@ async def test_a_write_error_fails_the_operation_and_keeps_what_was_committed(
         kept = reopened.events(victim.id)
         assert kept == committed and len(kept) >= 1
         assert [e.sequence for e in kept] == list(range(1, len(kept) + 1))
+        # Its end could not be recorded either: the row still says what its events say
+        # (RUNNING, at the last committed event), and a restart ends it in the record.
+        got = reopened.get_operation(victim.id)
+        assert got is not None and got.state == RUNNING
+        assert got.last_sequence == kept[-1].sequence
+        assert reopened.recover_interrupted() == [victim.id]
         got = reopened.get_operation(victim.id)
         assert got is not None and got.state == FAILED
-        assert got.failure is not None and "injected write error" in got.failure.failure_message
+        assert got.failure is not None and got.failure.failure_message == "executive restarted"
+        ended = reopened.events(victim.id)
+        assert ended[:-1] == kept and ended[-1].operation_state == FAILED
+        assert got.last_sequence == ended[-1].sequence
+    finally:
+        reopened.close()
+
+
+async def test_after_a_transient_write_error_the_end_is_recorded_with_its_events(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """One failed batch: its events are dropped, numbering goes on from the last commit, and
+    the FAILED end reaches the record with its row (no gap, row and events agree)."""
+    path = tmp_path / "record.db"
+    manager = manager_on(path, ScriptedSkills())
+    store = manager.store
+    assert isinstance(store, SqliteStore)
+    original = store._insert_batches
+    calls: list[int] = []
+
+    def fail_the_second(db: Any, rows: Any) -> None:
+        calls.append(1)
+        if len(calls) == 2:
+            raise StoreError("injected I/O error")
+        original(db, rows)
+
+    monkeypatch.setattr(store, "_insert_batches", fail_the_second)
+    operation = await run(manager, seq(*[task("sleep", seconds=0.01) for _ in range(4)]))
+    assert len(calls) >= 3  # the end came after the failed batch
+    assert operation.state == FAILED
+    assert operation.failure is not None and "injected I/O error" in operation.failure.message
+    await manager.close()
+
+    reopened = SqliteStore(path)
+    try:
+        stored = reopened.events(operation.id)
+        assert [e.sequence for e in stored] == list(range(1, len(stored) + 1))
+        assert stored[-1].operation_state == FAILED
+        got = reopened.get_operation(operation.id)
+        assert got is not None and got.state == FAILED
+        assert got.last_sequence == stored[-1].sequence
+        assert got.failure is not None and "injected I/O error" in got.failure.failure_message
     finally:
         reopened.close()
 

@@ -361,11 +361,21 @@ def test_a_full_disk_fails_the_operation_and_keeps_what_was_committed(
         kept_events = client.events(kept.name)
         kept_values = client.values(kept.name)
         # About 4 MB of events at once, then a skill call that is still running when the
-        # write fails: the executive fails the operation and says why.
-        failed = client.run(seq(ids, busy_loop(ids, 20_000), sleep(ids, 120, "sleep")))
-        assert metadata(failed).state == ex.OPERATION_STATE_FAILED
-        assert "the executive could not record the operation" in failed.error.message
-        assert "database or disk is full" in failed.error.message
+        # write fails: the executive fails the operation and says why. It says FAILED only
+        # if that end could be recorded; if the disk refuses it too, it says it cannot.
+        failed = client.create(seq(ids, busy_loop(ids, 20_000), sleep(ids, 120, "sleep")))
+        client.ops.StartOperation(ex.StartOperationRequest(name=failed))
+        request = ex.WaitOperationRequest(name=failed)
+        request.timeout.FromSeconds(30)
+        try:
+            answer = client.ops.WaitOperation(request, timeout=40)
+            assert metadata(answer).state == ex.OPERATION_STATE_FAILED
+            told = answer.error.message
+        except grpc.RpcError as error:
+            assert error.code() == grpc.StatusCode.UNAVAILABLE, error
+            told = error.details()
+        assert "the executive could not record the operation" in told
+        assert "database or disk is full" in told
         client.close()
         assert first.stop() == 0
     subprocess.run(["mount", "-o", "remount,size=64m", str(tiny_fs)], check=True)
@@ -375,10 +385,12 @@ def test_a_full_disk_fails_the_operation_and_keeps_what_was_committed(
             assert client.get(kept.name) == kept
             assert client.events(kept.name) == kept_events
             assert client.values(kept.name) == kept_values
-            after = client.get(failed.name)
+            after = client.get(failed)
             assert metadata(after).state == ex.OPERATION_STATE_FAILED
-            stored = client.events(failed.name)
+            stored = client.events(failed)
             assert [e.sequence for e in stored] == list(range(1, len(stored) + 1))
+            assert stored[-1].operation_state == ex.OPERATION_STATE_FAILED
+            assert metadata(after).last_sequence == stored[-1].sequence
         finally:
             client.close()
 

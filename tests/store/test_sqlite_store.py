@@ -135,8 +135,9 @@ def test_recovery_fails_what_was_running_with_a_contiguous_terminal_event(
     for ident, state in [("run", RUNNING), ("held", SUSPENDED), ("stopping", CANCELING)]:
         store.save_operation(record(ident, state, last_sequence=99))  # claims more than committed
         store.append_events(events(ident, 1, 4))
-    store.save_operation(record("done", SUCCEEDED))
-    store.append_events(events("done", 1, 2))
+    done_events = events("done", 1, 1)
+    done_events.append(done_events[-1]._replace(sequence=2, node_id=0, operation_state=SUCCEEDED))
+    store.commit(done_events, record("done", SUCCEEDED, last_sequence=2))
     store.save_operation(record("waiting", ACCEPTED))
     # Killed between committing its terminal event and its final row: the event says.
     store.save_operation(record("ended", RUNNING))
@@ -170,7 +171,9 @@ def test_recovery_fails_what_was_running_with_a_contiguous_terminal_event(
         assert settled.last_sequence == 3 and reopened.events("ended") == ended
         done = reopened.get_operation("done")
         waiting = reopened.get_operation("waiting")
-        assert done is not None and done.state == SUCCEEDED and len(reopened.events("done")) == 2
+        assert (
+            done is not None and done.state == SUCCEEDED and reopened.events("done") == done_events
+        )
         assert waiting is not None and waiting.state == ACCEPTED
         assert reopened.recover_interrupted() == []  # nothing left to recover
     finally:
@@ -403,5 +406,52 @@ def test_the_final_tree_goes_in_after_the_runs_last_events(store: SqliteStore, p
     try:
         got = reopened.get_operation("b")
         assert got is not None and got.tree == rendered
+    finally:
+        reopened.close()
+
+
+def test_an_event_batch_and_the_row_of_its_state_commit_together(
+    store: SqliteStore, path: Path
+) -> None:
+    """Store.commit is all or nothing: a refused batch leaves the row as it was too."""
+    store.save_operation(record("a", ACCEPTED, execution=0))
+    started = events("a", 1, 1)
+    started[0] = started[0]._replace(node_id=0, operation_state=RUNNING)
+    store.commit(started, record("a", RUNNING, last_sequence=1))
+    got = store.get_operation("a")
+    assert got is not None and (got.state, got.last_sequence) == (RUNNING, 1)
+    with pytest.raises(StoreError, match=r"lacks events 2\.\.2"):  # a gap: refused
+        store.commit(events("a", 3, 1), record("a", SUCCEEDED, last_sequence=3))
+    got = store.get_operation("a")
+    assert got is not None and (got.state, got.last_sequence) == (RUNNING, 1)
+    assert store.events("a") == started
+
+
+def test_recovery_brings_finished_rows_and_their_events_into_line(
+    store: SqliteStore, path: Path
+) -> None:
+    """A record written before rows went with their events: a finished row whose events end
+    earlier gets its end appended; one whose terminal event is later takes that event's."""
+    store.save_operation(record("ahead", SUCCEEDED, last_sequence=20))  # its events end at 17
+    store.append_events(events("ahead", 1, 17))
+    failure = ex.NodeFailure(node_id=3, failure_reason=bt.FAILURE_REASON_SKILL_ERROR)
+    store.save_operation(record("behind", FAILED, last_sequence=1, failure=failure))
+    behind = events("behind", 1, 2)
+    behind.append(behind[-1]._replace(sequence=3, node_id=0, operation_state=FAILED))
+    store.append_events(behind)
+    store.close()
+
+    reopened = SqliteStore(path)
+    try:
+        assert reopened.recover_interrupted() == []
+        ahead = reopened.get_operation("ahead")
+        stored = reopened.events("ahead")
+        assert ahead is not None and ahead.state == SUCCEEDED and ahead.last_sequence == 18
+        assert [e.sequence for e in stored] == list(range(1, 19))
+        assert stored[-1].operation_state == SUCCEEDED and stored[-1].node_id == 0
+        got = reopened.get_operation("behind")
+        assert got is not None and (got.state, got.last_sequence) == (FAILED, 3)
+        assert got.failure == failure  # the row's (it names the node), not only the event's
+        assert reopened.events("behind") == behind
     finally:
         reopened.close()

@@ -172,8 +172,6 @@ class EventLog:
         self._commit(batch, self._committed)
 
     def _committed(self, sequence: int) -> None:
-        if self.broken:
-            return  # nothing after a failed write is shown (the writer drops it too)
         if sequence > self.committed_sequence:
             self.committed_sequence = sequence
         if self._terminal_sequence and self.committed_sequence >= self._terminal_sequence:
@@ -196,8 +194,18 @@ class EventLog:
         self._terminal_sequence = 0
 
     async def wait_committed(self, sequence: int) -> None:
-        while self.committed_sequence < sequence:
+        """Until the events up to `sequence` are committed, or the record breaks."""
+        while self.committed_sequence < sequence and not self.broken:
             await self._changed.wait()
+
+    async def changed(self) -> None:
+        """Until the next commit, failure or notify()."""
+        await self._changed.wait()
+
+    def notify(self) -> None:
+        """Wake whoever waits in changed() (something else about the record changed)."""
+        self._changed.set()
+        self._changed = asyncio.Event()
 
     async def follow(self, after_sequence: int) -> AsyncIterator[EventRecord]:
         """Committed events after the given sequence, until the execution ends."""
@@ -237,10 +245,20 @@ class EventLog:
         self._changed = asyncio.Event()
 
     def break_record(self, message: str) -> None:
-        """Events can no longer be committed: watchers get what was committed, then this error."""
+        """A write failed: watchers get what was committed, then this error.
+
+        The events after the last committed one are dropped and numbering goes on from
+        there, so what the operation emits next (its end) can still reach the record
+        without a gap, and the record never holds events no one could have been shown.
+        """
         self.broken = message
-        self._changed.set()
-        self._changed = asyncio.Event()
+        keep = self._index_after(self.committed_sequence)
+        del self.records[keep:]
+        self._pending = []
+        self.last_sequence = self.committed_sequence
+        if self._terminal_sequence > self.committed_sequence:
+            self._terminal_sequence = 0
+        self.notify()
 
     def _index_after(self, sequence: int) -> int:
         """Index of the first record with a larger sequence (records are sorted)."""

@@ -86,6 +86,12 @@ class Operation:
         self.context: ExecutionContext | None = None
         self.done = asyncio.Event()
         self.pristine = _copy(compiled.tree)  # read-only, shared with the store writer
+        # The record (DESIGN §10): a state's row goes with the batch of its state event.
+        self.pending_row: OperationRecord | None = None  # for the next batch
+        self.rows_queued = 0  # rows written on their own (a created operation) ...
+        self.rows_done = 0  # ... and how many of those writes have ended
+        self.write_failures = 0
+        self.record_lost = ""  # why even the end of a failed record could not be written
 
     @property
     def finished(self) -> bool:
@@ -190,7 +196,7 @@ class OperationManager:
             compiled,
             EventLog(
                 f"operations/{operation_id}",
-                self.writer.commit_events,
+                lambda batch, done: self._commit(operation, batch, done),
                 self._history_reader(operation_id),
             ),
             Blackboard(self.resolve, self.budget.max_blackboard_bytes),
@@ -199,8 +205,63 @@ class OperationManager:
         if create_time:
             operation.create_time = create_time
         self.operations[operation_id] = operation
-        self.writer.save_operation(operation.record(with_states=False))
+        self._save_row(operation)
         return operation
+
+    # -- the record: nothing is told before it is committed (DESIGN §10) -------
+
+    def _save_row(self, operation: Operation) -> None:
+        """The row of an operation that has no event yet (created or reloaded)."""
+        operation.rows_queued += 1
+
+        def done() -> None:
+            operation.rows_done += 1
+            operation.log.notify()
+
+        self.writer.save_operation(operation.record(with_states=False), done)
+
+    def _commit(
+        self, operation: Operation, batch: list[EventRecord], done: Callable[[int], None]
+    ) -> None:
+        """The log's flush: the batch, with the row of the last state change in it."""
+        row, operation.pending_row = operation.pending_row, None
+        if row is not None:
+            row.last_sequence = batch[-1].sequence  # the row's events end with this batch
+        self.writer.commit_events(batch, done, row)
+
+    async def settled(self, operation: Operation) -> OperationRecord:
+        """The operation as the record holds it, for an answer to a client.
+
+        A view taken now (node states included) is returned once every event up to its
+        sequence, and every row queued before it, is committed: a crash after the answer
+        cannot take back what it said. If a write fails meanwhile, the run ends FAILED and
+        that end is answered once committed; if that cannot be recorded either, the answer
+        is UNAVAILABLE rather than a state the record does not hold.
+        """
+        for _ in range(2):
+            view = operation.record()
+            if await self._durable(operation, view.last_sequence, operation.rows_queued):
+                return view
+            if operation.record_lost:
+                break
+            await operation.done.wait()  # the failure ends the run (_store_failed)
+        raise OperationError(
+            ErrorKind.UNAVAILABLE,
+            f"operation '{operation.id}': {operation.log.broken}; the record keeps its last "
+            "committed state (an executive restart marks it FAILED)",
+        )
+
+    @staticmethod
+    async def _durable(operation: Operation, sequence: int, rows: int) -> bool:
+        """Until events up to `sequence` and `rows` rows are committed (True), or a write
+        of the operation fails (False)."""
+        failures = operation.write_failures
+        log_ = operation.log
+        while log_.committed_sequence < sequence or operation.rows_done < rows:
+            if operation.write_failures != failures or operation.record_lost:
+                return False
+            await log_.changed()
+        return operation.write_failures == failures
 
     def check_room(self) -> None:
         """Refuse a new operation while --max-live-operations are not finished (each holds
@@ -325,7 +386,7 @@ class OperationManager:
         )
         # Node states are part of the record at the end of a run; meanwhile the events are.
         terminal = state in TERMINAL_OPERATION_STATES
-        self.writer.save_operation(operation.record(with_states=terminal))
+        operation.pending_row = operation.record(with_states=terminal)  # with the event's batch
 
     def _held(self, operation: Operation, held: bool) -> None:
         if operation.state in (OP_RUNNING, SUSPENDED):
@@ -471,18 +532,26 @@ class OperationManager:
         operation = self.operations.get(operation_name.removeprefix("operations/"))
         if operation is None:
             return
+        operation.write_failures += 1
+        operation.log.notify()  # answers waiting for a commit stop waiting
         message = f"the executive could not record the operation: {error}"
-        if operation.log.broken:
+        if operation.log.broken:  # its end could not be recorded either
+            operation.record_lost = message
             return
         log.error("failing %s: %s", operation_name, message)
+        # Events after the last commit are dropped and numbered again from there, so the
+        # run's end can still be recorded without a gap (with its row, as always).
         operation.log.break_record(message)
+        operation.pending_row = None
+        self.writer.resume(operation.name)
         if operation.finished and operation.log.closed:
             return  # its whole record was committed before this write failed
         operation.failure = Failure(bt.FAILURE_REASON_UNSPECIFIED, message)
         if operation.task is not None and not operation.task.done():
             operation.task.cancel()
         else:
-            operation.state = FAILED
+            operation.end_time = time.time()
+            self._set_state(operation, FAILED)
             operation.done.set()
 
     async def close(self) -> None:

@@ -17,7 +17,7 @@ from btexec.server.services.errors import (
     store_read,
     translated,
 )
-from btexec.server.services.messages import operation_message, record_message
+from btexec.server.services.messages import record_message
 from btexec.server.services.watchers import Watchers
 from btexec.server.store.base import OperationRecord
 from btexec.v1 import executive_pb2 as ex
@@ -43,6 +43,11 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
             raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
         return record
 
+    async def _told(self, operation: Operation) -> operations_pb2.Operation:
+        """Every answer about a live operation: what the record holds (DESIGN §10), once
+        committed, never the state in memory that a crash could still take back."""
+        return record_message(await self.manager.settled(operation))
+
     async def _control(
         self, name: str, verb: str, action: Callable[[str], Operation]
     ) -> operations_pb2.Operation:
@@ -55,7 +60,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
                 f"operation '{ident}' is from before the executive restarted; it can be read "
                 f"but not {verb}: create a new operation from its tree",
             )
-        return operation_message(action(ident))
+        return await self._told(action(ident))
 
     @translated
     async def CreateOperation(
@@ -66,7 +71,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         self.manager.check_room()  # before compiling a tree that could not be held anyway
         # Compiling a large tree (CEL above all) takes a while: not on the event loop.
         compiled = await asyncio.to_thread(self.manager.compile, request.behavior_tree)
-        return operation_message(self.manager.add(compiled))
+        return await self._told(self.manager.add(compiled))
 
     @translated
     async def StartOperation(
@@ -100,7 +105,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
     ) -> operations_pb2.Operation:
         ident = operation_id(request.name)
         if ident in self.manager.operations:
-            return operation_message(self.manager.operations[ident])
+            return await self._told(self.manager.operations[ident])
         return record_message(await self._stored(ident))
 
     @translated
@@ -128,13 +133,19 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
             self.manager.store.list_operations, list(request.states), size + 1, request.page_token
         )
         page = records[:size]
-        live = self.manager.operations
-        messages = [
-            operation_message(live[r.operation_id]) if r.operation_id in live else record_message(r)
-            for r in page
-        ]
+        messages = await asyncio.gather(*(self._listed(record) for record in page))
         token = page[-1].operation_id if len(records) > size else ""
         return ex.ListOperationsResponse(operations=messages, next_page_token=token)
+
+    async def _listed(self, record: OperationRecord) -> operations_pb2.Operation:
+        """A listed operation: as committed since (if live), else as the page read it."""
+        operation = self.manager.operations.get(record.operation_id)
+        if operation is not None:
+            try:
+                return await self._told(operation)
+            except OperationError:  # its record broke: the row read is what it holds
+                pass
+        return record_message(record)
 
     @translated
     async def WaitOperation(
@@ -149,7 +160,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         ident = operation_id(request.name)
         if ident not in self.manager.operations:  # a past operation is done already
             return record_message(await self._stored(ident))
-        return operation_message(await self.manager.wait(ident, timeout))
+        return await self._told(await self.manager.wait(ident, timeout))
 
     @translated
     async def DeleteOperation(
@@ -161,7 +172,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         else:
             await self._stored(ident)
             self.manager.writer.run(lambda: self.manager.store.delete_operation(ident))
-            await self.manager.writer.drain()
+        await self.manager.writer.drain()  # answered once the record no longer has it
         return empty_pb2.Empty()
 
     async def WatchOperation(

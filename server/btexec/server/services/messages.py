@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from btexec.server.failures import reason_name
-from btexec.server.operations import CANCELED, FAILED, SUCCEEDED, Operation
+from btexec.server.operations import CANCELED, FAILED, SUCCEEDED
 from btexec.server.store.base import OperationRecord
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
@@ -63,8 +63,4 @@ def failure_status(failure: ex.NodeFailure | None) -> status_pb2.Status:
     return status_pb2.Status(code=code, message=text, details=[detail])
 
 
-def operation_message(operation: Operation) -> operations_pb2.Operation:
-    return record_message(operation.record())
-
-
-__all__ = ["failure_status", "operation_message", "record_message"]
+__all__ = ["failure_status", "record_message"]

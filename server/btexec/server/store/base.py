@@ -1,9 +1,11 @@
 """The store interface the executive writes its record through.
 
 Methods are synchronous and called from one writer thread (never from the
-event loop), so an implementation may block on disk. The executive publishes
-an event to watchers only after append_events has returned for it: what a
-client has seen is committed.
+event loop), so an implementation may block on disk. The executive tells a
+client nothing (an event, a state, an answer) before the write that holds it
+has returned (DESIGN §10). A state change reaches the store through `commit`:
+the operation's row in the same transaction as the batch holding its state
+event, so a crash can never leave a row and its events disagreeing.
 """
 
 from __future__ import annotations
@@ -39,6 +41,10 @@ class Store(Protocol):
 
     def append_events(self, events: Sequence[EventRecord]) -> None:
         """Commit a batch of events (one transaction); raise if they are not durable."""
+
+    def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
+        """Commit a batch of events and the operation's row in one transaction (all or
+        nothing): the row's state change is among these events. Raise if not durable."""
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]

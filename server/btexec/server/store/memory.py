@@ -30,7 +30,7 @@ memory before it drops the oldest half, so what a log has dropped is still here 
 
 class MemoryStore:
     def __init__(self) -> None:
-        self._lock = threading.Lock()
+        self._lock = threading.RLock()  # commit() holds it across its two writes
         self._operations: dict[str, OperationRecord] = {}
         self._events: dict[str, deque[tuple[Any, ...]]] = {}
         self._blackboards: dict[str, dict[str, any_pb2.Any]] = {}
@@ -46,6 +46,12 @@ class MemoryStore:
                 if kept is None:
                     kept = self._events[event.operation] = deque(maxlen=MAX_EVENTS_PER_OPERATION)
                 kept.append(tuple(event))
+
+    def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
+        """Events and the row of the state they hold, seen together (Store.commit)."""
+        with self._lock:
+            self.append_events(events)
+            self.save_operation(row)
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]

@@ -262,47 +262,12 @@ class SqliteStore:
 
     @_serialized
     def save_operation(self, record: OperationRecord) -> None:
-        ident = record.operation_id
-        failure = record.failure
-        row: dict[str, Any] = {
-            "id": ident,
-            "tree_name": record.tree.name,
-            "state": record.state,
-            "create_time": record.create_time,
-            "start_time": record.start_time,
-            "end_time": record.end_time,
-            "execution": record.execution,
-            "last_sequence": record.last_sequence,
-            **_failure_columns(failure),
-            "blackboard_keys": json.dumps(record.blackboard_keys),
-        }
-        self._write_late_trees(ident)
-        # The executive passes the same tree object until a run ends, then one with the
-        # node states: a tree is serialized and written only when it is a new one, and
-        # that final one only after the next event batch (the run's last events, which
-        # watchers are waiting for) is committed.
-        tree = record.tree
-        unchanged = self._trees.get(ident) is tree
-        late = not unchanged and record.state in TERMINAL and ident in self._trees
-        data = b"" if unchanged or late else tree.SerializeToString()
-        with self._writing(f"operation {ident}", len(data)) as db:
-            updated = False
-            if unchanged or late:  # sqlite-utils' update() would read the whole row, tree and all
-                columns = [column for column in row if column != "id"]
-                cursor = db.execute(
-                    f"UPDATE operations SET {', '.join(f'{c} = ?' for c in columns)} WHERE id = ?",
-                    [*(row[c] for c in columns), ident],
-                )
-                updated = cursor.rowcount == 1
-            if not updated:
-                row["tree"] = data or tree.SerializeToString()
-                db.table("operations").insert(row, replace=True)
-        if record.state in TERMINAL:
-            self._trees.pop(ident, None)
-        else:
-            self._trees[ident] = tree
-        if late and updated:
-            self._late_trees[ident] = tree
+        """A row on its own (a created operation): no state event comes with it."""
+        self._write_late_trees(record.operation_id)
+        row = _RowWrite(self, record)
+        with self._writing(f"operation {record.operation_id}", row.size) as db:
+            row.write(db)
+        row.committed()
 
     @_serialized
     def _write_late_trees(self, also: str = "", everything: bool = False) -> None:
@@ -328,49 +293,56 @@ class SqliteStore:
     def append_events(self, events: Sequence[EventRecord]) -> None:
         if not events:
             return
-        rows: list[tuple[str, int, int, int, int, bytes]] = []
-        for name, flat in batches(events):
-            ident = name.removeprefix("operations/")
-            count = len(flat) // WIDTH
-            first, last = flat[1], flat[-WIDTH + 1]
-            if last - first + 1 != count:  # the EventLog numbers them one by one
-                raise StoreError(f"events {first}..{last} of {name} are not contiguous")
-            data = pickle.dumps(flat, PICKLE_PROTOCOL)
-            rows.append((ident, first, last, count, schema.EVENTS_FORMAT, data))
-        size = sum(len(row[5]) for row in rows)
+        rows, size = _batch_rows(events)
         self._write_late_trees()
-        self._commit_batches(rows, size, events[0].operation)
+        with self._writing(f"events of {events[0].operation}", size) as db:
+            self._insert_batches(db, rows)
+        self._inserted(rows)
+
+    @_serialized
+    def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
+        """The batch holding a state event and the row saying that state: one transaction,
+        so after any crash the row and its events agree."""
+        rows, size = _batch_rows(events) if events else ([], 0)
+        self._write_late_trees(row.operation_id)
+        write = _RowWrite(self, row)
+        with self._writing(f"events of operations/{row.operation_id}", size + write.size) as db:
+            self._insert_batches(db, rows)
+            write.write(db)
+        write.committed()
+        self._inserted(rows)
+
+    def _insert_batches(self, db: Database, rows: list[_BatchRow]) -> None:
+        """Insert batch rows in the caller's transaction, refusing overlaps and gaps."""
+        pending: dict[str, int] = {}
+        for ident, first, last, *_ in rows:
+            known = pending[ident] if ident in pending else self._known_sequence(db, ident)
+            if first <= known:
+                raise StoreError(
+                    f"events {first}..{last} of operations/{ident}: the record already "
+                    f"has them up to {known}"
+                )
+            if first != known + 1 and not (known == 0 and ident in self._restartable):
+                # An earlier batch failed: recording later ones would leave a gap, and
+                # the executive would show watchers events the record does not have.
+                raise StoreError(
+                    f"events {first}..{last} of operations/{ident}: the record lacks "
+                    f"events {known + 1}..{first - 1} (an earlier write failed)"
+                )
+            pending[ident] = last
+        db.conn.executemany(
+            "INSERT INTO event_batches (operation_id, first_sequence, last_sequence, "
+            "count, format, data) VALUES (?, ?, ?, ?, ?, ?)",
+            rows,
+        )
+
+    def _inserted(self, rows: list[_BatchRow]) -> None:
+        """After the commit: the caches, and final trees now due (their last events are in)."""
+        self._last_sequence.update((row[0], row[2]) for row in rows)
+        self._restartable.difference_update(row[0] for row in rows)
         if self._late_trees:
             self._late_ready.update(row[0] for row in rows if row[0] in self._late_trees)
             self._background.soon()
-
-    def _commit_batches(
-        self, rows: list[tuple[str, int, int, int, int, bytes]], size: int, name: str
-    ) -> None:
-        with self._writing(f"events of {name}", size) as db:
-            pending: dict[str, int] = {}
-            for ident, first, last, *_ in rows:
-                known = pending[ident] if ident in pending else self._known_sequence(db, ident)
-                if first <= known:
-                    raise StoreError(
-                        f"events {first}..{last} of operations/{ident}: the record already "
-                        f"has them up to {known}"
-                    )
-                if first != known + 1 and not (known == 0 and ident in self._restartable):
-                    # An earlier batch failed: recording later ones would leave a gap, and
-                    # the executive would show watchers events the record does not have.
-                    raise StoreError(
-                        f"events {first}..{last} of operations/{ident}: the record lacks "
-                        f"events {known + 1}..{first - 1} (an earlier write failed)"
-                    )
-                pending[ident] = last
-            db.conn.executemany(
-                "INSERT INTO event_batches (operation_id, first_sequence, last_sequence, "
-                "count, format, data) VALUES (?, ?, ?, ?, ?, ?)",
-                rows,
-            )
-        self._last_sequence.update((row[0], row[2]) for row in rows)
-        self._restartable.difference_update(row[0] for row in rows)
 
     def _known_sequence(self, db: Database, ident: str) -> int:
         known = self._last_sequence.get(ident)
@@ -415,7 +387,9 @@ class SqliteStore:
         right after its last committed one, so its sequence stays contiguous and a
         watcher resuming after the restart gets the rest and then the end. One
         whose terminal event was committed but not its final row takes the state
-        that event says instead.
+        that event says instead. Then every finished row whose last_sequence is not
+        its events' (a record written before rows went with their events) is
+        brought in line the same way (`_reconcile`).
         """
         marks = ", ".join("?" * len(ACTIVE))
         with self._writing("the recovery of interrupted operations") as db:
@@ -426,53 +400,97 @@ class SqliteStore:
             ).fetchall()
         interrupted = [(str(ident), int(execution)) for ident, execution in rows]
         for ident, execution in interrupted:
-            with self._writing(f"the recovery of operation {ident}") as db:
-                self._last_sequence.pop(ident, None)
-                last = self._last_event(db, ident)
-                if last is not None and last.operation_state in TERMINAL:
-                    event = last
-                else:
-                    event = EventRecord(
-                        f"operations/{ident}",
-                        self._known_sequence(db, ident) + 1,
-                        execution,
-                        "",
-                        0,
-                        "",
-                        0,
-                        0,
-                        RESTARTED,
-                        RESTARTED_MESSAGE,
-                        time.time_ns(),
-                        executive_pb2.OPERATION_STATE_FAILED,
-                    )
-                    db.table("event_batches").insert(
-                        {
-                            "operation_id": ident,
-                            "first_sequence": event.sequence,
-                            "last_sequence": event.sequence,
-                            "count": 1,
-                            "format": schema.EVENTS_FORMAT,
-                            "data": encode_events([event]),
-                        }
-                    )
-                failure = None
-                if event.operation_state == executive_pb2.OPERATION_STATE_FAILED:
+            restarted = executive_pb2.NodeFailure(
+                failure_reason=RESTARTED,  # type: ignore[arg-type]
+                failure_message=RESTARTED_MESSAGE,
+            )
+            self._end(ident, execution, executive_pb2.OPERATION_STATE_FAILED, restarted)
+        self._reconcile()
+        return [ident for ident, _ in interrupted]
+
+    def _reconcile(self) -> None:
+        """Finished rows that claim another last event than the record's: the row is
+        taken from a terminal last event, or its end is appended as a terminal event."""
+        terminal = ", ".join("?" * len(TERMINAL))
+        with self._writing("the check of finished operations") as db:
+            rows = db.execute(
+                "SELECT id, execution, state, failure, last_sequence, (SELECT b.last_sequence "
+                "FROM event_batches b WHERE b.operation_id = operations.id "
+                f"ORDER BY b.first_sequence DESC LIMIT 1) FROM operations WHERE state IN "
+                f"({terminal})",
+                TERMINAL,
+            ).fetchall()
+        for ident, execution, state, failure, claimed, stored in rows:
+            if claimed == (stored or 0):
+                continue
+            log.warning(
+                "operation %s: its row ends at event %s, the record's events at %s; made to agree",
+                ident,
+                claimed,
+                stored or 0,
+            )
+            parsed = executive_pb2.NodeFailure.FromString(failure) if failure else None
+            self._end(str(ident), int(execution), int(state), parsed, row_failure_wins=True)
+
+    def _end(
+        self,
+        ident: str,
+        execution: int,
+        state: int,
+        failure: executive_pb2.NodeFailure | None,
+        row_failure_wins: bool = False,
+    ) -> None:
+        """Row and events agree on the operation's end: a committed terminal last event
+        wins, otherwise one saying `state` (and `failure`) is appended; one transaction.
+        With `row_failure_wins`, a last event that says the same state keeps the row's
+        failure (it names the node, the event only the reason)."""
+        with self._writing(f"the recovery of operation {ident}") as db:
+            self._last_sequence.pop(ident, None)
+            last = self._last_event(db, ident)
+            if last is not None and last.operation_state in TERMINAL:
+                event = last
+                same = row_failure_wins and last.operation_state == state
+                failure = failure if same else None
+                if not same and event.operation_state == executive_pb2.OPERATION_STATE_FAILED:
                     failure = executive_pb2.NodeFailure(
                         failure_reason=event.failure_reason,  # type: ignore[arg-type]
                         failure_message=event.failure_message,
                     )
-                db.table("operations").update(
-                    ident,
-                    {
-                        "state": event.operation_state,
-                        "end_time": event.time_ns / 1e9,
-                        "last_sequence": event.sequence,
-                        **_failure_columns(failure),
-                    },
+            else:
+                event = EventRecord(
+                    f"operations/{ident}",
+                    self._known_sequence(db, ident) + 1,
+                    execution,
+                    "",
+                    0,
+                    "",
+                    0,
+                    0,
+                    failure.failure_reason if failure is not None else 0,
+                    failure.failure_message if failure is not None else "",
+                    time.time_ns(),
+                    state,
                 )
-            self._last_sequence[ident] = event.sequence
-        return [ident for ident, _ in interrupted]
+                db.table("event_batches").insert(
+                    {
+                        "operation_id": ident,
+                        "first_sequence": event.sequence,
+                        "last_sequence": event.sequence,
+                        "count": 1,
+                        "format": schema.EVENTS_FORMAT,
+                        "data": encode_events([event]),
+                    }
+                )
+            db.table("operations").update(
+                ident,
+                {
+                    "state": event.operation_state,
+                    "end_time": event.time_ns / 1e9,
+                    "last_sequence": event.sequence,
+                    **_failure_columns(failure),
+                },
+            )
+        self._last_sequence[ident] = event.sequence
 
     def _last_event(self, db: Database, ident: str) -> EventRecord | None:
         row = db.execute(
@@ -634,3 +652,73 @@ def _delete(db: Database, idents: Sequence[str]) -> None:
     for table in ("event_batches", "blackboards"):
         db.table(table).delete_where(f"operation_id IN ({marks})", idents)
     db.table("operations").delete_where(f"id IN ({marks})", idents)
+
+
+_BatchRow = tuple[str, int, int, int, int, bytes]
+
+
+def _batch_rows(events: Sequence[EventRecord]) -> tuple[list[_BatchRow], int]:
+    """Each operation's run of events as one event_batches row; and their size."""
+    rows: list[_BatchRow] = []
+    for name, flat in batches(events):
+        ident = name.removeprefix("operations/")
+        count = len(flat) // WIDTH
+        first, last = flat[1], flat[-WIDTH + 1]
+        if last - first + 1 != count:  # the EventLog numbers them one by one
+            raise StoreError(f"events {first}..{last} of {name} are not contiguous")
+        data = pickle.dumps(flat, PICKLE_PROTOCOL)
+        rows.append((ident, first, last, count, schema.EVENTS_FORMAT, data))
+    return rows, sum(len(row[5]) for row in rows)
+
+
+class _RowWrite:
+    """One operation row written inside a transaction, and the store's caches after it.
+
+    The executive passes the same tree object until a run ends, then one with the node
+    states: a tree is serialized and written only when it is a new one, and that final
+    one only once the run's last events are committed (maintenance.py writes it).
+    """
+
+    def __init__(self, store: SqliteStore, record: OperationRecord) -> None:
+        self.store = store
+        self.record = record
+        ident = record.operation_id
+        self.unchanged = store._trees.get(ident) is record.tree
+        self.late = not self.unchanged and record.state in TERMINAL and ident in store._trees
+        self.data = b"" if self.unchanged or self.late else record.tree.SerializeToString()
+        self.size = len(self.data)
+        self.updated = False
+
+    def write(self, db: Database) -> None:
+        record = self.record
+        row: dict[str, Any] = {
+            "id": record.operation_id,
+            "tree_name": record.tree.name,
+            "state": record.state,
+            "create_time": record.create_time,
+            "start_time": record.start_time,
+            "end_time": record.end_time,
+            "execution": record.execution,
+            "last_sequence": record.last_sequence,
+            **_failure_columns(record.failure),
+            "blackboard_keys": json.dumps(record.blackboard_keys),
+        }
+        if self.unchanged or self.late:  # sqlite-utils' update() would read the whole row
+            columns = [column for column in row if column != "id"]
+            cursor = db.execute(
+                f"UPDATE operations SET {', '.join(f'{c} = ?' for c in columns)} WHERE id = ?",
+                [*(row[c] for c in columns), record.operation_id],
+            )
+            self.updated = cursor.rowcount == 1
+        if not self.updated:
+            row["tree"] = self.data or record.tree.SerializeToString()
+            db.table("operations").insert(row, replace=True)
+
+    def committed(self) -> None:
+        store, ident, tree = self.store, self.record.operation_id, self.record.tree
+        if self.record.state in TERMINAL:
+            store._trees.pop(ident, None)
+        else:
+            store._trees[ident] = tree
+        if self.late and self.updated:
+            store._late_trees[ident] = tree

@@ -1,8 +1,11 @@
 """One thread that performs every store write, in order, off the event loop.
 
-Event batches report their last sequence back to the loop once committed; a
-failed write is reported to `on_error` with the operation it concerned, so
-the executive can fail that operation with a clear reason.
+Event batches (with the operation row they carry, if any) and created rows
+report back to the loop once committed, so the executive answers only for what
+the record holds; a failed write is reported to `on_error` with the operation
+it concerned, so the executive can fail that operation with a clear reason.
+After a failed batch, that operation's later batches are dropped until
+`resume` (the executive renumbers its events from the last committed one).
 """
 
 from __future__ import annotations
@@ -45,14 +48,24 @@ class StoreWriter:
         if self._on_error is not None:
             self._loop.call_soon_threadsafe(self._on_error, operation, error)
 
-    def commit_events(self, batch: list[EventRecord], done: Callable[[int], None]) -> None:
+    def commit_events(
+        self,
+        batch: list[EventRecord],
+        done: Callable[[int], None],
+        row: OperationRecord | None = None,
+    ) -> None:
+        """Commit a batch, and with it (one transaction) the row of a state it holds."""
         operation = batch[0].operation
+        store = self.store
 
         def job() -> None:
             if operation in self._failed:
                 return  # after a failed batch, later ones would leave a gap in the record
             try:
-                self.store.append_events(batch)
+                if row is None:
+                    store.append_events(batch)
+                else:
+                    store.commit(batch, row)
             except Exception as error:
                 self._failed.add(operation)
                 self._report(operation, error)
@@ -61,19 +74,33 @@ class StoreWriter:
 
         self._jobs.put(job)
 
-    def _write(self, operation: str, call: Callable[[], Any]) -> None:
-        """Queue a write; its failure is reported to the operation it concerns."""
+    def resume(self, operation: str) -> None:
+        """The operation's batches queued from now on are written again (after a failure)."""
+        self._jobs.put(lambda: self._failed.discard(operation))
+
+    def _write(
+        self, operation: str, call: Callable[[], Any], done: Callable[[], None] | None = None
+    ) -> None:
+        """Queue a write; its failure is reported to the operation it concerns, and `done`
+        is called on the loop after it either way (after the failure's report)."""
 
         def job() -> None:
             try:
                 call()
             except Exception as error:
                 self._report(operation, error)
+            if done is not None:
+                self._loop.call_soon_threadsafe(done)
 
         self._jobs.put(job)
 
-    def save_operation(self, record: OperationRecord) -> None:
-        self._write(f"operations/{record.operation_id}", lambda: self.store.save_operation(record))
+    def save_operation(
+        self, record: OperationRecord, done: Callable[[], None] | None = None
+    ) -> None:
+        """A row on its own (a created operation); state changes come with their events."""
+        self._write(
+            f"operations/{record.operation_id}", lambda: self.store.save_operation(record), done
+        )
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]

@@ -1,0 +1,177 @@
+"""What the crash-consistency test checks: the SQLite record read straight from the file,
+and the rules (DESIGN §10) that everything a client was told must satisfy against it.
+
+The file is read with plain sqlite3 (the executive holds the store's lock, and a test
+must not trust the code under test to read its own record back).
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from btexec.server.events import EventRecord
+from btexec.server.store.event_batches import decode_events
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import executive_pb2 as ex
+
+ACCEPTED = ex.OPERATION_STATE_ACCEPTED
+TERMINAL = frozenset(
+    {ex.OPERATION_STATE_SUCCEEDED, ex.OPERATION_STATE_FAILED, ex.OPERATION_STATE_CANCELED}
+)
+ACTIVE = frozenset(
+    {ex.OPERATION_STATE_RUNNING, ex.OPERATION_STATE_SUSPENDED, ex.OPERATION_STATE_CANCELING}
+)
+RESTARTED = bt.FAILURE_REASON_EXECUTIVE_RESTARTED
+
+
+def state_name(state: int) -> str:
+    return ex.OperationState.Name(state).removeprefix("OPERATION_STATE_")  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class Told:
+    """One thing a client learnt from an answer or a stream event."""
+
+    operation: str  # the id, without "operations/"
+    via: str  # the RPC
+    state: int  # the operation's state (0 for a node event)
+    sequence: int  # the answer's last_sequence, or the event's sequence
+    failure: tuple[int, str] | None = None  # (reason, message) of a FAILED answer
+    event: tuple[int, int, int, int, str] | None = None  # a streamed event's content
+
+    def __str__(self) -> str:
+        what = state_name(self.state) if self.state else f"event {self.event}"
+        return f"{self.via} told {what} at sequence {self.sequence}"
+
+
+@dataclass
+class Stored:
+    """One operation as the file holds it: its row and its events."""
+
+    state: int
+    last_sequence: int
+    execution: int
+    failure: tuple[int, str] | None
+    events: list[EventRecord] = field(default_factory=list)
+
+    def state_at(self, sequence: int) -> int:
+        """The operation's state as its events say after `sequence`."""
+        state = ACCEPTED
+        for event in self.events:
+            if event.sequence > sequence:
+                break
+            if event.operation_state:
+                state = event.operation_state
+        return state
+
+
+def _connect(db: Path) -> sqlite3.Connection:
+    conn = sqlite3.connect(db, timeout=10.0)
+    conn.execute("PRAGMA query_only = ON")
+    return conn
+
+
+def _stored(conn: sqlite3.Connection, row: tuple[Any, ...]) -> tuple[str, Stored]:
+    ident, state, last, execution, failure = row
+    reason_message = None
+    if failure is not None:
+        parsed = ex.NodeFailure.FromString(failure)
+        reason_message = (parsed.failure_reason, parsed.failure_message)
+    stored = Stored(int(state), int(last), int(execution), reason_message)
+    name = f"operations/{ident}"
+    for count, data in conn.execute(
+        "SELECT count, data FROM event_batches WHERE operation_id = ? ORDER BY first_sequence",
+        [ident],
+    ):
+        stored.events.extend(decode_events(name, data, count))
+    return str(ident), stored
+
+
+_ROW = "SELECT id, state, last_sequence, execution, failure FROM operations"
+
+
+def read_record(db: Path) -> dict[str, Stored]:
+    """Every operation in the file (one read transaction: a consistent view)."""
+    conn = _connect(db)
+    try:
+        conn.execute("BEGIN")
+        return dict(_stored(conn, row) for row in conn.execute(_ROW).fetchall())
+    finally:
+        conn.close()
+
+
+def read_one(db: Path, ident: str) -> Stored | None:
+    conn = _connect(db)
+    try:
+        conn.execute("BEGIN")
+        row = conn.execute(f"{_ROW} WHERE id = ?", [ident]).fetchone()
+        return None if row is None else _stored(conn, row)[1]
+    finally:
+        conn.close()
+
+
+def told_problems(told: Told, stored: Stored | None) -> list[str]:
+    """What contradicts `told` in the record: everything told must be recorded."""
+    if stored is None:
+        return [f"{told}, but the record has no such operation"]
+    problems = []
+    last = stored.events[-1].sequence if stored.events else 0
+    if told.sequence > last:
+        problems.append(f"{told}, but the record's events end at {last}")
+    elif told.event is not None:
+        event = stored.events[told.sequence - 1]
+        got = (
+            event.node_id,
+            event.new_state,
+            event.operation_state,
+            event.failure_reason,
+            event.failure_message,
+        )
+        if event.sequence != told.sequence or got != told.event:
+            problems.append(f"{told}, but the record has {got} there")
+    elif stored.state_at(told.sequence) != told.state:
+        problems.append(
+            f"{told}, but the record's events say {state_name(stored.state_at(told.sequence))}"
+        )
+    if told.state in TERMINAL and (stored.state, stored.last_sequence, stored.failure) != (
+        told.state,
+        told.sequence,
+        told.failure,
+    ):
+        problems.append(
+            f"{told} {told.failure or ''}, but the record says {state_name(stored.state)} "
+            f"at {stored.last_sequence} {stored.failure or ''}"
+        )
+    if told.state and told.state != ACCEPTED and stored.state == ACCEPTED:
+        problems.append(f"{told}, but the record has it ACCEPTED (never started)")
+    return problems
+
+
+def consistency_problems(ident: str, stored: Stored) -> list[str]:
+    """How the row and the events disagree, in a record at rest (after recovery)."""
+    problems = []
+    sequences = [event.sequence for event in stored.events]
+    last = sequences[-1] if sequences else 0
+    if sequences != list(range(1, last + 1)):
+        problems.append(f"{ident}: event sequences are not 1..{last}: {sequences}")
+    if stored.last_sequence != last:
+        problems.append(f"{ident}: row last_sequence {stored.last_sequence}, events end at {last}")
+    if stored.state in ACTIVE:
+        problems.append(f"{ident}: still {state_name(stored.state)} after the restart")
+    implied = stored.state_at(last)
+    if implied != stored.state:
+        problems.append(
+            f"{ident}: row says {state_name(stored.state)}, events say {state_name(implied)}"
+        )
+    if stored.events and stored.events[-1].execution != stored.execution:
+        problems.append(
+            f"{ident}: row execution {stored.execution}, last event's {stored.events[-1].execution}"
+        )
+    restarted_row = stored.failure is not None and stored.failure[0] == RESTARTED
+    restarted_event = bool(stored.events) and stored.events[-1].failure_reason == RESTARTED
+    if restarted_row != restarted_event:
+        problems.append(f"{ident}: row and last event disagree on 'executive restarted'")
+    return problems
