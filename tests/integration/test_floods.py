@@ -21,6 +21,7 @@ from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import blackboard_pb2_grpc, executive_pb2_grpc
 from btexec.v1 import executive_pb2 as ex
 from google.protobuf import any_pb2, wrappers_pb2
+from google.protobuf.duration_pb2 import Duration
 from google.rpc import code_pb2
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
@@ -133,7 +134,7 @@ def test_a_loop_without_end_is_failed_by_the_budget_while_the_rest_goes_on(
         asker.start()
         try:
             ended = ops.WaitOperation(
-                ex.WaitOperationRequest(name=flood, timeout={"seconds": 30}), timeout=40
+                ex.WaitOperationRequest(name=flood, timeout=Duration(seconds=30)), timeout=40
             )
         finally:
             stop.set()
@@ -141,11 +142,12 @@ def test_a_loop_without_end_is_failed_by_the_budget_while_the_rest_goes_on(
         took = time.monotonic() - began
         lag = loop_lag_max_sync(server.address)
         rss_growth = rss_bytes(pid) - rss_before
-        events = metadata(ops, flood).last_sequence
+        final = metadata(ops, flood)
         assert metadata(ops, bystander).state == ex.OPERATION_STATE_RUNNING
         _stop(channel, bystander)
     print(
-        f"loop without end: FAILED after {took:.2f} s and {events} events, RSS "
+        f"loop without end: {ex.OperationState.Name(final.state)} after "
+        f"{took:.2f} s and {final.last_sequence} events, RSS "
         f"+{rss_growth / MB:.1f} MB; {len(answers)} health+GetOperation answers, slowest "
         f"{max(answers) * 1000:.0f} ms; loop lag max {lag * 1000:.1f} ms"
     )

@@ -3,6 +3,8 @@ and the bounded in-memory history of the memory store."""
 
 from __future__ import annotations
 
+import time
+
 import pytest
 from btexec.server import budget as budget_module
 from btexec.server.blackboard import Blackboard, BlackboardFull
@@ -51,7 +53,7 @@ def test_more_events_than_a_window_allows_run_the_rate_budget_out() -> None:
 
 def test_a_rate_under_the_budget_never_runs_it_out(monkeypatch: pytest.MonkeyPatch) -> None:
     clock = [1000.0]
-    monkeypatch.setattr(budget_module.time, "monotonic", lambda: clock[0])
+    monkeypatch.setattr(time, "monotonic", lambda: clock[0])
     events, reasons = _budget(BudgetLimits(max_events=0, max_events_per_second=10))
     window = budget_module.RATE_WINDOW_SECONDS
     for _ in range(50):  # 50 windows, each window's worth of events spread over a bit more

@@ -70,7 +70,7 @@ def endless_loop() -> bt.BehaviorTree:
 def start(ops: executive_pb2_grpc.ExecutiveServiceStub, tree: bt.BehaviorTree) -> str:
     created = ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=tree), timeout=30)
     ops.StartOperation(ex.StartOperationRequest(name=created.name), timeout=30)
-    return created.name
+    return str(created.name)
 
 
 def metadata(ops: executive_pb2_grpc.ExecutiveServiceStub, name: str) -> ex.RunMetadata:
