@@ -12,8 +12,8 @@ so no error can grow past gRPC's metadata limit.
 
 Used by the executive (every service on its port, the world included), skill servers
 built with this SDK, and the standalone world server: pass
-`interceptors=[RequestDecoding()]` to `grpc.aio.server`. Handlers must be async (all of
-btexec's are); a sync handler keeps grpc's own decoding.
+`interceptors=[RequestDecoding()]` to `grpc.aio.server`. Async handlers (all of btexec's)
+and sync unary ones are covered; a sync streaming handler keeps grpc's own decoding.
 """
 
 from __future__ import annotations
@@ -64,12 +64,21 @@ def reason(error: Exception) -> str:
     return detail or type(error).__name__
 
 
+_DEPTH_HINTS = {
+    "btexec.v1.CreateOperationRequest": " (a tree level takes 2 of them, a SubTree, Selector "
+    "or Fallback level 3: trees of at most 47 and 31 such levels decode)",
+}
+
+
 def _decoder(deserialize: Callable[[bytes], Any], type_name: str) -> Callable[[bytes], Any]:
     def decode(data: bytes) -> Any:
         try:
             return deserialize(data)
         except Exception as error:  # any refusal of the bytes is the caller's to hear
-            return Undecodable(f"request is not a valid {type_name}: {reason(error)}")
+            why = reason(error)
+            if why == _REASONS["MaxDepth"]:
+                why += _DEPTH_HINTS.get(type_name, "")
+            return Undecodable(f"request is not a valid {type_name}: {why}")
 
     return decode
 
