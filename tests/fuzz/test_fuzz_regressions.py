@@ -5,6 +5,9 @@
    cancellation task by task: a Parallel branch runs in its own task, which may still
    finish on its own before the cancel reaches it. Such a node went CANCELING ->
    SUCCEEDED/FAILED, against the node-state machine (CANCELING -> CANCELED).
+2. A CEL bool written into a Loop counter counted as 1 (seed 6 case 926: a Loop of
+   max_times 3 whose body writes `m = true` never ended). celpy's BoolType subclasses int,
+   so the counter read took it for a number and moved the loop back on every iteration.
 """
 
 from __future__ import annotations
@@ -17,7 +20,16 @@ from btexec.server.store.memory import MemoryStore
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 
-from tests.server.scripted import ScriptedSkills, par, resolve, seq, task, tree
+from tests.server.scripted import (
+    ScriptedSkills,
+    data_cel,
+    loop,
+    par,
+    resolve,
+    seq,
+    task,
+    tree,
+)
 
 S = bt.NodeState
 
@@ -50,5 +62,19 @@ async def test_a_branch_that_ends_as_the_cancel_lands_ends_canceled() -> None:
             states = [e.new_state for e in operation.log.records if e.node_name == name]
             assert states[-2:] == [S.NODE_STATE_CANCELING, S.NODE_STATE_CANCELED], name
         assert operation.state == ex.OPERATION_STATE_CANCELED
+    finally:
+        await manager.close()
+
+
+async def test_a_bool_written_into_a_loop_counter_is_not_a_count() -> None:
+    manager = OperationManager(ScriptedSkills(), resolve, MemoryStore())  # type: ignore[arg-type]
+    try:
+        root = loop(data_cel("m", "true", name="write"), max_times=3, key="m")
+        operation = manager.create(tree(root))
+        manager.start(operation.id)
+        await asyncio.wait_for(operation.done.wait(), 10)  # it never ended before the fix
+        writes = [e for e in operation.log.records if e.node_name == "write"]
+        assert operation.state == ex.OPERATION_STATE_SUCCEEDED
+        assert sum(e.new_state == S.NODE_STATE_SUCCEEDED for e in writes) == 3
     finally:
         await manager.close()

@@ -165,8 +165,8 @@ class Blackboard(Mapping[str, Any]):
             value = self[key]
         except cel_values.ConversionError:
             return default  # written from outside as something that is not a number
-        if isinstance(value, int) and not isinstance(value, bool):
-            return int(value)
+        if isinstance(value, int) and not isinstance(value, (bool, celtypes.BoolType)):
+            return int(value)  # a CEL bool is an int subclass too: not a count
         return default
 
     def _message_of(self, entry: _Entry) -> Message:
