@@ -415,12 +415,16 @@ def fill_value(result: struct_pb2.Value, value: Any) -> None:
     elif isinstance(value, bytes):
         result.string_value = base64.b64encode(value).decode("ascii")
     elif isinstance(value, list):
+        from btexec.server.cel.pacing import paced  # here: the cel package imports this module
+
         result.list_value.SetInParent()
-        for item in value:
+        for item in paced(value):  # a result may be large (up to the CEL cost limit)
             fill_value(result.list_value.values.add(), item)
     elif isinstance(value, dict):
+        from btexec.server.cel.pacing import paced
+
         result.struct_value.SetInParent()
-        for key, item in value.items():
+        for key, item in paced(value.items()):
             fill_value(result.struct_value.fields[_key_text(key)], item)
     elif isinstance(value, datetime.datetime):
         result.string_value = format_timestamp(value)

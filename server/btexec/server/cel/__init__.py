@@ -19,8 +19,9 @@ What btexec adds to celpy 0.5.0 (see ../shared/notes/cel.md):
   estimated from the sizes of literals (comprehension nesting multiplies, ``+`` costs its
   result's size) and an expression over the limit is refused with
   :class:`CelCostEstimateError`. ``evaluate`` may spend only :data:`INLINE_COST` (the event
-  loop's share, a few ms); ``evaluate_async`` then continues on the CEL worker thread
-  (``worker.py``), which yields the GIL as it goes and stops at a deadline. Also at most
+  loop's share, a few ms); ``evaluate_async`` then continues in slices of 2 ms on the
+  loop's thread (``slicing.py``: the loop runs what is due between slices) up to a deadline.
+  Also at most
   :data:`MAX_COMPREHENSION_STEPS` comprehension steps per evaluation; expressions over
   :data:`MAX_EXPRESSION_LENGTH` characters or nested deeper than :data:`MAX_NESTING_DEPTH`
   are rejected at compile time; ``duration()`` parses its string with a linear-time pattern
@@ -41,10 +42,11 @@ What btexec adds to celpy 0.5.0 (see ../shared/notes/cel.md):
 
 Engine choices: celpy's tree-walking interpreter (``InterpretedRunner`` subclass), never the
 ``CompiledRunner`` (module globals, no custom functions). One shared ``celpy.Environment``;
-compiling holds a lock (celpy's parser stores the text on a shared object); evaluation
+parsing goes token by token through lark's interactive parser (``parsing._parse``); evaluation
 builds a fresh evaluator and activation per call and touches no shared mutable state, so it
-is safe from any thread: btexec evaluates on the asyncio loop thread, and costly evaluations on
-the CEL worker thread over a snapshot of the blackboard values they name.
+is safe from any thread (btexec evaluates on the asyncio loop thread; a costly evaluation runs
+in slices over a snapshot of the blackboard values it names). Parsing needs no lock either
+(lark's parser keeps its state per parse); only creating an Environment takes one.
 ``celpy.Environment()`` calls ``sys.setrecursionlimit(2500)``; btexec creates it once and
 keeps the higher of that and the limit already set.
 """

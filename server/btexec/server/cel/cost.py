@@ -13,9 +13,10 @@ What is charged (see the callers):
   ``string()``/``bytes()``, ``min()``: the sizes they traverse.
 
 An evaluation holds one :class:`Meter`; functions reach it through :func:`charge` (a
-thread-local, because evaluations run on the event loop thread and on the CEL worker thread).
-A meter that runs off the loop also yields the GIL and checks its deadline and cancellation
-every :data:`CHECK_EVERY` units, so the loop keeps answering while it works.
+thread-local, because expressions are also compiled and evaluated on other threads).
+A meter of a long evaluation (``paced=True``: run in slices, ``slicing.py``) pauses every
+:data:`CHECK_EVERY` units, so the loop keeps answering, and checks its deadline and
+cancellation.
 """
 
 from __future__ import annotations
@@ -25,9 +26,10 @@ import time
 from typing import Any
 
 from btexec.server.cel.errors import CelCostError
+from btexec.server.cel.pacing import pause
 
-CHECK_EVERY = 500
-"""Units between a worker meter's checks of its deadline and cancellation (about 1 ms)."""
+CHECK_EVERY = 200
+"""Units between a paced meter's pauses and checks of its deadline (about 0.2 ms)."""
 
 TEXT_UNIT = 8
 """Characters (or bytes) of text that cost one unit, like one list element (8 bytes)."""
@@ -45,18 +47,18 @@ def number(value: float) -> str:
 class Meter:
     """The cost left to one evaluation; ``charge`` raises :class:`CelCostError` past it."""
 
-    __slots__ = ("cancelled", "deadline", "label", "limit", "next_check", "remaining", "worker")
+    __slots__ = ("cancelled", "deadline", "label", "limit", "next_check", "paced", "remaining")
 
     def __init__(
-        self, limit: int, label: str, *, deadline: float | None = None, worker: bool = False
+        self, limit: int, label: str, *, deadline: float | None = None, paced: bool = False
     ) -> None:
         self.limit = limit
         self.label = label  # the limit's name, as errors and flags say it
         self.remaining = limit
         self.deadline = deadline  # time.monotonic() value, or None
-        self.worker = worker  # yields the GIL at each check (never on the event loop)
+        self.paced = paced  # pauses at each check (pacing.pause)
         self.cancelled = False
-        self.next_check = limit - CHECK_EVERY if worker else 0
+        self.next_check = limit - CHECK_EVERY if paced else 0
 
     @property
     def spent(self) -> int:
@@ -74,10 +76,10 @@ class Meter:
                 self.label,
                 self,
             )
-        if not self.worker:
+        if not self.paced:
             return
         self.next_check = max(self.remaining - CHECK_EVERY, 0)
-        time.sleep(0)  # let the event loop thread take the GIL
+        pause()  # the loop's turn
         if self.cancelled:
             raise CelCostError("CEL evaluation cancelled", "cancelled", self)
         if self.deadline is not None and time.monotonic() > self.deadline:
@@ -105,6 +107,11 @@ _CURRENT = _Current()
 def charge(units: int) -> None:
     """Charges the evaluation running on this thread."""
     _CURRENT.meter.charge(units)
+
+
+def current() -> Meter:
+    """This thread's current meter."""
+    return _CURRENT.meter
 
 
 def install(meter: Meter) -> Meter:

@@ -23,6 +23,7 @@ from typing import Any
 
 import lark
 from btexec.server.cel.cost import size
+from btexec.server.cel.pacing import EVERY, paced, pause
 from btexec.server.cel.tree import Tree, _unwrap
 
 _COMPREHENSIONS = frozenset({"map", "filter", "all", "exists", "exists_one"})
@@ -73,7 +74,7 @@ def estimate(root: Tree, literals: dict[int, Any], give_up_above: float) -> Esti
 
 
 def _count(tree: Tree) -> int:
-    return sum(1 for _ in tree.iter_subtrees())
+    return sum(1 for _ in paced(tree.iter_subtrees()))
 
 
 Scope = dict[str, Value]
@@ -84,6 +85,7 @@ class _Walker:
         self.literals = literals
         self.give_up_above = give_up_above
         self.step_costs: dict[int, int] = {}
+        self.walked = 0
 
     def _step_cost(self, body: Any) -> None:
         """What the meter charges each step of a comprehension over ``body``: its nodes."""
@@ -92,6 +94,9 @@ class _Walker:
 
     def walk(self, node: Any, scope: Scope) -> tuple[float, Value]:
         """(cost, value) of evaluating ``node`` once."""
+        self.walked += 1
+        if self.walked % EVERY == 0:
+            pause()
         if not isinstance(node, lark.Tree):
             return 0.0, _SCALAR  # a token (a name, an operator)
         method: Callable[[Tree, Scope], tuple[float, Value]] | None = getattr(

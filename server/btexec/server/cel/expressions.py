@@ -3,15 +3,16 @@
 from __future__ import annotations
 
 import re
+import time
 from collections.abc import Iterator, Mapping
 from typing import Any, Protocol
 
-from btexec.server.cel import worker
 from btexec.server.cel.cost import Meter
 from btexec.server.cel.errors import CelCostError, CelError, CelEvaluationError, UnknownKeyError
 from btexec.server.cel.evaluator import _Runner
 from btexec.server.cel.functions import _BOOLS, _FALSE, _TRUE
-from btexec.server.cel.limits import INLINE_COST
+from btexec.server.cel.limits import EVALUATION_DEADLINE, INLINE_COST
+from btexec.server.cel.slicing import sliced
 from btexec.server.cel_values import (
     ConversionError,
     cel_type_name,
@@ -24,9 +25,9 @@ class Expression(Protocol):
 
     ``evaluate`` runs on the calling thread and may spend at most the inline cost
     (``limits.INLINE_COST``, a few ms: what the event loop can afford). ``evaluate_async``
-    starts the same way and, past the inline cost, continues on the CEL worker thread up to the
-    max cost, so the loop keeps answering. Going over a limit raises :class:`CelCostError`
-    (a :class:`CelEvaluationError`) naming it.
+    starts the same way and, past the inline cost, starts again in slices on the loop's thread
+    (``slicing.py``) up to the max cost, so the loop keeps answering between slices. Going over
+    a limit raises :class:`CelCostError` (a :class:`CelEvaluationError`) naming it.
     """
 
     text: str
@@ -82,9 +83,9 @@ def _error_message(error: CELEvalError) -> str:
 
 
 class _Snapshot(Mapping[str, Any]):
-    """The blackboard values an expression names, read on the loop for the worker thread.
+    """The blackboard values an expression names, read once for a sliced evaluation.
 
-    The worker must not read the live blackboard (the loop may write it meanwhile); a value
+    Between its slices the loop may write the blackboard; the evaluation sees one state. A value
     that cannot be converted keeps its error, raised where the expression reads it.
     """
 
@@ -151,13 +152,14 @@ class _Compiled:
         except CelCostError as error:
             if error.meter is not inline or inline.limit >= self.max_cost:
                 raise
-        # Past the loop's share: start again on the worker, with the whole limit.
+        # Past the loop's share: start again in slices, with the whole limit, over the values
+        # as they are now (the blackboard may change between slices).
         snapshot: Mapping[str, Any] = (
             dict(variables) if type(variables) is dict else _Snapshot(variables, self.names)
         )
-        return await worker.run(
-            lambda meter: self._run(snapshot, meter), self.max_cost, "cel max cost"
-        )
+        deadline = time.monotonic() + EVALUATION_DEADLINE
+        meter = Meter(self.max_cost, "cel max cost", deadline=deadline, paced=True)
+        return await sliced(self._run, snapshot, meter)
 
     def _run(self, variables: Mapping[str, Any], meter: Meter) -> Any:
         try:

@@ -18,9 +18,10 @@ from btexec.server.cel.evaluator import _Runner
 from btexec.server.cel.expressions import Expression, _Compiled, _Constant, _Key
 from btexec.server.cel.limits import MAX_EXPRESSION_LENGTH, MAX_NESTING_DEPTH
 from btexec.server.cel.literals import _literals
-from btexec.server.cel.tree import _compact, _depth
+from btexec.server.cel.pacing import collector_paused, paced
+from btexec.server.cel.tree import Tree, _compact, _depth
 from celpy import celtypes
-from celpy.celparser import CELParseError
+from celpy.celparser import CELParseError, CELParser
 
 _LOCK = threading.Lock()
 _ENVIRONMENTS: dict[str | None, celpy.Environment] = {}
@@ -40,6 +41,29 @@ def _environment(container: str | None) -> celpy.Environment:
         sys.setrecursionlimit(max(limit, sys.getrecursionlimit()))
         _ENVIRONMENTS[container] = environment
     return environment
+
+
+def _parse(environment: celpy.Environment, text: str) -> Tree:
+    """``environment.compile(text)``, token by token, pausing as it goes (``pacing.py``).
+
+    celpy's parse is one call into lark that takes ~0.1 ms per token: 0.3 s for 4 KB. Lark's
+    interactive parser runs the same lexer and LALR tables one token at a time.
+    """
+    lark_parser = CELParser.CEL_PARSER
+    if lark_parser is None:  # never: the environment built it
+        return environment.compile(text)
+    try:
+        interactive = lark_parser.parse_interactive(text)
+        last = None
+        for token in paced(interactive.iter_parse(), every=2):
+            last = token
+        return interactive.feed_eof(last)  # type: ignore[no-any-return]
+    except (lark.exceptions.UnexpectedToken, lark.exceptions.UnexpectedCharacters) as ex:
+        raise CELParseError(
+            ex.get_context(text), *ex.args, line=ex.line, column=ex.column
+        ) from None
+    except (lark.exceptions.LexError, lark.exceptions.ParseError) as ex:
+        raise CELParseError(ex.args[0].splitlines()[0], *ex.args) from None
 
 
 def _syntax_message(error: CELParseError) -> str:
@@ -89,14 +113,21 @@ def compile_expression(
         raise CelCompileError("expression is empty", text)
     if container is None and stripped in ("true", "false"):
         return _Constant(text, stripped == "true")
-    with _LOCK:
+    with collector_paused():  # parsing allocates a lot; a collection would hold the loop
+        return _compile(text, stripped, container, check, max_cost)
+
+
+def _compile(
+    text: str, stripped: str, container: str | None, check: bool, max_cost: int | None
+) -> Expression:
+    with _LOCK:  # never held across a pause: sliced compiles share the loop's thread
         environment = _environment(container)
-        try:
-            ast = environment.compile(text)
-        except CELParseError as ex:
-            raise CelCompileError(_syntax_message(ex), text) from None
-        except (lark.exceptions.LarkError, RecursionError) as ex:
-            raise CelCompileError(f"syntax error: {str(ex)[:120]}", text) from None
+    try:
+        ast = _parse(environment, text)
+    except CELParseError as ex:
+        raise CelCompileError(_syntax_message(ex), text) from None
+    except (lark.exceptions.LarkError, RecursionError) as ex:
+        raise CelCompileError(f"syntax error: {str(ex)[:120]}", text) from None
     try:
         ast = _compact(ast)
         compacted = _depth(ast)
@@ -119,7 +150,7 @@ def compile_expression(
             limit,
         )
     runner = _Runner(environment, ast, literals, worst.nodes, worst.step_costs)
-    names = frozenset(str(n.children[0]) for n in ast.iter_subtrees() if n.data == "ident")
+    names = frozenset(str(n.children[0]) for n in paced(ast.iter_subtrees()) if n.data == "ident")
     compiled = _Compiled(text, runner, worst.cost, limit, names)
     if container is None and _IDENTIFIER.fullmatch(stripped) and stripped not in _RESERVED:
         return _Key(text, stripped, compiled)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 import lark
+from btexec.server.cel.pacing import EVERY, paced, pause
 
 Tree = lark.Tree[Any]  # children are Trees or Tokens; accessed as Any below
 
@@ -31,7 +32,11 @@ def _unwrap(node: Any) -> Any:
 def _depth(root: Tree) -> int:
     deepest = 0
     stack: list[tuple[Tree, int]] = [(root, 1)]
+    count = 0
     while stack:
+        count += 1
+        if count % EVERY == 0:
+            pause()
         node, depth = stack.pop()
         deepest = max(deepest, depth)
         stack.extend((c, depth + 1) for c in node.children if isinstance(c, lark.Tree))
@@ -40,7 +45,7 @@ def _depth(root: Tree) -> int:
 
 def _compact(root: Tree) -> Tree:
     """Drops single-child pass-through nodes (expr -> conditionalor -> ... -> member)."""
-    for node in list(root.iter_subtrees()):
+    for node in paced(list(root.iter_subtrees())):
         node.data = str(node.data)  # a plain str: lark's Token compares slowly
         if node.data in _KEEP_CHILDREN:
             continue
