@@ -23,6 +23,7 @@ from btexec.v1 import executive_pb2 as ex
 from google.protobuf import any_pb2, wrappers_pb2
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
+from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_lag_max_sync
 from tests.support.processes import ServerProcess, executive_argv, skill_server_argv, started
 from tests.surfaces.cli_support import btexec
 
@@ -279,3 +280,31 @@ def test_list_values_comes_in_pages_the_client_and_cli_read_whole(
     shown = btexec(address, "blackboard", name)
     assert shown.status == 0, shown.stderr
     assert sorted(json.loads(shown.stdout)) == everything
+
+
+def _large(nodes: int) -> bt.Node:
+    """A Sequence: a long sleep first (the operation stays running), then noops."""
+    ids = Counter()
+    return seq(ids, sleeper(ids), *[task(ids, "noop") for _ in range(nodes - 2)])
+
+
+def test_list_operations_over_large_live_trees_keeps_the_loop_free(
+    executive: Executive,
+) -> None:
+    cell = executive()
+    names = [cell.create(_large(30_000)) for _ in range(3)]
+    cell.ops.StartOperation(ex.StartOperationRequest(name=names[0]))
+    loop_lag_max_sync(cell.channel_address, reset=True)
+    for _ in range(3):
+        listed = cell.ops.ListOperations(ex.ListOperationsRequest(), timeout=30).operations
+        assert [op.name for op in listed] == names
+    lag = loop_lag_max_sync(cell.channel_address)
+    print(f"loop lag max {lag * 1000:.1f} ms")
+    assert lag <= LOOP_LAG_LIMIT
+    metadata = ex.RunMetadata()
+    listed[0].metadata.Unpack(metadata)
+    assert metadata.state == ex.OPERATION_STATE_RUNNING
+    assert metadata.behavior_tree.name == "test" and not metadata.behavior_tree.HasField("root")
+    whole = ex.RunMetadata()
+    cell.ops.GetOperation(ex.GetOperationRequest(name=names[0])).metadata.Unpack(whole)
+    assert len(whole.behavior_tree.root.sequence.children) == 29_999

@@ -229,17 +229,17 @@ class OperationManager:
             row.last_sequence = batch[-1].sequence  # the row's events end with this batch
         self.writer.commit_events(batch, done, row)
 
-    async def settled(self, operation: Operation) -> OperationRecord:
+    async def settled(self, operation: Operation, with_states: bool = True) -> OperationRecord:
         """The operation as the record holds it, for an answer to a client.
 
-        A view taken now (node states included) is returned once every event up to its
-        sequence, and every row queued before it, is committed: a crash after the answer
-        cannot take back what it said. If a write fails meanwhile, the run ends FAILED and
+        A view taken now (node states included, unless with_states is False, as in lists)
+        is returned once every event up to its sequence, and every row queued before it, is
+        committed: a crash after the answer cannot take back what it said. If a write fails meanwhile, the run ends FAILED and
         that end is answered once committed; if that cannot be recorded either, the answer
         is UNAVAILABLE rather than a state the record does not hold.
         """
         for _ in range(2):
-            view = operation.record()
+            view = operation.record(with_states)
             if await self._durable(operation, view.last_sequence, operation.rows_queued):
                 return view
             if operation.record_lost:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 from collections.abc import AsyncIterator, Callable
 from typing import TYPE_CHECKING, Any, TypeAlias
 
@@ -17,6 +18,7 @@ from btexec.server.services.errors import (
     store_read,
     translated,
 )
+from btexec.server.services.list_view import listed
 from btexec.server.services.messages import record_message
 from btexec.server.services.watchers import Watchers
 from btexec.server.store.base import OperationRecord
@@ -113,7 +115,9 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         self, request: ex.ListOperationsRequest, context: Context
     ) -> ex.ListOperationsResponse:
         """Pages come from the store (every operation is recorded there, in creation order);
-        operations still in memory answer with their live state."""
+        operations still in memory answer with their live state. Each tree is listed by its
+        name and id only (GetOperation has it whole, with node states): rendering and
+        copying every live tree of 100,000 nodes held the event loop for over a second."""
         if request.page_size < 0:
             raise OperationError(ErrorKind.INVALID, "page_size is negative")
         size = min(request.page_size or 100, MAX_PAGE)
@@ -141,11 +145,11 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         """A listed operation: as committed since (if live), else as the page read it."""
         operation = self.manager.operations.get(record.operation_id)
         if operation is not None:
-            try:
-                return await self._told(operation)
-            except OperationError:  # its record broke: the row read is what it holds
-                pass
-        return record_message(record)
+            with contextlib.suppress(OperationError):  # record broke: the row read holds
+                return record_message(
+                    listed(await self.manager.settled(operation, with_states=False))
+                )
+        return record_message(await asyncio.to_thread(listed, record))
 
     @translated
     async def WaitOperation(
