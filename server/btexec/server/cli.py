@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import importlib
 import logging
 import os
@@ -247,6 +248,9 @@ async def serve(config: Config) -> int:
         await executive.stop(0)
         return 2
     loop.add_signal_handler(signal.SIGHUP, executive.reload_tokens)
+    # What start-up loaded (modules, descriptors, the CEL grammar) never becomes garbage; left
+    # to the collector, each full collection walks it all while holding the loop (~50 ms here).
+    gc.freeze()
     print(f"btexec executive listening on {executive.address}", flush=True)
     await stop.wait()
     print("btexec executive stopping", flush=True)

@@ -18,6 +18,7 @@ from btexec.server.cel import (
     UnknownKeyError,
     compile_expression,
 )
+from btexec.server.cel.slicing import sliced
 from btexec.server.operations import ErrorKind, OperationError, OperationManager
 from btexec.server.services.errors import (
     blackboard_key,
@@ -154,11 +155,11 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
     @translated
     async def Evaluate(self, request: bb.EvaluateRequest, context: Context) -> bb.EvaluateResponse:
         board = await self._board(request.operation)
-        try:  # parsing 4 KB takes celpy ~0.3 s: off the loop, like CreateOperation's compile
-            expression = await asyncio.to_thread(compile_expression, request.cel_expression)
+        try:  # parsing 4 KB takes celpy ~0.3 s: in slices, the loop running between them
+            expression = await sliced(compile_expression, request.cel_expression)
         except CelCompileError as error:  # a cost estimate over the limit names it
             raise OperationError(ErrorKind.INVALID, f"cel_expression: {error}") from None
-        try:  # past its inline share, the evaluation continues off the loop
+        try:  # past its inline share, the evaluation continues in slices
             result = await expression.evaluate_async(board)
         except CelCostError as error:
             raise OperationError(ErrorKind.EXHAUSTED, f"cel_expression: {error}") from None
@@ -170,8 +171,8 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             raise OperationError(
                 ErrorKind.PRECONDITION, f"'{request.cel_expression}': {error}"
             ) from None
-        value = (  # a large list or map (up to the cost limit) converts off the loop too
-            await asyncio.to_thread(cel_values.cel_to_value, result)
+        value = (  # a large list or map (up to the cost limit) converts in slices too
+            await sliced(cel_values.cel_to_value, result)
             if isinstance(result, list | dict)
             else cel_values.cel_to_value(result)
         )
