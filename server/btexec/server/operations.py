@@ -234,9 +234,10 @@ class OperationManager:
 
         A view taken now (node states included, unless with_states is False, as in lists)
         is returned once every event up to its sequence, and every row queued before it, is
-        committed: a crash after the answer cannot take back what it said. If a write fails meanwhile, the run ends FAILED and
-        that end is answered once committed; if that cannot be recorded either, the answer
-        is UNAVAILABLE rather than a state the record does not hold.
+        committed: a crash after the answer cannot take back what it said. If a write fails
+        meanwhile, the run ends FAILED and that end is answered once committed; if that
+        cannot be recorded either, the answer is UNAVAILABLE rather than a state the record
+        does not hold.
         """
         for _ in range(2):
             view = operation.record(with_states)
