@@ -581,6 +581,32 @@ def misc_rows(done: str) -> list[Row]:
             INVALID,
         ),
         Row(
+            "Evaluate: 1 MB expression",
+            "executive",
+            evaluate,
+            bb.EvaluateRequest(operation=done, cel_expression=MEGABYTE).SerializeToString(),
+            INVALID,
+            "limit",
+        ),
+        Row(
+            "Evaluate: 450 nested negations",
+            "executive",
+            evaluate,
+            bb.EvaluateRequest(
+                operation=done, cel_expression="!" * 450 + "true"
+            ).SerializeToString(),
+            INVALID,
+            "nest",
+        ),
+        Row(
+            "tree: 1 MB condition",
+            "executive",
+            method(EXECUTIVE, "CreateOperation"),
+            tree_request(cel_condition(MEGABYTE)),
+            INVALID,
+            r"root\.decorators\.condition\.blackboard\.cel_expression: .*limit",
+        ),
+        Row(
             "Evaluate: unknown key",
             "executive",
             evaluate,
