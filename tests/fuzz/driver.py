@@ -14,12 +14,14 @@ import time
 from collections import Counter
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
+from functools import partial
 from typing import Any, TypeVar
 
 import grpc
 from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import blackboard_pb2 as bb
+from btexec.v1 import blackboard_pb2_grpc, executive_pb2_grpc
 from btexec.v1 import executive_pb2 as ex
-from btexec.v1 import executive_pb2_grpc
 from google.longrunning import operations_pb2
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
@@ -28,6 +30,9 @@ from tests.fuzz.trees import Case
 
 C = grpc.StatusCode
 NEVER = frozenset({C.UNKNOWN, C.INTERNAL})
+BOARD = frozenset({C.INVALID_ARGUMENT, C.NOT_FOUND, C.FAILED_PRECONDITION, C.RESOURCE_EXHAUSTED})
+"""What a blackboard call on a live operation may answer besides OK (bad CEL, a missing key,
+an operation that ended meanwhile, a budget)."""
 RPC_TIMEOUT = 20.0
 STREAM_TIMEOUT = 30.0
 T = TypeVar("T")
@@ -41,6 +46,7 @@ class Stats:
     outcomes: Counter[str] = field(default_factory=Counter)
     events: int = 0
     longest: int = 0
+    longest_case: str = ""
     costly: int = 0
     moves: Counter[str] = field(default_factory=Counter)  # node transitions seen
     reasons: Counter[str] = field(default_factory=Counter)  # failure reasons of failed runs
@@ -49,6 +55,7 @@ class Stats:
 class Driver:
     def __init__(self, channel: grpc.aio.Channel) -> None:
         self.ops = executive_pb2_grpc.ExecutiveServiceStub(channel)
+        self.board = blackboard_pb2_grpc.BlackboardServiceStub(channel)
         self.stats = Stats()
         self.problems: list[str] = []
 
@@ -145,8 +152,10 @@ class Driver:
         check it. Returns the final state and last sequence, or None if it could not be followed.
         """
         rerun = previous != inv.OP_ACCEPTED
+        plan = case.plan
         held: list[asyncio.Task[Any]] = []
         cancelled: list[bool] = []  # a CancelOperation answered OK
+        probes: list[tuple[int, operations_pb2.Operation]] = []  # (sequence seen, answer)
         events: list[ex.NodeStateEvent] = []
 
         async def control(verb: str, delay: float) -> None:
@@ -166,8 +175,40 @@ class Driver:
             async for event in stream:
                 events.append(event)
                 if event.operation_state == inv.OP_SUSPENDED:
-                    verb = "Cancel" if case.plan.cancel_when_suspended else "Resume"
-                    held.append(asyncio.create_task(control(verb, case.plan.resume_delay)))
+                    verb = "Cancel" if plan.cancel_when_suspended else "Resume"
+                    held.append(asyncio.create_task(control(verb, plan.resume_delay)))
+                if not rerun and len(events) == plan.cancel_at_event:
+                    held.append(asyncio.create_task(control("Cancel", 0.0)))
+                if not rerun and len(events) == plan.suspend_at_event:
+                    held.append(asyncio.create_task(control("Suspend", 0.0)))
+                if not rerun and len(events) == plan.probe_at_event:
+                    held.append(asyncio.create_task(probe(event.sequence)))
+
+        async def probe(seen: int) -> None:
+            """Reads while it runs: what GetOperation says is checked against the end."""
+            answer, _ = await self._call(
+                case,
+                "GetOperation(running)",
+                lambda: self.ops.GetOperation(ex.GetOperationRequest(name=name), timeout=10),
+                frozenset(),
+            )
+            if answer is not None:
+                probes.append((seen, answer))
+            for text in plan.evaluate:
+                request = bb.EvaluateRequest(operation=name, cel_expression=text)
+                await self._call(
+                    case, "Evaluate", partial(self.board.Evaluate, request, timeout=10), BOARD
+                )
+            listing = bb.ListValuesRequest(operation=name, include_values=True)
+            await self._call(
+                case, "ListValues", lambda: self.board.ListValues(listing, timeout=10), BOARD
+            )
+            if plan.update is not None:
+                key, value = plan.update
+                update = bb.UpdateValueRequest(operation=name, key=key, value=value)
+                await self._call(
+                    case, "UpdateValue", lambda: self.board.UpdateValue(update, timeout=10), BOARD
+                )
 
         start = ex.StartOperationRequest(name=name, rerun=rerun)
         started, _ = await self._call(
@@ -183,7 +224,6 @@ class Driver:
             ex.WatchOperationRequest(name=name), timeout=STREAM_TIMEOUT + 5
         )
         watcher = asyncio.create_task(follow())
-        plan = case.plan
         if not rerun and plan.cancel_after is not None:
             held.append(asyncio.create_task(control("Cancel", plan.cancel_after)))
         if not rerun and plan.suspend_after is not None:
@@ -207,7 +247,8 @@ class Driver:
         finally:
             await asyncio.gather(*held, return_exceptions=True)
         self.stats.events += len(events)
-        self.stats.longest = max(self.stats.longest, len(events))
+        if len(events) > self.stats.longest:
+            self.stats.longest, self.stats.longest_case = len(events), case.label
         for event in events:
             if not event.operation_state:
                 old, new = inv.node_name(event.old_state), inv.node_name(event.new_state)
@@ -220,7 +261,53 @@ class Driver:
         )
         if operation is None:
             return None
-        return self._check(case, execution, after, previous, events, operation, bool(cancelled))
+        final = self._check(case, execution, after, previous, events, operation, bool(cancelled))
+        for seen, answer in probes:
+            self._check_probe(case, seen, answer, final)
+        if plan.rewatch_after is not None and not rerun:
+            await self._rewatch(case, name, events, plan.rewatch_after)
+        return final
+
+    def _check_probe(
+        self, case: Case, seen: int, answer: operations_pb2.Operation, final: tuple[int, int]
+    ) -> None:
+        """A mid-run GetOperation told the client a state: it must hold what the stream had
+        already shown, and a terminal state told must be the one the run ended in."""
+        meta = inv.metadata(answer)
+        if meta.last_sequence < seen:
+            self.problem(
+                case, f"GetOperation mid-run: last_sequence {meta.last_sequence} < seen {seen}"
+            )
+        if answer.done != (meta.state in inv.OP_ENDS):
+            self.problem(case, f"GetOperation mid-run: done {answer.done} in {meta.state}")
+        if meta.state in inv.OP_ENDS and (meta.state, meta.last_sequence) != final:
+            self.problem(
+                case,
+                f"GetOperation mid-run said {inv.op_name(meta.state)} at {meta.last_sequence}, "
+                f"the run ended {inv.op_name(final[0])} at {final[1]}",
+            )
+
+    async def _rewatch(
+        self, case: Case, name: str, events: list[ex.NodeStateEvent], skip: int
+    ) -> None:
+        """A client reconnecting with after_sequence gets exactly the rest of the stream."""
+        if skip > len(events) or not events:
+            return
+        after = events[skip - 1].sequence if skip else 0
+        request = ex.WatchOperationRequest(name=name, after_sequence=after)
+        again: list[ex.NodeStateEvent] = []
+
+        async def read() -> None:
+            async for event in self.ops.WatchOperation(request, timeout=STREAM_TIMEOUT):
+                again.append(event)
+
+        _, error = await self._call(case, "WatchOperation(again)", read, frozenset({C.NOT_FOUND}))
+        if error is None and again != events[skip:]:
+            self.problem(
+                case,
+                f"WatchOperation after_sequence {after}: {len(again)} events, "
+                f"the first stream had {len(events) - skip} after it",
+            )
 
     def _check(
         self,

@@ -45,7 +45,7 @@ async def test_a_branch_that_ends_as_the_cancel_lands_ends_canceled() -> None:
 
     skills = ScriptedSkills()
     skills.skills["gate"] = gated
-    manager = OperationManager(skills, resolve, MemoryStore())  # type: ignore[arg-type]
+    manager = OperationManager(skills, resolve, MemoryStore())
     try:
         root = par(
             seq(task("gate", name="gate"), name="branch"),
@@ -67,7 +67,7 @@ async def test_a_branch_that_ends_as_the_cancel_lands_ends_canceled() -> None:
 
 
 async def test_a_bool_written_into_a_loop_counter_is_not_a_count() -> None:
-    manager = OperationManager(ScriptedSkills(), resolve, MemoryStore())  # type: ignore[arg-type]
+    manager = OperationManager(ScriptedSkills(), resolve, MemoryStore())
     try:
         root = loop(data_cel("m", "true", name="write"), max_times=3, key="m")
         operation = manager.create(tree(root))

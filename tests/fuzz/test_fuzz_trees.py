@@ -110,7 +110,7 @@ async def test_random_trees_keep_every_promise(executive: ServerProcess) -> None
     print(
         f"fuzz seed {SEED}: {len(indexes)} trees in {took:.1f} s; outcomes "
         f"{dict(sorted(stats.outcomes.items()))}; {stats.events} events (longest stream "
-        f"{stats.longest}); {stats.costly} refused as too costly"
+        f"{stats.longest}: {stats.longest_case}); {stats.costly} refused as too costly"
     )
     print(f"answers: {dict(sorted(stats.codes.items()))}")
     print(f"node transitions: {dict(sorted(stats.moves.items()))}")

@@ -52,9 +52,15 @@ class Plan:
     suspend_after: float | None = None
     resume_delay: float = 0.0  # after each SUSPENDED state the driver sees
     cancel_when_suspended: bool = False
+    cancel_at_event: int | None = None  # once the stream has shown this many events
+    suspend_at_event: int | None = None
     rerun: bool = False
     delete: bool = False
     wait_rpc: bool = False
+    probe_at_event: int | None = None  # GetOperation and the blackboard calls, mid-run
+    evaluate: tuple[str, ...] = ()  # BlackboardService.Evaluate texts for the probe
+    update: tuple[str, any_pb2.Any] | None = None  # BlackboardService.UpdateValue (key, value)
+    rewatch_after: int | None = None  # watch again after this many events of the first stream
 
 
 @dataclass
@@ -93,6 +99,7 @@ class TreeGenerator:
         self.either: list[str] = []  # why the tree may be refused although valid
         self.tree_ids: set[str] = set()
         self.tasks = 0
+        self.slow = rng.random() < 0.3  # sleeps long enough for a cancel or suspend to land
 
     # -- trees and nodes ------------------------------------------------------------
 
@@ -328,7 +335,7 @@ class TreeGenerator:
                 "wrong_return",
                 "crash",
             ],
-            [10, 14, 10, 4, 5, 4, 2, 5, 2, 1, 1, 1, 1, 1],
+            [10, 14, 30 if self.slow else 10, 4, 5, 4, 2, 5, 2, 1, 1, 1, 1, 1],
         )[0]
         node.task.CopyFrom(self._task_node(ids, skill).task)
 
@@ -343,7 +350,8 @@ class TreeGenerator:
             call.return_value_name = ECHO_KEY if r.random() < 0.8 else call.return_value_name
             self.assignments(call)
         elif skill == "sleep":
-            seconds = r.choice((0.0, 0.001, 0.005, 0.02, 0.05, -1.0))
+            fast = (0.0, 0.001, 0.005, 0.02, 0.05, -1.0)
+            seconds = r.choice((0.02, 0.05, 0.1, 0.2) if self.slow else fast)
             params = basic_pb2.SleepParams(seconds=seconds)
             if r.random() < 0.2:
                 call.timeout.FromMilliseconds(r.choice((1, 10, 100, 2000)))
@@ -482,14 +490,36 @@ def _walk_condition(condition: bt.Condition) -> Iterator[tuple[bt.Node, bt.Behav
 
 
 def plan(rng: random.Random) -> Plan:
+    grammar = CelGrammar(rng)
     return Plan(
         cancel_after=rng.choice((0.0, 0.002, 0.01, 0.03)) if rng.random() < 0.2 else None,
         suspend_after=rng.choice((0.0, 0.003, 0.02)) if rng.random() < 0.15 else None,
         resume_delay=rng.choice((0.0, 0.0, 0.005, 0.02)),
         cancel_when_suspended=rng.random() < 0.2,
+        cancel_at_event=rng.randint(1, 12) if rng.random() < 0.15 else None,
+        suspend_at_event=rng.randint(1, 12) if rng.random() < 0.12 else None,
         rerun=rng.random() < 0.1,
         delete=rng.random() < 0.2,
         wait_rpc=rng.random() < 0.2,
+        probe_at_event=rng.randint(1, 10) if rng.random() < 0.2 else None,
+        evaluate=tuple(
+            rng.choice((grammar.value, grammar.boolean, grammar.ill_typed, grammar.broken))()
+            for _ in range(rng.randint(0, 2))
+        ),
+        update=(
+            rng.choice(KEYS),
+            rng.choice(
+                (
+                    packed(wrappers_pb2.Int64Value(value=rng.randint(0, 5))),
+                    packed(wrappers_pb2.StringValue(value="from outside")),
+                    packed(struct_pb2.ListValue()),
+                    any_pb2.Any(type_url="type.googleapis.com/no.such.Type", value=b"\x01"),
+                )
+            ),
+        )
+        if rng.random() < 0.3
+        else None,
+        rewatch_after=rng.randint(0, 12) if rng.random() < 0.1 else None,
     )
 
 
