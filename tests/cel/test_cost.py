@@ -69,7 +69,7 @@ def test_concatenation_costs_the_size_it_builds() -> None:
     [
         f"{literal(40)}.reduce(r, i, 'ab', r + r).size() > 0",  # doubles 40 times
         f"{literal(40)}.reduce(r, i, s, r + r).size() > 0",  # even from a blackboard value
-        f"{literal(40)}.all(a, {literal(40)}.all(b, {literal(40)}.all(c, a == c)))",
+        "L.all(a, L.all(b, L.all(c, L.all(d, a == d))))".replace("L", literal(40)),
         f"{literal(1000)}.all(x, {literal(1000)}.exists(y, y != x))",
     ],
 )
