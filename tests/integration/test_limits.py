@@ -135,6 +135,25 @@ def test_live_operations_past_the_limit_are_refused_naming_it(executive: Executi
     cell.create(task(ids, "noop"))
 
 
+def test_live_nodes_past_the_limit_are_refused_naming_it(executive: Executive) -> None:
+    cell = executive("--max-live-nodes", "50")
+
+    def noops(count: int) -> bt.Node:
+        ids = Counter()
+        return seq(ids, *[task(ids, "noop") for _ in range(count - 1)])
+
+    first = cell.create(noops(30))
+    with pytest.raises(grpc.RpcError) as refused:
+        cell.create(noops(30))
+    _exhausted(refused.value, "--max-live-nodes 50")
+    assert "30" in str(refused.value.details())
+    cell.create(noops(20))  # 50 in all: at the limit, not past it
+    cell.ops.StartOperation(ex.StartOperationRequest(name=first))
+    assert cell.ops.WaitOperation(ex.WaitOperationRequest(name=first), timeout=10).done
+    cell.create(noops(30))  # the finished one's nodes no longer count
+    assert cell.healthy()
+
+
 def _tree_of_bytes(size: int) -> bt.Node:
     ids = Counter()
     return seq(ids, task(ids, "echo", echo(text="x" * size)))

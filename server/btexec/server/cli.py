@@ -133,6 +133,14 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         "CreateOperation is RESOURCE_EXHAUSTED (default %(default)s)",
     )
     serve.add_argument(
+        "--max-live-nodes",
+        type=_positive,
+        default=Limits.max_live_nodes,
+        metavar="N",
+        help="nodes of those operations together (about 1.2 KB of memory each); past it "
+        "CreateOperation is RESOURCE_EXHAUSTED (default %(default)s)",
+    )
+    serve.add_argument(
         "--max-watchers",
         type=_positive,
         default=Limits.max_watchers,
@@ -224,6 +232,7 @@ def _config(args: argparse.Namespace) -> Config:
             max_depth=args.max_depth,
             max_tree_bytes=args.max_tree_bytes,
             max_live_operations=args.max_live_operations,
+            max_live_nodes=args.max_live_nodes,
             max_watchers=args.max_watchers,
             max_watchers_per_operation=args.max_watchers_per_operation,
         ),

@@ -67,6 +67,7 @@ class Limits:
     # What a client may pile up (each a `btexec serve` flag; README "Limits").
     max_tree_bytes: int = 2 * 1024 * 1024  # a CreateOperation request, serialized
     max_live_operations: int = 1000  # ACCEPTED, RUNNING, SUSPENDED or CANCELING at once
+    max_live_nodes: int = 1_000_000  # their nodes together (about 1.2 GB at most)
     max_watchers: int = 1000  # open WatchOperation streams, all operations together
     max_watchers_per_operation: int = 100
 

@@ -189,7 +189,7 @@ class OperationManager:
         """A new ACCEPTED operation for a compiled tree (on the event loop); an id and
         creation time are given when one is reloaded from the record after a restart."""
         if not operation_id:  # one reloaded after a restart was acknowledged already
-            self.check_room()
+            self.check_room(len(compiled.nodes()))
         operation_id = operation_id or uuid.uuid4().hex
         operation = Operation(
             operation_id,
@@ -264,17 +264,27 @@ class OperationManager:
             await log_.changed()
         return operation.write_failures == failures
 
-    def check_room(self) -> None:
-        """Refuse a new operation while --max-live-operations are not finished (each holds
-        its tree and blackboard in memory until it ends)."""
-        limit = self.limits.max_live_operations
-        live = sum(1 for op in self.operations.values() if not op.finished)
-        if live >= limit:
+    def check_room(self, nodes: int = 0) -> None:
+        """Refuse a new operation (of `nodes` nodes, once compiled) while
+        --max-live-operations are not finished, or when its nodes would take those of the
+        unfinished ones past --max-live-nodes: each holds its tree (about 1.2 KB a node) and
+        blackboard in memory until it ends."""
+        limits = self.limits
+        unfinished = [op for op in self.operations.values() if not op.finished]
+        if len(unfinished) >= limits.max_live_operations:
             raise OperationError(
                 ErrorKind.EXHAUSTED,
-                f"{live} operations are not finished (accepted, running, suspended or "
-                f"canceling), the executive's limit (--max-live-operations {limit}); "
-                "wait for some to end, or cancel or delete them",
+                f"{len(unfinished)} operations are not finished (accepted, running, suspended "
+                f"or canceling), the executive's limit (--max-live-operations "
+                f"{limits.max_live_operations}); wait for some to end, or cancel or delete them",
+            )
+        held = sum(len(op.compiled.nodes()) for op in unfinished)
+        if nodes and held + nodes > limits.max_live_nodes:
+            raise OperationError(
+                ErrorKind.EXHAUSTED,
+                f"the unfinished operations hold {held} nodes; this tree's {nodes} would pass "
+                f"the executive's limit (--max-live-nodes {limits.max_live_nodes}); wait for "
+                "some to end, or cancel or delete them",
             )
 
     def get(self, operation_id: str) -> Operation:
