@@ -237,6 +237,7 @@ def test_forgotten_operations_are_read_back_from_the_record(executive: Executive
     with pytest.raises(grpc.RpcError) as rerun:
         cell.ops.StartOperation(ex.StartOperationRequest(name=oldest, rerun=True))
     assert rerun.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+    assert "--keep-in-memory" in str(rerun.value.details())
     cell.ops.DeleteOperation(ex.DeleteOperationRequest(name=oldest))
     with pytest.raises(grpc.RpcError) as gone:
         cell.ops.GetOperation(ex.GetOperationRequest(name=oldest))

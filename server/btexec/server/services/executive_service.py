@@ -59,8 +59,9 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
             await self._stored(ident)  # NOT_FOUND unless the record has it
             raise OperationError(
                 ErrorKind.PRECONDITION,
-                f"operation '{ident}' is from before the executive restarted; it can be read "
-                f"but not {verb}: create a new operation from its tree",
+                f"operation '{ident}' is from before the executive restarted, or finished "
+                f"beyond the last --keep-in-memory; it can be read but not {verb}: create a "
+                "new operation from its tree",
             )
         return await self._told(action(ident))
 
