@@ -197,9 +197,9 @@ def test_serve_help_lists_every_budget_with_its_default() -> None:
         [BTEXEC, "serve", "--help"], capture_output=True, text=True, timeout=60, check=True
     ).stdout
     for flag, default in [
-        ("--max-events-per-operation", "100000000"),
+        ("--max-events-per-operation", "1000000000"),
         ("--max-events-per-second", "10000"),
-        ("--max-record-bytes-per-operation", "4 GiB"),
+        ("--max-record-bytes-per-operation", "32 GiB"),
         ("--max-blackboard-bytes", "64 MiB"),
     ]:
         assert flag in shown

@@ -20,10 +20,14 @@ A budget runs out inside the run (an event, a write): the run is cancelled and s
 its next await, at most one interpreter slice (~5 ms, context.PACE_SECONDS) later, so
 what it holds is bounded by the limit plus that slice's work.
 
-The defaults let a Loop of real skills (a motion takes 0.1 s or more, ~30 events a
-second per chain of Tasks) run for weeks, and stop an instant-node flood within a fraction
-of a second (20,000 events).
-Each check costs the hot path two integer comparisons per event.
+The defaults, measured: a Loop over the fastest skill there is (echo over local gRPC,
+~1 ms a call) emits ~3,000 events/s, four such Loops in a Parallel ~3,600/s; a Loop of real
+motions (0.1 s or more) ~30/s. So the rate (10,000/s) leaves such Loops a 3x margin and
+stops an instant-node flood (100,000s/s) after 20,000 events, a fraction of a second. The
+totals stop what stays just under the rate before it fills the disk, and let even the
+echo Loop run for about two days (32 GiB of record at ~64 bytes an event; a billion
+events), a Loop of motions for months. Each check costs the hot path two integer
+comparisons per event.
 """
 
 from __future__ import annotations
@@ -52,9 +56,9 @@ GIB = 1024 * MIB
 class BudgetLimits:
     """Per-execution budgets (0 = no limit); each is a `btexec serve` flag."""
 
-    max_events: int = 100_000_000
+    max_events: int = 1_000_000_000
     max_events_per_second: int = 10_000
-    max_record_bytes: int = 4 * GIB
+    max_record_bytes: int = 32 * GIB
     max_blackboard_bytes: int = 64 * MIB
 
 
