@@ -105,6 +105,24 @@ async def test_fail_is_aborted_with_skill_error_details(basic_stub: Stub) -> Non
     assert (error.code, error.message) == (7, "boom")
 
 
+async def test_a_huge_skill_error_message_reaches_the_caller_bounded(basic_stub: Stub) -> None:
+    huge = "x" * 1_000_000 + "END"
+    request = skill_pb2.ExecuteSkillRequest(
+        skill_id="fail", parameters=packed(basic_pb2.FailParams(message=huge, code=3))
+    )
+    call = basic_stub.ExecuteSkill(request, timeout=10)
+    with pytest.raises(grpc.aio.AioRpcError) as raised:
+        await call
+    assert raised.value.code() == grpc.StatusCode.ABORTED  # not RESOURCE_EXHAUSTED (metadata)
+    details = raised.value.details() or ""
+    assert details.startswith("x" * 200) and details.endswith("END") and len(details) < 1100
+    status = await rpc_status.aio.from_call(call)
+    assert status is not None
+    error = skill_pb2.SkillError()
+    assert status.details[0].Unpack(error)
+    assert (error.code, error.message) == (3, details)
+
+
 async def test_fail_n_times_fails_n_calls_per_tag_then_counts_attempts(basic_stub: Stub) -> None:
     tag, other = f"t-{uuid.uuid4()}", f"u-{uuid.uuid4()}"
     params = basic_pb2.FailNTimesParams(tag=tag, n=2)

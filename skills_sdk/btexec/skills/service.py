@@ -10,6 +10,7 @@ from btexec.skills.context import SkillContext
 from btexec.skills.definition import SkillDefinition
 from btexec.skills.descriptors import describe
 from btexec.skills.errors import SkillError
+from btexec.skills.quoting import bounded
 from btexec.skills.running import Failed, Failure, SkillRuns
 from btexec.v1 import skill_pb2, skill_pb2_grpc
 from google.protobuf import any_pb2
@@ -107,7 +108,10 @@ def _unpack(entry: _Entry, value: any_pb2.Any) -> Message:
 
 
 def _skill_error_status(error: SkillError) -> grpc.Status:
+    """ABORTED with the SkillError as detail; its message bounded, since a status over gRPC's
+    metadata limit never reaches the caller (it would get RESOURCE_EXHAUSTED instead)."""
+    message = bounded(error.message)
     detail = any_pb2.Any()
-    detail.Pack(skill_pb2.SkillError(code=error.code, message=error.message))
-    status = status_pb2.Status(code=code_pb2.ABORTED, message=error.message, details=[detail])
+    detail.Pack(skill_pb2.SkillError(code=error.code, message=message))
+    status = status_pb2.Status(code=code_pb2.ABORTED, message=message, details=[detail])
     return cast(grpc.Status, rpc_status.to_status(status))
