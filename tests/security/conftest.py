@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -80,5 +81,10 @@ def tls_skill_server_argv(kit: Kit, mtls: bool = True, *extra: str) -> list[str]
     return [*argv, "--allow-client-subject", "btexec-executive"] if mtls else argv
 
 
-def run(argv: Sequence[str], timeout: float = 60) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(list(argv), capture_output=True, text=True, timeout=timeout, cwd=REPO)
+def run(
+    argv: Sequence[str], timeout: float = 60, env: dict[str, str] | None = None
+) -> subprocess.CompletedProcess[str]:
+    full_env = {**os.environ, **(env or {})}
+    return subprocess.run(
+        list(argv), capture_output=True, text=True, timeout=timeout, cwd=REPO, env=full_env
+    )

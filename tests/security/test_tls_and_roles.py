@@ -144,3 +144,7 @@ def test_cli_with_flags_and_environment(executive: ServerProcess, kit: Kit) -> N
     assert refused.returncode == 3
     assert "UNAUTHENTICATED" in refused.stderr and "--token" in refused.stderr
     assert run([*base, "--token", kit.tokens["viewer"]]).returncode == 0
+    env = {"BTEXEC_CA_CERT": kit.path("ca.pem"), "BTEXEC_TOKEN": kit.tokens["viewer"]}
+    assert run([BTEXEC, "ops", "--address", executive.address], env=env).returncode == 0
+    wrong = run([*base, "--token", kit.tokens["viewer"]], env={"BTEXEC_TOKEN": "x"})
+    assert wrong.returncode == 0  # the flag wins over the environment
