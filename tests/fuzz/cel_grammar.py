@@ -158,6 +158,13 @@ class CelGrammar:
             ],
         )
 
+    def costly(self) -> str:
+        """A bool over a few thousand cost units: more than an evaluation may spend on the
+        event loop at once, far below the limit, so it must run (in slices), not fail."""
+        size = self.rng.randint(60, 150)
+        items = ", ".join(str(i) for i in range(size))
+        return f"[{items}].map(x, [x, x, x, x, x, x]).map(y, y.size()).size() > {size // 2}"
+
     def value(self) -> str:
         """Any typed expression (what a Data node stores)."""
         kind = self.rng.choice((self.integer, self.boolean, self.string, self.list_))

@@ -142,6 +142,8 @@ def check_events(
             )
         if event.new_state == FAILED and not event.failure_reason:
             problems.append(f"{where}: node {key} FAILED without a failure reason")
+        if "inline cost" in event.failure_message:  # the loop's share, not a limit
+            problems.append(f"{where}: node {key} {event.failure_message[:300]}")
         if "internal error" in event.failure_message:
             problems.append(f"{where}: node {key} {event.failure_message[:300]}")
         nodes[key] = event.new_state

@@ -8,6 +8,9 @@
 2. A CEL bool written into a Loop counter counted as 1 (seed 6 case 926: a Loop of
    max_times 3 whose body writes `m = true` never ended). celpy's BoolType subclasses int,
    so the counter read took it for a number and moved the loop back on every iteration.
+3. A Data node or a Task assignment costlier than the loop's inline share of CEL failed
+   ("cel inline cost", seed 13 case 928) where a condition of the same cost runs in slices:
+   both evaluated synchronously.
 """
 
 from __future__ import annotations
@@ -76,5 +79,27 @@ async def test_a_bool_written_into_a_loop_counter_is_not_a_count() -> None:
         writes = [e for e in operation.log.records if e.node_name == "write"]
         assert operation.state == ex.OPERATION_STATE_SUCCEEDED
         assert sum(e.new_state == S.NODE_STATE_SUCCEEDED for e in writes) == 3
+    finally:
+        await manager.close()
+
+
+COSTLY = (
+    "[" + ", ".join(str(i) for i in range(100)) + "].map(x, [x, x, x, x, x, x])"
+    ".map(y, y.size()).size()"
+)
+"""About 3,200 cost units: more than the inline share, far below the limit."""
+
+
+async def test_data_nodes_and_assignments_over_the_inline_cel_share_run_in_slices() -> None:
+    skills = ScriptedSkills()
+    manager = OperationManager(skills, resolve, MemoryStore())
+    try:
+        root = seq(data_cel("count", COSTLY), task("echo", assign={"n": COSTLY}))
+        operation = manager.create(tree(root))
+        manager.start(operation.id)
+        await operation.done.wait()
+        assert operation.failure is None, operation.failure
+        assert skills.called("echo") == [{**skills.called("echo")[0], "n": 100}]
+        assert int(operation.blackboard["count"]) == 100
     finally:
         await manager.close()

@@ -308,7 +308,10 @@ class TreeGenerator:
         }
         key = r.choice(list(typed))
         write.blackboard_key = key
-        if r.random() < 0.8:
+        if r.random() < 0.03:
+            write.blackboard_key = "b"
+            write.cel_expression = self.cel.costly()
+        elif r.random() < 0.8:
             write.cel_expression = typed[key]()
         elif r.random() < 0.5:
             write.cel_expression = self.cel.value()
@@ -402,7 +405,9 @@ class TreeGenerator:
         r = self.rng
         roll = r.random()
         if roll < 0.6 or depth >= MAX_DEPTH:
-            text = self.cel.boolean() if r.random() < 0.9 else self.ill_typed()
+            roll = r.random()
+            text = self.cel.costly() if roll < 0.02 else self.cel.boolean()
+            text = self.ill_typed() if roll > 0.9 else text
             return bt.Condition(blackboard=bt.BlackboardExpression(cel_expression=text))
         if roll < 0.72:
             return bt.Condition(

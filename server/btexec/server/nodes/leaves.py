@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from btexec.server.cel import CelError, Expression
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RUNNING, SUSPENDED, RuntimeNode
+from btexec.skills.quoting import quote
 from btexec.v1 import behavior_tree_pb2 as bt
 from google.protobuf import any_pb2
 
@@ -46,17 +47,18 @@ class SetValue(RuntimeNode):
             return None
         assert self.expression is not None
         try:
-            result = self.expression.evaluate(ctx.blackboard)
+            result = await self.expression.evaluate_async(ctx.blackboard)  # costly: in slices
         except CelError as error:
             return self.fail(
-                R.FAILURE_REASON_EXPRESSION_ERROR, f"expression '{self.expression.text}': {error}"
+                R.FAILURE_REASON_EXPRESSION_ERROR,
+                f"expression {quote(self.expression.text)}: {error}",
             )
         try:
             ctx.blackboard.set_cel(self.key, result)
         except (TypeError, ValueError) as error:
             return self.fail(
                 R.FAILURE_REASON_EXPRESSION_ERROR,
-                f"expression '{self.expression.text}': cannot store result: {error}",
+                f"expression {quote(self.expression.text)}: cannot store result: {error}",
             )
         return None
 

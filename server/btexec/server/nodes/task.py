@@ -60,7 +60,7 @@ class Task(RuntimeNode):
             parameters.CopyFrom(self.parameters)
             for text, path, expression in self.assignments:
                 try:
-                    value = expression.evaluate(ctx.blackboard)
+                    value = await expression.evaluate_async(ctx.blackboard)
                 except CelError as error:
                     return self.fail(
                         R.FAILURE_REASON_EXPRESSION_ERROR,
