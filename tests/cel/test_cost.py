@@ -161,18 +161,18 @@ def test_strings_and_lists_are_not_repeated_or_formatted(text: str) -> None:
 
 class Counting(Mapping[str, Any]):
     def __init__(self, values: dict[str, Any]) -> None:
-        self.values = values
+        self.data = values
         self.reads: list[str] = []
 
     def __getitem__(self, key: str) -> Any:
         self.reads.append(key)
-        return self.values[key]
+        return self.data[key]
 
     def __iter__(self) -> Iterator[str]:
-        return iter(self.values)
+        return iter(self.data)
 
     def __len__(self) -> int:
-        return len(self.values)
+        return len(self.data)
 
 
 async def test_a_sliced_evaluation_reads_a_snapshot_of_the_names_it_uses() -> None:
@@ -180,7 +180,7 @@ async def test_a_sliced_evaluation_reads_a_snapshot_of_the_names_it_uses() -> No
     expression = compile_expression("big.map(x, big.filter(y, y == x).size()).size()")
     task = asyncio.create_task(expression.evaluate_async(board))
     await asyncio.sleep(0)  # it is sliced now: the blackboard changes meanwhile
-    board.values["big"] = ints(3)
+    board.data["big"] = ints(3)
     assert await task == 150
     assert "other" not in board.reads
 

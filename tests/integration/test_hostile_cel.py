@@ -22,6 +22,7 @@ from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import blackboard_pb2_grpc, executive_pb2_grpc
 from btexec.v1 import executive_pb2 as ex
+from google.longrunning import operations_pb2
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_lag_max_sync
@@ -136,7 +137,7 @@ def _refused(ops: executive_pb2_grpc.ExecutiveServiceStub, text: str) -> grpc.Rp
     return info.value
 
 
-def _run(ops: executive_pb2_grpc.ExecutiveServiceStub, root: bt.Node) -> ex.Operation:
+def _run(ops: executive_pb2_grpc.ExecutiveServiceStub, root: bt.Node) -> operations_pb2.Operation:
     op = ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=tree(root)), timeout=60)
     ops.StartOperation(ex.StartOperationRequest(name=op.name), timeout=10)
     done = ops.WaitOperation(ex.WaitOperationRequest(name=op.name), timeout=60)

@@ -90,27 +90,27 @@ class _Snapshot(Mapping[str, Any]):
     """
 
     def __init__(self, variables: Mapping[str, Any], names: frozenset[str]) -> None:
-        self.values: dict[str, Any] = {}
-        self.errors: dict[str, Exception] = {}
+        self._values: dict[str, Any] = {}
+        self._errors: dict[str, Exception] = {}
         for name in names:
             try:
-                self.values[name] = variables[name]
+                self._values[name] = variables[name]
             except KeyError:
                 continue
             except ConversionError as error:
-                self.errors[name] = error
+                self._errors[name] = error
 
     def __getitem__(self, name: str) -> Any:
-        error = self.errors.get(name)
+        error = self._errors.get(name)
         if error is not None:
             raise error
-        return self.values[name]
+        return self._values[name]
 
     def __iter__(self) -> Iterator[str]:
-        return iter(self.values)
+        return iter(self._values)
 
     def __len__(self) -> int:
-        return len(self.values)
+        return len(self._values)
 
 
 class _Compiled:

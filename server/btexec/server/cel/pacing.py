@@ -27,7 +27,7 @@ import time
 from collections.abc import Iterable, Iterator
 from typing import TypeVar
 
-import greenlet
+import greenlet  # type: ignore[import-untyped]
 
 T = TypeVar("T")
 

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-import greenlet
+import greenlet  # type: ignore[import-untyped]
 from btexec.server.cel import cost
 from btexec.server.cel.pacing import Slice, collector_paused
 
