@@ -135,13 +135,15 @@ def test_live_operations_past_the_limit_are_refused_naming_it(executive: Executi
     cell.create(task(ids, "noop"))
 
 
+def _noops(count: int) -> bt.Node:
+    """A Sequence of count - 1 noop Tasks: count nodes."""
+    ids = Counter()
+    return seq(ids, *[task(ids, "noop") for _ in range(count - 1)])
+
+
 def test_live_nodes_past_the_limit_are_refused_naming_it(executive: Executive) -> None:
     cell = executive("--max-live-nodes", "50")
-
-    def noops(count: int) -> bt.Node:
-        ids = Counter()
-        return seq(ids, *[task(ids, "noop") for _ in range(count - 1)])
-
+    noops = _noops
     first = cell.create(noops(30))
     with pytest.raises(grpc.RpcError) as refused:
         cell.create(noops(30))
@@ -328,3 +330,24 @@ def test_list_operations_over_large_live_trees_keeps_the_loop_free(
     whole = ex.RunMetadata()
     cell.ops.GetOperation(ex.GetOperationRequest(name=names[0])).metadata.Unpack(whole)
     assert len(whole.behavior_tree.root.sequence.children) == 29_999
+
+
+def test_a_refused_large_tree_leaves_no_memory_behind(executive: Executive) -> None:
+    cell = executive("--max-nodes", "50000")
+    too_many = tree(_noops(50_001))
+    request = ex.CreateOperationRequest(behavior_tree=too_many)
+
+    def refuse() -> None:
+        with pytest.raises(grpc.RpcError) as refused:
+            cell.ops.CreateOperation(request, timeout=60)
+        assert refused.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert "--max-nodes" in str(refused.value.details())
+
+    refuse()  # the first refusal warms up code paths and gRPC's buffers
+    before = cell.diagnose().rss_bytes
+    for _ in range(3):
+        refuse()
+    grown = (cell.diagnose().rss_bytes - before) / 1e6
+    print(f"RSS after 3 refused 50,001-node trees: {grown:+.1f} MB")
+    assert grown < 10  # compiled up to the limit (no count first, no trim), they left 30 MB
+    assert cell.healthy()

@@ -144,7 +144,9 @@ class _Compiler:
         self.count += 1
         if self.count > self.limits.max_nodes:
             raise TreeError(
-                path, f"tree has more than {self.limits.max_nodes} nodes (the executive's limit)"
+                path,
+                f"tree has more than {self.limits.max_nodes} nodes (the executive's limit, "
+                "--max-nodes)",
             )
         if depth > self.limits.max_depth:
             raise TreeError(
