@@ -103,6 +103,21 @@ def read_record(db: Path) -> dict[str, Stored]:
         conn.close()
 
 
+def read_some(db: Path, idents: set[str]) -> dict[str, Stored]:
+    """The named operations that the file has (one read transaction)."""
+    conn = _connect(db)
+    try:
+        conn.execute("BEGIN")
+        found = {}
+        for ident in idents:
+            row = conn.execute(f"{_ROW} WHERE id = ?", [ident]).fetchone()
+            if row is not None:
+                found[ident] = _stored(conn, row)[1]
+        return found
+    finally:
+        conn.close()
+
+
 def read_one(db: Path, ident: str) -> Stored | None:
     conn = _connect(db)
     try:

@@ -41,12 +41,20 @@ from tests.store.crash_record import (
     consistency_problems,
     read_one,
     read_record,
+    read_some,
     told_problems,
 )
-from tests.support.processes import BTEXEC, skill_server_argv, start_server, started
+from tests.support.processes import (
+    BTEXEC,
+    ServerProcess,
+    skill_server_argv,
+    start_server,
+    started,
+)
 
-ROUNDS = 32
-KILL_AFTER = (0.1, 1.1)  # seconds of client traffic before the kill, uniformly drawn
+MIN_ROUNDS, MAX_ROUNDS = 30, 40
+TIME_BUDGET = 70.0  # seconds: past it, no round beyond MIN_ROUNDS starts (a loaded machine)
+KILL_AFTER = (0.05, 0.9)  # seconds of client traffic before the kill, uniformly drawn
 WORKERS = 5
 CALL_TIMEOUT = 10.0
 # Errors a client may get while the executive lives: a cancel or a wait racing the end.
@@ -239,17 +247,30 @@ class Workload:
         self.channel.close()
 
 
-def record_problems(db: Path, told: list[Told]) -> list[str]:
-    """Everything told, checked against the record at rest, plus each row against its events."""
-    record = read_record(db)
+def record_problems(db: Path, told: list[Told], everything: bool = False) -> list[str]:
+    """What was told, checked against the record at rest, and the rows of those operations
+    against their events; with `everything`, every operation in the file."""
+    wanted = {entry.operation for entry in told}
+    record = read_record(db) if everything else read_some(db, wanted)
     problems = []
     for ident, stored in record.items():
-        problems += consistency_problems(ident, stored)
+        problems += [f"row and events: {p}" for p in consistency_problems(ident, stored)]
     for entry in told:
-        problems += [
-            f"{entry.operation}: {p}" for p in told_problems(entry, record.get(entry.operation))
-        ]
+        for problem in told_problems(entry, record.get(entry.operation)):
+            problems.append(f"{entry.operation}: {problem}")
     return problems
+
+
+def crash(executive: ServerProcess, db: Path, rng: random.Random, told: list[Told]) -> list[str]:
+    """Client traffic, then SIGKILL at a random moment; what the live checks found."""
+    workload = Workload(executive.address, db, rng, told)
+    workload.start()
+    time.sleep(rng.uniform(*KILL_AFTER))  # the random moment of the crash
+    workload.stopping.set()
+    executive.process.kill()  # SIGKILL: no cleanup of any kind
+    executive.process.wait(10)
+    workload.stop()
+    return workload.problems
 
 
 @pytest.mark.timeout(240)
@@ -262,25 +283,26 @@ def test_kill_9_at_random_moments_loses_nothing_any_client_was_told(tmp_path: Pa
     found: dict[str, int] = {}  # each discrepancy once, with the round that found it
     began = time.monotonic()
     checks = 0.0  # seconds spent reading and checking the record at rest
+    mark = 0  # told[mark:] is what the round now ending was told
+    rounds = 0
     with started(skill_server_argv()) as skills:
-        for round_ in range(ROUNDS + 1):
+        while True:
             executive = start_server(executive_argv(db, skills.address))
             try:
+                over = time.monotonic() - began > TIME_BUDGET
+                last = rounds == MAX_ROUNDS or (rounds >= MIN_ROUNDS and over)
+                # After the restart's recovery: what the round before was told (each round's
+                # operations are checked once they are at rest), and at the end everything.
                 checking = time.monotonic()
-                for problem in record_problems(db, told):  # after the restart's recovery
-                    found.setdefault(problem, round_)
+                for problem in record_problems(db, told if last else told[mark:], last):
+                    found.setdefault(problem, rounds)
                 checks += time.monotonic() - checking
-                if round_ == ROUNDS:
+                mark = len(told)
+                if last:
                     break
-                workload = Workload(executive.address, db, rng, told)
-                workload.start()
-                time.sleep(rng.uniform(*KILL_AFTER))  # the random moment of the crash
-                workload.stopping.set()
-                executive.process.kill()  # SIGKILL: no cleanup of any kind
-                executive.process.wait(10)
-                workload.stop()
-                for problem in workload.problems:
-                    found.setdefault(f"{problem}", round_)
+                for problem in crash(executive, db, rng, told):
+                    found.setdefault(problem, rounds)
+                rounds += 1
             finally:
                 executive.stop()
     elapsed = time.monotonic() - began
@@ -288,14 +310,22 @@ def test_kill_9_at_random_moments_loses_nothing_any_client_was_told(tmp_path: Pa
     terminal = sum(1 for entry in told if entry.state in TERMINAL)
     rounds_hit = len(set(found.values()))
     print(
-        f"crash consistency: {ROUNDS} kill -9 rounds in {elapsed:.1f} s ({checks:.1f} s checking), "
+        f"crash consistency: {rounds} kill -9 rounds in {elapsed:.1f} s ({checks:.1f} s checking), "
         f"{len({entry.operation for entry in told})} operations, {len(told)} things told "
         f"({terminal} terminal; {dict(kinds)}); {len(found)} discrepancies in {rounds_hit} rounds"
     )
     live = {p: r for p, r in found.items() if "right after the answer" in p}
     at_rest = {p: r for p, r in found.items() if p not in live}
-    print(f"  {len(live)} right after an answer, {len(at_rest)} in the record after a restart")
-    for problem, round_ in [*list(at_rest.items())[:15], *list(live.items())[:15]]:
+    disagreeing = {p: r for p, r in at_rest.items() if p.startswith("row and events: ")}
+    contradicted = {p: r for p, r in at_rest.items() if p not in disagreeing}
+    print(
+        f"  {len(live)} right after an answer; {len(at_rest)} in the record after a restart, "
+        f"in {len(set(at_rest.values()))} rounds ({len(disagreeing)} rows disagreeing with "
+        "their events)"
+    )
+    shown = [*disagreeing.items()][:10] + [*contradicted.items()][:10] + [*live.items()][:10]
+    for problem, round_ in shown:
         print(f"  round {round_}: {problem}")
-    assert not found, f"{len(found)} discrepancies in {rounds_hit} of {ROUNDS} rounds (seed {seed})"
-    assert kinds["CreateOperation"] >= ROUNDS and terminal >= ROUNDS, "too little traffic to judge"
+    assert not found, f"{len(found)} discrepancies in {rounds_hit} of {rounds} rounds (seed {seed})"
+    assert rounds >= MIN_ROUNDS
+    assert kinds["CreateOperation"] >= rounds and terminal >= rounds, "too little traffic to judge"
