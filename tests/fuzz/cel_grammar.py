@@ -165,6 +165,17 @@ class CelGrammar:
         items = ", ".join(str(i) for i in range(size))
         return f"[{items}].map(x, [x, x, x, x, x, x]).map(y, y.size()).size() > {size // 2}"
 
+    def too_costly(self) -> str:
+        """Far over the cost limit (issue 8's freeze): refused when compiled, never run."""
+        items = ", ".join(str(i) for i in range(self.rng.randint(60, 100)))
+        big = f"[{items}]"
+        return self.rng.choice(
+            (
+                f"i == 1 && {big}.map(x, {big}.map(y, {big} + {big})).size() > 0",
+                f"{big}.all(a, {big}.all(b, {big}.all(c, a + b + c >= 0)))",
+            )
+        )
+
     def value(self) -> str:
         """Any typed expression (what a Data node stores)."""
         kind = self.rng.choice((self.integer, self.boolean, self.string, self.list_))

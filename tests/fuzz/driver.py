@@ -219,6 +219,16 @@ class Driver:
         )
         if started is None:
             return None
+        if plan.start_twice:
+            again = ex.StartOperationRequest(name=name)
+            twice, _ = await self._call(
+                case,
+                "StartOperation(again)",
+                partial(self.ops.StartOperation, again, timeout=RPC_TIMEOUT),
+                frozenset({C.FAILED_PRECONDITION}),
+            )
+            if twice is not None:
+                self.problem(case, "a second StartOperation without rerun answered OK")
         # Opened after the start: after_sequence 0 is the whole current execution.
         stream = self.ops.WatchOperation(
             ex.WatchOperationRequest(name=name), timeout=STREAM_TIMEOUT + 5

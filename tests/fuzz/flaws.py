@@ -105,6 +105,15 @@ def _broken_cel(rng: random.Random, tree: bt.BehaviorTree) -> str:
     return f"a CEL condition that does not compile: {text!r}"
 
 
+def _too_costly(rng: random.Random, tree: bt.BehaviorTree) -> str:
+    node = _any_node(rng, tree)
+    text = CelGrammar(rng).too_costly()
+    node.decorators.condition.CopyFrom(
+        bt.Condition(blackboard=bt.BlackboardExpression(cel_expression=text))
+    )
+    return f"a CEL condition over the cost limit ({len(text)} characters)"
+
+
 def _constant_not_bool(rng: random.Random, tree: bt.BehaviorTree) -> str:
     node = _any_node(rng, tree)
     text = rng.choice(("1 + 2", '"yes"', "[true]", "3.5", "{}"))
@@ -247,6 +256,7 @@ FLAWS: tuple[tuple[Flaw, float], ...] = (
     (_task_flaw, 4),
     (_broken_cel, 2),
     (_constant_not_bool, 1),
+    (_too_costly, 0.2),
     (_empty_condition, 1),
     (_broken_node, 3),
     (_bad_tree_id, 1),

@@ -57,6 +57,7 @@ class Plan:
     rerun: bool = False
     delete: bool = False
     wait_rpc: bool = False
+    start_twice: bool = False  # a second StartOperation (no rerun) must never start it again
     probe_at_event: int | None = None  # GetOperation and the blackboard calls, mid-run
     evaluate: tuple[str, ...] = ()  # BlackboardService.Evaluate texts for the probe
     update: tuple[str, any_pb2.Any] | None = None  # BlackboardService.UpdateValue (key, value)
@@ -506,9 +507,20 @@ def plan(rng: random.Random) -> Plan:
         rerun=rng.random() < 0.1,
         delete=rng.random() < 0.2,
         wait_rpc=rng.random() < 0.2,
+        start_twice=rng.random() < 0.05,
         probe_at_event=rng.randint(1, 10) if rng.random() < 0.2 else None,
         evaluate=tuple(
-            rng.choice((grammar.value, grammar.boolean, grammar.ill_typed, grammar.broken))()
+            rng.choices(
+                (
+                    grammar.value,
+                    grammar.boolean,
+                    grammar.ill_typed,
+                    grammar.broken,
+                    grammar.costly,
+                    grammar.too_costly,
+                ),
+                (30, 30, 20, 10, 5, 1),  # a refused costly text still costs ~0.1 s to parse
+            )[0]()
             for _ in range(rng.randint(0, 2))
         ),
         update=(
