@@ -103,10 +103,10 @@ class RuntimeNode:
                     )
                     return self._finish(ctx, failure)
             self.transition(ctx, RUNNING)
-            failure = await self.execute(ctx)
+            outcome = await self.execute(ctx)
             if self.state == CANCELING:  # marked by CancelOperation before its cancel got here
                 raise asyncio.CancelledError
-            return self._finish(ctx, failure)
+            return self._finish(ctx, outcome)
         except asyncio.CancelledError:
             if self.state != CANCELING:
                 self.transition(ctx, CANCELING)
