@@ -7,8 +7,7 @@ from typing import Any
 import lark
 from btexec.server.cel.errors import CelCompileError
 from btexec.server.cel.functions import _FUNCTIONS
-from btexec.server.cel.pacing import paced
-from btexec.server.cel.tree import Tree, _unwrap, _where
+from btexec.server.cel.tree import Tree, _unwrap, _where, subtrees
 from celpy.evaluation import base_functions
 
 _MACROS = {"has", "dyn"}
@@ -18,7 +17,7 @@ _KNOWN_FUNCTIONS = frozenset(base_functions) | frozenset(_FUNCTIONS)
 
 def _check(root: Tree) -> None:
     """Static checks celpy leaves to run time: function names, macro shapes."""
-    for node in paced(root.iter_subtrees()):
+    for node in subtrees(root):
         if node.data in ("ident_arg", "dot_ident_arg"):
             token: Any = node.children[0]
             name = token.value

@@ -23,8 +23,8 @@ from typing import Any
 
 import lark
 from btexec.server.cel.cost import size
-from btexec.server.cel.pacing import EVERY, paced, pause
-from btexec.server.cel.tree import Tree, _unwrap
+from btexec.server.cel.pacing import EVERY, pause
+from btexec.server.cel.tree import Tree, _unwrap, subtrees
 
 _COMPREHENSIONS = frozenset({"map", "filter", "all", "exists", "exists_one"})
 _TRAVERSING = frozenset({"contains", "startsWith", "endsWith", "string", "bytes"})
@@ -74,7 +74,7 @@ def estimate(root: Tree, literals: dict[int, Any], give_up_above: float) -> Esti
 
 
 def _count(tree: Tree) -> int:
-    return sum(1 for _ in paced(tree.iter_subtrees()))
+    return sum(1 for _ in subtrees(tree))
 
 
 Scope = dict[str, Value]

@@ -7,8 +7,7 @@ from typing import Any
 
 from btexec.server.cel.errors import CelCompileError
 from btexec.server.cel.evaluator import _Evaluator
-from btexec.server.cel.pacing import paced
-from btexec.server.cel.tree import Tree, _where
+from btexec.server.cel.tree import Tree, _where, subtrees
 from celpy import celtypes
 from celpy.evaluation import (
     Activation,
@@ -93,7 +92,7 @@ def _literals(root: Tree) -> dict[int, Any]:
     """Pre-builds every literal (celpy re-parses '0.75' on every evaluation otherwise)."""
     maker = _Evaluator(root, Activation.__new__(Activation), {})
     values: dict[int, Any] = {}
-    for node in paced(root.iter_subtrees()):
+    for node in subtrees(root):
         if node.data == "literal":
             token: Any = node.children[0]
             if token.type in _TEXT_LITERALS:

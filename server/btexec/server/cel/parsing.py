@@ -19,7 +19,7 @@ from btexec.server.cel.expressions import Expression, _Compiled, _Constant, _Key
 from btexec.server.cel.limits import MAX_EXPRESSION_LENGTH, MAX_NESTING_DEPTH
 from btexec.server.cel.literals import _literals
 from btexec.server.cel.pacing import collector_paused, paced
-from btexec.server.cel.tree import Tree, _compact, _depth
+from btexec.server.cel.tree import Tree, _compact, _depth, subtrees
 from celpy import celtypes
 from celpy.celparser import CELParseError, CELParser
 
@@ -150,7 +150,7 @@ def _compile(
             limit,
         )
     runner = _Runner(environment, ast, literals, worst.nodes, worst.step_costs)
-    names = frozenset(str(n.children[0]) for n in paced(ast.iter_subtrees()) if n.data == "ident")
+    names = frozenset(str(n.children[0]) for n in subtrees(ast) if n.data == "ident")
     compiled = _Compiled(text, runner, worst.cost, limit, names)
     if container is None and _IDENTIFIER.fullmatch(stripped) and stripped not in _RESERVED:
         return _Key(text, stripped, compiled)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from typing import Any
 
 import lark
@@ -29,6 +30,23 @@ def _unwrap(node: Any) -> Any:
     return node
 
 
+def subtrees(root: Tree) -> Iterator[Tree]:
+    """Every subtree of ``root`` (any order), pausing as it goes (``pacing.py``).
+
+    Lark's ``iter_subtrees`` builds the whole list before the first item: ~20 ms of work in one
+    piece for a 4 KB expression.
+    """
+    stack = [root]
+    count = 0
+    while stack:
+        node = stack.pop()
+        count += 1
+        if count % EVERY == 0:
+            pause()
+        yield node
+        stack.extend(c for c in node.children if isinstance(c, lark.Tree))
+
+
 def _depth(root: Tree) -> int:
     deepest = 0
     stack: list[tuple[Tree, int]] = [(root, 1)]
@@ -45,7 +63,7 @@ def _depth(root: Tree) -> int:
 
 def _compact(root: Tree) -> Tree:
     """Drops single-child pass-through nodes (expr -> conditionalor -> ... -> member)."""
-    for node in paced(list(root.iter_subtrees())):
+    for node in paced(list(subtrees(root))):  # the list first: this loop changes children
         node.data = str(node.data)  # a plain str: lark's Token compares slowly
         if node.data in _KEEP_CHILDREN:
             continue
