@@ -14,6 +14,7 @@ BENCHES = [
     "store_overhead.py",
     "tree_memory.py",
     "load.py",
+    "floods.py",
 ]
 
 
