@@ -3,10 +3,12 @@ and the bounded in-memory history of the memory store."""
 
 from __future__ import annotations
 
+import asyncio
 import time
 
 import pytest
 from btexec.server import budget as budget_module
+from btexec.server import events as events_module
 from btexec.server.blackboard import Blackboard, BlackboardFull
 from btexec.server.budget import BudgetLimits, EventBudget, parse_size, size_text
 from btexec.server.events import EventRecord
@@ -198,3 +200,26 @@ def test_the_memory_store_keeps_a_bounded_tail_of_each_operations_events(
     assert [e.sequence for e in store.events("x", 990)] == list(range(991, 1001))
     assert [e.sequence for e in store.events("x", 10)] == list(range(951, 1001))
     assert store.events("x", 1000) == []
+
+
+async def test_a_watcher_from_the_start_gets_what_the_bounded_memory_store_kept(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Fewer events kept in the store than the log dropped: the watcher skips the gap (once)
+    instead of asking the store again and again."""
+    monkeypatch.setattr(events_module, "KEEP_IN_MEMORY", 20)
+    monkeypatch.setattr(memory, "MAX_EVENTS_PER_OPERATION", 15)
+    manager = OperationManager(ScriptedSkills(), resolve, MemoryStore())  # type: ignore[arg-type]
+    try:
+        root = loop(data_proto("x", wrappers_pb2.Int64Value(value=1)), max_times=200)
+        operation = manager.create(tree(root))
+        manager.start(operation.id)
+        await operation.done.wait()
+        await operation.log.wait_committed(operation.log.last_sequence)
+        async with asyncio.timeout(5):
+            seen = [record.sequence async for record in operation.log.follow(0)]
+        last = operation.log.last_sequence
+        assert last > 600 and seen[-1] == last
+        assert seen[0] > 1 and seen == list(range(seen[0], last + 1))  # a gap, then all
+    finally:
+        await manager.close()
