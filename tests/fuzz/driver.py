@@ -54,10 +54,16 @@ class Stats:
 
 class Driver:
     def __init__(self, channel: grpc.aio.Channel) -> None:
-        self.ops = executive_pb2_grpc.ExecutiveServiceStub(channel)
-        self.board = blackboard_pb2_grpc.BlackboardServiceStub(channel)
+        self.use(channel)
         self.stats = Stats()
         self.problems: list[str] = []
+        self.told: dict[str, tuple[Case, int, int]] = {}  # name -> case, end state, last seq
+        self.deleted: dict[str, Case] = {}
+
+    def use(self, channel: grpc.aio.Channel) -> None:
+        """Talk to the executive over this channel (a restarted one gets a new channel)."""
+        self.ops = executive_pb2_grpc.ExecutiveServiceStub(channel)
+        self.board = blackboard_pb2_grpc.BlackboardServiceStub(channel)
 
     async def _call(
         self,
@@ -122,6 +128,8 @@ class Driver:
                 frozenset(),
             )
             if deleted is not None:
+                self.told.pop(name, None)
+                self.deleted[name] = case
                 gone, _ = await self._call(
                     case,
                     "GetOperation(deleted)",
@@ -272,11 +280,47 @@ class Driver:
         if operation is None:
             return None
         final = self._check(case, execution, after, previous, events, operation, bool(cancelled))
+        self.told[name] = (case, *final)
         for seen, answer in probes:
             self._check_probe(case, seen, answer, final)
         if plan.rewatch_after is not None and not rerun:
             await self._rewatch(case, name, events, plan.rewatch_after)
         return final
+
+    async def check_record(self, when: str, sample: int = 100) -> None:
+        """What every client was told is what the executive answers now (after a restart:
+        what its record holds): ListOperations pages, a replay of some streams, deletions."""
+        listed: dict[str, tuple[int, int]] = {}
+        token = ""
+        while True:
+            request = ex.ListOperationsRequest(page_size=500, page_token=token)
+            page = await self.ops.ListOperations(request, timeout=60)
+            for operation in page.operations:
+                meta = inv.metadata(operation)
+                listed[operation.name] = (meta.state, meta.last_sequence)
+            token = page.next_page_token
+            if not token:
+                break
+        for name, (case, state, last) in self.told.items():
+            if listed.get(name) != (state, last):
+                seen = listed.get(name)
+                shown = f"{inv.op_name(seen[0])} at {seen[1]}" if seen else "missing"
+                self.problem(
+                    case,
+                    f"{when}: ListOperations shows {shown}, a client was told "
+                    f"{inv.op_name(state)} at {last}",
+                )
+        for name, case in self.deleted.items():
+            if name in listed:
+                self.problem(case, f"{when}: a deleted operation is listed")
+        for name, (case, state, last) in list(self.told.items())[:sample]:
+            watch = ex.WatchOperationRequest(name=name)
+            events = [e async for e in self.ops.WatchOperation(watch, timeout=30)]
+            end = (events[-1].operation_state, events[-1].sequence) if events else (0, 0)
+            if end != (state, last):
+                self.problem(
+                    case, f"{when}: the replayed stream ends {end}, told {state} at {last}"
+                )
 
     def _check_probe(
         self, case: Case, seen: int, answer: operations_pb2.Operation, final: tuple[int, int]

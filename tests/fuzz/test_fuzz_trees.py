@@ -29,7 +29,7 @@ import pytest
 
 from tests.fuzz.driver import Driver, HealthWatch
 from tests.fuzz.trees import MAX_DEPTH_FLAG, MAX_NODES_FLAG, generate
-from tests.support.processes import BTEXEC, PYTHON, ServerProcess, skill_server_argv, started
+from tests.support.processes import BTEXEC, PYTHON, skill_server_argv, started
 
 CONCURRENCY = 20
 REPO = Path(__file__).resolve().parents[2]
@@ -44,33 +44,31 @@ SEED = _seed()
 
 
 @pytest.fixture(scope="module")
-def executive(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerProcess]:
+def serve_argv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[str]]:
+    """`btexec serve` on a SQLite file with both skill servers running (started twice)."""
     db = tmp_path_factory.mktemp("fuzz") / "fuzz.db"
     extra = str(REPO / "tests" / "skills" / "extra_skills.py")
     with (
         started(skill_server_argv()) as basic,
         started([PYTHON, extra, "--listen", "127.0.0.1:0"]) as more,
-        started(
-            [
-                BTEXEC,
-                "serve",
-                "--listen",
-                "127.0.0.1:0",
-                "--db",
-                str(db),
-                "--no-world",
-                "--skill-server",
-                basic.address,
-                "--skill-server",
-                more.address,
-                "--max-depth",
-                str(MAX_DEPTH_FLAG),
-                "--max-nodes",
-                str(MAX_NODES_FLAG),
-            ]
-        ) as server,
     ):
-        yield server
+        yield [
+            BTEXEC,
+            "serve",
+            "--listen",
+            "127.0.0.1:0",
+            "--db",
+            str(db),
+            "--no-world",
+            "--skill-server",
+            basic.address,
+            "--skill-server",
+            more.address,
+            "--max-depth",
+            str(MAX_DEPTH_FLAG),
+            "--max-nodes",
+            str(MAX_NODES_FLAG),
+        ]
 
 
 async def _loop_lag(channel: grpc.aio.Channel, reset: bool = False) -> float | None:
@@ -87,25 +85,33 @@ async def _loop_lag(channel: grpc.aio.Channel, reset: bool = False) -> float | N
         raise
 
 
-async def test_random_trees_keep_every_promise(executive: ServerProcess) -> None:
+async def test_random_trees_keep_every_promise(serve_argv: list[str]) -> None:
     count = int(os.environ.get("BTEXEC_FUZZ_TREES", "2000"))
     only = os.environ.get("BTEXEC_FUZZ_CASE", "")
     indexes = [int(only)] if only else list(range(count))
     print(f"\nfuzz seed {SEED}: {len(indexes)} trees (replay: BTEXEC_FUZZ_SEED={SEED})")
     began = time.monotonic()
-    async with grpc.aio.insecure_channel(executive.address) as channel:
-        await _loop_lag(channel, reset=True)
-        driver = Driver(channel)
-        queue = iter(indexes)
+    with started(serve_argv) as executive:
+        async with grpc.aio.insecure_channel(executive.address) as channel:
+            await _loop_lag(channel, reset=True)
+            driver = Driver(channel)
+            queue = iter(indexes)
 
-        async def worker() -> None:
-            for index in queue:
-                await driver.run(generate(SEED, index))
+            async def worker() -> None:
+                for index in queue:
+                    await driver.run(generate(SEED, index))
 
-        with HealthWatch(executive.address) as health:
-            await asyncio.gather(*(worker() for _ in range(CONCURRENCY)))
-        lag = await _loop_lag(channel)
-    took = time.monotonic() - began
+            with HealthWatch(executive.address) as health:
+                await asyncio.gather(*(worker() for _ in range(CONCURRENCY)))
+            lag = await _loop_lag(channel)
+            took = time.monotonic() - began
+            await driver.check_record("before the restart")
+        output = executive.output
+    with started(serve_argv) as again:  # the same record file, read back by a new process
+        async with grpc.aio.insecure_channel(again.address) as channel:
+            driver.use(channel)
+            await driver.check_record("after a restart")
+        output = output + again.output
     stats = driver.stats
     print(
         f"fuzz seed {SEED}: {len(indexes)} trees in {took:.1f} s; outcomes "
@@ -117,7 +123,7 @@ async def test_random_trees_keep_every_promise(executive: ServerProcess) -> None
     print(f"failures by origin reason: {dict(stats.reasons.most_common())}")
     print(f"health: {health.checks} checks, worst {health.worst * 1000:.1f} ms")
     print("loop lag max: " + ("not available" if lag is None else f"{lag * 1000:.1f} ms"))
-    tracebacks = [line for line in executive.output if "Traceback" in line or " ERROR " in line]
+    tracebacks = [line for line in output if "Traceback" in line or " ERROR " in line]
     problems = driver.problems + [f"seed {SEED}: {f}" for f in health.failures[:5]]
     problems += [
         f"seed {SEED}: the executive logged: {line.strip()[:300]}" for line in tracebacks[:5]
