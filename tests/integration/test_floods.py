@@ -209,3 +209,28 @@ def test_serve_help_lists_every_budget_with_its_default() -> None:
         [BTEXEC, "serve", "--max-blackboard-bytes", "12X"], capture_output=True, text=True
     )
     assert bad.returncode == 2 and "'12X' is not a size" in bad.stderr
+
+
+def test_a_long_run_keeps_a_bounded_history_in_memory_with_the_memory_store() -> None:
+    """The rate budget off, a Loop runs past 500,000 events: the EventLog keeps at most
+    ~100k, the memory store 100k (as plain tuples), so RSS stops growing (before: ~220 bytes
+    per event for ever, +150 MB per 700k events)."""
+    extra = ["--no-world", "--max-events-per-second", "0"]
+    with (
+        started(executive_argv(extra=extra)) as server,
+        grpc.insecure_channel(server.address) as channel,
+    ):
+        ops = executive_pb2_grpc.ExecutiveServiceStub(channel)
+        pid = server.process.pid
+        before = rss_bytes(pid)
+        name = start(ops, endless_loop())
+        deadline = time.monotonic() + 30
+        meta = metadata(ops, name)
+        while meta.last_sequence < 500_000 and time.monotonic() < deadline:
+            time.sleep(0.2)  # sampling a count over wall-clock time, not waiting for an event
+            meta = metadata(ops, name)
+        growth = rss_bytes(pid) - before
+        _stop(channel, name)
+    print(f"long run: {meta.last_sequence} events, RSS +{growth / MB:.1f} MB")
+    assert meta.last_sequence >= 500_000
+    assert growth <= 60 * MB
