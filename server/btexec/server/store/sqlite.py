@@ -3,8 +3,11 @@
 Written through sqlite-utils, WAL mode, synchronous=NORMAL: a committed
 transaction is in the WAL file when `append_events` returns, so it survives
 the process being killed (SIGKILL included); only a power loss can take the
-last commits back. The executive publishes an event only after its batch is
-committed, so a watcher is never shown an event the record then lacks.
+last commits back. The executive tells a client nothing before its write is
+committed (DESIGN §10), and a state change's row is written by `commit` in the
+same transaction as the batch holding its state event: after any crash, each
+row agrees with its events (`recover_interrupted` then ends what was running,
+and brings into line finished rows of files written before this rule).
 
 Threads: every write comes from the executive's one writer thread (and the
 start-up recovery), on one connection under `_write_lock`. Reads come from any
