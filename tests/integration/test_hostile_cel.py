@@ -225,3 +225,31 @@ def test_hostile_cel_is_refused_or_fails_and_the_loop_keeps_answering(executive:
     assert probe.answers > 0
     assert probe.slowest < 0.5
     assert lag <= LOOP_LAG_LIMIT, f"loop lag max {lag * 1000:.1f} ms"
+
+
+def test_max_cel_cost_sets_the_limit_for_create_and_evaluate() -> None:
+    ids = Counter()
+    text = f"{literal(100)}.map(x, {literal(100)}.map(y, y)).size() > 0"  # about 80,000 units
+    with (
+        started(skill_server_argv()) as skills,
+        started(
+            executive_argv(skills.address, extra=["--no-world", "--max-cel-cost", "20000"])
+        ) as server,
+        grpc.insecure_channel(server.address) as channel,
+    ):
+        ops = executive_pb2_grpc.ExecutiveServiceStub(channel)
+        error = _refused(ops, text)
+        assert error.code() == grpc.StatusCode.INVALID_ARGUMENT
+        assert "exceeds the limit 20000 (cel max cost)" in (error.details() or "")
+        done = _run(ops, seq(ids, _data(ids, "big", literal(200)), task(ids, "noop")))
+        board = blackboard_pb2_grpc.BlackboardServiceStub(channel)
+        with pytest.raises(grpc.RpcError) as info:  # 40,000 steps: fine by default, not here
+            board.Evaluate(
+                bb.EvaluateRequest(
+                    operation=done.name,
+                    cel_expression="big.map(x, big.filter(y, y == x).size()).size()",
+                ),
+                timeout=60,
+            )
+        assert info.value.code() == grpc.StatusCode.RESOURCE_EXHAUSTED
+        assert "exceeds the limit 20000 (cel max cost)" in (info.value.details() or "")
