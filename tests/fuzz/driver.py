@@ -293,7 +293,7 @@ class Driver:
         listed: dict[str, tuple[int, int]] = {}
         token = ""
         while True:
-            request = ex.ListOperationsRequest(page_size=500, page_token=token)
+            request = ex.ListOperationsRequest(page_size=200, page_token=token)
             page = await self.ops.ListOperations(request, timeout=60)
             for operation in page.operations:
                 meta = inv.metadata(operation)

@@ -85,11 +85,14 @@ async def _loop_lag(channel: grpc.aio.Channel, reset: bool = False) -> float | N
         raise
 
 
-async def test_random_trees_keep_every_promise(serve_argv: list[str]) -> None:
+async def test_random_trees_keep_every_promise(
+    serve_argv: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
     count = int(os.environ.get("BTEXEC_FUZZ_TREES", "2000"))
     only = os.environ.get("BTEXEC_FUZZ_CASE", "")
     indexes = [int(only)] if only else list(range(count))
-    print(f"\nfuzz seed {SEED}: {len(indexes)} trees (replay: BTEXEC_FUZZ_SEED={SEED})")
+    with capsys.disabled():  # the seed shows in `make test` too, not only with -s
+        print(f"\nfuzz seed {SEED}: {len(indexes)} trees (replay: BTEXEC_FUZZ_SEED={SEED})")
     began = time.monotonic()
     with started(serve_argv) as executive:
         async with grpc.aio.insecure_channel(executive.address) as channel:
@@ -121,8 +124,12 @@ async def test_random_trees_keep_every_promise(serve_argv: list[str]) -> None:
     print(f"answers: {dict(sorted(stats.codes.items()))}")
     print(f"node transitions: {dict(sorted(stats.moves.items()))}")
     print(f"failures by origin reason: {dict(stats.reasons.most_common())}")
-    print(f"health: {health.checks} checks, worst {health.worst * 1000:.1f} ms")
-    print("loop lag max: " + ("not available" if lag is None else f"{lag * 1000:.1f} ms"))
+    shown = "not available" if lag is None else f"{lag * 1000:.1f} ms"
+    with capsys.disabled():
+        print(
+            f"fuzz seed {SEED}: {len(indexes)} trees in {took:.1f} s; health {health.checks} "
+            f"checks, worst {health.worst * 1000:.1f} ms; loop lag max {shown}"
+        )
     tracebacks = [line for line in output if "Traceback" in line or " ERROR " in line]
     problems = driver.problems + [f"seed {SEED}: {f}" for f in health.failures[:5]]
     problems += [
