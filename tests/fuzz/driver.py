@@ -57,6 +57,7 @@ class Driver:
         self.use(channel)
         self.stats = Stats()
         self.problems: list[str] = []
+        self.gone: set[str] = set()  # skills whose server was stopped on purpose
         self.told: dict[str, tuple[Case, int, int]] = {}  # name -> case, end state, last seq
         self.deleted: dict[str, Case] = {}
 
@@ -146,6 +147,8 @@ class Driver:
             if case.expect == "ok":
                 if "cost" in details.lower():
                     self.stats.costly += 1  # a CEL cost estimate may refuse a valid tree
+                elif case.skills() & self.gone:
+                    self.stats.outcomes["refused: skill server stopped"] += 1
                 else:
                     self.problem(case, f"a valid tree was refused: {details[:400]!r}")
             if len(details) > 1000:

@@ -22,14 +22,15 @@ import os
 import random
 import time
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 
 import grpc
 import pytest
 
 from tests.fuzz.driver import Driver, HealthWatch
-from tests.fuzz.trees import MAX_DEPTH_FLAG, MAX_NODES_FLAG, generate
-from tests.support.processes import BTEXEC, PYTHON, skill_server_argv, started
+from tests.fuzz.trees import EXTRA_SKILLS, MAX_DEPTH_FLAG, MAX_NODES_FLAG, generate
+from tests.support.processes import BTEXEC, PYTHON, ServerProcess, skill_server_argv, started
 
 CONCURRENCY = 20
 REPO = Path(__file__).resolve().parents[2]
@@ -43,16 +44,29 @@ def _seed() -> int:
 SEED = _seed()
 
 
+@dataclass
+class Cell:
+    """How to start the executive (twice, on one record file), and the skill server the
+    test stops halfway through the run."""
+
+    argv: list[str]
+    extra: ServerProcess
+
+    def without_extra(self) -> list[str]:
+        """The argv without the stopped server (serve refuses an unreachable one at start)."""
+        at = self.argv.index(self.extra.address)
+        return self.argv[: at - 1] + self.argv[at + 1 :]
+
+
 @pytest.fixture(scope="module")
-def serve_argv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[str]]:
-    """`btexec serve` on a SQLite file with both skill servers running (started twice)."""
+def cell(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cell]:
     db = tmp_path_factory.mktemp("fuzz") / "fuzz.db"
     extra = str(REPO / "tests" / "skills" / "extra_skills.py")
     with (
         started(skill_server_argv()) as basic,
         started([PYTHON, extra, "--listen", "127.0.0.1:0"]) as more,
     ):
-        yield [
+        argv = [
             BTEXEC,
             "serve",
             "--listen",
@@ -69,6 +83,7 @@ def serve_argv(tmp_path_factory: pytest.TempPathFactory) -> Iterator[list[str]]:
             "--max-nodes",
             str(MAX_NODES_FLAG),
         ]
+        yield Cell(argv, more)
 
 
 async def _loop_lag(channel: grpc.aio.Channel, reset: bool = False) -> float | None:
@@ -86,7 +101,7 @@ async def _loop_lag(channel: grpc.aio.Channel, reset: bool = False) -> float | N
 
 
 async def test_random_trees_keep_every_promise(
-    serve_argv: list[str], capsys: pytest.CaptureFixture[str]
+    cell: Cell, capsys: pytest.CaptureFixture[str]
 ) -> None:
     count = int(os.environ.get("BTEXEC_FUZZ_TREES", "2000"))
     only = os.environ.get("BTEXEC_FUZZ_CASE", "")
@@ -94,7 +109,7 @@ async def test_random_trees_keep_every_promise(
     with capsys.disabled():  # the seed shows in `make test` too, not only with -s
         print(f"\nfuzz seed {SEED}: {len(indexes)} trees (replay: BTEXEC_FUZZ_SEED={SEED})")
     began = time.monotonic()
-    with started(serve_argv) as executive:
+    with started(cell.argv) as executive:
         async with grpc.aio.insecure_channel(executive.address) as channel:
             await _loop_lag(channel, reset=True)
             driver = Driver(channel)
@@ -102,6 +117,11 @@ async def test_random_trees_keep_every_promise(
 
             async def worker() -> None:
                 for index in queue:
+                    if index == len(indexes) // 2 and not driver.gone:
+                        # Halfway, one skill server dies: its Tasks must fail cleanly
+                        # (SKILL_UNAVAILABLE), and every promise still hold.
+                        driver.gone |= EXTRA_SKILLS
+                        cell.extra.process.kill()
                     await driver.run(generate(SEED, index))
 
             with HealthWatch(executive.address) as health:
@@ -110,7 +130,7 @@ async def test_random_trees_keep_every_promise(
             took = time.monotonic() - began
             await driver.check_record("before the restart")
         output = executive.output
-    with started(serve_argv) as again:  # the same record file, read back by a new process
+    with started(cell.without_extra()) as again:  # the same record file, read back by a new process
         async with grpc.aio.insecure_channel(again.address) as channel:
             driver.use(channel)
             await driver.check_record("after a restart")

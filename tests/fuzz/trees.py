@@ -41,6 +41,10 @@ MAX_NODES_FLAG = 300
 """The executive's --max-nodes in the fuzz run; the "too many nodes" flaw goes past it."""
 MAX_DEPTH_FLAG = 8
 """The executive's --max-depth in the fuzz run; the "too deep" flaw goes past it."""
+EXTRA_SKILLS = frozenset(
+    {"sync_wait", "show_context", "with_defaults", "returns_none", "wrong_return", "crash"}
+)
+"""The skills of tests/skills/extra_skills.py: the server the fuzz test stops halfway."""
 NAMES = ("", "a", "pick part", "ñandú", "x" * 40, "tab\there", "日本")
 
 
@@ -72,6 +76,12 @@ class Case:
     expect: str
     flaw: str = ""
     plan: Plan = field(default_factory=Plan)
+
+    def skills(self) -> set[str]:
+        """Every skill id the tree calls."""
+        if self.tree is None or not self.tree.HasField("root"):
+            return set()
+        return {n.task.call_behavior.skill_id for n, _ in walk(self.tree) if n.HasField("task")}
 
     @property
     def label(self) -> str:
