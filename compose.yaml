@@ -19,7 +19,7 @@ x-skill-server: &skill-server
 services:
   skills-basic:
     <<: *skill-server
-    command: ["python", "examples/skills/basic.py", "--listen", "0.0.0.0:50052"]
+    command: ["python", "examples/skills/basic.py", "--listen", "0.0.0.0:50052", "--insecure"]
     environment:
       SKILL_SERVER_PORT: "50052"
     healthcheck:
@@ -38,7 +38,7 @@ services:
 
   skills-robot:
     <<: *skill-server
-    command: ["python", "examples/skills/robot.py", "--listen", "0.0.0.0:50053"]
+    command: ["python", "examples/skills/robot.py", "--listen", "0.0.0.0:50053", "--insecure"]
     environment:
       SKILL_SERVER_PORT: "50053"
     healthcheck:
@@ -63,6 +63,8 @@ services:
     command: ["serve"]
     environment:
       BTEXEC_LISTEN: 0.0.0.0:50051
+      # Plaintext between the containers for now (TLS and tokens as secrets: docs/security.md).
+      BTEXEC_INSECURE: "1"
       # Skill servers reach the in-process world here (not at 0.0.0.0).
       BTEXEC_ADVERTISE: executive:50051
       BTEXEC_ADDRESS: 127.0.0.1:50051

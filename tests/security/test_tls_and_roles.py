@@ -148,3 +148,12 @@ def test_cli_with_flags_and_environment(executive: ServerProcess, kit: Kit) -> N
     assert run([BTEXEC, "ops", "--address", executive.address], env=env).returncode == 0
     wrong = run([*base, "--token", kit.tokens["viewer"]], env={"BTEXEC_TOKEN": "x"})
     assert wrong.returncode == 0  # the flag wins over the environment
+
+
+def test_health_over_tls_needs_the_ca_but_no_token(executive: ServerProcess, kit: Kit) -> None:
+    plain = run([BTEXEC, "health", "--address", executive.address, "--timeout", "2"])
+    assert plain.returncode == 3  # a plaintext channel cannot talk to a TLS executive
+    trusted = run(
+        [BTEXEC, "health", "--address", executive.address, "--ca-cert", kit.path("ca.pem")]
+    )
+    assert (trusted.returncode, trusted.stdout) == (0, "SERVING\n")

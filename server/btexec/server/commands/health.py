@@ -18,6 +18,7 @@ from btexec.server.commands._common import (
     EXIT_UNREACHABLE,
     CommandError,
     add_command,
+    open_channel,
     rpc_message,
 )
 from btexec.v1 import diagnostics_pb2, diagnostics_pb2_grpc
@@ -36,9 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def handle(args: argparse.Namespace) -> int:
-    if ":" not in args.address:
-        raise CommandError(f"--address must be HOST:PORT, got {args.address!r}")
-    with grpc.insecure_channel(args.address) as channel:
+    with open_channel(args.address) as channel:
         stub = health_pb2_grpc.HealthStub(channel)
         try:
             response = stub.Check(
