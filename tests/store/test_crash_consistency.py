@@ -42,6 +42,7 @@ from tests.store.crash_record import (
     read_one,
     read_record,
     read_some,
+    state_name,
     told_problems,
 )
 from tests.support.processes import (
@@ -96,6 +97,9 @@ class Trees:
         elif kind == "fail":
             failing = basic_pb2.FailParams(message="as planned")
             root = self._seq(self._task("echo", echo), self._task("fail", failing))
+        elif kind == "steps":  # node boundaries to suspend at
+            pause = basic_pb2.SleepParams(seconds=0.02)
+            root = self._seq(*[self._task("sleep", pause) for _ in range(6)])
         elif kind == "long":
             root = self._seq(
                 self._task("echo", echo), self._task("sleep", basic_pb2.SleepParams(seconds=3))
@@ -137,6 +141,7 @@ class Client(threading.Thread):
             "watcher": self.create_start_watch,
             "canceller": self.create_start_cancel,
             "reader": self.create_and_read,
+            "suspender": self.create_start_suspend_resume,
         }
         behaviour = behaviours[self.role]
         while not self.workload.stopping.is_set():
@@ -199,6 +204,17 @@ class Client(threading.Thread):
         self.tell("CancelOperation", self.ops.CancelOperation(request, timeout=CALL_TIMEOUT))
         self.wait(name)
 
+    def create_start_suspend_resume(self) -> None:
+        name = self.create("steps")
+        self.start_operation(name)
+        request = ex.SuspendOperationRequest(name=name)
+        self.tell("SuspendOperation", self.ops.SuspendOperation(request, timeout=CALL_TIMEOUT))
+        get = self.ops.GetOperation(ex.GetOperationRequest(name=name), timeout=CALL_TIMEOUT)
+        self.tell("GetOperation", get)
+        resume = ex.ResumeOperationRequest(name=name)
+        self.tell("ResumeOperation", self.ops.ResumeOperation(resume, timeout=CALL_TIMEOUT))
+        self.wait(name)
+
     def create_and_read(self) -> None:
         name = self.create(self.rng.choice(["quick", "long"]))
         if self.rng.random() < 0.5:
@@ -221,7 +237,7 @@ class Workload:
         self.problems: list[str] = []
         self.stopping = threading.Event()
         self.channel = grpc.insecure_channel(address)
-        roles = ["runner", "watcher", "canceller", "reader", "runner"][:WORKERS]
+        roles = ["runner", "watcher", "canceller", "reader", "suspender"][:WORKERS]
         self.clients = [Client(self, role, random.Random(rng.random())) for role in roles]
 
     def known(self) -> list[str]:
@@ -314,6 +330,7 @@ def test_kill_9_at_random_moments_loses_nothing_any_client_was_told(tmp_path: Pa
         f"{len({entry.operation for entry in told})} operations, {len(told)} things told "
         f"({terminal} terminal; {dict(kinds)}); {len(found)} discrepancies in {rounds_hit} rounds"
     )
+    print(f"  states told: {dict(Counter(state_name(e.state) for e in told if e.state))}")
     live = {p: r for p, r in found.items() if "right after the answer" in p}
     at_rest = {p: r for p, r in found.items() if p not in live}
     disagreeing = {p: r for p, r in at_rest.items() if p.startswith("row and events: ")}
