@@ -15,6 +15,7 @@ BENCHES = [
     "tree_memory.py",
     "load.py",
     "floods.py",
+    "skill_registry.py",
 ]
 
 

@@ -296,3 +296,36 @@ def test_a_server_back_with_skills_that_cannot_be_loaded_stays_unavailable() -> 
         failure = failure_of(run_echo(channel))
         assert failure.failure_reason == R.FAILURE_REASON_SKILL_UNAVAILABLE
         assert "cannot load" in failure.failure_message
+
+
+def test_skill_register_timeout_is_the_default_deadline_of_a_registration() -> None:
+    """With --skill-register-timeout 0.4, a registration that names no timeout gives up while
+    one that asks for 20 s is still pending (no clock is read: one ends before the other)."""
+    argv = executive_argv(extra=["--no-world", "--skill-register-timeout", "0.4"])
+    with (
+        started(argv) as process,
+        grpc.insecure_channel(process.address) as channel,
+        black_holes(2) as (short, long),
+    ):
+        stub = skill_pb2_grpc.SkillRegistryStub(channel)
+        patient = stub.RegisterSkillServer.future(register_request(long.address, 20), timeout=30)
+        quick = stub.RegisterSkillServer.future(
+            skill_pb2.RegisterSkillServerRequest(address=short.address), timeout=30
+        )
+        with pytest.raises(grpc.RpcError) as raised:
+            quick.result()
+        assert raised.value.code() == grpc.StatusCode.UNAVAILABLE
+        assert not patient.done()
+        patient.cancel()
+
+
+def test_skill_register_timeout_out_of_range_is_refused_at_start() -> None:
+    for value in ("0", "61", "soon"):
+        result = subprocess.run(
+            [BTEXEC, "serve", "--skill-register-timeout", value],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert result.returncode == 2, result
+        assert "--skill-register-timeout" in result.stderr

@@ -18,6 +18,7 @@ from btexec.server.services.executive_service import ExecutiveService
 from btexec.server.services.limits import RequestSizeLimit, max_receive_bytes
 from btexec.server.services.reflection import enable_reflection
 from btexec.server.skill_registry import (
+    DEFAULT_REGISTER_TIMEOUT,
     InvalidSkillServerAddress,
     SkillRegistry,
     SkillServerUnavailable,
@@ -44,6 +45,7 @@ class Config:
     security: SecurityConfig = field(default_factory=SecurityConfig)
     limits: Limits = field(default_factory=Limits)
     skill_server_wait: float = 10.0
+    skill_register_timeout: float = DEFAULT_REGISTER_TIMEOUT
     keep_operations: int = 0
     keep_seconds: float = 0.0
     keep_in_memory: int = Retention.keep_in_memory
@@ -114,7 +116,9 @@ class Executive:
             raise StartupError(str(error)) from None
         self.loop_lag.start()
         store = self._store = open_store(config.db)
-        self.registry = registry = SkillRegistry(world_address=config.world_address)
+        self.registry = registry = SkillRegistry(
+            world_address=config.world_address, register_timeout=config.skill_register_timeout
+        )
         for address in config.skill_servers:
             await self._add_skill_server(registry, address)
         retention = Retention(config.keep_operations, config.keep_seconds, config.keep_in_memory)

@@ -21,6 +21,7 @@ from btexec.server.budget import budget_limits
 from btexec.server.compiler import DECODABLE_DEPTH, Limits
 from btexec.server.operations import Retention
 from btexec.server.security.config import add_serve_flags, security_config
+from btexec.server.skill_registry import DEFAULT_REGISTER_TIMEOUT, MAX_REGISTER_TIMEOUT
 
 
 def _positive(text: str) -> int:
@@ -30,6 +31,18 @@ def _positive(text: str) -> int:
         raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be positive, got {value}")
+    return value
+
+
+def _register_timeout(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
+    if not 0 < value <= MAX_REGISTER_TIMEOUT:
+        raise argparse.ArgumentTypeError(
+            f"must be above 0 and at most {MAX_REGISTER_TIMEOUT} s, got {text}"
+        )
     return value
 
 
@@ -169,6 +182,14 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="seconds to wait for configured skill servers at start",
     )
     serve.add_argument(
+        "--skill-register-timeout",
+        type=_register_timeout,
+        default=DEFAULT_REGISTER_TIMEOUT,
+        metavar="SECONDS",
+        help="how long one RegisterSkillServer may dial before it gives up, unless the request "
+        f"says (at most {MAX_REGISTER_TIMEOUT} s; default %(default)s)",
+    )
+    serve.add_argument(
         "--keep-operations",
         type=_count,
         default=os.environ.get("BTEXEC_KEEP_OPERATIONS", "0"),
@@ -237,6 +258,7 @@ def _config(args: argparse.Namespace) -> Config:
             max_watchers_per_operation=args.max_watchers_per_operation,
         ),
         skill_server_wait=args.skill_server_wait,
+        skill_register_timeout=args.skill_register_timeout,
         keep_operations=args.keep_operations,
         keep_seconds=args.keep_for,
         keep_in_memory=args.keep_in_memory,
