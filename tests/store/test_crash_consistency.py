@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import random
+import statistics
 import threading
 import time
 from collections import Counter
@@ -45,6 +46,7 @@ from tests.store.crash_record import (
     state_name,
     told_problems,
 )
+from tests.support.loop_lag import loop_lag_max_sync
 from tests.support.processes import (
     BTEXEC,
     ServerProcess,
@@ -277,11 +279,16 @@ def record_problems(db: Path, told: list[Told], everything: bool = False) -> lis
     return problems
 
 
-def crash(executive: ServerProcess, db: Path, rng: random.Random, told: list[Told]) -> list[str]:
-    """Client traffic, then SIGKILL at a random moment; what the live checks found."""
+def crash(
+    executive: ServerProcess, db: Path, rng: random.Random, told: list[Told], lags: list[float]
+) -> list[str]:
+    """Client traffic, then SIGKILL at a random moment; what the live checks found. The
+    loop lag under that traffic is noted (printed, not asserted: the machine is shared)."""
     workload = Workload(executive.address, db, rng, told)
+    loop_lag_max_sync(executive.address, reset=True)
     workload.start()
     time.sleep(rng.uniform(*KILL_AFTER))  # the random moment of the crash
+    lags.append(loop_lag_max_sync(executive.address))
     workload.stopping.set()
     executive.process.kill()  # SIGKILL: no cleanup of any kind
     executive.process.wait(10)
@@ -300,6 +307,7 @@ def test_kill_9_at_random_moments_loses_nothing_any_client_was_told(tmp_path: Pa
     began = time.monotonic()
     checks = 0.0  # seconds spent reading and checking the record at rest
     mark = 0  # told[mark:] is what the round now ending was told
+    lags: list[float] = []  # each round's largest event-loop lag, seconds
     rounds = 0
     with started(skill_server_argv()) as skills:
         while True:
@@ -316,7 +324,7 @@ def test_kill_9_at_random_moments_loses_nothing_any_client_was_told(tmp_path: Pa
                 mark = len(told)
                 if last:
                     break
-                for problem in crash(executive, db, rng, told):
+                for problem in crash(executive, db, rng, told, lags):
                     found.setdefault(problem, rounds)
                 rounds += 1
             finally:
@@ -329,6 +337,10 @@ def test_kill_9_at_random_moments_loses_nothing_any_client_was_told(tmp_path: Pa
         f"crash consistency: {rounds} kill -9 rounds in {elapsed:.1f} s ({checks:.1f} s checking), "
         f"{len({entry.operation for entry in told})} operations, {len(told)} things told "
         f"({terminal} terminal; {dict(kinds)}); {len(found)} discrepancies in {rounds_hit} rounds"
+    )
+    print(
+        f"  loop lag max {max(lags) * 1000:.1f} ms "
+        f"(median of rounds {statistics.median(lags) * 1000:.1f} ms)"
     )
     print(f"  states told: {dict(Counter(state_name(e.state) for e in told if e.state))}")
     live = {p: r for p, r in found.items() if "right after the answer" in p}
