@@ -26,6 +26,7 @@ RUNNING = ex.OPERATION_STATE_RUNNING
 CANCELING = ex.OPERATION_STATE_CANCELING
 SUCCEEDED = ex.OPERATION_STATE_SUCCEEDED
 CANCELED = ex.OPERATION_STATE_CANCELED
+FAILED = ex.OPERATION_STATE_FAILED
 
 
 class HeldStore(MemoryStore):
@@ -37,9 +38,15 @@ class HeldStore(MemoryStore):
         self.gate = threading.Event()
         self.gate.set()
         self.writes: list[tuple[str, list[EventRecord], OperationRecord | None]] = []
+        self.failing = 0  # how many of the next event writes fail (an injected disk error)
 
     def _held(self) -> None:
         assert self.gate.wait(10), "the test never opened the gate"
+
+    def _fail_if_asked(self) -> None:
+        if self.failing:
+            self.failing -= 1
+            raise OSError("No space left on device (injected)")
 
     def save_operation(self, record: OperationRecord) -> None:
         self._held()
@@ -48,11 +55,13 @@ class HeldStore(MemoryStore):
 
     def append_events(self, events: Sequence[EventRecord]) -> None:
         self._held()
+        self._fail_if_asked()
         super().append_events(events)
         self.writes.append(("events", list(events), None))
 
     def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
         self._held()
+        self._fail_if_asked()
         with self._lock:
             MemoryStore.append_events(self, events)
             MemoryStore.save_operation(self, row)
@@ -232,3 +241,34 @@ async def test_each_state_row_is_written_with_the_batch_of_its_state_event(cell:
         assert row.state == changes[-1] and row.last_sequence == events[-1].sequence
         states += changes
     assert states == [RUNNING, SUCCEEDED]
+
+
+async def test_after_a_failed_write_the_failure_is_told_once_recorded(cell: Cell) -> None:
+    """The run's events after the last commit are dropped; its FAILED end is numbered on
+    from there and told once it is committed, row and events agreeing."""
+    name, operation = await cell.create(seq(task("block"), task("echo")))
+    await cell.service.StartOperation(ex.StartOperationRequest(name=name), cell.context)
+    cell.store.failing = 1
+    cell.release.set()
+    done = await cell.service.WaitOperation(ex.WaitOperationRequest(name=name), cell.context)
+    told = metadata(done)
+    assert told.state == FAILED and "No space left on device" in done.error.message
+    events = cell.store.events(operation.id)
+    assert [e.sequence for e in events] == list(range(1, told.last_sequence + 1))
+    assert events[-1].operation_state == FAILED
+    assert cell.recorded(operation.id).state == FAILED
+
+
+async def test_an_end_that_cannot_be_recorded_is_not_told(cell: Cell) -> None:
+    """The store refuses the end too: the answer says the record cannot be written
+    (UNAVAILABLE), never FAILED or SUCCEEDED, which the record does not hold."""
+    name, operation = await cell.create(seq(task("block"), task("echo")))
+    await cell.service.StartOperation(ex.StartOperationRequest(name=name), cell.context)
+    cell.store.failing = 1000
+    cell.release.set()
+    wait = cell.service.WaitOperation(ex.WaitOperationRequest(name=name), cell.context)
+    with pytest.raises(AssertionError, match=r"UNAVAILABLE.*No space left on device"):
+        await wait  # Context.abort raises AssertionError with the code and the message
+    assert operation.state == FAILED  # in memory
+    assert cell.recorded(operation.id).state == RUNNING  # what the record holds
+    cell.store.failing = 0
