@@ -152,9 +152,9 @@ class Client(threading.Thread):
             except grpc.RpcError as error:
                 if self.workload.stopping.is_set():
                     return  # killed under the call: nothing was told
-                code = error.code()  # type: ignore[attr-defined]
+                code, details = error.code(), error.details()  # type: ignore[attr-defined]
                 if code not in EXPECTED:
-                    self.workload.problem(f"{self.role}: unexpected {code}: {error.details()}")  # type: ignore[attr-defined]
+                    self.workload.problem(f"{self.role}: unexpected {code}: {details}")
                     return
 
     def tell(self, via: str, answer: operations_pb2.Operation, check_now: bool = False) -> str:
