@@ -104,6 +104,8 @@ def check_events(
     nodes: dict[NodeKey, int] = {}
     state = start_state
     terminals = 0
+    resumes = 0  # SUSPENDED -> RUNNING moves of the operation so far
+    held: dict[NodeKey, int] = {}  # node -> resumes when it went SUSPENDED
     expected = first_sequence
     for position, event in enumerate(events):
         where = f"event #{position} (sequence {event.sequence})"
@@ -118,6 +120,8 @@ def check_events(
             new = event.operation_state
             if new not in OPERATION_MOVES.get(state, frozenset()):
                 problems.append(f"{where}: operation {op_name(state)} -> {op_name(new)}")
+            if state == OP_SUSPENDED and new == OP_RUNNING:
+                resumes += 1
             if new in OP_ENDS:
                 terminals += 1
                 if position != len(events) - 1:
@@ -140,6 +144,12 @@ def check_events(
                 f"{where}: node {key} {node_name(event.old_state)} -> "
                 f"{node_name(event.new_state)} is not a legal transition"
             )
+        if event.new_state == SUSPENDED:
+            held[key] = resumes
+        resumed = resumes > held.get(key, resumes)
+        if event.old_state == SUSPENDED and event.new_state == RUNNING and not resumed:
+            # A held node goes on only once the operation was resumed (and says RUNNING).
+            problems.append(f"{where}: node {key} went on before the operation was resumed")
         if event.new_state == FAILED and not event.failure_reason:
             problems.append(f"{where}: node {key} FAILED without a failure reason")
         if "inline cost" in event.failure_message:  # the loop's share, not a limit

@@ -11,6 +11,11 @@
 3. A Data node or a Task assignment costlier than the loop's inline share of CEL failed
    ("cel inline cost", seed 13 case 928) where a condition of the same cost runs in slices:
    both evaluated synchronously.
+4. Held nodes went on before the operation said RUNNING (seed 19 case 1179: a Debug node
+   and a Parallel sibling held with it; the first to wake ran while the operation was still
+   SUSPENDED, the last one's wake-up made it RUNNING). Worse, a Debug node reached right
+   after ResumeOperation, before the held nodes had woken, slipped through the old
+   suspension: the breakpoint never suspended the operation.
 """
 
 from __future__ import annotations
@@ -18,14 +23,17 @@ from __future__ import annotations
 import asyncio
 from typing import Any
 
-from btexec.server.operations import OperationManager
+from btexec.server.events import to_proto
+from btexec.server.operations import Operation, OperationManager
 from btexec.server.store.memory import MemoryStore
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 
+from tests.fuzz import invariants as inv
 from tests.server.scripted import (
     ScriptedSkills,
     data_cel,
+    debug,
     loop,
     par,
     resolve,
@@ -101,5 +109,62 @@ async def test_data_nodes_and_assignments_over_the_inline_cel_share_run_in_slice
         assert operation.failure is None, operation.failure
         assert skills.called("echo") == [{**skills.called("echo")[0], "n": 100}]
         assert int(operation.blackboard["count"]) == 100
+    finally:
+        await manager.close()
+
+
+async def _state(operation: Operation, state: int) -> None:
+    while operation.state != state:
+        await asyncio.sleep(0)
+
+
+def _stream_problems(operation: Operation) -> list[str]:
+    events = [to_proto(record) for record in operation.log.records]
+    known = {(r.tree_id, r.node_id) for r in operation.log.records if r.node_id}
+    return inv.check_events(events, operation.name, 1, 1, inv.OP_ACCEPTED, known)[0]
+
+
+async def test_a_breakpoint_reached_just_after_a_resume_suspends_again() -> None:
+    entered = asyncio.Event()
+    gate = asyncio.Event()
+
+    async def gated(params: dict[str, Any]) -> dict[str, Any]:
+        entered.set()
+        await gate.wait()
+        return {}
+
+    skills = ScriptedSkills()
+    skills.skills["gate"] = gated
+    manager = OperationManager(skills, resolve, MemoryStore())
+    try:
+        root = par(seq(task("gate"), debug(name="second")), debug(name="first"))
+        operation = manager.create(tree(root))
+        manager.start(operation.id)
+        await entered.wait()  # the gate branch is in its skill call, not at a node boundary
+        await _state(operation, ex.OPERATION_STATE_SUSPENDED)  # held by "first"
+        gate.set()  # "second" is reached in the very step after the resume
+        manager.resume(operation.id)
+        assert operation.state == ex.OPERATION_STATE_RUNNING  # before any held node goes on
+        await _state(operation, ex.OPERATION_STATE_SUSPENDED)  # held by "second" (it slipped)
+        manager.resume(operation.id)
+        await operation.done.wait()
+        assert operation.state == ex.OPERATION_STATE_SUCCEEDED
+        assert _stream_problems(operation) == []
+    finally:
+        await manager.close()
+
+
+async def test_nodes_held_together_go_on_once_the_operation_runs() -> None:
+    manager = OperationManager(ScriptedSkills(), resolve, MemoryStore())
+    try:
+        root = par(debug(name="held"), seq(task("echo"), name="sibling"))
+        operation = manager.create(tree(root))
+        manager.start(operation.id)
+        await _state(operation, ex.OPERATION_STATE_SUSPENDED)
+        manager.resume(operation.id)
+        await operation.done.wait()
+        await operation.log.wait_committed(operation.log.last_sequence)
+        assert operation.state == ex.OPERATION_STATE_SUCCEEDED
+        assert _stream_problems(operation) == []
     finally:
         await manager.close()

@@ -42,6 +42,16 @@ class SkillInvoker(Protocol):
     ) -> any_pb2.Any: ...
 
 
+class _Suspension:
+    """One suspension of an execution: released once, by resume() or when no one holds it."""
+
+    __slots__ = ("holders", "released")
+
+    def __init__(self) -> None:
+        self.holders = 0
+        self.released = asyncio.Event()
+
+
 class ExecutionContext:
     """One execution of one operation."""
 
@@ -60,30 +70,43 @@ class ExecutionContext:
         self.skills = skills
         self.log = log
         self.suspend_requested = False
-        self._resumed = asyncio.Event()
         self._on_suspend = on_suspend
-        self._holders = 0
+        self._held: _Suspension | None = None  # the suspension in force, if any
         self._last_yield = time.monotonic()
 
     async def hold(self) -> None:
         """Suspend the operation until resume() (Debug nodes, SuspendOperation).
 
-        Several nodes may be held at once (Parallel branches reaching a boundary): the
-        operation is SUSPENDED from the first hold until the last one is released.
+        Several nodes may be held at once (Parallel branches reaching a boundary): they share
+        one suspension, from the first hold to resume(). resume() ends it at once, so the
+        operation is RUNNING before any held node goes on, and a node that reaches a hold
+        after the resume (even before the others have woken) starts a new suspension instead
+        of slipping through the old one. A suspension whose every holder was cancelled ends too.
         """
-        self._holders += 1
-        if self._holders == 1:
-            self._resumed.clear()
+        held = self._held
+        if held is None:
+            held = self._held = _Suspension()
             if self._on_suspend is not None:
                 self._on_suspend(True)
+        held.holders += 1
         try:
-            await self._resumed.wait()
+            await held.released.wait()
         finally:
-            self._holders -= 1
-            if self._holders == 0:
-                self.suspend_requested = False
-                if self._on_suspend is not None:
-                    self._on_suspend(False)
+            held.holders -= 1
+            if held.holders == 0 and self._held is held:  # all cancelled, none resumed
+                self._end(held)
+
+    def resume(self) -> None:
+        held = self._held
+        if held is not None:
+            self._end(held)
+
+    def _end(self, held: _Suspension) -> None:
+        self._held = None
+        self.suspend_requested = False
+        held.released.set()
+        if self._on_suspend is not None:
+            self._on_suspend(False)
 
     async def pace(self) -> None:
         """Let the event loop run if this execution has had it for a while.
@@ -96,6 +119,3 @@ class ExecutionContext:
         if now - self._last_yield > PACE_SECONDS:
             await asyncio.sleep(0)
             self._last_yield = time.monotonic()
-
-    def resume(self) -> None:
-        self._resumed.set()
