@@ -187,6 +187,24 @@ def _broken_node(rng: random.Random, tree: bt.BehaviorTree) -> str:
     return what
 
 
+def _bad_backoff(rng: random.Random, tree: bt.BehaviorTree) -> str | None:
+    retries = _nodes(tree, "retry")
+    if not retries:
+        return None
+    backoff = rng.choice(retries).retry.backoff
+    what = rng.choice(("negative", "nanos", "multiplier", "max below initial"))
+    if what == "negative":
+        backoff.initial_delay.seconds = -1
+    elif what == "nanos":
+        backoff.max_delay.nanos = 1_000_000_000
+    elif what == "multiplier":
+        backoff.multiplier = rng.choice((0.5, float("nan"), float("inf"), -2.0))
+    else:
+        backoff.initial_delay.FromMilliseconds(20)
+        backoff.max_delay.FromMilliseconds(5)
+    return f"a Retry backoff with {what}"
+
+
 def _bad_tree_id(rng: random.Random, tree: bt.BehaviorTree) -> str:
     trees = [tree] + [n.sub_tree.tree for n in _nodes(tree, "sub_tree")]
     target = rng.choice(trees)
@@ -260,6 +278,7 @@ FLAWS: tuple[tuple[Flaw, float], ...] = (
     (_empty_condition, 1),
     (_broken_node, 3),
     (_bad_tree_id, 1),
+    (_bad_backoff, 1),
     (_duplicate_tree_id, 1),
     (_counter_clash, 1),
     (_too_deep, 1),

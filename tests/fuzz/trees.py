@@ -235,6 +235,12 @@ class TreeGenerator:
             retry.child.CopyFrom(self._task_node(ids, "fail_n_times", tag_n=1))
             return
         retry.max_tries = r.randint(1, 3)
+        if r.random() < 0.3:
+            backoff = retry.backoff
+            backoff.initial_delay.FromMilliseconds(r.choice((0, 1, 5)))
+            backoff.multiplier = r.choice((0.0, 1.0, 1.5, 2.0))
+            if r.random() < 0.5:
+                backoff.max_delay.FromMilliseconds(r.choice((5, 10)))
         retry.child.CopyFrom(self.node(ids, depth, inner))
         if r.random() < 0.4:
             retry.recovery.CopyFrom(self.node(ids, depth, inner))
