@@ -538,7 +538,9 @@ class OperationManager:
         A running operation is stopped and FAILED with the reason; one that had already
         finished but whose last events did not reach the store is FAILED too (its in-memory
         SUCCEEDED would claim more than the record holds). Watchers get every committed
-        event, then an error saying the record stops there.
+        event, then an error saying the record stops there. The FAILED end is numbered on
+        from the last committed event and written with its row; if that write fails too,
+        `settled` answers UNAVAILABLE and a restart ends the operation in the record.
         """
         operation = self.operations.get(operation_name.removeprefix("operations/"))
         if operation is None:
