@@ -2,7 +2,8 @@
 
 `inject(rng, tree)` changes the tree in place and returns (what it did, the expectation):
 "invalid" for every flaw here except the few that sit at the edge of what issue 8 is
-deciding ("either": a Duration with out-of-range nanos, a timeout of 9e9 s).
+deciding ("either": a Duration with out-of-range nanos, a timeout of 9e9 s or past the
+Duration range).
 """
 
 from __future__ import annotations
@@ -296,13 +297,13 @@ def _edge_timeout(rng: random.Random, tree: bt.BehaviorTree) -> str | None:
     if rng.random() < 0.5:
         timeout.seconds, timeout.nanos = 1, 1_500_000_000
         return "a timeout Duration with out-of-range nanos"
-    timeout.seconds, timeout.nanos = 9_000_000_000, 0
-    return "a timeout of 9e9 s"
+    timeout.seconds = rng.choice((9_000_000_000, 2**63 - 1, 315_576_000_001))
+    return f"a timeout of {timeout.seconds} s"
 
 
 def inject(rng: random.Random, tree: bt.BehaviorTree) -> tuple[str, str]:
     """Change the tree so that it is refused (or may be); returns (what, expect)."""
-    if rng.random() < 0.05:
+    if rng.random() < 0.08:
         what = _edge_timeout(rng, tree)
         if what is not None:
             return what, "either"
