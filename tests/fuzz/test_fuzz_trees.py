@@ -117,7 +117,7 @@ async def test_random_trees_keep_every_promise(
 
             async def worker() -> None:
                 for index in queue:
-                    if index == len(indexes) // 2 and not driver.gone:
+                    if index >= count // 2 and not driver.gone:
                         # Halfway, one skill server dies: its Tasks must fail cleanly
                         # (SKILL_UNAVAILABLE), and every promise still hold.
                         driver.gone |= EXTRA_SKILLS
