@@ -35,7 +35,7 @@ from tests.support.floods import (
     rss_bytes,
     start,
 )
-from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_lag_max_sync
+from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_figures_sync, loop_lag_max_sync
 from tests.support.processes import (
     BTEXEC,
     ServerProcess,
@@ -73,14 +73,14 @@ def test_an_unlimited_retry_over_a_failing_child_stays_cheap(
     with grpc.insecure_channel(server.address) as channel:
         loop_lag_max_sync(server.address, reset=True)
         name, cost = measure(channel, server.process.pid, retry_over_fail(), SECONDS, db)
-        lag = loop_lag_max_sync(server.address)
+        loop = loop_figures_sync(server.address)
         _stop(channel, name)
-    print(f"unlimited retry over a Fail: {cost.describe()}; loop lag max {lag * 1000:.1f} ms")
+    print(f"unlimited retry over a Fail: {cost.describe()}; {loop}")
     assert cost.state == ex.OPERATION_STATE_RUNNING  # it keeps retrying, slowly
     assert cost.events_per_second <= MAX_EVENTS_PER_SECOND
     assert cost.rss_growth <= MAX_RSS_GROWTH
     assert cost.record_growth <= MAX_RECORD_GROWTH
-    assert lag <= LOOP_LAG_LIMIT, f"loop lag max {lag * 1000:.1f} ms"
+    assert loop.hold <= LOOP_LAG_LIMIT, loop
 
 
 def test_an_unlimited_retry_against_a_dead_skill_server_makes_a_few_attempts_a_second() -> None:
@@ -140,7 +140,7 @@ def test_a_loop_without_end_is_failed_by_the_budget_while_the_rest_goes_on(
             stop.set()
             asker.join(10)
         took = time.monotonic() - began
-        lag = loop_lag_max_sync(server.address)
+        loop = loop_figures_sync(server.address)
         rss_growth = rss_bytes(pid) - rss_before
         final = metadata(ops, flood)
         assert metadata(ops, bystander).state == ex.OPERATION_STATE_RUNNING
@@ -149,7 +149,7 @@ def test_a_loop_without_end_is_failed_by_the_budget_while_the_rest_goes_on(
         f"loop without end: {ex.OperationState.Name(final.state)} after "
         f"{took:.2f} s and {final.last_sequence} events, RSS "
         f"+{rss_growth / MB:.1f} MB; {len(answers)} health+GetOperation answers, slowest "
-        f"{max(answers) * 1000:.0f} ms; loop lag max {lag * 1000:.1f} ms"
+        f"{max(answers) * 1000:.0f} ms; {loop}"
     )
     assert ended.done and ended.error.code == code_pb2.RESOURCE_EXHAUSTED
     assert "RESOURCE_EXHAUSTED" in ended.error.message
@@ -157,7 +157,7 @@ def test_a_loop_without_end_is_failed_by_the_budget_while_the_rest_goes_on(
     assert took < 10.0
     assert answers and max(answers) < 1.0
     assert rss_growth <= 60 * MB
-    assert lag <= LOOP_LAG_LIMIT, f"loop lag max {lag * 1000:.1f} ms"
+    assert loop.hold <= LOOP_LAG_LIMIT, loop
 
 
 def test_update_value_past_the_blackboard_budget_is_resource_exhausted() -> None:

@@ -25,7 +25,7 @@ from btexec.v1 import executive_pb2 as ex
 from google.longrunning import operations_pb2
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_lag_max_sync
+from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_figures_sync, loop_lag_max_sync
 from tests.support.processes import executive_argv, skill_server_argv, started
 
 from .trees import Counter, cel, seq, task, tree
@@ -216,15 +216,15 @@ def test_hostile_cel_is_refused_or_fails_and_the_loop_keeps_answering(executive:
         done = ops.WaitOperation(ex.WaitOperationRequest(name=background.name), timeout=60)
         assert done.done and not done.HasField("error"), done.error
 
-    lag = loop_lag_max_sync(executive)
+    loop = loop_figures_sync(executive)
     print(
-        f"\nloop lag max {lag * 1000:.1f} ms; health: {probe.answers} answers, "
+        f"\n{loop}; health: {probe.answers} answers, "
         f"slowest {probe.slowest * 1000:.1f} ms ({probe.slowest_phase})"
     )
     assert probe.failures == []
     assert probe.answers > 0
     assert probe.slowest < 0.5
-    assert lag <= LOOP_LAG_LIMIT, f"loop lag max {lag * 1000:.1f} ms"
+    assert loop.hold <= LOOP_LAG_LIMIT, loop
 
 
 def test_max_cel_cost_sets_the_limit_for_create_and_evaluate() -> None:

@@ -25,7 +25,7 @@ from google.protobuf import any_pb2, duration_pb2, struct_pb2, wrappers_pb2
 from google.protobuf.descriptor import ServiceDescriptor
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_lag_max_sync
+from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_figures_sync, loop_lag_max_sync
 from tests.support.processes import (
     PYTHON,
     ServerProcess,
@@ -938,9 +938,9 @@ def test_every_hostile_request_gets_its_status_and_the_servers_stay_healthy(
     finally:
         for channel in channels.values():
             channel.close()
-    lag = loop_lag_max_sync(servers.executive.address)
-    print(f"{len(rows)} hostile rows, {len(failures)} failed; loop lag max {lag * 1000:.1f} ms")
+    loop = loop_figures_sync(servers.executive.address)
+    print(f"{len(rows)} hostile rows, {len(failures)} failed; {loop}")
     assert not failures, f"{len(failures)} of {len(rows)} rows failed:\n" + "\n".join(failures)
     for server in targets.values():  # anything logged after the last row's check
         assert not _logged_errors(server, 0), _logged_errors(server, 0)[:2000]
-    assert lag <= LOOP_LAG_LIMIT, f"loop lag max {lag * 1000:.1f} ms"
+    assert loop.hold <= LOOP_LAG_LIMIT, loop

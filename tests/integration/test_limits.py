@@ -23,7 +23,7 @@ from btexec.v1 import executive_pb2 as ex
 from google.protobuf import any_pb2, wrappers_pb2
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
-from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_lag_max_sync
+from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_figures_sync, loop_lag_max_sync
 from tests.support.processes import ServerProcess, executive_argv, skill_server_argv, started
 from tests.surfaces.cli_support import btexec
 
@@ -320,9 +320,9 @@ def test_list_operations_over_large_live_trees_keeps_the_loop_free(
     for _ in range(3):
         listed = cell.ops.ListOperations(ex.ListOperationsRequest(), timeout=30).operations
         assert [op.name for op in listed] == names
-    lag = loop_lag_max_sync(cell.channel_address)
-    print(f"loop lag max {lag * 1000:.1f} ms")
-    assert lag <= LOOP_LAG_LIMIT
+    loop = loop_figures_sync(cell.channel_address)
+    print(loop)
+    assert loop.hold <= LOOP_LAG_LIMIT, loop
     metadata = ex.RunMetadata()
     listed[0].metadata.Unpack(metadata)
     assert metadata.state == ex.OPERATION_STATE_RUNNING

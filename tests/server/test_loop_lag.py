@@ -36,9 +36,10 @@ async def test_a_held_loop_shows_as_lag_and_reset_starts_a_new_window() -> None:
         _hold_loop(0.12)
         await _next_tick(monitor)
         assert monitor.max >= 0.1
+        assert monitor.hold_max >= 0.1  # computation on the loop: the process used the CPU
         since = monitor.since
         monitor.reset()
-        assert monitor.max == 0.0 and monitor.since >= since
+        assert monitor.max == 0.0 and monitor.hold_max == 0.0 and monitor.since >= since
         await _next_tick(monitor)
         assert monitor.max < 0.1
     finally:
@@ -58,3 +59,12 @@ async def test_diagnostics_service_reports_the_executive() -> None:
             assert 0.0 <= lag < 1.0
             second = await stub.GetDiagnostics(diagnostics_pb2.GetDiagnosticsRequest())
             assert second.loop_lag_since.ToNanoseconds() > first.loop_lag_since.ToNanoseconds()
+
+
+def test_lag_without_cpu_use_is_not_a_hold() -> None:
+    """A tick that was late while the process used no CPU (the machine was busy elsewhere)."""
+    monitor = LoopLagMonitor()
+    monitor.record(0.2, 0.001)
+    assert (monitor.max, monitor.hold_max) == (0.2, 0.001)
+    monitor.record(0.08, 0.5)  # two busy threads: CPU above the lag counts as the lag
+    assert (monitor.max, monitor.hold_max) == (0.2, 0.08)

@@ -21,7 +21,7 @@ from google.longrunning import operations_pb2
 
 from tests.integration.trees import Counter, echo, task, tree
 from tests.skills.conftest import black_holes, extra_skills_argv
-from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_lag_max_sync
+from tests.support.loop_lag import LOOP_LAG_LIMIT, loop_figures_sync, loop_lag_max_sync
 from tests.support.processes import (
     BTEXEC,
     PYTHON,
@@ -179,9 +179,9 @@ def test_past_sixteen_pending_registrations_is_resource_exhausted() -> None:
         assert not holes[16].dialed.is_set()
         for call in pending:
             call.cancel()
-        lag = loop_lag_max_sync(process.address)
-        print(f"loop lag max {lag * 1000:.1f} ms")
-        assert lag <= LOOP_LAG_LIMIT
+        loop = loop_figures_sync(process.address)
+        print(loop)
+        assert loop.hold <= LOOP_LAG_LIMIT, loop
 
 
 @pytest.mark.parametrize(

@@ -337,7 +337,8 @@ def test_health_detail_prints_the_diagnostics(executive: ServerProcess) -> None:
     assert result.status == 0, result
     lines = result.stdout.splitlines()
     assert lines[0] == "SERVING"
-    assert re.fullmatch(r"loop lag: max \d+\.\d ms since .* UTC, last \d+\.\d ms", lines[1])
+    lag = r"loop lag: max \d+\.\d ms \(held by the executive \d+\.\d ms\) since .* UTC, "
+    assert re.fullmatch(lag + r"last \d+\.\d ms", lines[1]), lines
     assert re.fullmatch(r"operations: \d+ in memory, \d+ live", lines[2])
     assert re.fullmatch(r"memory: \d+ MiB resident", lines[4]), lines
 

@@ -4,7 +4,8 @@ Prints the status (SERVING, NOT_SERVING, ...) and exits 0 only for SERVING, so
 it serves as a container HEALTHCHECK and in scripts. --service asks about one
 service (e.g. btexec.v1.ExecutiveService); the default is the whole server.
 --detail also prints the executive's diagnostics: its event-loop lag (the largest since
-start, and the latest), the operations it holds, open watchers and resident memory.
+start, the part the executive itself caused, and the latest), the operations it holds, open
+watchers and resident memory.
 """
 
 from __future__ import annotations
@@ -66,10 +67,12 @@ def _diagnostics(channel: grpc.Channel, args: argparse.Namespace) -> str:
         raise CommandError(rpc_message(error, args.address), EXIT_UNREACHABLE) from None
     lag_max = answer.loop_lag_max.ToNanoseconds() / 1e6
     lag_last = answer.loop_lag_last.ToNanoseconds() / 1e6
+    hold_max = answer.loop_hold_max.ToNanoseconds() / 1e6
     since = answer.loop_lag_since.ToDatetime().strftime("%Y-%m-%d %H:%M:%S UTC")
     return "\n".join(
         [
-            f"loop lag: max {lag_max:.1f} ms since {since}, last {lag_last:.1f} ms",
+            f"loop lag: max {lag_max:.1f} ms (held by the executive {hold_max:.1f} ms) "
+            f"since {since}, last {lag_last:.1f} ms",
             f"operations: {answer.operations_in_memory} in memory, {answer.live_operations} live",
             f"watchers: {answer.watchers}",
             f"memory: {answer.rss_bytes / 2**20:.0f} MiB resident",

@@ -53,6 +53,7 @@ class DiagnosticsService(diagnostics_pb2_grpc.DiagnosticsServiceServicer):
         )
         answer.loop_lag_max.FromNanoseconds(int(monitor.max * 1e9))
         answer.loop_lag_last.FromNanoseconds(int(monitor.last * 1e9))
+        answer.loop_hold_max.FromNanoseconds(int(monitor.hold_max * 1e9))
         answer.loop_lag_since.FromNanoseconds(int(monitor.since * 1e9))
         if request.reset_loop_lag_max:
             monitor.reset()
