@@ -12,7 +12,8 @@ also reads the process's CPU time: the *hold* of a tick is its lag, but at most 
 the executive itself used meanwhile (all its threads: a thread holding the GIL holds the loop
 too). A loop held by computation shows hold = lag; an executive waiting for a core shows
 hold near 0. The hold is what DESIGN's "the loop is never held for more than 50 ms" bounds;
-both are reported.
+both are reported. Its blind spot: a loop blocked in synchronous I/O uses no CPU, so it would
+show as lag only; nothing on the loop does such I/O (store reads run in threads).
 """
 
 from __future__ import annotations
