@@ -25,12 +25,14 @@ from btexec.server.cel import (
 )
 from btexec.server.cel_values import cel_type_name
 from btexec.server.context import SkillInvoker
+from btexec.server.extended_status import StatusMatch, emit_settings
 from btexec.server.memory import LARGE_TREE_NODES, release_free_memory
 from btexec.server.names import too_long
 from btexec.server.nodes.backoff import BackoffError, backoff_of
 from btexec.server.nodes.base import RuntimeNode
 from btexec.server.nodes.choices import Branch, Fallback, Selector
 from btexec.server.nodes.composites import Parallel, Sequence
+from btexec.server.nodes.for_each import ForEachLoop
 from btexec.server.nodes.leaves import Debug, Fail, RemoveValue, SetValue
 from btexec.server.nodes.repeats import Loop, Retry
 from btexec.server.nodes.subtree import SubTree
@@ -245,6 +247,8 @@ class _Compiler:
                     retry.retry_counter_key,
                     backoff,
                 )
+        elif kind == "loop" and node.loop.HasField("for_each"):
+            runtime = self.for_each(node.loop, here, args, child)
         elif kind == "loop":
             loop = node.loop
             if not loop.HasField("do"):
@@ -295,9 +299,65 @@ class _Compiler:
             runtime.condition = self.condition(
                 node.decorators.condition, f"{path}.decorators.condition", tree_id, node.id, depth
             )
+        if node.HasField("decorators") and node.decorators.HasField("on_failure"):
+            emit, field_name, problem = emit_settings(node.decorators.on_failure)
+            if problem:
+                raise TreeError(f"{path}.decorators.on_failure.{field_name}", problem)
+            runtime.on_failure = emit
         self.messages.append(node)
         self.runtimes.append(runtime)
         return runtime
+
+    def for_each(
+        self,
+        loop: bt.LoopNode,
+        path: str,
+        args: tuple[str, int, str],
+        child: Callable[[bt.Node, str], RuntimeNode],
+    ) -> RuntimeNode:
+        """A for-each Loop (nodes/for_each.py): one generator, a value key, no while or
+        max_times (Flowstate refuses max_times too: a while over the counter does that)."""
+        spec = loop.for_each
+        fpath = f"{path}.for_each"
+        if loop.max_times:
+            raise TreeError(
+                f"{path}.max_times",
+                "cannot be combined with for_each (use a while condition over the counter)",
+            )
+        if loop.HasField("while"):
+            raise TreeError(f"{path}.while", "cannot be combined with for_each")
+        if not loop.HasField("do"):
+            raise TreeError(f"{path}.do", "missing: a Loop needs a do child")
+        value_key = spec.value_blackboard_key
+        if not value_key:
+            raise TreeError(f"{fpath}.value_blackboard_key", "missing")
+        if value_key == loop.loop_counter_key:
+            raise TreeError(f"{fpath}.value_blackboard_key", "is the loop_counter_key too")
+        source = spec.WhichOneof("generator")
+        if source is None:
+            raise TreeError(fpath, "set generator_cel_expression or protos")
+        generator = None
+        protos: tuple[any_pb2.Any, ...] = ()
+        if source == "generator_cel_expression":
+            gpath = f"{fpath}.generator_cel_expression"
+            generator = self.expression(spec.generator_cel_expression, gpath)
+            with contextlib.suppress(CelError):  # reads the blackboard: checked when it runs
+                constant = generator.evaluate({})
+                if not isinstance(constant, list):
+                    raise TreeError(
+                        gpath,
+                        f"generator {generator.text!r} is {cel_type_name(constant)}, not a list",
+                    )
+        else:
+            for i, item in enumerate(spec.protos.items):
+                try:
+                    self.resolve(item)
+                except (KeyError, ValueError, DecodeError) as error:
+                    raise TreeError(f"{fpath}.protos.items[{i}]", _unquote(error)) from None
+            protos = tuple(spec.protos.items)
+        with self.counter(loop.loop_counter_key, f"{path}.loop_counter_key"):
+            do = child(loop.do, f"{path}.do")
+        return ForEachLoop(*args, do, generator, protos, value_key, loop.loop_counter_key)
 
     @contextlib.contextmanager
     def counter(self, key: str, path: str) -> Iterator[None]:
@@ -406,7 +466,9 @@ class _Compiler:
         kind = condition.WhichOneof("kind")
         if kind is None:
             raise TreeError(
-                path, "empty condition (set behavior_tree, blackboard, all_of, any_of or not)"
+                path,
+                "empty condition (set behavior_tree, blackboard, all_of, any_of, not or "
+                "status_match)",
             )
         if kind == "blackboard":
             expression = self.expression(
@@ -415,6 +477,11 @@ class _Compiler:
                 boolean=True,
             )
             return cond.CelCondition(expression)
+        if kind == "status_match":
+            match = condition.status_match
+            if not match.blackboard_key:
+                raise TreeError(f"{path}.status_match.blackboard_key", "missing")
+            return StatusMatch(match.blackboard_key, match.component, match.code)
         if kind in ("all_of", "any_of"):
             compound = getattr(condition, kind)
             parts = [

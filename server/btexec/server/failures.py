@@ -21,6 +21,8 @@ class Failure:
     origin_name: str = ""
     origin_message: str = ""
     origin_reason: int = 0
+    # The structured status it carries (extended_status.py); None: derived from the origin.
+    status: bt.ExtendedStatus | None = None
 
     def passed_up(self, reason: int, message: str) -> Failure:
         """The same failure as seen by an ancestor: its own reason and message, same origin."""

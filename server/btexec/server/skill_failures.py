@@ -1,4 +1,8 @@
-"""Turning a failed ExecuteSkill call into the Task's failure reason and message."""
+"""Turning a failed ExecuteSkill call into the Task's failure reason and message.
+
+A SkillError keeps its own code and message apart (SkillErrorCall), so the Task's
+ExtendedStatus (extended_status.py) names them rather than the failure's sentence.
+"""
 
 from __future__ import annotations
 
@@ -11,6 +15,14 @@ R = behavior_tree_pb2.FailureReason
 _DETAILS_KEY = "grpc-status-details-bin"
 
 
+class SkillErrorCall(SkillCallError):
+    """A skill call that ended with the skill's own SkillError."""
+
+    def __init__(self, message: str, skill_code: int, skill_message: str) -> None:
+        super().__init__(R.FAILURE_REASON_SKILL_ERROR, message, skill_code)
+        self.skill_message = skill_message
+
+
 def call_failure(
     error: grpc.aio.AioRpcError, skill_id: str, address: str, timeout: float | None
 ) -> SkillCallError:
@@ -20,10 +32,10 @@ def call_failure(
     if code == grpc.StatusCode.ABORTED:
         skill_error = _skill_error(error)
         if skill_error is not None:
-            return SkillCallError(
-                R.FAILURE_REASON_SKILL_ERROR,
+            return SkillErrorCall(
                 f"skill '{skill_id}' failed (code {skill_error.code}): {skill_error.message}",
                 skill_error.code,
+                skill_error.message,
             )
     elif code == grpc.StatusCode.DEADLINE_EXCEEDED:
         limit = f" after {timeout:g} s" if timeout is not None else ""

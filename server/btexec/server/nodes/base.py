@@ -22,6 +22,7 @@ from btexec.v1 import behavior_tree_pb2 as bt
 if TYPE_CHECKING:
     from btexec.server.conditions import Condition
     from btexec.server.context import ExecutionContext
+    from btexec.server.extended_status import EmitStatus
 
 log = logging.getLogger(__name__)
 S = bt.NodeState
@@ -46,6 +47,7 @@ class RuntimeNode:
         "failure_reason",
         "name",
         "node_id",
+        "on_failure",
         "state",
         "tree_id",
     )
@@ -55,6 +57,7 @@ class RuntimeNode:
         self.node_id = node_id
         self.name = name
         self.condition: Condition | None = None
+        self.on_failure: EmitStatus | None = None  # decorators.on_failure (issue 13)
         self.state: int = ACCEPTED
         self.failure_reason = 0
         self.failure_message = ""
@@ -121,6 +124,8 @@ class RuntimeNode:
         if failure is None:
             self.transition(ctx, SUCCEEDED)
         else:
+            if self.on_failure is not None:  # writes the status before anyone sees FAILED
+                failure = self.on_failure.emit(ctx, failure, self.label())
             self.failure_reason = failure.reason
             self.failure_message = failure.message
             self.transition(ctx, FAILED, failure.reason, failure.message)

@@ -16,8 +16,10 @@ from typing import TYPE_CHECKING
 
 from btexec.server.assignments import AssignmentError, ParameterPath, assign
 from btexec.server.cel import CelError, Expression
+from btexec.server.extended_status import skill_status
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RuntimeNode
+from btexec.server.skill_failures import SkillErrorCall
 from btexec.server.skill_registry import SkillCallError
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import skill_pb2
@@ -82,7 +84,13 @@ class Task(RuntimeNode):
         try:
             result = await ctx.skills.call(self.skill_id, parameters, context, self.timeout)
         except SkillCallError as error:
-            return self.fail(error.reason, error.message)
+            failure = self.fail(error.reason, error.message)
+            if isinstance(error, SkillErrorCall):  # its status: (skill id, the skill's code)
+                declared = getattr(ctx.skills.get(self.skill_id), "skill", None)
+                failure = skill_status(
+                    failure, self.skill_id, error.skill_code or 0, error.skill_message, declared
+                )
+            return failure
         if self.return_key:
             ctx.blackboard.set_any(self.return_key, result)
         return None

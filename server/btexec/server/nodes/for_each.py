@@ -1,0 +1,107 @@
+"""A for-each Loop: runs `do` once per item of a list (LoopNode.for_each).
+
+The list is made when the Loop starts, every time it starts (a rerun, or an enclosing
+Loop's next iteration, sees new data): a CEL generator that must evaluate to a list, or a
+fixed list of messages. Before each iteration the item goes to the value key unpacked (a
+converted message goes back to its own type, so `item.pose.x` reads it) and the counter
+is its 0-based index. An empty list runs nothing and succeeds; a failing iteration fails
+the Loop (a body that handles its failures, e.g. a Fallback, keeps it going). Writing the
+counter from outside moves the loop, as for a while Loop; an index outside the list ends
+it. Counter and value key are removed when the Loop ends.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from btexec.server.cel import CelError, Expression
+from btexec.server.cel_values import ConversionError, cel_type_name
+from btexec.server.failures import Failure
+from btexec.server.nodes.base import RuntimeNode
+from btexec.skills.quoting import quote
+from btexec.v1 import behavior_tree_pb2 as bt
+from google.protobuf import any_pb2
+
+if TYPE_CHECKING:
+    from btexec.server.context import ExecutionContext
+
+R = bt.FailureReason
+
+
+class ForEachLoop(RuntimeNode):
+    __slots__ = ("counter_key", "do", "generator", "protos", "value_key")
+
+    def __init__(
+        self,
+        tree_id: str,
+        node_id: int,
+        name: str,
+        do: RuntimeNode,
+        generator: Expression | None,
+        protos: tuple[any_pb2.Any, ...],
+        value_key: str,
+        counter_key: str,
+    ) -> None:
+        super().__init__(tree_id, node_id, name)
+        self.do = do
+        self.generator = generator
+        self.protos = protos
+        self.value_key = value_key
+        self.counter_key = counter_key
+
+    async def _items(self, ctx: ExecutionContext) -> list[Any] | Failure:
+        if self.generator is None:
+            return list(self.protos)
+        text = quote(self.generator.text)
+        try:
+            value = await self.generator.evaluate_async(ctx.blackboard)
+        except CelError as error:
+            return self.fail(
+                R.FAILURE_REASON_EXPRESSION_ERROR, f"for_each generator {text}: {error}"
+            )
+        if not isinstance(value, list):
+            return self.fail(
+                R.FAILURE_REASON_EXPRESSION_ERROR,
+                f"for_each generator {text} is {cel_type_name(value)}, not a list",
+            )
+        return list(value)
+
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        items = await self._items(ctx)
+        if isinstance(items, Failure):
+            return items
+        board = ctx.blackboard
+        key = self.counter_key
+        index = 0
+        if key:
+            board.set_counter(key, 0)
+        try:
+            while True:
+                if key:
+                    index = board.get_int(key, index)
+                if not 0 <= index < len(items):
+                    return None
+                item = items[index]
+                try:
+                    if isinstance(item, any_pb2.Any):
+                        board.set_any(self.value_key, item)
+                    else:
+                        board.set_cel(self.value_key, item)
+                except (ConversionError, TypeError, ValueError) as error:
+                    return self.fail(
+                        R.FAILURE_REASON_EXPRESSION_ERROR,
+                        f"for_each item {index} cannot be stored at '{self.value_key}': {error}",
+                    )
+                failure = await self.do.run(ctx)
+                if failure is not None:
+                    failed = self.child_failed(self.do, failure)
+                    return failed.passed_up(failed.reason, f"item {index}: {failed.message}")
+                if key:
+                    index = board.get_int(key, index)
+                index += 1
+                if key:
+                    board.set_counter(key, index)
+        finally:
+            if key:
+                board.remove(key)
+            board.remove(self.value_key)
