@@ -8,6 +8,7 @@ import stat
 from pathlib import Path
 
 import pytest
+from btexec.server.security.dev_ca import SERVICE_FILES, SKILLS_PRINCIPAL
 from btexec.server.security.roles import ROLE_OF, role_for
 from btexec.server.security.tokens import Principal, TokenFileError, load_tokens, parse_tokens
 from cryptography import x509
@@ -44,12 +45,19 @@ def test_client_certificate_is_the_documented_executive_identity(kit: Kit) -> No
 
 
 def test_keys_and_tokens_are_private_and_the_file_holds_only_hashes(kit: Kit) -> None:
-    for name in ("ca.key", "server.key", "client.key", "tokens"):
+    for name in ("ca.key", "server.key", "client.key", "tokens", *SERVICE_FILES):
         mode = stat.S_IMODE((kit.directory / name).stat().st_mode)
         assert mode == 0o600, (name, oct(mode))
     text = kit.read("tokens").decode()
     table = load_tokens(kit.path("tokens"))
-    assert len(table) == 3
+    assert len(table) == 4
+    skills_token = kit.read("skills.token").decode().strip()
+    assert skills_token not in text and skills_token not in kit.output
+    assert table.lookup(skills_token) == Principal(SKILLS_PRINCIPAL, "operator")
+    executive_token = kit.read("executive.token").decode().strip()
+    assert table.lookup(executive_token) is None  # for skill servers only, not a principal
+    digest = hashlib.sha256(executive_token.encode()).hexdigest()
+    assert kit.read("executive.token.sha256").decode() == digest + "\n"
     for role, token in kit.tokens.items():
         assert token not in text
         assert hashlib.sha256(token.encode()).hexdigest() in text

@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from collections.abc import Callable, Sequence
 
+from btexec.skills import world_client
+from btexec.skills.callers import read_token_hash
 from btexec.skills.definition import SkillDefinition
 from btexec.skills.server import serve, split_address
 from btexec.skills.tls import TlsConfigError, add_server_flags, tls_from_args
@@ -60,14 +63,30 @@ def main(
         help="run ExecuteSkill only for client certificates with this common name or DNS "
         "name, e.g. btexec-executive (repeatable; needs --tls-client-ca)",
     )
+    parser.add_argument(
+        "--executive-token-hash",
+        default=os.environ.get("BTEXEC_SKILLS_EXECUTIVE_TOKEN_HASH", ""),
+        metavar="PATH",
+        help="run ExecuteSkill only for callers presenting the token whose hex SHA-256 is in "
+        "this file (the executive's --skill-token-file; needs TLS; "
+        "env BTEXEC_SKILLS_EXECUTIVE_TOKEN_HASH)",
+    )
+    world_client.add_world_flags(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr)
     if configure is not None:
         configure(args)
     try:
         tls = tls_from_args(args)
+        world_client.configure(world_client.access_from_args(args))
+        hashes = [read_token_hash(args.executive_token_hash)] if args.executive_token_hash else []
         serve(
-            skills, args.listen, tls=tls, insecure=args.insecure, callers=args.allow_client_subject
+            skills,
+            args.listen,
+            tls=tls,
+            insecure=args.insecure,
+            callers=args.allow_client_subject,
+            executive_token_hashes=hashes,
         )
     except TlsConfigError as error:
         print(f"skill server: {error}", file=sys.stderr)

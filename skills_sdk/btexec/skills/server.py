@@ -41,15 +41,21 @@ class SkillServer:
         tls: ServerTls | None = None,
         insecure: bool = False,
         callers: Iterable[str] = (),
+        executive_token_hashes: Iterable[bytes] = (),
     ) -> None:
         """`tls`: serve TLS (mTLS with its client_ca); plaintext off loopback needs
         `insecure` (btexec.skills.tls). `callers`: ExecuteSkill only from client
-        certificates naming one of them (btexec.skills.callers; needs mTLS)."""
+        certificates naming one of them (btexec.skills.callers; needs mTLS).
+        `executive_token_hashes`: ExecuteSkill only with a token of one of these SHA-256
+        digests (the executive's shared token; needs TLS)."""
         self._host, self._port = split_address(listen)
         self._tls, self._insecure = tls, insecure
         self._callers = tuple(callers)
+        self._token_hashes = tuple(executive_token_hashes)
         if self._callers and (tls is None or not tls.client_ca):
             raise TlsConfigError("--allow-client-subject needs mTLS: pass --tls-client-ca too")
+        if self._token_hashes and tls is None:
+            raise TlsConfigError("--executive-token-hash needs TLS: pass --tls-cert and --tls-key")
         self._servicer = SkillServicer(skills)
         self._grace = grace
         self._server: grpc.aio.Server | None = None
@@ -69,7 +75,11 @@ class SkillServer:
         server = grpc.aio.server(
             options=[("grpc.so_reuseport", 0)],
             interceptors=[
-                *([ExecutiveOnly(self._callers)] if self._callers else []),
+                *(
+                    [ExecutiveOnly(self._callers, self._token_hashes)]
+                    if self._callers or self._token_hashes
+                    else []
+                ),
                 RequestDecoding(),
             ],
         )
@@ -144,7 +154,15 @@ def serve(
     tls: ServerTls | None = None,
     insecure: bool = False,
     callers: Iterable[str] = (),
+    executive_token_hashes: Iterable[bytes] = (),
 ) -> None:
     """Runs a skill server in this process until SIGINT/SIGTERM (blocks)."""
-    server = SkillServer(skills, listen, tls=tls, insecure=insecure, callers=callers)
+    server = SkillServer(
+        skills,
+        listen,
+        tls=tls,
+        insecure=insecure,
+        callers=callers,
+        executive_token_hashes=executive_token_hashes,
+    )
     asyncio.run(server.run())

@@ -12,18 +12,30 @@ number and whose message names the call and carries the world's own explanation,
 can let it propagate and the node's failure message reads e.g. "MoveRobot failed
 (OUT_OF_RANGE): pose (1.500, 0.000, 0.900) is out of reach ...". Cancelling the skill (the
 executive cancels the call) cancels the world call in flight, which stops the arm.
+
+How the world is reached is the skill server's own setting, never the call's: the executive
+sends only the world's address. `--world-tls-ca` (TLS, with `--world-tls-cert`/`--world-tls-key`
+for a world that requires client certificates) and a bearer token of the skill server's own
+principal (`--world-token-file`, or env BTEXEC_SKILLS_WORLD_TOKEN), so a skill server is a
+principal of its own in the executive's token file (an operator can move the robot) and can
+be revoked there. A token is sent only over TLS or to a loopback world (docs/security.md).
 """
 
 from __future__ import annotations
 
+import argparse
 import asyncio
-from collections.abc import Awaitable, Sequence
+import os
+from collections.abc import Awaitable, Callable, Sequence
+from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import TypeVar
+from pathlib import Path
+from typing import Any, TypeVar
 
 import grpc
 from btexec.skills.context import SkillContext
 from btexec.skills.errors import SkillError
+from btexec.skills.tls import TlsConfigError, channel_credentials, is_loopback
 from btexec.v1 import world_pb2 as pb
 from btexec.v1 import world_pb2_grpc
 
@@ -31,6 +43,92 @@ T = TypeVar("T")
 
 # SkillError code when the executive passed no world address.
 NO_WORLD = 1001
+# SkillError code when the world cannot be dialed as configured (a token to a plaintext world).
+WORLD_ACCESS = 1002
+ENV = "BTEXEC_SKILLS_WORLD_"
+
+
+@dataclass(frozen=True)
+class WorldAccess:
+    """How this skill server reaches the world: TLS trusting `ca` (with a client certificate
+    when `cert`/`key` are set) and a bearer token; all empty: plaintext, no token."""
+
+    ca: str = ""
+    cert: str = ""
+    key: str = ""
+    token: str = ""
+
+    def __repr__(self) -> str:  # never show the token
+        token = "set" if self.token else "none"
+        return f"WorldAccess(ca={self.ca!r}, cert={self.cert!r}, token={token})"
+
+    def credentials(self) -> grpc.ChannelCredentials | None:
+        """TLS channel credentials, None for plaintext; TlsConfigError naming a bad file."""
+        if (self.cert or self.key) and not self.ca:
+            raise TlsConfigError("--world-tls-cert/--world-tls-key need --world-tls-ca")
+        return channel_credentials(self.ca, self.cert, self.key) if self.ca else None
+
+    def metadata(self) -> tuple[tuple[str, str], ...]:
+        return (("authorization", f"Bearer {self.token}"),) if self.token else ()
+
+
+_access = WorldAccess()
+_credentials: grpc.ChannelCredentials | None = None
+
+
+def configure(access: WorldAccess) -> None:
+    """How every world channel of this process is opened from now on (read the files now,
+    so a bad one stops the skill server at start with one line)."""
+    global _access, _credentials
+    _credentials = access.credentials()
+    _access = access
+    _clients.clear()
+
+
+def read_token(path: str) -> str:
+    """The token in a file (its first non-comment line); TlsConfigError naming the file."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        reason = getattr(error, "strerror", None) or str(error)
+        raise TlsConfigError(f"--world-token-file {path}: cannot read: {reason}") from None
+    lines = [line.strip() for line in text.splitlines()]
+    token = next((line for line in lines if line and not line.startswith("#")), "")
+    if not token or any(c.isspace() for c in token):
+        raise TlsConfigError(f"--world-token-file {path}: expected one token on its first line")
+    return token
+
+
+def add_world_flags(parser: argparse.ArgumentParser) -> None:
+    """--world-tls-ca, --world-tls-cert, --world-tls-key, --world-token-file, each with a
+    BTEXEC_SKILLS_WORLD_ environment variable (the token itself: BTEXEC_SKILLS_WORLD_TOKEN)."""
+    env = os.environ.get
+    group = parser.add_argument_group("reaching the world (robot skills)")
+    for flag, name, text in (
+        ("--world-tls-ca", "TLS_CA", "dial the world over TLS trusting this CA"),
+        ("--world-tls-cert", "TLS_CERT", "a client certificate for a world requiring one"),
+        ("--world-tls-key", "TLS_KEY", "its private key"),
+        (
+            "--world-token-file",
+            "TOKEN_FILE",
+            "send the token in this file (this skill server's principal, operator role) "
+            "with every world call; or the token itself in env BTEXEC_SKILLS_WORLD_TOKEN",
+        ),
+    ):
+        group.add_argument(
+            flag, default=env(ENV + name, ""), metavar="PATH", help=f"{text} (env {ENV}{name})"
+        )
+
+
+def access_from_args(args: argparse.Namespace) -> WorldAccess:
+    """The WorldAccess of parsed add_world_flags() arguments (the token file read now)."""
+    token = read_token(args.world_token_file) if args.world_token_file else ""
+    return WorldAccess(
+        args.world_tls_ca,
+        args.world_tls_cert,
+        args.world_tls_key,
+        token or os.environ.get(ENV + "TOKEN", ""),
+    )
 
 
 class WorldCallError(SkillError):
@@ -55,7 +153,17 @@ class WorldClient:
                 code=NO_WORLD,
             )
         self.address = address
-        self._channel = grpc.aio.insecure_channel(address)
+        self._metadata = _access.metadata()
+        if _credentials is not None:
+            self._channel = grpc.aio.secure_channel(address, _credentials)
+        else:
+            if self._metadata and not is_loopback(address.rpartition(":")[0]):
+                raise SkillError(
+                    f"this skill server sends its world token only over TLS or to loopback, "
+                    f"and the world at {address} is neither: start it with --world-tls-ca",
+                    code=WORLD_ACCESS,
+                )
+            self._channel = grpc.aio.insecure_channel(address)
         self.stub: world_pb2_grpc.WorldServiceAsyncStub = world_pb2_grpc.WorldServiceStub(
             self._channel
         )
@@ -63,9 +171,15 @@ class WorldClient:
     async def close(self) -> None:
         await self._channel.close()
 
-    async def _call(self, method: str, call: Awaitable[T]) -> T:
+    async def _call(
+        self,
+        method: str,
+        stub_method: Callable[..., Awaitable[T]],
+        request: Any,
+        timeout: float | None,
+    ) -> T:
         try:
-            return await call
+            return await stub_method(request, timeout=timeout, metadata=self._metadata)
         except grpc.aio.AioRpcError as error:
             details = error.details() or ""
             if error.code() == grpc.StatusCode.UNAVAILABLE:
@@ -76,40 +190,36 @@ class WorldClient:
 
     async def list_objects(self, timeout: float | None = None) -> pb.ListObjectsResponse:
         return await self._call(
-            "ListObjects", self.stub.ListObjects(pb.ListObjectsRequest(), timeout=timeout)
+            "ListObjects", self.stub.ListObjects, pb.ListObjectsRequest(), timeout
         )
 
     async def get_object(self, name: str, timeout: float | None = None) -> pb.WorldObject:
         return await self._call(
-            "GetObject", self.stub.GetObject(pb.GetObjectRequest(name=name), timeout=timeout)
+            "GetObject", self.stub.GetObject, pb.GetObjectRequest(name=name), timeout
         )
 
     async def info(self, timeout: float | None = None) -> pb.WorldInfo:
         return await self._call(
-            "GetWorldInfo", self.stub.GetWorldInfo(pb.GetWorldInfoRequest(), timeout=timeout)
+            "GetWorldInfo", self.stub.GetWorldInfo, pb.GetWorldInfoRequest(), timeout
         )
 
     async def reset(self, seed: int, timeout: float | None = None) -> pb.ResetResponse:
-        return await self._call(
-            "Reset", self.stub.Reset(pb.ResetRequest(seed=seed), timeout=timeout)
-        )
+        return await self._call("Reset", self.stub.Reset, pb.ResetRequest(seed=seed), timeout)
 
     async def step(self, steps: int, timeout: float | None = None) -> pb.StepResponse:
-        return await self._call(
-            "Step", self.stub.Step(pb.StepRequest(steps=steps), timeout=timeout)
-        )
+        return await self._call("Step", self.stub.Step, pb.StepRequest(steps=steps), timeout)
 
     # ------------------------------------------------------------------ robot
 
     async def robot_state(self, timeout: float | None = None) -> pb.RobotState:
         return await self._call(
-            "GetRobotState", self.stub.GetRobotState(pb.GetRobotStateRequest(), timeout=timeout)
+            "GetRobotState", self.stub.GetRobotState, pb.GetRobotStateRequest(), timeout
         )
 
     async def move(
         self, request: pb.MoveRobotRequest, timeout: float | None = None
     ) -> pb.MoveRobotResponse:
-        return await self._call("MoveRobot", self.stub.MoveRobot(request, timeout=timeout))
+        return await self._call("MoveRobot", self.stub.MoveRobot, request, timeout)
 
     async def move_to(
         self,
@@ -143,25 +253,21 @@ class WorldClient:
         return await self.move(request, timeout)
 
     async def grasp(self, force: float = 0.0, timeout: float | None = None) -> pb.GraspResponse:
-        return await self._call(
-            "Grasp", self.stub.Grasp(pb.GraspRequest(force=force), timeout=timeout)
-        )
+        return await self._call("Grasp", self.stub.Grasp, pb.GraspRequest(force=force), timeout)
 
     async def release(self, timeout: float | None = None) -> pb.ReleaseResponse:
-        return await self._call("Release", self.stub.Release(pb.ReleaseRequest(), timeout=timeout))
+        return await self._call("Release", self.stub.Release, pb.ReleaseRequest(), timeout)
 
     async def set_motion_enabled(
         self, enabled: bool, clear_faults: bool = False, timeout: float | None = None
     ) -> pb.RobotState:
         request = pb.SetMotionEnabledRequest(enabled=enabled, clear_faults=clear_faults)
-        return await self._call(
-            "SetMotionEnabled", self.stub.SetMotionEnabled(request, timeout=timeout)
-        )
+        return await self._call("SetMotionEnabled", self.stub.SetMotionEnabled, request, timeout)
 
     # ------------------------------------------------------------------ I/O
 
     async def read_io(self, timeout: float | None = None) -> pb.DigitalIo:
-        return await self._call("ReadIo", self.stub.ReadIo(pb.ReadIoRequest(), timeout=timeout))
+        return await self._call("ReadIo", self.stub.ReadIo, pb.ReadIoRequest(), timeout)
 
     async def write_outputs(
         self, values: dict[int, bool], timeout: float | None = None
@@ -169,7 +275,7 @@ class WorldClient:
         request = pb.WriteOutputsRequest(
             outputs=[pb.OutputValue(index=i, value=v) for i, v in sorted(values.items())]
         )
-        return await self._call("WriteOutputs", self.stub.WriteOutputs(request, timeout=timeout))
+        return await self._call("WriteOutputs", self.stub.WriteOutputs, request, timeout)
 
     async def force_inputs(
         self, values: dict[int, bool | None], timeout: float | None = None
@@ -181,7 +287,7 @@ class WorldClient:
                 for i, v in sorted(values.items())
             ]
         )
-        return await self._call("ForceInputs", self.stub.ForceInputs(request, timeout=timeout))
+        return await self._call("ForceInputs", self.stub.ForceInputs, request, timeout)
 
     # ------------------------------------------------------------------ cameras
 
@@ -193,9 +299,7 @@ class WorldClient:
         timeout: float | None = None,
     ) -> pb.RenderSnapshotResponse:
         request = pb.RenderSnapshotRequest(width=width, height=height, camera=camera)
-        return await self._call(
-            "RenderSnapshot", self.stub.RenderSnapshot(request, timeout=timeout)
-        )
+        return await self._call("RenderSnapshot", self.stub.RenderSnapshot, request, timeout)
 
     async def estimate_pose(
         self,
@@ -204,7 +308,7 @@ class WorldClient:
         timeout: float | None = None,
     ) -> pb.EstimatePoseResponse:
         request = pb.EstimatePoseRequest(object=name, camera=camera)
-        return await self._call("EstimatePose", self.stub.EstimatePose(request, timeout=timeout))
+        return await self._call("EstimatePose", self.stub.EstimatePose, request, timeout)
 
 
 _clients: dict[tuple[str, int], WorldClient] = {}

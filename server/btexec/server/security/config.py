@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import grpc
 from btexec.server.security import allowlist, dialing
 from btexec.server.security.interceptor import TokenAuthenticator
-from btexec.server.security.tokens import TokenFileError, load_tokens
+from btexec.server.security.tokens import TokenFileError, load_tokens, read_token
 from btexec.skills.tls import (
     TlsConfigError,
     add_server_flags,
@@ -39,6 +39,7 @@ class SkillTls:
     ca: str = ""
     cert: str = ""
     key: str = ""
+    token_file: str = ""  # the shared token it presents (skill servers: --executive-token-hash)
 
 
 @dataclass(frozen=True)
@@ -77,12 +78,22 @@ class Security:
         skill = config.skill_tls
         if (skill.cert or skill.key) and not skill.ca:
             raise TlsConfigError("--skill-tls-cert/--skill-tls-key need --skill-tls-ca")
+        if skill.token_file and not skill.ca:
+            raise TlsConfigError(
+                "--skill-token-file needs --skill-tls-ca: the token is sent only over TLS"
+            )
         allowlist.configure(allowlist.Allowlist(config.allow_skill_servers, skill_servers))
-        dialing.configure(
+        credentials = (
             channel_credentials(skill.ca, skill.cert, skill.key, flag="--skill-tls")
             if skill.ca
             else None
         )
+        if credentials is not None and skill.token_file:
+            token = read_token(skill.token_file, "--skill-token-file")
+            credentials = grpc.composite_channel_credentials(
+                credentials, grpc.access_token_call_credentials(token)
+            )
+        dialing.configure(credentials)
 
     def interceptors(self) -> list[grpc.aio.ServerInterceptor]:
         return [self.authenticator] if self.authenticator is not None else []
@@ -147,6 +158,14 @@ def add_serve_flags(parser: argparse.ArgumentParser) -> None:
         metavar="PEM",
         help="its private key (env BTEXEC_SKILL_TLS_KEY)",
     )
+    group.add_argument(
+        "--skill-token-file",
+        default=env("BTEXEC_SKILL_TOKEN_FILE", ""),
+        metavar="PATH",
+        help="present the token in this file to skill servers and --world-address (skill "
+        "servers check it with --executive-token-hash; needs --skill-tls-ca; "
+        "env BTEXEC_SKILL_TOKEN_FILE)",
+    )
 
 
 def security_config(args: argparse.Namespace) -> SecurityConfig:
@@ -157,6 +176,8 @@ def security_config(args: argparse.Namespace) -> SecurityConfig:
         tls_client_ca=args.tls_client_ca,
         insecure=args.insecure,
         tokens=args.tokens,
-        skill_tls=SkillTls(args.skill_tls_ca, args.skill_tls_cert, args.skill_tls_key),
+        skill_tls=SkillTls(
+            args.skill_tls_ca, args.skill_tls_cert, args.skill_tls_key, args.skill_token_file
+        ),
         allow_skill_servers=tuple(args.allow_skill_server or args.env_allow_skill_servers),
     )

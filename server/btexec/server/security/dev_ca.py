@@ -28,7 +28,21 @@ SERVER_NAME = "btexec-server"
 # The executive's client identity; skill servers may require it (--allow-client-subject).
 CLIENT_NAME = "btexec-executive"
 DEFAULT_HOSTS = ("localhost", "127.0.0.1", "::1")
-FILES = ("ca.pem", "ca.key", "server.pem", "server.key", "client.pem", "client.key", "tokens")
+# Service tokens: the executive's shared token towards skill servers (executive.token; skill
+# servers keep its hash, executive.token.sha256), and the skill servers' own token for world
+# calls (skills.token, principal SKILLS_PRINCIPAL with the operator role in `tokens`).
+SERVICE_FILES = ("executive.token", "executive.token.sha256", "skills.token")
+SKILLS_PRINCIPAL = "dev-skills"
+FILES = (
+    "ca.pem",
+    "ca.key",
+    "server.pem",
+    "server.key",
+    "client.pem",
+    "client.key",
+    "tokens",
+    *SERVICE_FILES,
+)
 VALID_DAYS = 825
 
 
@@ -117,7 +131,8 @@ def _write(path: Path, data: bytes, private: bool) -> None:
 
 def write_kit(directory: Path, hosts: Iterable[str] = (), force: bool = False) -> Issued:
     """Writes ca.pem/ca.key, server.pem/server.key (SANs: localhost, 127.0.0.1, ::1 and
-    `hosts`), client.pem/client.key and `tokens` into `directory`; returns the tokens."""
+    `hosts`), client.pem/client.key, `tokens` and the SERVICE_FILES into `directory`;
+    returns the role tokens (the service tokens are only in their files)."""
     existing = [name for name in FILES if (directory / name).exists()]
     if existing and not force:
         raise DevCertsError(
@@ -156,10 +171,13 @@ def write_kit(directory: Path, hosts: Iterable[str] = (), force: bool = False) -
         CLIENT_NAME, ExtendedKeyUsageOID.CLIENT_AUTH, [CLIENT_NAME], ca_key, ca_name
     )
     tokens = {role: (f"dev-{role}", secrets.token_urlsafe(32)) for role in ROLES}
+    executive_token, skills_token = secrets.token_urlsafe(32), secrets.token_urlsafe(32)
     lines = [
         "# btexec tokens: ROLE PRINCIPAL SHA256HEX (the hex SHA-256 of the token, never the",
         "# token itself). Written by `btexec dev-certs`; edit, then SIGHUP the executive.",
         *(f"{role} {name} {token_digest(token)}" for role, (name, token) in tokens.items()),
+        "# the skill servers' own principal, for world calls (skills.token)",
+        f"operator {SKILLS_PRINCIPAL} {token_digest(skills_token)}",
     ]
     try:
         _write(directory / "ca.pem", _pem(ca), private=False)
@@ -169,6 +187,10 @@ def write_kit(directory: Path, hosts: Iterable[str] = (), force: bool = False) -
         _write(directory / "client.pem", _pem(client), private=False)
         _write(directory / "client.key", _key_pem(client_key), private=True)
         _write(directory / "tokens", ("\n".join(lines) + "\n").encode(), private=True)
+        _write(directory / "executive.token", (executive_token + "\n").encode(), private=True)
+        digest = token_digest(executive_token) + "\n"
+        _write(directory / "executive.token.sha256", digest.encode(), private=True)
+        _write(directory / "skills.token", (skills_token + "\n").encode(), private=True)
     except OSError as error:
         raise DevCertsError(f"cannot write into {directory}: {error.strerror}") from None
     return Issued(directory, tokens)

@@ -103,3 +103,18 @@ def load_tokens(path: str) -> TokenTable:
         reason = getattr(error, "strerror", None) or str(error)
         raise TokenFileError(f"--tokens {path}: cannot read: {reason}") from None
     return parse_tokens(text, path)
+
+
+def read_token(path: str, flag: str) -> str:
+    """A token kept in a file (its first non-comment line), e.g. the one the executive
+    presents to skill servers; TokenFileError naming the flag and file, never the content."""
+    try:
+        text = Path(path).read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as error:
+        reason = getattr(error, "strerror", None) or str(error)
+        raise TokenFileError(f"{flag} {path}: cannot read: {reason}") from None
+    lines = [line.strip() for line in text.splitlines()]
+    token = next((line for line in lines if line and not line.startswith("#")), "")
+    if not token or any(c.isspace() for c in token):
+        raise TokenFileError(f"{flag} {path}: expected one token on its first line")
+    return token
