@@ -1,0 +1,74 @@
+"""`btexec web`: the browser frontend, its own process and a gRPC client of the executive."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import sys
+from pathlib import Path
+
+from btexec.client.credentials import CredentialsError
+from btexec.server.commands._common import (
+    EXIT_USAGE,
+    add_credential_flags,
+    credentials_from,
+)
+
+DEFAULT_LISTEN = "127.0.0.1:8080"
+
+
+def _address(text: str) -> tuple[str, int]:
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or int(port) > 65535:
+        raise argparse.ArgumentTypeError(f"must be HOST:PORT (port 0 picks one), got {text!r}")
+    return host.strip("[]"), int(port)
+
+
+def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+    parser: argparse.ArgumentParser = sub.add_parser(
+        "web",
+        help="serve the web frontend (a client of the executive)",
+        description="Serve the on-prem web frontend: operations, live trees, the world camera, "
+        "blackboards and controls. It is a gRPC client of the executive, like the CLI.",
+    )
+    parser.add_argument(
+        "--listen",
+        type=_address,
+        default=os.environ.get("BTEXEC_WEB_LISTEN", DEFAULT_LISTEN),
+        metavar="HOST:PORT",
+        help="where to serve HTTP (port 0 picks a free one; env BTEXEC_WEB_LISTEN; "
+        "default %(default)s, loopback only)",
+    )
+    parser.add_argument(
+        "--executive",
+        default=os.environ.get("BTEXEC_ADDRESS", "127.0.0.1:50051"),
+        metavar="HOST:PORT",
+        help="the executive (env BTEXEC_ADDRESS; default %(default)s)",
+    )
+    parser.add_argument(
+        "--examples",
+        default="examples/trees",
+        metavar="DIR",
+        help="folder of trees the skills page offers to start (default %(default)s)",
+    )
+    add_credential_flags(parser)
+    parser.set_defaults(handler=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    from btexec.server.web.serve import serve  # starlette and uvicorn only for this command
+
+    host, port = args.listen if isinstance(args.listen, tuple) else _address(args.listen)
+    examples = Path(args.examples).resolve()
+    try:
+        credentials = credentials_from(args)
+        return asyncio.run(
+            serve(host, port, args.executive, credentials, examples if examples.is_dir() else None)
+        )
+    except CredentialsError as error:
+        print(f"btexec web: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as error:
+        print(f"btexec web: cannot listen on {host}:{port}: {error.strerror}", file=sys.stderr)
+        return EXIT_USAGE

@@ -1,0 +1,72 @@
+"""Running the app on uvicorn: bind first (so port 0 is known), say where once serving,
+stop on SIGINT/SIGTERM (uvicorn's own handlers) with a short grace for open streams."""
+
+from __future__ import annotations
+
+import asyncio
+import socket
+from pathlib import Path
+
+import uvicorn
+from btexec.client.credentials import Credentials
+from btexec.server.web.app import build_app
+from btexec.server.web.gateway import Gateway
+
+# Open SSE streams never end by themselves: a stop waits this long for them, then closes them.
+SHUTDOWN_GRACE = 1
+
+
+class _Server(uvicorn.Server):
+    """uvicorn's server, telling when it has started (to print the ready line then)."""
+
+    def __init__(self, config: uvicorn.Config) -> None:
+        super().__init__(config)
+        self.ready = asyncio.Event()
+
+    async def startup(self, sockets: list[socket.socket] | None = None) -> None:
+        await super().startup(sockets)
+        self.ready.set()
+
+
+def _bind(host: str, port: int) -> socket.socket:
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    sock.bind((host, port))
+    sock.listen(128)
+    sock.setblocking(False)
+    return sock
+
+
+def url_of(sock: socket.socket) -> str:
+    host, port = sock.getsockname()[:2]
+    shown = f"[{host}]" if ":" in host else host
+    return f"http://{shown}:{port}"
+
+
+async def serve(
+    host: str, port: int, executive: str, credentials: Credentials, examples: Path | None
+) -> int:
+    gateway = Gateway(executive, credentials)
+    sock = _bind(host, port)
+    config = uvicorn.Config(
+        build_app(gateway, examples),
+        log_level="warning",
+        access_log=False,
+        timeout_graceful_shutdown=SHUTDOWN_GRACE,
+        lifespan="off",
+    )
+    server = _Server(config)
+    task = asyncio.create_task(server.serve(sockets=[sock]))
+    ready = asyncio.create_task(server.ready.wait())
+    await asyncio.wait({task, ready}, return_when=asyncio.FIRST_COMPLETED)
+    ready.cancel()
+    if server.started:
+        print(f"btexec web listening on {url_of(sock)}", flush=True)
+    try:
+        await task
+    finally:
+        await gateway.close()
+        sock.close()
+    print("btexec web stopped", flush=True)
+    return 0 if server.started else 1

@@ -1,0 +1,340 @@
+// The operation page: the tree live over SSE (Last-Event-ID resumes a dropped stream exactly),
+// node details, the blackboard, the world camera, controls and a replay timeline.
+import { api, badge, duration, el, post, session, time } from "/static/common.js";
+import { Graph, keyOf } from "/static/graph.js";
+
+const id = decodeURIComponent(location.pathname.split("/").pop());
+const main = document.getElementById("operation");
+const probe = (window.__btexec = { latencies: [], frames: 0, renderMs: null, events: 0 });
+
+let op = null;            // the operation as first loaded
+let graph = null;
+const live = new Map();   // node key -> state now
+const history = new Map(); // node key -> [{sequence, state, time, reason, message}]
+const events = [];        // every event seen, in order
+const initial = new Map(); // node key -> state before the first event of this execution
+let snapshotSequence = 0; // events up to here are already in the loaded tree
+let replayAt = null;      // null: live; else how many events the view shows
+let selected = null;
+let operationState = "";
+let source = null;
+
+const CONTROLS = {
+  start: ["ACCEPTED"],
+  suspend: ["RUNNING"],
+  resume: ["SUSPENDED"],
+  cancel: ["RUNNING", "SUSPENDED"],
+  rerun: ["SUCCEEDED", "FAILED", "CANCELED"],
+};
+
+function setOperationState(state) {
+  operationState = state;
+  main.dataset.operationState = state;
+  document.getElementById("op-state").replaceChildren(badge(state));
+  for (const [action, states] of Object.entries(CONTROLS)) {
+    document.getElementById(`btn-${action}`).disabled = !states.includes(state);
+  }
+}
+
+function nodeDuration(key, upTo = Infinity) {
+  const changes = (history.get(key) || []).filter((c) => c.sequence <= upTo);
+  const start = changes.find((c) => c.state === "RUNNING" || c.state === "SELECTED");
+  if (!start) return "";
+  const end = [...changes].reverse().find((c) => ["SUCCEEDED", "FAILED", "CANCELED"].includes(c.state));
+  if (!end) return upTo === Infinity ? "…" : "";
+  return duration(end.time - start.time);
+}
+
+function durations(upTo = Infinity) {
+  const map = new Map();
+  for (const key of history.keys()) map.set(key, nodeDuration(key, upTo));
+  return map;
+}
+
+function record(event) {
+  const key = keyOf(event.tree_id, event.node_id);
+  if (!initial.has(key)) initial.set(key, event.old_state);
+  if (!history.has(key)) history.set(key, []);
+  history.get(key).push({
+    sequence: event.sequence, state: event.new_state, time: event.time,
+    reason: event.failure_reason, message: event.failure_message,
+  });
+  return key;
+}
+
+function onEvent(event) {
+  events.push(event);
+  probe.events = events.length;
+  if (event.operation_state) {
+    if (event.sequence > snapshotSequence) setOperationState(event.operation_state);
+  } else if (event.tree_id || event.node_id) {
+    const key = record(event);
+    if (event.sequence > snapshotSequence) {
+      live.set(key, event.new_state);
+      if (replayAt === null) {
+        graph.update(key, event.new_state, nodeDuration(key));
+        if (event.time) probe.latencies.push(Date.now() - event.time);
+      }
+    }
+    if (selected && keyOf(selected.tree_id, selected.node_id) === key) showDetails(selected);
+  }
+  if (event.blackboard && replayAt === null) renderBlackboardLive();
+  else if (replayAt === null && event.sequence > snapshotSequence) refreshBlackboardSoon();
+  updateTimeline();
+}
+
+function listen(after) {
+  source?.close();
+  const status = document.getElementById("stream-status");
+  source = new EventSource(`/api/operations/${id}/events?after=${after}`);
+  source.onopen = () => { status.textContent = "live"; };
+  source.onmessage = (message) => {
+    const sequence = Number(message.lastEventId);
+    if (events.length && sequence <= events[events.length - 1].sequence) return; // seen
+    onEvent(JSON.parse(message.data));
+  };
+  source.addEventListener("end", () => {
+    source.close();
+    status.textContent = "run ended";
+    refreshOperation();
+  });
+  source.addEventListener("failure", (message) => {
+    source.close();
+    status.textContent = `stream: ${JSON.parse(message.data).error}`;
+  });
+  source.onerror = () => { status.textContent = "reconnecting…"; };
+}
+
+async function refreshOperation() {
+  try {
+    const fresh = await api(`/api/operations/${id}`);
+    setOperationState(fresh.state);
+    showSummary(fresh);
+    refreshBlackboard();
+  } catch (error) {
+    document.getElementById("stream-status").textContent = error.message;
+  }
+}
+
+function showSummary(current) {
+  document.getElementById("title").textContent = `${current.tree_name || "tree"} · ${current.id}`;
+  const parts = [`execution ${current.execution}`];
+  if (current.creator) parts.push(`by ${current.creator}`);
+  if (current.start_time) parts.push(`started ${time(current.start_time)}`);
+  if (current.duration_ms !== null) parts.push(`took ${duration(current.duration_ms)}`);
+  document.getElementById("summary").textContent = parts.join(" · ");
+  const failure = current.failure;
+  document.getElementById("failure").textContent = failure
+    ? `${failure.node ? failure.node + " " : ""}${failure.reason ? "(" + failure.reason + "): " : ""}${failure.node_message || failure.message}`
+    : "";
+}
+
+function showDetails(node) {
+  selected = node;
+  const key = keyOf(node.tree_id, node.node_id);
+  const box = document.getElementById("details");
+  const rows = [["kind", node.kind], ["tree", node.tree_id], ["node id", String(node.node_id)]];
+  if (node.guard) rows.push(["condition", node.guard]);
+  if (node.skill) rows.push(["skill", node.skill]);
+  if (node.result_key) rows.push(["result key", node.result_key]);
+  if (node.timeout_s !== undefined) rows.push(["timeout", `${node.timeout_s} s`]);
+  const list = el("dl", {});
+  for (const [term, value] of rows) list.append(el("dt", { text: term }), el("dd", { text: value }));
+  const state = replayAt === null ? live.get(key) ?? node.state : stateAt(replayAt).get(key);
+  list.append(el("dt", { text: "state" }), el("dd", {}, badge(state ?? node.state)));
+  const parts = [el("h2", { text: node.name }), list];
+  if (node.parameters) parts.push(el("h2", { text: "Parameters" }), el("pre", { text: JSON.stringify(node.parameters, null, 2) }));
+  if (node.assignments?.length) {
+    parts.push(el("h2", { text: "Assignments" }),
+      el("pre", { text: node.assignments.map((a) => `${a.path} = ${a.cel}`).join("\n") }));
+  }
+  const changes = history.get(key) || [];
+  const table = el("table", {}, el("tr", {}, el("th", { text: "#" }), el("th", { text: "state" }), el("th", { text: "time" })));
+  let failure = node.failure_reason ? `${node.failure_reason}: ${node.failure_message}` : "";
+  for (const change of changes) {
+    table.append(el("tr", {}, el("td", { text: String(change.sequence) }), el("td", {}, badge(change.state)),
+      el("td", { text: change.time ? new Date(change.time).toISOString().slice(11, 23) : "" })));
+    if (change.reason) failure = `${change.reason}: ${change.message}`;
+  }
+  parts.push(el("h2", { text: "State changes" }), table);
+  if (failure) parts.push(el("h2", { text: "Failure" }), el("pre", { class: "error", text: failure }));
+  box.replaceChildren(...parts);
+}
+
+// ---- replay ----
+function stateAt(count) {
+  const states = new Map();
+  for (const node of op.nodes) {
+    const key = keyOf(node.tree_id, node.node_id);
+    states.set(key, initial.has(key) ? initial.get(key) : node.state);
+  }
+  for (let i = 0; i < count; i++) {
+    const event = events[i];
+    if (!event.operation_state) states.set(keyOf(event.tree_id, event.node_id), event.new_state);
+  }
+  return states;
+}
+
+function operationStateAt(count) {
+  for (let i = count - 1; i >= 0; i--) if (events[i].operation_state) return events[i].operation_state;
+  return "ACCEPTED";
+}
+
+function blackboardAt(count) {
+  const board = new Map();
+  for (let i = 0; i < count; i++) {
+    const write = events[i].blackboard;
+    if (!write) continue;
+    if (write.deleted) board.delete(write.key);
+    else board.set(write.key, write);
+  }
+  return board;
+}
+
+function updateTimeline() {
+  const slider = document.getElementById("replay");
+  slider.max = String(events.length);
+  if (replayAt === null) slider.value = String(events.length);
+  const label = document.getElementById("replay-label");
+  if (replayAt === null) {
+    label.textContent = `live · ${events.length} events`;
+  }
+}
+
+function showReplay(count) {
+  replayAt = count >= events.length ? null : count;
+  document.getElementById("live").disabled = replayAt === null;
+  const label = document.getElementById("replay-label");
+  if (replayAt === null) {
+    graph.render(live, durations());
+    main.dataset.replaySequence = "";
+    renderBlackboardLive();
+    updateTimeline();
+    return;
+  }
+  const last = events[count - 1];
+  const upTo = last ? last.sequence : 0;
+  main.dataset.replaySequence = String(upTo);
+  label.textContent = last
+    ? `event ${count} of ${events.length} · #${last.sequence} ${last.node_name || "operation"} → ${last.operation_state || last.new_state} · ${new Date(last.time).toISOString().slice(11, 23)}`
+    : `before the first event · ${operationStateAt(0)}`;
+  graph.render(stateAt(count), durations(upTo));
+  renderBlackboardReplay(count);
+}
+
+// ---- blackboard ----
+let liveBoard = [];
+let boardTimer = null;
+
+function refreshBlackboardSoon() {
+  if (boardTimer) return;
+  boardTimer = setTimeout(() => { boardTimer = null; refreshBlackboard(); }, 200);
+}
+
+async function refreshBlackboard() {
+  try {
+    liveBoard = await api(`/api/operations/${id}/blackboard`);
+  } catch (error) {
+    liveBoard = [];
+  }
+  if (replayAt === null) renderBlackboardLive();
+}
+
+function boardTable(entries) {
+  if (!entries.length) return el("p", { class: "muted", text: "empty" });
+  const table = el("table", {}, el("tr", {}, el("th", { text: "key" }), el("th", { text: "type" }), el("th", { text: "value" })));
+  for (const entry of entries) {
+    table.append(el("tr", { "data-key": entry.key }, el("td", { text: entry.key }), el("td", { text: entry.type }),
+      el("td", {}, el("pre", { text: JSON.stringify(entry.value, null, 1) }))));
+  }
+  return table;
+}
+
+function renderBlackboardLive() {
+  document.getElementById("bb-mode").textContent = "(live)";
+  document.getElementById("bb-body").replaceChildren(boardTable(liveBoard));
+}
+
+function renderBlackboardReplay(count) {
+  const recorded = events.some((e) => e.blackboard);
+  document.getElementById("bb-mode").textContent = "(at the selected event)";
+  document.getElementById("bb-body").replaceChildren(recorded
+    ? boardTable([...blackboardAt(count).values()])
+    : el("p", { class: "muted", text: "This executive does not record blackboard writes in its events, so the blackboard cannot be replayed." }));
+}
+
+// ---- world ----
+function startWorld() {
+  const image = document.getElementById("camera");
+  const objects = document.getElementById("objects");
+  let failures = 0;
+  function next() {
+    if (document.visibilityState !== "visible") { setTimeout(next, 500); return; }
+    const started = performance.now();
+    image.onload = () => { probe.frames++; failures = 0; setTimeout(next, Math.max(0, 120 - (performance.now() - started))); };
+    image.onerror = () => { failures++; image.alt = "no world camera (the executive serves no WorldService)"; setTimeout(next, Math.min(5000, 500 * failures)); };
+    image.src = `/api/world/snapshot.png?t=${Date.now()}`;
+  }
+  async function poses() {
+    if (document.visibilityState === "visible") {
+      try {
+        const list = await api("/api/world/objects");
+        objects.replaceChildren(el("table", {}, el("tr", {}, el("th", { text: "object" }), el("th", { text: "x, y, z (m)" }), el("th", { text: "" })),
+          ...list.map((o) => el("tr", {}, el("td", { text: o.name }),
+            el("td", { text: ["x", "y", "z"].map((a) => (o.pose?.[a] ?? 0).toFixed(3)).join(", ") }),
+            el("td", { text: o.held ? "held" : o.in_tray ? "in tray" : "" })))));
+      } catch (error) {
+        objects.textContent = "";
+        setTimeout(poses, 5000);
+        return;
+      }
+    }
+    setTimeout(poses, 400);
+  }
+  next();
+  poses();
+}
+
+// ---- controls ----
+for (const button of document.querySelectorAll("button[data-action]")) {
+  button.addEventListener("click", async () => {
+    const message = document.getElementById("control-error");
+    message.textContent = "";
+    try {
+      const answer = await post(`/api/operations/${id}/${button.dataset.action}`);
+      if (button.dataset.action === "rerun" || button.dataset.action === "start") location.reload();
+      else setOperationState(answer.state);
+    } catch (error) {
+      message.textContent = error.message;
+    }
+  });
+}
+
+document.getElementById("replay").addEventListener("input", (event) => showReplay(Number(event.target.value)));
+document.getElementById("live").addEventListener("click", () => showReplay(events.length));
+
+async function load() {
+  const info = await session();
+  if (!info.signed_in) return;
+  try {
+    op = await api(`/api/operations/${id}`);
+  } catch (error) {
+    document.getElementById("failure").textContent = error.message;
+    return;
+  }
+  snapshotSequence = op.last_sequence;
+  setOperationState(op.state);
+  showSummary(op);
+  const started = performance.now();
+  graph = new Graph(document.getElementById("graph"), op.nodes, showDetails);
+  graph.onRelayout = () => graph.render(replayAt === null ? live : stateAt(replayAt), durations());
+  for (const node of op.nodes) live.set(keyOf(node.tree_id, node.node_id), node.state);
+  graph.render(live, new Map());
+  probe.renderMs = performance.now() - started;
+  main.dataset.ready = "true";
+  refreshBlackboard();
+  startWorld();
+  listen(0);
+}
+
+load();
