@@ -18,6 +18,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 import grpc
+from btexec.server.security import allowlist
 from btexec.server.security.dialing import dial
 from btexec.server.skill_errors import (
     InvalidSkillServerAddress,
@@ -166,7 +167,16 @@ def _change(old: Mapping[str, skill_pb2.Skill], new: Sequence[skill_pb2.Skill]) 
 
 def check_address(address: str, allow_zero: bool = False) -> str:
     """`address` if it is HOST:PORT with a port in 1..65535 (0 too when listening, where it
-    picks a free port), else InvalidSkillServerAddress."""
+    picks a free port), else InvalidSkillServerAddress. A skill server address with a scheme
+    gRPC dials (unix:, unix-abstract:, ...) passes only when the allowlist names it exactly."""
+    scheme = "" if allow_zero else allowlist.scheme_of(address)
+    if scheme and allowlist.explicitly_allowed(address):
+        if scheme in allowlist.DIALABLE_SCHEMES:
+            return address
+        raise InvalidSkillServerAddress(
+            f"a skill server address must be HOST:PORT or use a scheme gRPC dials "
+            f"({', '.join(allowlist.DIALABLE_SCHEMES)}), got {quote(address)}"
+        )
     host, sep, port = address.rpartition(":")
     lowest = 0 if allow_zero else 1
     valid = sep and host and port.isdigit() and lowest <= int(port) <= 65535

@@ -170,6 +170,17 @@ def _split(address: str) -> tuple[str, int] | None:
     return host, int(port)
 
 
+# Address schemes gRPC dials; one of them is used only when listed exactly (explicitly_allowed).
+DIALABLE_SCHEMES = ("unix", "unix-abstract", "ipv4", "ipv6", "dns")
+
+
+def scheme_of(address: str) -> str:
+    """The scheme of a scheme address ('unix' of 'unix:/run/s.sock'), '' for HOST:PORT."""
+    if not _SCHEME.match(address) or _is_host_port(address) or address.startswith("["):
+        return ""
+    return address.split(":", 1)[0].lower()
+
+
 _current = Allowlist()
 
 
@@ -182,3 +193,10 @@ def configure(allowlist: Allowlist) -> None:
 def skill_server_refusal(address: str) -> str | None:
     """Why RegisterSkillServer may not dial `address` (None: it may)."""
     return _current.refusal(address)
+
+
+def explicitly_allowed(address: str) -> bool:
+    """True when `address` is a scheme address listed exactly in the allowlist in force
+    (`--allow-skill-server unix:/run/s.sock`, or a --skill-server address): the registry
+    then dials it as it is instead of requiring HOST:PORT."""
+    return bool(scheme_of(address)) and any(p.exact == address for p in _current.patterns)
