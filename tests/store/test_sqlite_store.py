@@ -282,7 +282,7 @@ def test_a_record_from_a_newer_btexec_is_refused(store: SqliteStore, path: Path)
     raw.execute("PRAGMA user_version = 99")
     raw.close()
     with pytest.raises(
-        StoreError, match=r"newer btexec \(record schema 99; this one knows up to 1"
+        StoreError, match=rf"newer btexec \(record schema 99; this one knows up to {schema.VERSION}"
     ):
         SqliteStore(path)
 

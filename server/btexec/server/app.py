@@ -12,6 +12,7 @@ from btexec.server.budget import BudgetLimits
 from btexec.server.compiler import DECODABLE_DEPTH, Limits
 from btexec.server.loop_lag import LoopLagMonitor
 from btexec.server.operations import OperationError, OperationManager, Retention
+from btexec.server.security.audit import AuditInterceptor, AuditLog
 from btexec.server.security.config import Security, SecurityConfig, SecurityError
 from btexec.server.services.blackboard_service import MAX_VALUE_BYTES, BlackboardService
 from btexec.server.services.executive_service import ExecutiveService
@@ -132,9 +133,11 @@ class Executive:
             # Age-based retention also applies to an idle executive.
             self._pruner = asyncio.create_task(self._prune_every(min(config.keep_seconds, 60.0)))
         receive = max_receive_bytes(config.limits.max_tree_bytes, MAX_VALUE_BYTES)
+        audit = AuditLog(store, manager.writer, config.keep_seconds)
         self.server = server = grpc.aio.server(
             options=[("grpc.max_receive_message_length", receive)],
             interceptors=[
+                AuditInterceptor(audit),  # first: it sees every refusal of those below
                 *security.interceptors(),
                 RequestSizeLimit(config.limits.max_tree_bytes),  # measures, then decodes
                 RequestDecoding(),
@@ -145,6 +148,7 @@ class Executive:
         blackboard_pb2_grpc.add_BlackboardServiceServicer_to_server(
             BlackboardService(manager), server
         )
+        from btexec.server.services.audit_service import add_audit_service
         from btexec.server.services.diagnostics_service import add_diagnostics_service
         from btexec.server.services.skill_registry_service import add_skill_registry_service
 
@@ -152,6 +156,7 @@ class Executive:
             executive_pb2.DESCRIPTOR.services_by_name["ExecutiveService"].full_name,
             blackboard_pb2.DESCRIPTOR.services_by_name["BlackboardService"].full_name,
             add_skill_registry_service(server, registry),
+            add_audit_service(server, store, audit),
             add_diagnostics_service(
                 server, manager, self.loop_lag, lambda: executive_service.watchers.total
             ),
@@ -215,7 +220,7 @@ class Executive:
             except OperationError as error:  # e.g. its skill server is no longer configured
                 log.warning("operation %s stays unstartable: %s", record.operation_id, error)
                 continue
-            manager.add(compiled, record.operation_id, record.create_time)
+            manager.add(compiled, record.operation_id, record.create_time, record.creator)
 
     async def _recover(self, store: Store) -> None:
         """Hook for the durable store: mark operations that were running as failed."""

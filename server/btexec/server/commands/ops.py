@@ -1,7 +1,9 @@
 """`btexec ops`: the operations, oldest first, with state, tree and times.
 
 Filters: --state (repeatable: running, succeeded, failed, ...), --tree (a
-substring of the tree's name), --limit (the newest N).
+substring of the tree's name), --mine (the operations your token created),
+--creator P (those principal P created), --limit (the newest N). The CREATOR
+column is the principal whose token created each one ('' when tokens are off).
 """
 
 from __future__ import annotations
@@ -32,7 +34,7 @@ STATES = [
 ]
 
 
-COLUMNS = ("operation", "state", "tree", "created", "started", "duration", "error")
+COLUMNS = ("operation", "state", "tree", "creator", "created", "started", "duration", "error")
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -45,6 +47,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help=f"only operations in this state (repeatable): {', '.join(STATES)}",
     )
     parser.add_argument("--tree", default="", help="only trees whose name contains this")
+    owner = parser.add_mutually_exclusive_group()
+    owner.add_argument(
+        "--mine", action="store_true", help="only the operations this command's token created"
+    )
+    owner.add_argument(
+        "--creator", default=None, metavar="P", help="only the operations principal P created"
+    )
     parser.add_argument("--limit", type=int, default=0, help="only the newest N")
     parser.add_argument("--json", action="store_true", help="one JSON object per operation")
 
@@ -61,15 +70,18 @@ def _states(given: list[str]) -> list[ex.OperationState.ValueType]:
 
 
 def _all(
-    client: Client, states: list[ex.OperationState.ValueType]
+    client: Client,
+    states: list[ex.OperationState.ValueType],
+    creator: str = "",
+    mine: bool = False,
 ) -> list[operations_pb2.Operation]:
     operations: list[operations_pb2.Operation] = []
     token = ""
     while True:
-        response = client.executive.ListOperations(
-            ex.ListOperationsRequest(states=states, page_size=500, page_token=token),
-            timeout=CALL_TIMEOUT,
+        request = ex.ListOperationsRequest(
+            states=states, page_size=500, page_token=token, creator=creator, mine=mine
         )
+        response = client.executive.ListOperations(request, timeout=CALL_TIMEOUT)
         operations += response.operations
         token = response.next_page_token
         if not token:
@@ -80,9 +92,11 @@ def handle(args: argparse.Namespace) -> int:
     if args.limit < 0:
         raise CommandError(f"--limit must be >= 0, got {args.limit}")
     states = _states(args.state)
+    if args.creator is not None and not args.creator.strip():
+        raise CommandError("--creator needs a principal's name (as in the token file)")
     client = Client.connect(args.address)
     try:
-        operations = _all(client, states)
+        operations = _all(client, states, (args.creator or "").strip(), args.mine)
     finally:
         client.close()
     rows = []
@@ -103,6 +117,7 @@ def handle(args: argparse.Namespace) -> int:
                 "operation": operation.name,
                 "state": operation_state_name(meta.state),
                 "tree": meta.behavior_tree.name,
+                "creator": meta.creator,
                 "created": timestamp_text(meta.create_time),
                 "started": timestamp_text(meta.start_time),
                 "ended": timestamp_text(meta.end_time),

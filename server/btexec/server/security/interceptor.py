@@ -22,6 +22,13 @@ log = logging.getLogger(__name__)
 current_principal: contextvars.ContextVar[Principal | None] = contextvars.ContextVar(
     "btexec_principal", default=None
 )
+# Who the call's token says it is, refused or not, for the audit (security/audit.py):
+# (name, role); ("unauthenticated", "") for a missing or unknown token; ("", "") without
+# tokens. Never the token.
+caller_identity: contextvars.ContextVar[tuple[str, str]] = contextvars.ContextVar(
+    "btexec_caller", default=("", "")
+)
+UNAUTHENTICATED = "unauthenticated"
 
 _BEARER = "bearer "
 Req = TypeVar("Req")
@@ -81,6 +88,7 @@ class TokenAuthenticator(grpc.aio.ServerInterceptor):
         token = _token(handler_call_details.invocation_metadata)
         principal = self._table.lookup(token) if token else None
         if principal is None:
+            caller_identity.set((UNAUTHENTICATED, ""))
             log.info("refused %s: %s token", method, "unknown" if token else "no")
             handler = await continuation(handler_call_details)
             return _refusal(
@@ -90,6 +98,7 @@ class TokenAuthenticator(grpc.aio.ServerInterceptor):
                 if not token
                 else "the token is not valid (unknown, or revoked)",
             )
+        caller_identity.set((principal.name, principal.role))
         handler = await continuation(handler_call_details)
         if not principal.has(needed):
             log.info(

@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 import grpc
 from btexec.server.events import RecordBroken, to_proto
 from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
+from btexec.server.services.debug_service import DebugHandlers, resume_with, start_with
 from btexec.server.services.errors import (
     abort,
     operation_id,
@@ -32,7 +33,7 @@ if TYPE_CHECKING:
 MAX_PAGE = 1000
 
 
-class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
+class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceServicer):
     def __init__(self, manager: OperationManager) -> None:
         self.manager = manager
         limits = manager.limits
@@ -81,7 +82,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
         self, request: ex.StartOperationRequest, context: Context
     ) -> operations_pb2.Operation:
         return await self._control(
-            request.name, "started", lambda ident: self.manager.start(ident, request.rerun)
+            request.name, "started", start_with(self.manager, request)
         )
 
     @translated
@@ -100,7 +101,7 @@ class ExecutiveService(executive_pb2_grpc.ExecutiveServiceServicer):
     async def ResumeOperation(
         self, request: ex.ResumeOperationRequest, context: Context
     ) -> operations_pb2.Operation:
-        return await self._control(request.name, "resumed", self.manager.resume)
+        return await self._control(request.name, "resumed", resume_with(self.manager, request))
 
     @translated
     async def GetOperation(

@@ -30,6 +30,7 @@ def record_message(record: OperationRecord) -> operations_pb2.Operation:
         end_time=_timestamp(record.end_time),
         last_sequence=record.last_sequence,
         execution=record.execution,
+        creator=record.creator,
     )
     message = operations_pb2.Operation(name=f"operations/{record.operation_id}")
     message.metadata.Pack(metadata)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 from btexec.server.events import EventRecord
 from btexec.v1 import behavior_tree_pb2, executive_pb2
@@ -33,6 +33,20 @@ class OperationRecord:
     last_sequence: int = 0
     failure: executive_pb2.NodeFailure | None = None
     blackboard_keys: list[str] = field(default_factory=list)
+    creator: str = ""  # the principal that created it; "" when tokens are off
+
+
+class AuditRecord(NamedTuple):
+    """One call that is not a read, as the audit keeps it (security/audit.py)."""
+
+    seq: int  # given by the store (0 before it is kept)
+    time: float  # Unix seconds, when the call ended
+    principal: str
+    role: str
+    rpc: str
+    operation: str
+    code: int  # a grpc status code number, 0 = OK
+    message: str
 
 
 class Store(Protocol):
@@ -54,9 +68,25 @@ class Store(Protocol):
     def get_operation(self, operation_id: str) -> OperationRecord | None: ...
 
     def list_operations(
-        self, states: Iterable[int] = (), limit: int = 100, after_id: str = ""
+        self,
+        states: Iterable[int] = (),
+        limit: int = 100,
+        after_id: str = "",
+        creator: str | None = None,
     ) -> list[OperationRecord]:
-        """Operations ordered by (create_time, id), after the given id."""
+        """Operations ordered by (create_time, id), after the given id (and only `creator`'s
+        when it is not None)."""
+
+    def append_audit(self, entries: Sequence[AuditRecord]) -> None:
+        """Keep these audit entries (their seq is given here), dropping beyond the bound."""
+
+    def audit_entries(
+        self, principal: str = "", since: float = 0.0, limit: int = 100, after_seq: int = 0
+    ) -> list[AuditRecord]:
+        """Audit entries by seq, after `after_seq`, of `principal` ('' = all), from `since`."""
+
+    def prune_audit(self, keep_seconds: float) -> None:
+        """Drop audit entries older than `keep_seconds` (--keep-for)."""
 
     def events(self, operation_id: str, after_sequence: int = 0) -> list[EventRecord]:
         """Events of "operations/{operation_id}" with a larger sequence, in order."""

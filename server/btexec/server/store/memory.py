@@ -4,6 +4,8 @@ Its history is bounded: each operation keeps its last MAX_EVENTS_PER_OPERATION e
 (older ones are dropped, so a watcher reading from further back starts at the oldest one
 kept). A Loop that runs for days, or a flood before its budget stops it, costs a bounded
 ~15 MB per operation, never the process. The SQLite store keeps everything.
+The audit keeps its last MAX_AUDIT_ENTRIES entries (a flood of refused calls costs a
+bounded ~3 MB).
 
 Events are kept as plain tuples: the garbage collector stops tracking those, while every
 EventRecord (a tuple subclass) it keeps scanning adds ~0.5 us to each full collection,
@@ -13,19 +15,21 @@ which at 100,000 kept events would hold the event loop for 50 ms.
 from __future__ import annotations
 
 import threading
+import time
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from itertools import islice
 from typing import Any
 
 from btexec.server.events import KEEP_IN_MEMORY, EventRecord
-from btexec.server.store.base import OperationRecord
+from btexec.server.store.base import AuditRecord, OperationRecord
 from google.protobuf import any_pb2
 
 SEQUENCE = EventRecord._fields.index("sequence")
 MAX_EVENTS_PER_OPERATION = 2 * KEEP_IN_MEMORY
 """Events kept per operation (100,000, ~150 bytes each): as many as an EventLog keeps in
 memory before it drops the oldest half, so what a log has dropped is still here to read."""
+MAX_AUDIT_ENTRIES = 10_000
 
 
 class MemoryStore:
@@ -34,6 +38,8 @@ class MemoryStore:
         self._operations: dict[str, OperationRecord] = {}
         self._events: dict[str, deque[tuple[Any, ...]]] = {}
         self._blackboards: dict[str, dict[str, any_pb2.Any]] = {}
+        self._audit: deque[AuditRecord] = deque(maxlen=MAX_AUDIT_ENTRIES)
+        self._audit_seq = 0
 
     def save_operation(self, record: OperationRecord) -> None:
         with self._lock:
@@ -64,7 +70,11 @@ class MemoryStore:
             return self._operations.get(operation_id)
 
     def list_operations(
-        self, states: Iterable[int] = (), limit: int = 100, after_id: str = ""
+        self,
+        states: Iterable[int] = (),
+        limit: int = 100,
+        after_id: str = "",
+        creator: str | None = None,
     ) -> list[OperationRecord]:
         wanted = set(states)
         with self._lock:
@@ -74,7 +84,36 @@ class MemoryStore:
         if after_id:
             ids = [r.operation_id for r in records]
             records = records[ids.index(after_id) + 1 :] if after_id in ids else []
-        return [r for r in records if not wanted or r.state in wanted][:limit]
+        return [
+            r
+            for r in records
+            if (not wanted or r.state in wanted) and (creator is None or r.creator == creator)
+        ][:limit]
+
+    def append_audit(self, entries: Sequence[AuditRecord]) -> None:
+        with self._lock:
+            for entry in entries:
+                self._audit_seq += 1
+                self._audit.append(entry._replace(seq=self._audit_seq))
+
+    def audit_entries(
+        self, principal: str = "", since: float = 0.0, limit: int = 100, after_seq: int = 0
+    ) -> list[AuditRecord]:
+        with self._lock:
+            kept = list(self._audit)
+        return [
+            e
+            for e in kept
+            if e.seq > after_seq and (not principal or e.principal == principal) and e.time >= since
+        ][:limit]
+
+    def prune_audit(self, keep_seconds: float) -> None:
+        if keep_seconds <= 0:
+            return
+        oldest = time.time() - keep_seconds
+        with self._lock:
+            while self._audit and self._audit[0].time < oldest:
+                self._audit.popleft()
 
     def events(self, operation_id: str, after_sequence: int = 0) -> list[EventRecord]:
         name = f"operations/{operation_id}"

@@ -21,6 +21,14 @@ Version 1:
   (bench/control_flow.py; the figures are in sqlite.py's docstring).
 - ``blackboards``: the blackboard of the last execution as it stood at the end
   (key, type URL, serialized value).
+
+Version 2 (issue 9: ownership and audit):
+
+- ``operations.creator``: the principal that created the operation ('' when
+  tokens are off, and for every operation of a version-1 file), indexed with
+  the creation order for `ListOperations(creator=...)`.
+- ``audit``: one row per call that is not a read (security/audit.py), ``seq``
+  an increasing integer key; bounded (sqlite.py: `AUDIT_KEEP`, and --keep-for).
 """
 
 from __future__ import annotations
@@ -30,7 +38,7 @@ from collections.abc import Callable
 from sqlite_utils import Database
 
 APPLICATION_ID = 0x62746578  # "btex"
-VERSION = 1
+VERSION = 2
 EVENTS_FORMAT = 1
 """event_batches.format: 1 = pickle (protocol 5) of the flat field list (event_batches.FIELDS)."""
 
@@ -52,13 +60,16 @@ def create(db: Database) -> None:
             "failure_message": str,
             "failure": bytes,
             "blackboard_keys": str,
+            "creator": str,
         },
         pk="id",
-        not_null={"tree", "state", "create_time", "execution", "last_sequence"},
+        not_null={"tree", "state", "create_time", "execution", "last_sequence", "creator"},
+        defaults={"creator": ""},
         strict=True,
     )
     db.table("operations").create_index(["create_time", "id"], index_name="operations_by_time")
     db.table("operations").create_index(["state"], index_name="operations_by_state")
+    _creator_index(db)
     db.table("event_batches").create(
         {
             "operation_id": str,
@@ -84,11 +95,45 @@ def create(db: Database) -> None:
         not_null={"execution", "type_url", "value"},
         strict=True,
     )
+    _create_audit(db)
+
+
+def _creator_index(db: Database) -> None:
+    db.table("operations").create_index(
+        ["creator", "create_time", "id"], index_name="operations_by_creator"
+    )
+
+
+def _create_audit(db: Database) -> None:
+    db.table("audit").create(
+        {
+            "seq": int,
+            "time": float,
+            "principal": str,
+            "role": str,
+            "rpc": str,
+            "operation": str,
+            "code": int,
+            "message": str,
+        },
+        pk="seq",
+        not_null={"time", "principal", "role", "rpc", "operation", "code", "message"},
+        strict=True,
+    )
+    db.table("audit").create_index(["principal", "seq"], index_name="audit_by_principal")
+    db.table("audit").create_index(["time"], index_name="audit_by_time")
+
+
+def _to_2(db: Database) -> None:
+    """A version-1 file: its operations get creator '' (created before there were owners)."""
+    db.execute("ALTER TABLE operations ADD COLUMN creator TEXT NOT NULL DEFAULT ''")
+    _creator_index(db)
+    _create_audit(db)
 
 
 Migration = Callable[[Database], None]
 
-MIGRATIONS: dict[int, Migration] = {}
+MIGRATIONS: dict[int, Migration] = {1: _to_2}
 """MIGRATIONS[n] brings a file from version n to n + 1 (runs inside one transaction)."""
 
-TABLES = frozenset({"operations", "event_batches", "blackboards"})
+TABLES = frozenset({"operations", "event_batches", "blackboards", "audit"})

@@ -66,7 +66,7 @@ from typing import Any, Concatenate, ParamSpec, TypeVar
 
 from btexec.server.events import EventRecord
 from btexec.server.store import file_lock, opening, schema
-from btexec.server.store.base import OperationRecord
+from btexec.server.store.base import AuditRecord, OperationRecord
 from btexec.server.store.errors import StoreError
 from btexec.server.store.event_batches import (
     FIELDS,
@@ -116,6 +116,10 @@ RESTARTED = behavior_tree_pb2.FAILURE_REASON_EXECUTIVE_RESTARTED
 RESTARTED_MESSAGE = "executive restarted"
 COMMIT_OVERHEAD = 3 * 4096
 """What a commit adds to the WAL beyond its rows (index, table and header pages)."""
+AUDIT_KEEP = 1_000_000
+"""Audit entries kept (about 150 bytes each: ~150 MB at most); older ones are dropped, so a
+flood of refused calls cannot fill the disk. --keep-for also drops entries older than it."""
+AUDIT_TRIM_EVERY = 1000  # appended entries between two trims to AUDIT_KEEP
 
 log = logging.getLogger(__name__)
 P = ParamSpec("P")
@@ -162,6 +166,7 @@ class SqliteStore:
         self._late_trees: dict[str, behavior_tree_pb2.BehaviorTree] = {}  # final, not yet
         self._late_ready: set[str] = set()  # of those, the ones whose last events are in
         self._last_sequence: dict[str, int] = {}
+        self._audit_appended = 0
         self._closed = False
         self._lock_file = file_lock.lock(self.path)
         try:
@@ -571,7 +576,11 @@ class SqliteStore:
         return record_from_row(self.path, rows[0]) if rows else None
 
     def list_operations(
-        self, states: Iterable[int] = (), limit: int = 100, after_id: str = ""
+        self,
+        states: Iterable[int] = (),
+        limit: int = 100,
+        after_id: str = "",
+        creator: str | None = None,
     ) -> list[OperationRecord]:
         wanted = sorted(set(states))
         conditions = []
@@ -579,6 +588,9 @@ class SqliteStore:
         if wanted:
             conditions.append(f"state IN ({', '.join('?' * len(wanted))})")
             parameters += wanted
+        if creator is not None:
+            conditions.append("creator = ?")
+            parameters.append(creator)
         if after_id:
             conditions.append(
                 "(create_time, id) > (SELECT create_time, id FROM operations WHERE id = ?)"
@@ -593,6 +605,57 @@ class SqliteStore:
             limit=limit,
         )
         return [record_from_row(self.path, row) for row in rows]
+
+    @_serialized
+    def append_audit(self, entries: Sequence[AuditRecord]) -> None:
+        """One transaction for the entries (their seq is the table's); every AUDIT_TRIM_EVERY
+        entries, those beyond the newest AUDIT_KEEP go (a range delete on the key)."""
+        if not entries:
+            return
+        rows = [entry[1:] for entry in entries]
+        self._audit_appended += len(entries)
+        trim = self._audit_appended >= AUDIT_TRIM_EVERY
+        with self._writing("audit entries", sum(len(str(row)) for row in rows)) as db:
+            db.conn.executemany(
+                "INSERT INTO audit (time, principal, role, rpc, operation, code, message) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?)",
+                rows,
+            )
+            if trim:
+                db.execute(
+                    "DELETE FROM audit WHERE seq <= (SELECT max(seq) FROM audit) - ?",
+                    [AUDIT_KEEP],
+                )
+        if trim:
+            self._audit_appended = 0
+
+    @_serialized
+    def prune_audit(self, keep_seconds: float) -> None:
+        if keep_seconds <= 0:
+            return
+        with self._writing("the pruning of audit entries") as db:
+            db.execute("DELETE FROM audit WHERE time < ?", [time.time() - keep_seconds])
+
+    def audit_entries(
+        self, principal: str = "", since: float = 0.0, limit: int = 100, after_seq: int = 0
+    ) -> list[AuditRecord]:
+        conditions = ["seq > ?"]
+        parameters: list[Any] = [after_seq]
+        if principal:
+            conditions.append("principal = ?")
+            parameters.append(principal)
+        if since:
+            conditions.append("time >= ?")
+            parameters.append(since)
+        rows = self._read(
+            "audit",
+            "the audit entries",
+            where=" AND ".join(conditions),
+            where_args=parameters,
+            order_by="seq",
+            limit=limit,
+        )
+        return [AuditRecord(**row) for row in rows]
 
     def events(self, operation_id: str, after_sequence: int = 0) -> list[EventRecord]:
         rows = self._read(
@@ -705,6 +768,7 @@ class _RowWrite:
             "last_sequence": record.last_sequence,
             **_failure_columns(record.failure),
             "blackboard_keys": json.dumps(record.blackboard_keys),
+            "creator": record.creator,
         }
         if self.unchanged or self.late:  # sqlite-utils' update() would read the whole row
             columns = [column for column in row if column != "id"]

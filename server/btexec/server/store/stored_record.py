@@ -75,4 +75,5 @@ def record_from_row(path: str, row: Mapping[str, Any]) -> OperationRecord:
         last_sequence=row["last_sequence"],
         failure=failure,
         blackboard_keys=list(keys),
+        creator=row.get("creator") or "",
     )
