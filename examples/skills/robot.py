@@ -6,17 +6,29 @@ Each skill reaches the world named in its call's context (the executive passes i
 WorldService, or the one it was pointed at). Moves are bounded by the world's step budget and
 fail with the world's reason (unreachable pose, budget exhausted); cancelling a skill cancels
 its world call, which stops the arm where it is.
+
+Error codes (declared, so `btexec skills` and the client's help list them; a tree recovers by
+them, docs/recovery.md): GRIPPER_JAMMED 2101 (grasp, release), OBJECT_NOT_FOUND 2202
+(estimate_pose), MOTION_BLOCKED 2303 (moves refused by the world: motion disabled, input 0
+safety_ok off), BAD_PARAMETERS 2. Other world failures keep their gRPC status number.
+
+Fault drills: started with --fault-injection the server also offers `inject_fault` (a Struct
+{skill, code, times}): the next `times` calls of that skill fail with that declared code.
 """
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import math
+import sys
 from pathlib import Path
+from typing import Any
 
+import grpc
 from btexec.examples.v1 import robot_pb2
-from btexec.skills import SkillContext, SkillError, main, skill
-from btexec.skills.world_client import time_left, world_for
+from btexec.skills import ErrorCode, SkillContext, SkillError, main, skill
+from btexec.skills.world_client import WorldCallError, time_left, world_for
 from btexec.v1 import world_pb2
 from google.protobuf import empty_pb2, struct_pb2
 
@@ -27,8 +39,50 @@ NAMED_POSES: dict[str, tuple[float, ...]] = {
     "survey": (-0.0649, -0.0448, -0.0893, -1.3457, -0.0042, 1.3009, 0.6302),
 }
 
-# Skill error codes of this server (a world failure carries its gRPC status number instead).
+# Skill error codes of this server (another world failure carries its gRPC status number).
 BAD_PARAMETERS = 2
+BAD_PARAMETERS_ERROR = ErrorCode(
+    BAD_PARAMETERS, "BAD_PARAMETERS", "The parameters are missing or invalid."
+)
+GRIPPER_JAMMED = ErrorCode(
+    2101,
+    "GRIPPER_JAMMED",
+    "The gripper jaws stuck and did not reach their position; open the gripper and re-home "
+    "the arm, then try again.",
+)
+OBJECT_NOT_FOUND = ErrorCode(
+    2202,
+    "OBJECT_NOT_FOUND",
+    "The camera did not find the object; move to the survey pose and look again.",
+)
+MOTION_BLOCKED = ErrorCode(
+    2303,
+    "MOTION_BLOCKED",
+    "The world refused the move: robot motion is disabled or input 0 (safety_ok) is off; "
+    "clear it (enable_motion) before moving.",
+)
+MOVE_ERRORS = (MOTION_BLOCKED, BAD_PARAMETERS_ERROR)
+
+# Armed faults (--fault-injection): skill name -> codes its next calls fail with.
+_faults: dict[str, list[int]] = {}
+
+
+def _injected(name: str) -> None:
+    """Raise the next fault armed for this skill, if any."""
+    armed = _faults.get(name)
+    if armed:
+        code = armed.pop(0)
+        raise SkillError(f"injected fault {code} in {name}", code)
+
+
+async def _moving(call: Any) -> Any:
+    """A world move; a move the world refuses (motion disabled, safety off) is MOTION_BLOCKED."""
+    try:
+        return await call
+    except WorldCallError as error:
+        if error.status == grpc.StatusCode.FAILED_PRECONDITION:
+            raise MOTION_BLOCKED(error.message) from None
+        raise
 
 
 def yaw_of(q: world_pb2.Quaternion) -> float:
@@ -46,11 +100,12 @@ def top_down(yaw: float) -> world_pb2.Quaternion:
     return world_pb2.Quaternion(x=math.cos(yaw / 2), y=math.sin(yaw / 2), z=0.0, w=0.0)
 
 
-@skill(parameters=robot_pb2.MoveToPoseParams, returns=robot_pb2.MoveResult)
+@skill(parameters=robot_pb2.MoveToPoseParams, returns=robot_pb2.MoveResult, errors=MOVE_ERRORS)
 async def move_to_pose(
     params: robot_pb2.MoveToPoseParams, context: SkillContext
 ) -> robot_pb2.MoveResult:
     """Moves the gripper to a pose (plus offset_z), pointing down and aligned with its yaw."""
+    _injected("move_to_pose")
     if not params.HasField("pose"):
         raise SkillError("move_to_pose needs a pose", code=BAD_PARAMETERS)
     target = world_pb2.Pose()
@@ -58,23 +113,26 @@ async def move_to_pose(
     target.z += params.offset_z
     if not params.exact_orientation:
         target.orientation.CopyFrom(top_down(yaw_of(params.pose.orientation)))
-    moved = await world_for(context).move_to(
-        target,
-        tolerance=params.tolerance,
-        max_steps=params.max_steps,
-        speed=params.speed,
-        timeout=time_left(context),
+    moved = await _moving(
+        world_for(context).move_to(
+            target,
+            tolerance=params.tolerance,
+            max_steps=params.max_steps,
+            speed=params.speed,
+            timeout=time_left(context),
+        )
     )
     return robot_pb2.MoveResult(
         end_effector=moved.state.end_effector, steps=moved.steps, error=moved.position_error
     )
 
 
-@skill(parameters=robot_pb2.MoveJointsParams, returns=robot_pb2.MoveResult)
+@skill(parameters=robot_pb2.MoveJointsParams, returns=robot_pb2.MoveResult, errors=MOVE_ERRORS)
 async def move_joints(
     params: robot_pb2.MoveJointsParams, context: SkillContext
 ) -> robot_pb2.MoveResult:
     """Moves the arm to seven joint positions, or to a named pose ("home", "survey")."""
+    _injected("move_joints")
     if params.positions:
         positions: tuple[float, ...] = tuple(params.positions)
     elif params.named_pose:
@@ -86,30 +144,34 @@ async def move_joints(
         positions = NAMED_POSES[params.named_pose]
     else:
         raise SkillError("move_joints needs positions or a named_pose", code=BAD_PARAMETERS)
-    moved = await world_for(context).move_joints(
-        positions,
-        tolerance=params.tolerance,
-        max_steps=params.max_steps,
-        speed=params.speed,
-        timeout=time_left(context),
+    moved = await _moving(
+        world_for(context).move_joints(
+            positions,
+            tolerance=params.tolerance,
+            max_steps=params.max_steps,
+            speed=params.speed,
+            timeout=time_left(context),
+        )
     )
     return robot_pb2.MoveResult(
         end_effector=moved.state.end_effector, steps=moved.steps, error=moved.orientation_error
     )
 
 
-@skill(parameters=robot_pb2.GraspParams, returns=robot_pb2.GraspResult)
+@skill(parameters=robot_pb2.GraspParams, returns=robot_pb2.GraspResult, errors=[GRIPPER_JAMMED])
 async def grasp(params: robot_pb2.GraspParams, context: SkillContext) -> robot_pb2.GraspResult:
     """Closes the gripper; fails if nothing is between the fingers."""
+    _injected("grasp")
     grasped = await world_for(context).grasp(params.force, timeout=time_left(context))
     return robot_pb2.GraspResult(object=grasped.object.name, object_pose=grasped.object.pose)
 
 
-@skill(parameters=robot_pb2.ReleaseParams, returns=robot_pb2.ReleaseResult)
+@skill(parameters=robot_pb2.ReleaseParams, returns=robot_pb2.ReleaseResult, errors=[GRIPPER_JAMMED])
 async def release(
     params: robot_pb2.ReleaseParams, context: SkillContext
 ) -> robot_pb2.ReleaseResult:
     """Opens the gripper; the held object drops and settles."""
+    _injected("release")
     released = await world_for(context).release(timeout=time_left(context))
     return robot_pb2.ReleaseResult(
         object=released.object.name,
@@ -118,11 +180,16 @@ async def release(
     )
 
 
-@skill(parameters=robot_pb2.ObjectPoseParams, returns=robot_pb2.ObjectPoseEstimate)
+@skill(
+    parameters=robot_pb2.ObjectPoseParams,
+    returns=robot_pb2.ObjectPoseEstimate,
+    errors=[OBJECT_NOT_FOUND, BAD_PARAMETERS_ERROR],
+)
 async def estimate_pose(
     params: robot_pb2.ObjectPoseParams, context: SkillContext
 ) -> robot_pb2.ObjectPoseEstimate:
     """Estimates an object's pose with a score (low off-axis, far away or occluded)."""
+    _injected("estimate_pose")
     if not params.object:
         raise SkillError("estimate_pose needs an object name", code=BAD_PARAMETERS)
     seen = await world_for(context).estimate_pose(
@@ -196,5 +263,38 @@ SKILLS = [
 ]
 
 
+@skill(parameters=struct_pb2.Struct, errors=[BAD_PARAMETERS_ERROR])
+async def inject_fault(params: struct_pb2.Struct, context: SkillContext) -> empty_pb2.Empty:
+    """Fault drills: the next `times` (default 1) calls of `skill` fail with `code`, one of
+    the codes it declares. Offered only with --fault-injection."""
+    fields = dict(params.items())
+    name, code, times = fields.get("skill"), fields.get("code"), fields.get("times", 1.0)
+    target = next((s for s in SKILLS if s.name == name), None)
+    if target is None:
+        raise SkillError(f"inject_fault: unknown skill {name!r}", BAD_PARAMETERS)
+    declared = {error.code for error in target.errors}
+    if not isinstance(code, float) or int(code) not in declared:
+        raise SkillError(
+            f"inject_fault: {name} declares codes {sorted(declared)}, not {code!r}", BAD_PARAMETERS
+        )
+    if not isinstance(times, float) or times < 1 or times != int(times):
+        raise SkillError(
+            f"inject_fault: times must be a whole number >= 1, not {times!r}", BAD_PARAMETERS
+        )
+    _faults.setdefault(str(name), []).extend([int(code)] * int(times))
+    return empty_pb2.Empty()
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(description="The robot skill server.")
+    parser.add_argument(
+        "--fault-injection",
+        action="store_true",
+        help="also offer inject_fault, to drill recoveries (never on a real cell)",
+    )
+    return parser
+
+
 if __name__ == "__main__":
-    main(SKILLS)
+    drills = "--fault-injection" in sys.argv[1:]
+    main([*SKILLS, inject_fault] if drills else SKILLS, parser=_parser())

@@ -15,6 +15,7 @@ from btexec.client.conditions import (
     Not,
     SubTreeCondition,
 )
+from btexec.client.extended_status import ExtendedStatusMatch
 from btexec.client.flow import Branch, Fallback, Loop, Parallel, Retry, Selector, Sequence
 from btexec.client.nodes import Data, Debug, Decorators, Fail, Node, Task
 from btexec.client.skills import Skills
@@ -42,6 +43,7 @@ __all__ = [
     "Data",
     "Debug",
     "Decorators",
+    "ExtendedStatusMatch",
     "Fail",
     "Fallback",
     "Loop",

@@ -13,12 +13,13 @@ from collections.abc import Iterable
 from datetime import timedelta
 from typing import Self
 
-from btexec.client.blackboard_value import BlackboardValue, check_key
+from btexec.client.blackboard_value import BlackboardValue, CelExpression, check_key
 from btexec.client.conditions import Condition, ConditionLike, as_condition
 from btexec.client.ids import Build
 from btexec.client.nodes import Node, as_node, optional_node
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from google.protobuf import duration_pb2, wrappers_pb2
+from google.protobuf.message import Message
 
 _COUNTER_TYPE = wrappers_pb2.Int64Value.DESCRIPTOR
 
@@ -362,7 +363,12 @@ class Loop(Node):
     """Before every iteration (the first too) evaluates ``while``: false ends the loop
     with success. ``do`` failing fails the loop; after max_times successful iterations
     (0 is no limit) it succeeds. The 0-based iteration counter is on the blackboard
-    while the node runs, as ``loop_counter``."""
+    while the node runs, as ``loop_counter``.
+
+    For-each: ``for_each_generator_cel_expression`` (CEL that evaluates to a list, at
+    every start of the Loop) or ``for_each_protos`` (messages) runs ``do`` once per item,
+    the item under ``for_each_value_key`` (unpacked: ``item.pose.x`` works) and the counter
+    at its index; not with max_times or while (the executive refuses them together)."""
 
     def __init__(
         self,
@@ -373,9 +379,20 @@ class Loop(Node):
         loop_counter_key: str | None = None,
         *,
         node_id: int | None = None,
+        for_each_generator_cel_expression: str | CelExpression | None = None,
+        for_each_protos: Iterable[Message] | None = None,
+        for_each_value_key: str | None = None,
     ) -> None:
         super().__init__(name, node_id=node_id)
         self.max_times = _count(max_times, f"{self.label} max_times")
+        self.for_each = _for_each(
+            self.label,
+            for_each_generator_cel_expression,
+            for_each_protos,
+            for_each_value_key,
+            max_times,
+            while_condition,
+        )
         self.do_child = optional_node(do_child, f"{self.label} do_child")
         self.while_condition: Condition | None = None
         if while_condition is not None:
@@ -399,6 +416,13 @@ class Loop(Node):
         """The 0-based iteration counter (an int on the blackboard while the Loop runs)."""
         return BlackboardValue(self.loop_counter_key, _COUNTER_TYPE)
 
+    @property
+    def for_each_value(self) -> BlackboardValue:
+        """The current item of a for-each Loop (its type is what the list holds)."""
+        if self.for_each is None:
+            raise ValueError(f"{self.label} is no for-each Loop")
+        return BlackboardValue(self.for_each.value_blackboard_key)
+
     def _fill(self, message: bt_pb2.Node, build: Build) -> None:
         do_child = self._required(self.do_child, "do_child", "set_do_child")
         loop = message.loop
@@ -407,6 +431,51 @@ class Loop(Node):
             getattr(loop, "while").CopyFrom(self.while_condition.build(build))
         loop.max_times = self.max_times
         loop.loop_counter_key = self.loop_counter_key
+        if self.for_each is not None:
+            loop.for_each.CopyFrom(self.for_each)
+
+
+def _for_each(
+    label: str,
+    generator: str | CelExpression | None,
+    protos: Iterable[Message] | None,
+    value_key: str | None,
+    max_times: int,
+    while_condition: object,
+) -> bt_pb2.ForEach | None:
+    """The ForEach of a Loop, refused here as the executive would refuse it."""
+    if generator is None and protos is None:
+        if value_key is not None:
+            raise ValueError(
+                f"{label}: for_each_value_key needs for_each_generator_cel_expression or "
+                "for_each_protos"
+            )
+        return None
+    if generator is not None and protos is not None:
+        raise ValueError(
+            f"{label}: give for_each_generator_cel_expression or for_each_protos, not both"
+        )
+    if max_times:
+        raise ValueError(f"{label}: max_times cannot be combined with for_each (as in Flowstate)")
+    if while_condition is not None:
+        raise ValueError(f"{label}: while_condition cannot be combined with for_each")
+    if value_key is None:
+        raise ValueError(f"{label}: a for-each Loop needs for_each_value_key")
+    spec = bt_pb2.ForEach(value_blackboard_key=check_key(value_key, "for_each_value_key"))
+    if generator is not None:
+        text = str(generator)
+        if not text.strip():
+            raise ValueError(f"{label}: for_each_generator_cel_expression is empty")
+        spec.generator_cel_expression = text
+    else:
+        assert protos is not None
+        for index, item in enumerate(protos):
+            if not isinstance(item, Message):
+                raise TypeError(
+                    f"{label}: for_each_protos[{index}] is {type(item).__name__}, not a message"
+                )
+            spec.protos.items.add().Pack(item)
+    return spec
 
 
 class Branch(Node):

@@ -21,6 +21,7 @@ from btexec.client.blackboard_value import (
 from btexec.client.conditions import ConditionLike, as_condition
 from btexec.client.depth import check_depth, decodable
 from btexec.client.errors import InvalidRequest
+from btexec.client.extended_status import OnFailure
 from btexec.client.ids import Build, assign_node_ids, check_node_id
 from btexec.client.skills import SkillCall
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
@@ -62,6 +63,7 @@ class Node(ABC):
         self.name = name
         self.node_id = check_node_id(node_id)
         self.decorators: Decorators | None = None
+        self.on_failure = OnFailure(self)  # on_failure.emit_extended_status_to(key)
 
     def set_decorators(self, decorators: Decorators | ConditionLike | None) -> Self:
         """Set (or with None clear) the decorators; a bare condition is accepted too."""
@@ -93,6 +95,8 @@ class Node(ABC):
             message = bt_pb2.Node(id=self.node_id or 0, name=self.name or "")
             if self.decorators is not None:
                 message.decorators.CopyFrom(self.decorators.build(build))
+            if (on_failure := self.on_failure.build()) is not None:
+                message.decorators.on_failure.CopyFrom(on_failure)
             self._fill(message, build)
         finally:
             build.node_depth -= 1

@@ -37,6 +37,8 @@ class SkillInfo:
     return_type: Descriptor | None
     defaults: Message
     server_address: str
+    # The SkillError codes it declares: (code, name, description).
+    error_codes: tuple[tuple[int, str, str], ...] = ()
 
     @classmethod
     def from_proto(cls, skill: skill_pb2.Skill, registry: ProtoRegistry) -> SkillInfo:
@@ -76,6 +78,7 @@ class SkillInfo:
             return_type,
             defaults,
             skill.server_address,
+            tuple((e.code, e.name, e.description) for e in skill.error_codes),
         )
 
 
@@ -146,6 +149,9 @@ def _doc(info: SkillInfo) -> str:
     if info.return_type is not None:
         lines.append(f"Returns {info.return_type.full_name}:")
         lines += [f"    {field.name}: {type_name(field)}" for field in info.return_type.fields]
+    if info.error_codes:  # what an on_failure status / BT.ExtendedStatusMatch can match
+        lines.append(f"Errors (ExtendedStatus component {info.skill_id!r}):")
+        lines += [f"    {code} {name}: {text}" for code, name, text in info.error_codes]
     return "\n".join(lines)
 
 

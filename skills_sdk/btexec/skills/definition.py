@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import asyncio
 import inspect
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any, overload
 
 from btexec.skills.context import SkillContext
+from btexec.skills.errors import SkillError
+from btexec.v1 import skill_pb2
 from google.protobuf import empty_pb2
 from google.protobuf.message import Message
 
@@ -17,6 +19,48 @@ SkillFunction = Callable[[Any, SkillContext], Any]
 
 class WrongResultType(TypeError):
     """A skill returned something other than its declared return message."""
+
+
+@dataclass(frozen=True)
+class ErrorCode:
+    """A SkillError code a skill declares it may return: published in DescribeSkills
+    (Skill.error_codes), shown by `btexec skills` and the client's skill help, and the
+    title of the ExtendedStatus the executive makes of it."""
+
+    code: int
+    name: str
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.code, bool) or not isinstance(self.code, int):
+            raise TypeError(f"error code {self.code!r} is not an int")
+        if not self.code or not -(2**31) <= self.code < 2**31:
+            raise ValueError(f"error code {self.code} must be a non-zero int32")
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"error code {self.code} needs a name")
+
+    def __call__(self, message: str) -> SkillError:
+        """The SkillError to raise: ``raise GRIPPER_JAMMED("jaw stuck at 12 mm")``."""
+        return SkillError(message, self.code)
+
+    def proto(self) -> skill_pb2.SkillErrorCode:
+        return skill_pb2.SkillErrorCode(
+            code=self.code, name=self.name, description=self.description
+        )
+
+
+ErrorLike = ErrorCode | tuple[int, str] | tuple[int, str, str]
+
+
+def _error_codes(skill_name: str, errors: Any) -> tuple[ErrorCode, ...]:
+    """Declared codes as ErrorCodes; a code declared twice is refused."""
+    found: dict[int, ErrorCode] = {}
+    for item in errors or ():
+        error = item if isinstance(item, ErrorCode) else ErrorCode(*item)
+        if error.code in found:
+            raise ValueError(f"skill '{skill_name}': error code {error.code} is declared twice")
+        found[error.code] = error
+    return tuple(found.values())
 
 
 @dataclass(frozen=True)
@@ -30,6 +74,7 @@ class SkillDefinition:
     returns: type[Message]
     description: str = ""
     defaults: Message | None = None
+    errors: tuple[ErrorCode, ...] = ()
     is_async: bool = field(init=False)
 
     def __post_init__(self) -> None:
@@ -87,6 +132,7 @@ def skill(
     description: str | None = ...,
     name: str | None = ...,
     defaults: Message | None = ...,
+    errors: Iterable[ErrorLike] = ...,
 ) -> Callable[[SkillFunction], SkillDefinition]: ...
 
 
@@ -99,12 +145,14 @@ def skill(
     description: str | None = None,
     name: str | None = None,
     defaults: Message | None = None,
+    errors: Iterable[ErrorLike] = (),
 ) -> SkillDefinition | Callable[[SkillFunction], SkillDefinition]:
     """Declares a skill. `@skill` alone takes and returns google.protobuf.Empty.
 
     The name defaults to the function's name, the description to the first line of its
     docstring. The function takes (params, context) and returns a `returns` message (None
-    means an empty one); it may be async or sync (sync runs in a thread).
+    means an empty one); it may be async or sync (sync runs in a thread). `errors` declares
+    the SkillError codes it may raise: ErrorCode(code, name, description) or such tuples.
     """
 
     def wrap(fn: SkillFunction) -> SkillDefinition:
@@ -116,6 +164,7 @@ def skill(
             returns=returns,
             description=description if description is not None else summary,
             defaults=defaults,
+            errors=_error_codes(name or fn.__name__, errors),
         )
 
     if function is not None:

@@ -45,4 +45,5 @@ def describe(definition: SkillDefinition) -> skill_pb2.Skill:
         return_type=definition.returns.DESCRIPTOR.full_name,
         file_descriptor_set=file_descriptor_set([definition.parameters, definition.returns]),
         default_parameters=defaults,
+        error_codes=[error.proto() for error in definition.errors],
     )

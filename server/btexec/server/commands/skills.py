@@ -201,6 +201,11 @@ def _describe(
     if server is not None:
         row["server_state"] = server["state"]
         row["server_since"] = server["since"]
+    if skill.error_codes:
+        row["errors"] = [
+            {"code": e.code, "name": e.name, "description": e.description}
+            for e in skill.error_codes
+        ]
     if skill.HasField("default_parameters"):
         defaults = any_to_json(skill.default_parameters, pool)
         if defaults:
@@ -224,6 +229,8 @@ def _plain(rows: list[dict[str, object]]) -> None:
             print(f"  {label}: {row[type_key]} {{{shown}}}")
         if "defaults" in row:
             print(f"  defaults: {json.dumps(row['defaults'])}")
+        for error in row.get("errors", []):  # type: ignore[attr-defined]
+            print(f"  error {error['code']} {error['name']}: {error['description']}")
 
 
 def _table(rows: list[dict[str, object]]) -> None:
@@ -243,6 +250,14 @@ def _table(rows: list[dict[str, object]]) -> None:
             f"{row['server']}\n[{colour}]{state}[/]",
             f"[bright_black]{row['parameter_type']}[/]\n" + "\n".join(params),
             f"[bright_black]{row['return_type']}[/]\n" + "\n".join(returns),
-            str(row["description"]),
+            str(row["description"]) + _errors_cell(row),
         )
     Console().print(table)
+
+
+def _errors_cell(row: dict[str, object]) -> str:
+    """The declared error codes under the description (what a recovery can match)."""
+    errors = row.get("errors")
+    if not isinstance(errors, list):
+        return ""
+    return "".join(f"\n[yellow]{e['code']} {e['name']}[/]" for e in errors)
