@@ -9,7 +9,9 @@ finished so far are sampled every half second.
 Printed: operations per second; RSS growth per 1,000 operations (the slope of RSS against
 operations in the second half, once the in-memory retention and the caches are full, so
 warm-up is not counted); the record's growth per 1,000 operations (the database file and
-its write-ahead log apart); the largest event-loop lag (DiagnosticsService). The verdict's
+its write-ahead log apart); the largest event-loop lag and hold (DiagnosticsService: the hold
+is the part the executive itself caused, not the machine's other load); the executive's
+garbage collections (bench/gc_timing.py wraps it); the load average. The verdict's
 ratio is the RSS growth per 1,000 operations over TARGET_MB_PER_1000: memory is bounded
 when finished operations are not kept.
 
@@ -19,6 +21,7 @@ when finished operations are not kept.
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -35,7 +38,8 @@ from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import diagnostics_pb2, diagnostics_pb2_grpc, executive_pb2_grpc
 from btexec.v1 import executive_pb2 as ex
 
-from tests.support.processes import executive_argv, skill_server_argv, started
+from bench import gc_timing
+from tests.support.processes import PYTHON, executive_argv, skill_server_argv, started
 
 TARGET_MB_PER_1000 = 2.0
 SAMPLE_SECONDS = 0.5
@@ -120,16 +124,24 @@ def slope(xs: list[float], ys: list[float]) -> float:
     return sum((x - mean_x) * (y - mean_y) for x, y in zip(xs, ys, strict=True)) / var
 
 
+def timed(argv: list[str]) -> list[str]:
+    """The executive's argv run through bench/gc_timing.py (its collections timed)."""
+    return [PYTHON, str(Path(gc_timing.__file__)), *argv[1:]]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--clients", type=int, default=4)
     args = parser.parse_args()
+    load_average = os.getloadavg()
     with tempfile.TemporaryDirectory() as folder:
         db = Path(folder) / "record.db"
         with (
             started(skill_server_argv()) as skills,
-            started(executive_argv(skills.address, extra=["--no-world", "--db", str(db)])) as exe,
+            started(
+                timed(executive_argv(skills.address, extra=["--no-world", "--db", str(db)]))
+            ) as exe,
             grpc.insecure_channel(exe.address) as channel,
         ):
             diagnostics = diagnostics_pb2_grpc.DiagnosticsServiceStub(channel)
@@ -146,6 +158,7 @@ def main() -> int:
             elapsed = time.monotonic() - began
             final = diagnostics.GetDiagnostics(diagnostics_pb2.GetDiagnosticsRequest())
             end_rss, end_record = rss_bytes(pid), record_bytes(db)
+        collections = gc_timing.parse(exe.output)
     steady = [s for s in samples if s[0] >= args.seconds / 2]
     ops_axis = [s[1] / 1000 for s in steady]
     rss_per_1000 = slope(ops_axis, [s[2] / 1e6 for s in steady])
@@ -153,7 +166,9 @@ def main() -> int:
     db_per_1000 = (end_record[0] - start_record[0]) / 1e3 / thousands
     wal_per_1000 = (end_record[1] - start_record[1]) / 1e3 / thousands
     lag = final.loop_lag_max.ToNanoseconds() / 1e6
+    hold = final.loop_hold_max.ToNanoseconds() / 1e6
     print(f"load: {args.clients} clients, {elapsed:.1f} s, SQLite record, default limits")
+    print("load average before: " + " ".join(f"{value:.2f}" for value in load_average))
     print(f"operations: {load.done} succeeded ({load.done / elapsed:.0f}/s), {load.failed} failed")
     for error in sorted(set(load.errors))[:5]:
         print(f"  error: {error}")
@@ -167,8 +182,10 @@ def main() -> int:
     )
     print(
         f"executive holds {final.operations_in_memory} operations in memory; "
-        f"loop lag max {lag:.1f} ms"
+        f"loop lag max {lag:.1f} ms, held by the executive {hold:.1f} ms"
     )
+    for generation, (count, maximum, median) in sorted(collections.items()):
+        print(f"gc gen{generation}: {count} collections, max {maximum:.2f} ms, median {median:.2f}")
     ratio = max(rss_per_1000, 0.0) / TARGET_MB_PER_1000
     print(f"bench load: ratio {ratio:.2f} (target 1.0)")
     return 0 if load.done else 1

@@ -102,6 +102,10 @@ KEEP_IN_MEMORY = 50_000
 run (a Loop for hours) does not grow the executive without bound."""
 
 
+def _forgotten(batch: list[EventRecord], done: Callable[[int], None]) -> None:
+    """The committer of a log whose operation was forgotten: nothing more is recorded."""
+
+
 class EventLog:
     """The numbered events of one operation, published once committed."""
 
@@ -243,6 +247,13 @@ class EventLog:
         self.closed = True
         self._changed.set()
         self._changed = asyncio.Event()
+
+    def release(self) -> None:
+        """The executive forgets the operation: drop what points back at it (the commit
+        callback and the budget close over it), so reference counting frees it at once
+        instead of a full garbage collection later (Operation.release)."""
+        self._commit = _forgotten
+        self.budget = None
 
     def break_record(self, message: str) -> None:
         """A write failed: watchers get what was committed, then this error.

@@ -92,6 +92,7 @@ class Operation:
         self.rows_done = 0  # ... and how many of those writes have ended
         self.write_failures = 0
         self.record_lost = ""  # why even the end of a failed record could not be written
+        self.creator = ""  # the principal that created it (security/ownership.py)
 
     @property
     def finished(self) -> bool:
@@ -113,6 +114,7 @@ class Operation:
             last_sequence=self.log.last_sequence,
             failure=failure,
             blackboard_keys=list(self.blackboard),
+            creator=self.creator,
         )
 
 
@@ -184,10 +186,15 @@ class OperationManager:
         return self.add(self.compile(tree))
 
     def add(
-        self, compiled: CompiledTree, operation_id: str = "", create_time: float = 0.0
+        self,
+        compiled: CompiledTree,
+        operation_id: str = "",
+        create_time: float = 0.0,
+        creator: str = "",
     ) -> Operation:
-        """A new ACCEPTED operation for a compiled tree (on the event loop); an id and
-        creation time are given when one is reloaded from the record after a restart."""
+        """A new ACCEPTED operation for a compiled tree (on the event loop), created by the
+        principal `creator`; an id and creation time are given when one is reloaded from
+        the record after a restart."""
         if not operation_id:  # one reloaded after a restart was acknowledged already
             self.check_room(len(compiled.nodes()))
         operation_id = operation_id or uuid.uuid4().hex
@@ -204,6 +211,7 @@ class OperationManager:
         operation.blackboard.on_full = lambda message: self._exhausted(operation, message)
         if create_time:
             operation.create_time = create_time
+        operation.creator = creator
         self.operations[operation_id] = operation
         self._save_row(operation)
         return operation

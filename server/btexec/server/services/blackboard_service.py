@@ -20,6 +20,7 @@ from btexec.server.cel import (
 )
 from btexec.server.cel.slicing import sliced
 from btexec.server.operations import ErrorKind, OperationError, OperationManager
+from btexec.server.security.ownership import require_owner
 from btexec.server.services.errors import (
     blackboard_key,
     operation_id,
@@ -67,6 +68,12 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         """Writes go to a running or finished operation in memory, never to the record."""
         return self.manager.get(operation_id(name, "operation")).blackboard
 
+    async def _owned_board(self, name: str, context: Context) -> Blackboard:
+        """A live blackboard the caller may write: its operation's creator, or admin."""
+        operation = self.manager.get(operation_id(name, "operation"))
+        await require_owner(context, operation.id, operation.creator)
+        return operation.blackboard
+
     @translated
     async def GetValue(self, request: bb.GetValueRequest, context: Context) -> bb.BlackboardValue:
         blackboard_key(request.key)
@@ -93,7 +100,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
     async def UpdateValue(
         self, request: bb.UpdateValueRequest, context: Context
     ) -> bb.BlackboardValue:
-        board = self._live_board(request.operation)
+        board = await self._owned_board(request.operation, context)
         self._check_write(request.key, request.value)
         try:
             board.check_room(request.key, request.value)
@@ -124,7 +131,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         self, request: bb.DeleteValueRequest, context: Context
     ) -> empty_pb2.Empty:
         blackboard_key(request.key)
-        if not self._live_board(request.operation).remove(request.key):
+        if not (await self._owned_board(request.operation, context)).remove(request.key):
             raise OperationError(ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}'")
         return empty_pb2.Empty()
 
