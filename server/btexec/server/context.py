@@ -9,7 +9,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import Callable
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from btexec.server.blackboard import Blackboard
 from btexec.server.events import EventLog
@@ -17,7 +17,13 @@ from btexec.v1 import skill_pb2
 from google.protobuf import any_pb2
 from google.protobuf.message import Message
 
+if TYPE_CHECKING:
+    from btexec.server.debugging import Debugger
+
 PACE_SECONDS = 0.005
+
+Cause = tuple[str, int, str, str]
+"""Why a suspension began at a node: tree_id, node_id, node name, reason ("step")."""
 
 
 class SkillInfoLike(Protocol):
@@ -72,9 +78,13 @@ class ExecutionContext:
         self.suspend_requested = False
         self._on_suspend = on_suspend
         self._held: _Suspension | None = None  # the suspension in force, if any
+        # The node and reason of the suspension in force, when a node began it (debugging).
+        self.suspend_cause: Cause | None = None
+        # Breakpoints, steps, disabled nodes (debugging.py); None: nothing to debug.
+        self.debugger: Debugger | None = None
         self._last_yield = time.monotonic()
 
-    async def hold(self) -> None:
+    async def hold(self, cause: Cause | None = None) -> None:
         """Suspend the operation until resume() (Debug nodes, SuspendOperation).
 
         Several nodes may be held at once (Parallel branches reaching a boundary): they share
@@ -82,10 +92,12 @@ class ExecutionContext:
         operation is RUNNING before any held node goes on, and a node that reaches a hold
         after the resume (even before the others have woken) starts a new suspension instead
         of slipping through the old one. A suspension whose every holder was cancelled ends too.
+        The first holder's cause (a breakpoint, a step) names the node in the SUSPENDED event.
         """
         held = self._held
         if held is None:
             held = self._held = _Suspension()
+            self.suspend_cause = cause
             if self._on_suspend is not None:
                 self._on_suspend(True)
         held.holders += 1
@@ -104,6 +116,7 @@ class ExecutionContext:
     def _end(self, held: _Suspension) -> None:
         self._held = None
         self.suspend_requested = False
+        self.suspend_cause = None
         held.released.set()
         if self._on_suspend is not None:
             self._on_suspend(False)

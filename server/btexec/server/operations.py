@@ -21,7 +21,8 @@ from enum import Enum
 from btexec.server.blackboard import Blackboard
 from btexec.server.budget import BudgetLimits, EventBudget
 from btexec.server.compiler import CompiledTree, Limits, compile_tree
-from btexec.server.context import ExecutionContext, SkillInvoker
+from btexec.server.context import Cause, ExecutionContext, SkillInvoker
+from btexec.server.debugging import Debugger, check_tree
 from btexec.server.events import TERMINAL_OPERATION_STATES, EventLog, EventRecord
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import CANCELING, RUNNING
@@ -92,6 +93,7 @@ class Operation:
         self.rows_done = 0  # ... and how many of those writes have ended
         self.write_failures = 0
         self.record_lost = ""  # why even the end of a failed record could not be written
+        self.debug = Debugger(compiled)  # breakpoints, steps, disabled nodes (debugging.py)
         self.creator = ""  # the principal that created it (security/ownership.py)
 
     @property
@@ -178,9 +180,13 @@ class OperationManager:
         from btexec.server.compiler import TreeError
 
         try:
-            return compile_tree(tree, self.skills, self.resolve, self.limits)
+            compiled = compile_tree(tree, self.skills, self.resolve, self.limits)
         except TreeError as error:
             raise OperationError(ErrorKind.INVALID, str(error)) from None
+        problem = check_tree(compiled)  # breakpoint and execution_settings decorators
+        if problem:
+            raise OperationError(ErrorKind.INVALID, problem)
+        return compiled
 
     def create(self, tree: bt.BehaviorTree) -> Operation:
         return self.add(self.compile(tree))
@@ -301,7 +307,7 @@ class OperationManager:
             raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{operation_id}'")
         return operation
 
-    def start(self, operation_id: str, rerun: bool = False) -> Operation:
+    def start(self, operation_id: str, rerun: bool = False, step_wise: bool = False) -> Operation:
         operation = self.get(operation_id)
         if operation.state in ACTIVE:
             raise OperationError(
@@ -343,6 +349,9 @@ class OperationManager:
             lambda held: self._held(operation, held),
         )
         operation.context = context
+        operation.debug.step_wise = step_wise
+        operation.debug.over = None
+        context.debugger = operation.debug if operation.debug.active() else None
         self._set_state(operation, OP_RUNNING)
         operation.task = asyncio.create_task(
             self._run(operation, context), name=f"operation {operation_id}"
@@ -393,15 +402,23 @@ class OperationManager:
         self.prune()
         self._trim_memory()
 
-    def _set_state(self, operation: Operation, state: int) -> None:
+    def _set_state(self, operation: Operation, state: int, cause: Cause | None = None) -> None:
         operation.state = state
-        message = ""
+        tree_id, node_id, node_name, message = cause or ("", 0, "", "")  # a breakpoint's node
         reason = 0
         if state == FAILED and operation.failure is not None:
             reason = operation.failure.reason
             message = operation.failure.message
         operation.log.emit(
-            operation.execution, "", 0, "", 0, 0, reason, message, operation_state=state
+            operation.execution,
+            tree_id,
+            node_id,
+            node_name,
+            0,
+            0,
+            reason,
+            message,
+            operation_state=state,
         )
         # Node states are part of the record at the end of a run; meanwhile the events are.
         terminal = state in TERMINAL_OPERATION_STATES
@@ -409,7 +426,8 @@ class OperationManager:
 
     def _held(self, operation: Operation, held: bool) -> None:
         if operation.state in (OP_RUNNING, SUSPENDED):
-            self._set_state(operation, SUSPENDED if held else OP_RUNNING)
+            cause = operation.context.suspend_cause if held and operation.context else None
+            self._set_state(operation, SUSPENDED if held else OP_RUNNING, cause)
 
     def cancel(self, operation_id: str) -> Operation:
         operation = self.get(operation_id)
@@ -443,9 +461,17 @@ class OperationManager:
         operation.context.suspend_requested = True
         return operation
 
-    def resume(self, operation_id: str) -> Operation:
+    def resume(self, operation_id: str, mode: int = 0) -> Operation:
+        """Resume; `mode` is a ResumeMode (debugging.py): STEP and NEXT need SUSPENDED."""
         operation = self.get(operation_id)
         context = operation.context
+        if mode in (ex.RESUME_MODE_STEP, ex.RESUME_MODE_NEXT) and operation.state != SUSPENDED:
+            raise OperationError(
+                ErrorKind.PRECONDITION,
+                f"operation '{operation_id}' is {state_name(operation.state)}; "
+                f"{ex.ResumeMode.Name(mode).removeprefix('RESUME_MODE_')} needs a suspended "  # type: ignore[arg-type]
+                "operation",
+            )
         if operation.state != SUSPENDED or context is None:
             if operation.state == OP_RUNNING and context is not None and context.suspend_requested:
                 context.suspend_requested = False  # not reached a node boundary yet
@@ -456,6 +482,8 @@ class OperationManager:
                 f"{state_name(operation.state)}; only a suspended operation "
                 "can be resumed",
             )
+        operation.debug.resume(mode)
+        context.debugger = operation.debug if operation.debug.active() else None
         context.resume()
         return operation
 

@@ -84,6 +84,12 @@ class RuntimeNode:
         return Failure(reason, message, self.tree_id, self.node_id, self.name, message, reason)
 
     async def run(self, ctx: ExecutionContext) -> Failure | None:
+        outcome = await self._lifecycle(ctx)
+        if ctx.debugger is not None:  # an AFTER breakpoint, before the parent goes on
+            await ctx.debugger.finished(self, ctx)
+        return outcome
+
+    async def _lifecycle(self, ctx: ExecutionContext) -> Failure | None:
         if ctx.suspend_requested:
             await ctx.hold()
         await ctx.pace()
@@ -91,6 +97,9 @@ class RuntimeNode:
         self.failure_message = ""
         self.transition(ctx, SELECTED)
         try:
+            # BEFORE breakpoints, steps, disabled nodes (debugging.py)
+            if ctx.debugger is not None and await ctx.debugger.selected(self, ctx):
+                return ctx.debugger.skip(self, ctx)
             if self.condition is not None:
                 self.transition(ctx, EVALUATING)
                 try:

@@ -1,0 +1,298 @@
+"""Debugging one operation: breakpoints, step-wise execution and disabled nodes (issue 12).
+
+Every node calls in at two boundaries, only while an operation has something to debug
+(`ExecutionContext.debugger` is None otherwise, so a plain run pays one attribute test):
+
+- `selected()`, once the node is SELECTED and before its condition and RUNNING: a BEFORE
+  breakpoint or a step stops there; a disabled node is then skipped (`skip()`).
+- `finished()`, once the node is terminal and before its parent goes on: an AFTER breakpoint.
+
+A stop suspends the whole operation through the same suspension as SuspendOperation and
+Debug nodes (`ExecutionContext.hold`): Parallel siblings let their in-flight skills finish
+and select no new node until the resume. The operation's SUSPENDED event names the node and
+says why ("breakpoint BEFORE", "breakpoint AFTER", "step").
+
+Breakpoints and settings come from the tree's decorators and from the ExecutiveService at
+run time (by tree_id and node_id); run-time ones stay with the operation across reruns.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import TYPE_CHECKING
+
+from btexec.server.failures import Failure
+from btexec.server.nodes.base import FAILED, SUCCEEDED, RuntimeNode
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import executive_pb2 as ex
+from google.protobuf.message import Message
+
+if TYPE_CHECKING:
+    from btexec.server.compiler import CompiledTree
+    from btexec.server.context import ExecutionContext
+
+Key = tuple[str, int]
+BEFORE = bt.BREAKPOINT_TYPE_BEFORE
+AFTER = bt.BREAKPOINT_TYPE_AFTER
+DISABLED = bt.ExecutionSettings.MODE_DISABLED
+RESULT_SUCCEEDED = bt.ExecutionSettings.DISABLED_RESULT_STATE_SUCCEEDED
+RESULT_FAILED = bt.ExecutionSettings.DISABLED_RESULT_STATE_FAILED
+SKIPPED = "disabled (execution_settings): skipped"
+
+
+class DebugError(Exception):
+    """Bad debugging input; `kind` is an operations.ErrorKind value (invalid, not_found,
+    precondition), mapped by the service layer."""
+
+    def __init__(self, kind: str, message: str) -> None:
+        super().__init__(message)
+        self.kind = kind
+        self.message = message
+
+
+def type_name(kind: int) -> str:
+    return bt.BreakpointType.Name(kind).removeprefix("BREAKPOINT_TYPE_")  # type: ignore[arg-type]
+
+
+def check_tree(compiled: CompiledTree) -> str:
+    """The first bad debugging decorator of a compiled tree ("" when all are valid): an
+    unknown breakpoint type or execution mode arrives as a plain number on the wire."""
+    for message, runtime in zip(compiled.messages, compiled.runtimes, strict=True):
+        if not message.HasField("decorators"):
+            continue
+        decorators = message.decorators
+        where = f"node {runtime.node_id} of tree '{runtime.tree_id}': decorators"
+        if decorators.breakpoint not in bt.BreakpointType.values():
+            return f"{where}.breakpoint: unknown type {decorators.breakpoint} (BEFORE or AFTER)"
+        if decorators.HasField("execution_settings"):
+            problem = check_settings(decorators.execution_settings)
+            if problem:
+                return f"{where}.execution_settings.{problem}"
+    return ""
+
+
+def check_settings(settings: bt.ExecutionSettings) -> str:
+    if settings.mode not in bt.ExecutionSettings.Mode.values():
+        return f"mode: unknown mode {settings.mode} (NORMAL or DISABLED)"
+    if settings.disabled_result_state not in bt.ExecutionSettings.DisabledResultState.values():
+        return (
+            f"disabled_result_state: unknown state {settings.disabled_result_state} "
+            "(SUCCEEDED or FAILED)"
+        )
+    return ""
+
+
+class Debugger:
+    """One operation's breakpoints, execution settings and step mode."""
+
+    def __init__(self, compiled: CompiledTree) -> None:
+        self.compiled = compiled
+        self.runtime_breakpoints: dict[tuple[str, int, int], None] = {}  # creation order
+        self.runtime_settings: dict[Key, bt.ExecutionSettings] = {}
+        self.step_wise = False
+        self.over: Key | None = None  # NEXT: no step stop inside this node's subtree
+        self.cause: Key | None = None  # the node of the last stop
+        self._decorated: tuple[dict[Key, set[int]], dict[Key, bt.ExecutionSettings]] | None = None
+        self._nodes: dict[Key, RuntimeNode] | None = None
+        self._parents: dict[Key, tuple[Key, str]] | None = None
+
+    # -- what is set -----------------------------------------------------------
+
+    def decorated(self) -> tuple[dict[Key, set[int]], dict[Key, bt.ExecutionSettings]]:
+        """The decorators' breakpoints and settings, read once (about 60 ns a node)."""
+        if self._decorated is None:
+            points: dict[Key, set[int]] = {}
+            settings: dict[Key, bt.ExecutionSettings] = {}
+            pairs = zip(self.compiled.messages, self.compiled.runtimes, strict=True)
+            for message, runtime in pairs:
+                if not message.HasField("decorators"):
+                    continue
+                key = (runtime.tree_id, runtime.node_id)
+                if message.decorators.breakpoint:
+                    points[key] = {message.decorators.breakpoint}
+                if message.decorators.HasField("execution_settings"):
+                    settings[key] = message.decorators.execution_settings
+            self._decorated = (points, settings)
+        return self._decorated
+
+    def active(self) -> bool:
+        points, settings = self.decorated()
+        return bool(
+            self.step_wise
+            or self.runtime_breakpoints
+            or self.runtime_settings
+            or points
+            or settings
+        )
+
+    def node(self, tree_id: str, node_id: int) -> RuntimeNode:
+        """The node an RPC names; INVALID_ARGUMENT naming the ids when there is none."""
+        if self._nodes is None:
+            self._nodes = {(r.tree_id, r.node_id): r for r in self.compiled.runtimes}
+        runtime = self._nodes.get((tree_id, node_id))
+        if runtime is None:
+            trees = sorted({r.tree_id for r in self.compiled.runtimes})
+            raise DebugError(
+                "invalid",
+                f"no node {node_id} in tree '{tree_id}' of this operation (its trees: "
+                f"{', '.join(repr(t) for t in trees[:10])}{' ...' if len(trees) > 10 else ''})",
+            )
+        return runtime
+
+    def breakpoints(self) -> Iterator[tuple[bt.Breakpoint, bool]]:
+        """Every breakpoint and whether it is a decorator's."""
+        for tree_id, node_id, kind in self.runtime_breakpoints:
+            yield bt.Breakpoint(tree_id=tree_id, node_id=node_id, type=kind), False  # type: ignore[arg-type]
+        for (tree_id, node_id), kinds in self.decorated()[0].items():
+            for kind in kinds:
+                yield bt.Breakpoint(tree_id=tree_id, node_id=node_id, type=kind), True  # type: ignore[arg-type]
+
+    def add_breakpoint(self, point: bt.Breakpoint) -> bt.Breakpoint:
+        if point.type not in (BEFORE, AFTER):
+            raise DebugError(
+                "invalid", f"breakpoint.type: {point.type} is not BEFORE (1) or AFTER (2)"
+            )
+        self.node(point.tree_id, point.node_id)
+        self.runtime_breakpoints[(point.tree_id, point.node_id, point.type)] = None
+        return point
+
+    def delete_breakpoint(self, point: bt.Breakpoint) -> None:
+        key = (point.tree_id, point.node_id, int(point.type))
+        if key not in self.runtime_breakpoints:
+            self.node(point.tree_id, point.node_id)
+            raise DebugError(
+                "not_found",
+                f"no run-time {type_name(point.type)} breakpoint on node {point.node_id} of "
+                f"tree '{point.tree_id}' (a decorator's cannot be deleted at run time)",
+            )
+        del self.runtime_breakpoints[key]
+
+    def set_settings(self, tree_id: str, node_id: int, settings: bt.ExecutionSettings) -> None:
+        runtime = self.node(tree_id, node_id)
+        problem = check_settings(settings)
+        if problem:
+            raise DebugError("invalid", f"execution_settings.{problem}")
+        if runtime.state not in _NOT_ACTIVE:
+            raise DebugError(
+                "precondition",
+                f"node {node_id} of tree '{tree_id}' is "
+                f"{bt.NodeState.Name(runtime.state).removeprefix('NODE_STATE_')}"  # type: ignore[arg-type]
+                "; execution settings change only for a node not selected now",
+            )
+        copy = bt.ExecutionSettings()
+        copy.CopyFrom(settings)
+        self.runtime_settings[(tree_id, node_id)] = copy
+
+    def resume(self, mode: int) -> None:
+        """ResumeOperation's mode: CONTINUE ends step-wise mode, STEP and NEXT start it."""
+        if mode == ex.RESUME_MODE_CONTINUE:
+            self.step_wise = False
+            self.over = None
+        elif mode == ex.RESUME_MODE_STEP:
+            self.step_wise = True
+            self.over = None
+        elif mode == ex.RESUME_MODE_NEXT:
+            self.step_wise = True
+            self.over = self.cause
+
+    # -- the node boundaries -----------------------------------------------------
+
+    async def selected(self, node: RuntimeNode, ctx: ExecutionContext) -> bool:
+        """A SELECTED node: stop for a BEFORE breakpoint or a step; True if it is disabled."""
+        key = (node.tree_id, node.node_id)
+        if self._has(key, BEFORE):
+            await self._stop(node, ctx, "breakpoint BEFORE")
+        elif self.step_wise and not self._inside_over(key):
+            await self._stop(node, ctx, "step")
+        settings = self.runtime_settings.get(key) or self.decorated()[1].get(key)
+        return settings is not None and settings.mode == DISABLED
+
+    async def finished(self, node: RuntimeNode, ctx: ExecutionContext) -> None:
+        if self._has((node.tree_id, node.node_id), AFTER):
+            await self._stop(node, ctx, "breakpoint AFTER")
+
+    def skip(self, node: RuntimeNode, ctx: ExecutionContext) -> Failure | None:
+        """A disabled node: SELECTED -> its result state at once, reason DISABLED."""
+        key = (node.tree_id, node.node_id)
+        settings = self.runtime_settings.get(key) or self.decorated()[1][key]
+        result = settings.disabled_result_state
+        if not result:
+            parent = self.parents().get(key)
+            result = RESULT_FAILED if parent is not None and parent[1] == "fallback" else 0
+        node.failure_reason = bt.FAILURE_REASON_DISABLED
+        node.failure_message = SKIPPED
+        if result == RESULT_FAILED:
+            node.transition(ctx, FAILED, bt.FAILURE_REASON_DISABLED, SKIPPED)
+            return node.fail(bt.FAILURE_REASON_DISABLED, SKIPPED)
+        node.transition(ctx, SUCCEEDED, bt.FAILURE_REASON_DISABLED, SKIPPED)
+        return None
+
+    def _has(self, key: Key, kind: int) -> bool:
+        if (key[0], key[1], kind) in self.runtime_breakpoints:
+            return True
+        kinds = self.decorated()[0].get(key)
+        return kinds is not None and kind in kinds
+
+    def _inside_over(self, key: Key) -> bool:
+        over = self.over
+        if over is None:
+            return False
+        parents = self.parents()
+        up = parents.get(key)
+        while up is not None:
+            if up[0] == over:
+                return True
+            up = parents.get(up[0])
+        return False
+
+    async def _stop(self, node: RuntimeNode, ctx: ExecutionContext, why: str) -> None:
+        self.cause = (node.tree_id, node.node_id)
+        ctx.suspend_requested = True  # Parallel siblings stop at their next node boundary
+        await ctx.hold((node.tree_id, node.node_id, node.name, why))
+
+    def parents(self) -> dict[Key, tuple[Key, str]]:
+        """Each node's parent and the parent's kind, from the tree message (built once)."""
+        if self._parents is None:
+            parents: dict[Key, tuple[Key, str]] = {}
+            tree = self.compiled.tree
+            stack: list[tuple[str, bt.Node]] = [(tree.tree_id, tree.root)]
+            while stack:
+                tree_id, message = stack.pop()
+                here = ((tree_id, message.id), message.WhichOneof("kind") or "")
+                for child_tree, child in _children(message, tree_id):
+                    parents[(child_tree, child.id)] = here
+                    stack.append((child_tree, child))
+            self._parents = parents
+        return self._parents
+
+
+_NOT_ACTIVE = frozenset(
+    {
+        bt.NODE_STATE_UNSPECIFIED,
+        bt.NODE_STATE_ACCEPTED,
+        bt.NODE_STATE_SUCCEEDED,
+        bt.NODE_STATE_FAILED,
+        bt.NODE_STATE_CANCELED,
+    }
+)
+
+
+def _children(message: Message, tree_id: str) -> Iterator[tuple[str, bt.Node]]:
+    """The nodes directly under a node, whatever field holds them (children, tries, do,
+    a SubTree's or a subtree condition's root with its own tree id): read from the message
+    itself, so a new node kind needs no change here."""
+    stack: list[Message] = [message]
+    while stack:
+        current = stack.pop()
+        for field, value in current.ListFields():
+            if field.message_type is None or field.message_type.GetOptions().map_entry:
+                continue
+            values = value if field.label == field.LABEL_REPEATED else [value]
+            for item in values:
+                if isinstance(item, bt.Node):
+                    yield tree_id, item
+                elif isinstance(item, bt.BehaviorTree):
+                    if item.HasField("root"):
+                        yield item.tree_id, item.root
+                elif isinstance(item, Message):
+                    stack.append(item)

@@ -1,0 +1,137 @@
+"""The ExecutiveService's debugging RPCs (breakpoints, execution settings): a mixin, so the
+service stays one gRPC servicer while this concern lives apart (debugging.py has the rules)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import TYPE_CHECKING, Any, TypeAlias, TypeVar
+
+from btexec.server.debugging import DebugError
+from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
+from btexec.server.services.errors import operation_id, translated
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import executive_pb2 as ex
+from google.protobuf import empty_pb2
+
+if TYPE_CHECKING:
+    import grpc
+
+    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
+
+T = TypeVar("T")
+KINDS = {
+    "invalid": ErrorKind.INVALID,
+    "not_found": ErrorKind.NOT_FOUND,
+    "precondition": ErrorKind.PRECONDITION,
+}
+
+
+def debugged(operation: Operation, change: Callable[[], T]) -> T:
+    """A change to an operation's debugger; a running execution starts consulting it."""
+    try:
+        result = change()
+    except DebugError as error:
+        raise OperationError(KINDS[error.kind], error.message) from None
+    context = operation.context
+    if context is not None and not operation.finished:
+        context.debugger = operation.debug if operation.debug.active() else None
+    return result
+
+
+def start_with(
+    manager: OperationManager, request: ex.StartOperationRequest
+) -> Callable[[str], Operation]:
+    """StartOperation's action: rerun and execution_mode (an unknown mode is INVALID_ARGUMENT)."""
+    mode = request.execution_mode
+    if mode not in ex.ExecutionMode.values():
+        raise OperationError(
+            ErrorKind.INVALID, f"execution_mode: unknown mode {mode} (NORMAL or STEP_WISE)"
+        )
+    step_wise = mode == ex.EXECUTION_MODE_STEP_WISE
+    return lambda ident: manager.start(ident, request.rerun, step_wise)
+
+
+def resume_with(
+    manager: OperationManager, request: ex.ResumeOperationRequest
+) -> Callable[[str], Operation]:
+    """ResumeOperation's action with its mode (an unknown mode is INVALID_ARGUMENT)."""
+    mode = request.mode
+    if mode not in ex.ResumeMode.values():
+        raise OperationError(
+            ErrorKind.INVALID, f"mode: unknown resume mode {mode} (CONTINUE, STEP or NEXT)"
+        )
+    return lambda ident: manager.resume(ident, mode)
+
+
+class DebugHandlers:
+    """CreateBreakpoint, DeleteBreakpoint, ListBreakpoints, DeleteAllBreakpoints and
+    SetNodeExecutionSettings, on operations the executive holds in memory."""
+
+    manager: OperationManager
+
+    def _held(self, name: str) -> Operation:
+        ident = operation_id(name)
+        operation = self.manager.operations.get(ident)
+        if operation is None:
+            raise OperationError(
+                ErrorKind.NOT_FOUND,
+                f"no operation '{ident}' in memory (breakpoints and execution settings are "
+                "set on operations the executive holds: created since it started, within "
+                "--keep-in-memory)",
+            )
+        return operation
+
+    @staticmethod
+    def _point(request: ex.CreateBreakpointRequest | ex.DeleteBreakpointRequest) -> bt.Breakpoint:
+        if not request.HasField("breakpoint"):
+            raise OperationError(ErrorKind.INVALID, "breakpoint: missing")
+        return request.breakpoint
+
+    @translated
+    async def CreateBreakpoint(
+        self, request: ex.CreateBreakpointRequest, context: Context
+    ) -> bt.Breakpoint:
+        operation = self._held(request.name)
+        point = self._point(request)
+        return debugged(operation, lambda: operation.debug.add_breakpoint(point))
+
+    @translated
+    async def DeleteBreakpoint(
+        self, request: ex.DeleteBreakpointRequest, context: Context
+    ) -> empty_pb2.Empty:
+        operation = self._held(request.name)
+        point = self._point(request)
+        debugged(operation, lambda: operation.debug.delete_breakpoint(point))
+        return empty_pb2.Empty()
+
+    @translated
+    async def ListBreakpoints(
+        self, request: ex.ListBreakpointsRequest, context: Context
+    ) -> ex.ListBreakpointsResponse:
+        operation = self._held(request.name)
+        response = ex.ListBreakpointsResponse()
+        for point, from_decorator in operation.debug.breakpoints():
+            response.breakpoints.append(point)
+            response.from_decorator.append(from_decorator)
+        return response
+
+    @translated
+    async def DeleteAllBreakpoints(
+        self, request: ex.DeleteAllBreakpointsRequest, context: Context
+    ) -> empty_pb2.Empty:
+        operation = self._held(request.name)
+        debugged(operation, operation.debug.runtime_breakpoints.clear)
+        return empty_pb2.Empty()
+
+    @translated
+    async def SetNodeExecutionSettings(
+        self, request: ex.SetNodeExecutionSettingsRequest, context: Context
+    ) -> ex.SetNodeExecutionSettingsResponse:
+        operation = self._held(request.name)
+        debugged(
+            operation,
+            lambda: operation.debug.set_settings(
+                request.tree_id, request.node_id, request.execution_settings
+            ),
+        )
+        return ex.SetNodeExecutionSettingsResponse()

@@ -1,0 +1,72 @@
+"""A debugging session over the wire: start, read events up to each suspension, resume.
+
+Events are compacted to tuples a test compares whole: ("op", STATE, node name, why) for the
+operation's, (node name, STATE) for a node's (blackboard-write events are left out).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import executive_pb2 as ex
+
+from tests.integration.conftest import Cell
+
+Event = tuple[str, ...]
+TERMINAL = {ex.OPERATION_STATE_SUCCEEDED, ex.OPERATION_STATE_FAILED, ex.OPERATION_STATE_CANCELED}
+
+
+def compact(event: ex.NodeStateEvent) -> Event | None:
+    if event.operation_state:
+        state = ex.OperationState.Name(event.operation_state).removeprefix("OPERATION_STATE_")
+        if event.operation_state == ex.OPERATION_STATE_SUSPENDED:
+            return ("op", state, event.node_name, event.failure_message)
+        return ("op", state)
+    if not event.new_state:
+        return None  # a blackboard write
+    state = bt.NodeState.Name(event.new_state).removeprefix("NODE_STATE_")
+    if event.failure_reason == bt.FAILURE_REASON_DISABLED:
+        return (event.node_name, state, "DISABLED")
+    return (event.node_name, state)
+
+
+class Session:
+    """One operation being debugged, with one watch stream read step by step."""
+
+    def __init__(self, cell: Cell, tree: bt.BehaviorTree) -> None:
+        self.cell = cell
+        self.name = cell.ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=tree)).name
+        self._stream: Iterator[ex.NodeStateEvent] | None = None
+
+    def start(self, step_wise: bool = False) -> None:
+        mode = ex.EXECUTION_MODE_STEP_WISE if step_wise else ex.EXECUTION_MODE_UNSPECIFIED
+        self.cell.ops.StartOperation(ex.StartOperationRequest(name=self.name, execution_mode=mode))
+        self._stream = iter(self.cell.ops.WatchOperation(ex.WatchOperationRequest(name=self.name)))
+
+    def until_stop(self) -> list[Event]:
+        """Events up to and including the next SUSPENDED or terminal operation event."""
+        assert self._stream is not None
+        seen: list[Event] = []
+        for event in self._stream:
+            item = compact(event)
+            if item is None:
+                continue
+            seen.append(item)
+            if event.operation_state == ex.OPERATION_STATE_SUSPENDED or (
+                event.operation_state in TERMINAL
+            ):
+                return seen
+        raise AssertionError(f"stream ended without a stop after {seen}")
+
+    def resume(self, mode: int = ex.RESUME_MODE_UNSPECIFIED) -> None:
+        self.cell.ops.ResumeOperation(ex.ResumeOperationRequest(name=self.name, mode=mode))
+
+    def add_breakpoint(self, tree_id: str, node_id: int, kind: int) -> None:
+        point = bt.Breakpoint(tree_id=tree_id, node_id=node_id, type=kind)  # type: ignore[arg-type]
+        self.cell.ops.CreateBreakpoint(ex.CreateBreakpointRequest(name=self.name, breakpoint=point))
+
+    def metadata(self) -> ex.RunMetadata:
+        metadata = ex.RunMetadata()
+        self.cell.ops.GetOperation(ex.GetOperationRequest(name=self.name)).metadata.Unpack(metadata)
+        return metadata
