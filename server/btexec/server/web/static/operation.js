@@ -5,7 +5,11 @@ import { Graph, keyOf } from "/static/graph.js";
 
 const id = decodeURIComponent(location.pathname.split("/").pop());
 const main = document.getElementById("operation");
-const probe = (window.__btexec = { latencies: [], frames: 0, renderMs: null, events: 0 });
+// What the browser tests read: latencies (ms from an event's time to its DOM update), camera
+// frames shown, the graph's first render time, events applied, their sequences, repeats.
+const probe = (window.__btexec = {
+  latencies: [], frames: 0, renderMs: null, events: 0, sequences: [], duplicates: 0,
+});
 
 let op = null;            // the operation as first loaded
 let graph = null;
@@ -65,6 +69,7 @@ function record(event) {
 function onEvent(event) {
   events.push(event);
   probe.events = events.length;
+  probe.sequences.push(event.sequence);
   if (event.operation_state) {
     if (event.sequence > snapshotSequence) setOperationState(event.operation_state);
   } else if (event.tree_id || event.node_id) {
@@ -90,7 +95,10 @@ function listen(after) {
   source.onopen = () => { status.textContent = "live"; };
   source.onmessage = (message) => {
     const sequence = Number(message.lastEventId);
-    if (events.length && sequence <= events[events.length - 1].sequence) return; // seen
+    if (events.length && sequence <= events[events.length - 1].sequence) {
+      probe.duplicates++; // the stream resumed too early: never apply an event twice
+      return;
+    }
     onEvent(JSON.parse(message.data));
   };
   source.addEventListener("end", () => {

@@ -1,0 +1,308 @@
+"""The operation page in real headless chromium against real processes: live node states in
+the order the record holds them, final states equal to GetOperation's, the cancel button,
+a reconnect across a killed web process, replay, a 2,000-node tree, the world camera."""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import grpc
+import pytest
+from btexec.server.commands import _model
+from btexec.v1 import executive_pb2, executive_pb2_grpc
+from google.longrunning import operations_pb2
+
+from tests.support.processes import REPO, ServerProcess
+from tests.web import trees
+from tests.web.browser import PageErrors, web_process
+
+pytestmark = pytest.mark.timeout(300)
+Key = tuple[str, int]
+
+# Records, per node, every data-state the DOM showed (each mutation's old value, then now).
+OBSERVE = """() => {
+  const seen = (window.__shown = {});
+  const key = (g) => `${g.dataset.treeId}/${g.dataset.nodeId}`;
+  for (const g of document.querySelectorAll('g.node')) seen[key(g)] = [];
+  new MutationObserver((records) => {
+    for (const r of records) {
+      if (r.attributeName === 'data-state') seen[key(r.target)].push(r.oldValue);
+    }
+  }).observe(document.getElementById('graph'),
+    {subtree: true, attributes: true, attributeOldValue: true, attributeFilter: ['data-state']});
+}"""
+SHOWN = """() => {
+  const out = {};
+  for (const g of document.querySelectorAll('g.node')) {
+    const key = `${g.dataset.treeId}/${g.dataset.nodeId}`;
+    out[key] = [...window.__shown[key], g.dataset.state];
+  }
+  return out;
+}"""
+DOM_STATES = """() => Object.fromEntries([...document.querySelectorAll('g.node')].map(
+  (g) => [`${g.dataset.treeId}/${g.dataset.nodeId}`, g.dataset.state]))"""
+
+
+@pytest.fixture(scope="module")
+def stub(executive: ServerProcess) -> Iterator[executive_pb2_grpc.ExecutiveServiceStub]:
+    with grpc.insecure_channel(executive.address) as channel:
+        yield executive_pb2_grpc.ExecutiveServiceStub(channel)
+
+
+def base(web: ServerProcess) -> str:
+    return web.address
+
+
+def create(web: ServerProcess, text: str) -> str:
+    """An ACCEPTED operation made through the page's own endpoint; returns its id."""
+    body = json.dumps({"text": text, "format": "json", "start": False}).encode()
+    request = urllib.request.Request(
+        f"{base(web)}/api/operations", body, {"content-type": "application/json"}
+    )
+    with urllib.request.urlopen(request, timeout=30) as answer:
+        return str(json.load(answer)["id"])
+
+
+def events_of(stub: executive_pb2_grpc.ExecutiveServiceStub, op: str) -> list[Any]:
+    request = executive_pb2.WatchOperationRequest(name=f"operations/{op}")
+    return list(stub.WatchOperation(request, timeout=120))
+
+
+def shown_from_record(events: list[Any], keys: list[str]) -> dict[str, list[str]]:
+    """What a page open from before the start must show: each node's old state, then each new."""
+    shown: dict[str, list[str]] = {k: [] for k in keys}
+    for event in events:
+        if event.operation_state:
+            continue
+        key = f"{event.tree_id}/{event.node_id}"
+        if not shown[key]:
+            shown[key].append(_state(event.old_state))
+        shown[key].append(_state(event.new_state))
+    return {k: v or ["ACCEPTED"] for k, v in shown.items()}
+
+
+def _state(value: int) -> str:
+    from btexec.v1 import behavior_tree_pb2
+
+    return str(behavior_tree_pb2.NodeState.Name(value)).removeprefix("NODE_STATE_")
+
+
+def final_states(operation: operations_pb2.Operation) -> dict[str, str]:
+    metadata = executive_pb2.RunMetadata()
+    operation.metadata.Unpack(metadata)
+    root = _model.build(metadata.behavior_tree)
+    return {f"{v.tree_id}/{v.node.id}": _state(v.node.state) for v in _model.walk(root)}
+
+
+def open_operation(browser: Any, web: ServerProcess, op: str) -> tuple[Any, PageErrors]:
+    page = browser.new_page()
+    errors = PageErrors(page)
+    page.goto(f"{base(web)}/operations/{op}")
+    page.wait_for_selector("main[data-ready=true]", timeout=60_000)
+    page.evaluate(OBSERVE)
+    return page, errors
+
+
+def wait_operation_state(page: Any, state: str, timeout: float = 120_000) -> None:
+    page.wait_for_selector(f"main[data-operation-state={state}]", timeout=timeout)
+
+
+def start(stub: executive_pb2_grpc.ExecutiveServiceStub, op: str) -> None:
+    stub.StartOperation(executive_pb2.StartOperationRequest(name=f"operations/{op}"), timeout=30)
+
+
+def print_latency(page: Any, label: str) -> float:
+    latencies = page.evaluate("window.__btexec.latencies")
+    median = statistics.median(latencies) if latencies else float("nan")
+    print(
+        f"\n{label}: commit-to-DOM latency median {median:.1f} ms over {len(latencies)} events "
+        f"(target <= 100 ms)",
+        file=sys.stderr,
+    )
+    return median
+
+
+def camera_fingerprint(page: Any) -> str:
+    return str(
+        page.evaluate("""() => { const img = document.getElementById('camera');
+      const c = document.createElement('canvas');
+      c.width = img.naturalWidth; c.height = img.naturalHeight;
+      c.getContext('2d').drawImage(img, 0, 0); return c.toDataURL(); }""")
+    )
+
+
+def test_pick_and_place_live(browser: Any, cell: ServerProcess, tmp_path: Path) -> None:
+    """A real pick-and-place: each node's states in order, final states equal GetOperation's,
+    the camera image changes, no console errors."""
+    with (
+        web_process(cell.address) as web,
+        grpc.insecure_channel(cell.address) as channel,
+    ):
+        _pick_and_place(
+            browser, web, cell, executive_pb2_grpc.ExecutiveServiceStub(channel), tmp_path
+        )
+
+
+def _pick_and_place(
+    browser: Any, web: ServerProcess, executive: ServerProcess, stub: Any, tmp_path: Path
+) -> None:
+    sys.path.insert(0, str(REPO / "examples"))
+    import pick_and_place  # type: ignore[import-not-found]
+    from btexec.client import connect
+
+    solution = connect(executive.address)
+    cell = pick_and_place.Cell.read(executive.address)
+    tree = pick_and_place.build_tree(solution.skills, cell, tmp_path).proto()
+    created = stub.CreateOperation(executive_pb2.CreateOperationRequest(behavior_tree=tree))
+    op = created.name.removeprefix("operations/")
+    page, errors = open_operation(browser, web, op)
+    page.wait_for_function("window.__btexec.frames >= 1", timeout=60_000)
+    before = camera_fingerprint(page)
+    frames_before = page.evaluate("window.__btexec.frames")
+    started_at = time.monotonic()
+    start(stub, op)
+    wait_operation_state(page, "SUCCEEDED", timeout=240_000)
+    elapsed = time.monotonic() - started_at
+    page.wait_for_function(f"window.__btexec.frames >= {frames_before + 2}", timeout=30_000)
+    frames = page.evaluate("window.__btexec.frames") - frames_before
+    after = camera_fingerprint(page)
+    events = events_of(stub, op)
+    keys = list(page.evaluate(DOM_STATES))
+    assert page.evaluate(SHOWN) == shown_from_record(events, keys)
+    operation = stub.GetOperation(executive_pb2.GetOperationRequest(name=f"operations/{op}"))
+    assert page.evaluate(DOM_STATES) == final_states(operation)
+    assert before != after, "the camera image did not change during the pick-and-place"
+    print_latency(page, "pick-and-place")
+    print(
+        f"world camera: {frames} frames in {elapsed:.1f} s ({frames / elapsed:.1f}/s, "
+        f"target >= 5/s while visible)",
+        file=sys.stderr,
+    )
+    assert errors.messages == []
+    page.close()
+
+
+def test_cancel_button_cancels_a_running_sleep(browser: Any, web: ServerProcess, stub: Any) -> None:
+    op = create(web, trees.long_nap(120))
+    page, errors = open_operation(browser, web, op)
+    assert page.is_disabled("#btn-cancel")
+    start(stub, op)
+    page.wait_for_selector("g.node[data-node-id='1'][data-state=RUNNING]", timeout=60_000)
+    assert page.is_enabled("#btn-cancel") and page.is_disabled("#btn-rerun")
+    page.click("#btn-cancel")
+    wait_operation_state(page, "CANCELED", timeout=60_000)
+    operation = stub.GetOperation(executive_pb2.GetOperationRequest(name=f"operations/{op}"))
+    metadata = executive_pb2.RunMetadata()
+    operation.metadata.Unpack(metadata)
+    assert metadata.state == executive_pb2.OPERATION_STATE_CANCELED
+    page.wait_for_selector("g.node[data-node-id='1'][data-state=CANCELED]", timeout=30_000)
+    assert page.is_enabled("#btn-rerun") and page.is_disabled("#btn-cancel")
+    assert errors.messages == []
+    page.close()
+
+
+def test_reconnect_after_the_web_process_is_killed(
+    browser: Any, executive: ServerProcess, stub: Any
+) -> None:
+    """The browser's Last-Event-ID becomes after_sequence: nothing missing, nothing twice."""
+    with web_process(executive.address) as first:
+        port = first.port
+        op = create(first, trees.naps(12, 0.25))
+        page, errors = open_operation(browser, first, op)
+        start(stub, op)
+        page.wait_for_function("window.__btexec.events >= 8", timeout=60_000)
+        first.process.kill()
+        first.process.wait(10)
+        seen_at_kill = page.evaluate("window.__btexec.events")
+        # Let the run go on without the web process: wait for 6 more events in the record.
+        request = executive_pb2.WatchOperationRequest(
+            name=f"operations/{op}", after_sequence=seen_at_kill
+        )
+        stream = stub.WatchOperation(request, timeout=60)
+        for _, _event in zip(range(6), stream, strict=False):
+            pass
+        stream.cancel()
+    with web_process(executive.address, listen=f"127.0.0.1:{port}"):
+        wait_operation_state(page, "SUCCEEDED", timeout=120_000)
+        page.wait_for_selector("#stream-status:has-text('run ended')", timeout=30_000)
+        events = events_of(stub, op)
+        keys = list(page.evaluate(DOM_STATES))
+        assert page.evaluate("window.__btexec.events") == len(events)
+        assert page.evaluate("window.__btexec.duplicates") == 0
+        assert page.evaluate(SHOWN) == shown_from_record(events, keys)
+        assert page.evaluate("window.__btexec.sequences") == [e.sequence for e in events]
+        # The page saw the connection drop (a reload would not count as a resume).
+        assert seen_at_kill < len(events)
+        # Only what the browser logs while the web process is down.
+        down = ("ERR_CONNECTION_REFUSED", "ERR_EMPTY_RESPONSE", "ERR_CONNECTION_RESET")
+        assert [m for m in errors.messages if not any(d in m for d in down)] == []
+        page.close()
+
+
+def test_replay_slider_shows_the_record_at_event_n(
+    browser: Any, web: ServerProcess, stub: Any
+) -> None:
+    op = create(web, trees.naps(4, 0.05))
+    page, errors = open_operation(browser, web, op)
+    start(stub, op)
+    wait_operation_state(page, "SUCCEEDED")
+    page.wait_for_selector("#stream-status:has-text('run ended')", timeout=30_000)
+    events = events_of(stub, op)
+    operation = stub.GetOperation(executive_pb2.GetOperationRequest(name=f"operations/{op}"))
+    finals = final_states(operation)
+    for count in (0, 1, 3, len(events) // 2, len(events) - 1):
+        page.evaluate(
+            "(n) => { const s = document.getElementById('replay'); s.value = n;"
+            " s.dispatchEvent(new Event('input')); }",
+            count,
+        )
+        expected = {k: "ACCEPTED" for k in finals}
+        for event in events[:count]:
+            if not event.operation_state:
+                expected[f"{event.tree_id}/{event.node_id}"] = _state(event.new_state)
+        assert page.evaluate(DOM_STATES) == expected, f"at event {count}"
+        if count:
+            assert page.get_attribute("main", "data-replay-sequence") == str(
+                events[count - 1].sequence
+            )
+        if any(
+            e.HasField("blackboard") for e in events if "blackboard" in e.DESCRIPTOR.fields_by_name
+        ):
+            board: dict[str, bool] = {}
+            for event in events[:count]:
+                if event.HasField("blackboard"):
+                    board[event.blackboard.key] = not event.blackboard.deleted
+            keys = page.eval_on_selector_all(
+                "#bb-body tr[data-key]", "rs => rs.map(r => r.dataset.key)"
+            )
+            assert sorted(keys) == sorted(k for k, present in board.items() if present)
+    page.click("#live")
+    assert page.evaluate(DOM_STATES) == finals
+    assert errors.messages == []
+    page.close()
+
+
+def test_a_2000_node_tree_renders(browser: Any, web: ServerProcess) -> None:
+    op = create(web, trees.wide(2000))
+    page = browser.new_page()
+    errors = PageErrors(page)
+    started_at = time.monotonic()
+    page.goto(f"{base(web)}/operations/{op}")
+    page.wait_for_selector("main[data-ready=true]", timeout=60_000)
+    load = time.monotonic() - started_at
+    assert page.locator("g.node").count() == 2000
+    render = page.evaluate("window.__btexec.renderMs")
+    print(
+        f"\n2,000-node tree: page ready in {load * 1000:.0f} ms, graph rendered in "
+        f"{render:.0f} ms (target <= 2000 ms)",
+        file=sys.stderr,
+    )
+    assert errors.messages == []
+    page.close()
