@@ -11,18 +11,37 @@ engine evaluates over; a missing key raises KeyError there.
 It counts the bytes it holds (keys plus serialized values) for the operation's budget
 (budget.py): a write from the tree past `max_bytes` calls `on_full` (the operation
 fails); a client's write is checked first with `check_room` (refused, nothing written).
+
+Every write and removal goes through the operation's event seam (`log`, events.py) as a
+numbered event holding the key and the value's bytes as it already has them (the Any a
+skill returned, the packed CEL result, a counter's int), so no protobuf is built for it.
+`clear` emits nothing: each execution starts with an empty blackboard, and its first
+event (the operation's RUNNING) stands for the clear. A writer node, when the caller
+names it (`node`), is named in its event; a client's write names none.
 """
 
 from __future__ import annotations
 
 import asyncio
 from collections.abc import Callable, Iterator, Mapping
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from btexec.server import budget, cel_values
 from celpy import celtypes
 from google.protobuf import any_pb2, wrappers_pb2
 from google.protobuf.message import Message
+
+if TYPE_CHECKING:
+    from btexec.server.events import EventLog
+
+
+class Writer(Protocol):
+    """The node writing (RuntimeNode has these): named in the write's event."""
+
+    tree_id: str
+    node_id: int
+    name: str
+
 
 MessageResolver = Callable[[any_pb2.Any], Message]
 """Unpacks an Any into a message of its type (raises KeyError for unknown types)."""
@@ -68,38 +87,59 @@ class Blackboard(Mapping[str, Any]):
         self.bytes = 0
         self.max_bytes = max_bytes  # 0: no limit
         self.on_full = on_full
+        self.log: EventLog | None = None  # where writes are recorded (a live operation's)
 
     # -- writes --------------------------------------------------------------
 
-    def set_message(self, key: str, message: Message) -> None:
+    def set_message(self, key: str, message: Message, node: Writer | None = None) -> None:
         url = "type.googleapis.com/" + message.DESCRIPTOR.full_name
         size = len(key) + len(url) + message.ByteSize()
         self._put(key, _Entry(url, message, None, _UNSET, size))
+        if self.log is not None:
+            self._record(key, url, message.SerializeToString(), size, node)
 
-    def set_any(self, key: str, value: any_pb2.Any) -> None:
-        self._put(key, _Entry(value.type_url, None, value, _UNSET, len(key) + value.ByteSize()))
+    def set_any(self, key: str, value: any_pb2.Any, node: Writer | None = None) -> None:
+        size = len(key) + value.ByteSize()
+        self._put(key, _Entry(value.type_url, None, value, _UNSET, size))
+        if self.log is not None:
+            self._record(key, value.type_url, value.value, size, node)
 
-    def set_counter(self, key: str, value: int) -> None:
+    def set_counter(self, key: str, value: int, node: Writer | None = None) -> None:
         """Loop and Retry counters: stored as Int64Value, seen by CEL as int."""
-        entry = _Entry(
-            INT64_TYPE_URL, None, None, celtypes.IntType(value), len(key) + COUNTER_BYTES
-        )
-        self._put(key, entry)
+        size = len(key) + COUNTER_BYTES
+        self._put(key, _Entry(INT64_TYPE_URL, None, None, celtypes.IntType(value), size))
+        if self.log is not None:
+            self._record(key, INT64_TYPE_URL, value, size, node)
 
-    def set_cel(self, key: str, value: Any) -> None:
+    def set_cel(self, key: str, value: Any, node: Writer | None = None) -> None:
         """A CEL result (Data nodes): packed as a wrapper, Struct or ListValue on demand."""
         packed = cel_values.cel_to_any(value)
-        self._put(key, _Entry(packed.type_url, None, packed, value, len(key) + packed.ByteSize()))
+        size = len(key) + packed.ByteSize()
+        self._put(key, _Entry(packed.type_url, None, packed, value, size))
+        if self.log is not None:
+            self._record(key, packed.type_url, packed.value, size, node)
 
-    def remove(self, key: str) -> bool:
+    def remove(self, key: str, node: Writer | None = None) -> bool:
         entry = self._entries.pop(key, None)
         if entry is None:
             return False
         self.bytes -= entry.size
         self.version += 1
+        if self.log is not None:
+            self._record(key, "", None, len(key), node)
         return True
 
+    def _record(
+        self, key: str, type_url: str, value: bytes | int | None, size: int, node: Writer | None
+    ) -> None:
+        assert self.log is not None
+        if node is None:
+            self.log.emit_write(key, type_url, value, size)
+        else:
+            self.log.emit_write(key, type_url, value, size, node.tree_id, node.node_id, node.name)
+
     def clear(self) -> None:
+        """Empty it for a new execution (no event: the execution's first one implies it)."""
         self._entries.clear()
         self.bytes = 0
         self.version += 1

@@ -11,7 +11,8 @@ executive and the other operations go on untouched.
   average over RATE_WINDOW_SECONDS (a flood is stopped within a fraction of a second; a
   burst of up to 2 s worth is fine);
 - record bytes: the events' estimated size in the record (EVENT_RECORD_BYTES each plus
-  their failure message) at most `max_record_bytes` per execution;
+  their failure message, or a blackboard write's key and value) at most
+  `max_record_bytes` per execution;
 - blackboard bytes: the keys and serialized values an operation's blackboard holds at
   most `max_blackboard_bytes` (a tree's write past it fails the operation; a client's
   UpdateValue past it is refused with RESOURCE_EXHAUSTED, the operation untouched).
@@ -96,6 +97,13 @@ class EventBudget:
         """One event: cheap unless a limit is near (then `_check` decides)."""
         self.events += 1
         self.record_bytes += EVENT_RECORD_BYTES + len(failure_message)
+        if self.events >= self._next_check or self.record_bytes > self._max_bytes:
+            self._check()
+
+    def charge_write(self, size: int) -> None:
+        """One blackboard write event: its key and value are part of the record too."""
+        self.events += 1
+        self.record_bytes += EVENT_RECORD_BYTES + size
         if self.events >= self._next_check or self.record_bytes > self._max_bytes:
             self._check()
 

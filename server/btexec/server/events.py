@@ -1,4 +1,4 @@
-"""The one event seam: every state change of a node or an operation.
+"""The one event seam: every state change of a node or an operation, every blackboard write.
 
 Nodes emit `EventRecord`s (plain tuples: cheap on the hot path). Each
 operation's `EventLog` numbers them, hands batches to the store writer, and
@@ -15,6 +15,7 @@ from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import TYPE_CHECKING, NamedTuple
 
 from btexec.v1 import behavior_tree_pb2, executive_pb2
+from google.protobuf import wrappers_pb2
 
 if TYPE_CHECKING:
     from btexec.server.budget import EventBudget
@@ -46,6 +47,21 @@ class EventRecord(NamedTuple):
     failure_message: str
     time_ns: int
     operation_state: int = 0
+    # A blackboard write (write_event): the key; its value's type_url ("" when deleted);
+    # the serialized value (bytes), a counter (an int: an Int64Value), or None (deleted).
+    key: str = ""
+    type_url: str = ""
+    value: bytes | int | None = None
+
+
+WRITE_FIELDS = 3
+"""The fields a blackboard write adds; a record written before them has the others only."""
+INT64_TYPE_URL = "type.googleapis.com/google.protobuf.Int64Value"
+
+
+def is_write(record: EventRecord) -> bool:
+    """A blackboard write rather than a state change."""
+    return bool(record.key)
 
 
 _new_record = tuple.__new__  # skips NamedTuple's Python-level __new__ on the hot path
@@ -67,6 +83,17 @@ def to_proto(record: EventRecord) -> executive_pb2.NodeStateEvent:
         operation_state=record.operation_state,  # type: ignore[arg-type]
     )
     event.time.FromNanoseconds(record.time_ns)
+    if record.key:
+        write = event.blackboard
+        write.key = record.key
+        value = record.value
+        if value is None:
+            write.deleted = True
+        elif isinstance(value, int):
+            write.value.Pack(wrappers_pb2.Int64Value(value=value))
+        else:
+            write.value.type_url = record.type_url
+            write.value.value = value
     return event
 
 
@@ -84,7 +111,17 @@ def from_proto(event: executive_pb2.NodeStateEvent) -> EventRecord:
         event.failure_message,
         event.time.seconds * 1_000_000_000 + event.time.nanos,
         event.operation_state,
+        *_write_fields(event),
     )
+
+
+def _write_fields(event: executive_pb2.NodeStateEvent) -> tuple[str, str, bytes | None]:
+    if not event.HasField("blackboard"):
+        return "", "", None
+    write = event.blackboard
+    if write.deleted:
+        return write.key, "", None
+    return write.key, write.value.type_url, write.value.value
 
 
 class RecordBroken(Exception):
@@ -125,6 +162,7 @@ class EventLog:
         self._terminal_sequence = 0
         self.broken = ""  # why events stopped being committed, if they did
         self.budget: EventBudget | None = None  # this execution's (budget.py), set at start
+        self.execution = 0  # the current execution (reopen), which blackboard writes name
 
     def emit(
         self,
@@ -154,6 +192,9 @@ class EventLog:
                 failure_message,
                 time.time_ns(),
                 operation_state,
+                "",
+                "",
+                None,
             ),
         )
         self.records.append(record)
@@ -167,6 +208,51 @@ class EventLog:
             self._flush_scheduled = True
             self._loop.call_soon(self._flush)
         return record
+
+    def emit_write(
+        self,
+        key: str,
+        type_url: str,
+        value: bytes | int | None,
+        size: int,
+        tree_id: str = "",
+        node_id: int = 0,
+        node_name: str = "",
+    ) -> int:
+        """A blackboard write, in the same sequence as state changes; its number.
+
+        As cheap as a state change: a plain tuple, no protobuf (to_proto builds one for
+        a reader). `size` (key and value bytes) is charged to the record budget.
+        """
+        self.last_sequence += 1
+        record = _new_record(
+            EventRecord,
+            (
+                self.operation,
+                self.last_sequence,
+                self.execution,
+                tree_id,
+                node_id,
+                node_name,
+                0,
+                0,
+                0,
+                "",
+                time.time_ns(),
+                0,
+                key,
+                type_url,
+                value,
+            ),
+        )
+        self.records.append(record)
+        self._pending.append(record)
+        if self.budget is not None:
+            self.budget.charge_write(size)
+        if not self._flush_scheduled:
+            self._flush_scheduled = True
+            self._loop.call_soon(self._flush)
+        return self.last_sequence
 
     def _flush(self) -> None:
         self._flush_scheduled = False
@@ -194,6 +280,7 @@ class EventLog:
     def reopen(self, execution: int) -> None:
         """An execution starts: watchers wait for its events."""
         self._execution_starts[execution] = self.last_sequence
+        self.execution = execution  # blackboard writes from now on belong to it
         self.closed = False
         self._terminal_sequence = 0
 

@@ -215,6 +215,7 @@ class OperationManager:
             Blackboard(self.resolve, self.budget.max_blackboard_bytes),
         )
         operation.blackboard.on_full = lambda message: self._exhausted(operation, message)
+        operation.blackboard.log = operation.log  # every write is an event (events.py)
         if create_time:
             operation.create_time = create_time
         operation.creator = creator

@@ -1,6 +1,11 @@
 """BlackboardService: read, write and await one operation's blackboard over gRPC.
 
 Live operations answer from memory; past ones (after a restart) from the store.
+
+Every write is an event (blackboard.py), and an answer about a live operation is
+returned only once the events up to the view it reports are committed (DESIGN §10): a
+value told is a value the record holds. A write (UpdateValue, DeleteValue) answers once
+its own event is committed; if the record breaks first, the answer is UNAVAILABLE.
 """
 
 from __future__ import annotations
@@ -64,6 +69,20 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             value.value.CopyFrom(board.get_any(key))
         return value
 
+    async def _committed(self, name: str) -> None:
+        """Until what a live operation's blackboard holds now is committed (no-op for a
+        past one): every write so far has an event at or below the log's last sequence."""
+        operation = self.manager.operations.get(operation_id(name, "operation"))
+        if operation is None:
+            return
+        sequence = operation.log.last_sequence
+        if not await self.manager._durable(operation, sequence, 0):
+            raise OperationError(
+                ErrorKind.UNAVAILABLE,
+                f"operation '{operation.id}': {operation.log.broken or 'a write failed'}; "
+                "the blackboard's latest values are not in the record",
+            )
+
     def _live_board(self, name: str) -> Blackboard:
         """Writes go to a running or finished operation in memory, never to the record."""
         return self.manager.get(operation_id(name, "operation")).blackboard
@@ -82,19 +101,23 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             raise OperationError(
                 ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}' in {request.operation}"
             )
-        return self._value(board, request.key)
+        value = self._value(board, request.key)
+        await self._committed(request.operation)
+        return value
 
     @translated
     async def ListValues(
         self, request: bb.ListValuesRequest, context: Context
     ) -> bb.ListValuesResponse:
         board = await self._board(request.operation)
-        return page_of_values(
+        page = page_of_values(
             board,
             lambda key: self._value(board, key, request.include_values),
             request.page_size,
             request.page_token,
         )
+        await self._committed(request.operation)
+        return page
 
     @translated
     async def UpdateValue(
@@ -107,7 +130,9 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         except BlackboardFull as full:
             raise OperationError(ErrorKind.EXHAUSTED, str(full)) from None
         board.set_any(request.key, request.value)
-        return self._value(board, request.key)
+        value = self._value(board, request.key)
+        await self._committed(request.operation)
+        return value
 
     def _check_write(self, key: str, value: any_pb2.Any) -> None:
         blackboard_key(key)
@@ -133,6 +158,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         blackboard_key(request.key)
         if not (await self._owned_board(request.operation, context)).remove(request.key):
             raise OperationError(ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}'")
+        await self._committed(request.operation)
         return empty_pb2.Empty()
 
     @translated
@@ -157,7 +183,9 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
                 grpc.StatusCode.DEADLINE_EXCEEDED,
                 f"blackboard key '{request.key}' did not appear within {timeout} s",
             )
-        return self._value(board, request.key)
+        value = self._value(board, request.key)
+        await self._committed(request.operation)
+        return value
 
     @translated
     async def Evaluate(self, request: bb.EvaluateRequest, context: Context) -> bb.EvaluateResponse:
@@ -183,4 +211,5 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             if isinstance(result, list | dict)
             else cel_values.cel_to_value(result)
         )
+        await self._committed(request.operation)  # the values it was computed from
         return bb.EvaluateResponse(value=value, cel_type=cel_values.cel_type_name(result))

@@ -1,7 +1,11 @@
 """How a committed batch of events is kept in one event_batches row (schema.py).
 
 Every field of every event in one flat list, pickled, and read back by an
-unpickler that builds nothing but lists, ints and strings.
+unpickler that builds nothing but lists, ints, strings, bytes and None.
+
+A blackboard write's value is its serialized bytes (or a counter's int) in the same
+list: no protobuf is built to store it. A batch stored before blackboard writes were
+events has the first OLD_WIDTH fields of each event and reads back with empty writes.
 """
 
 from __future__ import annotations
@@ -12,7 +16,7 @@ from collections.abc import Iterable, Iterator, Sequence
 from itertools import chain
 from typing import Any
 
-from btexec.server.events import EventRecord
+from btexec.server.events import WRITE_FIELDS, EventRecord
 from btexec.server.store.errors import StoreError
 
 FIELDS = (
@@ -28,10 +32,15 @@ FIELDS = (
     "failure_message",
     "time_ns",
     "operation_state",
+    "key",
+    "type_url",
+    "value",
 )
 """The stored layout of an event: a batch is the flat tuple of its events' fields in this order."""
 
 WIDTH = len(FIELDS)
+OLD_WIDTH = WIDTH - WRITE_FIELDS
+_NO_WRITE = ("", "", None)
 if EventRecord._fields != FIELDS:  # the stored layout is the record's own: flattening is C-fast
     raise ImportError("EventRecord's fields changed: add a new EVENTS_FORMAT and a migration")
 PICKLE_PROTOCOL = 5
@@ -47,13 +56,13 @@ def encode_events(events: Iterable[EventRecord]) -> bytes:
 
     Pickle because it runs in C, memoizes the repeated strings (the operation name,
     node names) and its protocols stay readable across Python versions; only
-    ints and strings in a list are stored, and `_Plain` reads nothing else.
+    ints, strings, bytes and None in a list are stored, and `_Plain` reads nothing else.
     """
     return pickle.dumps(_flatten(events), PICKLE_PROTOCOL)
 
 
 class _Plain(pickle.Unpickler):
-    """Unpickles lists, ints and strings only: a damaged or crafted row cannot run code."""
+    """Unpickles plain values only (no classes): a damaged or crafted row cannot run code."""
 
     def find_class(self, module: str, name: str) -> Any:
         raise pickle.UnpicklingError(f"a stored event batch names {module}.{name}")
@@ -65,13 +74,16 @@ def decode_events(operation: str, data: bytes, count: int) -> list[EventRecord]:
         flat = _Plain(io.BytesIO(data)).load()
     except Exception as error:  # whatever a damaged pickle raises
         raise StoreError(f"events of {operation} are unreadable: {error!r}") from None
+    width = WIDTH if isinstance(flat, list) and len(flat) == count * WIDTH else OLD_WIDTH
     if (
         not isinstance(flat, list)
-        or len(flat) != count * WIDTH
-        or flat[0::WIDTH].count(operation) != count
+        or len(flat) != count * width
+        or flat[0::width].count(operation) != count
     ):
         raise StoreError(f"events of {operation} are damaged (a batch of {count} does not parse)")
-    rows = zip(*[iter(flat)] * WIDTH, strict=True)
+    rows = zip(*[iter(flat)] * width, strict=True)
+    if width == OLD_WIDTH:  # stored before blackboard writes were events
+        return [EventRecord._make(row + _NO_WRITE) for row in rows]
     return list(map(EventRecord._make, rows))
 
 
