@@ -79,13 +79,18 @@ def shown_from_record(events: list[Any], keys: list[str]) -> dict[str, list[str]
     """What a page open from before the start must show: each node's old state, then each new."""
     shown: dict[str, list[str]] = {k: [] for k in keys}
     for event in events:
-        if event.operation_state:
+        if event.operation_state or _is_write(event):
             continue
         key = f"{event.tree_id}/{event.node_id}"
         if not shown[key]:
             shown[key].append(_state(event.old_state))
         shown[key].append(_state(event.new_state))
     return {k: v or ["ACCEPTED"] for k, v in shown.items()}
+
+
+def _is_write(event: Any) -> bool:
+    """A blackboard write (NodeStateEvent.blackboard), not a state change."""
+    return bool(event.HasField("blackboard"))
 
 
 def _state(value: int) -> str:
@@ -241,7 +246,12 @@ def test_reconnect_after_the_web_process_is_killed(
         # The page saw the connection drop (a reload would not count as a resume).
         assert seen_at_kill < len(events)
         # Only what the browser logs while the web process is down.
-        down = ("ERR_CONNECTION_REFUSED", "ERR_EMPTY_RESPONSE", "ERR_CONNECTION_RESET")
+        down = (
+            "ERR_CONNECTION_REFUSED",
+            "ERR_EMPTY_RESPONSE",
+            "ERR_CONNECTION_RESET",
+            "ERR_INCOMPLETE_CHUNKED_ENCODING",
+        )
         assert [m for m in errors.messages if not any(d in m for d in down)] == []
         page.close()
 
@@ -265,24 +275,25 @@ def test_replay_slider_shows_the_record_at_event_n(
         )
         expected = {k: "ACCEPTED" for k in finals}
         for event in events[:count]:
-            if not event.operation_state:
+            if not event.operation_state and not _is_write(event):
                 expected[f"{event.tree_id}/{event.node_id}"] = _state(event.new_state)
         assert page.evaluate(DOM_STATES) == expected, f"at event {count}"
         if count:
             assert page.get_attribute("main", "data-replay-sequence") == str(
                 events[count - 1].sequence
             )
-        if any(
-            e.HasField("blackboard") for e in events if "blackboard" in e.DESCRIPTOR.fields_by_name
-        ):
-            board: dict[str, bool] = {}
-            for event in events[:count]:
-                if event.HasField("blackboard"):
-                    board[event.blackboard.key] = not event.blackboard.deleted
-            keys = page.eval_on_selector_all(
-                "#bb-body tr[data-key]", "rs => rs.map(r => r.dataset.key)"
-            )
-            assert sorted(keys) == sorted(k for k, present in board.items() if present)
+        board: dict[str, Any] = {}
+        for event in events[:count]:
+            if _is_write(event):
+                write = event.blackboard
+                board[write.key] = None if write.deleted else write.value.type_url
+        shown = page.eval_on_selector_all(
+            "#bb-body tr[data-key]",
+            "rows => rows.map(r => [r.dataset.key, r.children[1].textContent])",
+        )
+        assert dict(shown) == {
+            k: t.rsplit("/", 1)[-1] for k, t in board.items() if t is not None
+        }, f"blackboard at event {count}"
     page.click("#live")
     assert page.evaluate(DOM_STATES) == finals
     assert errors.messages == []

@@ -191,9 +191,7 @@ def event_json(
         if not event.operation_state
         else operation_state(event.operation_state),
     }
-    if "blackboard" in executive_pb2.NodeStateEvent.DESCRIPTOR.fields_by_name and event.HasField(
-        "blackboard"
-    ):
+    if event.HasField("blackboard"):
         write = event.blackboard
         item["blackboard"] = {
             "key": write.key,

@@ -70,7 +70,9 @@ function onEvent(event) {
   events.push(event);
   probe.events = events.length;
   probe.sequences.push(event.sequence);
-  if (event.operation_state) {
+  if (event.blackboard) {
+    // A write, not a state change: the replay reads it from `events`.
+  } else if (event.operation_state) {
     if (event.sequence > snapshotSequence) setOperationState(event.operation_state);
   } else if (event.tree_id || event.node_id) {
     const key = record(event);
@@ -83,8 +85,7 @@ function onEvent(event) {
     }
     if (selected && keyOf(selected.tree_id, selected.node_id) === key) showDetails(selected);
   }
-  if (event.blackboard && replayAt === null) renderBlackboardLive();
-  else if (replayAt === null && event.sequence > snapshotSequence) refreshBlackboardSoon();
+  if (replayAt === null && event.sequence > snapshotSequence) refreshBlackboardSoon();
   updateTimeline();
 }
 
@@ -178,7 +179,9 @@ function stateAt(count) {
   }
   for (let i = 0; i < count; i++) {
     const event = events[i];
-    if (!event.operation_state) states.set(keyOf(event.tree_id, event.node_id), event.new_state);
+    if (!event.operation_state && !event.blackboard) {
+      states.set(keyOf(event.tree_id, event.node_id), event.new_state);
+    }
   }
   return states;
 }
@@ -264,11 +267,8 @@ function renderBlackboardLive() {
 }
 
 function renderBlackboardReplay(count) {
-  const recorded = events.some((e) => e.blackboard);
   document.getElementById("bb-mode").textContent = "(at the selected event)";
-  document.getElementById("bb-body").replaceChildren(recorded
-    ? boardTable([...blackboardAt(count).values()])
-    : el("p", { class: "muted", text: "This executive does not record blackboard writes in its events, so the blackboard cannot be replayed." }));
+  document.getElementById("bb-body").replaceChildren(boardTable([...blackboardAt(count).values()]));
 }
 
 // ---- world ----
