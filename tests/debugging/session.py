@@ -10,6 +10,7 @@ from collections.abc import Iterator
 
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
+from google.protobuf.message import Message
 
 from tests.integration.conftest import Cell
 
@@ -59,6 +60,19 @@ class Session:
                 return seen
         raise AssertionError(f"stream ended without a stop after {seen}")
 
+    def until(self, name: str, state: str) -> list[Event]:
+        """Events up to and including the node `name` reaching `state`."""
+        assert self._stream is not None
+        seen: list[Event] = []
+        for event in self._stream:
+            item = compact(event)
+            if item is None:
+                continue
+            seen.append(item)
+            if item[:2] == (name, state):
+                return seen
+        raise AssertionError(f"{name} never reached {state}: {seen}")
+
     def resume(self, mode: int = ex.RESUME_MODE_UNSPECIFIED) -> None:
         self.cell.ops.ResumeOperation(ex.ResumeOperationRequest(name=self.name, mode=mode))
 
@@ -66,7 +80,36 @@ class Session:
         point = bt.Breakpoint(tree_id=tree_id, node_id=node_id, type=kind)  # type: ignore[arg-type]
         self.cell.ops.CreateBreakpoint(ex.CreateBreakpointRequest(name=self.name, breakpoint=point))
 
+    def states(self) -> dict[str, int]:
+        """Each named node's state as GetOperation tells it."""
+        found: dict[str, int] = {}
+        stack = [self.metadata().behavior_tree.root]
+        while stack:
+            node = stack.pop()
+            found[node.name] = node.state
+            for field, value in node.ListFields():
+                stack.extend(_nodes_in(value, field.is_repeated))
+        return found
+
     def metadata(self) -> ex.RunMetadata:
         metadata = ex.RunMetadata()
         self.cell.ops.GetOperation(ex.GetOperationRequest(name=self.name)).metadata.Unpack(metadata)
         return metadata
+
+
+def _nodes_in(value: object, repeated: bool) -> list[bt.Node]:
+    """The nodes held by one field of a node, at any depth (children, do, a subtree root)."""
+    found: list[bt.Node] = []
+    stack = list(value) if repeated else [value]  # type: ignore[call-overload]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, bt.Node):
+            found.append(item)
+        elif isinstance(item, Message):
+            for field, inner in item.ListFields():
+                if field.message_type is not None:
+                    if field.is_repeated:
+                        stack.extend(inner)
+                    else:
+                        stack.append(inner)
+    return found

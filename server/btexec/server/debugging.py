@@ -287,7 +287,7 @@ def _children(message: Message, tree_id: str) -> Iterator[tuple[str, bt.Node]]:
         for field, value in current.ListFields():
             if field.message_type is None or field.message_type.GetOptions().map_entry:
                 continue
-            values = value if field.label == field.LABEL_REPEATED else [value]
+            values = value if field.is_repeated else [value]
             for item in values:
                 if isinstance(item, bt.Node):
                     yield tree_id, item
