@@ -74,7 +74,8 @@ class Session:
         raise AssertionError(f"{name} never reached {state}: {seen}")
 
     def resume(self, mode: int = ex.RESUME_MODE_UNSPECIFIED) -> None:
-        self.cell.ops.ResumeOperation(ex.ResumeOperationRequest(name=self.name, mode=mode))
+        request = ex.ResumeOperationRequest(name=self.name, mode=mode)  # type: ignore[arg-type]
+        self.cell.ops.ResumeOperation(request)
 
     def add_breakpoint(self, tree_id: str, node_id: int, kind: int) -> None:
         point = bt.Breakpoint(tree_id=tree_id, node_id=node_id, type=kind)  # type: ignore[arg-type]

@@ -165,11 +165,11 @@ def test_bad_breakpoints_are_refused_naming_what_is_wrong(cell: Cell) -> None:
     with pytest.raises(grpc.RpcError) as missing:
         session.add_breakpoint(tree_id, 99, BEFORE)
     assert missing.value.code() == grpc.StatusCode.INVALID_ARGUMENT
-    assert f"no node 99 in tree '{tree_id}'" in missing.value.details()
+    assert f"no node 99 in tree '{tree_id}'" in str(missing.value.details())
     with pytest.raises(grpc.RpcError) as untyped:
         session.add_breakpoint(tree_id, 2, 0)
     assert untyped.value.code() == grpc.StatusCode.INVALID_ARGUMENT
-    assert "breakpoint.type" in untyped.value.details()
+    assert "breakpoint.type" in str(untyped.value.details())
     with pytest.raises(grpc.RpcError) as absent:
         point = bt.Breakpoint(tree_id=tree_id, node_id=2, type=AFTER)
         cell.ops.DeleteBreakpoint(ex.DeleteBreakpointRequest(name=session.name, breakpoint=point))
@@ -179,7 +179,7 @@ def test_bad_breakpoints_are_refused_naming_what_is_wrong(cell: Cell) -> None:
     with pytest.raises(grpc.RpcError) as unknown:
         cell.ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=bad))
     assert unknown.value.code() == grpc.StatusCode.INVALID_ARGUMENT
-    assert "decorators.breakpoint: unknown type 7" in unknown.value.details()
+    assert "decorators.breakpoint: unknown type 7" in str(unknown.value.details())
 
 
 def _nodes(behavior_tree: bt.BehaviorTree) -> list[bt.Node]:

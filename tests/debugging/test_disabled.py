@@ -109,7 +109,7 @@ def test_disabling_a_not_yet_selected_node_at_run_time_takes_effect(cell: Cell) 
             )
         )
     assert running.value.code() == grpc.StatusCode.FAILED_PRECONDITION
-    assert f"node 1 of tree '{tree_id}' is RUNNING" in running.value.details()
+    assert f"node 1 of tree '{tree_id}' is RUNNING" in str(running.value.details())
     cell.ops.SetNodeExecutionSettings(
         ex.SetNodeExecutionSettingsRequest(
             name=session.name, tree_id=tree_id, node_id=2, execution_settings=off
@@ -133,4 +133,4 @@ def test_disabling_a_not_yet_selected_node_at_run_time_takes_effect(cell: Cell) 
             )
         )
     assert missing.value.code() == grpc.StatusCode.INVALID_ARGUMENT
-    assert "no node 2 in tree 'nope'" in missing.value.details()
+    assert "no node 2 in tree 'nope'" in str(missing.value.details())

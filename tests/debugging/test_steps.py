@@ -123,18 +123,18 @@ def test_step_on_a_running_operation_and_resume_of_a_finished_one_are_refused(
         with pytest.raises(grpc.RpcError) as refused:
             session.resume(mode)
         assert refused.value.code() == grpc.StatusCode.FAILED_PRECONDITION
-        assert f"is RUNNING; {word} needs a suspended operation" in refused.value.details()
+        assert f"is RUNNING; {word} needs a suspended operation" in str(refused.value.details())
     with pytest.raises(grpc.RpcError) as unknown:
         session.resume(9)
     assert unknown.value.code() == grpc.StatusCode.INVALID_ARGUMENT
-    assert "mode: unknown resume mode 9" in unknown.value.details()
+    assert "mode: unknown resume mode 9" in str(unknown.value.details())
     cell.ops.CancelOperation(ex.CancelOperationRequest(name=session.name))
     assert session.until_stop()[-1] == ("op", "CANCELED")
     with pytest.raises(grpc.RpcError) as finished:
         session.resume(ex.RESUME_MODE_CONTINUE)
     assert finished.value.code() == grpc.StatusCode.FAILED_PRECONDITION
-    assert "is CANCELED; only a suspended operation can be resumed" in finished.value.details()
+    assert "is CANCELED; only a suspended operation can be resumed" in str(finished.value.details())
     with pytest.raises(grpc.RpcError) as suspend:
         cell.ops.SuspendOperation(ex.SuspendOperationRequest(name=session.name))
     assert suspend.value.code() == grpc.StatusCode.FAILED_PRECONDITION
-    assert "is CANCELED" in suspend.value.details()
+    assert "is CANCELED" in str(suspend.value.details())

@@ -215,7 +215,7 @@ class Debugger:
         """A disabled node: SELECTED -> its result state at once, reason DISABLED."""
         key = (node.tree_id, node.node_id)
         settings = self.runtime_settings.get(key) or self.decorated()[1][key]
-        result = settings.disabled_result_state
+        result: int = settings.disabled_result_state
         if not result:
             parent = self.parents().get(key)
             result = RESULT_FAILED if parent is not None and parent[1] == "fallback" else 0
