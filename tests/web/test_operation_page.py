@@ -136,7 +136,8 @@ def print_latency(page: Any, label: str) -> float:
 
 def camera_fingerprint(page: Any) -> str:
     return str(
-        page.evaluate("""() => { const img = document.getElementById('camera');
+        page.evaluate("""async () => { const img = document.getElementById('camera');
+      while (!img.complete || !img.naturalWidth) await img.decode().catch(() => null);
       const c = document.createElement('canvas');
       c.width = img.naturalWidth; c.height = img.naturalHeight;
       c.getContext('2d').drawImage(img, 0, 0); return c.toDataURL(); }""")
@@ -164,7 +165,9 @@ def _pick_and_place(
 
     solution = connect(executive.address)
     cell = pick_and_place.Cell.read(executive.address)
-    tree = pick_and_place.build_tree(solution.skills, cell, tmp_path).proto()
+    from btexec.client.tree import as_tree
+
+    tree = as_tree(pick_and_place.build_tree(solution.skills, cell, tmp_path)).proto()
     created = stub.CreateOperation(executive_pb2.CreateOperationRequest(behavior_tree=tree))
     op = created.name.removeprefix("operations/")
     page, errors = open_operation(browser, web, op)
