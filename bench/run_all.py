@@ -16,6 +16,7 @@ BENCHES = [
     "load.py",
     "floods.py",
     "skill_registry.py",
+    "tls_overhead.py",
 ]
 
 

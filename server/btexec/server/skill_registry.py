@@ -19,7 +19,7 @@ from typing import Any
 
 import grpc
 from btexec.server.security import allowlist
-from btexec.server.security.dialing import dial
+from btexec.server.security.dialing import dial, skill_metadata
 from btexec.server.skill_errors import (
     InvalidSkillServerAddress,
     SkillCallError,
@@ -476,7 +476,9 @@ class SkillRegistry:
             request.context.deadline.seconds = deadline_ns // 1_000_000_000
             request.context.deadline.nanos = deadline_ns % 1_000_000_000
         try:
-            response = await route.server.stub.ExecuteSkill(request, timeout=timeout)
+            response = await route.server.stub.ExecuteSkill(
+                request, timeout=timeout, metadata=skill_metadata()
+            )
         except grpc.aio.AioRpcError as error:
             raise call_failure(error, skill_id, route.info.address, timeout) from None
         result: any_pb2.Any = response.result

@@ -88,12 +88,8 @@ class Security:
             if skill.ca
             else None
         )
-        if credentials is not None and skill.token_file:
-            token = read_token(skill.token_file, "--skill-token-file")
-            credentials = grpc.composite_channel_credentials(
-                credentials, grpc.access_token_call_credentials(token)
-            )
-        dialing.configure(credentials)
+        token = read_token(skill.token_file, "--skill-token-file") if skill.token_file else ""
+        dialing.configure(credentials, token)
 
     def interceptors(self) -> list[grpc.aio.ServerInterceptor]:
         return [self.authenticator] if self.authenticator is not None else []

@@ -1,7 +1,12 @@
-"""How the executive dials skill servers and a remote world: plaintext, TLS or mTLS.
+"""How the executive dials skill servers and a remote world: plaintext, TLS or mTLS, and the
+shared token it presents to skill servers (`--skill-token-file`).
 
 One executive per process, so the choice is process-wide: `configure` is called once at
-start (Executive.start) and `dial` replaces grpc.aio.insecure_channel at the call sites.
+start (Executive.start); `dial` replaces grpc.aio.insecure_channel at the call sites and
+ExecuteSkill sends `skill_metadata()`. The token goes only with ExecuteSkill, the one call
+a skill server checks it on, and as plain call metadata: gRPC call credentials run a Python
+plugin on another thread for every call (+0.3 ms per ExecuteSkill measured), and a client
+interceptor costs a Python call object per call (bench/tls_overhead.py).
 """
 
 from __future__ import annotations
@@ -12,12 +17,21 @@ from typing import Any
 import grpc
 
 _credentials: grpc.ChannelCredentials | None = None
+_metadata: tuple[tuple[str, str], ...] | None = None
 
 
-def configure(credentials: grpc.ChannelCredentials | None) -> None:
-    """TLS credentials for every channel the executive opens from now on; None: plaintext."""
-    global _credentials
+def configure(credentials: grpc.ChannelCredentials | None, token: str = "") -> None:
+    """TLS credentials for every channel the executive opens from now on (None: plaintext),
+    and the token it presents to skill servers ('' for none; only with TLS, which the caller
+    checks)."""
+    global _credentials, _metadata
     _credentials = credentials
+    _metadata = (("authorization", f"Bearer {token}"),) if token else None
+
+
+def skill_metadata() -> tuple[tuple[str, str], ...] | None:
+    """The metadata of an ExecuteSkill call: the shared token, or None."""
+    return _metadata
 
 
 def dial(address: str, options: Sequence[tuple[str, Any]] = ()) -> grpc.aio.Channel:
