@@ -53,6 +53,7 @@ class ErrorKind(Enum):
     PRECONDITION = "precondition"
     UNAVAILABLE = "unavailable"
     EXHAUSTED = "exhausted"  # a limit on what clients may pile up (RESOURCE_EXHAUSTED)
+    DENIED = "denied"  # not the caller's to control (PERMISSION_DENIED; security/ownership.py)
 
 
 class OperationError(Exception):

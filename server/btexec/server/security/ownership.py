@@ -8,9 +8,11 @@ role. With tokens off there is no principal, and everything is allowed as before
 
 from __future__ import annotations
 
-from typing import Any, NoReturn
+from typing import Any
 
 import grpc
+from btexec.server.names import too_long
+from btexec.server.operations import ErrorKind, OperationError
 from btexec.server.security.interceptor import current_principal
 from btexec.server.security.roles import ADMIN
 from btexec.server.security.tokens import Principal
@@ -39,15 +41,33 @@ def refusal(ident: str, creator: str) -> str | None:
     )
 
 
+def check_owner(ident: str, creator: str) -> None:
+    """OperationError(DENIED: PERMISSION_DENIED) naming the owner rule unless the caller may
+    control operations/`ident`."""
+    reason = refusal(ident, creator)
+    if reason is not None:
+        raise OperationError(ErrorKind.DENIED, reason)
+
+
 async def require_owner(
     context: grpc.aio.ServicerContext[Any, Any], ident: str, creator: str
 ) -> None:
-    """PERMISSION_DENIED naming the owner rule unless the caller may control the operation."""
-    reason = refusal(ident, creator)
-    if reason is not None:
-        await _deny(context, reason)
+    """check_owner for a handler (the services' `translated` turns it into the status)."""
+    check_owner(ident, creator)
 
 
-async def _deny(context: grpc.aio.ServicerContext[Any, Any], reason: str) -> NoReturn:
-    await context.abort(grpc.StatusCode.PERMISSION_DENIED, reason)
-    raise AssertionError("unreachable")
+def listed_creator(creator: str, mine: bool) -> str | None:
+    """ListOperations' creator filter: None for everyone's, the caller's own with `mine`."""
+    problem = too_long(creator, "creator")
+    if problem is not None:
+        raise OperationError(ErrorKind.INVALID, problem)
+    wanted = creator or None
+    if mine:
+        own = creator_name()
+        if wanted is not None and wanted != own:
+            raise OperationError(
+                ErrorKind.INVALID,
+                f"creator '{wanted}' and mine (the caller, '{own}') disagree: give one",
+            )
+        wanted = own
+    return wanted

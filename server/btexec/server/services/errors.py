@@ -19,6 +19,7 @@ CODES = {
     ErrorKind.PRECONDITION: grpc.StatusCode.FAILED_PRECONDITION,
     ErrorKind.UNAVAILABLE: grpc.StatusCode.UNAVAILABLE,
     ErrorKind.EXHAUSTED: grpc.StatusCode.RESOURCE_EXHAUSTED,
+    ErrorKind.DENIED: grpc.StatusCode.PERMISSION_DENIED,
 }
 
 T = TypeVar("T")

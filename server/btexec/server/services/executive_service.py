@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 import grpc
 from btexec.server.events import RecordBroken, to_proto
 from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
+from btexec.server.security.ownership import check_owner, creator_name, listed_creator
 from btexec.server.services.debug_service import DebugHandlers, resume_with, start_with
 from btexec.server.services.errors import (
     abort,
@@ -56,14 +57,17 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
     ) -> operations_pb2.Operation:
         """Start, cancel, suspend or resume; a past operation says it cannot be controlled."""
         ident = operation_id(name)
-        if ident not in self.manager.operations:
-            await self._stored(ident)  # NOT_FOUND unless the record has it
+        operation = self.manager.operations.get(ident)
+        if operation is None:
+            stored = await self._stored(ident)  # NOT_FOUND unless the record has it
+            check_owner(ident, stored.creator)  # an operator controls only its own
             raise OperationError(
                 ErrorKind.PRECONDITION,
                 f"operation '{ident}' is from before the executive restarted, or finished "
                 f"beyond the last --keep-in-memory; it can be read but not {verb}: create a "
                 "new operation from its tree",
             )
+        check_owner(ident, operation.creator)
         return await self._told(action(ident))
 
     @translated
@@ -75,7 +79,7 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
         self.manager.check_room()  # before compiling a tree that could not be held anyway
         # Compiling a large tree (CEL above all) takes a while: not on the event loop.
         compiled = await asyncio.to_thread(self.manager.compile, request.behavior_tree)
-        return await self._told(self.manager.add(compiled))
+        return await self._told(self.manager.add(compiled, creator=creator_name()))
 
     @translated
     async def StartOperation(
@@ -127,6 +131,7 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
             if state not in ex.OperationState.values():
                 raise OperationError(ErrorKind.INVALID, f"states: unknown state {state}")
         short(request.page_token, "page_token")
+        creator = listed_creator(request.creator, request.mine)
         if (
             request.page_token
             and await store_read(self.manager.store.get_operation, request.page_token) is None
@@ -136,7 +141,11 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
             )
         await self.manager.writer.drain()  # the store has every state change queued so far
         records = await store_read(
-            self.manager.store.list_operations, list(request.states), size + 1, request.page_token
+            self.manager.store.list_operations,
+            list(request.states),
+            size + 1,
+            request.page_token,
+            creator,
         )
         page = records[:size]
         messages = await asyncio.gather(*(self._listed(record) for record in page))
@@ -174,9 +183,10 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
     ) -> empty_pb2.Empty:
         ident = operation_id(request.name)
         if ident in self.manager.operations:
+            check_owner(ident, self.manager.operations[ident].creator)
             self.manager.delete(ident)
         else:
-            await self._stored(ident)
+            check_owner(ident, (await self._stored(ident)).creator)
             self.manager.writer.run(lambda: self.manager.store.delete_operation(ident))
         await self.manager.writer.drain()  # answered once the record no longer has it
         return empty_pb2.Empty()
