@@ -13,7 +13,8 @@ them, docs/recovery.md): GRIPPER_JAMMED 2101 (grasp, release), OBJECT_NOT_FOUND 
 safety_ok off), BAD_PARAMETERS 2. Other world failures keep their gRPC status number.
 
 Fault drills: started with --fault-injection the server also offers `inject_fault` (a Struct
-{skill, code, times}): the next `times` calls of that skill fail with that declared code.
+{skill, code, times, after}): after `after` calls, the next `times` calls of that skill fail
+with that declared code.
 """
 
 from __future__ import annotations
@@ -72,7 +73,8 @@ def _injected(name: str) -> None:
     armed = _faults.get(name)
     if armed:
         code = armed.pop(0)
-        raise SkillError(f"injected fault {code} in {name}", code)
+        if code:  # 0: a call let through (inject_fault's `after`)
+            raise SkillError(f"injected fault {code} in {name}", code)
 
 
 async def _moving(call: Any) -> Any:
@@ -166,13 +168,17 @@ async def grasp(params: robot_pb2.GraspParams, context: SkillContext) -> robot_p
     return robot_pb2.GraspResult(object=grasped.object.name, object_pose=grasped.object.pose)
 
 
-@skill(parameters=robot_pb2.ReleaseParams, returns=robot_pb2.ReleaseResult, errors=[GRIPPER_JAMMED])
+@skill(
+    parameters=robot_pb2.ReleaseParams,
+    returns=robot_pb2.ReleaseResult,
+    errors=[GRIPPER_JAMMED, MOTION_BLOCKED],
+)
 async def release(
     params: robot_pb2.ReleaseParams, context: SkillContext
 ) -> robot_pb2.ReleaseResult:
     """Opens the gripper; the held object drops and settles."""
     _injected("release")
-    released = await world_for(context).release(timeout=time_left(context))
+    released = await _moving(world_for(context).release(timeout=time_left(context)))
     return robot_pb2.ReleaseResult(
         object=released.object.name,
         object_pose=released.object.pose,
@@ -265,10 +271,12 @@ SKILLS = [
 
 @skill(parameters=struct_pb2.Struct, errors=[BAD_PARAMETERS_ERROR])
 async def inject_fault(params: struct_pb2.Struct, context: SkillContext) -> empty_pb2.Empty:
-    """Fault drills: the next `times` (default 1) calls of `skill` fail with `code`, one of
-    the codes it declares. Offered only with --fault-injection."""
+    """Fault drills: after `after` (default 0) more calls, the next `times` (default 1)
+    calls of `skill` fail with `code`, one of the codes it declares. Offered only with
+    --fault-injection."""
     fields = dict(params.items())
-    name, code, times = fields.get("skill"), fields.get("code"), fields.get("times", 1.0)
+    name, code = fields.get("skill"), fields.get("code")
+    times, after = fields.get("times", 1.0), fields.get("after", 0.0)
     target = next((s for s in SKILLS if s.name == name), None)
     if target is None:
         raise SkillError(f"inject_fault: unknown skill {name!r}", BAD_PARAMETERS)
@@ -281,7 +289,11 @@ async def inject_fault(params: struct_pb2.Struct, context: SkillContext) -> empt
         raise SkillError(
             f"inject_fault: times must be a whole number >= 1, not {times!r}", BAD_PARAMETERS
         )
-    _faults.setdefault(str(name), []).extend([int(code)] * int(times))
+    if not isinstance(after, float) or after < 0 or after != int(after):
+        raise SkillError(
+            f"inject_fault: after must be a whole number >= 0, not {after!r}", BAD_PARAMETERS
+        )
+    _faults.setdefault(str(name), []).extend([0] * int(after) + [int(code)] * int(times))
     return empty_pb2.Empty()
 
 
