@@ -18,6 +18,7 @@ from typing import Any
 import grpc
 from btexec.client.tree_files import TreeFileError, parse_tree
 from btexec.server.web import views
+from btexec.server.web.camera import Camera
 from btexec.server.web.gateway import CALL_TIMEOUT, Gateway, Metadata, token_metadata
 from btexec.v1 import blackboard_pb2, executive_pb2, skill_pb2, world_pb2
 from starlette.applications import Starlette
@@ -96,6 +97,8 @@ def _stream(body: AsyncIterator[str]) -> StreamingResponse:
 
 def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
     """The app for one executive; `examples` is the folder of trees offered on /skills."""
+
+    camera = Camera(gateway)
 
     def page(file: str) -> Endpoint:
         async def serve(request: Request) -> Response:
@@ -314,15 +317,21 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
 
     @_answers_rpc_errors
     async def snapshot(request: Request) -> Response:
-        camera = request.query_params.get("camera", "scene").upper()
-        name = f"CAMERA_{camera}" if camera in _CAMERAS else "CAMERA_SCENE"
-        value = world_pb2.Camera.Value(name)
-        answer = await gateway.world.RenderSnapshot(
-            world_pb2.RenderSnapshotRequest(width=320, height=240, camera=value),
-            metadata=_metadata(request),
-            timeout=CALL_TIMEOUT,
+        """The newest camera frame after `after` (a long poll: at most 10 s)."""
+        text = request.query_params.get("after", "0")
+        if not text.isdigit():
+            return _error(400, f"after must be a frame number, got {text!r}")
+        try:
+            number, png = await camera.frame_after(
+                request.cookies.get(SESSION_COOKIE, ""), int(text)
+            )
+        except TimeoutError:
+            return _error(504, "the world rendered no frame within 10 s")
+        return Response(
+            png,
+            media_type="image/png",
+            headers={"Cache-Control": "no-store", "X-Frame": str(number)},
         )
-        return Response(answer.png, media_type="image/png", headers={"Cache-Control": "no-store"})
 
     @_answers_rpc_errors
     async def objects(request: Request) -> Response:
@@ -392,10 +401,9 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
     ]
     for call in ("cancel", "suspend", "resume", "rerun", "start"):
         routes.append(Route(f"/api/operations/{{op}}/{call}", control(call), methods=["POST"]))
-    return Starlette(routes=routes)
-
-
-_CAMERAS = ("SCENE", "WRIST", "TOP")
+    app = Starlette(routes=routes)
+    app.state.camera = camera  # serve() stops its pumps
+    return app
 
 
 def _example_names(examples: Path | None) -> list[str]:

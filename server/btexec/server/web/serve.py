@@ -49,8 +49,9 @@ async def serve(
 ) -> int:
     gateway = Gateway(executive, credentials)
     sock = _bind(host, port)
+    app = build_app(gateway, examples)
     config = uvicorn.Config(
-        build_app(gateway, examples),
+        app,
         log_level="warning",
         access_log=False,
         timeout_graceful_shutdown=SHUTDOWN_GRACE,
@@ -66,6 +67,7 @@ async def serve(
     try:
         await task
     finally:
+        await app.state.camera.stop()
         await gateway.close()
         sock.close()
     print("btexec web stopped", flush=True)

@@ -275,13 +275,25 @@ function renderBlackboardReplay(count) {
 function startWorld() {
   const image = document.getElementById("camera");
   const objects = document.getElementById("objects");
-  let failures = 0;
-  function next() {
+  let frame = 0;
+  let shown = null;
+  async function next() {
     if (document.visibilityState !== "visible") { setTimeout(next, 500); return; }
-    const started = performance.now();
-    image.onload = () => { probe.frames++; failures = 0; setTimeout(next, Math.max(0, 120 - (performance.now() - started))); };
-    image.onerror = () => { failures++; image.alt = "no world camera (the executive serves no WorldService)"; setTimeout(next, Math.min(5000, 500 * failures)); };
-    image.src = `/api/world/snapshot.png?t=${Date.now()}`;
+    try {
+      const answer = await fetch(`/api/world/snapshot.png?after=${frame}`, { credentials: "same-origin" });
+      if (!answer.ok) throw new Error(`${answer.status}`);
+      frame = Number(answer.headers.get("X-Frame"));
+      const url = URL.createObjectURL(await answer.blob());
+      image.src = url;
+      await image.decode();
+      if (shown) URL.revokeObjectURL(shown);
+      shown = url;
+      probe.frames++;
+      next();
+    } catch (error) {
+      image.alt = "no world camera (the executive serves no WorldService)";
+      setTimeout(next, 3000);
+    }
   }
   async function poses() {
     if (document.visibilityState === "visible") {
