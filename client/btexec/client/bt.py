@@ -15,6 +15,12 @@ from btexec.client.conditions import (
     Not,
     SubTreeCondition,
 )
+from btexec.client.debugging import (
+    BreakpointType,
+    DisabledResultState,
+    NodeExecutionMode,
+    ResumeMode,
+)
 from btexec.client.extended_status import ExtendedStatusMatch
 from btexec.client.flow import Branch, Fallback, Loop, Parallel, Retry, Selector, Sequence
 from btexec.client.nodes import Data, Debug, Decorators, Fail, Node, Task
@@ -38,18 +44,22 @@ __all__ = [
     "Blackboard",
     "BlackboardValue",
     "Branch",
+    "BreakpointType",
     "CelExpression",
     "Condition",
     "Data",
     "Debug",
     "Decorators",
+    "DisabledResultState",
     "ExtendedStatusMatch",
     "Fail",
     "Fallback",
     "Loop",
     "Node",
+    "NodeExecutionMode",
     "Not",
     "Parallel",
+    "ResumeMode",
     "Retry",
     "Selector",
     "Sequence",

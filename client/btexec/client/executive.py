@@ -39,18 +39,27 @@ class Executive:
         self._operation: Operation | None = None
 
     def run(
-        self, tree: object, *, show_progress: bool = False, timeout: float | None = None
+        self,
+        tree: object,
+        *,
+        show_progress: bool = False,
+        timeout: float | None = None,
+        step_wise: bool = False,
     ) -> Operation:
         """Run a tree, node, skill instance or list (a Sequence) and wait for its end.
 
         Returns the operation on success (or when a Debug node suspends it); raises
         ExecutionFailed naming the failing node and its message on failure.
         """
-        operation = self.run_async(tree)
+        operation = self.run_async(tree, step_wise=step_wise)
         return operation.wait(timeout, show_progress=show_progress, refresh=False)
 
-    def run_async(self, tree: object, *, show_progress: bool = False) -> Operation:
+    def run_async(
+        self, tree: object, *, show_progress: bool = False, step_wise: bool = False
+    ) -> Operation:
         """Create and start an operation; return it once it has started.
+
+        With step_wise it suspends before every node (resume(mode=BT.ResumeMode.STEP)).
 
         With show_progress a background thread prints the state changes as they come.
         """
@@ -69,7 +78,12 @@ class Executive:
         operation.proto = self._connection.call(
             "StartOperation",
             self._connection.executive.StartOperation,
-            executive_pb2.StartOperationRequest(name=operation.name),
+            executive_pb2.StartOperationRequest(
+                name=operation.name,
+                execution_mode=executive_pb2.EXECUTION_MODE_STEP_WISE
+                if step_wise
+                else executive_pb2.EXECUTION_MODE_UNSPECIFIED,
+            ),
         )
         if show_progress:
             operation.print_progress_in_background()

@@ -19,6 +19,13 @@ from btexec.client.blackboard_value import (
     descriptor_of,
 )
 from btexec.client.conditions import ConditionLike, as_condition
+from btexec.client.debugging import (
+    BreakpointType,
+    DisabledResultState,
+    NodeDebug,
+    breakpoint_type,
+    execution_settings,
+)
 from btexec.client.depth import check_depth, decodable
 from btexec.client.errors import InvalidRequest
 from btexec.client.extended_status import OnFailure
@@ -64,6 +71,7 @@ class Node(ABC):
         self.node_id = check_node_id(node_id)
         self.decorators: Decorators | None = None
         self.on_failure = OnFailure(self)  # on_failure.emit_extended_status_to(key)
+        self.debug = NodeDebug()  # breakpoint and execution settings (debugging.py)
 
     def set_decorators(self, decorators: Decorators | ConditionLike | None) -> Self:
         """Set (or with None clear) the decorators; a bare condition is accepted too."""
@@ -71,6 +79,23 @@ class Node(ABC):
             self.decorators = decorators
         else:
             self.decorators = Decorators(as_condition(decorators, f"{self.label}.set_decorators"))
+        return self
+
+    def set_breakpoint(self, breakpoint: BreakpointType | str | None) -> Self:
+        """Stop the operation BEFORE (once SELECTED) or AFTER (once terminal) this node;
+        None clears it. Kept in the tree's decorators (docs/debugging.md)."""
+        self.debug.breakpoint = breakpoint_type(breakpoint, f"{self.label}.set_breakpoint")
+        return self
+
+    def disable_execution(self, result_state: DisabledResultState | str | None = None) -> Self:
+        """Skip this node (its skill and children never run); it ends in result_state, or
+        unset in the state that lets its parent move on."""
+        where = f"{self.label}.disable_execution"
+        self.debug.settings = execution_settings(True, result_state, where)
+        return self
+
+    def enable_execution(self) -> Self:
+        self.debug.settings = None
         return self
 
     @property
@@ -97,6 +122,7 @@ class Node(ABC):
                 message.decorators.CopyFrom(self.decorators.build(build))
             if (on_failure := self.on_failure.build()) is not None:
                 message.decorators.on_failure.CopyFrom(on_failure)
+            self.debug.fill(message.decorators)
             self._fill(message, build)
         finally:
             build.node_depth -= 1

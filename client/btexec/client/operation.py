@@ -16,6 +16,7 @@ from typing import Any, Self
 import grpc
 from btexec.client.blackboard import Blackboard, ValueRef
 from btexec.client.connection import Connection
+from btexec.client.debugging import OperationDebugging, ResumeMode
 from btexec.client.errors import (
     BtexecError,
     ExecutionCanceled,
@@ -35,7 +36,7 @@ from google.longrunning import operations_pb2
 RECONNECT_WINDOW = 30.0
 
 
-class Operation:
+class Operation(OperationDebugging):
     """An operation: ``state``, ``done``, ``tree`` (with node states), ``events`` seen."""
 
     def __init__(self, connection: Connection, proto: operations_pb2.Operation) -> None:
@@ -173,12 +174,16 @@ class Operation:
         )
         return self
 
-    def resume(self) -> Self:
-        """Resume a suspended execution (returns at once; wait() follows it)."""
+    def resume(self, mode: ResumeMode | None = None) -> Self:
+        """Resume a suspended execution (returns at once; wait() follows it); mode STEP or
+        NEXT steps (docs/debugging.md), CONTINUE ends step-wise mode, None keeps it."""
         self.proto = self._connection.call(
             "ResumeOperation",
             self._connection.executive.ResumeOperation,
-            executive_pb2.ResumeOperationRequest(name=self.name),
+            executive_pb2.ResumeOperationRequest(
+                name=self.name,
+                mode=int(mode) if mode is not None else 0,  # type: ignore[arg-type]
+            ),
         )
         return self
 

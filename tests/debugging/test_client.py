@@ -1,0 +1,80 @@
+"""The client's debugging API against real processes: node.set_breakpoint,
+node.disable_execution, executive.run(step_wise=True), operation.resume(mode=...),
+operation.add_breakpoint / disable_node (issue 12)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import pytest
+from btexec.client import BT, InvalidRequest, OperationState, Solution, connect
+from btexec.v1 import behavior_tree_pb2 as bt_pb2
+
+from tests.support.processes import executive_argv, skill_server_argv, started
+
+
+@pytest.fixture(scope="module")
+def solution() -> Iterator[Solution]:
+    with (
+        started(skill_server_argv()) as skill_server,
+        started(executive_argv(skill_server.address, extra=["--no-world"])) as executive,
+        connect(executive.address) as solution,
+    ):
+        yield solution
+
+
+def _state(operation_nodes: list[bt_pb2.Node]) -> int:
+    (node,) = operation_nodes
+    return node.state
+
+
+def test_a_breakpoint_set_on_a_node_stops_run_and_resume_goes_on(solution: Solution) -> None:
+    skills, executive = solution.skills, solution.executive
+    second = BT.Task(skills.noop(), name="second").set_breakpoint(BT.BreakpointType.BEFORE)
+    tree = BT.Sequence([BT.Task(skills.noop(), name="first"), second, skills.noop()])
+    assert tree.proto().sequence.children[1].decorators.breakpoint == bt_pb2.BREAKPOINT_TYPE_BEFORE
+    operation = executive.run(tree, timeout=30)
+    assert operation.state is OperationState.SUSPENDED
+    assert _state(operation.find_nodes("second")) == bt_pb2.NODE_STATE_SELECTED
+    assert operation.breakpoints()[0].type == bt_pb2.BREAKPOINT_TYPE_BEFORE
+    operation.resume()
+    assert operation.wait(timeout=30).state is OperationState.SUCCEEDED
+
+
+def test_step_wise_run_and_resume_modes(solution: Solution) -> None:
+    skills, executive = solution.skills, solution.executive
+    tree = BT.Sequence([BT.Task(skills.noop(), name=f"t{i}") for i in range(3)], name="steps")
+    operation = executive.run(tree, step_wise=True, timeout=30)
+    assert operation.state is OperationState.SUSPENDED  # before the Sequence
+    operation.resume(mode=BT.ResumeMode.STEP).wait(timeout=30)
+    assert _state(operation.update().find_nodes("t0")) == bt_pb2.NODE_STATE_SELECTED
+    operation.resume(mode=BT.ResumeMode.STEP).wait(timeout=30)
+    assert _state(operation.update().find_nodes("t0")) == bt_pb2.NODE_STATE_SUCCEEDED
+    assert _state(operation.find_nodes("t1")) == bt_pb2.NODE_STATE_SELECTED
+    operation.resume(mode=BT.ResumeMode.CONTINUE)
+    assert operation.wait(timeout=30).state is OperationState.SUCCEEDED
+
+
+def test_disable_execution_and_run_time_breakpoints_by_name(solution: Solution) -> None:
+    skills, executive = solution.skills, solution.executive
+    off = BT.Task(skills.fail(message="never"), name="off").disable_execution()
+    stop = BT.Task(skills.noop(), name="stop").set_breakpoint("after")
+    tree = BT.Sequence([off, stop, BT.Task(skills.noop(), name="last")])
+    operation = executive.run(tree, timeout=30)
+    assert operation.state is OperationState.SUSPENDED
+    (skipped,) = operation.find_nodes("off")
+    assert skipped.state == bt_pb2.NODE_STATE_SUCCEEDED
+    assert skipped.failure_reason == bt_pb2.FAILURE_REASON_DISABLED
+    operation.add_breakpoint("last", BT.BreakpointType.BEFORE)
+    operation.disable_node("last", BT.DisabledResultState.SUCCEEDED)
+    with pytest.raises(InvalidRequest, match="no node of operation"):
+        operation.add_breakpoint("missing", BT.BreakpointType.BEFORE)
+    operation.resume().wait(timeout=30)
+    assert operation.state is OperationState.SUSPENDED  # the run-time breakpoint on "last"
+    operation.resume()
+    assert operation.wait(timeout=30).state is OperationState.SUCCEEDED
+    (last,) = operation.find_nodes("last")
+    assert last.failure_reason == bt_pb2.FAILURE_REASON_DISABLED
+    assert BT.Task(skills.noop()).disable_execution().enable_execution().proto().decorators == (
+        bt_pb2.Decorators()
+    )
