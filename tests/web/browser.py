@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import shutil
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -34,7 +33,7 @@ SKIPPED: list[str] = []
 
 def require_chromium() -> None:
     """Skip (or, with BTEXEC_REQUIRE_BROWSER=1, fail) when no chromium is installed."""
-    found = Path(CHROMIUM).exists() or shutil.which("chromium") is not None
+    found = Path(CHROMIUM).exists()
     try:
         import playwright.sync_api  # noqa: F401
     except ImportError:
