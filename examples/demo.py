@@ -17,6 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from btexec.client import BT, connect
 from launch import executive, skill_server
+from web_demo import web_view
 
 
 def build_tree(skills: object) -> object:
@@ -50,6 +51,7 @@ def main() -> int:
     with (
         skill_server("basic.py") as skills_address,
         executive(skills_address, extra=["--no-world"]) as address,
+        web_view(address),  # btexec web: prints its URL
     ):
         solution = connect(address)
         tree, pose = build_tree(solution.skills)
