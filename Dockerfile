@@ -46,10 +46,13 @@ COPY --chown=10001:10001 examples/skills/ examples/skills/
 USER 10001:10001
 ENV SKILL_SERVER_PORT=50052
 EXPOSE 50052
-HEALTHCHECK --interval=10s --timeout=5s --start-period=10s --retries=3 CMD ["python", "-c", "import os, sys, grpc; from grpc_health.v1 import health_pb2 as h, health_pb2_grpc as g; stub = g.HealthStub(grpc.insecure_channel('127.0.0.1:' + os.environ['SKILL_SERVER_PORT'])); sys.exit(stub.Check(h.HealthCheckRequest(), timeout=3).status != h.HealthCheckResponse.SERVING)"]
+# The probe checks 127.0.0.1:$SKILL_SERVER_PORT over TLS when BTEXEC_SKILLS_TLS_CERT or
+# BTEXEC_CA_CERT is set (trusting BTEXEC_CA_CERT), in plaintext otherwise.
+HEALTHCHECK --interval=10s --timeout=5s --start-period=10s --retries=3 CMD ["python", "-m", "btexec.skills.health"]
 # examples/skills/robot.py is the other example server (give it --listen 0.0.0.0:$SKILL_SERVER_PORT).
-# Plaintext off loopback needs --insecure: pass --tls-cert/--tls-key instead (docs/security.md).
-CMD ["python", "examples/skills/basic.py", "--listen", "0.0.0.0:50052", "--insecure"]
+# Secure by default: mount a certificate and key (compose secrets) and set BTEXEC_SKILLS_TLS_CERT
+# and BTEXEC_SKILLS_TLS_KEY; plaintext off loopback refuses to start (docs/security.md).
+CMD ["python", "examples/skills/basic.py", "--listen", "0.0.0.0:50052"]
 
 # ---------------------------------------------------------------- executive (with the world)
 FROM base AS executive
@@ -62,10 +65,12 @@ RUN pip install -c /tmp/constraints.txt /tmp/wheels/*.whl \
 COPY --chown=10001:10001 examples/trees/ examples/trees/
 USER 10001:10001
 # The record lives on a volume; BTEXEC_ADDRESS is where `btexec health` and the other
-# client subcommands look (keep its port equal to BTEXEC_LISTEN's). Plaintext off loopback
-# needs BTEXEC_INSECURE=1; set BTEXEC_TLS_CERT and BTEXEC_TLS_KEY instead (docs/security.md).
+# client subcommands look (keep its port equal to BTEXEC_LISTEN's). Secure by default: mount
+# the certificates and tokens (compose secrets, never in the image) and set BTEXEC_TLS_CERT,
+# BTEXEC_TLS_KEY, BTEXEC_TOKENS, and BTEXEC_CA_CERT for `btexec health` (compose.yaml);
+# plaintext off loopback refuses to start (docs/security.md).
 ENV BTEXEC_LISTEN=0.0.0.0:50051 BTEXEC_DB=/var/lib/btexec/btexec.db \
-    BTEXEC_ADDRESS=127.0.0.1:50051 BTEXEC_INSECURE=1
+    BTEXEC_ADDRESS=127.0.0.1:50051
 VOLUME ["/var/lib/btexec"]
 EXPOSE 50051
 HEALTHCHECK --interval=10s --timeout=5s --start-period=20s --retries=3 CMD ["btexec", "health"]

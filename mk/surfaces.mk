@@ -2,6 +2,8 @@
 #
 #   make image          lint the Dockerfile, then build both images with buildah (no Docker engine)
 #   make image-smoke    build, then run both images with `buildah run` and reach them with grpcurl
+#   make compose-secrets  write compose.yaml's secrets into var/compose (gitignored): a dev CA,
+#                       certificates naming the services, tokens (printed once); kept if there
 #   make compose-config validate compose.yaml (docker-compose or podman-compose; no engine needed)
 #   make image-tools    install buildah, podman, mmdebstrap, docker-compose (Debian; as root)
 #
@@ -21,7 +23,10 @@ IMAGE_BUILD   = $(BUILDAH) bud --isolation chroot --pull=never --format docker \
                 -v $(CA_BUNDLE):/etc/ssl/certs/ca-certificates.crt:ro
 IMAGE_TOOLS  := buildah podman mmdebstrap uidmap fuse-overlayfs docker-compose
 
-.PHONY: image image-lint image-base image-smoke image-tools image-clean compose-config
+COMPOSE_SECRETS ?= var/compose
+
+.PHONY: image image-lint image-base image-smoke image-tools image-clean compose-config \
+	compose-secrets
 
 image-tools:
 	apt-get update -q
@@ -50,6 +55,18 @@ image: image-lint image-base
 
 image-smoke: image
 	$(BIN)/python tests/surfaces/image_smoke.py --buildah "$(BUILDAH)" --prefix $(IMAGE_PREFIX)
+
+# Secrets are bind-mounted with the host file's owner and mode, and the images run as uid
+# 10001: the files are made readable (0644) inside a directory only the owner may enter (0700).
+compose-secrets: install
+	@if [ -f $(COMPOSE_SECRETS)/tokens ]; then \
+		echo "compose-secrets: $(COMPOSE_SECRETS) already holds a set (remove it to renew)"; \
+	else \
+		$(BIN)/btexec dev-certs $(COMPOSE_SECRETS) --host executive --host skills-basic \
+			--host skills-robot && \
+		chmod 0700 $(COMPOSE_SECRETS) && chmod 0644 $(COMPOSE_SECRETS)/* && \
+		chmod 0600 $(COMPOSE_SECRETS)/ca.key $(COMPOSE_SECRETS)/client.key; \
+	fi
 
 compose-config:
 	@if command -v docker-compose >/dev/null; then docker-compose -f compose.yaml config --quiet; \
