@@ -11,6 +11,7 @@ estimate_pose results.
 
 from __future__ import annotations
 
+import subprocess
 from collections.abc import Iterator
 from typing import Any
 
@@ -23,7 +24,13 @@ from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2, executive_pb2_grpc, world_pb2, world_pb2_grpc
 from google.protobuf import struct_pb2
 
-from tests.support.processes import ServerProcess, executive_argv, skill_server_argv, started
+from tests.support.processes import (
+    BTEXEC,
+    ServerProcess,
+    executive_argv,
+    skill_server_argv,
+    started,
+)
 
 SEED = 3
 S = bt_pb2.NodeState
@@ -235,3 +242,17 @@ def test_for_each_failing_on_the_second_item_fails_the_loop(
     assert loop.state == S.NODE_STATE_FAILED
     assert loop.failure_message.startswith("item 1: ")
     assert "injected fault 2303 in move_to_pose" in loop.failure_message
+
+
+def test_declared_errors_are_listed_by_btexec_skills_and_skill_help(
+    solution: Solution, executive: ServerProcess
+) -> None:
+    shown = subprocess.run(
+        [BTEXEC, "skills", "grasp", "--address", executive.address],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    ).stdout
+    assert "error 2101 GRIPPER_JAMMED: The gripper jaws stuck" in shown
+    assert "2202 OBJECT_NOT_FOUND" in (solution.skills.estimate_pose.__doc__ or "")

@@ -77,6 +77,9 @@ def condition_text(condition: bt.Condition) -> str:
         return joiner.join(f"({p})" if len(parts) > 1 else p for p in parts)
     if kind == "not":
         return f"!({condition_text(getattr(condition, 'not'))})"
+    if kind == "status_match":
+        match = condition.status_match
+        return f"{match.blackboard_key} is ({match.component or '*'}, {match.code or '*'})"
     return "true"
 
 
@@ -150,6 +153,10 @@ def _node(node: bt.Node, tree_id: str) -> NodeView:
             edges += _condition_edges(getattr(loop, "while"), "while")
         if loop.max_times:
             parts.append(f"max {loop.max_times} times")
+        if loop.HasField("for_each"):
+            spec = loop.for_each
+            items = spec.generator_cel_expression or f"{len(spec.protos.items)} protos"
+            parts.append(f"for each {spec.value_blackboard_key} in {items}")
         detail = ", ".join(parts) or "until do fails"
         if loop.HasField("do"):
             child(loop.do, "do")
@@ -182,4 +189,10 @@ def _node(node: bt.Node, tree_id: str) -> NodeView:
         edges.append(Edge(sub, "subtree"))
     elif kind == "debug":
         detail = "fail on resume" if node.debug.fail_on_resume else "breakpoint"
+    if node.HasField("decorators") and node.decorators.HasField("on_failure"):
+        emit = node.decorators.on_failure.emit_extended_status
+        wrap = emit.extended_status
+        status = f" as ({wrap.component}, {wrap.code})" if emit.HasField("extended_status") else ""
+        detail = f"{detail}; " if detail else ""
+        detail += f"on failure: status{status} -> {emit.to_blackboard_key}"
     return NodeView(tree_id, node, kind.replace("_", " "), detail, guard, edges)
