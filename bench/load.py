@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import statistics
 import sys
 import tempfile
@@ -150,15 +151,25 @@ def main() -> int:
             pid = exe.process.pid
             start_rss, start_record = rss_bytes(pid), record_bytes(db)
             samples: list[tuple[float, int, int]] = []
+            wal_max = 0
             began = time.monotonic()
+            os.kill(pid, signal.SIGUSR2)  # gc_timing: a new window
             with Load(exe.address, args.clients) as load:
                 while (elapsed := time.monotonic() - began) < args.seconds:
                     time.sleep(SAMPLE_SECONDS)
                     samples.append((elapsed, load.done, rss_bytes(pid)))
+                    wal_max = max(wal_max, record_bytes(db)[1])
             elapsed = time.monotonic() - began
             final = diagnostics.GetDiagnostics(diagnostics_pb2.GetDiagnosticsRequest())
             end_rss, end_record = rss_bytes(pid), record_bytes(db)
-        collections = gc_timing.parse(exe.output)
+            os.kill(pid, signal.SIGUSR1)  # gc_timing: the window's figures
+            deadline = time.monotonic() + 10
+            while not (report := gc_timing.first_report(exe.output)):
+                if time.monotonic() > deadline:
+                    break
+                time.sleep(0.05)
+            census = next((line.strip() for line in exe.output if "gc census" in line), "")
+        collections = gc_timing.parse(report)
     steady = [s for s in samples if s[0] >= args.seconds / 2]
     ops_axis = [s[1] / 1000 for s in steady]
     rss_per_1000 = slope(ops_axis, [s[2] / 1e6 for s in steady])
@@ -178,7 +189,8 @@ def main() -> int:
     )
     print(
         f"record: database {end_record[0] / 1e6:.2f} MB ({db_per_1000:.0f} KB per 1,000 "
-        f"operations), WAL {end_record[1] / 1e6:.2f} MB ({wal_per_1000:.0f} KB per 1,000)"
+        f"operations), WAL {end_record[1] / 1e6:.2f} MB ({wal_per_1000:.0f} KB per 1,000; "
+        f"at most {wal_max / 1e6:.2f} MB seen)"
     )
     print(
         f"executive holds {final.operations_in_memory} operations in memory; "
@@ -186,6 +198,8 @@ def main() -> int:
     )
     for generation, (count, maximum, median) in sorted(collections.items()):
         print(f"gc gen{generation}: {count} collections, max {maximum:.2f} ms, median {median:.2f}")
+    print(report.split(" (full:")[-1].removesuffix(")").join(["full collections: ", ""]))
+    print(census)
     ratio = max(rss_per_1000, 0.0) / TARGET_MB_PER_1000
     print(f"bench load: ratio {ratio:.2f} (target 1.0)")
     return 0 if load.done else 1

@@ -264,7 +264,7 @@ class SqliteStore:
                     yield self.db
             except sqlite3.Error as error:
                 raise StoreError(f"cannot record {what} in {self.path}: {error}") from None
-            self._background.wrote(size + COMMIT_OVERHEAD)
+            self._background.wrote(size + COMMIT_OVERHEAD, self.db.conn)
 
     # -- writes (the writer thread) -----------------------------------------------
 
