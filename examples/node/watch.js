@@ -9,8 +9,15 @@
 // (google/longrunning, google/rpc, google/api) from $BTEXEC_PROTO_DEPS (default
 // ../../build/proto-deps, written by `python protos/generate.py`). Exit status 0 when the
 // operation succeeds, 1 when it fails, 2 on any other error.
+//
+// TLS and tokens, with the same environment variables as the btexec CLI:
+//   BTEXEC_CA_CERT=var/dev/ca.pem BTEXEC_TOKEN=<an operator token> node watch.js localhost:50051
+// BTEXEC_CA_CERT turns TLS on, trusting that CA (BTEXEC_CLIENT_CERT and BTEXEC_CLIENT_KEY add a
+// client certificate); BTEXEC_TOKEN is sent as `authorization: Bearer TOKEN` on every call,
+// only over TLS or to a loopback address.
 'use strict';
 
+const fs = require('node:fs');
 const path = require('node:path');
 const grpc = require('@grpc/grpc-js');
 const protoLoader = require('@grpc/proto-loader');
@@ -33,7 +40,39 @@ const definition = protoLoader.loadSync(
   },
 );
 const v1 = grpc.loadPackageDefinition(definition).btexec.v1;
-const credentials = grpc.credentials.createInsecure();
+const LOOPBACK = /^(localhost|127\.\d+\.\d+\.\d+|\[::1\]):\d+$/;
+
+function channelCredentials() {
+  const ca = process.env.BTEXEC_CA_CERT;
+  if (!ca) {
+    if (process.env.BTEXEC_TOKEN && !LOOPBACK.test(ADDRESS)) {
+      throw new Error(
+        `a token is sent only over TLS or to loopback, and ${ADDRESS} is neither: set BTEXEC_CA_CERT`,
+      );
+    }
+    return grpc.credentials.createInsecure();
+  }
+  const cert = process.env.BTEXEC_CLIENT_CERT;
+  const key = process.env.BTEXEC_CLIENT_KEY;
+  return grpc.credentials.createSsl(
+    fs.readFileSync(ca),
+    key ? fs.readFileSync(key) : null,
+    cert ? fs.readFileSync(cert) : null,
+  );
+}
+
+// The token rides on each call's metadata (never printed).
+const metadata = new grpc.Metadata();
+if (process.env.BTEXEC_TOKEN) {
+  metadata.add('authorization', `Bearer ${process.env.BTEXEC_TOKEN}`);
+}
+let credentials;
+try {
+  credentials = channelCredentials();
+} catch (error) {
+  console.error(`watch.js: ${error.message}`);
+  process.exit(2);
+}
 const executive = new v1.ExecutiveService(ADDRESS, credentials);
 const blackboard = new v1.BlackboardService(ADDRESS, credentials);
 const registry = new v1.SkillRegistry(ADDRESS, credentials);
@@ -79,7 +118,7 @@ const TREE = {
 function call(client, method, request) {
   const deadline = new Date(Date.now() + DEADLINE_MS);
   return new Promise((resolve, reject) => {
-    client[method](request, { deadline }, (error, response) => {
+    client[method](request, metadata, { deadline }, (error, response) => {
       if (error) {
         reject(new Error(`${method}: ${grpc.status[error.code]}: ${error.details}`));
       } else {
@@ -91,7 +130,7 @@ function call(client, method, request) {
 
 function watch(name, onEvent) {
   return new Promise((resolve, reject) => {
-    const stream = executive.WatchOperation({ name, after_sequence: 0 });
+    const stream = executive.WatchOperation({ name, after_sequence: 0 }, metadata);
     stream.on('data', onEvent);
     stream.on('end', resolve);
     stream.on('error', (error) =>
@@ -117,6 +156,11 @@ async function main() {
     if (event.operation_state) {
       last = short(event.operation_state);
       console.log(`event ${event.sequence} operation ${last}`);
+    } else if (event.blackboard) {
+      const write = event.blackboard;
+      const type = write.value ? ` (${write.value.type_url.split('/').pop()})` : '';
+      const what = write.deleted ? 'deleted' : `written${type}`;
+      console.log(`event ${event.sequence} blackboard ${write.key} ${what}`);
     } else {
       const reason = event.failure_message ? ` (${event.failure_message})` : '';
       console.log(
