@@ -271,7 +271,7 @@ class Driver:
         if len(events) > self.stats.longest:
             self.stats.longest, self.stats.longest_case = len(events), case.label
         for event in events:
-            if not event.operation_state:
+            if not event.operation_state and not event.HasField("blackboard"):
                 old, new = inv.node_name(event.old_state), inv.node_name(event.new_state)
                 self.stats.moves[f"{old}->{new}"] += 1
         operation, _ = await self._call(

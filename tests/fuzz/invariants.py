@@ -116,6 +116,10 @@ def check_events(
             problems.append(f"{where}: operation {event.operation!r}, expected {name!r}")
         if event.execution != execution:
             problems.append(f"{where}: execution {event.execution}, expected {execution}")
+        if event.HasField("blackboard"):  # a write: numbered with the rest, not a move
+            if event.new_state or event.old_state or event.operation_state:
+                problems.append(f"{where}: a blackboard write that also changes a state")
+            continue
         if event.operation_state:
             new = event.operation_state
             if new not in OPERATION_MOVES.get(state, frozenset()):

@@ -27,6 +27,7 @@ from btexec.client.errors import (
 )
 from btexec.client.ids import same_tree_children
 from btexec.client.progress import format_event
+from btexec.client.replay import Replay, replay
 from btexec.client.states import TERMINAL, FailureReason, OperationState, name_of
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2
@@ -206,6 +207,32 @@ class Operation(OperationDebugging):
 
     def await_value(self, value: ValueRef, *, timeout: float | None = None) -> None:
         self.blackboard.await_value(value, timeout=timeout)
+
+    def history(self, until: int | None = None) -> list[executive_pb2.NodeStateEvent]:
+        """The events of the current (or last) execution, up to sequence `until` (to its
+        end when None: for a live one, that waits until it ends). Node state changes and
+        blackboard writes, in order."""
+        events: list[executive_pb2.NodeStateEvent] = []
+        request = executive_pb2.WatchOperationRequest(name=self.name)
+        stream = self._connection.executive.WatchOperation(request)
+        try:
+            for event in stream:
+                if until is not None and event.sequence > until:
+                    break
+                events.append(event)
+                if until is not None and event.sequence >= until:
+                    break
+        except grpc.RpcError as error:
+            raise rejected("WatchOperation", error) from None
+        finally:
+            stream.cancel()
+        return events
+
+    def replay(self, sequence: int | None = None) -> Replay:
+        """The operation as it stood after event `sequence` of its current (or last)
+        execution: ``.node_states`` ((tree_id, node_id) -> NodeState) and ``.values``
+        (blackboard key -> Any), rebuilt from its events (btexec.client.replay)."""
+        return replay(self.history(sequence), sequence)
 
     # --- following the event stream --------------------------------------------------------
 

@@ -1,7 +1,8 @@
-"""One line of text per state change, for ``show_progress``."""
+"""One line of text per event (a state change or a blackboard write), for ``show_progress``."""
 
 from __future__ import annotations
 
+from btexec.client.replay import write_text
 from btexec.client.states import FailureReason, NodeState, OperationState, name_of
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2
@@ -13,6 +14,9 @@ def format_event(
     """E.g. ``[   7] echo (node 3): RUNNING -> SUCCEEDED``; subtrees show their tree id,
     unnamed nodes their kind (``sequence``) where known."""
     head = f"[{event.sequence:>4}]"
+    if event.HasField("blackboard"):  # a write: the value as JSON, cut short
+        by = f" (by {event.node_name or 'node ' + str(event.node_id)})" if event.node_id else ""
+        return f"{head} blackboard {write_text(event.blackboard)}{by}"
     if event.operation_state:
         return (
             f"{head} operation {event.operation}: {name_of(OperationState, event.operation_state)}"

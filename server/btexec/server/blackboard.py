@@ -99,10 +99,15 @@ class Blackboard(Mapping[str, Any]):
             self._record(key, url, message.SerializeToString(), size, node)
 
     def set_any(self, key: str, value: any_pb2.Any, node: Writer | None = None) -> None:
+        url = value.type_url
         size = len(key) + value.ByteSize()
-        self._put(key, _Entry(value.type_url, None, value, _UNSET, size))
-        if self.log is not None:
-            self._record(key, value.type_url, value.value, size, node)
+        self._put(key, _Entry(url, None, value, _UNSET, size))
+        log = self.log
+        if log is not None:  # inlined _record: a Task result is the most frequent write
+            if node is None:
+                log.emit_write(key, url, value.value, size)
+            else:
+                log.emit_write(key, url, value.value, size, node.tree_id, node.node_id, node.name)
 
     def set_counter(self, key: str, value: int, node: Writer | None = None) -> None:
         """Loop and Retry counters: stored as Int64Value, seen by CEL as int."""
@@ -114,10 +119,11 @@ class Blackboard(Mapping[str, Any]):
     def set_cel(self, key: str, value: Any, node: Writer | None = None) -> None:
         """A CEL result (Data nodes): packed as a wrapper, Struct or ListValue on demand."""
         packed = cel_values.cel_to_any(value)
+        url = packed.type_url
         size = len(key) + packed.ByteSize()
-        self._put(key, _Entry(packed.type_url, None, packed, value, size))
+        self._put(key, _Entry(url, None, packed, value, size))
         if self.log is not None:
-            self._record(key, packed.type_url, packed.value, size, node)
+            self._record(key, url, packed.value, size, node)
 
     def remove(self, key: str, node: Writer | None = None) -> bool:
         entry = self._entries.pop(key, None)

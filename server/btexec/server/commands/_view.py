@@ -9,6 +9,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 
+from btexec.client.replay import write_text
 from btexec.server.commands._common import (
     failure_reason_name,
     node_state_name,
@@ -75,6 +76,12 @@ def event_time(event: executive_pb2.NodeStateEvent) -> str:
 def event_line(event: executive_pb2.NodeStateEvent, root_tree: str = "") -> str:
     """One event as one plain line: sequence, time, node, transition, failure."""
     head = f"{event.sequence:>5} {event_time(event)}"
+    if event.HasField("blackboard"):  # a write, its value cut short
+        by = ""
+        if event.node_id:
+            name = f" {event.node_name!r}" if event.node_name else ""
+            by = f" (by{name} #{event.node_id})"
+        return f"{head} blackboard {write_text(event.blackboard)}{by}"
     if event.operation_state:
         return f"{head} operation {operation_state_name(event.operation_state)}"
     where = f"#{event.node_id}"
@@ -119,6 +126,8 @@ class LiveTree:
     def apply(self, event: executive_pb2.NodeStateEvent) -> None:
         self.events += 1
         now = time.monotonic()
+        if event.HasField("blackboard"):  # a write changes no state
+            return
         if event.operation_state:
             self.operation_state = event.operation_state
             if event.operation_state == executive_pb2.OPERATION_STATE_RUNNING:
