@@ -261,13 +261,14 @@ async def test_after_a_failed_write_the_failure_is_told_once_recorded(cell: Cell
 
 async def test_an_end_that_cannot_be_recorded_is_not_told(cell: Cell) -> None:
     """The store refuses the end too: the answer says the record cannot be written
-    (UNAVAILABLE), never FAILED or SUCCEEDED, which the record does not hold."""
+    (DATA_LOSS: retrying, as after UNAVAILABLE, would not help), never FAILED or SUCCEEDED,
+    which the record does not hold."""
     name, operation = await cell.create(seq(task("block"), task("echo")))
     await cell.service.StartOperation(ex.StartOperationRequest(name=name), cell.context)
     cell.store.failing = 1000
     cell.release.set()
     wait = cell.service.WaitOperation(ex.WaitOperationRequest(name=name), cell.context)
-    with pytest.raises(AssertionError, match=r"UNAVAILABLE.*No space left on device"):
+    with pytest.raises(AssertionError, match=r"DATA_LOSS.*No space left on device"):
         await wait  # Context.abort raises AssertionError with the code and the message
     assert operation.state == FAILED  # in memory
     assert cell.recorded(operation.id).state == RUNNING  # what the record holds

@@ -372,7 +372,7 @@ def test_a_full_disk_fails_the_operation_and_keeps_what_was_committed(
             assert metadata(answer).state == ex.OPERATION_STATE_FAILED
             told = answer.error.message
         except grpc.RpcError as error:
-            assert error.code() == grpc.StatusCode.UNAVAILABLE, error
+            assert error.code() == grpc.StatusCode.DATA_LOSS, error
             told = error.details()
         assert "the executive could not record the operation" in told
         assert "database or disk is full" in told

@@ -54,6 +54,8 @@ class ErrorKind(Enum):
     UNAVAILABLE = "unavailable"
     EXHAUSTED = "exhausted"  # a limit on what clients may pile up (RESOURCE_EXHAUSTED)
     DENIED = "denied"  # not the caller's to control (PERMISSION_DENIED; security/ownership.py)
+    # The record cannot hold what happened (DATA_LOSS): retrying, as after UNAVAILABLE, won't help.
+    DATA_LOSS = "data_loss"
 
 
 class OperationError(Exception):
@@ -252,7 +254,7 @@ class OperationManager:
         is returned once every event up to its sequence, and every row queued before it, is
         committed: a crash after the answer cannot take back what it said. If a write fails
         meanwhile, the run ends FAILED and that end is answered once committed; if that
-        cannot be recorded either, the answer is UNAVAILABLE rather than a state the record
+        cannot be recorded either, the answer is DATA_LOSS rather than a state the record
         does not hold.
         """
         for _ in range(2):
@@ -263,7 +265,7 @@ class OperationManager:
                 break
             await operation.done.wait()  # the failure ends the run (_store_failed)
         raise OperationError(
-            ErrorKind.UNAVAILABLE,
+            ErrorKind.DATA_LOSS,
             f"operation '{operation.id}': {operation.log.broken}; the record keeps its last "
             "committed state (an executive restart marks it FAILED)",
         )
@@ -578,7 +580,7 @@ class OperationManager:
         SUCCEEDED would claim more than the record holds). Watchers get every committed
         event, then an error saying the record stops there. The FAILED end is numbered on
         from the last committed event and written with its row; if that write fails too,
-        `settled` answers UNAVAILABLE and a restart ends the operation in the record.
+        `settled` answers DATA_LOSS and a restart ends the operation in the record.
         """
         operation = self.operations.get(operation_name.removeprefix("operations/"))
         if operation is None:

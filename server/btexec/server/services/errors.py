@@ -20,6 +20,7 @@ CODES = {
     ErrorKind.UNAVAILABLE: grpc.StatusCode.UNAVAILABLE,
     ErrorKind.EXHAUSTED: grpc.StatusCode.RESOURCE_EXHAUSTED,
     ErrorKind.DENIED: grpc.StatusCode.PERMISSION_DENIED,
+    ErrorKind.DATA_LOSS: grpc.StatusCode.DATA_LOSS,
 }
 
 T = TypeVar("T")
