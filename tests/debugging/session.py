@@ -45,6 +45,14 @@ class Session:
         self.cell.ops.StartOperation(ex.StartOperationRequest(name=self.name, execution_mode=mode))
         self._stream = iter(self.cell.ops.WatchOperation(ex.WatchOperationRequest(name=self.name)))
 
+    def restart(self, *nodes: tuple[str, int], keep_blackboard: bool = True) -> None:
+        """Start again from the nodes (recovery_nodes), following the new execution."""
+        request = ex.StartOperationRequest(name=self.name, keep_blackboard=keep_blackboard)
+        for tree_id, node_id in nodes:
+            request.recovery_nodes.add(tree_id=tree_id, node_id=node_id)
+        self.cell.ops.StartOperation(request)
+        self._stream = iter(self.cell.ops.WatchOperation(ex.WatchOperationRequest(name=self.name)))
+
     def until_stop(self) -> list[Event]:
         """Events up to and including the next SUSPENDED or terminal operation event."""
         assert self._stream is not None

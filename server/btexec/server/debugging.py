@@ -22,7 +22,8 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING
 
 from btexec.server.failures import Failure
-from btexec.server.nodes.base import FAILED, SUCCEEDED, RuntimeNode
+from btexec.server.nodes.base import FAILED, SELECTED, SUCCEEDED, RuntimeNode
+from btexec.server.nodes.repeats import Loop, Retry
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from google.protobuf.message import Message
@@ -30,6 +31,7 @@ from google.protobuf.message import Message
 if TYPE_CHECKING:
     from btexec.server.compiler import CompiledTree
     from btexec.server.context import ExecutionContext
+    from btexec.server.events import EventRecord
 
 Key = tuple[str, int]
 BEFORE = bt.BREAKPOINT_TYPE_BEFORE
@@ -38,6 +40,8 @@ DISABLED = bt.ExecutionSettings.MODE_DISABLED
 RESULT_SUCCEEDED = bt.ExecutionSettings.DISABLED_RESULT_STATE_SUCCEEDED
 RESULT_FAILED = bt.ExecutionSettings.DISABLED_RESULT_STATE_FAILED
 SKIPPED = "disabled (execution_settings): skipped"
+DONE = "counted as done: before the restart node"
+NO_RESTART_THROUGH = {"selector": "Selector", "branch": "Branch"}
 
 
 class DebugError(Exception):
@@ -95,6 +99,12 @@ class Debugger:
         self._decorated: tuple[dict[Key, set[int]], dict[Key, bt.ExecutionSettings]] | None = None
         self._nodes: dict[Key, RuntimeNode] | None = None
         self._parents: dict[Key, tuple[Key, str]] | None = None
+        # A restart from nodes (recovery_nodes): those not reached yet, their strict
+        # ancestors, the Retry/Loop counters to set again, the nodes skipped as done.
+        self.pending: set[Key] = set()
+        self._paths: set[Key] = set()
+        self._counters: dict[Key, int] = {}
+        self._done: set[Key] = set()
 
     # -- what is set -----------------------------------------------------------
 
@@ -118,7 +128,8 @@ class Debugger:
     def active(self) -> bool:
         points, settings = self.decorated()
         return bool(
-            self.step_wise
+            self.pending
+            or self.step_wise
             or self.runtime_breakpoints
             or self.runtime_settings
             or points
@@ -198,8 +209,11 @@ class Debugger:
     # -- the node boundaries -----------------------------------------------------
 
     async def selected(self, node: RuntimeNode, ctx: ExecutionContext) -> bool:
-        """A SELECTED node: stop for a BEFORE breakpoint or a step; True if it is disabled."""
+        """A SELECTED node: stop for a BEFORE breakpoint or a step; True if it is to be
+        skipped (disabled, or before the node a restart starts from)."""
         key = (node.tree_id, node.node_id)
+        if self.pending and self._fast_forward(node, key, ctx):
+            return True
         if self._has(key, BEFORE):
             await self._stop(node, ctx, "breakpoint BEFORE")
         elif self.step_wise and not self._inside_over(key):
@@ -214,6 +228,8 @@ class Debugger:
     def skip(self, node: RuntimeNode, ctx: ExecutionContext) -> Failure | None:
         """A disabled node: SELECTED -> its result state at once, reason DISABLED."""
         key = (node.tree_id, node.node_id)
+        if key in self._done:
+            return self._skip_done(node, key, ctx)
         settings = self.runtime_settings.get(key) or self.decorated()[1][key]
         result: int = settings.disabled_result_state
         if not result:
@@ -225,6 +241,144 @@ class Debugger:
             node.transition(ctx, FAILED, bt.FAILURE_REASON_DISABLED, SKIPPED)
             return node.fail(bt.FAILURE_REASON_DISABLED, SKIPPED)
         node.transition(ctx, SUCCEEDED, bt.FAILURE_REASON_DISABLED, SKIPPED)
+        return None
+
+    # -- restart from nodes ------------------------------------------------------
+
+    def plan_restart(self, points: list[Key], history: list[EventRecord]) -> None:
+        """Check the nodes a restart starts from and plan it; `history` is the last
+        execution's events (for the counters). DebugError names what is wrong."""
+        parents = self.parents()
+        paths: dict[Key, Key] = {}  # a strict ancestor -> the recovery node under it
+        via: dict[Key, tuple[Key, Key]] = {}  # a strict ancestor -> (its child on the way, node)
+        for point in points:
+            runtime = self.node(*point)
+            if points.count(point) > 1:
+                raise DebugError("invalid", f"recovery_nodes: {_name(runtime)} is given twice")
+            if point in paths:
+                raise DebugError(
+                    "invalid",
+                    f"recovery_nodes: {_name(runtime)} holds {_name(self.node(*paths[point]))}, "
+                    "also given",
+                )
+            below = point  # the child of `ancestor` on the way to point
+            up = parents.get(point)
+            while up is not None:
+                ancestor, kind = up
+                if kind in NO_RESTART_THROUGH:
+                    raise DebugError(
+                        "invalid",
+                        f"recovery_nodes: {_name(runtime)} is under a {NO_RESTART_THROUGH[kind]} "
+                        f"({_name(self.node(*ancestor))}), whose choice a restart cannot replay; "
+                        "restart from that node instead",
+                    )
+                if ancestor in points:
+                    raise DebugError(
+                        "invalid",
+                        f"recovery_nodes: {_name(runtime)} is inside "
+                        f"{_name(self.node(*ancestor))}, also given",
+                    )
+                known = via.get(ancestor)
+                if known is not None and known[0] != below and kind != "parallel":
+                    raise DebugError(
+                        "invalid",
+                        f"recovery_nodes: {_name(runtime)} and {_name(self.node(*known[1]))} "
+                        f"are both under {kind} {_name(self.node(*ancestor))}: at most one per "
+                        "Parallel branch",
+                    )
+                if known is None:
+                    via[ancestor] = (below, point)
+                    paths[ancestor] = point
+                below = ancestor
+                up = parents.get(ancestor)
+        self.pending = set(points)
+        self._paths = set(paths)
+        self._done = set()
+        self._counters = self._counters_from(history)
+
+    def clear_restart(self) -> None:
+        self.pending = set()
+        self._paths = set()
+        self._counters = {}
+        self._done = set()
+
+    def _counters_from(self, history: list[EventRecord]) -> dict[Key, int]:
+        """For each Retry/Loop with a counter key on a restart path: its counter as it stood
+        when its child last ran (the child's SELECTED events since the node's last, minus 1)."""
+        counters: dict[Key, int] = {}
+        for key in self._paths:
+            runtime = self.node(*key)
+            if isinstance(runtime, Retry):
+                child = runtime.child
+            elif isinstance(runtime, Loop):
+                child = runtime.do
+            else:
+                continue
+            if not runtime.counter_key:
+                continue
+            runs = 0
+            for event in history:
+                if event.new_state != SELECTED or event.operation_state:
+                    continue
+                if (event.tree_id, event.node_id) == key:
+                    runs = 0
+                elif (event.tree_id, event.node_id) == (child.tree_id, child.node_id):
+                    runs += 1
+            counters[key] = max(runs - 1, 0)
+        return counters
+
+    def _fast_forward(self, node: RuntimeNode, key: Key, ctx: ExecutionContext) -> bool:
+        """Whether a node is skipped as done: a child of a restart path that is off it."""
+        parent = self.parents().get(key)
+        if key in self.pending:
+            self.pending.discard(key)
+            self._paths = {ancestor for ancestor in self._paths if self._leads_to_pending(ancestor)}
+            self._restore(parent, key, ctx)
+            return False
+        if parent is None or parent[0] not in self._paths:
+            return False
+        if key in self._paths:
+            self._restore(parent, key, ctx)
+            return False
+        self._done.add(key)
+        return True
+
+    def _leads_to_pending(self, ancestor: Key) -> bool:
+        parents = self.parents()
+        for point in self.pending:
+            up = parents.get(point)
+            while up is not None:
+                if up[0] == ancestor:
+                    return True
+                up = parents.get(up[0])
+        return False
+
+    def _restore(self, parent: tuple[Key, str] | None, key: Key, ctx: ExecutionContext) -> None:
+        """The Retry/Loop counter above a path child, as it stood (the node set it to 0)."""
+        if parent is None or parent[0] not in self._counters:
+            return
+        runtime = self.node(*parent[0])
+        if isinstance(runtime, (Retry, Loop)):
+            ctx.blackboard.set_counter(runtime.counter_key, self._counters.pop(parent[0]))
+
+    def _skip_done(self, node: RuntimeNode, key: Key, ctx: ExecutionContext) -> Failure | None:
+        """Done before the restart node: SUCCEEDED, or FAILED where only a failure moves the
+        parent on (a Fallback try; a Retry's child when the restart is in its recovery)."""
+        self._done.discard(key)
+        parent = self.parents().get(key)
+        fails = False
+        if parent is not None:
+            runtime = self.node(*parent[0])
+            fails = parent[1] == "fallback" or (
+                isinstance(runtime, Retry) and runtime.child is node
+            )
+            if fails and isinstance(runtime, Retry):
+                self._restore(parent, key, ctx)
+        node.failure_message = DONE
+        if fails:
+            node.transition(ctx, FAILED, 0, DONE)
+            return node.fail(bt.FAILURE_REASON_UNSPECIFIED, DONE)
+        node.transition(ctx, SUCCEEDED, 0, DONE)
         return None
 
     def _has(self, key: Key, kind: int) -> bool:
@@ -296,3 +450,7 @@ def _children(message: Message, tree_id: str) -> Iterator[tuple[str, bt.Node]]:
                         yield item.tree_id, item.root
                 elif isinstance(item, Message):
                     stack.append(item)
+
+
+def _name(node: RuntimeNode) -> str:
+    return f"node {node.label()} of tree '{node.tree_id}'"

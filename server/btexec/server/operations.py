@@ -311,7 +311,13 @@ class OperationManager:
             raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{operation_id}'")
         return operation
 
-    def start(self, operation_id: str, rerun: bool = False, step_wise: bool = False) -> Operation:
+    def start(
+        self,
+        operation_id: str,
+        rerun: bool = False,
+        step_wise: bool = False,
+        keep_blackboard: bool = False,
+    ) -> Operation:
         operation = self.get(operation_id)
         if operation.state in ACTIVE:
             raise OperationError(
@@ -334,7 +340,8 @@ class OperationManager:
                 "create a new operation",
             )
         operation.compiled.reset()
-        operation.blackboard.clear()
+        if not keep_blackboard:  # a restart from nodes may keep it (debugging.py)
+            operation.blackboard.clear()
         operation.failure = None
         operation.end_time = None
         operation.execution += 1

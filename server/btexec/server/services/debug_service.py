@@ -7,7 +7,13 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeAlias, TypeVar
 
 from btexec.server.debugging import DebugError
-from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
+from btexec.server.operations import (
+    ACTIVE,
+    ErrorKind,
+    Operation,
+    OperationError,
+    OperationManager,
+)
 from btexec.server.services.errors import operation_id, translated
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
@@ -41,14 +47,33 @@ def debugged(operation: Operation, change: Callable[[], T]) -> T:
 def start_with(
     manager: OperationManager, request: ex.StartOperationRequest
 ) -> Callable[[str], Operation]:
-    """StartOperation's action: rerun and execution_mode (an unknown mode is INVALID_ARGUMENT)."""
+    """StartOperation's action: rerun, execution_mode (an unknown mode is INVALID_ARGUMENT),
+    and a restart from recovery_nodes, checked and planned before anything is reset."""
     mode = request.execution_mode
     if mode not in ex.ExecutionMode.values():
         raise OperationError(
             ErrorKind.INVALID, f"execution_mode: unknown mode {mode} (NORMAL or STEP_WISE)"
         )
     step_wise = mode == ex.EXECUTION_MODE_STEP_WISE
-    return lambda ident: manager.start(ident, request.rerun, step_wise)
+    points = [(node.tree_id, node.node_id) for node in request.recovery_nodes]
+
+    def start(ident: str) -> Operation:
+        operation = manager.get(ident)
+        if operation.state in ACTIVE:
+            return manager.start(ident, request.rerun, step_wise)  # refused, naming the state
+        if not points:
+            operation.debug.clear_restart()
+            return manager.start(ident, request.rerun, step_wise, request.keep_blackboard)
+        if not operation.execution:
+            raise OperationError(
+                ErrorKind.PRECONDITION,
+                f"operation '{ident}' has not run yet; recovery_nodes restart a finished one",
+            )
+        history = [r for r in operation.log.records if r.execution == operation.execution]
+        debugged(operation, lambda: operation.debug.plan_restart(points, history))
+        return manager.start(ident, True, step_wise, request.keep_blackboard)
+
+    return start
 
 
 def resume_with(
