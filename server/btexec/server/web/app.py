@@ -44,6 +44,8 @@ _HTTP_OF = {
     grpc.StatusCode.UNAVAILABLE: 502,
     grpc.StatusCode.DEADLINE_EXCEEDED: 504,
 }
+# What an executive without a world (serve --no-world) answers WorldService calls with.
+_NO_WORLD = (grpc.StatusCode.UNIMPLEMENTED,)
 _STATES: dict[str, executive_pb2.OperationState.ValueType] = {
     views.operation_state(v): v for v in executive_pb2.OperationState.values() if v != 0
 }
@@ -327,6 +329,10 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
             )
         except TimeoutError:
             return _error(504, "the world rendered no frame within 10 s")
+        except grpc.RpcError as error:
+            if error.code() in _NO_WORLD:
+                return Response(status_code=204, headers={"X-World": "none"})
+            raise
         return Response(
             png,
             media_type="image/png",
@@ -335,10 +341,38 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
 
     @_answers_rpc_errors
     async def objects(request: Request) -> Response:
-        answer = await gateway.world.ListObjects(
-            world_pb2.ListObjectsRequest(), metadata=_metadata(request), timeout=CALL_TIMEOUT
+        try:
+            answer = await gateway.world.ListObjects(
+                world_pb2.ListObjectsRequest(), metadata=_metadata(request), timeout=CALL_TIMEOUT
+            )
+        except grpc.RpcError as error:
+            if error.code() in _NO_WORLD:
+                return JSONResponse({"world": False, "objects": []})
+            raise
+        return JSONResponse(
+            {"world": True, "objects": [views.message_json(o) for o in answer.objects]}
         )
-        return JSONResponse([views.message_json(o) for o in answer.objects])
+
+    roles: dict[str, str] = {}
+
+    async def role_of(token: str) -> str:
+        """'viewer' when the executive refuses this token any control, else 'operator'.
+
+        Asked once per token (the answer is kept): StartOperation on an operation that cannot
+        exist is refused PERMISSION_DENIED for a viewer before any lookup, NOT_FOUND otherwise.
+        """
+        if token not in roles:
+            try:
+                await gateway.executive.StartOperation(
+                    executive_pb2.StartOperationRequest(name="operations/-"),
+                    metadata=token_metadata(token),
+                    timeout=CALL_TIMEOUT,
+                )
+                roles[token] = "operator"
+            except grpc.RpcError as error:
+                denied = error.code() == grpc.StatusCode.PERMISSION_DENIED
+                roles[token] = "viewer" if denied else "operator"
+        return roles[token]
 
     async def session(request: Request) -> Response:
         """Whether the executive takes this browser's calls, and whether it may control."""
@@ -352,17 +386,24 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
             if error.code() == grpc.StatusCode.UNAUTHENTICATED:
                 return JSONResponse({"signed_in": False, "needs_token": True})
             return _rpc_error(error)
+        token = request.cookies.get(SESSION_COOKIE, "")
         return JSONResponse(
             {
                 "signed_in": True,
-                "token": SESSION_COOKIE in request.cookies,
+                "token": bool(token),
+                "role": await role_of(token),
                 "executive": gateway.address,
             }
         )
 
     async def login(request: Request) -> Response:
-        form = await request.form()
-        token = str(form.get("token") or "").strip()
+        try:
+            body = await request.json()
+        except ValueError:
+            return _error(400, 'the request body must be JSON: {"token": "..."}')
+        token = str(body.get("token") or "").strip() if isinstance(body, dict) else ""
+        if not token:
+            return _error(400, "a token is required")
         try:
             await gateway.executive.ListOperations(
                 executive_pb2.ListOperationsRequest(page_size=1),

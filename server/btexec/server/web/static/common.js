@@ -62,7 +62,8 @@ export async function session() {
     return { signed_in: false };
   }
   if (info.signed_in) {
-    box.textContent = info.token ? "signed in" : "";
+    box.textContent = info.token ? `signed in (${info.role})` : "";
+    document.body.dataset.role = info.role;
     if (info.token) {
       box.append(" ", el("button", { text: "sign out", onclick: async () => {
         await post("/api/logout"); location.reload();
@@ -76,7 +77,7 @@ export async function session() {
   form.addEventListener("submit", async (event) => {
     event.preventDefault();
     try {
-      await api("/api/login", { method: "POST", body: new URLSearchParams({ token: input.value }) });
+      await post("/api/login", { token: input.value });
       location.reload();
     } catch (error) {
       message.textContent = error.message;

@@ -22,6 +22,7 @@ let replayAt = null;      // null: live; else how many events the view shows
 let selected = null;
 let operationState = "";
 let source = null;
+let canControl = true; // false for a viewer's token: every control stays disabled
 
 const CONTROLS = {
   start: ["ACCEPTED"],
@@ -36,7 +37,9 @@ function setOperationState(state) {
   main.dataset.operationState = state;
   document.getElementById("op-state").replaceChildren(badge(state));
   for (const [action, states] of Object.entries(CONTROLS)) {
-    document.getElementById(`btn-${action}`).disabled = !states.includes(state);
+    const button = document.getElementById(`btn-${action}`);
+    button.disabled = !canControl || !states.includes(state);
+    button.title = canControl ? "" : "a viewer's token: controls are disabled";
   }
 }
 
@@ -281,6 +284,12 @@ function startWorld() {
     if (document.visibilityState !== "visible") { setTimeout(next, 500); return; }
     try {
       const answer = await fetch(`/api/world/snapshot.png?after=${frame}`, { credentials: "same-origin" });
+      if (answer.status === 204) { // no world: say so, look again now and then
+        image.removeAttribute("src");
+        image.alt = "no world camera: this executive serves no WorldService";
+        setTimeout(next, 10000);
+        return;
+      }
       if (!answer.ok) throw new Error(`${answer.status}`);
       frame = Number(answer.headers.get("X-Frame"));
       const url = URL.createObjectURL(await answer.blob());
@@ -298,7 +307,13 @@ function startWorld() {
   async function poses() {
     if (document.visibilityState === "visible") {
       try {
-        const list = await api("/api/world/objects");
+        const world = await api("/api/world/objects");
+        if (!world.world) {
+          objects.textContent = "";
+          setTimeout(poses, 10000);
+          return;
+        }
+        const list = world.objects;
         objects.replaceChildren(el("table", {}, el("tr", {}, el("th", { text: "object" }), el("th", { text: "x, y, z (m)" }), el("th", { text: "" })),
           ...list.map((o) => el("tr", {}, el("td", { text: o.name }),
             el("td", { text: ["x", "y", "z"].map((a) => (o.pose?.[a] ?? 0).toFixed(3)).join(", ") }),
@@ -336,6 +351,7 @@ document.getElementById("live").addEventListener("click", () => showReplay(event
 async function load() {
   const info = await session();
   if (!info.signed_in) return;
+  canControl = info.role !== "viewer";
   try {
     op = await api(`/api/operations/${id}`);
   } catch (error) {

@@ -41,6 +41,9 @@ document.getElementById("start-example").addEventListener("click", () => {
 
 session().then(async (info) => {
   if (!info.signed_in) return;
+  if (info.role === "viewer") {
+    for (const id of ["start-file", "start-example"]) document.getElementById(id).disabled = true;
+  }
   const names = await api("/api/examples");
   document.getElementById("example").replaceChildren(...names.map((n) => el("option", { text: n })));
   show();
