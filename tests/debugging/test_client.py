@@ -7,7 +7,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import pytest
-from btexec.client import BT, InvalidRequest, OperationState, Solution, connect
+from btexec.client import BT, ExecutionFailed, InvalidRequest, OperationState, Solution, connect
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 
 from tests.support.processes import executive_argv, skill_server_argv, started
@@ -78,3 +78,17 @@ def test_disable_execution_and_run_time_breakpoints_by_name(solution: Solution) 
     assert BT.Task(skills.noop()).disable_execution().enable_execution().proto().decorators == (
         bt_pb2.Decorators()
     )
+
+
+def test_restart_from_a_failed_node_keeps_the_blackboard(solution: Solution) -> None:
+    skills, executive = solution.skills, solution.executive
+    first = BT.Task(skills.echo(text="kept"), name="first")
+    flaky = BT.Task(skills.fail_n_times(n=1, tag="client-restart"), name="flaky")
+    operation = executive.run_async(BT.Sequence([first, flaky, BT.Task(skills.noop(), name="z")]))
+    with pytest.raises(ExecutionFailed):
+        operation.wait(timeout=30)
+    operation.restart_from("flaky")
+    assert operation.wait(timeout=30).state is OperationState.SUCCEEDED
+    (done,) = operation.update().find_nodes("first")
+    assert done.failure_message == "counted as done: before the restart node"
+    assert operation.metadata.execution == 2

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 from btexec.client.errors import InvalidRequest
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2
+from google.longrunning import operations_pb2
 
 if TYPE_CHECKING:
     from btexec.client.connection import Connection
@@ -112,6 +113,7 @@ class OperationDebugging:
     (tree_id, node_id)."""
 
     name: str
+    proto: operations_pb2.Operation
     _connection: Connection
 
     def nodes(self) -> Iterator[tuple[str, bt_pb2.Node]]:  # Operation's
@@ -175,6 +177,30 @@ class OperationDebugging:
             self._connection.executive.DeleteAllBreakpoints,
             executive_pb2.DeleteAllBreakpointsRequest(name=self.name),
         )
+
+    def restart_from(
+        self,
+        *nodes: Node | bt_pb2.Node | str | tuple[str, int],
+        keep_blackboard: bool = True,
+        step_wise: bool = False,
+    ) -> executive_pb2.StartOperationRequest:
+        """Start this finished operation again from the nodes (Flowstate's recovery_nodes, at
+        most one per Parallel branch): what comes before them counts as done, Retry and
+        Loop counters are set as they stood; returns the request sent (wait() follows)."""
+        request = executive_pb2.StartOperationRequest(
+            name=self.name,
+            keep_blackboard=keep_blackboard,
+            execution_mode=executive_pb2.EXECUTION_MODE_STEP_WISE
+            if step_wise
+            else executive_pb2.EXECUTION_MODE_UNSPECIFIED,
+        )
+        for node in nodes:
+            tree_id, node_id = self.identify(node)
+            request.recovery_nodes.add(tree_id=tree_id, node_id=node_id)
+        self.proto = self._connection.call(
+            "StartOperation", self._connection.executive.StartOperation, request
+        )
+        return request
 
     def disable_node(
         self,
