@@ -282,13 +282,19 @@ class OperationManager:
             await log_.changed()
         return operation.write_failures == failures
 
+    def live(self) -> list[Operation]:
+        """The live operations: those not finished (ACCEPTED, RUNNING, SUSPENDED or
+        CANCELING), each holding its tree until it ends. --max-live-operations counts these,
+        and so does Diagnostics.live_operations (one definition)."""
+        return [op for op in self.operations.values() if not op.finished]
+
     def check_room(self, nodes: int = 0) -> None:
         """Refuse a new operation (of `nodes` nodes, once compiled) while
         --max-live-operations are not finished, or when its nodes would take those of the
         unfinished ones past --max-live-nodes: each holds its tree (about 1.2 KB a node) and
         blackboard in memory until it ends."""
         limits = self.limits
-        unfinished = [op for op in self.operations.values() if not op.finished]
+        unfinished = self.live()
         if len(unfinished) >= limits.max_live_operations:
             raise OperationError(
                 ErrorKind.EXHAUSTED,

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Any, TypeAlias
 
 import grpc
 from btexec.server.loop_lag import LoopLagMonitor
-from btexec.server.operations import ACTIVE, OperationManager
+from btexec.server.operations import OperationManager
 from btexec.v1 import diagnostics_pb2, diagnostics_pb2_grpc
 
 if TYPE_CHECKING:
@@ -47,7 +47,7 @@ class DiagnosticsService(diagnostics_pb2_grpc.DiagnosticsServiceServicer):
         operations = self._manager.operations.values()
         answer = diagnostics_pb2.Diagnostics(
             operations_in_memory=len(operations),
-            live_operations=sum(1 for op in operations if op.state in ACTIVE),
+            live_operations=len(self._manager.live()),
             watchers=self._watchers(),
             rss_bytes=resident_bytes(),
         )
