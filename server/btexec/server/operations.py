@@ -44,7 +44,6 @@ FAILED = ex.OPERATION_STATE_FAILED
 CANCELED = ex.OPERATION_STATE_CANCELED
 ACTIVE = frozenset({OP_RUNNING, SUSPENDED, OP_CANCELING})
 PRUNE_BATCH = 100  # operations deleted per writer job when retention applies
-BLACKBOARD_CHECKPOINT_SECONDS = 1.0
 
 
 class ErrorKind(Enum):
@@ -379,7 +378,6 @@ class OperationManager:
 
     async def _run(self, operation: Operation, context: ExecutionContext) -> None:
         final = FAILED
-        checkpoints = asyncio.create_task(self._checkpoint_blackboard(operation))
         try:
             failure = await operation.compiled.root.run(context)
             operation.failure = operation.failure or failure  # a budget's failure stays
@@ -390,19 +388,10 @@ class OperationManager:
         except Exception as error:  # a bug: fail the operation, keep the executive
             log.exception("operation %s crashed", operation.id)
             operation.failure = Failure(bt.FAILURE_REASON_UNSPECIFIED, f"internal error: {error!r}")
-        checkpoints.cancel()
+        # No blackboard checkpoints meanwhile: every write is an event in the record, and a
+        # restart rebuilds an interrupted execution's blackboard from them
+        # (SqliteStore.recover_interrupted); _finish saves the final one.
         self._finish(operation, final)
-
-    async def _checkpoint_blackboard(self, operation: Operation) -> None:
-        """While a run lasts, its blackboard reaches the record at most every second (only
-        when it changed), so a crash loses at most a second of values."""
-        board = operation.blackboard
-        saved = board.version
-        while True:
-            await asyncio.sleep(BLACKBOARD_CHECKPOINT_SECONDS)
-            if board.version != saved:
-                saved = board.version
-                self.writer.save_blackboard(operation.id, operation.execution, board.snapshot())
 
     def _finish(self, operation: Operation, final: int) -> None:
         """The end of an execution: final state, record, blackboard; once per execution."""

@@ -65,6 +65,7 @@ from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, S
 from typing import Any, Concatenate, ParamSpec, TypeVar
 
 from btexec.server.events import EventRecord
+from btexec.server.replay import replay
 from btexec.server.store import file_lock, opening, schema
 from btexec.server.store.base import AuditRecord, OperationRecord
 from btexec.server.store.errors import StoreError
@@ -413,8 +414,17 @@ class SqliteStore:
                 failure_message=RESTARTED_MESSAGE,
             )
             self._end(ident, execution, executive_pb2.OPERATION_STATE_FAILED, restarted)
+            self._rebuild_blackboard(ident, execution)
         self._reconcile()
         return [ident for ident, _ in interrupted]
+
+    def _rebuild_blackboard(self, ident: str, execution: int) -> None:
+        """An interrupted execution's final blackboard, replayed from its write events:
+        exactly what its committed events say (what clients can have been told), where
+        the blackboard saved at an execution's end never came. It reads the
+        operation's events once, at the restart only."""
+        events = (event for event in self.events(ident) if event.execution == execution)
+        self.save_blackboard(ident, execution, replay(events).values)
 
     def _reconcile(self) -> None:
         """Finished rows that claim another last event than the record's: the row is
