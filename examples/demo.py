@@ -54,6 +54,7 @@ def main() -> int:
         web_view(address),  # btexec web: prints its URL
     ):
         solution = connect(address)
+        print(f"demo: plaintext on loopback ({address}), no tokens; TLS: docs/security.md")
         tree, pose = build_tree(solution.skills)
         print("running the demo tree; each line is one node state change:")
         solution.executive.run(tree, show_progress=True)  # type: ignore[arg-type]

@@ -179,6 +179,7 @@ def _cell_processes(seed: int) -> Iterator[str]:
         skill_server("robot.py") as skills_address,
         executive(skills_address, extra=["--seed", str(seed)]) as address,
     ):
+        print(f"demo: plaintext on loopback ({address}), no tokens; TLS: docs/security.md")
         yield address
 
 
