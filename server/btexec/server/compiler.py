@@ -38,6 +38,7 @@ from btexec.server.nodes.repeats import Loop, Retry
 from btexec.server.nodes.subtree import SubTree
 from btexec.server.nodes.task import Task
 from btexec.server.tree_walk import count_nodes
+from btexec.skills.quoting import quote
 from btexec.v1 import behavior_tree_pb2 as bt
 from celpy import celtypes
 from google.protobuf import any_pb2
@@ -346,7 +347,8 @@ class _Compiler:
                 if not isinstance(constant, list):
                     raise TreeError(
                         gpath,
-                        f"generator {generator.text!r} is {cel_type_name(constant)}, not a list",
+                        f"generator {quote(generator.text)} is {cel_type_name(constant)}, "
+                        "not a list",
                     )
         else:
             for i, item in enumerate(spec.protos.items):
