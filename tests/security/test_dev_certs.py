@@ -110,3 +110,24 @@ def test_roles_per_rpc() -> None:
     assert role_for("/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo") == "viewer"
     assert set(ROLE_OF.values()) <= {"", "viewer", "operator", "admin"}
     assert Principal("a", "admin").has("operator") and not Principal("v", "viewer").has("operator")
+
+
+def test_lookup_compares_every_entry_in_constant_time(monkeypatch: pytest.MonkeyPatch) -> None:
+    """No early exit: a match on the first entry still compares all of them, with
+    hmac.compare_digest, so timing says nothing about which entry was close."""
+    from btexec.server.security import tokens
+
+    table = parse_tokens(
+        "\n".join(f"viewer p{i} {hashlib.sha256(str(i).encode()).hexdigest()}" for i in range(5))
+    )
+    calls: list[int] = []
+    real = tokens.hmac.compare_digest
+
+    def counting(a: bytes, b: bytes) -> bool:
+        calls.append(1)
+        return real(a, b)
+
+    monkeypatch.setattr(tokens.hmac, "compare_digest", counting)
+    assert table.lookup("0") == Principal("p0", "viewer")
+    assert len(calls) == 5
+    assert table.lookup("nope") is None and len(calls) == 10
