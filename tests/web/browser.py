@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,13 @@ CHROMIUM_ARGS = [
 ]
 INSTALL_HINT = "install it with `apt-get install -y chromium` (Debian)"
 SKIPPED: list[str] = []
+# Figures the browser tests measured, shown at the end of `make test` (never asserted: benches).
+FIGURES: list[str] = []
+
+
+def report(line: str) -> None:
+    FIGURES.append(line)
+    print(f"\n{line}", file=sys.stderr)
 
 
 def require_chromium() -> None:

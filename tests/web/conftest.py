@@ -9,7 +9,14 @@ from typing import Any
 import pytest
 
 from tests.support.processes import ServerProcess, executive_argv, skill_server_argv, started
-from tests.web.browser import CHROMIUM, CHROMIUM_ARGS, SKIPPED, require_chromium, web_process
+from tests.web.browser import (
+    CHROMIUM,
+    CHROMIUM_ARGS,
+    FIGURES,
+    SKIPPED,
+    require_chromium,
+    web_process,
+)
 
 
 @pytest.fixture(scope="module")
@@ -62,3 +69,5 @@ def pytest_terminal_summary(terminalreporter: Any) -> None:
     """`make test` says when the browser tests did not run, and how to make them run."""
     if SKIPPED:
         terminalreporter.write_line(SKIPPED[0], yellow=True)
+    for line in FIGURES:
+        terminalreporter.write_line(f"btexec web: {line}")

@@ -21,7 +21,7 @@ from google.longrunning import operations_pb2
 
 from tests.support.processes import REPO, ServerProcess
 from tests.web import trees
-from tests.web.browser import PageErrors, web_process
+from tests.web.browser import PageErrors, report, web_process
 
 pytestmark = pytest.mark.timeout(300)
 Key = tuple[str, int]
@@ -126,10 +126,9 @@ def start(stub: executive_pb2_grpc.ExecutiveServiceStub, op: str) -> None:
 def print_latency(page: Any, label: str) -> float:
     latencies = page.evaluate("window.__btexec.latencies")
     median = statistics.median(latencies) if latencies else float("nan")
-    print(
-        f"\n{label}: commit-to-DOM latency median {median:.1f} ms over {len(latencies)} events "
-        f"(target <= 100 ms)",
-        file=sys.stderr,
+    report(
+        f"{label}: commit-to-DOM latency median {median:.1f} ms over {len(latencies)} events "
+        f"(target <= 100 ms)"
     )
     return median
 
@@ -188,10 +187,9 @@ def _pick_and_place(
     assert page.evaluate(DOM_STATES) == final_states(operation)
     assert before != after, "the camera image did not change during the pick-and-place"
     print_latency(page, "pick-and-place")
-    print(
+    report(
         f"world camera: {frames} frames in {elapsed:.1f} s ({frames / elapsed:.1f}/s, "
-        f"target >= 5/s while visible)",
-        file=sys.stderr,
+        f"target >= 5/s while visible)"
     )
     assert errors.messages == []
     page.close()
@@ -303,7 +301,11 @@ def test_replay_slider_shows_the_record_at_event_n(
     page.close()
 
 
-def test_a_2000_node_tree_renders(browser: Any, web: ServerProcess) -> None:
+def test_a_2000_node_tree_renders_and_stays_responsive(
+    browser: Any, web: ServerProcess, stub: Any
+) -> None:
+    """Render time of 2,000 nodes, then the longest frame gap and a click's answer time while
+    the tree runs and its events stream (figures printed; no wall-clock assertion)."""
     op = create(web, trees.wide(2000))
     page = browser.new_page()
     errors = PageErrors(page)
@@ -313,10 +315,33 @@ def test_a_2000_node_tree_renders(browser: Any, web: ServerProcess) -> None:
     load = time.monotonic() - started_at
     assert page.locator("g.node").count() == 2000
     render = page.evaluate("window.__btexec.renderMs")
-    print(
-        f"\n2,000-node tree: page ready in {load * 1000:.0f} ms, graph rendered in "
-        f"{render:.0f} ms (target <= 2000 ms)",
-        file=sys.stderr,
+    report(
+        f"2,000-node tree: page ready in {load * 1000:.0f} ms, graph rendered in "
+        f"{render:.0f} ms (target <= 2000 ms)"
+    )
+    page.evaluate(FRAME_GAPS)
+    start(stub, op)
+    page.wait_for_function("window.__btexec.events >= 200", timeout=60_000)
+    clicked = time.monotonic()
+    page.click("g.node[data-node-id='1500']")
+    page.wait_for_selector("#details h2:has-text('echo 1499')", timeout=30_000)
+    answer = time.monotonic() - clicked
+    wait_operation_state(page, "SUCCEEDED", timeout=240_000)
+    events = page.evaluate("window.__btexec.events")
+    gap = page.evaluate("window.__gaps.max")
+    script = page.evaluate("window.__btexec.scriptMs")
+    report(
+        f"2,000-node tree running ({events} events streamed): longest frame gap {gap:.0f} ms, "
+        f"a click answered in {answer * 1000:.0f} ms, {script:.0f} ms of script on events"
+    )
+    assert page.evaluate(DOM_STATES) == final_states(
+        stub.GetOperation(executive_pb2.GetOperationRequest(name=f"operations/{op}"))
     )
     assert errors.messages == []
     page.close()
+
+
+FRAME_GAPS = """() => { const gaps = (window.__gaps = {max: 0}); let last = performance.now();
+  const tick = (now) => { gaps.max = Math.max(gaps.max, now - last); last = now;
+    requestAnimationFrame(tick); };
+  requestAnimationFrame(tick); }"""

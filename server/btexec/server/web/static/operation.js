@@ -8,7 +8,7 @@ const main = document.getElementById("operation");
 // What the browser tests read: latencies (ms from an event's time to its DOM update), camera
 // frames shown, the graph's first render time, events applied, their sequences, repeats.
 const probe = (window.__btexec = {
-  latencies: [], frames: 0, renderMs: null, events: 0, sequences: [], duplicates: 0,
+  latencies: [], frames: 0, renderMs: null, events: 0, sequences: [], duplicates: 0, scriptMs: 0,
 });
 
 let op = null;            // the operation as first loaded
@@ -103,7 +103,9 @@ function listen(after) {
       probe.duplicates++; // the stream resumed too early: never apply an event twice
       return;
     }
+    const began = performance.now();
     onEvent(JSON.parse(message.data));
+    probe.scriptMs += performance.now() - began;
   };
   source.addEventListener("end", () => {
     source.close();
