@@ -6,10 +6,13 @@ once committed, and `btexec events` prints writes as lines."""
 from __future__ import annotations
 
 from collections.abc import Iterator
+from pathlib import Path
 
+import grpc
 import pytest
 from btexec.client import Solution, connect
 from btexec.client.replay import replay
+from btexec.examples.v1 import basic_pb2
 from btexec.server.events import from_proto
 from btexec.server.replay import replay as server_replay
 from btexec.v1 import behavior_tree_pb2 as bt
@@ -18,7 +21,13 @@ from btexec.v1 import blackboard_pb2_grpc, executive_pb2_grpc
 from btexec.v1 import executive_pb2 as ex
 from google.protobuf import any_pb2, wrappers_pb2
 
-from tests.support.processes import ServerProcess, executive_argv, skill_server_argv, started
+from tests.support.processes import (
+    ServerProcess,
+    executive_argv,
+    skill_server_argv,
+    start_server,
+    started,
+)
 from tests.surfaces.cli_support import btexec
 
 
@@ -105,8 +114,6 @@ def test_writes_stream_replay_and_show_as_lines(
 
 
 def test_a_clients_write_is_an_event_in_the_record(executive_process: ServerProcess) -> None:
-    import grpc
-
     with grpc.insecure_channel(executive_process.address) as channel:
         executive = executive_pb2_grpc.ExecutiveServiceStub(channel)
         board = blackboard_pb2_grpc.BlackboardServiceStub(channel)
@@ -130,3 +137,57 @@ def test_a_clients_write_is_an_event_in_the_record(executive_process: ServerProc
         assert after[1].blackboard.deleted and after[1].sequence == metadata.last_sequence + 2
         got = board.GetValue(bb.GetValueRequest(operation=created.name, key="k"))
         assert got.value == value
+
+
+def test_after_a_crash_the_record_holds_every_write_a_client_was_told(tmp_path: Path) -> None:
+    """Killed -9 after a client's write to a finished run and mid-run in another: after the
+    restart each blackboard is what its events replay to, the client's write included."""
+    db = tmp_path / "record.db"
+    value = any_pb2.Any()
+    value.Pack(wrappers_pb2.StringValue(value="told"))
+    with started(skill_server_argv()) as skills:
+        argv = executive_argv(skills.address, extra=["--no-world", "--db", str(db)])
+        first = start_server(argv)
+        try:
+            with grpc.insecure_channel(first.address) as channel:
+                executive = executive_pb2_grpc.ExecutiveServiceStub(channel)
+                board = blackboard_pb2_grpc.BlackboardServiceStub(channel)
+                finished = executive.CreateOperation(
+                    ex.CreateOperationRequest(behavior_tree=_tree())
+                )
+                executive.StartOperation(ex.StartOperationRequest(name=finished.name))
+                assert executive.WaitOperation(ex.WaitOperationRequest(name=finished.name)).done
+                board.UpdateValue(
+                    bb.UpdateValueRequest(operation=finished.name, key="k", value=value)
+                )
+                running = executive.CreateOperation(
+                    ex.CreateOperationRequest(behavior_tree=_slow())
+                )
+                executive.StartOperation(ex.StartOperationRequest(name=running.name))
+                board.AwaitValue(bb.AwaitValueRequest(operation=running.name, key="before"))
+        finally:
+            first.process.kill()  # no cleanup of any kind
+            first.process.wait(10)
+        with started(argv) as second, grpc.insecure_channel(second.address) as channel:
+            executive = executive_pb2_grpc.ExecutiveServiceStub(channel)
+            board = blackboard_pb2_grpc.BlackboardServiceStub(channel)
+            for name in (finished.name, running.name):
+                listed = board.ListValues(bb.ListValuesRequest(operation=name, include_values=True))
+                events = list(executive.WatchOperation(ex.WatchOperationRequest(name=name)))
+                assert {v.key: v.value for v in listed.values} == replay(events).values, name
+            got = board.GetValue(bb.GetValueRequest(operation=finished.name, key="k"))
+            assert got.value == value
+            held = board.GetValue(bb.GetValueRequest(operation=running.name, key="before"))
+            assert held.value.type_url.endswith("StringValue")
+
+
+def _slow() -> bt.BehaviorTree:
+    """A value, then a long sleep (interrupted by the kill)."""
+    before = bt.Node(id=2, name="before", data=bt.DataNode())
+    before.data.create_or_update.blackboard_key = "before"
+    before.data.create_or_update.proto.Pack(wrappers_pb2.StringValue(value="written"))
+    nap = bt.Node(id=3, name="nap", task=bt.TaskNode())
+    nap.task.call_behavior.skill_id = "sleep"
+    nap.task.call_behavior.parameters.Pack(basic_pb2.SleepParams(seconds=120))
+    root = bt.Node(id=1, name="root", sequence=bt.SequenceNode(children=[before, nap]))
+    return bt.BehaviorTree(name="slow", root=root)

@@ -83,8 +83,16 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
                 "the blackboard's latest values are not in the record",
             )
 
+    def _keep_final(self, name: str) -> None:
+        """A write to a finished execution's blackboard: the saved final one follows it
+        (queued before the write's event, so the record never lacks a value it told)."""
+        operation = self.manager.operations.get(operation_id(name, "operation"))
+        if operation is not None and operation.finished:
+            board = operation.blackboard
+            self.manager.writer.save_blackboard(operation.id, operation.execution, board.snapshot())
+
     def _live_board(self, name: str) -> Blackboard:
-        """Writes go to a running or finished operation in memory, never to the record."""
+        """Writes go to an operation the executive holds (each is an event in its record)."""
         return self.manager.get(operation_id(name, "operation")).blackboard
 
     async def _owned_board(self, name: str, context: Context) -> Blackboard:
@@ -130,6 +138,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         except BlackboardFull as full:
             raise OperationError(ErrorKind.EXHAUSTED, str(full)) from None
         board.set_any(request.key, request.value)
+        self._keep_final(request.operation)
         value = self._value(board, request.key)
         await self._committed(request.operation)
         return value
@@ -158,6 +167,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         blackboard_key(request.key)
         if not (await self._owned_board(request.operation, context)).remove(request.key):
             raise OperationError(ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}'")
+        self._keep_final(request.operation)
         await self._committed(request.operation)
         return empty_pb2.Empty()
 
