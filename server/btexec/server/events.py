@@ -135,8 +135,18 @@ History = Callable[[int], Awaitable[list[EventRecord]]]
 """Committed events after a sequence, read back from the store."""
 
 KEEP_IN_MEMORY = 50_000
-"""Committed events a log keeps in memory; older ones are read back from the store, so a long
-run (a Loop for hours) does not grow the executive without bound."""
+"""The most committed events a log keeps in memory (WINDOW is the default); older ones are read
+back from the store, so a long run (a Loop for hours) does not grow the executive without
+bound. The memory store keeps twice as many per operation (memory.py)."""
+WINDOW = 1_000
+"""Committed events a running log keeps in memory (up to twice as many before it drops the
+oldest). Each kept EventRecord costs ~200 bytes and, as a tuple subclass the collector never
+stops tracking, ~0.5 us of every full garbage collection (on the loop): 100,000 kept events
+held the loop 50 ms. Watchers at the live edge read from memory; those further behind read
+the store, once, in one piece."""
+FINISHED_KEEP = 100
+"""Committed events a finished log keeps (its last ones); watchers read the rest from the
+store. --keep-in-memory finished operations are held, each with its log."""
 
 
 def _forgotten(batch: list[EventRecord], done: Callable[[int], None]) -> None:
@@ -266,15 +276,20 @@ class EventLog:
             self.committed_sequence = sequence
         if self._terminal_sequence and self.committed_sequence >= self._terminal_sequence:
             self.closed = True
-        if self._history is not None and len(self.records) > 2 * KEEP_IN_MEMORY:
-            self._trim()
+        if self._history is not None:
+            window = min(WINDOW, KEEP_IN_MEMORY)
+            if self.closed and not self.broken:
+                self._trim(min(FINISHED_KEEP, window))
+            elif len(self.records) > 2 * window:
+                self._trim(window)
         self._changed.set()
         self._changed = asyncio.Event()
 
-    def _trim(self) -> None:
-        """Drop the oldest committed events from memory (the store has them)."""
-        drop = len(self.records) - KEEP_IN_MEMORY
-        if self.records[drop - 1].sequence <= self.committed_sequence:
+    def _trim(self, keep: int) -> None:
+        """Drop the oldest committed events from memory but `keep` (the store has them)."""
+        committed = self._index_after(self.committed_sequence)  # those uncommitted stay too
+        drop = min(len(self.records) - max(keep, 1), committed)  # follow() starts from the last
+        if drop > 0:
             del self.records[:drop]
 
     def reopen(self, execution: int) -> None:
