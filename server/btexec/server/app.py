@@ -100,6 +100,7 @@ class Executive:
         self._store: Store | None = None
         self.loop_lag = LoopLagMonitor()
         self.security: Security | None = None
+        self._audit: AuditLog | None = None
 
     async def start(self) -> None:
         config = self.config
@@ -133,7 +134,7 @@ class Executive:
             # Age-based retention also applies to an idle executive.
             self._pruner = asyncio.create_task(self._prune_every(min(config.keep_seconds, 60.0)))
         receive = max_receive_bytes(config.limits.max_tree_bytes, MAX_VALUE_BYTES)
-        audit = AuditLog(store, manager.writer, config.keep_seconds)
+        audit = self._audit = AuditLog(store, manager.writer, config.keep_seconds)
         self.server = server = grpc.aio.server(
             options=[("grpc.max_receive_message_length", receive)],
             interceptors=[
@@ -243,6 +244,8 @@ class Executive:
             self._pruner.cancel()
         if self.server is not None:
             await self.server.stop(grace)
+        if self._audit is not None:
+            self._audit.flush_soon()  # the last calls' entries, before the writer closes
         if self.manager is not None:
             await self.manager.close()  # closes the store after the last write
         elif self._store is not None:

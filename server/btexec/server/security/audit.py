@@ -7,13 +7,15 @@ are not recorded. An entry names the principal the token gave (or "unauthenticat
 without tokens), its role, the RPC, the operation it named or created, and the outcome:
 OK or the status code and message. Never a token or a request's contents.
 
-Entries go to the store on its writer thread, batched (`AuditLog`): a call never waits
-for the disk. Retention: the store's own bound (memory.py: MAX_AUDIT_ENTRIES; sqlite.py:
+Entries go to the store on its writer thread, batched (`AuditLog`, FLUSH_DELAY): a call
+never waits for the disk. Retention: the store's own bound (memory.py: MAX_AUDIT_ENTRIES; sqlite.py:
 AUDIT_KEEP) and, with --keep-for, entries older than that are dropped too.
 """
 
 from __future__ import annotations
 
+import asyncio
+import functools
 import logging
 import threading
 import time
@@ -36,6 +38,9 @@ READS = frozenset({LIST_AUDIT})
 MAX_TEXT = 500  # characters of a method name or status message kept
 MAX_PARSED_REQUEST = 64 * 1024  # a refused call's raw request is read for its name below this
 PRUNE_SECONDS = 60.0  # how often age-based retention runs while entries arrive
+FLUSH_DELAY = 0.02
+"""Entries wait this long to be written together: a commit per call cost a stub RPC ~0.25 ms
+of its ~0.35 ms (bench/audit_overhead.py). A crash loses at most this much of the audit."""
 OPERATION_FIELDS = ("name", "operation")
 
 Req = TypeVar("Req")
@@ -64,8 +69,8 @@ class AuditLog:
         with self._lock:
             self._pending.append(entry)
             first = len(self._pending) == 1
-        if first:  # one writer job takes every entry queued until it runs
-            self._writer.run(self._flush)
+        if first:  # one writer job, soon, takes every entry queued until it runs
+            asyncio.get_running_loop().call_later(FLUSH_DELAY, self._writer.run, self._flush)
         if self._keep_seconds and entry.time - self._last_prune >= PRUNE_SECONDS:
             self._last_prune = entry.time
             self._writer.run(lambda: self._store.prune_audit(self._keep_seconds))
@@ -75,11 +80,17 @@ class AuditLog:
             entries, self._pending = self._pending, []
         self._store.append_audit(entries)
 
+    def flush_soon(self) -> None:
+        """Queue the pending entries now (before the writer closes, or a read)."""
+        self._writer.run(self._flush)
+
     async def drain(self) -> None:
         """Until every entry added so far is in the store (for a read that must see them)."""
+        self.flush_soon()
         await self._writer.drain()
 
 
+@functools.lru_cache(maxsize=256)
 def _request_class(method: str) -> type[Message] | None:
     """The request message of '/package.Service/Method', when the default pool knows it."""
     try:
