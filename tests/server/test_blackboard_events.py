@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from btexec.server.budget import BudgetLimits
 from btexec.server.events import EventLog, is_write, to_proto
 from btexec.server.operations import Operation, OperationManager
 from btexec.server.replay import replay
@@ -176,3 +177,18 @@ def _string(text: str) -> any_pb2.Any:
     packed = any_pb2.Any()
     packed.Pack(wrappers_pb2.StringValue(value=text))
     return packed
+
+
+async def test_large_values_count_toward_the_record_budget() -> None:
+    """A hundred 10 KB writes are ~1 MB of record: past a 200 KB budget, whatever their
+    count of events (~400, ~26 KB at the fixed share alone)."""
+    limits = BudgetLimits(max_record_bytes=200_000, max_events_per_second=0)
+    manager = OperationManager(ScriptedSkills(), resolve, MemoryStore(), budget=limits)  # type: ignore[arg-type]
+    big = wrappers_pb2.StringValue(value="x" * 10_000)
+    operation = manager.create(tree(loop(data_proto("big", big), max_times=100)))
+    manager.start(operation.id)
+    await operation.done.wait()
+    assert operation.state == ex.OPERATION_STATE_FAILED
+    assert operation.failure is not None
+    assert "--max-record-bytes-per-operation" in operation.failure.message
+    await manager.close()
