@@ -51,7 +51,8 @@ def for_each_loop(**fields: object) -> bt.Node:
             for_each_loop(
                 for_each=bt.ForEach(generator_cel_expression="'abc'", value_blackboard_key="v")
             ),
-            "root.loop.for_each.generator_cel_expression: generator \"'abc'\" is string, not a list",
+            "root.loop.for_each.generator_cel_expression: generator \"'abc'\" is string, "
+            "not a list",
         ),
         (
             for_each_loop(for_each=bt.ForEach(generator_cel_expression="[1]")),
