@@ -102,6 +102,16 @@ class Operation:
     def finished(self) -> bool:
         return self.state in TERMINAL_OPERATION_STATES
 
+    def release(self) -> None:
+        """The executive forgets it: drop the callbacks that point back at it, so reference
+        counting frees it at once. Left as cycles, every forgotten operation waited for a
+        full collection, which then freed a thousand of them in one go and held the loop
+        for 50-100 ms under load (bench/load.py). An RPC still holding it can read it."""
+        self.log.release()
+        self.blackboard.on_full = None
+        self.context = None
+        self.task = None
+
     def record(self, with_states: bool = True) -> OperationRecord:
         """The operation as kept; node states are rendered only when asked (it costs a copy)."""
         failure = None
@@ -512,6 +522,7 @@ class OperationManager:
         del self.operations[operation_id]
         operation.log.close_for_good()  # watchers of a never-started operation end
         operation.blackboard.close(f"operation '{operation_id}' was deleted")
+        operation.release()
         self.writer.run(lambda: self.store.delete_operation(operation_id))
 
     def list(self, states: set[int]) -> list[Operation]:
@@ -557,12 +568,14 @@ class OperationManager:
         for operation in finished[: max(len(finished) - keep, 0)]:
             if operation.log.closed and not operation.log.broken:
                 del self.operations[operation.id]
+                operation.release()
 
     def _forget(self, removed: Iterable[str]) -> None:
         for ident in removed:
             operation = self.operations.get(ident)
             if operation is not None and operation.finished:  # not rerun meanwhile
                 del self.operations[ident]
+                operation.release()
 
     def _exhausted(self, operation: Operation, message: str) -> None:
         """A budget (budget.py) ran out: the run stops at its next await and FAILS with
