@@ -62,11 +62,20 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         action="store_true",
         help="one line per event even on a terminal (the default when stdout is not one)",
     )
+    parser.add_argument(
+        "--step",
+        action="store_true",
+        help="step-wise: stop before every node; Enter steps, n next, c continues (debug.py)",
+    )
 
 
 def handle(args: argparse.Namespace) -> int:
     client = Client.connect(args.address)
     try:
+        if args.step:
+            from btexec.server.commands.debug import run_stepping
+
+            return run_stepping(client, args.file)
         return _run(client, args.file, plain=args.plain or not sys.stdout.isatty())
     finally:
         client.close()
