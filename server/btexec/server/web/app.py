@@ -174,6 +174,16 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
         pool = await gateway.pool(metadata)
         return JSONResponse(await asyncio.to_thread(views.operation_detail, answer, pool))
 
+    @_answers_rpc_errors
+    async def summary(request: Request) -> Response:
+        """The operation's row (state, times, failure) without walking its tree."""
+        answer = await gateway.executive.GetOperation(
+            executive_pb2.GetOperationRequest(name=_name(request)),
+            metadata=_metadata(request),
+            timeout=CALL_TIMEOUT,
+        )
+        return JSONResponse(views.operation_summary(answer))
+
     async def events(request: Request) -> Response:
         text = request.headers.get("last-event-id") or request.query_params.get("after") or "0"
         try:
@@ -432,6 +442,7 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
         Route("/api/operations", create, methods=["POST"]),
         Route("/api/operations-stream", operations_stream),
         Route("/api/operations/{op}", operation),
+        Route("/api/operations/{op}/summary", summary),
         Route("/api/operations/{op}/events", events),
         Route("/api/operations/{op}/blackboard", blackboard),
         Route("/api/skills", skills),

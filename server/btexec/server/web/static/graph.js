@@ -2,10 +2,14 @@
 // Rows scale to thousands of nodes (a 2,000-node tree is one innerHTML), and subtrees fold.
 import { ICONS } from "/static/common.js";
 
-const ROW = 34, INDENT = 22, WIDTH = 380, HEIGHT = 28;
+const ROW = 34, INDENT = 22, WIDTH = 470, HEIGHT = 28, STATE_X = WIDTH - 150;
 
 function escape(text) {
   return String(text).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
+}
+
+function clip(text, length) {
+  return text.length > length ? `${text.slice(0, length - 1)}…` : text;
 }
 
 export function keyOf(treeId, nodeId) {
@@ -72,10 +76,10 @@ export class Graph {
         `data-index="${index}" data-tree-id="${escape(node.tree_id)}" data-node-id="${node.node_id}" ` +
         `data-state="${state}" aria-label="${escape(node.name)}, ${state}">` +
         `<rect class="box" width="${WIDTH}" height="${HEIGHT}" rx="4"/>` +
-        `<text x="6" y="12">${escape(label + node.name)}</text>` +
-        `<text x="6" y="24" class="sub">${escape(sub).slice(0, 60)}</text>` +
-        `<text class="state" x="${WIDTH - 150}" y="12">${ICONS[state] ?? ""} ${state}</text>` +
-        `<text class="duration" x="${WIDTH - 150}" y="24">${durations.get(key) ?? ""}</text>` +
+        `<text x="6" y="12">${escape(clip(label + node.name, 50))}</text>` +
+        `<text x="6" y="24" class="sub">${escape(clip(sub, 50))}</text>` +
+        `<text class="state" x="${STATE_X}" y="12">${ICONS[state] ?? ""} ${state}</text>` +
+        `<text class="duration" x="${STATE_X}" y="24">${durations.get(key) ?? ""}</text>` +
         fold + `</g>`);
     });
     const width = maxDepth * INDENT + WIDTH + 10, height = rows.length * ROW + 4;

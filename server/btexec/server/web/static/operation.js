@@ -76,7 +76,10 @@ function onEvent(event) {
   if (event.blackboard) {
     // A write, not a state change: the replay reads it from `events`.
   } else if (event.operation_state) {
-    if (event.sequence > snapshotSequence) setOperationState(event.operation_state);
+    if (event.sequence > snapshotSequence) {
+      setOperationState(event.operation_state);
+      refreshSummary();
+    }
   } else if (event.tree_id || event.node_id) {
     const key = record(event);
     if (event.sequence > snapshotSequence) {
@@ -119,9 +122,24 @@ function listen(after) {
   source.onerror = () => { status.textContent = "reconnecting…"; };
 }
 
+let summaryTimer = null;
+
+// The summary line (execution, times, failure) after an operation-level event.
+function refreshSummary() {
+  if (summaryTimer) return;
+  summaryTimer = setTimeout(async () => {
+    summaryTimer = null;
+    try {
+      showSummary(await api(`/api/operations/${id}/summary`));
+    } catch (error) {
+      // the next event tries again
+    }
+  }, 100);
+}
+
 async function refreshOperation() {
   try {
-    const fresh = await api(`/api/operations/${id}`);
+    const fresh = await api(`/api/operations/${id}/summary`);
     setOperationState(fresh.state);
     showSummary(fresh);
     refreshBlackboard();
@@ -162,7 +180,8 @@ function showDetails(node) {
     parts.push(el("h2", { text: "Assignments" }),
       el("pre", { text: node.assignments.map((a) => `${a.path} = ${a.cel}`).join("\n") }));
   }
-  const changes = history.get(key) || [];
+  const upTo = replayAt === null ? Infinity : (events[replayAt - 1]?.sequence ?? 0);
+  const changes = (history.get(key) || []).filter((c) => c.sequence <= upTo);
   const table = el("table", {}, el("tr", {}, el("th", { text: "#" }), el("th", { text: "state" }), el("th", { text: "time" })));
   let failure = node.failure_reason ? `${node.failure_reason}: ${node.failure_message}` : "";
   for (const change of changes) {
@@ -236,6 +255,7 @@ function showReplay(count) {
     : `before the first event · ${operationStateAt(0)}`;
   graph.render(stateAt(count), durations(upTo));
   renderBlackboardReplay(count);
+  if (selected) showDetails(selected);
 }
 
 // ---- blackboard ----
