@@ -22,6 +22,8 @@ from btexec.v1 import (
     blackboard_pb2,
     blackboard_pb2_grpc,
     executive_pb2_grpc,
+    skill_pb2,
+    skill_pb2_grpc,
 )
 from btexec.v1 import executive_pb2 as ex
 from google.longrunning import operations_pb2
@@ -254,7 +256,17 @@ def test_the_audit_lists_refused_and_accepted_calls_with_their_principals(
     viewer.refused(viewer.executive.CancelOperation, cancel)
     bob.refused(bob.executive.CancelOperation, cancel)
     alice.call(alice.executive.CancelOperation, cancel)
+    outside = skill_pb2.RegisterSkillServerRequest(address="192.0.2.1:1")  # not allowlisted
+    for caller in (alice, admin):
+        registry = skill_pb2_grpc.SkillRegistryStub(caller.channel)
+        denied_registration = caller.refused(registry.RegisterSkillServer, outside)
+        assert denied_registration.code() == grpc.StatusCode.PERMISSION_DENIED
     entries = _audit(admin)
+    registrations = [e for e in entries if e.rpc.endswith("/RegisterSkillServer")]
+    assert {(e.principal, e.code_name) for e in registrations} >= {
+        (ALICE, "PERMISSION_DENIED"),
+        ("dev-admin", "PERMISSION_DENIED"),
+    }
     assert _has(entries, ALICE, "ExecutiveService/CreateOperation", "OK", name)
     assert _has(entries, ALICE, "ExecutiveService/StartOperation", "OK", name)
     assert _has(
