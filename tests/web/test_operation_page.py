@@ -345,3 +345,27 @@ FRAME_GAPS = """() => { const gaps = (window.__gaps = {max: 0}); let last = perf
   const tick = (now) => { gaps.max = Math.max(gaps.max, now - last); last = now;
     requestAnimationFrame(tick); };
   requestAnimationFrame(tick); }"""
+
+
+def test_breakpoint_and_continue(browser: Any, web: ServerProcess, stub: Any) -> None:
+    """A breakpoint set from the node panel suspends before the node; Continue finishes."""
+    op = create(web, trees.naps(3, 0.05))
+    page, errors = open_operation(browser, web, op)
+    page.click("g.node[data-node-id='3']")
+    page.check("#break-BEFORE")
+    page.wait_for_function(
+        f"fetch('/api/operations/{op}/breakpoints').then(r => r.json()).then(b => b.length == 1)"
+    )
+    start(stub, op)
+    wait_operation_state(page, "SUSPENDED", timeout=60_000)
+    page.wait_for_selector("#suspended-at:has-text('nap 2')")
+    assert page.get_attribute("g.node[data-node-id='2']", "data-state") == "SUCCEEDED"
+    assert page.get_attribute("g.node[data-node-id='3']", "data-state") not in (
+        "RUNNING",
+        "SUCCEEDED",
+    )
+    assert page.is_enabled("#btn-step") and page.is_disabled("#btn-suspend")
+    page.click("#btn-continue")
+    wait_operation_state(page, "SUCCEEDED", timeout=60_000)
+    assert errors.messages == []
+    page.close()

@@ -20,6 +20,7 @@ from btexec.client.tree_files import TreeFileError, parse_tree
 from btexec.server.web import views
 from btexec.server.web.camera import Camera
 from btexec.server.web.gateway import CALL_TIMEOUT, Gateway, Metadata, token_metadata
+from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import blackboard_pb2, executive_pb2, skill_pb2, world_pb2
 from starlette.applications import Starlette
 from starlette.requests import Request
@@ -46,6 +47,13 @@ _HTTP_OF = {
 }
 # What an executive without a world (serve --no-world) answers WorldService calls with.
 _NO_WORLD = (grpc.StatusCode.UNIMPLEMENTED,)
+# The resume buttons: Resume keeps the mode, Continue leaves step-wise mode, Step and Next step.
+_RESUME_MODES = {
+    "resume": executive_pb2.RESUME_MODE_UNSPECIFIED,
+    "continue": executive_pb2.RESUME_MODE_CONTINUE,
+    "step": executive_pb2.RESUME_MODE_STEP,
+    "next": executive_pb2.RESUME_MODE_NEXT,
+}
 _STATES: dict[str, executive_pb2.OperationState.ValueType] = {
     views.operation_state(v): v for v in executive_pb2.OperationState.values() if v != 0
 }
@@ -250,9 +258,10 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
                 answer = await ops.SuspendOperation(
                     executive_pb2.SuspendOperationRequest(name=name), metadata=metadata
                 )
-            elif call == "resume":
+            elif call in _RESUME_MODES:
                 answer = await ops.ResumeOperation(
-                    executive_pb2.ResumeOperationRequest(name=name), metadata=metadata
+                    executive_pb2.ResumeOperationRequest(name=name, mode=_RESUME_MODES[call]),
+                    metadata=metadata,
                 )
             else:
                 answer = await ops.StartOperation(
@@ -262,6 +271,51 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
             return JSONResponse(views.operation_summary(answer))
 
         return run
+
+    @_answers_rpc_errors
+    async def breakpoints(request: Request) -> Response:
+        answer = await gateway.executive.ListBreakpoints(
+            executive_pb2.ListBreakpointsRequest(name=_name(request)),
+            metadata=_metadata(request),
+            timeout=CALL_TIMEOUT,
+        )
+        return JSONResponse(
+            [
+                {
+                    "tree_id": point.tree_id,
+                    "node_id": point.node_id,
+                    "type": bt.BreakpointType.Name(point.type).removeprefix("BREAKPOINT_TYPE_"),
+                    "from_decorator": decorator,
+                }
+                for point, decorator in zip(answer.breakpoints, answer.from_decorator, strict=False)
+            ]
+        )
+
+    @_answers_rpc_errors
+    async def set_breakpoint(request: Request) -> Response:
+        """{"tree_id", "node_id", "type": "BEFORE"|"AFTER", "delete": bool}."""
+        try:
+            body = await request.json()
+            kind = bt.BreakpointType.Value(f"BREAKPOINT_TYPE_{body['type']}")
+            point = bt.Breakpoint(
+                tree_id=str(body["tree_id"]), node_id=int(body["node_id"]), type=kind
+            )
+        except (ValueError, KeyError, TypeError) as error:
+            return _error(400, f"a breakpoint is tree_id, node_id and type BEFORE|AFTER: {error}")
+        metadata = _metadata(request)
+        if body.get("delete"):
+            await gateway.executive.DeleteBreakpoint(
+                executive_pb2.DeleteBreakpointRequest(name=_name(request), breakpoint=point),
+                metadata=metadata,
+                timeout=CALL_TIMEOUT,
+            )
+        else:
+            await gateway.executive.CreateBreakpoint(
+                executive_pb2.CreateBreakpointRequest(name=_name(request), breakpoint=point),
+                metadata=metadata,
+                timeout=CALL_TIMEOUT,
+            )
+        return await breakpoints(request)
 
     @_answers_rpc_errors
     async def skills(request: Request) -> Response:
@@ -445,13 +499,15 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
         Route("/api/operations/{op}/summary", summary),
         Route("/api/operations/{op}/events", events),
         Route("/api/operations/{op}/blackboard", blackboard),
+        Route("/api/operations/{op}/breakpoints", breakpoints),
+        Route("/api/operations/{op}/breakpoints", set_breakpoint, methods=["POST"]),
         Route("/api/skills", skills),
         Route("/api/examples", example_list),
         Route("/api/world/snapshot.png", snapshot),
         Route("/api/world/objects", objects),
         Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ]
-    for call in ("cancel", "suspend", "resume", "rerun", "start"):
+    for call in ("cancel", "suspend", "rerun", "start", *_RESUME_MODES):
         routes.append(Route(f"/api/operations/{{op}}/{call}", control(call), methods=["POST"]))
     app = Starlette(routes=routes)
     app.state.camera = camera  # serve() stops its pumps

@@ -28,6 +28,9 @@ const CONTROLS = {
   start: ["ACCEPTED"],
   suspend: ["RUNNING"],
   resume: ["SUSPENDED"],
+  step: ["SUSPENDED"],
+  next: ["SUSPENDED"],
+  continue: ["SUSPENDED"],
   cancel: ["RUNNING", "SUSPENDED"],
   rerun: ["SUCCEEDED", "FAILED", "CANCELED"],
 };
@@ -78,6 +81,9 @@ function onEvent(event) {
   } else if (event.operation_state) {
     if (event.sequence > snapshotSequence) {
       setOperationState(event.operation_state);
+      document.getElementById("suspended-at").textContent =
+        event.operation_state === "SUSPENDED" && event.node_name
+          ? `suspended at ${event.node_name}: ${event.failure_message}` : "";
       refreshSummary();
     }
   } else if (event.tree_id || event.node_id) {
@@ -189,9 +195,46 @@ function showDetails(node) {
       el("td", { text: change.time ? new Date(change.time).toISOString().slice(11, 23) : "" })));
     if (change.reason) failure = `${change.reason}: ${change.message}`;
   }
+  parts.push(breakpointControls(node));
   parts.push(el("h2", { text: "State changes" }), table);
   if (failure) parts.push(el("h2", { text: "Failure" }), el("pre", { class: "error", text: failure }));
   box.replaceChildren(...parts);
+}
+
+// ---- breakpoints ----
+let breakpoints = [];
+
+async function refreshBreakpoints() {
+  try {
+    breakpoints = await api(`/api/operations/${id}/breakpoints`);
+  } catch (error) {
+    breakpoints = []; // an executive without the debugging API
+  }
+}
+
+function breakpointControls(node) {
+  const box = el("fieldset", { class: "breakpoints" }, el("legend", { text: "Breakpoints" }));
+  for (const type of ["BEFORE", "AFTER"]) {
+    const point = breakpoints.find((b) => b.tree_id === node.tree_id && b.node_id === node.node_id && b.type === type);
+    const input = el("input", {
+      type: "checkbox", id: `break-${type}`, checked: Boolean(point),
+      disabled: !canControl || Boolean(point?.from_decorator),
+    });
+    input.addEventListener("change", async () => {
+      const message = document.getElementById("control-error");
+      message.textContent = "";
+      try {
+        breakpoints = await post(`/api/operations/${id}/breakpoints`, {
+          tree_id: node.tree_id, node_id: node.node_id, type, delete: !input.checked,
+        });
+      } catch (error) {
+        message.textContent = error.message;
+        input.checked = !input.checked;
+      }
+    });
+    box.append(input, el("label", { for: `break-${type}`, text: ` ${type.toLowerCase()} ` }));
+  }
+  return box;
 }
 
 // ---- replay ----
@@ -391,6 +434,7 @@ async function load() {
   probe.renderMs = performance.now() - started;
   main.dataset.ready = "true";
   refreshBlackboard();
+  refreshBreakpoints();
   startWorld();
   listen(0);
 }
