@@ -41,8 +41,8 @@ class Kit:
         return grpc.secure_channel(address, credentials)
 
 
-def bearer(token: str) -> list[tuple[str, str]]:
-    return [("authorization", f"Bearer {token}")]
+def bearer(token: str) -> tuple[tuple[str, str], ...]:
+    return (("authorization", f"Bearer {token}"),)
 
 
 def write_kit(directory: Path, *extra: str) -> Kit:

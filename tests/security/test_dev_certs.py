@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import hmac
 import ipaddress
 import stat
 from pathlib import Path
@@ -115,19 +116,17 @@ def test_roles_per_rpc() -> None:
 def test_lookup_compares_every_entry_in_constant_time(monkeypatch: pytest.MonkeyPatch) -> None:
     """No early exit: a match on the first entry still compares all of them, with
     hmac.compare_digest, so timing says nothing about which entry was close."""
-    from btexec.server.security import tokens
-
     table = parse_tokens(
         "\n".join(f"viewer p{i} {hashlib.sha256(str(i).encode()).hexdigest()}" for i in range(5))
     )
     calls: list[int] = []
-    real = tokens.hmac.compare_digest
+    real = hmac.compare_digest
 
     def counting(a: bytes, b: bytes) -> bool:
         calls.append(1)
-        return real(a, b)
+        return bool(real(a, b))
 
-    monkeypatch.setattr(tokens.hmac, "compare_digest", counting)
+    monkeypatch.setattr(hmac, "compare_digest", counting)  # what tokens.py calls
     assert table.lookup("0") == Principal("p0", "viewer")
     assert len(calls) == 5
     assert table.lookup("nope") is None and len(calls) == 10

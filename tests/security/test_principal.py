@@ -29,7 +29,7 @@ async def test_the_handler_sees_the_principal_of_its_own_call() -> None:
     await server.start()
     try:
         async with grpc.aio.insecure_channel(f"127.0.0.1:{port}") as channel:
-            call = channel.unary_unary(METHOD)
+            call: grpc.aio.UnaryUnaryMultiCallable[bytes, bytes] = channel.unary_unary(METHOD)
             answers = [
                 await call(b"", metadata=[("authorization", f"Bearer {token}")], timeout=5)
                 for token in ("tv", "ta", "tv")

@@ -52,7 +52,7 @@ def test_the_executive_presents_its_token_and_tasks_run(
 def test_a_direct_call_without_the_executive_token_is_unauthenticated(
     skill_server: ServerProcess, kit: Kit, token: str
 ) -> None:
-    metadata = bearer(kit.read("executive.token.sha256").decode().strip()) if token else []
+    metadata = bearer(kit.read("executive.token.sha256").decode().strip()) if token else ()
     if token == "wrong-token":
         metadata = bearer("wrong-token")
     with kit.channel(skill_server.address) as channel:

@@ -67,7 +67,7 @@ def test_health_is_open_over_tls_without_a_token(executive: ServerProcess, kit: 
         assert _health(channel).status == health_pb2.HealthCheckResponse.SERVING
 
 
-def _list_services(channel: grpc.Channel, metadata: list[tuple[str, str]]) -> set[str]:
+def _list_services(channel: grpc.Channel, metadata: tuple[tuple[str, str], ...]) -> set[str]:
     stub = reflection_pb2_grpc.ServerReflectionStub(channel)
     request = reflection_pb2.ServerReflectionRequest(list_services="")
     services: set[str] = set()
@@ -79,7 +79,7 @@ def _list_services(channel: grpc.Channel, metadata: list[tuple[str, str]]) -> se
 def test_reflection_needs_a_valid_token(executive: ServerProcess, kit: Kit) -> None:
     with kit.channel(executive.address) as channel:
         with pytest.raises(grpc.RpcError) as refused:
-            _list_services(channel, [])
+            _list_services(channel, ())
         assert refused.value.code() == grpc.StatusCode.UNAUTHENTICATED
         listed = _list_services(channel, bearer(kit.tokens["viewer"]))
     assert {"btexec.v1.ExecutiveService", "grpc.health.v1.Health"} <= listed
@@ -90,7 +90,7 @@ def test_missing_or_unknown_token_is_unauthenticated(
     executive: ServerProcess, kit: Kit, token: str | None
 ) -> None:
     stub_request = executive_pb2.ListOperationsRequest()
-    metadata = bearer(token) if token else []
+    metadata = bearer(token) if token else ()
     with kit.channel(executive.address) as channel, pytest.raises(grpc.RpcError) as refused:
         executive_pb2_grpc.ExecutiveServiceStub(channel).ListOperations(
             stub_request, metadata=metadata, timeout=5
