@@ -21,6 +21,8 @@ successful iterations: success. Neither set: loops until `do` fails. Its
 0-based counter is on the blackboard while the node runs, so `while` and
 `do` both see the current iteration (0 first). Writing the counter from
 outside moves the loop: the next iteration continues from the written value.
+A Loop with for_each (one run of `do` per item of a list) is ForEachLoop, in
+nodes/for_each.py.
 """
 
 from __future__ import annotations
