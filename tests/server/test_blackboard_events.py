@@ -192,3 +192,25 @@ async def test_large_values_count_toward_the_record_budget() -> None:
     assert operation.failure is not None
     assert "--max-record-bytes-per-operation" in operation.failure.message
     await manager.close()
+
+
+def test_btexec_events_json_shows_a_value_of_an_unknown_type_as_base64() -> None:
+    import json
+
+    from btexec.server.commands.events import event_json
+    from btexec.server.events import EventRecord
+
+    base = ("operations/x", 4, 1, "", 3, "n", 0, 0, 0, "", 1_000, 0)
+    unknown = to_proto(EventRecord(*base, "k", "type.googleapis.com/no.Such", b"\x08\x01"))
+    item = json.loads(event_json(unknown))
+    assert item["blackboard"] == {
+        "key": "k",
+        "value": {"@type": "type.googleapis.com/no.Such", "base64": "CAE="},
+    }
+    known = json.loads(event_json(to_proto(EventRecord(*base, "s", *_packed("hi")))))
+    assert known["blackboard"]["value"]["value"] == "hi"
+
+
+def _packed(text: str) -> tuple[str, bytes]:
+    value = _string(text)
+    return value.type_url, value.value

@@ -31,7 +31,8 @@ from .cli_support import (
 COMMANDS = ["skills", "run", "ops", "events", "blackboard", "cancel", "graph", "health"]
 EVENT_LINE = re.compile(
     r"^ *(\d+) \d\d:\d\d:\d\d\.\d{3} "
-    r"(operation [A-Z]+|node #\d+ '.*' [A-Z_]+ -> [A-Z_]+( \([A-Z_]+: .*\))?)$"
+    r"(operation [A-Z]+|node #\d+ '.*' [A-Z_]+ -> [A-Z_]+( \([A-Z_]+: .*\))?"
+    r"|blackboard \S+ (= .+|deleted))$"
 )
 ANSI = re.compile(r"\x1b\[[0-9;?]*[A-Za-z]")
 
@@ -84,7 +85,7 @@ def test_run_prints_one_line_per_event_when_not_a_terminal(executive: ServerProc
         match = EVENT_LINE.match(line)
         assert match, f"not an event line: {line!r}"
         sequences.append(int(match.group(1)))
-    assert sequences == list(range(1, len(sequences) + 1)) and len(sequences) == 11
+    assert sequences == list(range(1, len(sequences) + 1)) and len(sequences) == 13
     assert "node #3 'nap' RUNNING -> SUCCEEDED" in events[-3]
     assert events[-1].endswith("operation SUCCEEDED")
     assert re.fullmatch(r"operations/\w+ SUCCEEDED in \d+\.\d\d s, 3/3 nodes finished", summary)
@@ -195,9 +196,12 @@ def test_ops_events_blackboard_and_graph_of_a_finished_run(
     assert name not in btexec(address, "ops", "--state", "failed").stdout
 
     events = btexec(address, "events", ident).lines
-    assert len(events) == 11 and all(EVENT_LINE.match(line) for line in events)
+    assert len(events) == 13 and all(EVENT_LINE.match(line) for line in events)
+    greeting = next(line for line in events if " blackboard greeting = " in line)
+    assert greeting.endswith('blackboard greeting = {"text":"hello","number":2.0}'), greeting
     after = btexec(address, "events", name, "--after", "9", "--json").lines
-    assert [json.loads(line)["sequence"] for line in after] == ["10", "11"]
+    assert [json.loads(line)["sequence"] for line in after] == ["10", "11", "12", "13"]
+    assert json.loads(after[0])["blackboard"]["key"] == "nap"
 
     values = json.loads(btexec(address, "blackboard", name).stdout)
     assert values["greeting"] == {"text": "hello", "number": 2.0}

@@ -76,7 +76,10 @@ def value_text(
     default pool), cut to `limit` characters; an unknown type shows its name and size."""
     name = value.type_url.rsplit("/", 1)[-1]
     try:
-        descriptor = (pool or descriptor_pool.Default()).FindMessageTypeByName(name)
+        try:
+            descriptor = (pool or descriptor_pool.Default()).FindMessageTypeByName(name)
+        except KeyError:  # a well-known type the given pool lacks
+            descriptor = descriptor_pool.Default().FindMessageTypeByName(name)
         message = message_factory.GetMessageClass(descriptor)()
         if not value.Unpack(message):
             raise TypeError(name)

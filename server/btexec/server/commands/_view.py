@@ -18,6 +18,7 @@ from btexec.server.commands._common import (
 from btexec.server.commands._model import NodeKey, NodeView, build, walk
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2
+from google.protobuf import descriptor_pool
 from rich.console import Group, RenderableType
 from rich.text import Text
 from rich.tree import Tree
@@ -73,15 +74,20 @@ def event_time(event: executive_pb2.NodeStateEvent) -> str:
     return moment.strftime("%H:%M:%S.") + f"{moment.microsecond // 1000:03d}"
 
 
-def event_line(event: executive_pb2.NodeStateEvent, root_tree: str = "") -> str:
-    """One event as one plain line: sequence, time, node, transition, failure."""
+def event_line(
+    event: executive_pb2.NodeStateEvent,
+    root_tree: str = "",
+    pool: descriptor_pool.DescriptorPool | None = None,
+) -> str:
+    """One event as one plain line: sequence, time, node, transition, failure; or a
+    blackboard write, its value as JSON (its type from `pool`, the skills' messages)."""
     head = f"{event.sequence:>5} {event_time(event)}"
     if event.HasField("blackboard"):  # a write, its value cut short
         by = ""
         if event.node_id:
             name = f" {event.node_name!r}" if event.node_name else ""
             by = f" (by{name} #{event.node_id})"
-        return f"{head} blackboard {write_text(event.blackboard)}{by}"
+        return f"{head} blackboard {write_text(event.blackboard, pool=pool)}{by}"
     if event.operation_state:
         return f"{head} operation {operation_state_name(event.operation_state)}"
     where = f"#{event.node_id}"

@@ -1,4 +1,4 @@
-"""`btexec events OP`: an operation's node-state events, one line each.
+"""`btexec events OP`: an operation's events (state changes, blackboard writes), one a line.
 
 Without --follow: the events so far of its current (or last) execution. With
 --follow: then every new one, until the execution ends. --after N starts after
@@ -8,6 +8,8 @@ sequence number N; --json prints each event as protobuf JSON.
 from __future__ import annotations
 
 import argparse
+import base64
+import json
 
 import grpc
 from btexec.server.commands._common import (
@@ -22,7 +24,7 @@ from btexec.server.commands._common import (
 )
 from btexec.server.commands._view import event_line
 from btexec.v1 import executive_pb2 as ex
-from google.protobuf import json_format
+from google.protobuf import descriptor_pool, json_format
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -53,15 +55,15 @@ def handle(args: argparse.Namespace) -> int:
         call = client.executive.WatchOperation(
             ex.WatchOperationRequest(name=name, after_sequence=args.after)
         )
+        pool: descriptor_pool.DescriptorPool | None = None
         try:
             for event in call:
+                if event.HasField("blackboard") and pool is None:
+                    pool = _skill_messages(client)
                 if args.json:
-                    text = json_format.MessageToJson(
-                        event, preserving_proto_field_name=True, indent=None
-                    )
-                    print(text, flush=True)
+                    print(event_json(event, pool), flush=True)
                 else:
-                    print(event_line(event, meta.behavior_tree.tree_id), flush=True)
+                    print(event_line(event, meta.behavior_tree.tree_id, pool), flush=True)
                 if not args.follow and event.sequence >= last:
                     call.cancel()
                     break
@@ -74,3 +76,32 @@ def handle(args: argparse.Namespace) -> int:
     finally:
         client.close()
     return EXIT_OK
+
+
+def _skill_messages(client: Client) -> descriptor_pool.DescriptorPool:
+    """The skills' messages, to show written values as JSON (the default pool if the
+    registry cannot be read: values then show their type and size)."""
+    try:
+        return client.pool()
+    except (grpc.RpcError, CommandError, ValueError):
+        return descriptor_pool.Default()
+
+
+def event_json(event: ex.NodeStateEvent, pool: descriptor_pool.DescriptorPool | None = None) -> str:
+    """Protobuf JSON of an event; a written value of a type neither `pool` nor the default
+    pool knows shows as {"@type": ..., "base64": ...} (protobuf JSON cannot name it)."""
+    for where in (pool, None):
+        try:
+            return json_format.MessageToJson(
+                event, preserving_proto_field_name=True, indent=None, descriptor_pool=where
+            )
+        except TypeError:  # an Any of an unknown type
+            continue
+    plain = ex.NodeStateEvent()
+    plain.CopyFrom(event)
+    value = plain.blackboard.value
+    unknown = {"@type": value.type_url, "base64": base64.b64encode(value.value).decode()}
+    plain.blackboard.ClearField("value")
+    item = json_format.MessageToDict(plain, preserving_proto_field_name=True)
+    item["blackboard"]["value"] = unknown
+    return json.dumps(item)
