@@ -4,7 +4,10 @@ stop on SIGINT/SIGTERM (uvicorn's own handlers) with a short grace for open stre
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import signal
 import socket
+from collections.abc import Iterator
 from pathlib import Path
 
 import uvicorn
@@ -26,6 +29,12 @@ class _Server(uvicorn.Server):
     async def startup(self, sockets: list[socket.socket] | None = None) -> None:
         await super().startup(sockets)
         self.ready.set()
+
+    @contextlib.contextmanager
+    def capture_signals(self) -> Iterator[None]:
+        """serve() handles SIGINT/SIGTERM itself: uvicorn's own handlers re-raise the signal
+        after the shutdown, so the process would die of it instead of exiting 0."""
+        yield
 
 
 def _bind(host: str, port: int) -> socket.socket:
@@ -58,6 +67,9 @@ async def serve(
         lifespan="off",
     )
     server = _Server(config)
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, setattr, server, "should_exit", True)
     task = asyncio.create_task(server.serve(sockets=[sock]))
     ready = asyncio.create_task(server.ready.wait())
     await asyncio.wait({task, ready}, return_when=asyncio.FIRST_COMPLETED)
