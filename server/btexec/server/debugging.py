@@ -105,6 +105,7 @@ class Debugger:
         self._paths: set[Key] = set()
         self._counters: dict[Key, int] = {}
         self._done: set[Key] = set()
+        self._counted_done: set[Key] = set()  # skipped as done, until their AFTER boundary
 
     # -- what is set -----------------------------------------------------------
 
@@ -222,7 +223,11 @@ class Debugger:
         return settings is not None and settings.mode == DISABLED
 
     async def finished(self, node: RuntimeNode, ctx: ExecutionContext) -> None:
-        if self._has((node.tree_id, node.node_id), AFTER):
+        key = (node.tree_id, node.node_id)
+        if key in self._counted_done:  # it did not run in this execution: no AFTER stop
+            self._counted_done.discard(key)
+            return
+        if self._has(key, AFTER):
             await self._stop(node, ctx, "breakpoint AFTER")
 
     def skip(self, node: RuntimeNode, ctx: ExecutionContext) -> Failure | None:
@@ -365,6 +370,7 @@ class Debugger:
         """Done before the restart node: SUCCEEDED, or FAILED where only a failure moves the
         parent on (a Fallback try; a Retry's child when the restart is in its recovery)."""
         self._done.discard(key)
+        self._counted_done.add(key)
         parent = self.parents().get(key)
         fails = False
         if parent is not None:

@@ -34,6 +34,13 @@ ROLE_OF: dict[str, str] = {
         "CreateOperation StartOperation CancelOperation DeleteOperation SuspendOperation "
         "ResumeOperation",
     ),
+    # Debugging (debugging.py): reading breakpoints is a view; setting them steers the run.
+    _EXECUTIVE + "ListBreakpoints": VIEWER,
+    **_methods(
+        _EXECUTIVE,
+        OPERATOR,
+        "CreateBreakpoint DeleteBreakpoint DeleteAllBreakpoints SetNodeExecutionSettings",
+    ),
     **_methods(_BLACKBOARD, VIEWER, "GetValue ListValues AwaitValue Evaluate"),
     **_methods(_BLACKBOARD, OPERATOR, "UpdateValue DeleteValue"),
     **_methods(_REGISTRY, VIEWER, "ListSkills GetSkill"),
