@@ -369,3 +369,20 @@ def test_breakpoint_and_continue(browser: Any, web: ServerProcess, stub: Any) ->
     wait_operation_state(page, "SUCCEEDED", timeout=60_000)
     assert errors.messages == []
     page.close()
+
+
+def test_per_node_profile_across_runs(browser: Any, web: ServerProcess, stub: Any) -> None:
+    """A node's durations across the finished runs of the same tree, with a histogram."""
+    runs = []
+    for _ in range(3):
+        op = create(web, trees.naps(2, 0.02, name="profiled"))
+        start(stub, op)
+        stub.WaitOperation(executive_pb2.WaitOperationRequest(name=f"operations/{op}"), timeout=60)
+        runs.append(op)
+    page, errors = open_operation(browser, web, runs[-1])
+    page.click("g.node[data-node-id='2']")
+    page.click("#details .profile button")
+    page.wait_for_selector("#details .profile:has-text('3 runs of 3')", timeout=30_000)
+    assert page.locator("#details .profile svg rect").count() == 12
+    assert errors.messages == []
+    page.close()

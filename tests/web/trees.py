@@ -23,10 +23,10 @@ def _sleep(node_id: int, seconds: float, name: str) -> dict[str, Any]:
     }
 
 
-def naps(count: int, seconds: float) -> str:
+def naps(count: int, seconds: float, name: str = "naps") -> str:
     """A sequence of `count` sleeps, each writing its result to the blackboard."""
     children = [_sleep(i + 2, seconds, f"nap {i + 1}") for i in range(count)]
-    tree = {"name": "naps", "root": {"id": 1, "name": "naps", "sequence": {"children": children}}}
+    tree = {"name": name, "root": {"id": 1, "name": name, "sequence": {"children": children}}}
     return json.dumps(tree)
 
 

@@ -47,6 +47,9 @@ _HTTP_OF = {
 }
 # What an executive without a world (serve --no-world) answers WorldService calls with.
 _NO_WORLD = (grpc.StatusCode.UNIMPLEMENTED,)
+# How many past runs of a tree the per-node profile reads (each is one WatchOperation).
+PROFILE_RUNS = 50
+_ENDS = (bt.NODE_STATE_SUCCEEDED, bt.NODE_STATE_FAILED, bt.NODE_STATE_CANCELED)
 # The resume buttons: Resume keeps the mode, Continue leaves step-wise mode, Step and Next step.
 _RESUME_MODES = {
     "resume": executive_pb2.RESUME_MODE_UNSPECIFIED,
@@ -271,6 +274,42 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
             return JSONResponse(views.operation_summary(answer))
 
         return run
+
+    @_answers_rpc_errors
+    async def profile(request: Request) -> Response:
+        """Each node's durations over the finished runs of the same tree (id and name): the
+        latest PROFILE_RUNS operations, the latest execution of each (what the record keeps
+        streaming), a duration from a node's first RUNNING to its end."""
+        metadata = _metadata(request)
+        this = await gateway.executive.GetOperation(
+            executive_pb2.GetOperationRequest(name=_name(request)),
+            metadata=metadata,
+            timeout=CALL_TIMEOUT,
+        )
+        tree = views.metadata_of(this).behavior_tree
+        same = (tree.tree_id, tree.name or tree.root.name)
+        done = [_STATES[s] for s in ("SUCCEEDED", "FAILED", "CANCELED")]
+        runs = [
+            op
+            for op in await list_operations(request, done)
+            if (op["tree_id"], op["tree_name"]) == same
+        ]
+        durations: dict[str, list[float]] = {}
+        for run in runs[:PROFILE_RUNS]:
+            started: dict[str, float] = {}
+            stream = gateway.executive.WatchOperation(
+                executive_pb2.WatchOperationRequest(name=run["name"]), metadata=metadata
+            )
+            async for event in stream:
+                if event.operation_state or event.HasField("blackboard"):
+                    continue
+                key = f"{event.tree_id}/{event.node_id}"
+                at = views.millis(event.time) or 0.0
+                if event.new_state == bt.NODE_STATE_RUNNING:
+                    started.setdefault(key, at)
+                elif event.new_state in _ENDS and key in started:
+                    durations.setdefault(key, []).append(at - started.pop(key))
+        return JSONResponse({"runs": min(len(runs), PROFILE_RUNS), "durations": durations})
 
     @_answers_rpc_errors
     async def breakpoints(request: Request) -> Response:
@@ -500,6 +539,7 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
         Route("/api/operations/{op}/events", events),
         Route("/api/operations/{op}/blackboard", blackboard),
         Route("/api/operations/{op}/breakpoints", breakpoints),
+        Route("/api/operations/{op}/profile", profile),
         Route("/api/operations/{op}/breakpoints", set_breakpoint, methods=["POST"]),
         Route("/api/skills", skills),
         Route("/api/examples", example_list),

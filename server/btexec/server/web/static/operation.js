@@ -196,9 +196,53 @@ function showDetails(node) {
     if (change.reason) failure = `${change.reason}: ${change.message}`;
   }
   parts.push(breakpointControls(node));
+  parts.push(el("h2", { text: "Profile" }), profileOf(node));
   parts.push(el("h2", { text: "State changes" }), table);
   if (failure) parts.push(el("h2", { text: "Failure" }), el("pre", { class: "error", text: failure }));
   box.replaceChildren(...parts);
+}
+
+// ---- per-node profile: durations across the finished runs of this tree ----
+let profile = null;
+
+function profileOf(node) {
+  const box = el("div", { class: "profile" });
+  const show = () => {
+    const list = (profile.durations[keyOf(node.tree_id, node.node_id)] || []).slice().sort((a, b) => a - b);
+    if (!list.length) {
+      box.replaceChildren(el("p", { class: "muted", text: `no finished run among ${profile.runs}` }));
+      return;
+    }
+    const at = (q) => list[Math.min(list.length - 1, Math.floor(q * list.length))];
+    box.replaceChildren(el("p", { text:
+      `${list.length} runs of ${profile.runs}: median ${duration(at(0.5))}, p90 ${duration(at(0.9))}, ` +
+      `min ${duration(list[0])}, max ${duration(list[list.length - 1])}` }), histogram(list));
+  };
+  const button = el("button", { text: "durations across runs", onclick: async () => {
+    button.disabled = true;
+    try {
+      profile = await api(`/api/operations/${id}/profile`);
+      show();
+    } catch (error) {
+      box.replaceChildren(el("p", { class: "error", text: error.message }));
+    }
+  } });
+  if (profile) show();
+  else box.append(button);
+  return box;
+}
+
+function histogram(sorted) {
+  const bins = 12, low = sorted[0], high = sorted[sorted.length - 1];
+  const width = (high - low) / bins || 1;
+  const counts = new Array(bins).fill(0);
+  for (const value of sorted) counts[Math.min(bins - 1, Math.floor((value - low) / width))]++;
+  const top = Math.max(...counts);
+  const bars = counts.map((count, i) =>
+    `<rect x="${i * 20}" y="${40 - (count / top) * 40}" width="18" height="${(count / top) * 40}" fill="#3d5a80"><title>${count}</title></rect>`);
+  const figure = el("div", { role: "img", "aria-label": `histogram of ${sorted.length} durations` });
+  figure.innerHTML = `<svg width="${bins * 20}" height="42">${bars.join("")}</svg>`;
+  return figure;
 }
 
 // ---- breakpoints ----
