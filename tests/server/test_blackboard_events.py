@@ -214,3 +214,35 @@ def test_btexec_events_json_shows_a_value_of_an_unknown_type_as_base64() -> None
 def _packed(text: str) -> tuple[str, bytes]:
     value = _string(text)
     return value.type_url, value.value
+
+
+async def test_large_written_values_are_held_in_memory_within_a_byte_bound(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """The event log and the memory store keep a bounded history by count, and by the
+    bytes of written values too: a few events can be large."""
+    from btexec.server import events as events_module
+    from btexec.server.store import memory
+
+    monkeypatch.setattr(events_module, "VALUE_BYTES_KEPT", 3_000)
+    monkeypatch.setattr(memory, "MAX_VALUE_BYTES_PER_OPERATION", 5_000)
+    store = MemoryStore()
+
+    def commit(batch: list[Any], done: Callable[[int], None]) -> None:
+        store.append_events(batch)
+        done(batch[-1].sequence)
+
+    async def history(after: int) -> list[Any]:
+        return store.events("x", after)
+
+    log = EventLog("operations/x", commit, history)
+    log.reopen(1)
+    value = _string("v" * 1_000)
+    for _ in range(20):  # 20 KB of values in 20 events, far below the count bounds
+        log.emit_write("big", value.type_url, value.value, 1_000)
+        log._flush()
+    assert log.value_bytes <= 3_000 + 1_010 and len(log.records) <= 4
+    assert log.value_bytes == sum(len(r.value) for r in log.records if r.value)
+    kept = store.events("x")
+    assert 1 <= len(kept) <= 5 and kept[-1].sequence == 20
+    assert sum(len(r.value) for r in kept if r.value) <= 5_000

@@ -144,6 +144,9 @@ oldest). Each kept EventRecord costs ~200 bytes and, as a tuple subclass the col
 stops tracking, ~0.5 us of every full garbage collection (on the loop): 100,000 kept events
 held the loop 50 ms. Watchers at the live edge read from memory; those further behind read
 the store, once, in one piece."""
+VALUE_BYTES_KEPT = 16 * 1024 * 1024
+"""Bytes of written values (blackboard write events) a log keeps in memory: past them it keeps
+only its last committed event, so a Loop writing 1 MB images holds 16 MB, not WINDOW of them."""
 FINISHED_KEEP = 100
 """Committed events a finished log keeps (its last ones); watchers read the rest from the
 store. --keep-in-memory finished operations are held, each with its log."""
@@ -151,6 +154,11 @@ store. --keep-in-memory finished operations are held, each with its log."""
 
 def _forgotten(batch: list[EventRecord], done: Callable[[int], None]) -> None:
     """The committer of a log whose operation was forgotten: nothing more is recorded."""
+
+
+def _value_bytes(records: list[EventRecord]) -> int:
+    """Bytes of the written values among these events."""
+    return sum(len(r.value) for r in records if type(r.value) is bytes)
 
 
 class EventLog:
@@ -173,6 +181,7 @@ class EventLog:
         self.broken = ""  # why events stopped being committed, if they did
         self.budget: EventBudget | None = None  # this execution's (budget.py), set at start
         self.execution = 0  # the current execution (reopen), which blackboard writes name
+        self.value_bytes = 0  # of the written values in self.records (VALUE_BYTES_KEPT)
 
     def emit(
         self,
@@ -257,6 +266,8 @@ class EventLog:
         )
         self.records.append(record)
         self._pending.append(record)
+        if type(value) is bytes:
+            self.value_bytes += len(value)
         if self.budget is not None:
             self.budget.charge_write(size)
         if not self._flush_scheduled:
@@ -282,6 +293,8 @@ class EventLog:
                 self._trim(min(FINISHED_KEEP, window))
             elif len(self.records) > 2 * window:
                 self._trim(window)
+            if self.value_bytes > VALUE_BYTES_KEPT:
+                self._trim(1)
         self._changed.set()
         self._changed = asyncio.Event()
 
@@ -290,6 +303,8 @@ class EventLog:
         committed = self._index_after(self.committed_sequence)  # those uncommitted stay too
         drop = min(len(self.records) - max(keep, 1), committed)  # follow() starts from the last
         if drop > 0:
+            if self.value_bytes:
+                self.value_bytes -= _value_bytes(self.records[:drop])
             del self.records[:drop]
 
     def reopen(self, execution: int) -> None:
@@ -367,6 +382,7 @@ class EventLog:
         self.broken = message
         keep = self._index_after(self.committed_sequence)
         del self.records[keep:]
+        self.value_bytes = _value_bytes(self.records)
         self._pending = []
         self.last_sequence = self.committed_sequence
         if self._terminal_sequence > self.committed_sequence:

@@ -1,9 +1,10 @@
 """An in-memory store: the record lives as long as the process.
 
-Its history is bounded: each operation keeps its last MAX_EVENTS_PER_OPERATION events
-(older ones are dropped, so a watcher reading from further back starts at the oldest one
-kept). A Loop that runs for days, or a flood before its budget stops it, costs a bounded
-~15 MB per operation, never the process. The SQLite store keeps everything.
+Its history is bounded: each operation keeps its last MAX_EVENTS_PER_OPERATION events, and
+no more than MAX_VALUE_BYTES_PER_OPERATION of written blackboard values (older ones are
+dropped, so a watcher reading from further back starts at the oldest one kept). A Loop that
+runs for days, or a flood before its budget stops it, costs a bounded ~15 MB (plus at most
+that much of values) per operation, never the process. The SQLite store keeps everything.
 The audit keeps its last MAX_AUDIT_ENTRIES entries (a flood of refused calls costs a
 bounded ~3 MB).
 
@@ -26,6 +27,10 @@ from btexec.server.store.base import AuditRecord, OperationRecord
 from google.protobuf import any_pb2
 
 SEQUENCE = EventRecord._fields.index("sequence")
+VALUE = EventRecord._fields.index("value")
+MAX_VALUE_BYTES_PER_OPERATION = 64 * 1024 * 1024
+"""Bytes of written blackboard values kept per operation: past them the oldest events go too,
+so a Loop writing large values keeps a bounded history however few its events."""
 MAX_EVENTS_PER_OPERATION = 2 * KEEP_IN_MEMORY
 """Events kept per operation (100,000, ~150 bytes each): as many as an EventLog keeps in
 memory before it drops the oldest half, so what a log has dropped is still here to read."""
@@ -37,6 +42,7 @@ class MemoryStore:
         self._lock = threading.RLock()  # commit() holds it across its two writes
         self._operations: dict[str, OperationRecord] = {}
         self._events: dict[str, deque[tuple[Any, ...]]] = {}
+        self._value_bytes: dict[str, int] = {}  # of the values in each operation's events
         self._blackboards: dict[str, dict[str, any_pb2.Any]] = {}
         self._audit: deque[AuditRecord] = deque(maxlen=MAX_AUDIT_ENTRIES)
         self._audit_seq = 0
@@ -48,10 +54,28 @@ class MemoryStore:
     def append_events(self, events: Sequence[EventRecord]) -> None:
         with self._lock:
             for event in events:
-                kept = self._events.get(event.operation)
+                name = event.operation
+                kept = self._events.get(name)
                 if kept is None:
-                    kept = self._events[event.operation] = deque(maxlen=MAX_EVENTS_PER_OPERATION)
-                kept.append(tuple(event))
+                    kept = self._events[name] = deque(maxlen=MAX_EVENTS_PER_OPERATION)
+                value = event.value
+                if type(value) is bytes or self._value_bytes.get(name):
+                    self._append_value(name, kept, tuple(event), value)
+                else:
+                    kept.append(tuple(event))
+
+    def _append_value(
+        self, name: str, kept: deque[tuple[Any, ...]], event: tuple[Any, ...], value: Any
+    ) -> None:
+        """Append an event to an operation that holds written values, within both bounds."""
+        held = self._value_bytes.get(name, 0)
+        if len(kept) == kept.maxlen:
+            held -= _size(kept[0][VALUE])  # the deque drops it
+        kept.append(event)
+        held += _size(value)
+        while held > MAX_VALUE_BYTES_PER_OPERATION and len(kept) > 1:
+            held -= _size(kept.popleft()[VALUE])
+        self._value_bytes[name] = held
 
     def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
         """Events and the row of the state they hold, seen together (Store.commit)."""
@@ -132,7 +156,12 @@ class MemoryStore:
         with self._lock:
             self._operations.pop(operation_id, None)
             self._events.pop(f"operations/{operation_id}", None)
+            self._value_bytes.pop(f"operations/{operation_id}", None)
             self._blackboards.pop(operation_id, None)
 
     def close(self) -> None:
         pass
+
+
+def _size(value: Any) -> int:
+    return len(value) if type(value) is bytes else 0
