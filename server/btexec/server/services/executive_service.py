@@ -22,6 +22,7 @@ from btexec.server.services.errors import (
 )
 from btexec.server.services.list_view import listed
 from btexec.server.services.messages import record_message
+from btexec.server.services.operation_answers import operation_answer
 from btexec.server.services.watchers import Watchers
 from btexec.server.store.base import OperationRecord
 from btexec.v1 import executive_pb2 as ex
@@ -50,7 +51,7 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
     async def _told(self, operation: Operation) -> operations_pb2.Operation:
         """Every answer about a live operation: what the record holds (DESIGN §10), once
         committed, never the state in memory that a crash could still take back."""
-        return record_message(await self.manager.settled(operation))
+        return operation_answer(await self.manager.settled(operation))
 
     async def _control(
         self, name: str, verb: str, action: Callable[[str], Operation]
@@ -79,7 +80,9 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
         self.manager.check_room()  # before compiling a tree that could not be held anyway
         # Compiling a large tree (CEL above all) takes a while: not on the event loop.
         compiled = await asyncio.to_thread(self.manager.compile, request.behavior_tree)
-        return await self._told(self.manager.add(compiled, creator=creator_name()))
+        operation = self.manager.add(compiled, creator=creator_name())
+        await asyncio.sleep(0)  # adding copied the tree: the loop runs before the answer
+        return await self._told(operation)
 
     @translated
     async def StartOperation(
