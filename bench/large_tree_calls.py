@@ -19,6 +19,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 
 import grpc
@@ -73,13 +74,13 @@ def main() -> int:
             timings = results.setdefault(size, {"create": [], "start": [], "get": []})
             for _ in range(REPEAT):
                 ms, created = held(
-                    lambda t=tree: ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=t))
+                    partial(ops.CreateOperation, ex.CreateOperationRequest(behavior_tree=tree))
                 )
                 timings["create"].append(ms)
                 name = created.name  # type: ignore[attr-defined]
-                ms, _ = held(lambda n=name: ops.StartOperation(ex.StartOperationRequest(name=n)))
+                ms, _ = held(partial(ops.StartOperation, ex.StartOperationRequest(name=name)))
                 timings["start"].append(ms)
-                ms, _ = held(lambda n=name: ops.GetOperation(ex.GetOperationRequest(name=n)))
+                ms, _ = held(partial(ops.GetOperation, ex.GetOperationRequest(name=name)))
                 timings["get"].append(ms)
                 ops.CancelOperation(ex.CancelOperationRequest(name=name))
                 ops.WaitOperation(ex.WaitOperationRequest(name=name))
