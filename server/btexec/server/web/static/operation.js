@@ -445,9 +445,10 @@ for (const button of document.querySelectorAll("button[data-action]")) {
     const message = document.getElementById("control-error");
     message.textContent = "";
     try {
-      const answer = await post(`/api/operations/${id}/${button.dataset.action}`);
+      await post(`/api/operations/${id}/${button.dataset.action}`);
+      // The new state comes in the event stream, in order: an answer that said CANCELING
+      // could otherwise arrive after the CANCELED event and undo it.
       if (button.dataset.action === "rerun" || button.dataset.action === "start") location.reload();
-      else setOperationState(answer.state);
     } catch (error) {
       message.textContent = error.message;
     }
