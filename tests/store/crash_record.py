@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from btexec.server.events import EventRecord
+from btexec.server.replay import replay
 from btexec.server.store.event_batches import decode_events
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
@@ -56,6 +57,7 @@ class Stored:
     execution: int
     failure: tuple[int, str] | None
     events: list[EventRecord] = field(default_factory=list)
+    blackboard: dict[str, tuple[str, bytes]] = field(default_factory=dict)  # key: (type, value)
 
     def state_at(self, sequence: int) -> int:
         """The operation's state as its events say after `sequence`."""
@@ -87,6 +89,10 @@ def _stored(conn: sqlite3.Connection, row: tuple[Any, ...]) -> tuple[str, Stored
         [ident],
     ):
         stored.events.extend(decode_events(name, data, count))
+    for key, type_url, value in conn.execute(
+        "SELECT key, type_url, value FROM blackboards WHERE operation_id = ?", [ident]
+    ):
+        stored.blackboard[str(key)] = (str(type_url), bytes(value))
     return str(ident), stored
 
 
@@ -184,6 +190,13 @@ def consistency_problems(ident: str, stored: Stored) -> list[str]:
     if stored.events and stored.events[-1].execution != stored.execution:
         problems.append(
             f"{ident}: row execution {stored.execution}, last event's {stored.events[-1].execution}"
+        )
+    last_execution = [e for e in stored.events if e.execution == stored.execution]
+    replayed = replay(last_execution).values  # every write is an event (issue 11)
+    if {k: (v.type_url, v.value) for k, v in replayed.items()} != stored.blackboard:
+        problems.append(
+            f"{ident}: blackboard {sorted(stored.blackboard)} is not what its events replay "
+            f"to ({sorted(replayed)})"
         )
     restarted_row = stored.failure is not None and stored.failure[0] == RESTARTED
     restarted_event = bool(stored.events) and stored.events[-1].failure_reason == RESTARTED
