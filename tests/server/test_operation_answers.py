@@ -42,6 +42,8 @@ def test_the_answer_is_the_record_message(state: int) -> None:
         creator="alice",
     )
     expected, got = record_message(record), operation_answer(record)
+    assert got.SerializeToString() == expected.SerializeToString()  # byte for byte
+    assert got == expected
     metadata, wanted = ex.RunMetadata(), ex.RunMetadata()
     assert got.metadata.Unpack(metadata) and expected.metadata.Unpack(wanted)
     assert metadata == wanted and metadata.behavior_tree == shown

@@ -13,7 +13,7 @@ import dataclasses
 
 from btexec.server.services.messages import record_message
 from btexec.server.store.base import OperationRecord
-from btexec.v1 import behavior_tree_pb2, executive_pb2
+from btexec.v1 import executive_pb2
 from google.longrunning import operations_pb2
 
 
@@ -29,12 +29,13 @@ def _varint(value: int) -> bytes:
 
 _TREE_FIELD = executive_pb2.RunMetadata.DESCRIPTOR.fields_by_name["behavior_tree"].number
 _TREE_TAG = _varint(_TREE_FIELD << 3 | 2)  # wire type 2: length-delimited
-_NO_TREE = behavior_tree_pb2.BehaviorTree()
 
 
 def operation_answer(record: OperationRecord) -> operations_pb2.Operation:
     """record_message(record), with the tree serialized into the metadata only once."""
-    message = record_message(dataclasses.replace(record, tree=_NO_TREE))
+    # No tree at all (None leaves the field unset): the bytes are then record_message's own,
+    # field 1 first as protobuf writes it, and answers compare equal byte for byte.
+    message = record_message(dataclasses.replace(record, tree=None))  # type: ignore[arg-type]
     tree = record.tree.SerializeToString()
     message.metadata.value = _TREE_TAG + _varint(len(tree)) + tree + message.metadata.value
     return message
