@@ -58,7 +58,8 @@ class Driver:
         self.stats = Stats()
         self.problems: list[str] = []
         self.gone: set[str] = set()  # skills whose server was stopped on purpose
-        self.told: dict[str, tuple[Case, int, int]] = {}  # name -> case, end state, last seq
+        # name -> case, end state, last sequence (with writes after the end), end sequence
+        self.told: dict[str, tuple[Case, int, int, int]] = {}
         self.deleted: dict[str, Case] = {}
 
     def use(self, channel: grpc.aio.Channel) -> None:
@@ -274,6 +275,7 @@ class Driver:
             if not event.operation_state and not event.HasField("blackboard"):
                 old, new = inv.node_name(event.old_state), inv.node_name(event.new_state)
                 self.stats.moves[f"{old}->{new}"] += 1
+        tail = await self._writes_after_end(case, name, events)
         operation, _ = await self._call(
             case,
             "GetOperation",
@@ -282,13 +284,32 @@ class Driver:
         )
         if operation is None:
             return None
-        final = self._check(case, execution, after, previous, events, operation, bool(cancelled))
-        self.told[name] = (case, *final)
+        final_state, terminal, end = self._check(
+            case, execution, after, previous, events, operation, bool(cancelled), tail
+        )
+        final = (final_state, terminal)
+        self.told[name] = (case, final_state, end, terminal)
         for seen, answer in probes:
             self._check_probe(case, seen, answer, final)
         if plan.rewatch_after is not None and not rerun:
             await self._rewatch(case, name, events, plan.rewatch_after)
-        return final
+        return final_state, end  # a rerun's events follow the writes after this end
+
+    async def _writes_after_end(
+        self, case: Case, name: str, events: list[ex.NodeStateEvent]
+    ) -> list[ex.NodeStateEvent]:
+        """Events after the execution's end: only a client's blackboard writes (a probe's
+        UpdateValue that landed after the end), numbered on from it."""
+        if not events:
+            return []
+        request = ex.WatchOperationRequest(name=name, after_sequence=events[-1].sequence)
+        tail = [e async for e in self.ops.WatchOperation(request, timeout=30)]
+        for position, event in enumerate(tail, start=1):
+            if not event.HasField("blackboard") or event.node_name:
+                self.problem(case, f"after the end, event {event.sequence} is not a client write")
+            if event.sequence != events[-1].sequence + position:
+                self.problem(case, f"after the end, event {event.sequence} leaves a gap")
+        return tail
 
     async def check_record(self, when: str, sample: int = 100) -> None:
         """What every client was told is what the executive answers now (after a restart:
@@ -304,7 +325,7 @@ class Driver:
             token = page.next_page_token
             if not token:
                 break
-        for name, (case, state, last) in self.told.items():
+        for name, (case, state, last, _) in self.told.items():
             if listed.get(name) != (state, last):
                 seen = listed.get(name)
                 shown = f"{inv.op_name(seen[0])} at {seen[1]}" if seen else "missing"
@@ -316,13 +337,14 @@ class Driver:
         for name, case in self.deleted.items():
             if name in listed:
                 self.problem(case, f"{when}: a deleted operation is listed")
-        for name, (case, state, last) in list(self.told.items())[:sample]:
+        for name, (case, state, _, terminal) in list(self.told.items())[:sample]:
             watch = ex.WatchOperationRequest(name=name)
             events = [e async for e in self.ops.WatchOperation(watch, timeout=30)]
-            end = (events[-1].operation_state, events[-1].sequence) if events else (0, 0)
-            if end != (state, last):
+            ends = [e for e in events if e.operation_state]  # then perhaps a client's writes
+            end = (ends[-1].operation_state, ends[-1].sequence) if ends else (0, 0)
+            if end != (state, terminal):
                 self.problem(
-                    case, f"{when}: the replayed stream ends {end}, told {state} at {last}"
+                    case, f"{when}: the replayed stream ends {end}, told {state} at {terminal}"
                 )
 
     def _check_probe(
@@ -375,14 +397,17 @@ class Driver:
         events: list[ex.NodeStateEvent],
         operation: operations_pb2.Operation,
         cancelled: bool,
-    ) -> tuple[int, int]:
+        tail: list[ex.NodeStateEvent],
+    ) -> tuple[int, int, int]:
+        """(final state, its sequence, the last sequence with the writes after the end)."""
         meta = inv.metadata(operation)
         known = set(inv.tree_nodes(meta.behavior_tree))
         problems, nodes, final = inv.check_events(
             events, operation.name, execution, after + 1, previous, known
         )
         last = events[-1].sequence if events else after
-        problems += inv.check_final(operation, final, last, execution, nodes)
+        end = tail[-1].sequence if tail else last
+        problems += inv.check_final(operation, final, end, execution, nodes)
         if cancelled and final == inv.OP_SUCCEEDED:
             problems.append("CancelOperation answered OK, yet the operation SUCCEEDED")
         if final == inv.OP_FAILED and operation.error.details:
@@ -391,7 +416,7 @@ class Driver:
             self.stats.reasons[bt.FailureReason.Name(failure.failure_reason)[15:]] += 1
         for text in problems[:8]:
             self.problem(case, f"execution {execution}: {text}")
-        return final, last
+        return final, last, end
 
 
 class HealthWatch:

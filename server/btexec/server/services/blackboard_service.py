@@ -24,7 +24,8 @@ from btexec.server.cel import (
     compile_expression,
 )
 from btexec.server.cel.slicing import sliced
-from btexec.server.operations import ErrorKind, OperationError, OperationManager
+from btexec.server.events import TERMINAL_OPERATION_STATES
+from btexec.server.operations import ACCEPTED, ErrorKind, OperationError, OperationManager
 from btexec.server.security.ownership import require_owner
 from btexec.server.services.errors import (
     blackboard_key,
@@ -84,12 +85,16 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             )
 
     def _keep_final(self, name: str) -> None:
-        """A write to a finished execution's blackboard: the saved final one follows it
-        (queued before the write's event, so the record never lacks a value it told)."""
+        """A write to a finished (or never started) operation: its row goes with the write's
+        event (its last_sequence counts it), and a finished execution's saved blackboard
+        follows it (queued before the event, so the record never lacks a value it told)."""
         operation = self.manager.operations.get(operation_id(name, "operation"))
-        if operation is not None and operation.finished:
+        if operation is None or operation.state not in (ACCEPTED, *TERMINAL_OPERATION_STATES):
+            return  # a run's row goes with its next state event
+        if operation.finished:
             board = operation.blackboard
             self.manager.writer.save_blackboard(operation.id, operation.execution, board.snapshot())
+        operation.pending_row = operation.record(with_states=operation.finished)
 
     def _live_board(self, name: str) -> Blackboard:
         """Writes go to an operation the executive holds (each is an event in its record)."""
