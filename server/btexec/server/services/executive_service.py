@@ -88,9 +88,7 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
     async def StartOperation(
         self, request: ex.StartOperationRequest, context: Context
     ) -> operations_pb2.Operation:
-        return await self._control(
-            request.name, "started", start_with(self.manager, request)
-        )
+        return await self._control(request.name, "started", start_with(self.manager, request))
 
     @translated
     async def CancelOperation(
