@@ -89,7 +89,6 @@ class Operation:
         self.context: ExecutionContext | None = None
         self.done = asyncio.Event()
         self.pristine = _copy(compiled.tree)  # read-only, shared with the store writer
-        self._rendering: tuple[tuple[int, int, int, int], bt.BehaviorTree] | None = None
         # The record (DESIGN §10): a state's row goes with the batch of its state event.
         self.pending_row: OperationRecord | None = None  # for the next batch
         self.rows_queued = 0  # rows written on their own (a created operation) ...
@@ -120,7 +119,7 @@ class Operation:
             failure = _node_failure(self.failure)
         return OperationRecord(
             operation_id=self.id,
-            tree=self._rendered() if with_states else self.pristine,
+            tree=_copy(self.compiled.render()) if with_states else self.pristine,
             state=self.state,
             create_time=self.create_time,
             start_time=self.start_time,
@@ -131,16 +130,6 @@ class Operation:
             blackboard_keys=list(self.blackboard),
             creator=self.creator,
         )
-
-
-    def _rendered(self) -> bt.BehaviorTree:
-        """A read-only copy of the tree with its node states, made again only after a new
-        event (every node change is one): a 100,000-node tree takes ~100 ms of the loop to
-        render and copy, and answers (GetOperation above all) ask for it again and again."""
-        key = (self.execution, self.log.last_sequence, self.state, self.write_failures)
-        if self._rendering is None or self._rendering[0] != key:
-            self._rendering = (key, _copy(self.compiled.render()))
-        return self._rendering[1]
 
 
 def _copy(tree: bt.BehaviorTree) -> bt.BehaviorTree:
