@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import signal
+import subprocess
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -48,8 +50,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--out", type=Path, default=HERE.parent / "var" / "demo")
     args = parser.parse_args(argv)
-    import pick_and_place  # type: ignore[import-not-found]
-
+    # Ctrl-C and SIGTERM both stop the cell (also when started in the background, where the
+    # shell leaves SIGINT ignored).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         with (
             skill_server("robot.py") as skills,
@@ -62,7 +66,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             while True:
                 run += 1
                 print(f"pick-and-place run {run}", flush=True)
-                pick_and_place.run(address, args.out)
+                # Its own process, so that Ctrl-C (or SIGINT to this one) ends the run at once:
+                # the client's progress view would otherwise finish the tree first.
+                subprocess.run(
+                    [
+                        sys.executable,
+                        str(HERE / "pick_and_place.py"),
+                        "--executive",
+                        address,
+                        "--out",
+                        str(args.out),
+                    ],
+                    check=False,
+                )
                 if not args.live:
                     return 0
                 world.Reset(world_pb2.ResetRequest(seed=run), timeout=60)
