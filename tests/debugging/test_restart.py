@@ -7,6 +7,7 @@ import pytest
 from btexec.examples.v1 import basic_pb2
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import blackboard_pb2 as bb
+from btexec.v1 import executive_pb2 as ex
 from google.protobuf import wrappers_pb2
 
 from tests.integration.conftest import Cell
@@ -142,7 +143,12 @@ def test_bad_restarts_are_refused_naming_what_is_wrong(cell: Cell) -> None:
         assert text in str(error.value.details())
 
     refused(grpc.StatusCode.FAILED_PRECONDITION, "has not run yet", (tree_id, 1))
+    session.add_breakpoint(tree_id, 3, bt.BREAKPOINT_TYPE_BEFORE)  # stop at 'left'
     session.start()
+    assert session.until_stop()[-1] == ("op", "SUSPENDED", "left", "breakpoint BEFORE")
+    refused(grpc.StatusCode.FAILED_PRECONDITION, "is SUSPENDED; a restart from nodes", (tree_id, 1))
+    cell.ops.DeleteAllBreakpoints(ex.DeleteAllBreakpointsRequest(name=session.name))
+    session.resume()
     assert session.until_stop()[-1] == ("op", "SUCCEEDED")
     refused(grpc.StatusCode.INVALID_ARGUMENT, "no node 1 in tree 'elsewhere'", ("elsewhere", 1))
     refused(

@@ -13,6 +13,7 @@ from btexec.server.operations import (
     Operation,
     OperationError,
     OperationManager,
+    state_name,
 )
 from btexec.server.services.errors import operation_id, translated
 from btexec.v1 import behavior_tree_pb2 as bt
@@ -59,6 +60,13 @@ def start_with(
 
     def start(ident: str) -> Operation:
         operation = manager.get(ident)
+        if operation.state in ACTIVE and points:
+            raise OperationError(
+                ErrorKind.PRECONDITION,
+                f"operation '{ident}' is {state_name(operation.state)}; a restart from nodes "
+                "needs a finished operation: cancel it first (its node states stay), then "
+                "restart",
+            )
         if operation.state in ACTIVE:
             return manager.start(ident, request.rerun, step_wise)  # refused, naming the state
         if not points:
