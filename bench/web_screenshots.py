@@ -66,6 +66,13 @@ def main(out: Path) -> int:
             events * 2 // 5,
         )
         page.screenshot(path=str(out / "web-replay.png"))
+        # More rows for the operations page: one cancelled mid-run, one waiting to start.
+        for cancel in (True, False):
+            extra = stub.CreateOperation(executive_pb2.CreateOperationRequest(behavior_tree=tree))
+            if cancel:
+                stub.StartOperation(executive_pb2.StartOperationRequest(name=extra.name))
+                stub.CancelOperation(executive_pb2.CancelOperationRequest(name=extra.name))
+                stub.WaitOperation(executive_pb2.WaitOperationRequest(name=extra.name))
         page.goto(f"{web.address}/")
         page.wait_for_selector(f"tr[data-operation='{op}']")
         page.screenshot(path=str(out / "web-operations.png"))

@@ -16,7 +16,7 @@ function row(op) {
     el("td", { text: op.tree_name }),
     el("td", {}, badge(op.state)),
     el("td", { text: op.creator || "" }),
-    el("td", { text: time(op.start_time || op.create_time) }),
+    el("td", { text: op.start_time ? time(op.start_time) : `created ${time(op.create_time)}` }),
     el("td", { text: duration(running) }),
     el("td", { text: failure }));
 }
