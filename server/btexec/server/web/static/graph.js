@@ -77,7 +77,7 @@ export class Graph {
         `data-state="${state}" aria-label="${escape(node.name)}, ${state}">` +
         `<rect class="box" width="${WIDTH}" height="${HEIGHT}" rx="4"/>` +
         `<text x="6" y="12">${escape(clip(label + node.name, 50))}</text>` +
-        `<text x="6" y="24" class="sub">${escape(clip(sub, 50))}</text>` +
+        `<text x="6" y="24" class="sub">${escape(clip(sub, 44))}</text>` +
         `<text class="state" x="${STATE_X}" y="12">${ICONS[state] ?? ""} ${state}</text>` +
         `<text class="duration" x="${STATE_X}" y="24">${durations.get(key) ?? ""}</text>` +
         fold + `</g>`);
