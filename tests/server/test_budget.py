@@ -53,6 +53,22 @@ def test_more_events_than_a_window_allows_run_the_rate_budget_out() -> None:
     assert "--max-events-per-second" in reasons[0]
 
 
+def test_one_whole_pass_of_a_large_tree_fits_a_window_and_a_second_pass_does_not() -> None:
+    """A 1,000-node tree of instant nodes emits its events at once: not a flood. Going round
+    again at once (a Loop without end) is."""
+    reasons: list[str] = []
+    nodes = 1_000
+    events = EventBudget(
+        BudgetLimits(max_events=0, max_events_per_second=10), reasons.append, nodes
+    )
+    for _ in range(budget_module.EVENTS_PER_NODE * nodes):
+        events.charge("")
+    assert reasons == []
+    for _ in range(budget_module.EVENTS_PER_NODE * nodes):
+        events.charge("")
+    assert len(reasons) == 1 and "--max-events-per-second" in reasons[0]
+
+
 def test_a_rate_under_the_budget_never_runs_it_out(monkeypatch: pytest.MonkeyPatch) -> None:
     clock = [1000.0]
     monkeypatch.setattr(time, "monotonic", lambda: clock[0])

@@ -9,7 +9,10 @@ executive and the other operations go on untouched.
 
 - events: at most `max_events` per execution, and at most `max_events_per_second` on
   average over RATE_WINDOW_SECONDS (a flood is stopped within a fraction of a second; a
-  burst of up to 2 s worth is fine);
+  burst of up to 2 s worth is fine). One window also always allows one whole pass over the
+  tree (EVENTS_PER_NODE events per node): a large tree of instant nodes emits that many at
+  once, legitimately (bench control_flow's 10,000 nodes: ~30,000 events in ~0.1 s), and only
+  a repetition (a Loop or Retry going round without end) is a flood;
 - record bytes: the events' estimated size in the record (EVENT_RECORD_BYTES each plus
   their failure message, or a blackboard write's key and value) at most
   `max_record_bytes` per execution;
@@ -44,6 +47,10 @@ RATE_WINDOW_SECONDS = 2
 stopped after 20,000 events (~3 MB) at the default rate, before the records it leaves in
 memory make garbage collections long enough to be seen as loop lag."""
 
+EVENTS_PER_NODE = 5
+"""Events one pass of a node may emit: SELECTED, RUNNING and its end, plus a margin for its
+blackboard writes (a Task's result, a counter)."""
+
 EVENT_RECORD_BYTES = 64
 """An event's fixed share of the record (numbers, state, batch overhead), measured on the
 SQLite store at ~70 bytes per event of a Retry around a Fail; its failure message is added."""
@@ -74,6 +81,7 @@ class EventBudget:
         "_exhausted",
         "_max_bytes",
         "_next_check",
+        "_window",
         "_window_events",
         "_window_start",
         "events",
@@ -82,8 +90,12 @@ class EventBudget:
         "record_bytes",
     )
 
-    def __init__(self, limits: BudgetLimits, on_exhausted: Exhausted) -> None:
+    def __init__(self, limits: BudgetLimits, on_exhausted: Exhausted, nodes: int = 0) -> None:
+        """`nodes`: the tree's size, whose one whole pass a rate window always allows."""
         self.limits = limits
+        self._window = max(
+            limits.max_events_per_second * RATE_WINDOW_SECONDS, EVENTS_PER_NODE * nodes
+        )
         self._exhausted = on_exhausted
         self.events = 0
         self.record_bytes = 0
@@ -112,8 +124,7 @@ class EventBudget:
         limits = self.limits
         total = limits.max_events + 1 if limits.max_events else sys.maxsize
         if limits.max_events_per_second:
-            window = limits.max_events_per_second * RATE_WINDOW_SECONDS
-            return min(total, self._window_events + window + 1)
+            return min(total, self._window_events + self._window + 1)
         return total
 
     def _check(self) -> None:
@@ -131,7 +142,7 @@ class EventBudget:
                 "of record per execution (--max-record-bytes-per-operation)"
             )
         elif limits.max_events_per_second:
-            window = limits.max_events_per_second * RATE_WINDOW_SECONDS
+            window = self._window
             now = time.monotonic()
             if self.events - self._window_events > window:
                 if now - self._window_start < RATE_WINDOW_SECONDS:

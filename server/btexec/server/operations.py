@@ -364,7 +364,9 @@ class OperationManager:
         operation.done = asyncio.Event()
         operation.log.reopen(operation.execution)
         operation.log.budget = EventBudget(
-            self.budget, lambda message: self._exhausted(operation, message)
+            self.budget,
+            lambda message: self._exhausted(operation, message),
+            len(operation.compiled.runtimes),
         )
         context = ExecutionContext(
             operation.name,
