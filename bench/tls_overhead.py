@@ -4,10 +4,10 @@ Two cells side by side, each a real executive in front of a real skill server
 (examples/skills/basic.py): one all plaintext, one secured the way docs/security.md
 describes (TLS on both, tokens on the executive, the executive's shared token towards the
 skill server). A Sequence of N noop Tasks is run through the client on each, interleaved
-(plain, secure, plain, ...) so both see the same machine load; the ratio is the median
-per-Task time of the secure runs over the plaintext ones.
+(each round runs both, in alternating order) so both see the same machine load; the ratio
+is the median over rounds of secure per-Task time / plaintext per-Task time.
 
-    .venv/bin/python bench/tls_overhead.py [--tasks 300] [--repeats 7]
+    .venv/bin/python bench/tls_overhead.py [--tasks 200] [--repeats 21]
 """
 
 from __future__ import annotations
@@ -55,8 +55,8 @@ def per_task_ms(solution: Solution, tree: object, tasks: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--tasks", type=int, default=300)
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--tasks", type=int, default=200)
+    parser.add_argument("--repeats", type=int, default=21)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         kit = Path(tmp) / "dev"
@@ -99,14 +99,16 @@ def main() -> None:
                 "TLS+tokens": (secure.process.pid, tls_skills.process.pid),
             }
             cpu: dict[str, list[float]] = {name: [0.0, 0.0, 0.0] for name in cells}
-            for _ in range(args.repeats):
-                for name, solution in cells.items():
+            for round_ in range(args.repeats):
+                order = list(cells.items())
+                for name, solution in order if round_ % 2 else reversed(order):
                     before = [cpu_seconds(pid) for pid in (*pids[name], os.getpid())]
                     times[name].append(per_task_ms(solution, trees[name], args.tasks))
                     after = [cpu_seconds(pid) for pid in (*pids[name], os.getpid())]
                     for index, (a, b) in enumerate(zip(after, before, strict=True)):
                         cpu[name][index] += (a - b) / args.tasks / args.repeats * 1e3
     medians = {name: statistics.median(values) for name, values in times.items()}
+    paired = [t / p for t, p in zip(times["TLS+tokens"], times["plaintext"], strict=True)]
     for name, values in times.items():
         shown = ", ".join(f"{v:.3f}" for v in values)
         print(f"{name}: {medians[name]:.3f} ms per Task (median; runs: {shown})")
@@ -117,7 +119,10 @@ def main() -> None:
         )
     cpu_ratio = sum(cpu["TLS+tokens"]) / sum(cpu["plaintext"])
     print(f"CPU per Task, all three processes: ratio {cpu_ratio:.2f} (less noisy than wall time)")
-    ratio = medians["TLS+tokens"] / medians["plaintext"]
+    print(f"medians: {medians['TLS+tokens'] / medians['plaintext']:.2f} (secure / plaintext)")
+    # Each round runs both cells back to back (order alternating): the median of the
+    # per-round ratios cancels the machine's slow swings in load.
+    ratio = statistics.median(paired)
     print(f"bench tls_overhead: ratio {ratio:.2f} (target {TARGET})")
 
 
