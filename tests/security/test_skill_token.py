@@ -3,7 +3,11 @@ skill server keeps only its SHA-256 (--executive-token-hash) and runs ExecuteSki
 
 from __future__ import annotations
 
+import hashlib
+import signal
+import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import grpc
 import pytest
@@ -98,3 +102,54 @@ def test_token_flags_need_tls_and_a_hash(kit: Kit) -> None:
         ]
     )
     assert serve.returncode == 2 and "--skill-token-file needs --skill-tls-ca" in serve.stderr
+
+
+def test_the_shared_token_rotates_on_sighup_without_a_restart(kit: Kit, tmp_path: Path) -> None:
+    """Both hashes on the skill server, the executive switches, the old hash goes: tasks run
+    throughout, and the old token stops working."""
+    old = kit.read("executive.token").decode().strip()
+    new = "rotated-" + old[::-1]
+    token_file, hash_file = tmp_path / "executive.token", tmp_path / "executive.token.sha256"
+    token_file.write_text(old + "\n")
+    hash_file.write_text(_digest(old) + "\n")
+    argv = tls_skill_server_argv(kit, False, "--executive-token-hash", str(hash_file))
+    extra = [
+        "--no-world",
+        "--skill-tls-ca",
+        kit.path("ca.pem"),
+        "--skill-token-file",
+        str(token_file),
+    ]
+    with started(argv) as skills, started(executive_argv(skills.address, extra=extra)) as executive:
+        solution = connect(executive.address)
+        echo = solution.skills.echo(text="rotating")
+        solution.executive.run(echo, timeout=30)
+        hash_file.write_text(f"{_digest(new)}\n{_digest(old)}  # the old one, until rotated\n")
+        _hangup(skills, "SIGHUP: 2 executive token hashes")
+        token_file.write_text(new + "\n")
+        _hangup(executive, "SIGHUP: skill token reloaded")
+        solution.executive.run(echo, timeout=30)
+        hash_file.write_text(_digest(new) + "\n")
+        _hangup(skills, "SIGHUP: 1 executive token hashes")
+        solution.executive.run(echo, timeout=30)
+        with kit.channel(skills.address) as channel:
+            stub = skill_pb2_grpc.SkillServiceStub(channel)
+            with pytest.raises(grpc.RpcError) as refused:
+                stub.ExecuteSkill(_echo(), metadata=bearer(old), timeout=10)
+            assert refused.value.code() == grpc.StatusCode.UNAUTHENTICATED
+        output = "".join(skills.output + executive.output)
+        assert old not in output and new not in output
+
+
+def _digest(token: str) -> str:
+    return hashlib.sha256(token.encode()).hexdigest()
+
+
+def _hangup(server: ServerProcess, line: str) -> None:
+    """SIGHUP, then wait for the line saying it was read."""
+    mark = len(server.output)
+    server.process.send_signal(signal.SIGHUP)
+    deadline = time.monotonic() + 30
+    while not any(line in seen for seen in server.output[mark:]):
+        assert time.monotonic() < deadline, f"no {line!r} in:\n{''.join(server.output)}"
+        time.sleep(0.05)

@@ -39,22 +39,29 @@ def peer_names(auth_context: Mapping[str, Iterable[bytes]]) -> set[str]:
     return {name.decode(errors="replace") for key in keys for name in auth_context.get(key, ())}
 
 
-def read_token_hash(path: str) -> bytes:
-    """The SHA-256 in an --executive-token-hash file (64 hex digits on its first non-comment
-    line); TlsConfigError naming the file, never quoting it (it might be a raw token)."""
+def read_token_hashes(path: str) -> tuple[bytes, ...]:
+    """The SHA-256 digests in an --executive-token-hash file, one per line (64 hex digits;
+    `#` comments): two during a rotation. TlsConfigError naming the file and line, never
+    quoting it (it might hold a raw token)."""
     try:
         text = Path(path).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as error:
         reason = getattr(error, "strerror", None) or str(error)
         raise TlsConfigError(f"--executive-token-hash {path}: cannot read: {reason}") from None
-    lines = [line.split("#", 1)[0].strip() for line in text.splitlines()]
-    digest = next((line for line in lines if line), "")
-    if len(digest) != 64 or not set(digest) <= set(string.hexdigits):
-        raise TlsConfigError(
-            f"--executive-token-hash {path}: expected the hex SHA-256 of the executive's "
-            "token (64 hex digits), never the token itself"
-        )
-    return bytes.fromhex(digest)
+    digests: list[bytes] = []
+    for number, raw in enumerate(text.splitlines(), start=1):
+        digest = raw.split("#", 1)[0].strip()
+        if not digest:
+            continue
+        if len(digest) != 64 or not set(digest) <= set(string.hexdigits):
+            raise TlsConfigError(
+                f"--executive-token-hash {path}:{number}: expected the hex SHA-256 of the "
+                "executive's token (64 hex digits), never the token itself"
+            )
+        digests.append(bytes.fromhex(digest))
+    if not digests:
+        raise TlsConfigError(f"--executive-token-hash {path}: no SHA-256 in the file")
+    return tuple(digests)
 
 
 def _bearer(metadata: Any) -> str:
@@ -69,9 +76,23 @@ class ExecutiveOnly(grpc.aio.ServerInterceptor):
     """Refuses ExecuteSkill unless the caller's certificate names one of `subjects` and, with
     `token_hashes`, it presents a token whose SHA-256 is one of them."""
 
-    def __init__(self, subjects: Iterable[str] = (), token_hashes: Iterable[bytes] = ()) -> None:
+    def __init__(
+        self, subjects: Iterable[str] = (), token_hashes: Iterable[bytes] = (), token_file: str = ""
+    ) -> None:
         self.subjects = frozenset(subjects)
         self.token_hashes = tuple(token_hashes)
+        self.token_file = token_file
+
+    def reload(self) -> str:
+        """Re-reads `token_file` (SIGHUP); a bad file keeps the hashes in force. Returns a
+        line for the log."""
+        if not self.token_file:
+            return "SIGHUP: no --executive-token-hash file to reload"
+        try:
+            self.token_hashes = read_token_hashes(self.token_file)
+        except TlsConfigError as error:
+            return f"SIGHUP: kept the previous executive token hashes: {error}"
+        return f"SIGHUP: {len(self.token_hashes)} executive token hashes from {self.token_file}"
 
     async def intercept_service(
         self,

@@ -9,7 +9,6 @@ import sys
 from collections.abc import Callable, Sequence
 
 from btexec.skills import world_client
-from btexec.skills.callers import read_token_hash
 from btexec.skills.definition import SkillDefinition
 from btexec.skills.server import serve, split_address
 from btexec.skills.tls import TlsConfigError, add_server_flags, tls_from_args
@@ -67,8 +66,8 @@ def main(
         "--executive-token-hash",
         default=os.environ.get("BTEXEC_SKILLS_EXECUTIVE_TOKEN_HASH", ""),
         metavar="PATH",
-        help="run ExecuteSkill only for callers presenting the token whose hex SHA-256 is in "
-        "this file (the executive's --skill-token-file; needs TLS; "
+        help="run ExecuteSkill only for callers presenting a token whose hex SHA-256 is a "
+        "line of this file (the executive's --skill-token-file; needs TLS; re-read on SIGHUP; "
         "env BTEXEC_SKILLS_EXECUTIVE_TOKEN_HASH)",
     )
     world_client.add_world_flags(parser)
@@ -79,14 +78,13 @@ def main(
     try:
         tls = tls_from_args(args)
         world_client.configure(world_client.access_from_args(args))
-        hashes = [read_token_hash(args.executive_token_hash)] if args.executive_token_hash else []
         serve(
             skills,
             args.listen,
             tls=tls,
             insecure=args.insecure,
             callers=args.allow_client_subject,
-            executive_token_hashes=hashes,
+            executive_token_file=args.executive_token_hash,
         )
     except TlsConfigError as error:
         print(f"skill server: {error}", file=sys.stderr)

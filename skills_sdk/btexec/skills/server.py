@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import asyncio
+import logging
 import signal
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from types import TracebackType
 
 import grpc
-from btexec.skills.callers import ExecutiveOnly
+from btexec.skills.callers import ExecutiveOnly, read_token_hashes
 from btexec.skills.definition import SkillDefinition
 from btexec.skills.request_decoding import RequestDecoding
 from btexec.skills.service import SkillServicer
@@ -17,6 +18,7 @@ from btexec.v1 import skill_pb2, skill_pb2_grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection
 
+log = logging.getLogger(__name__)
 SKILL_SERVICE = skill_pb2.DESCRIPTOR.services_by_name["SkillService"].full_name
 
 
@@ -42,16 +44,21 @@ class SkillServer:
         insecure: bool = False,
         callers: Iterable[str] = (),
         executive_token_hashes: Iterable[bytes] = (),
+        executive_token_file: str = "",
     ) -> None:
         """`tls`: serve TLS (mTLS with its client_ca); plaintext off loopback needs
         `insecure` (btexec.skills.tls). `callers`: ExecuteSkill only from client
         certificates naming one of them (btexec.skills.callers; needs mTLS).
-        `executive_token_hashes`: ExecuteSkill only with a token of one of these SHA-256
-        digests (the executive's shared token; needs TLS)."""
+        `executive_token_hashes`, or the file holding them (re-read on SIGHUP):
+        ExecuteSkill only with a token of one of these SHA-256 digests (the executive's
+        shared token; needs TLS)."""
         self._host, self._port = split_address(listen)
         self._tls, self._insecure = tls, insecure
         self._callers = tuple(callers)
         self._token_hashes = tuple(executive_token_hashes)
+        self._token_file = executive_token_file
+        if executive_token_file:
+            self._token_hashes += read_token_hashes(executive_token_file)
         if self._callers and (tls is None or not tls.client_ca):
             raise TlsConfigError("--allow-client-subject needs mTLS: pass --tls-client-ca too")
         if self._token_hashes and tls is None:
@@ -61,6 +68,8 @@ class SkillServer:
         self._server: grpc.aio.Server | None = None
         self._health = health.aio.HealthServicer()
         self._address = ""
+        # SIGHUP: re-read the executive token hashes (set once started).
+        self.reload_credentials: Callable[[], None] = lambda: None
 
     @property
     def address(self) -> str:
@@ -72,14 +81,12 @@ class SkillServer:
     async def start(self) -> str:
         """Binds and starts serving; returns the bound address. RuntimeError if it cannot bind."""
         # No SO_REUSEPORT: a port already in use must fail, not be shared silently.
+        guard = ExecutiveOnly(self._callers, self._token_hashes, self._token_file)
+        self.reload_credentials = lambda: log.warning("%s", guard.reload())
         server = grpc.aio.server(
             options=[("grpc.so_reuseport", 0)],
             interceptors=[
-                *(
-                    [ExecutiveOnly(self._callers, self._token_hashes)]
-                    if self._callers or self._token_hashes
-                    else []
-                ),
+                *([guard] if self._callers or self._token_hashes else []),
                 RequestDecoding(),
             ],
         )
@@ -125,12 +132,13 @@ class SkillServer:
         signals = (signal.SIGINT, signal.SIGTERM)
         for sig in signals:
             loop.add_signal_handler(sig, stop.set)
+        loop.add_signal_handler(signal.SIGHUP, lambda: self.reload_credentials())
         try:
             address = await self.start()
             print(f"skill server listening on {address}", flush=True)
             await stop.wait()
         finally:
-            for sig in signals:
+            for sig in (*signals, signal.SIGHUP):
                 loop.remove_signal_handler(sig)
             await self.stop()
 
@@ -155,6 +163,7 @@ def serve(
     insecure: bool = False,
     callers: Iterable[str] = (),
     executive_token_hashes: Iterable[bytes] = (),
+    executive_token_file: str = "",
 ) -> None:
     """Runs a skill server in this process until SIGINT/SIGTERM (blocks)."""
     server = SkillServer(
@@ -164,5 +173,6 @@ def serve(
         insecure=insecure,
         callers=callers,
         executive_token_hashes=executive_token_hashes,
+        executive_token_file=executive_token_file,
     )
     asyncio.run(server.run())

@@ -98,7 +98,9 @@ class Security:
         return bind(server, listen, self.tls, self.config.insecure)
 
     def reload_tokens(self) -> None:
-        """Re-reads the token file (SIGHUP); a bad file keeps the tokens in force."""
+        """Re-reads the token file and the --skill-token-file (SIGHUP); a bad file keeps
+        what is in force."""
+        self._reload_skill_token()
         if self.authenticator is None:
             log.warning("SIGHUP: no --tokens file to reload")
             return
@@ -109,6 +111,19 @@ class Security:
             return
         self.authenticator.replace(table)
         log.warning("SIGHUP: tokens reloaded, %d principals from %s", len(table), table.path)
+
+    def _reload_skill_token(self) -> None:
+        """The token presented to skill servers, from now on (rotation: skill servers list
+        the new hash first, then the executive switches, then the old hash goes)."""
+        path = self.config.skill_tls.token_file
+        if not path:
+            return
+        try:
+            dialing.set_token(read_token(path, "--skill-token-file"))
+        except TokenFileError as error:
+            log.error("SIGHUP: kept the previous skill token: %s", error)
+            return
+        log.warning("SIGHUP: skill token reloaded from %s", path)
 
 
 def add_serve_flags(parser: argparse.ArgumentParser) -> None:

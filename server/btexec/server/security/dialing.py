@@ -24,8 +24,14 @@ def configure(credentials: grpc.ChannelCredentials | None, token: str = "") -> N
     """TLS credentials for every channel the executive opens from now on (None: plaintext),
     and the token it presents to skill servers ('' for none; only with TLS, which the caller
     checks)."""
-    global _credentials, _metadata
+    global _credentials
     _credentials = credentials
+    set_token(token)
+
+
+def set_token(token: str) -> None:
+    """The token ExecuteSkill presents from the next call on ('' for none); SIGHUP rotates."""
+    global _metadata
     _metadata = (("authorization", f"Bearer {token}"),) if token else None
 
 
