@@ -33,7 +33,7 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
     ) -> skill_pb2.RegisterSkillServerResponse:
         if (refusal := skill_server_refusal(request.address)) is not None:  # never dialed
             await _abort(context, grpc.StatusCode.PERMISSION_DENIED, refusal)
-        timeout = await _timeout(request, context)
+        timeout = await _timeout(request, context, self._registry.register_timeout)
         try:
             skills = await self._registry.add_server(request.address, timeout)
         except InvalidSkillServerAddress as error:
@@ -77,10 +77,12 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
         return info.skill
 
 
-async def _timeout(request: skill_pb2.RegisterSkillServerRequest, context: Context) -> float | None:
-    """The request's registration timeout in seconds (None: the registry's default), never
+async def _timeout(
+    request: skill_pb2.RegisterSkillServerRequest, context: Context, default: float
+) -> float:
+    """The request's registration timeout in seconds (else the registry's default), never
     past the caller's own deadline; INVALID_ARGUMENT if it is out of range."""
-    timeout = None
+    timeout = default
     if request.HasField("timeout"):
         try:
             timeout = durations.timeout(
@@ -89,7 +91,7 @@ async def _timeout(request: skill_pb2.RegisterSkillServerRequest, context: Conte
         except durations.DurationError as error:
             await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, str(error))
     remaining = context.time_remaining()
-    if remaining is not None and (timeout is None or remaining < timeout):
+    if remaining is not None and remaining < timeout:
         timeout = max(remaining, 0.001)
     return timeout
 
