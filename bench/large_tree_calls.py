@@ -26,7 +26,7 @@ import grpc
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from btexec.server.cli import SERVED_MAX_NODES
+from btexec.server.compiler import DEFAULT_MAX_NODES
 from btexec.v1 import diagnostics_pb2, diagnostics_pb2_grpc, executive_pb2_grpc
 from btexec.v1 import executive_pb2 as ex
 
@@ -91,7 +91,7 @@ def main() -> int:
         medians = {call: statistics.median(values) for call, values in timings.items()}
         line = "  ".join(f"{call} {value:6.1f}" for call, value in medians.items())
         print(f"  {size:>7} nodes: {line}")
-        if size <= SERVED_MAX_NODES:
+        if size <= DEFAULT_MAX_NODES:
             worst = max(worst, *medians.values())
     print(f"bench large_tree_calls: ratio {worst / LIMIT_MS:.2f} (target 1.0)")
     return 0

@@ -17,6 +17,9 @@ BENCHES = [
     "floods.py",
     "skill_registry.py",
     "tls_overhead.py",
+    "audit_overhead.py",
+    "large_tree_calls.py",
+    "answer_latency.py",
 ]
 
 

@@ -78,7 +78,14 @@ def main() -> int:
         started(skill_server_argv()) as skills,
         started(
             executive_argv(
-                skills.address, extra=["--no-world", "--db", str(Path(folder) / "record.db")]
+                skills.address,
+                extra=[
+                    "--no-world",
+                    "--db",
+                    str(Path(folder) / "record.db"),
+                    "--max-nodes",
+                    str(MAX_NODES),  # above the served default: memory per node at this size
+                ],
             )
         ) as executive,
         grpc.insecure_channel(executive.address, options=options) as channel,

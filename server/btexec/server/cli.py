@@ -111,7 +111,7 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     serve.add_argument(
         "--max-nodes",
         type=_positive,
-        default=SERVED_MAX_NODES,
+        default=Limits.max_nodes,
         help="largest tree accepted (default %(default)s: Create, Start and Get of a tree "
         "that large each hold the event loop up to ~40 ms; raising it trades responsiveness, "
         "~60-80 ms at 100,000 nodes)",
@@ -211,11 +211,6 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     add_budget_flags(serve)  # per-operation budgets (btexec/server/budget.py)
 
 
-SERVED_MAX_NODES = 50_000
-"""--max-nodes' default (the library's Limits allows more). Parsing, copying and serializing
-a tree are single C calls on the event loop: bench/large_tree_calls.py measured each of
-Create, Start and Get at up to ~40 ms of loop hold for 50,000 nodes on 2 shared cores, and
-60-95 ms for 100,000, past DESIGN's 50 ms."""
 _UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
 
 

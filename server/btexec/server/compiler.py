@@ -63,9 +63,16 @@ DECODABLE_DEPTH = 47
 Selector and Fallback levels take 3, so 31 of them fit; a condition tree's level up to 5)."""
 
 
+DEFAULT_MAX_NODES = 50_000
+"""The largest tree accepted by default. Parsing, copying and serializing a tree are single C
+calls on the event loop: bench/large_tree_calls.py measured each of Create, Start and Get at
+up to ~40 ms of loop hold for 50,000 nodes on 2 shared cores, and 60-95 ms for 100,000, past
+DESIGN's 50 ms. A larger --max-nodes trades that responsiveness for size."""
+
+
 @dataclass
 class Limits:
-    max_nodes: int = 100_000
+    max_nodes: int = DEFAULT_MAX_NODES
     max_depth: int = DECODABLE_DEPTH
     # What a client may pile up (each a `btexec serve` flag; README "Limits").
     max_tree_bytes: int = 2 * 1024 * 1024  # a CreateOperation request, serialized
