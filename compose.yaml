@@ -1,4 +1,5 @@
-# btexec: the executive (with the PyBullet world) and the example skill servers, all over TLS.
+# btexec: the executive (with the PyBullet world), the example skill servers and the web view
+# (http://127.0.0.1:8080), all over TLS.
 #
 #   make compose-secrets                 (once: a dev CA, certificates and tokens in var/compose)
 #   make image && docker compose up      (or podman-compose up; images from `make image`)
@@ -96,6 +97,30 @@ services:
       timeout: 5s
       retries: 3
       start_period: 20s
+    restart: unless-stopped
+
+  # The web frontend (docs/web.md): a gRPC client of the executive over TLS; each person
+  # signs in with their own token in the page. Published on the host's loopback only.
+  web:
+    image: localhost/btexec-executive:latest
+    build:
+      context: .
+      target: executive
+    command: ["web", "--listen", "0.0.0.0:8080", "--executive", "executive:50051"]
+    environment:
+      BTEXEC_CA_CERT: /run/secrets/ca_pem
+    secrets: [ca_pem]
+    ports:
+      - "127.0.0.1:8080:8080"
+    depends_on:
+      executive:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "python", "-c", "import urllib.request as u; u.urlopen('http://127.0.0.1:8080/', timeout=3)"]
+      interval: 10s
+      timeout: 5s
+      retries: 3
+      start_period: 10s
     restart: unless-stopped
 
 # Written by `make compose-secrets` (btexec dev-certs var/compose --host executive ...).

@@ -50,10 +50,10 @@ def test_both_targets_run_unprivileged_and_check_their_health() -> None:
 
 def test_compose_wires_the_images_health_checks_and_the_database_volume() -> None:
     services = COMPOSE["services"]
-    assert set(services) == {"executive", "skills-basic", "skills-robot"}
+    assert set(services) == {"executive", "skills-basic", "skills-robot", "web"}
     for name, service in services.items():
         assert service["healthcheck"]["test"][0] == "CMD", name
-        if name != "executive":
+        if name.startswith("skills-"):
             assert service["healthcheck"]["test"] == ["CMD", "python", "-m", "btexec.skills.health"]
         assert f"AS {service['build']['target']}\n" in DOCKERFILE, name
     executive = services["executive"]
@@ -65,6 +65,11 @@ def test_compose_wires_the_images_health_checks_and_the_database_volume() -> Non
         assert executive["depends_on"][dependency] == {"condition": "service_healthy"}
     servers = executive["environment"]["BTEXEC_SKILL_SERVERS"]
     assert "skills-basic:50052" in servers
+    web = services["web"]
+    assert web["command"][:1] == ["web"] and "executive:50051" in web["command"]
+    assert web["depends_on"]["executive"] == {"condition": "service_healthy"}
+    assert web["ports"] == ["127.0.0.1:8080:8080"]  # the host's loopback only
+    assert "http://127.0.0.1:8080/" in web["healthcheck"]["test"][-1]
 
 
 def test_no_plaintext_stopgap_and_secrets_never_in_the_images() -> None:
