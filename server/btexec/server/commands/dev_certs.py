@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
-from btexec.server.security.dev_ca import DevCertsError, write_kit
+from btexec.server.security.dev_ca import SERVICE_FILES, DevCertsError, write_kit
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -54,7 +54,10 @@ def handle(args: argparse.Namespace) -> int:
         print(f"btexec dev-certs: {error}", file=sys.stderr)
         return 2
     where = issued.directory
-    print(f"wrote ca.pem, server.pem/.key, client.pem/.key and tokens to {where}")
+    print(
+        "wrote ca.pem, server.pem/.key, client.pem/.key, tokens and the service tokens "
+        f"({', '.join(SERVICE_FILES)}) to {where}"
+    )
     print("tokens (shown once; the file keeps only their SHA-256):")
     for role, (principal, token) in issued.tokens.items():
         print(f"  {role:<8} {principal:<13} {token}")
