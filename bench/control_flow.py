@@ -82,7 +82,7 @@ async def btexec_run_seconds(manager: OperationManager, tree: bt.BehaviorTree) -
     await operation.log.wait_committed(operation.log.last_sequence)
     elapsed = time.perf_counter() - started
     assert operation.failure is None, operation.failure
-    events = len(operation.log.records)
+    events = operation.log.last_sequence  # the log keeps only its last events in memory
     manager.delete(operation.id)
     return elapsed, events
 

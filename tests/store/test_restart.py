@@ -204,7 +204,6 @@ def test_sigkill_mid_run_then_restart_keeps_the_record(
         watcher.start()
         client.ops.StartOperation(ex.StartOperationRequest(name=interrupted))
         assert sleeping.wait(30), [e.node_name for e in seen]
-        time.sleep(1.5)  # a blackboard checkpoint of the running operation reaches the record
         first.process.kill()  # SIGKILL: no cleanup of any kind
         first.process.wait(10)
         watcher.join(30)

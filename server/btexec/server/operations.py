@@ -381,11 +381,14 @@ class OperationManager:
         operation.debug.over = None
         context.debugger = operation.debug if operation.debug.active() else None
         self._set_state(operation, OP_RUNNING)
-        operation.task = asyncio.create_task(
+        task = operation.task = asyncio.create_task(
             self._run(operation, context), name=f"operation {operation_id}"
         )
-        # A cancel that lands before the task's first step never enters _run: finish there.
-        operation.task.add_done_callback(lambda _: self._finish(operation, CANCELED))
+        # A cancel that lands before the task's first step never enters _run: finish there;
+        # but only this execution (a rerun started meanwhile has a task of its own).
+        task.add_done_callback(
+            lambda done: self._finish(operation, CANCELED) if operation.task is done else None
+        )
         return operation
 
     async def _run(self, operation: Operation, context: ExecutionContext) -> None:

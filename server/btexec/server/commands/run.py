@@ -175,7 +175,7 @@ class _Follower:
                 if isinstance(item, ex.NodeStateEvent):
                     self.live.apply(item)
                     if self.plain:
-                        print(event_line(item, self.tree.tree_id), flush=True)
+                        print(event_line(item, self.tree.tree_id, self.client.pool()), flush=True)
                 now = time.monotonic()
                 if not self.plain and (now - last_draw >= REFRESH_SECONDS or item is None):
                     redraw()

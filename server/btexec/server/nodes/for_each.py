@@ -74,7 +74,7 @@ class ForEachLoop(RuntimeNode):
         key = self.counter_key
         index = 0
         if key:
-            board.set_counter(key, 0)
+            board.set_counter(key, 0, node=self)
         try:
             while True:
                 if key:
@@ -84,9 +84,9 @@ class ForEachLoop(RuntimeNode):
                 item = items[index]
                 try:
                     if isinstance(item, any_pb2.Any):
-                        board.set_any(self.value_key, item)
+                        board.set_any(self.value_key, item, node=self)
                     else:
-                        board.set_cel(self.value_key, item)
+                        board.set_cel(self.value_key, item, node=self)
                 except (ConversionError, TypeError, ValueError) as error:
                     return self.fail(
                         R.FAILURE_REASON_EXPRESSION_ERROR,
@@ -100,8 +100,8 @@ class ForEachLoop(RuntimeNode):
                     index = board.get_int(key, index)
                 index += 1
                 if key:
-                    board.set_counter(key, index)
+                    board.set_counter(key, index, node=self)
         finally:
             if key:
-                board.remove(key)
-            board.remove(self.value_key)
+                board.remove(key, node=self)
+            board.remove(self.value_key, node=self)

@@ -43,7 +43,7 @@ class SetValue(RuntimeNode):
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         if self.value is not None:
-            ctx.blackboard.set_any(self.key, self.value)
+            ctx.blackboard.set_any(self.key, self.value, node=self)
             return None
         assert self.expression is not None
         try:
@@ -54,7 +54,7 @@ class SetValue(RuntimeNode):
                 f"expression {quote(self.expression.text)}: {error}",
             )
         try:
-            ctx.blackboard.set_cel(self.key, result)
+            ctx.blackboard.set_cel(self.key, result, node=self)
         except (TypeError, ValueError) as error:
             return self.fail(
                 R.FAILURE_REASON_EXPRESSION_ERROR,
@@ -71,7 +71,7 @@ class RemoveValue(RuntimeNode):
         self.key = key
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
-        ctx.blackboard.remove(self.key)
+        ctx.blackboard.remove(self.key, node=self)
         return None
 
 

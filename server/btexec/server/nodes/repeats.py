@@ -68,7 +68,7 @@ class Retry(RuntimeNode):
         tries = 0
         delays = self.backoff.delays() if self.backoff is not None else None
         if key:
-            board.set_counter(key, 0)
+            board.set_counter(key, 0, node=self)
         try:
             while True:
                 failure = await self.child.run(ctx)
@@ -86,12 +86,12 @@ class Retry(RuntimeNode):
                         failed = self.child_failed(self.recovery, recovery_failure, "recovery")
                         return failed.passed_up(R.FAILURE_REASON_RECOVERY_FAILED, failed.message)
                 if key:
-                    board.set_counter(key, tries)
+                    board.set_counter(key, tries, node=self)
                 if delays is not None:
                     await wait(ctx, next(delays))
         finally:
             if key:
-                board.remove(key)
+                board.remove(key, node=self)
 
 
 class Loop(RuntimeNode):
@@ -118,7 +118,7 @@ class Loop(RuntimeNode):
         key = self.counter_key
         iteration = 0
         if key:
-            board.set_counter(key, 0)
+            board.set_counter(key, 0, node=self)
         try:
             while True:
                 if key:
@@ -141,7 +141,7 @@ class Loop(RuntimeNode):
                     iteration = board.get_int(key, iteration)
                 iteration += 1
                 if key:
-                    board.set_counter(key, iteration)
+                    board.set_counter(key, iteration, node=self)
         finally:
             if key:
-                board.remove(key)
+                board.remove(key, node=self)

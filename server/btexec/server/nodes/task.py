@@ -92,5 +92,5 @@ class Task(RuntimeNode):
                 )
             return failure
         if self.return_key:
-            ctx.blackboard.set_any(self.return_key, result)
+            ctx.blackboard.set_any(self.return_key, result, node=self)
         return None
