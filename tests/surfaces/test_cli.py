@@ -198,7 +198,9 @@ def test_ops_events_blackboard_and_graph_of_a_finished_run(
     events = btexec(address, "events", ident).lines
     assert len(events) == 13 and all(EVENT_LINE.match(line) for line in events)
     greeting = next(line for line in events if " blackboard greeting = " in line)
-    assert greeting.endswith('blackboard greeting = {"text":"hello","number":2.0}'), greeting
+    assert greeting.endswith(
+        """blackboard greeting = {"text":"hello","number":2.0} (by 'say hello' #2)"""
+    ), greeting  # the write names the Task that made it
     after = btexec(address, "events", name, "--after", "9", "--json").lines
     assert [json.loads(line)["sequence"] for line in after] == ["10", "11", "12", "13"]
     assert json.loads(after[0])["blackboard"]["key"] == "nap"
@@ -246,7 +248,9 @@ def test_events_follow_and_cancel_of_a_running_operation(executive: ServerProces
     assert again.status == 3 and "cannot cancel" in _one_clean_line(again.stderr)
 
 
-@pytest.mark.parametrize("tree", sorted(p.name for p in TREES.iterdir()))
+@pytest.mark.parametrize(
+    "tree", sorted(str(p.relative_to(TREES)) for p in TREES.rglob("*") if p.is_file())
+)
 def test_graph_of_every_demo_tree_file_even_without_an_executive(tree: str, tmp_path: Path) -> None:
     nowhere = free_port_address()
     svg, dot = tmp_path / "tree.svg", tmp_path / "tree.dot"
