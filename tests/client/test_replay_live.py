@@ -77,7 +77,8 @@ def test_writes_stream_replay_and_show_as_lines(
     assert any("blackboard turn deleted" in line for line in printed), printed
     assert any("blackboard note deleted" in line for line in printed), printed
     note = next(line for line in printed if "blackboard note = " in line)
-    assert note.endswith('..."') or note.endswith("...")  # a long value is cut short
+    value = note.split(" (by ")[0]  # the writer, when a node wrote it, comes after the value
+    assert value.endswith('..."') or value.endswith("...")  # a long value is cut short
 
     # The client's replay and the executive's agree at every event.
     records = [from_proto(e) for e in events]

@@ -369,7 +369,8 @@ class Driver:
     async def _rewatch(
         self, case: Case, name: str, events: list[ex.NodeStateEvent], skip: int
     ) -> None:
-        """A client reconnecting with after_sequence gets exactly the rest of the stream."""
+        """A client reconnecting with after_sequence gets exactly the rest of the stream, and
+        after the end only what clients wrote to the finished execution's blackboard since."""
         if skip > len(events) or not events:
             return
         after = events[skip - 1].sequence if skip else 0
@@ -381,7 +382,10 @@ class Driver:
                 again.append(event)
 
         _, error = await self._call(case, "WatchOperation(again)", read, frozenset({C.NOT_FOUND}))
-        if error is None and again != events[skip:]:
+        rest = len(events) - skip
+        later = again[rest:]  # client writes after the end (UpdateValue, DeleteValue)
+        client_writes = all(e.HasField("blackboard") and not e.node_id for e in later)
+        if error is None and (again[:rest] != events[skip:] or not client_writes):
             self.problem(
                 case,
                 f"WatchOperation after_sequence {after}: {len(again)} events, "

@@ -6,7 +6,7 @@ from collections.abc import AsyncIterator
 from dataclasses import dataclass
 
 import pytest
-from btexec.server.events import EventRecord
+from btexec.server.events import EventRecord, is_write
 from btexec.server.operations import Operation, OperationManager
 from btexec.server.store.memory import MemoryStore
 from btexec.v1 import behavior_tree_pb2 as bt
@@ -30,8 +30,8 @@ class Harness:
 
 
 def transitions(operation: Operation, name: str) -> list[int]:
-    """The new states a named node went through, in order."""
-    return [e.new_state for e in operation.log.records if e.node_name == name]
+    """The new states a named node went through, in order (its blackboard writes left out)."""
+    return [e.new_state for e in operation.log.records if e.node_name == name and not is_write(e)]
 
 
 def node_events(operation: Operation) -> list[EventRecord]:
