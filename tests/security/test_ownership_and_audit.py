@@ -25,6 +25,7 @@ from btexec.v1 import (
     skill_pb2,
     skill_pb2_grpc,
 )
+from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from google.longrunning import operations_pb2
 from google.protobuf import any_pb2, wrappers_pb2
@@ -149,7 +150,17 @@ def test_operator_b_cannot_control_operator_a_operation_while_admin_can(
     b = alice.blackboard
     update = blackboard_pb2.UpdateValueRequest(operation=name, key="k", value=_value("a"))
     delete_value = blackboard_pb2.DeleteValueRequest(operation=name, key="k")
+    tree_id = alice.metadata_of(name).behavior_tree.tree_id
+    point = bt.Breakpoint(tree_id=tree_id, node_id=1, type=bt.BREAKPOINT_TYPE_AFTER)
+    disable = ex.SetNodeExecutionSettingsRequest(
+        name=name,
+        tree_id=tree_id,
+        node_id=1,
+        execution_settings=bt.ExecutionSettings(mode=bt.ExecutionSettings.MODE_DISABLED),
+    )
+    e_bob = bob.executive
     alice.call(b.UpdateValue, update)  # the owner writes its blackboard
+    alice.call(e.CreateBreakpoint, ex.CreateBreakpointRequest(name=name, breakpoint=point))
     refusals = [
         bob.refused(bob.executive.CancelOperation, ex.CancelOperationRequest(name=name)),
         bob.refused(bob.executive.SuspendOperation, ex.SuspendOperationRequest(name=name)),
@@ -157,6 +168,11 @@ def test_operator_b_cannot_control_operator_a_operation_while_admin_can(
         bob.refused(bob.executive.DeleteOperation, ex.DeleteOperationRequest(name=name)),
         bob.refused(bob.blackboard.UpdateValue, update),
         bob.refused(bob.blackboard.DeleteValue, delete_value),
+        bob.refused(
+            e_bob.CreateBreakpoint, ex.CreateBreakpointRequest(name=name, breakpoint=point)
+        ),
+        bob.refused(e_bob.DeleteAllBreakpoints, ex.DeleteAllBreakpointsRequest(name=name)),
+        bob.refused(e_bob.SetNodeExecutionSettings, disable),
     ]
     expected = f"{name} belongs to {ALICE}; operator bob {OWNER_RULE}"
     for refusal in refusals:

@@ -15,6 +15,7 @@ from btexec.server.operations import (
     OperationManager,
     state_name,
 )
+from btexec.server.security.ownership import check_owner
 from btexec.server.services.errors import operation_id, translated
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
@@ -114,6 +115,12 @@ class DebugHandlers:
             )
         return operation
 
+    def _controlled(self, name: str) -> Operation:
+        """An operation the caller may change: an operator only its own (admin any)."""
+        operation = self._held(name)
+        check_owner(operation.id, operation.creator)
+        return operation
+
     @staticmethod
     def _point(request: ex.CreateBreakpointRequest | ex.DeleteBreakpointRequest) -> bt.Breakpoint:
         if not request.HasField("breakpoint"):
@@ -124,7 +131,7 @@ class DebugHandlers:
     async def CreateBreakpoint(
         self, request: ex.CreateBreakpointRequest, context: Context
     ) -> bt.Breakpoint:
-        operation = self._held(request.name)
+        operation = self._controlled(request.name)
         point = self._point(request)
         return debugged(operation, lambda: operation.debug.add_breakpoint(point))
 
@@ -132,7 +139,7 @@ class DebugHandlers:
     async def DeleteBreakpoint(
         self, request: ex.DeleteBreakpointRequest, context: Context
     ) -> empty_pb2.Empty:
-        operation = self._held(request.name)
+        operation = self._controlled(request.name)
         point = self._point(request)
         debugged(operation, lambda: operation.debug.delete_breakpoint(point))
         return empty_pb2.Empty()
@@ -152,7 +159,7 @@ class DebugHandlers:
     async def DeleteAllBreakpoints(
         self, request: ex.DeleteAllBreakpointsRequest, context: Context
     ) -> empty_pb2.Empty:
-        operation = self._held(request.name)
+        operation = self._controlled(request.name)
         debugged(operation, operation.debug.runtime_breakpoints.clear)
         return empty_pb2.Empty()
 
@@ -160,7 +167,7 @@ class DebugHandlers:
     async def SetNodeExecutionSettings(
         self, request: ex.SetNodeExecutionSettingsRequest, context: Context
     ) -> ex.SetNodeExecutionSettingsResponse:
-        operation = self._held(request.name)
+        operation = self._controlled(request.name)
         debugged(
             operation,
             lambda: operation.debug.set_settings(
