@@ -21,7 +21,7 @@ TERMINAL = {ex.OPERATION_STATE_SUCCEEDED, ex.OPERATION_STATE_FAILED, ex.OPERATIO
 def compact(event: ex.NodeStateEvent) -> Event | None:
     if event.operation_state:
         state = ex.OperationState.Name(event.operation_state).removeprefix("OPERATION_STATE_")
-        if event.operation_state == ex.OPERATION_STATE_SUSPENDED:
+        if event.operation_state in (ex.OPERATION_STATE_SUSPENDING, ex.OPERATION_STATE_SUSPENDED):
             return ("op", state, event.node_name, event.failure_message)
         return ("op", state)
     if not event.new_state:

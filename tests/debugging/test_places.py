@@ -32,10 +32,13 @@ def test_parallel_siblings_finish_in_flight_skills_but_select_nothing_new(cell: 
     session = Session(cell, tree(root))
     session.start()
     stop = session.until_stop()
-    assert stop[-1] == ("op", "SUSPENDED", "p", "breakpoint BEFORE")
-    assert ("long", "RUNNING") in stop and ("long", "SUCCEEDED") not in stop
-    # The in-flight skill ends while suspended; its Sequence selects nothing new.
-    assert session.until("long", "SUCCEEDED") == [("long", "SUCCEEDED")]
+    # SUSPENDING while the in-flight skill ends (test_suspending.py has the details); its
+    # Sequence selects nothing new.
+    assert stop[-3:] == [
+        ("op", "SUSPENDING", "p", "breakpoint BEFORE"),
+        ("long", "SUCCEEDED"),
+        ("op", "SUSPENDED", "p", "breakpoint BEFORE"),
+    ]
     states = session.states()
     assert states["after long"] == bt.NODE_STATE_ACCEPTED
     assert states["p"] == bt.NODE_STATE_SELECTED

@@ -47,6 +47,7 @@ OS = ex.OperationState
 OP_ACCEPTED = OS.OPERATION_STATE_ACCEPTED
 OP_RUNNING = OS.OPERATION_STATE_RUNNING
 OP_SUSPENDED = OS.OPERATION_STATE_SUSPENDED
+OP_SUSPENDING = OS.OPERATION_STATE_SUSPENDING
 OP_CANCELING = OS.OPERATION_STATE_CANCELING
 OP_SUCCEEDED = OS.OPERATION_STATE_SUCCEEDED
 OP_FAILED = OS.OPERATION_STATE_FAILED
@@ -55,8 +56,11 @@ OP_ENDS = frozenset({OP_SUCCEEDED, OP_FAILED, OP_CANCELED})
 
 OPERATION_MOVES: dict[int, frozenset[int]] = {
     OP_ACCEPTED: frozenset({OP_RUNNING}),
-    OP_RUNNING: frozenset({OP_SUSPENDED, OP_CANCELING, OP_SUCCEEDED, OP_FAILED}),
-    OP_SUSPENDED: frozenset({OP_RUNNING, OP_CANCELING, OP_FAILED}),
+    OP_RUNNING: frozenset({OP_SUSPENDING, OP_SUSPENDED, OP_CANCELING, OP_SUCCEEDED, OP_FAILED}),
+    # SUSPENDING: skill calls in flight finish (executive.proto); a tree may end meanwhile.
+    OP_SUSPENDING: frozenset({OP_SUSPENDED, OP_RUNNING, OP_CANCELING, OP_SUCCEEDED, OP_FAILED}),
+    # -> SUSPENDING: a Task past its node boundary before the suspension starts its call.
+    OP_SUSPENDED: frozenset({OP_RUNNING, OP_SUSPENDING, OP_CANCELING, OP_FAILED}),
     # FAILED: the run was stopped for a reason of the executive's (its record or a budget).
     OP_CANCELING: frozenset({OP_CANCELED, OP_FAILED}),
     OP_SUCCEEDED: frozenset({OP_RUNNING}),  # a rerun
@@ -104,7 +108,7 @@ def check_events(
     nodes: dict[NodeKey, int] = {}
     state = start_state
     terminals = 0
-    resumes = 0  # SUSPENDED -> RUNNING moves of the operation so far
+    resumes = 0  # SUSPENDED/SUSPENDING -> RUNNING moves of the operation so far
     held: dict[NodeKey, int] = {}  # node -> resumes when it went SUSPENDED
     expected = first_sequence
     for position, event in enumerate(events):
@@ -124,7 +128,7 @@ def check_events(
             new = event.operation_state
             if new not in OPERATION_MOVES.get(state, frozenset()):
                 problems.append(f"{where}: operation {op_name(state)} -> {op_name(new)}")
-            if state == OP_SUSPENDED and new == OP_RUNNING:
+            if state in (OP_SUSPENDED, OP_SUSPENDING) and new == OP_RUNNING:
                 resumes += 1
             if new in OP_ENDS:
                 terminals += 1
@@ -137,6 +141,8 @@ def check_events(
             problems.append(f"{where}: node {key} is not in the tree")
         if state in OP_ENDS or state == OP_ACCEPTED:
             problems.append(f"{where}: node event while the operation is {op_name(state)}")
+        if event.new_state == SELECTED and state in (OP_SUSPENDING, OP_SUSPENDED):
+            problems.append(f"{where}: node {key} SELECTED while the operation is {op_name(state)}")
         old = nodes.get(key, ACCEPTED)
         if event.old_state != old:
             problems.append(

@@ -141,7 +141,8 @@ async def test_a_breakpoint_reached_just_after_a_resume_suspends_again() -> None
         operation = manager.create(tree(root))
         manager.start(operation.id)
         await entered.wait()  # the gate branch is in its skill call, not at a node boundary
-        await _state(operation, ex.OPERATION_STATE_SUSPENDED)  # held by "first"
+        # Held by "first"; SUSPENDING while the gate's call is in flight.
+        await _state(operation, ex.OPERATION_STATE_SUSPENDING)
         gate.set()  # "second" is reached in the very step after the resume
         manager.resume(operation.id)
         assert operation.state == ex.OPERATION_STATE_RUNNING  # before any held node goes on

@@ -28,6 +28,7 @@ class OperationState(_NamedInt):
     SUCCEEDED = executive_pb2.OPERATION_STATE_SUCCEEDED
     FAILED = executive_pb2.OPERATION_STATE_FAILED
     CANCELED = executive_pb2.OPERATION_STATE_CANCELED
+    SUSPENDING = executive_pb2.OPERATION_STATE_SUSPENDING
 
 
 class NodeState(_NamedInt):

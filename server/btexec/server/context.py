@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Protocol
 
 from btexec.server.blackboard import Blackboard
 from btexec.server.events import EventLog
+from btexec.v1 import executive_pb2 as ex
 from btexec.v1 import skill_pb2
 from google.protobuf import any_pb2
 from google.protobuf.message import Message
@@ -48,6 +49,44 @@ class SkillInvoker(Protocol):
     ) -> any_pb2.Any: ...
 
 
+RUNNING = ex.OPERATION_STATE_RUNNING
+SUSPENDING = ex.OPERATION_STATE_SUSPENDING
+SUSPENDED = ex.OPERATION_STATE_SUSPENDED
+
+
+class _CountingSkills:
+    """The skill invoker, counting the calls in flight: a suspension is SUSPENDING until the
+    last of them ends, then SUSPENDED (the Task that made it is terminal by then)."""
+
+    __slots__ = ("_context", "_skills")
+
+    def __init__(self, skills: SkillInvoker, context: ExecutionContext) -> None:
+        self._skills = skills
+        self._context = context
+
+    def get(self, skill_id: str) -> SkillInfoLike | None:
+        return self._skills.get(skill_id)
+
+    async def call(
+        self,
+        skill_id: str,
+        parameters: Message,
+        context: skill_pb2.SkillContext,
+        timeout: float | None,
+    ) -> any_pb2.Any:
+        ctx = self._context
+        ctx.in_flight += 1
+        if ctx.suspend_requested:  # a suspension requested while this Task was on its way
+            ctx.report()
+        try:
+            return await self._skills.call(skill_id, parameters, context, timeout)
+        finally:
+            ctx.in_flight -= 1
+            if ctx.in_flight == 0:
+                # After the calling Task's step: its terminal event comes before SUSPENDED.
+                asyncio.get_running_loop().call_soon(ctx.report)
+
+
 class _Suspension:
     """One suspension of an execution: released once, by resume() or when no one holds it."""
 
@@ -68,12 +107,14 @@ class ExecutionContext:
         blackboard: Blackboard,
         skills: SkillInvoker,
         log: EventLog,
-        on_suspend: Callable[[bool], None] | None = None,
+        on_suspend: Callable[[int], None] | None = None,
     ) -> None:
         self.operation = operation
         self.execution = execution
         self.blackboard = blackboard
-        self.skills = skills
+        self.skills: SkillInvoker = _CountingSkills(skills, self)
+        self.in_flight = 0  # skill calls not ended yet
+        self._reported = RUNNING  # the state last passed to on_suspend
         self.log = log
         self.suspend_requested = False
         self._on_suspend = on_suspend
@@ -84,6 +125,27 @@ class ExecutionContext:
         self.debugger: Debugger | None = None
         self._last_yield = time.monotonic()
 
+    def request_suspend(self) -> None:
+        """SuspendOperation: every branch stops at its next node boundary. The operation is
+        SUSPENDING at once when skills are in flight, else RUNNING until a boundary holds."""
+        self.suspend_requested = True
+        self.report()
+
+    def report(self) -> None:
+        """Tell on_suspend the operation state the suspension implies, when it changed:
+        RUNNING (none), SUSPENDING (one requested or in force, skills still in flight),
+        SUSPENDED (in force, nothing in flight)."""
+        if self._held is None and not (self.suspend_requested and self.in_flight):
+            state = RUNNING
+        elif self.in_flight or self._held is None:
+            state = SUSPENDING
+        else:
+            state = SUSPENDED
+        if state != self._reported:
+            self._reported = state
+            if self._on_suspend is not None:
+                self._on_suspend(state)
+
     async def hold(self, cause: Cause | None = None) -> None:
         """Suspend the operation until resume() (Debug nodes, SuspendOperation).
 
@@ -92,14 +154,14 @@ class ExecutionContext:
         operation is RUNNING before any held node goes on, and a node that reaches a hold
         after the resume (even before the others have woken) starts a new suspension instead
         of slipping through the old one. A suspension whose every holder was cancelled ends too.
-        The first holder's cause (a breakpoint, a step) names the node in the SUSPENDED event.
+        The first holder's cause (a breakpoint, a step) names the node in the SUSPENDING and
+        SUSPENDED events. With skills in flight the operation is SUSPENDING until they end.
         """
         held = self._held
         if held is None:
             held = self._held = _Suspension()
             self.suspend_cause = cause
-            if self._on_suspend is not None:
-                self._on_suspend(True)
+            self.report()
         held.holders += 1
         try:
             await held.released.wait()
@@ -109,17 +171,20 @@ class ExecutionContext:
                 self._end(held)
 
     def resume(self) -> None:
+        """End the suspension in force, or the one requested and not reached yet."""
         held = self._held
         if held is not None:
             self._end(held)
+        else:
+            self.suspend_requested = False
+            self.report()
 
     def _end(self, held: _Suspension) -> None:
         self._held = None
         self.suspend_requested = False
-        self.suspend_cause = None
         held.released.set()
-        if self._on_suspend is not None:
-            self._on_suspend(False)
+        self.report()
+        self.suspend_cause = None
 
     async def pace(self) -> None:
         """Let the event loop run if this execution has had it for a while.

@@ -1,6 +1,7 @@
 """Operations: a loaded tree, its runs, its blackboard and its events.
 
-States: ACCEPTED -> RUNNING (<-> SUSPENDED) -> CANCELING -> CANCELED, or
+States: ACCEPTED -> RUNNING (-> SUSPENDING -> SUSPENDED -> RUNNING; executive.proto has
+the suspension's rules) -> CANCELING -> CANCELED, or
 RUNNING -> SUCCEEDED | FAILED. A finished operation runs again only when
 asked explicitly (rerun); each execution starts with a cleared blackboard and
 keeps it after the end. Nothing here knows of gRPC: errors are
@@ -38,11 +39,12 @@ log = logging.getLogger(__name__)
 ACCEPTED = ex.OPERATION_STATE_ACCEPTED
 OP_RUNNING = ex.OPERATION_STATE_RUNNING
 SUSPENDED = ex.OPERATION_STATE_SUSPENDED
+SUSPENDING = ex.OPERATION_STATE_SUSPENDING
 OP_CANCELING = ex.OPERATION_STATE_CANCELING
 SUCCEEDED = ex.OPERATION_STATE_SUCCEEDED
 FAILED = ex.OPERATION_STATE_FAILED
 CANCELED = ex.OPERATION_STATE_CANCELED
-ACTIVE = frozenset({OP_RUNNING, SUSPENDED, OP_CANCELING})
+ACTIVE = frozenset({OP_RUNNING, SUSPENDING, SUSPENDED, OP_CANCELING})
 PRUNE_BATCH = 100  # operations deleted per writer job when retention applies
 
 
@@ -292,9 +294,9 @@ class OperationManager:
         return operation.write_failures == failures
 
     def live(self) -> list[Operation]:
-        """The live operations: those not finished (ACCEPTED, RUNNING, SUSPENDED or
-        CANCELING), each holding its tree until it ends. --max-live-operations counts these,
-        and so does Diagnostics.live_operations (one definition)."""
+        """The live operations: those not finished (ACCEPTED, RUNNING, SUSPENDING,
+        SUSPENDED or CANCELING), each holding its tree until it ends. --max-live-operations
+        counts these, and so does Diagnostics.live_operations (one definition)."""
         return [op for op in self.operations.values() if not op.finished]
 
     def check_room(self, nodes: int = 0) -> None:
@@ -374,7 +376,7 @@ class OperationManager:
             operation.blackboard,
             self.skills,
             operation.log,
-            lambda held: self._held(operation, held),
+            lambda state: self._held(operation, context, state),
         )
         operation.context = context
         operation.debug.step_wise = step_wise
@@ -445,10 +447,13 @@ class OperationManager:
         terminal = state in TERMINAL_OPERATION_STATES
         operation.pending_row = operation.record(with_states=terminal)  # with the event's batch
 
-    def _held(self, operation: Operation, held: bool) -> None:
-        if operation.state in (OP_RUNNING, SUSPENDED):
-            cause = operation.context.suspend_cause if held and operation.context else None
-            self._set_state(operation, SUSPENDED if held else OP_RUNNING, cause)
+    def _held(self, operation: Operation, context: ExecutionContext, state: int) -> None:
+        """The context's suspension moved (RUNNING, SUSPENDING, SUSPENDED): only while this
+        execution runs, not canceling or done (a late call_soon of an ended one)."""
+        live = (OP_RUNNING, SUSPENDING, SUSPENDED)
+        if operation.context is context and operation.state in live:
+            cause = context.suspend_cause if state != OP_RUNNING else None
+            self._set_state(operation, state, cause)
 
     def cancel(self, operation_id: str) -> Operation:
         operation = self.get(operation_id)
@@ -479,7 +484,7 @@ class OperationManager:
                 "can be suspended",
             )
         assert operation.context is not None
-        operation.context.suspend_requested = True
+        operation.context.request_suspend()  # SUSPENDING at once if skills are in flight
         return operation
 
     def resume(self, operation_id: str, mode: int = 0) -> Operation:
@@ -493,7 +498,7 @@ class OperationManager:
                 f"{ex.ResumeMode.Name(mode).removeprefix('RESUME_MODE_')} needs a suspended "  # type: ignore[arg-type]
                 "operation",
             )
-        if operation.state != SUSPENDED or context is None:
+        if operation.state not in (SUSPENDED, SUSPENDING) or context is None:
             if operation.state == OP_RUNNING and context is not None and context.suspend_requested:
                 context.suspend_requested = False  # not reached a node boundary yet
                 return operation

@@ -212,6 +212,7 @@ _OPERATION_STYLES: dict[int, str] = {
     executive_pb2.OPERATION_STATE_CANCELED: "bold bright_black",
     executive_pb2.OPERATION_STATE_CANCELING: "yellow",
     executive_pb2.OPERATION_STATE_SUSPENDED: "bold dark_orange",
+    executive_pb2.OPERATION_STATE_SUSPENDING: "dark_orange",
 }
 
 

@@ -90,9 +90,9 @@ class RuntimeNode:
         return outcome
 
     async def _lifecycle(self, ctx: ExecutionContext) -> Failure | None:
+        await ctx.pace()  # before the suspend check: no await between it and SELECTED
         if ctx.suspend_requested:
             await ctx.hold()
-        await ctx.pace()
         self.failure_reason = 0
         self.failure_message = ""
         self.transition(ctx, SELECTED)

@@ -105,6 +105,7 @@ __all__ = [
 
 ACTIVE = (
     executive_pb2.OPERATION_STATE_RUNNING,
+    executive_pb2.OPERATION_STATE_SUSPENDING,
     executive_pb2.OPERATION_STATE_SUSPENDED,
     executive_pb2.OPERATION_STATE_CANCELING,
 )

@@ -2,7 +2,7 @@
 
 export const ICONS = {
   UNSPECIFIED: "·", ACCEPTED: "○", SELECTED: "◎", EVALUATING_CONDITION: "?", RUNNING: "▶",
-  SUCCEEDED: "✔", FAILED: "✖", SUSPENDED: "‖", CANCELING: "⊘", CANCELED: "⊗",
+  SUCCEEDED: "✔", FAILED: "✖", SUSPENDED: "‖", SUSPENDING: "‖…", CANCELING: "⊘", CANCELED: "⊗",
 };
 
 export async function api(path, options = {}) {
