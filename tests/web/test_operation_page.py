@@ -326,13 +326,22 @@ def test_a_2000_node_tree_renders_and_stays_responsive(
     page.click("g.node[data-node-id='1500']")
     page.wait_for_selector("#details h2:has-text('echo 1499')", timeout=30_000)
     answer = time.monotonic() - clicked
+    # In the page: a click queued behind the streaming events, to the next frame after its
+    # details are drawn (Playwright's click above also waits for the row to be stable).
+    in_page = [page.evaluate(CLICK_IN_PAGE, node) for node in (700, 1200, 1900)]
     wait_operation_state(page, "SUCCEEDED", timeout=240_000)
     events = page.evaluate("window.__btexec.events")
-    gap = page.evaluate("window.__gaps.max")
+    gaps = page.evaluate("window.__gaps")
     script = page.evaluate("window.__btexec.scriptMs")
+    flushes = page.evaluate("window.__btexec.flushes")
+    # The DOM follows the model in batches (one pass per animation frame), never once per event.
+    assert 0 < flushes < events / 2, f"{flushes} DOM passes for {events} events"
     report(
-        f"2,000-node tree running ({events} events streamed): longest frame gap {gap:.0f} ms, "
-        f"a click answered in {answer * 1000:.0f} ms, {script:.0f} ms of script on events"
+        f"2,000-node tree running ({events} events streamed in {flushes} DOM passes): longest "
+        f"frame gap "
+        f"{gaps['max']:.0f} ms ({gaps['long']} gaps > 100 ms), a click answered in "
+        f"{answer * 1000:.0f} ms (Playwright) / in-page {', '.join(f'{t:.0f}' for t in in_page)} "
+        f"ms, {script:.0f} ms of script on events"
     )
     assert page.evaluate(DOM_STATES) == final_states(
         stub.GetOperation(executive_pb2.GetOperationRequest(name=f"operations/{op}"))
@@ -341,10 +350,22 @@ def test_a_2000_node_tree_renders_and_stays_responsive(
     page.close()
 
 
-FRAME_GAPS = """() => { const gaps = (window.__gaps = {max: 0}); let last = performance.now();
-  const tick = (now) => { gaps.max = Math.max(gaps.max, now - last); last = now;
+# The longest gap between animation frames (their timestamps), and how many exceed 100 ms.
+FRAME_GAPS = """() => { const gaps = (window.__gaps = {max: 0, long: 0});
+  let last = performance.now();
+  const tick = (now) => { const gap = now - last; last = now;
+    gaps.max = Math.max(gaps.max, gap); if (gap > 100) gaps.long++;
     requestAnimationFrame(tick); };
   requestAnimationFrame(tick); }"""
+# Clicks node `id` from a task queued behind the stream's messages; resolves, once its details
+# are drawn and a frame has followed, to the ms since it was queued.
+CLICK_IN_PAGE = """(id) => new Promise((resolve, reject) => { const queued = performance.now();
+  setTimeout(() => {
+    document.querySelector(`g.node[data-node-id='${id}']`)
+      .dispatchEvent(new MouseEvent('click', {bubbles: true}));
+    const title = document.querySelector('#details h2')?.textContent;
+    if (title !== `echo ${id - 1}`) reject(new Error(`details show ${title}, not echo ${id - 1}`));
+    requestAnimationFrame(() => resolve(performance.now() - queued)); }, 0); })"""
 
 
 def test_breakpoint_and_continue(browser: Any, web: ServerProcess, stub: Any) -> None:

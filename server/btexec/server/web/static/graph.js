@@ -92,7 +92,8 @@ export class Graph {
     }
   }
 
-  // One node's state changed: touch only its element.
+  // One node's state changed: touch only its element, and only what differs (writes, never
+  // reads of layout, so a frame's batch of updates costs one style pass).
   update(key, state, durationText) {
     const g = this.elements.get(key);
     if (!g) return;
@@ -100,10 +101,13 @@ export class Graph {
       g.setAttribute("class", `node state-${state}${g.classList.contains("selected") ? " selected" : ""}`);
       g.dataset.state = state;
       g.querySelector("text.state").textContent = `${ICONS[state] ?? ""} ${state}`;
-      const name = g.getAttribute("aria-label").replace(/, [A-Z_]+$/, "");
+      const name = this.nodes[Number(g.dataset.index)].name;
       g.setAttribute("aria-label", `${name}, ${state}`);
     }
-    if (durationText !== undefined) g.querySelector("text.duration").textContent = durationText;
+    if (durationText !== undefined) {
+      const text = g.querySelector("text.duration");
+      if (text.textContent !== durationText) text.textContent = durationText;
+    }
   }
 
   click(event) {

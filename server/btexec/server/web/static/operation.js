@@ -9,6 +9,7 @@ const main = document.getElementById("operation");
 // frames shown, the graph's first render time, events applied, their sequences, repeats.
 const probe = (window.__btexec = {
   latencies: [], frames: 0, renderMs: null, events: 0, sequences: [], duplicates: 0, scriptMs: 0,
+  flushes: 0, // DOM passes that applied events: one per animation frame, not one per event
 });
 
 let op = null;            // the operation as first loaded
@@ -79,25 +80,68 @@ function onEvent(event) {
   if (event.blackboard) {
     // A write, not a state change: the replay reads it from `events`.
   } else if (event.operation_state) {
-    if (event.sequence > snapshotSequence) {
-      setOperationState(event.operation_state);
-      document.getElementById("suspended-at").textContent =
-        event.operation_state === "SUSPENDED" && event.node_name
-          ? `suspended at ${event.node_name}: ${event.failure_message}` : "";
-      refreshSummary();
-    }
+    // Shown with the frame's node updates, after them: a page that says SUCCEEDED already
+    // shows every node's final state.
+    if (event.sequence > snapshotSequence) pendingOperations.push(event);
   } else if (event.tree_id || event.node_id) {
     const key = record(event);
     if (event.sequence > snapshotSequence) {
       live.set(key, event.new_state);
       if (replayAt === null) {
-        graph.update(key, event.new_state, nodeDuration(key));
-        if (event.time) probe.latencies.push(Date.now() - event.time);
+        if (!dirty.has(key)) dirty.set(key, []);
+        dirty.get(key).push(event.new_state);
+        if (event.time) pendingTimes.push(event.time);
       }
     }
-    if (selected && keyOf(selected.tree_id, selected.node_id) === key) showDetails(selected);
+    if (selected && keyOf(selected.tree_id, selected.node_id) === key) detailsDirty = true;
   }
   if (replayAt === null && event.sequence > snapshotSequence) refreshBlackboardSoon();
+  scheduleFlush();
+}
+
+// Events only change the model above; the DOM follows once per animation frame. A burst of
+// hundreds of events then costs one style recalculation, not one per event, so the page keeps
+// painting and answering clicks while a 2,000-node tree streams thousands of events.
+// Node key -> the states it went through since the last frame: each is written in turn, so
+// the DOM still shows every state in order (writes only, no layout read between them).
+const dirty = new Map();
+let pendingTimes = [];    // event times not yet shown: their latency is measured when drawn
+let detailsDirty = false;
+let pendingOperations = []; // operation-state events not yet shown, in order
+let flushQueued = false;
+
+function scheduleFlush() {
+  if (flushQueued) return;
+  flushQueued = true;
+  // A hidden tab gets no animation frames: a timer keeps its DOM current all the same.
+  if (document.visibilityState === "visible") requestAnimationFrame(flush);
+  else setTimeout(flush, 100);
+}
+
+function flush() {
+  flushQueued = false;
+  if (dirty.size || pendingOperations.length) probe.flushes++;
+  if (replayAt === null) {
+    for (const [key, states] of dirty) {
+      for (const state of states.slice(0, -1)) graph.update(key, state);
+      graph.update(key, states[states.length - 1], nodeDuration(key));
+    }
+    const now = Date.now();
+    for (const t of pendingTimes) probe.latencies.push(now - t);
+  }
+  dirty.clear();
+  pendingTimes = [];
+  const operations = pendingOperations;
+  pendingOperations = [];
+  for (const event of operations) {
+    setOperationState(event.operation_state);
+    document.getElementById("suspended-at").textContent =
+      event.operation_state === "SUSPENDED" && event.node_name
+        ? `suspended at ${event.node_name}: ${event.failure_message}` : "";
+    refreshSummary();
+  }
+  if (detailsDirty && selected) showDetails(selected);
+  detailsDirty = false;
   updateTimeline();
 }
 
@@ -146,6 +190,7 @@ function refreshSummary() {
 async function refreshOperation() {
   try {
     const fresh = await api(`/api/operations/${id}/summary`);
+    if (flushQueued) flush(); // the stream's last events first, then the final state
     setOperationState(fresh.state);
     showSummary(fresh);
     refreshBlackboard();
@@ -222,7 +267,9 @@ function profileOf(node) {
     button.disabled = true;
     try {
       profile = await api(`/api/operations/${id}/profile`);
-      show();
+      // An event may have redrawn the details meanwhile: then this box is gone, redraw them.
+      if (box.isConnected) show();
+      else if (selected) showDetails(selected);
     } catch (error) {
       box.replaceChildren(el("p", { class: "error", text: error.message }));
     }
@@ -325,6 +372,8 @@ function updateTimeline() {
 
 function showReplay(count) {
   replayAt = count >= events.length ? null : count;
+  dirty.clear(); // a full render below draws every row
+  pendingTimes = [];
   document.getElementById("live").disabled = replayAt === null;
   const label = document.getElementById("replay-label");
   if (replayAt === null) {
