@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+import weakref
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Protocol
 
@@ -56,13 +57,14 @@ SUSPENDED = ex.OPERATION_STATE_SUSPENDED
 
 class _CountingSkills:
     """The skill invoker, counting the calls in flight: a suspension is SUSPENDING until the
-    last of them ends, then SUSPENDED (the Task that made it is terminal by then)."""
+    last of them ends, then SUSPENDED (the Task that made it is terminal by then). It refers
+    to its context weakly: no reference cycle, an ended operation is freed by refcounting."""
 
     __slots__ = ("_context", "_skills")
 
     def __init__(self, skills: SkillInvoker, context: ExecutionContext) -> None:
         self._skills = skills
-        self._context = context
+        self._context = weakref.ref(context)
 
     def get(self, skill_id: str) -> SkillInfoLike | None:
         return self._skills.get(skill_id)
@@ -74,7 +76,9 @@ class _CountingSkills:
         context: skill_pb2.SkillContext,
         timeout: float | None,
     ) -> any_pb2.Any:
-        ctx = self._context
+        ctx = self._context()
+        if ctx is None:  # its execution is gone; nothing to count for
+            return await self._skills.call(skill_id, parameters, context, timeout)
         ctx.in_flight += 1
         if ctx.suspend_requested:  # a suspension requested while this Task was on its way
             ctx.report()
@@ -107,7 +111,7 @@ class ExecutionContext:
         blackboard: Blackboard,
         skills: SkillInvoker,
         log: EventLog,
-        on_suspend: Callable[[int], None] | None = None,
+        on_suspend: Callable[[ExecutionContext, int], None] | None = None,
     ) -> None:
         self.operation = operation
         self.execution = execution
@@ -135,16 +139,16 @@ class ExecutionContext:
         """Tell on_suspend the operation state the suspension implies, when it changed:
         RUNNING (none), SUSPENDING (one requested or in force, skills still in flight),
         SUSPENDED (in force, nothing in flight)."""
-        if self._held is None and not (self.suspend_requested and self.in_flight):
+        if self._held is None and not self.suspend_requested:
             state = RUNNING
-        elif self.in_flight or self._held is None:
-            state = SUSPENDING
+        elif self._held is None:  # requested, no node boundary reached yet
+            state = SUSPENDING if self.in_flight else self._reported  # RUNNING or SUSPENDING
         else:
-            state = SUSPENDED
+            state = SUSPENDING if self.in_flight else SUSPENDED
         if state != self._reported:
             self._reported = state
             if self._on_suspend is not None:
-                self._on_suspend(state)
+                self._on_suspend(self, state)
 
     async def hold(self, cause: Cause | None = None) -> None:
         """Suspend the operation until resume() (Debug nodes, SuspendOperation).

@@ -376,7 +376,7 @@ class OperationManager:
             operation.blackboard,
             self.skills,
             operation.log,
-            lambda state: self._held(operation, context, state),
+            lambda held, state: self._held(operation, held, state),
         )
         operation.context = context
         operation.debug.step_wise = step_wise
