@@ -28,11 +28,11 @@ let canControl = true; // false for a viewer's token: every control stays disabl
 const CONTROLS = {
   start: ["ACCEPTED"],
   suspend: ["RUNNING"],
-  resume: ["SUSPENDED"],
+  resume: ["SUSPENDING", "SUSPENDED"],
   step: ["SUSPENDED"],
   next: ["SUSPENDED"],
-  continue: ["SUSPENDED"],
-  cancel: ["RUNNING", "SUSPENDED"],
+  continue: ["SUSPENDING", "SUSPENDED"],
+  cancel: ["RUNNING", "SUSPENDING", "SUSPENDED"],
   rerun: ["SUCCEEDED", "FAILED", "CANCELED"],
 };
 
@@ -136,8 +136,8 @@ function flush() {
   for (const event of operations) {
     setOperationState(event.operation_state);
     document.getElementById("suspended-at").textContent =
-      event.operation_state === "SUSPENDED" && event.node_name
-        ? `suspended at ${event.node_name}: ${event.failure_message}` : "";
+      ["SUSPENDING", "SUSPENDED"].includes(event.operation_state) && event.node_name
+        ? `${event.operation_state.toLowerCase()} at ${event.node_name}: ${event.failure_message}` : "";
     refreshSummary();
   }
   if (detailsDirty && selected) showDetails(selected);
