@@ -2,11 +2,12 @@
 
 The signal is the standard gRPC health service's Watch stream on the registry's channel to
 the server. The stream breaks the moment the server's process dies or its connection drops,
-says NOT_SERVING while a server drains before it stops, and a new stream, started with
-wait_for_ready, begins only once gRPC's own reconnection (with its backoff) reaches a
-server on that address again, perhaps a new process: the registry then describes its
-skills anew. No polling, and no timer decides that a server is gone. A server without a
-health service (UNIMPLEMENTED) is watched through the channel's connectivity state.
+and says NOT_SERVING while a server drains before it stops. Once the server was reported
+unavailable, a new stream is started with wait_for_ready: it begins only once gRPC's own
+reconnection (with its backoff) reaches a server on that address again, perhaps a new
+process, and the registry then describes its skills anew. No polling, and no timer decides
+that a server is gone. A server without a health service (UNIMPLEMENTED) is watched through
+the channel's connectivity state.
 """
 
 from __future__ import annotations
@@ -46,15 +47,20 @@ async def watch(channel: grpc.aio.Channel, events: ServerEvents) -> None:
     stub = health_pb2_grpc.HealthStub(channel)
     request = health_pb2.HealthCheckRequest(service=SKILL_SERVICE)
     pause = MIN_PAUSE
+    down = False  # reported unavailable: then a new stream may wait for the server to return
     while True:
-        call = stub.Watch(request, wait_for_ready=True)
+        # While the server counts as serving, a stream that cannot start must fail at once
+        # (a server that died before answering the first one would be waited for forever).
+        call = stub.Watch(request, wait_for_ready=down)
         try:
             async for reply in call:
                 if reply.status in _UP:
                     await events.serving()
                     pause = MIN_PAUSE
+                    down = False
                 else:
                     events.unavailable(f"it reports {_Status.ServingStatus.Name(reply.status)}")
+                    down = True
             why = "it ended its health stream"
         except grpc.aio.AioRpcError as error:
             if error.code() == grpc.StatusCode.UNIMPLEMENTED:
@@ -66,6 +72,7 @@ async def watch(channel: grpc.aio.Channel, events: ServerEvents) -> None:
         finally:
             call.cancel()
         events.unavailable(why)
+        down = True
         await asyncio.sleep(pause)
         pause = min(pause * 2, MAX_PAUSE)
 
