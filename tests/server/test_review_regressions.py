@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Sequence
 
+from btexec.server.budget import BudgetLimits
 from btexec.server.events import EventRecord
 from btexec.server.operations import OperationManager
 from btexec.server.store.memory import MemoryStore
@@ -39,6 +40,8 @@ async def _until(predicate: object, timeout: float = 5.0) -> None:
 
 
 async def test_an_endless_loop_of_data_nodes_still_lets_a_cancel_in(harness: Harness) -> None:
+    # Without the event-rate budget, which would end this flood itself (test_budget.py).
+    harness.manager.budget = BudgetLimits(max_events_per_second=0)
     op = harness.manager.create(tree(loop(data_cel("x", "1"))))
     harness.manager.start(op.id)
     await asyncio.sleep(0.05)  # the loop runs; the event loop must still serve us
