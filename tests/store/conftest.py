@@ -1,4 +1,11 @@
-"""Helpers for the SQLite record's tests: records and events built by hand."""
+"""Helpers for the record's tests: records and events built by hand, and the backends.
+
+The store contract (test_store_contract.py and the in-process manager tests) runs on every
+backend: `backend` is each of SQLite, PostgreSQL (a real server, tests/support/postgres.py)
+and memory; `durable` only the two that keep a record across a restart. The tests of one
+backend's own checks (file headers, WAL bound; schema, cells) use `store`/`path` (SQLite)
+or `postgres_url` (PostgreSQL).
+"""
 
 from __future__ import annotations
 
@@ -9,10 +16,15 @@ from typing import Any
 
 import pytest
 from btexec.server.events import EventRecord
-from btexec.server.store.base import OperationRecord
+from btexec.server.store.base import OperationRecord, Store
+from btexec.server.store.memory import MemoryStore
 from btexec.server.store.sqlite import SqliteStore
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
+
+from tests.support.postgres import PostgresServer, postgres_server, postgres_url
+
+__all__ = ["postgres_server", "postgres_url"]  # fixtures, for pytest
 
 RUNNING = ex.OPERATION_STATE_RUNNING
 SUCCEEDED = ex.OPERATION_STATE_SUCCEEDED
@@ -61,3 +73,56 @@ def store(path: Path) -> Iterator[SqliteStore]:
     opened = SqliteStore(path)
     yield opened
     opened.close()
+
+
+class Backend:
+    """One kind of record: `open` gives a store on it, again after the last one closed
+    (what an executive restarting on the same --db gets)."""
+
+    def __init__(self, name: str, tmp_path: Path, request: pytest.FixtureRequest) -> None:
+        self.name = name
+        self.path = tmp_path / "var" / "record.db"
+        self.url = ""
+        self.cell = "cell-a"
+        self._memory: MemoryStore | None = None
+        self._opened: list[Store] = []
+        if name == "postgres":
+            server: PostgresServer = request.getfixturevalue("postgres_server")
+            self.url = server.create_database()
+
+    @property
+    def durable(self) -> bool:
+        return self.name != "memory"
+
+    def open(self, cell: str = "") -> Any:
+        """A store on this record (typed Any: each backend has its own extra methods)."""
+        opened: Store
+        if self.name == "sqlite":
+            opened = SqliteStore(self.path)
+        elif self.name == "postgres":
+            from btexec.server.store.postgres import PostgresStore
+
+            opened = PostgresStore(self.url, cell or self.cell)
+        else:
+            self._memory = self._memory or MemoryStore()  # the record lives with the process
+            opened = self._memory
+        self._opened.append(opened)
+        return opened
+
+    def close_all(self) -> None:
+        for opened in self._opened:
+            opened.close()
+
+
+@pytest.fixture(params=["sqlite", "postgres", "memory"])
+def backend(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Backend]:
+    made = Backend(request.param, tmp_path, request)
+    yield made
+    made.close_all()
+
+
+@pytest.fixture(params=["sqlite", "postgres"])
+def durable(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Backend]:
+    made = Backend(request.param, tmp_path, request)
+    yield made
+    made.close_all()
