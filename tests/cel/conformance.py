@@ -22,7 +22,6 @@ import datetime
 import importlib
 import importlib.util
 import math
-import re
 import shutil
 import subprocess
 import sys
@@ -37,9 +36,9 @@ from typing import Any
 
 import celpy
 from btexec.server.cel import CelError, compile_expression
-from btexec.server.cel_values import cel_type_name, message_to_cel
+from btexec.server.cel_values import cel_type_name, message_to_cel, message_type_value
 from celpy import celtypes
-from google.protobuf import text_format
+from google.protobuf import descriptor_pool, text_format
 
 DATA = Path(__file__).resolve().parent / "cel-spec"
 FILES = [
@@ -75,9 +74,6 @@ _PROTOS = [
     "cel/expr/conformance/proto2/test_all_types_extensions.proto",
     "cel/expr/conformance/proto3/test_all_types.proto",
 ]
-_NEEDS_TYPES = re.compile(
-    r"TestAllTypes|NestedMessage|NestedEnum|GlobalEnum|TestRequired|conformance\.proto"
-)
 
 _modules: dict[str, ModuleType] = {}
 
@@ -165,6 +161,13 @@ class _Unsupported(Exception):
     pass
 
 
+@dataclass(frozen=True)
+class _TypeName:
+    """An expected type value btexec cannot produce (strong enum types): never matches."""
+
+    name: str
+
+
 def _value_to_cel(value: Any) -> Any:
     """A cel.expr.Value as a celpy value."""
     kind = value.WhichOneof("kind")
@@ -194,9 +197,13 @@ def _value_to_cel(value: Any) -> Any:
     if kind == "list_value":
         return celtypes.ListType([_value_to_cel(v) for v in value.list_value.values])
     if kind == "type_value":
-        if value.type_value not in _TYPE_NAMES:
-            raise _Unsupported(value.type_value)
-        return _TYPE_NAMES[value.type_value]
+        if value.type_value in _TYPE_NAMES:
+            return _TYPE_NAMES[value.type_value]
+        try:
+            found = descriptor_pool.Default().FindMessageTypeByName(value.type_value)
+        except KeyError:
+            return _TypeName(value.type_value)  # an enum type: btexec has none (legacy enums)
+        return message_type_value(found)
     raise _Unsupported(kind)
 
 
@@ -221,8 +228,6 @@ def _case(file: str, section: str, test: Any) -> Case:
         skip = "option"
     elif matcher in ("unknown", "any_unknowns"):
         skip = "unknown"
-    elif _NEEDS_TYPES.search(test.expr) or _NEEDS_TYPES.search(test.container):
-        skip = "proto"
     bindings: dict[str, Any] | None = {}
     expected: Any = celtypes.BoolType(True)
     if skip is None:

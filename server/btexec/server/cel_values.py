@@ -44,11 +44,13 @@ from google.protobuf.message import Message
 
 __all__ = [
     "ConversionError",
+    "MessageTypeValue",
     "MessageValue",
     "cel_to_any",
     "cel_to_value",
     "cel_type_name",
     "message_to_cel",
+    "message_type_value",
 ]
 
 ResolveAny = Callable[[any_pb2.Any], Message]
@@ -75,6 +77,30 @@ class MessageValue(celtypes.MessageType):
 
     def __repr__(self) -> str:
         return f"MessageValue({self.type_name}, {dict.__repr__(self)})"
+
+
+class MessageTypeValue:
+    """Base of the type values of message types (``type(m)``, ``pkg.Pose`` as a value).
+
+    Each message type gets one subclass (:func:`message_type_value`), named by its full name:
+    CEL type values are classes in celpy (``celtypes.IntType`` is ``int``), and two type values
+    are equal only when they are the same class.
+    """
+
+    descriptor: Descriptor
+
+
+_TYPE_VALUES: dict[str, type[MessageTypeValue]] = {}
+
+
+def message_type_value(descriptor: Descriptor) -> type[MessageTypeValue]:
+    """The CEL type value of the message type ``descriptor`` (one class per full name)."""
+    full_name = str(descriptor.full_name)
+    found = _TYPE_VALUES.get(full_name)
+    if found is None:
+        found = type(full_name, (MessageTypeValue,), {"descriptor": descriptor})
+        _TYPE_VALUES[full_name] = found
+    return found
 
 
 # --------------------------------------------------------------------------- proto -> CEL

@@ -11,8 +11,32 @@ from btexec.server.cel.tree import Tree, _unwrap, _where, subtrees
 from celpy.evaluation import base_functions
 
 _MACROS = {"has", "dyn"}
-_METHOD_MACROS = {"map": 2, "filter": 2, "all": 2, "exists": 2, "exists_one": 2, "reduce": 4}
+# Macro -> the argument counts it takes (the first one or two are variable names).
+_METHOD_MACROS: dict[str, tuple[int, ...]] = {
+    "map": (2,),
+    "filter": (2,),
+    "all": (2, 3),
+    "exists": (2, 3),
+    "exists_one": (2, 3),
+    "existsOne": (2, 3),
+    "reduce": (4,),
+    "transformList": (3, 4),
+    "transformMap": (3, 4),
+    "transformMapEntry": (3, 4),
+}
+_TWO_VARIABLE = frozenset({"transformList", "transformMap", "transformMapEntry"})
+_QUANTIFIERS = frozenset({"all", "exists", "exists_one", "existsOne"})
 _KNOWN_FUNCTIONS = frozenset(base_functions) | frozenset(_FUNCTIONS)
+
+
+def _is_variable(tree: Any) -> bool:
+    variable = _unwrap(tree)
+    return bool(
+        isinstance(variable, lark.Tree)
+        and variable.data == "primary"
+        and isinstance(variable.children[0], lark.Tree)
+        and variable.children[0].data == "ident"
+    )
 
 
 def _check(root: Tree) -> None:
@@ -35,23 +59,24 @@ def _check(root: Tree) -> None:
             args = node.children[2].children if len(node.children) > 2 else []
             if name in _METHOD_MACROS:
                 wanted = _METHOD_MACROS[name]
-                if len(args) != wanted:
+                if len(args) not in wanted:
+                    counts = " or ".join(str(n) for n in wanted)
                     raise CelCompileError(
-                        f"{name}() takes {wanted} arguments, got {len(args)}{_where(token)}"
-                        + (
-                            " (two-variable comprehensions are not supported)"
-                            if name in ("all", "exists", "exists_one") and len(args) == 3
-                            else ""
-                        )
+                        f"{name}() takes {counts} arguments, got {len(args)}{_where(token)}"
                     )
-                variable = _unwrap(args[0])
-                if not (
-                    isinstance(variable, lark.Tree)
-                    and variable.data == "primary"
-                    and variable.children[0].data == "ident"
+                two = name in _TWO_VARIABLE or (name in _QUANTIFIERS and len(args) == 3)
+                for position in (0, 1) if two else (0,):
+                    if not _is_variable(args[position]):
+                        which = "first" if position == 0 else "second"
+                        raise CelCompileError(
+                            f"the {which} argument of {name}() must be a variable name"
+                            f"{_where(token)}"
+                        )
+                if two and str(_unwrap(args[0]).children[0].children[0]) == str(
+                    _unwrap(args[1]).children[0].children[0]
                 ):
                     raise CelCompileError(
-                        f"the first argument of {name}() must be a variable name{_where(token)}"
+                        f"the two variables of {name}() must differ{_where(token)}"
                     )
             elif name not in _KNOWN_FUNCTIONS and name != "min":
                 raise CelCompileError(f"unknown function {name!r}{_where(token)}")

@@ -26,7 +26,11 @@ from btexec.server.cel.cost import size
 from btexec.server.cel.pacing import EVERY, pause
 from btexec.server.cel.tree import Tree, _unwrap, subtrees
 
-_COMPREHENSIONS = frozenset({"map", "filter", "all", "exists", "exists_one"})
+_COMPREHENSIONS = frozenset({"map", "filter", "all", "exists", "exists_one", "existsOne"})
+_TWO_VARIABLE = frozenset(
+    {"all", "exists", "exists_one", "existsOne", "transformList", "transformMap"}
+    | {"transformMapEntry"}
+)
 _TRAVERSING = frozenset({"contains", "startsWith", "endsWith", "string", "bytes"})
 _MAX_REDUCE_ROUNDS = 4096  # a literal list is shorter (the text is at most 4096 characters)
 
@@ -215,6 +219,8 @@ class _Walker:
         args = node.children[2].children if len(node.children) > 2 else []
         if name in _COMPREHENSIONS and len(args) == 2:
             return self._comprehension(name, node.children[0], args, scope)
+        if name in _TWO_VARIABLE and len(args) in (3, 4) and name != "map":
+            return self._comprehension2(name, node.children[0], args, scope)
         if name == "reduce" and len(args) == 4:
             return self._reduce(node.children[0], args, scope)
         cost, target = self.walk(node.children[0], scope)
@@ -244,6 +250,33 @@ class _Walker:
             return cost, Value(steps + 1.0, body_value, "list")
         if name == "filter":
             return cost, Value(steps + 1.0, element, "list")
+        return cost, _SCALAR
+
+    def _comprehension2(
+        self, name: str, target_tree: Any, args: list[Any], scope: Scope
+    ) -> tuple[float, Value]:
+        """Two-variable comprehensions: each step evaluates the filter (if any) and the body."""
+        target_cost, target = self.walk(target_tree, scope)
+        inner = dict(scope)
+        for position, element in ((0, _SCALAR), (1, target.element or _UNKNOWN)):
+            variable = _variable(args[position])
+            if variable is not None:
+                inner[variable] = element
+        body = args[-1]
+        step = 2.0
+        nodes = 0
+        value = _SCALAR
+        for part in args[2:]:
+            part_cost, value = self.walk(part, inner)
+            step += part_cost
+            nodes += _count(part) if isinstance(part, lark.Tree) else 1
+        self.step_costs[id(body)] = nodes  # the meter charges the filter's nodes too
+        steps = max(target.size - 1.0, 1.0)
+        cost = 1.0 + target_cost + steps * step
+        if name == "transformList":
+            return cost, Value(steps + 1.0, value, "list")
+        if name in ("transformMap", "transformMapEntry"):
+            return cost, Value(steps + 1.0, target.element, "map")
         return cost, _SCALAR
 
     def _reduce(self, target_tree: Any, args: list[Any], scope: Scope) -> tuple[float, Value]:

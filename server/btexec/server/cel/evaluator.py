@@ -8,13 +8,30 @@ from typing import Any, cast
 import celpy
 import lark
 from btexec.server.cel.cost import Meter, install, size
-from btexec.server.cel.functions import _FALSE, _FUNCTIONS, _SYMBOLS, _TRUE, _tn
+from btexec.server.cel.functions import (
+    _FALSE,
+    _FUNCTIONS,
+    _SYMBOLS,
+    _TRUE,
+    _map_get,
+    _tn,
+    type_of,
+)
 from btexec.server.cel.limits import MAX_COMPREHENSION_STEPS
 from btexec.server.cel.tree import Tree, _unwrap
+from btexec.server.cel.types import (
+    BuildError,
+    build,
+    qualified_name,
+    resolve_enum_constant,
+    resolve_message,
+)
 from btexec.server.cel_values import (
+    MessageTypeValue,
     MessageValue,
     field_default,
     has_field,
+    message_type_value,
 )
 from celpy import celtypes
 from celpy.evaluation import (
@@ -38,6 +55,18 @@ _QUANTIFIERS = frozenset({"all", "exists", "exists_one"})
 # Functions whose work grows with the size of their arguments (charged by those sizes).
 _TRAVERSING = frozenset({"contains", "startsWith", "endsWith", "string", "bytes"})
 _MISSING = object()
+_QUANTIFIERS_2 = frozenset({"all", "exists", "exists_one", "existsOne"})
+_TWO_VARIABLE = _QUANTIFIERS_2 | {"transformList", "transformMap", "transformMapEntry"}
+
+
+def _variable_token(tree: Any) -> Any:
+    """The name token of a comprehension variable (``i`` in ``l.all(i, v, ...)``), else None."""
+    node = _unwrap(tree)
+    if isinstance(node, lark.Tree) and node.data == "primary" and node.children:
+        child = node.children[0]
+        if isinstance(child, lark.Tree) and child.data == "ident":
+            return child.children[0]
+    return None
 
 
 class _Variables(NameContainer):
@@ -249,11 +278,20 @@ class _Evaluator(Evaluator):
             except KeyError:
                 return CELEvalError(f"no such field {name!r}", tree=tree)
         if isinstance(member, CELEvalError):
-            return member
+            resolved = self._qualified(tree)
+            return member if resolved is None else resolved
         if isinstance(member, NameContainer):
             if name in member:
                 return member[name].value
+            resolved = self._qualified(tree)
+            if resolved is not None:
+                return resolved
             return CELEvalError(f"unknown name {name!r}", tree=tree)
+        if isinstance(member, type) and issubclass(member, MessageTypeValue):
+            resolved = self._qualified(tree)
+            if resolved is not None:
+                return resolved
+            return CELEvalError(f"no such enum or type {name!r} in {member.__name__}", tree=tree)
         if isinstance(member, dict):
             try:
                 return dict.__getitem__(member, name)
@@ -261,18 +299,129 @@ class _Evaluator(Evaluator):
                 return CELEvalError(f"no such key {name!r} in map", tree=tree)
         return CELEvalError(f"{_tn(member)} has no fields (selecting {name!r})", tree=tree)
 
+    def _qualified(self, tree: Tree) -> Any:
+        """A message type or enum constant named by the selection chain ``tree``, else None."""
+        name = qualified_name(tree)
+        if name is None:
+            return None
+        package = self.activation.package
+        descriptor = resolve_message(package, name)
+        if descriptor is not None:
+            return message_type_value(descriptor)
+        return resolve_enum_constant(package, name)
+
     def member_dot_arg(self, tree: Tree) -> Any:
         """all/exists/exists_one with CEL's error rules and short-circuits; the rest: celpy."""
         children: Any = tree.children
         name = children[1].value
+        if name == "existsOne":
+            name = "exists_one"  # cel-spec's newer spelling
         if name in _QUANTIFIERS and len(children) == 3 and len(children[2].children) == 2:
             variable, body = children[2].children
             variable = _unwrap(variable)
             if variable.data == "primary" and variable.children[0].data == "ident":
                 return self._quantify(name, children[0], variable.children[0].children[0], body)
+        if name in _TWO_VARIABLE and len(children) == 3:
+            args = children[2].children
+            first = _variable_token(args[0]) if len(args) >= 3 else None
+            second = _variable_token(args[1]) if len(args) >= 3 else None
+            if first is not None and second is not None:
+                return self._comprehend2(name, children[0], first, second, args[2:])
         if name == "min" and len(children) == 2:
             return self._min(children[0], tree)
         return super().member_dot_arg(tree)
+
+    def _comprehend2(
+        self, name: str, target_tree: Tree, first: Any, second: Any, bodies: list[Tree]
+    ) -> Any:
+        """The two-variable comprehensions (cel-spec macros2): ``all``, ``exists``,
+        ``existsOne``/``exists_one`` and ``transformList``, ``transformMap``,
+        ``transformMapEntry`` with an optional filter; over a list the first variable is the
+        index, over a map the key."""
+        target = self.visit(target_tree)
+        if isinstance(target, CELEvalError):
+            return target
+        if isinstance(target, MessageValue) or not isinstance(target, list | dict):
+            return CELEvalError(f"no such overload: {_tn(target)}.{name}()", token=first)
+        if isinstance(target, list):
+            pairs = [(celtypes.IntType(i), v) for i, v in enumerate(target)]
+        else:
+            pairs = list(target.items())
+        body = bodies[-1]
+        condition = bodies[0] if len(bodies) == 2 else None
+        nested = self.sub_evaluator(body)
+        names = (first.value, second.value)
+        if name in _QUANTIFIERS_2:
+            if len(bodies) != 1:
+                return CELEvalError(f"{name}() takes 3 arguments", token=first)
+            return self._quantify_pairs(name, nested, names, pairs, body)
+        results: list[Any] = []
+        entries = celtypes.MapType()
+        for key, value in pairs:
+            nested.set_activation({names[0]: key, names[1]: value})
+            if condition is not None:
+                keep = nested.visit(condition)
+                if isinstance(keep, CELEvalError):
+                    return keep
+                if not isinstance(keep, celtypes.BoolType):
+                    return CELEvalError(
+                        f"no such overload: the filter of {name}() is {_tn(keep)}, not bool"
+                    )
+                if not keep:
+                    continue
+            result = nested.visit(body)
+            if isinstance(result, CELEvalError):
+                return result
+            if name == "transformList":
+                results.append(result)
+            elif name == "transformMap":
+                dict.__setitem__(entries, key, result)
+            else:  # transformMapEntry: the body gives a map entry
+                if not isinstance(result, dict) or isinstance(result, MessageValue):
+                    return CELEvalError(
+                        f"no such overload: transformMapEntry() needs a map, got {_tn(result)}"
+                    )
+                for entry_key, entry_value in result.items():
+                    if _map_get(entries, entry_key)[0]:
+                        return CELEvalError(
+                            f"transformMapEntry(): duplicate key {entry_key!r} in the result"
+                        )
+                    dict.__setitem__(entries, entry_key, entry_value)
+        if name == "transformList":
+            return celtypes.ListType(results)
+        return entries
+
+    def _quantify_pairs(
+        self,
+        name: str,
+        nested: _Evaluator,
+        names: tuple[str, str],
+        pairs: list[tuple[Any, Any]],
+        body: Tree,
+    ) -> Any:
+        error: CELEvalError | None = None
+        count = 0
+        for key, item in pairs:
+            nested.set_activation({names[0]: key, names[1]: item})
+            value = nested.visit(body)
+            if isinstance(value, CELEvalError):
+                error = error or value
+                continue
+            if not isinstance(value, celtypes.BoolType):
+                error = error or CELEvalError(
+                    f"no such overload: the predicate of {name}() is {_tn(value)}, not bool"
+                )
+                continue
+            if name == "exists" and value:
+                return _TRUE
+            if name == "all" and not value:
+                return _FALSE
+            count += bool(value)
+        if error is not None:
+            return error
+        if name in ("exists_one", "existsOne"):
+            return _TRUE if count == 1 else _FALSE
+        return _TRUE if name == "all" else _FALSE
 
     def _min(self, target_tree: Tree, tree: Tree) -> Any:
         """celpy's ``list.min()`` extension, paying for the list it scans."""
@@ -364,6 +513,9 @@ class _Evaluator(Evaluator):
                 return activation.resolve_variable(name)
             except KeyError:
                 pass
+        descriptor = resolve_message(activation.package, name)
+        if descriptor is not None:
+            return message_type_value(descriptor)
         return CELEvalError(f"unknown blackboard key {name!r}", KeyError, (name,), tree=tree)
 
     def _root_ident(self, token: Any, tree: Tree) -> Any:
@@ -381,7 +533,27 @@ class _Evaluator(Evaluator):
         return CELEvalError(f"unknown blackboard key {name!r}", KeyError, (name,), tree=tree)
 
     def member_object(self, tree: Tree) -> Any:
-        """``google.protobuf.Int64Value{value: 1}`` and co. are their primitive in CEL."""
+        """``pkg.Pose{x: 1.0}``: the message, built by ``types.build`` (well-known types are
+        their CEL values: ``google.protobuf.Int64Value{value: 1}`` is ``1``)."""
+        name = qualified_name(tree.children[0])
+        descriptor = None if name is None else resolve_message(self.activation.package, name)
+        if descriptor is not None:
+            fields: Any = {}
+            if len(tree.children) == 2:
+                try:
+                    fields = self.visit(tree.children[1])
+                except ValueError as ex:  # celpy: a field named twice
+                    return CELEvalError(str(ex), tree=tree)
+                if isinstance(fields, CELEvalError):
+                    return fields
+            for value in fields.values():
+                if isinstance(value, CELEvalError):
+                    return value
+            self.meter.charge(sum(size(v) for v in fields.values()) + 1)
+            try:
+                return build(descriptor, fields)
+            except BuildError as ex:
+                return CELEvalError(str(ex), tree=tree)
         if len(tree.children) == 2:
             kind = self.visit(tree.children[0])
             primitive = _WRAPPER_CLASSES.get(kind) if isinstance(kind, type) else None
@@ -452,6 +624,8 @@ class _Evaluator(Evaluator):
             return CELEvalError(f"unknown function {name!r}", KeyError, (name,), token=name_token)
         if isinstance(exprlist, CELEvalError):
             return exprlist
+        if name == "type":  # celpy's TypeType does not know message types
+            function = type_of
         return self._call(function, name, list(exprlist or []), name_token)
 
     def method_eval(self, object: Any, method_ident: Any, exprlist: Any = None) -> Any:

@@ -17,6 +17,7 @@ from btexec.server.cel_values import (
     MessageValue,
     cel_type_name,
     is_integral,
+    message_type_value,
 )
 from celpy import celtypes
 from celpy.evaluation import (
@@ -375,6 +376,13 @@ def _get_milliseconds(value: Any, *args: Any) -> Any:
 
 
 _FUNCTIONS["getMilliseconds"] = _get_milliseconds
+
+
+def type_of(value: Any) -> Any:
+    """type(): a message's type is its message type value, not celpy's generic map type."""
+    if isinstance(value, MessageValue):
+        return message_type_value(value.descriptor)
+    return celtypes.TypeType(value)
 
 
 _SYMBOLS = {

@@ -1,0 +1,297 @@
+"""Protobuf message types in CEL expressions: type names, message literals, enum constants.
+
+celpy has no type provider: ``pkg.Pose{x: 1.0}``, ``pkg.Status.FAILED`` and ``type(m) ==
+pkg.Pose`` mean nothing to it. btexec resolves such names against the protobuf types the
+executive knows (the default descriptor pool: btexec's own messages, the well-known types and
+every message type a skill or test module has imported), with CEL's container rules.
+
+* A message literal builds the real protobuf message (so field types, ranges, proto2/proto3
+  presence and defaults are protobuf's) and converts it with ``cel_values.message_to_cel``:
+  a well-known type becomes its CEL value (``google.protobuf.Int64Value{value: 1}`` is ``1``,
+  ``google.protobuf.ListValue{...}`` a list).
+* Field values are typed as CEL types them: an int field takes an int, a uint field a uint, a
+  double field a double (no silent conversion), an enum field an int in the int32 range.
+* Enum constants are ints (CEL's "legacy" enums, as btexec converts enum fields).
+* A message type is a type value (``cel_values.message_type_value``), equal only to itself.
+
+Resolution is cached per (container, name), hits and misses alike.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lark
+from btexec.server.assignments import AssignmentError, message_from_cel
+from btexec.server.cel_values import (
+    ConversionError,
+    MessageValue,
+    cel_type_name,
+    enum_type_of,
+    is_map_field,
+    message_to_cel,
+    message_type_of,
+)
+from celpy import celtypes
+from google.protobuf import descriptor_pool, message_factory
+from google.protobuf.descriptor import Descriptor, FieldDescriptor
+from google.protobuf.message import Message
+
+_F = FieldDescriptor
+_MISS = object()
+_RESOLVED: dict[tuple[str | None, str, str], Any] = {}
+
+_INT_KINDS = {
+    _F.TYPE_INT32: (-(2**31), 2**31),
+    _F.TYPE_SINT32: (-(2**31), 2**31),
+    _F.TYPE_SFIXED32: (-(2**31), 2**31),
+    _F.TYPE_INT64: (-(2**63), 2**63),
+    _F.TYPE_SINT64: (-(2**63), 2**63),
+    _F.TYPE_SFIXED64: (-(2**63), 2**63),
+    _F.TYPE_ENUM: (-(2**31), 2**31),
+}
+_UINT_KINDS = {
+    _F.TYPE_UINT32: 2**32,
+    _F.TYPE_FIXED32: 2**32,
+    _F.TYPE_UINT64: 2**64,
+    _F.TYPE_FIXED64: 2**64,
+}
+
+
+class BuildError(ValueError):
+    """A message literal that does not fit its type (unknown field, wrong type, out of range)."""
+
+
+def qualified_name(node: Any) -> str | None:
+    """``a.b.C`` for a selection chain of plain names (``.a.b`` keeps its leading dot), else None.
+
+    ``node`` is a compacted parse tree: ``member_dot`` over ``primary(ident)``.
+    """
+    parts: list[str] = []
+    while isinstance(node, lark.Tree):
+        kind = node.data
+        if kind == "member_dot":
+            parts.append(str(node.children[1]))
+            node = node.children[0]
+        elif kind == "primary" or kind == "member":
+            node = node.children[0]
+        elif kind == "ident":
+            parts.append(str(node.children[0]))
+            return ".".join(reversed(parts))
+        elif kind == "dot_ident":
+            parts.append(str(node.children[0]))
+            return "." + ".".join(reversed(parts))
+        else:
+            return None
+    return None
+
+
+def _candidates(container: str | None, name: str) -> list[str]:
+    """CEL's resolution order: ``a.b.N``, ``a.N``, ``N`` in container ``a.b``; ``.N`` is ``N``."""
+    if name.startswith("."):
+        return [name[1:]]
+    found = []
+    prefix = container or ""
+    while prefix:
+        found.append(f"{prefix}.{name}")
+        prefix = prefix.rpartition(".")[0]
+    found.append(name)
+    return found
+
+
+def resolve_message(container: str | None, name: str) -> Descriptor | None:
+    """The message type ``name`` names in ``container``, or None."""
+    key = (container, name, "message")
+    found = _RESOLVED.get(key, _MISS)
+    if found is _MISS:
+        found = None
+        pool = descriptor_pool.Default()
+        for candidate in _candidates(container, name):
+            try:
+                found = pool.FindMessageTypeByName(candidate)
+                break
+            except KeyError:
+                continue
+        _RESOLVED[key] = found
+    return found  # type: ignore[no-any-return]
+
+
+def resolve_enum_constant(container: str | None, name: str) -> Any:
+    """The int of enum constant ``name`` (``pkg.Enum.VALUE``) in ``container``, or None."""
+    key = (container, name, "enum")
+    found = _RESOLVED.get(key, _MISS)
+    if found is _MISS:
+        found = None
+        pool = descriptor_pool.Default()
+        for candidate in _candidates(container, name):
+            enum_name, _, value_name = candidate.rpartition(".")
+            if not enum_name:
+                continue
+            try:
+                enum = pool.FindEnumTypeByName(enum_name)
+            except KeyError:
+                continue
+            value = enum.values_by_name.get(value_name)
+            if value is not None:
+                found = celtypes.IntType(value.number)
+                break
+        _RESOLVED[key] = found
+    return found
+
+
+# ----------------------------------------------------------------------------- building
+
+
+def build(descriptor: Descriptor, fields: dict[str, Any]) -> Any:
+    """The CEL value of the message literal ``descriptor{fields}``; raises :class:`BuildError`."""
+    message = message_factory.GetMessageClass(descriptor)()
+    for name, value in fields.items():
+        field = descriptor.fields_by_name.get(str(name))
+        if field is None:
+            raise BuildError(f"no such field {str(name)!r} on {descriptor.full_name}")
+        try:
+            _set(message, field, value)
+        except (AssignmentError, ConversionError, TypeError, ValueError, OverflowError) as ex:
+            if isinstance(ex, BuildError):
+                raise
+            raise BuildError(f"field {field.full_name}: {str(ex)[:160]}") from None
+    return message_to_cel(message)
+
+
+def _where(field: FieldDescriptor) -> str:
+    return str(field.full_name)
+
+
+def _mismatch(field: FieldDescriptor, wanted: str, value: Any) -> BuildError:
+    return BuildError(f"field {_where(field)} is {wanted}, not {cel_type_name(value)}")
+
+
+def _scalar(field: FieldDescriptor, value: Any) -> Any:
+    """A CEL scalar as the Python value of a scalar field, typed strictly as CEL types it."""
+    kind = field.type
+    is_bool = isinstance(value, celtypes.BoolType | bool)
+    if kind in _INT_KINDS:
+        if is_bool or isinstance(value, celtypes.UintType) or not isinstance(value, int):
+            raise _mismatch(field, "int", value)
+        low, high = _INT_KINDS[kind]
+        if not low <= int(value) < high:
+            raise BuildError(f"field {_where(field)}: {int(value)} is out of range")
+        return int(value)
+    if kind in _UINT_KINDS:
+        if not isinstance(value, celtypes.UintType):
+            raise _mismatch(field, "uint", value)
+        if int(value) >= _UINT_KINDS[kind]:
+            raise BuildError(f"field {_where(field)}: {int(value)} is out of range")
+        return int(value)
+    if kind in (_F.TYPE_DOUBLE, _F.TYPE_FLOAT):
+        if not isinstance(value, float):
+            raise _mismatch(field, "double", value)
+        return float(value)  # a float field rounds (past its range: infinity), as protobuf
+    if kind == _F.TYPE_BOOL:
+        if not is_bool:
+            raise _mismatch(field, "bool", value)
+        return bool(value)
+    if kind == _F.TYPE_STRING:
+        if not isinstance(value, str):
+            raise _mismatch(field, "string", value)
+        return str(value)
+    if kind == _F.TYPE_BYTES:
+        if not isinstance(value, bytes):
+            raise _mismatch(field, "bytes", value)
+        return bytes(value)
+    raise _mismatch(field, "a scalar", value)  # pragma: no cover - message kinds go elsewhere
+
+
+def _is_message(field: FieldDescriptor) -> bool:
+    return field.type in (_F.TYPE_MESSAGE, _F.TYPE_GROUP)
+
+
+_WRAPPED_KIND = {
+    "google.protobuf.DoubleValue": _F.TYPE_DOUBLE,
+    "google.protobuf.FloatValue": _F.TYPE_FLOAT,
+    "google.protobuf.Int32Value": _F.TYPE_INT32,
+    "google.protobuf.Int64Value": _F.TYPE_INT64,
+    "google.protobuf.UInt32Value": _F.TYPE_UINT32,
+    "google.protobuf.UInt64Value": _F.TYPE_UINT64,
+    "google.protobuf.BoolValue": _F.TYPE_BOOL,
+    "google.protobuf.StringValue": _F.TYPE_STRING,
+    "google.protobuf.BytesValue": _F.TYPE_BYTES,
+}
+
+
+def _sub_message(field: FieldDescriptor, descriptor: Descriptor, value: Any) -> Message:
+    full_name = descriptor.full_name
+    wrapped = _WRAPPED_KIND.get(full_name)
+    if wrapped is not None:
+        probe = descriptor.fields_by_name["value"]
+        _scalar(probe, value)  # CEL typing of the primitive (message_from_cel is lenient)
+    elif full_name == "google.protobuf.Struct":
+        if not isinstance(value, dict) or isinstance(value, MessageValue):
+            raise _mismatch(field, "a map", value)
+        if not all(isinstance(key, str) for key in value):
+            raise BuildError(f"field {_where(field)}: a Struct's keys must be strings")
+    elif full_name.startswith("google.protobuf."):
+        pass  # Any, Value, ListValue, Timestamp, Duration: message_from_cel checks
+    elif not isinstance(value, MessageValue) or value.type_name != full_name:
+        raise _mismatch(field, full_name, value)
+    return message_from_cel(descriptor, value, _where(field))
+
+
+def _set(message: Message, field: FieldDescriptor, value: Any) -> None:
+    name = field.name
+    if is_map_field(field):
+        if not isinstance(value, dict) or isinstance(value, MessageValue):
+            raise _mismatch(field, "a map", value)
+        entry = message_type_of(field)
+        key_field, value_field = entry.fields_by_name["key"], entry.fields_by_name["value"]
+        target = getattr(message, name)
+        for key, item in value.items():
+            converted = _scalar(key_field, key)
+            if item is None and _is_message(value_field):
+                _null(value_field)
+                continue  # null values are left out (CEL: null means unset)
+            if _is_message(value_field):
+                target[converted].CopyFrom(
+                    _sub_message(value_field, message_type_of(value_field), item)
+                )
+            else:
+                target[converted] = _element(value_field, item)
+        return
+    if field.is_repeated:
+        if not isinstance(value, list):
+            raise _mismatch(field, "a list", value)
+        container = getattr(message, name)
+        for item in value:
+            if item is None and _is_message(field):
+                _null(field)
+                continue  # null elements are left out (CEL: null means unset)
+            if _is_message(field):
+                container.add().CopyFrom(_sub_message(field, message_type_of(field), item))
+            else:
+                container.append(_element(field, item))
+        return
+    if _is_message(field):
+        descriptor = message_type_of(field)
+        if value is None:
+            if descriptor.full_name == "google.protobuf.Value":
+                getattr(message, name).null_value = 0
+            return  # null: the field stays unset
+        getattr(message, name).CopyFrom(_sub_message(field, descriptor, value))
+        return
+    setattr(message, name, _element(field, value))
+
+
+def _null(field: FieldDescriptor) -> None:
+    """A null element of a repeated or map field: dropped, except where null is a value."""
+    if message_type_of(field).full_name == "google.protobuf.Value":
+        raise BuildError(f"field {_where(field)}: null elements are not supported here")
+
+
+def _element(field: FieldDescriptor, value: Any) -> Any:
+    if field.type == _F.TYPE_ENUM:
+        number = _scalar(field, value)
+        enum = enum_type_of(field)
+        if enum.is_closed and number not in enum.values_by_number:
+            raise BuildError(f"field {_where(field)}: {enum.full_name} has no value {number}")
+        return number
+    return _scalar(field, value)
