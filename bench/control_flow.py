@@ -15,9 +15,12 @@ import argparse
 import asyncio
 import gc
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import py_trees
 from btexec.server.cel_values import unpack_any
@@ -27,7 +30,10 @@ from btexec.server.store.memory import MemoryStore
 from btexec.v1 import behavior_tree_pb2 as bt
 from google.protobuf import any_pb2, wrappers_pb2
 
+from bench import results
+
 TARGET = 1.0
+TARGET_SMALL = 1.0  # at 100 nodes: the fixed per-operation cost dominates there
 
 
 class NoSkills:
@@ -135,6 +141,8 @@ async def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--store", choices=["memory", "sqlite"], default="memory")
+    parser.add_argument("--sizes", type=int, nargs="+", default=[100, 300, 1000, 3000, 10_000])
+    results.add_argument(parser)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
         print(f"store: {args.store}; median of {args.repeats} runs each")
@@ -144,13 +152,18 @@ async def main() -> None:
         )
         ratio = 0.0
         flat = []
-        for size in (100, 1000, 10_000):
+        rows = []
+        for size in args.sizes:
             store = make_store(args.store, Path(folder))
             ours, theirs, nodes, events = await measure(size, args.repeats, store)
             ratio = ours / theirs
             flat.append(ours)
+            rows.append({"nodes": nodes, "events": events, "us_per_node": ours, "py_trees": theirs})
             print(f"{nodes:>7} {events:>7} {ours:>15.2f} {theirs:>17.2f} {ratio:>6.2f}")
         print(f"per-node time 100 -> 10,000 nodes: x{flat[-1] / flat[0]:.2f} (flat is 1.0)")
+    results.write(args, "control_flow", {"store": args.store, "rows": rows})
+    small = rows[0]["us_per_node"] / rows[0]["py_trees"]
+    print(f"bench control_flow_small: ratio {small:.2f} (target {TARGET_SMALL})")
     print(f"bench control_flow: ratio {ratio:.2f} (target {TARGET})")
 
 

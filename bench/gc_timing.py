@@ -9,7 +9,7 @@ SIGUSR1 prints the window's figures and a census of the tracked objects (and so 
 
     .venv/bin/python bench/gc_timing.py serve --listen 127.0.0.1:0 ...
 
-`parse` reads that line back from a server's output (bench/load.py uses it).
+`parse` reads that line back from a server's output (bench/memory_load.py uses it).
 """
 
 from __future__ import annotations

@@ -25,9 +25,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from btexec.client import BT, connect
 from btexec.v1 import skill_pb2, skill_pb2_grpc
 
+from bench import results
 from tests.support.processes import executive_argv, skill_server_argv, started
 
-TARGET = 2.0
+TARGET = 1.3
 
 
 def raw_round_trip_ms(address: str, calls: int) -> float:
@@ -63,6 +64,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", type=int, default=500)
     parser.add_argument("--repeats", type=int, default=5)
+    results.add_argument(parser)
     args = parser.parse_args()
     with (
         started(skill_server_argv()) as skill_server,
@@ -79,6 +81,11 @@ def main() -> None:
     print(
         f"Sequence of {args.tasks} Tasks via the executive: {per_task:.3f} ms per Task "
         f"(median of {args.repeats} runs)"
+    )
+    results.write(
+        args,
+        "task_overhead",
+        {"raw_ms": baseline, "per_task_ms": per_task, "ratio": per_task / baseline},
     )
     print(f"bench task_overhead: ratio {per_task / baseline:.2f} (target {TARGET})")
 

@@ -1,0 +1,61 @@
+"""100 `sleep(0.1)` Tasks in one Parallel: are skill calls truly concurrent?
+
+Starts a real skill server (examples/skills/basic.py) and a real executive (SQLite
+record), then runs, through the client, a Parallel of --tasks Tasks each calling
+sleep(--sleep). Wall time per run (client side: create, start, wait) over the sleep is
+the ratio: 1.0 would be every call overlapping perfectly at no cost.
+
+    .venv/bin/python bench/parallel_skills.py [--tasks 100] [--sleep 0.1] [--repeats 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from btexec.client import BT, connect
+
+from bench import results
+from tests.support.processes import executive_argv, skill_server_argv, started
+
+TARGET = 1.2
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", type=int, default=100)
+    parser.add_argument("--sleep", type=float, default=0.1)
+    parser.add_argument("--repeats", type=int, default=7)
+    results.add_argument(parser)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as folder, started(skill_server_argv()) as skill_server:
+        argv = executive_argv(skill_server.address, extra=["--no-world"])
+        argv[argv.index(":memory:")] = str(Path(folder) / "record.db")
+        with started(argv) as executive:
+            solution = connect(executive.address)
+            skills = solution.skills
+            tree = BT.Parallel([skills.sleep(seconds=args.sleep) for _ in range(args.tasks)])
+            solution.executive.run(tree)  # warm up
+            times = []
+            for _ in range(args.repeats):
+                began = time.perf_counter()
+                solution.executive.run(tree)
+                times.append(time.perf_counter() - began)
+    wall = statistics.median(times)
+    ratio = wall / args.sleep
+    print(
+        f"Parallel of {args.tasks} sleep({args.sleep:g}) Tasks: {wall * 1e3:.1f} ms wall "
+        f"(median of {args.repeats}; min {min(times) * 1e3:.1f}, max {max(times) * 1e3:.1f})"
+    )
+    results.write(args, "parallel_skills", {"wall_ms": wall * 1e3, "ratio": ratio})
+    print(f"bench parallel_skills: ratio {ratio:.2f} (target {TARGET})")
+
+
+if __name__ == "__main__":
+    main()
