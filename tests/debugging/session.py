@@ -23,6 +23,8 @@ def compact(event: ex.NodeStateEvent) -> Event | None:
         state = ex.OperationState.Name(event.operation_state).removeprefix("OPERATION_STATE_")
         if event.operation_state in (ex.OPERATION_STATE_SUSPENDING, ex.OPERATION_STATE_SUSPENDED):
             return ("op", state, event.node_name, event.failure_message)
+        if event.operation_state == ex.OPERATION_STATE_CANCELING and event.failure_message:
+            return ("op", state, event.failure_message)  # why, e.g. a restart's end
         return ("op", state)
     if not event.new_state:
         return None  # a blackboard write
@@ -39,18 +41,31 @@ class Session:
         self.cell = cell
         self.name = cell.ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=tree)).name
         self._stream: Iterator[ex.NodeStateEvent] | None = None
+        self.executions: set[int] = set()  # the execution numbers of the events read
 
     def start(self, step_wise: bool = False) -> None:
         mode = ex.EXECUTION_MODE_STEP_WISE if step_wise else ex.EXECUTION_MODE_UNSPECIFIED
         self.cell.ops.StartOperation(ex.StartOperationRequest(name=self.name, execution_mode=mode))
         self._stream = iter(self.cell.ops.WatchOperation(ex.WatchOperationRequest(name=self.name)))
 
-    def restart(self, *nodes: tuple[str, int], keep_blackboard: bool = True) -> None:
-        """Start again from the nodes (recovery_nodes), following the new execution."""
+    def restart(
+        self, *nodes: tuple[str, int], keep_blackboard: bool = True, follow: bool = True
+    ) -> ex.RunMetadata:
+        """Start again from the nodes (recovery_nodes); the answer's metadata. With follow,
+        the stream follows the new execution; without, the one it followed goes on (a
+        suspended execution's end, when restarting from SUSPENDED)."""
         request = ex.StartOperationRequest(name=self.name, keep_blackboard=keep_blackboard)
         for tree_id, node_id in nodes:
             request.recovery_nodes.add(tree_id=tree_id, node_id=node_id)
-        self.cell.ops.StartOperation(request)
+        answer = self.cell.ops.StartOperation(request)
+        if follow:
+            self.follow()
+        metadata = ex.RunMetadata()
+        answer.metadata.Unpack(metadata)
+        return metadata
+
+    def follow(self) -> None:
+        """Watch the current execution from its first event."""
         self._stream = iter(self.cell.ops.WatchOperation(ex.WatchOperationRequest(name=self.name)))
 
     def until_stop(self) -> list[Event]:
@@ -62,6 +77,7 @@ class Session:
             if item is None:
                 continue
             seen.append(item)
+            self.executions.add(event.execution)
             if event.operation_state == ex.OPERATION_STATE_SUSPENDED or (
                 event.operation_state in TERMINAL
             ):

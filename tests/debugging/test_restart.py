@@ -146,7 +146,6 @@ def test_bad_restarts_are_refused_naming_what_is_wrong(cell: Cell) -> None:
     session.add_breakpoint(tree_id, 3, bt.BREAKPOINT_TYPE_BEFORE)  # stop at 'left'
     session.start()
     assert session.until_stop()[-1] == ("op", "SUSPENDED", "left", "breakpoint BEFORE")
-    refused(grpc.StatusCode.FAILED_PRECONDITION, "is SUSPENDED; a restart from nodes", (tree_id, 1))
     cell.ops.DeleteAllBreakpoints(ex.DeleteAllBreakpointsRequest(name=session.name))
     session.resume()
     assert session.until_stop()[-1] == ("op", "SUCCEEDED")
@@ -166,3 +165,96 @@ def test_bad_restarts_are_refused_naming_what_is_wrong(cell: Cell) -> None:
     assert events[-1] == ("op", "SUCCEEDED")
     assert ("l1", "SUCCEEDED") in events and ("l1", "RUNNING") not in events
     assert ("l2", "RUNNING") in events and ("r1", "RUNNING") in events
+
+
+def test_restart_from_a_suspended_operation_ends_that_execution_then_runs_from_the_node(
+    cell: Cell,
+) -> None:
+    ids = Counter()
+    c = task(ids, "noop", name="C")  # node 1; A is 2, B 3, the Sequence 4
+    c.decorators.breakpoint = bt.BREAKPOINT_TYPE_BEFORE
+    root = seq(
+        ids,
+        task(ids, "echo", echo("from A"), key="a_result", name="A"),
+        task(ids, "echo", assign={"text": '"B saw " + a_result.text'}, key="b_result", name="B"),
+        c,
+        name="root",
+    )
+    session = Session(cell, tree(root))
+    session.start()
+    assert session.until_stop()[-3:] == [
+        ("B", "SUCCEEDED"),
+        ("C", "SELECTED"),
+        ("op", "SUSPENDED", "C", "breakpoint BEFORE"),
+    ]
+    tree_id = session.metadata().behavior_tree.tree_id
+    # A bad restart leaves the suspension as it was.
+    with pytest.raises(grpc.RpcError) as refused:
+        session.restart(("elsewhere", 2), follow=False)
+    assert refused.value.code() == grpc.StatusCode.INVALID_ARGUMENT
+    assert session.metadata().state == ex.OPERATION_STATE_SUSPENDED
+    answer = session.restart((tree_id, 3), follow=False)  # back to B, from the breakpoint at C
+    assert answer.execution == 2  # answered once the next execution started
+    assert answer.state in (
+        ex.OPERATION_STATE_RUNNING,
+        ex.OPERATION_STATE_SUSPENDING,
+        ex.OPERATION_STATE_SUSPENDED,
+    )
+    session.executions.clear()
+    assert session.until_stop() == [  # the stream that followed execution 1: its end
+        ("op", "CANCELING", f"ended for a restart from recovery_nodes {tree_id}:3"),
+        ("root", "CANCELING"),
+        ("C", "CANCELING"),  # held at its breakpoint
+        ("C", "CANCELED"),
+        ("root", "CANCELED"),
+        ("op", "CANCELED"),
+    ]
+    assert session.executions == {1}
+    session.executions.clear()
+    session.follow()
+    assert session.until_stop() == [
+        ("op", "RUNNING"),
+        ("root", "SELECTED"),
+        ("root", "RUNNING"),
+        ("A", "SELECTED"),
+        ("A", "SUCCEEDED"),  # done before B: not run
+        ("B", "SELECTED"),
+        ("B", "RUNNING"),
+        ("B", "SUCCEEDED"),
+        ("C", "SELECTED"),
+        ("op", "SUSPENDED", "C", "breakpoint BEFORE"),  # its decorator stops it again
+    ]
+    session.resume()
+    assert session.until_stop() == [
+        ("op", "RUNNING"),
+        ("C", "RUNNING"),
+        ("C", "SUCCEEDED"),
+        ("root", "SUCCEEDED"),
+        ("op", "SUCCEEDED"),
+    ]
+    assert session.executions == {2}
+    result = basic_pb2.EchoResult()
+    _value(cell, session, "b_result").value.Unpack(result)
+    assert result.text == "B saw from A"  # B read A's result from the kept blackboard
+    metadata = session.metadata()
+    assert (metadata.state, metadata.execution) == (ex.OPERATION_STATE_SUCCEEDED, 2)
+
+
+def test_restart_from_a_suspending_operation_is_refused_naming_the_state(cell: Cell) -> None:
+    ids = Counter()
+    slow = task(ids, "sleep", basic_pb2.SleepParams(seconds=30), name="slow")
+    session = Session(cell, tree(seq(ids, slow, task(ids, "noop", name="after"), name="root")))
+    session.start()
+    session.until("slow", "RUNNING")
+    cell.ops.SuspendOperation(ex.SuspendOperationRequest(name=session.name))
+    assert session.until("op", "SUSPENDING")[-1] == ("op", "SUSPENDING", "", "")
+    tree_id = session.metadata().behavior_tree.tree_id
+    with pytest.raises(grpc.RpcError) as refused:
+        session.restart((tree_id, 3), follow=False)
+    assert refused.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+    assert "is SUSPENDING; a restart from nodes needs a FAILED, CANCELED" in str(
+        refused.value.details()
+    )
+    assert "wait for its in-flight skill calls to end" in str(refused.value.details())
+    cell.ops.CancelOperation(ex.CancelOperationRequest(name=session.name))
+    assert session.until_stop()[-1] == ("op", "CANCELED")

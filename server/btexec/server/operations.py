@@ -99,6 +99,9 @@ class Operation:
         self.record_lost = ""  # why even the end of a failed record could not be written
         self.debug = Debugger(compiled)  # breakpoints, steps, disabled nodes (debugging.py)
         self.creator = ""  # the principal that created it (security/ownership.py)
+        # A SUSPENDED execution being ended for a restart from nodes (debug_service.py):
+        # answers wait for the next execution to have started, so none tells the gap.
+        self.turning: asyncio.Future[None] | None = None
 
     @property
     def finished(self) -> bool:
@@ -268,6 +271,8 @@ class OperationManager:
         cannot be recorded either, the answer is DATA_LOSS rather than a state the record
         does not hold.
         """
+        while operation.turning is not None:  # a restart from SUSPENDED under way
+            await asyncio.shield(operation.turning)
         for _ in range(2):
             view = operation.record(with_states)
             if await self._durable(operation, view.last_sequence, operation.rows_queued):
@@ -455,7 +460,8 @@ class OperationManager:
             cause = context.suspend_cause if state != OP_RUNNING else None
             self._set_state(operation, state, cause)
 
-    def cancel(self, operation_id: str) -> Operation:
+    def cancel(self, operation_id: str, why: str = "") -> Operation:
+        """Cancel; `why` goes in the CANCELING event's failure_message (a restart's end)."""
         operation = self.get(operation_id)
         if operation.state not in ACTIVE:
             raise OperationError(
@@ -466,7 +472,7 @@ class OperationManager:
             )
         if operation.state == OP_CANCELING:
             return operation
-        self._set_state(operation, OP_CANCELING)
+        self._set_state(operation, OP_CANCELING, ("", 0, "", why) if why else None)
         assert operation.context is not None and operation.task is not None
         for runtime in operation.compiled.nodes():
             if runtime.state == RUNNING:

@@ -3,12 +3,16 @@ service stays one gRPC servicer while this concern lives apart (debugging.py has
 
 from __future__ import annotations
 
+import asyncio
+import logging
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any, TypeAlias, TypeVar
 
 from btexec.server.debugging import DebugError
 from btexec.server.operations import (
     ACTIVE,
+    SUSPENDED,
+    SUSPENDING,
     ErrorKind,
     Operation,
     OperationError,
@@ -26,6 +30,7 @@ if TYPE_CHECKING:
 
     Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 
+log = logging.getLogger(__name__)
 T = TypeVar("T")
 KINDS = {
     "invalid": ErrorKind.INVALID,
@@ -61,12 +66,18 @@ def start_with(
 
     def start(ident: str) -> Operation:
         operation = manager.get(ident)
+        if operation.state == SUSPENDED and points:
+            return restart_suspended(manager, operation, points, step_wise, request)
         if operation.state in ACTIVE and points:
             raise OperationError(
                 ErrorKind.PRECONDITION,
                 f"operation '{ident}' is {state_name(operation.state)}; a restart from nodes "
-                "needs a finished operation: cancel it first (its node states stay), then "
-                "restart",
+                "needs a FAILED, CANCELED, SUCCEEDED or SUSPENDED operation"
+                + (
+                    " (SUSPENDING: wait for its in-flight skill calls to end)"
+                    if operation.state == SUSPENDING
+                    else ""
+                ),
             )
         if operation.state in ACTIVE:
             return manager.start(ident, request.rerun, step_wise)  # refused, naming the state
@@ -83,6 +94,42 @@ def start_with(
         return manager.start(ident, True, step_wise, request.keep_blackboard)
 
     return start
+
+
+def restart_suspended(
+    manager: OperationManager,
+    operation: Operation,
+    points: list[tuple[str, int]],
+    step_wise: bool,
+    request: ex.StartOperationRequest,
+) -> Operation:
+    """A restart from nodes of a SUSPENDED operation: the nodes are checked and the restart
+    planned first (bad input leaves the suspension as it was); then the suspended execution
+    is cancelled, as CancelOperation would (no skill call is in flight while SUSPENDED, so
+    only the held nodes and their running ancestors end CANCELED; the CANCELING event says
+    why), and once it has ended, with its blackboard saved, the next execution starts from
+    the nodes. Each execution keeps its own number in the record. Answers about the
+    operation wait meanwhile (Operation.turning), so StartOperation answers RUNNING."""
+    history = [r for r in operation.log.records if r.execution == operation.execution]
+    debugged(operation, lambda: operation.debug.plan_restart(points, history))
+    old = operation.context
+    assert old is not None
+    old.debugger = None  # the ending execution's nodes pass no breakpoint on their way out
+    where = ", ".join(f"{tree_id}:{node_id}" for tree_id, node_id in points)
+    manager.cancel(operation.id, f"ended for a restart from recovery_nodes {where}")
+
+    async def turn() -> None:
+        try:
+            await operation.done.wait()
+            manager.start(operation.id, True, step_wise, request.keep_blackboard)
+        except OperationError as error:  # the record broke meanwhile: it says so itself
+            log.warning("restart of %s did not start: %s", operation.name, error.message)
+            operation.debug.clear_restart()
+        finally:
+            operation.turning = None
+
+    operation.turning = asyncio.ensure_future(turn())
+    return operation
 
 
 def resume_with(
