@@ -6,14 +6,17 @@ with grpc_tools.protoc into a temporary folder.
 
 Run ``.venv/bin/python -m tests.cel.conformance`` for the per-file table.
 
+Only ``check_only`` cases (type deduction: btexec has no type checker), cases with
+``disable_macros`` and unknown-set results are skipped; message types in expressions resolve
+through btexec's type provider (``btexec.server.cel.types``) against the cel-spec protos.
+
 Rules: a test's ``expr`` is evaluated with its ``bindings`` and ``container``; the result is
 compared with ``value`` / ``typed_result.result`` (default ``true``) by type and value (int and
 uint differ, NaN equals NaN, maps ignore order, times compare at microseconds). For
-``eval_error`` / ``any_eval_errors`` any error counts (messages are not normative). Skipped,
-and counted apart: ``check_only`` tests, tests with ``disable_macros``, unknown-set results,
-and tests needing protobuf message *types* in expressions (TestAllTypes literals, enums by
-name): celpy has no type provider. Bindings holding messages are converted with
-``cel_values.message_to_cel`` for both engines, so the comparison isolates the engine.
+``eval_error`` / ``any_eval_errors`` any error counts (messages are not normative). Enum
+values are expected as ints (btexec's enums are CEL's "legacy" ones). Bindings holding
+messages are converted with ``cel_values.message_to_cel`` for both engines. Bare celpy runs
+the same cases, for comparison (it has no type provider, so it fails the message ones).
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import datetime
 import importlib
 import importlib.util
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -207,13 +211,22 @@ def _value_to_cel(value: Any) -> Any:
     raise _Unsupported(kind)
 
 
+_QUESTION_ESCAPE = re.compile(r"(?<!\\)((?:\\\\)*)\\\?")
+
+
+def _c_escapes(text: str) -> str:
+    """``\\?`` is C's escape for ``?``; Python's text_format keeps the backslash (protoc, which
+    wrote the data's expectations, does not)."""
+    return _QUESTION_ESCAPE.sub(r"\1?", text)
+
+
 def load_cases(names: list[str] | None = None) -> Iterator[Case]:
     simple = load_protos()
     for name in names or FILES:
         parsed = simple.SimpleTestFile()
         with warnings.catch_warnings():  # protobuf's unescaping warns about the data's '\?'
             warnings.simplefilter("ignore", DeprecationWarning)
-            text_format.Parse((DATA / f"{name}.textproto").read_text(), parsed)
+            text_format.Parse(_c_escapes((DATA / f"{name}.textproto").read_text()), parsed)
         for section in parsed.section:
             for test in section.test:
                 yield _case(name, section.name, test)
@@ -332,21 +345,35 @@ def run(engine: Engine, cases: list[Case]) -> dict[str, FileResult]:
     return results
 
 
+def totals(results: dict[str, FileResult]) -> tuple[int, int, int]:
+    """(passed, run, skipped) over all files."""
+    values = list(results.values())
+    return (
+        sum(r.passed for r in values),
+        sum(r.run for r in values),
+        sum(r.skipped for r in values),
+    )
+
+
 def table(bare: dict[str, FileResult], wrapped: dict[str, FileResult]) -> str:
+    """Per file: tests, skipped, bare celpy's and btexec's passed/run; then the totals."""
     lines = [f"{'file':<16}{'tests':>6}{'skip':>6}{'bare celpy':>14}{'btexec':>12}"]
-    total_bare = total_wrapped = total_run = 0
     for name in FILES:
         b, w = bare.get(name, FileResult()), wrapped.get(name, FileResult())
         lines.append(
-            f"{name:<16}{b.run + b.skipped:>6}{b.skipped:>6}"
+            f"{name:<16}{w.run + w.skipped:>6}{w.skipped:>6}"
             f"{f'{b.passed}/{b.run}':>14}{f'{w.passed}/{w.run}':>12}"
         )
-        total_bare += b.passed
-        total_wrapped += w.passed
-        total_run += w.run
+    bare_passed, _, _ = totals(bare)
+    passed, run, skipped = totals(wrapped)
     lines.append(
-        f"{'total':<16}{'':>6}{'':>6}{f'{total_bare}/{total_run}':>14}"
-        f"{f'{total_wrapped}/{total_run}':>12}"
+        f"{'total':<16}{run + skipped:>6}{skipped:>6}{f'{bare_passed}/{run}':>14}"
+        f"{f'{passed}/{run}':>12}"
+    )
+    share, bare_share = 100 * passed / max(run, 1), 100 * bare_passed / max(run, 1)
+    lines.append(
+        f"btexec: {passed}/{run} passing ({share:.1f} %), {skipped} skipped; "
+        f"bare celpy: {bare_passed}/{run} ({bare_share:.1f} %)"
     )
     return "\n".join(lines)
 

@@ -172,10 +172,31 @@ def _convert_message(msg: Message, resolve_any: ResolveAny | None) -> Any:
     for field, value in msg.ListFields():
         try:
             name, convert = plan[field.number]
-        except KeyError:  # an extension: not addressable from CEL by name here
-            continue
+        except KeyError:  # an extension: CEL names it by its full name (msg.`pkg.ext`)
+            name, convert = _extension_plan(field)
         fields[name] = convert(value, resolve_any)
     return MessageValue(descriptor, fields)
+
+
+_EXTENSION_PLANS: dict[FieldDescriptor, _FieldPlan] = {}
+
+
+def _extension_plan(field: FieldDescriptor) -> _FieldPlan:
+    plan = _EXTENSION_PLANS.get(field)
+    if plan is None:
+        plan = _EXTENSION_PLANS[field] = (_string(field.full_name), _field_converter(field))
+    return plan
+
+
+def _extension(descriptor: Descriptor, name: str) -> FieldDescriptor | None:
+    """The extension of ``descriptor`` whose full name is ``name``, or None."""
+    if "." not in name:
+        return None
+    try:
+        field = descriptor.file.pool.FindExtensionByName(name)
+    except KeyError:
+        return None
+    return field if field.containing_type is descriptor else None
 
 
 def _plan_for(descriptor: Descriptor) -> dict[int, _FieldPlan]:
@@ -325,7 +346,9 @@ def field_default(descriptor: Descriptor, name: str) -> Any:
         return cache[name]
     except KeyError:
         pass
-    field = descriptor.fields_by_name[name]  # KeyError: no such field
+    field = descriptor.fields_by_name.get(name) or _extension(descriptor, name)
+    if field is None:
+        raise KeyError(name)
     value = _default_for(field)
     if not isinstance(value, list | dict):  # lists and maps are made fresh for every read
         cache[name] = value
@@ -333,8 +356,8 @@ def field_default(descriptor: Descriptor, name: str) -> Any:
 
 
 def has_field(descriptor: Descriptor, name: str) -> bool:
-    """Whether ``descriptor`` declares a field ``name``."""
-    return name in descriptor.fields_by_name
+    """Whether ``descriptor`` declares a field ``name`` (an extension: by its full name)."""
+    return name in descriptor.fields_by_name or _extension(descriptor, name) is not None
 
 
 def _default_for(field: FieldDescriptor) -> Any:

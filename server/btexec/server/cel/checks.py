@@ -8,6 +8,7 @@ import lark
 from btexec.server.cel.errors import CelCompileError
 from btexec.server.cel.functions import _FUNCTIONS
 from btexec.server.cel.tree import Tree, _unwrap, _where, subtrees
+from btexec.server.cel.types import qualified_name, resolve_enum
 from celpy.evaluation import base_functions
 
 _MACROS = {"has", "dyn"}
@@ -39,8 +40,10 @@ def _is_variable(tree: Any) -> bool:
     )
 
 
-def _check(root: Tree) -> None:
-    """Static checks celpy leaves to run time: function names, macro shapes."""
+def _check(root: Tree, container: str | None = None) -> None:
+    """Static checks celpy leaves to run time: function names, macro shapes.
+
+    An enum type's name is a function too (``pkg.Enum(2)``, ``pkg.Enum('NAME')``)."""
     for node in subtrees(root):
         if node.data in ("ident_arg", "dot_ident_arg"):
             token: Any = node.children[0]
@@ -52,7 +55,9 @@ def _check(root: Tree) -> None:
                         f"has() takes one field selection such as has(msg.field){_where(token)}"
                     )
             elif name not in _MACROS and name not in _KNOWN_FUNCTIONS:
-                raise CelCompileError(f"unknown function {name!r}{_where(token)}")
+                prefix = "." if node.data == "dot_ident_arg" else ""
+                if resolve_enum(container, prefix + name) is None:
+                    raise CelCompileError(f"unknown function {name!r}{_where(token)}")
         elif node.data == "member_dot_arg":
             token = node.children[1]
             name = token.value
@@ -79,4 +84,6 @@ def _check(root: Tree) -> None:
                         f"the two variables of {name}() must differ{_where(token)}"
                     )
             elif name not in _KNOWN_FUNCTIONS and name != "min":
-                raise CelCompileError(f"unknown function {name!r}{_where(token)}")
+                target = qualified_name(node.children[0])
+                if target is None or resolve_enum(container, f"{target}.{name}") is None:
+                    raise CelCompileError(f"unknown function {name!r}{_where(token)}")

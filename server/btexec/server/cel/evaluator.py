@@ -13,16 +13,18 @@ from btexec.server.cel.functions import (
     _FUNCTIONS,
     _SYMBOLS,
     _TRUE,
+    CALLS,
     _map_get,
     _tn,
-    type_of,
 )
 from btexec.server.cel.limits import MAX_COMPREHENSION_STEPS
 from btexec.server.cel.tree import Tree, _unwrap
 from btexec.server.cel.types import (
     BuildError,
     build,
+    enum_value,
     qualified_name,
+    resolve_enum,
     resolve_enum_constant,
     resolve_message,
 )
@@ -329,7 +331,33 @@ class _Evaluator(Evaluator):
                 return self._comprehend2(name, children[0], first, second, args[2:])
         if name == "min" and len(children) == 2:
             return self._min(children[0], tree)
+        if name not in self.activation.functions:
+            target = qualified_name(children[0])
+            enum = (
+                None
+                if target is None
+                else resolve_enum(self.activation.package, f"{target}.{name}")
+            )
+            if enum is not None:
+                return self._enum_call(enum, children[2] if len(children) == 3 else None, tree)
         return super().member_dot_arg(tree)
+
+    def _enum_call(self, enum: Any, exprlist: Any, tree: Tree) -> Any:
+        """``pkg.Enum(2)``, ``pkg.Enum('NAME')``: the enum constant's int."""
+        return self._enum_args(enum, self.visit(exprlist) if exprlist is not None else [])
+
+    def _enum_args(self, enum: Any, args: Any) -> Any:
+        if isinstance(args, CELEvalError):
+            return args
+        args = list(args or [])
+        if len(args) != 1:
+            return CELEvalError(f"{enum.full_name}() takes one argument")
+        if isinstance(args[0], CELEvalError):
+            return args[0]
+        try:
+            return enum_value(enum, args[0])
+        except BuildError as ex:
+            return CELEvalError(str(ex))
 
     def _comprehend2(
         self, name: str, target_tree: Tree, first: Any, second: Any, bodies: list[Tree]
@@ -621,11 +649,13 @@ class _Evaluator(Evaluator):
         name = name_token.value
         function = self.activation.functions.get(name)
         if function is None:
+            enum = resolve_enum(self.activation.package, name)
+            if enum is not None:
+                return self._enum_args(enum, exprlist)
             return CELEvalError(f"unknown function {name!r}", KeyError, (name,), token=name_token)
         if isinstance(exprlist, CELEvalError):
             return exprlist
-        if name == "type":  # celpy's TypeType does not know message types
-            function = type_of
+        function = CALLS.get(name, function)  # type(), int(): btexec's, not the type class
         return self._call(function, name, list(exprlist or []), name_token)
 
     def method_eval(self, object: Any, method_ident: Any, exprlist: Any = None) -> Any:

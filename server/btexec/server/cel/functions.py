@@ -212,6 +212,10 @@ def _arithmetic(compute: Callable[[Any, Any], Any], symbol: str) -> Callable[[An
             # Python would repeat a string or list ('x' * n) or format a string ('%s' % x).
             return CELEvalError(f"no such overload: {_tn(a)} {symbol} {_tn(b)}")
         result = compute(a, b)
+        if isinstance(a, datetime.datetime) and isinstance(result, datetime.timedelta):
+            nanos = (result.days * 86_400 + result.seconds) * 10**9 + result.microseconds * 1000
+            if not -(2**63) <= nanos < 2**63:  # as cel-go: a time difference is int64 nanos
+                return CELEvalError(f"duration out of range: {_tn(a)} {symbol} {_tn(b)}")
         if isinstance(result, datetime.timedelta) and not (
             -_MAX_DURATION_SECONDS <= result.days * 86_400 + result.seconds <= _MAX_DURATION_SECONDS
         ):
@@ -378,6 +382,13 @@ def _get_milliseconds(value: Any, *args: Any) -> Any:
 _FUNCTIONS["getMilliseconds"] = _get_milliseconds
 
 
+def int_of(value: Any) -> Any:
+    """int(): a double outside int64 is a range error (celpy 0.5.0 lets -2**63 through)."""
+    if isinstance(value, float) and not (-(2.0**63) < float(value) < 2.0**63):
+        return CELEvalError(f"int() out of range: {float(value)}")
+    return celtypes.IntType(value)
+
+
 def type_of(value: Any) -> Any:
     """type(): a message's type is its message type value, not celpy's generic map type."""
     if isinstance(value, MessageValue):
@@ -401,3 +412,8 @@ _SYMBOLS = {
     "unary_not": ("!_", "!"),
     "unary_neg": ("-_", "-"),
 }
+
+
+# Calls whose name is also a type value (``int``, ``type``): the name alone stays celpy's type
+# class, a call goes to btexec's function.
+CALLS: dict[str, Callable[[Any], Any]] = {"type": type_of, "int": int_of}

@@ -19,6 +19,7 @@ from btexec.server.cel.expressions import Expression, _Compiled, _Constant, _Key
 from btexec.server.cel.limits import MAX_EXPRESSION_LENGTH, MAX_NESTING_DEPTH
 from btexec.server.cel.literals import _literals
 from btexec.server.cel.pacing import collector_paused, paced
+from btexec.server.cel.quoted import restore, unquote
 from btexec.server.cel.tree import Tree, _compact, _depth, subtrees
 from celpy import celtypes
 from celpy.celparser import CELParseError, CELParser
@@ -123,7 +124,12 @@ def _compile(
     with _LOCK:  # never held across a pause: sliced compiles share the loop's thread
         environment = _environment(container)
     try:
-        ast = _parse(environment, text)
+        source, quoted = unquote(text)
+        ast = _parse(environment, source)
+        if quoted:
+            restore(ast, quoted)
+    except CelCompileError as ex:
+        raise CelCompileError(ex.message, text) from None
     except CELParseError as ex:
         raise CelCompileError(_syntax_message(ex), text) from None
     except (lark.exceptions.LarkError, RecursionError) as ex:
@@ -136,7 +142,7 @@ def _compile(
                 f"expression nests too deeply ({compacted} levels, limit {MAX_NESTING_DEPTH})"
             )
         if check:
-            _check(ast)
+            _check(ast, container)
         literals = _literals(ast)
     except CelCompileError as ex:
         raise CelCompileError(ex.message, text) from None

@@ -33,8 +33,8 @@ from btexec.server.cel_values import (
     message_type_of,
 )
 from celpy import celtypes
-from google.protobuf import descriptor_pool, message_factory
-from google.protobuf.descriptor import Descriptor, FieldDescriptor
+from google.protobuf import descriptor_pool, json_format, message_factory, struct_pb2
+from google.protobuf.descriptor import Descriptor, EnumDescriptor, FieldDescriptor
 from google.protobuf.message import Message
 
 _F = FieldDescriptor
@@ -139,6 +139,37 @@ def resolve_enum_constant(container: str | None, name: str) -> Any:
     return found
 
 
+def resolve_enum(container: str | None, name: str) -> EnumDescriptor | None:
+    """The enum type ``name`` names in ``container``, or None."""
+    key = (container, name, "enum type")
+    found = _RESOLVED.get(key, _MISS)
+    if found is _MISS:
+        found = None
+        pool = descriptor_pool.Default()
+        for candidate in _candidates(container, name):
+            try:
+                found = pool.FindEnumTypeByName(candidate)
+                break
+            except KeyError:
+                continue
+        _RESOLVED[key] = found
+    return found  # type: ignore[no-any-return]
+
+
+def enum_value(enum: EnumDescriptor, value: Any) -> Any:
+    """``pkg.Enum(2)`` or ``pkg.Enum('NAME')``: the constant's int; raises :class:`BuildError`."""
+    if isinstance(value, str):
+        named = enum.values_by_name.get(str(value))
+        if named is None:
+            raise BuildError(f"{enum.full_name} has no value named {str(value)!r}")
+        return celtypes.IntType(named.number)
+    if isinstance(value, int) and not isinstance(value, celtypes.BoolType | bool):
+        if not -(2**31) <= int(value) < 2**31:
+            raise BuildError(f"{enum.full_name}({int(value)}): out of range for an enum")
+        return celtypes.IntType(int(value))
+    raise BuildError(f"no such overload: {enum.full_name}({cel_type_name(value)})")
+
+
 # ----------------------------------------------------------------------------- building
 
 
@@ -206,30 +237,36 @@ def _is_message(field: FieldDescriptor) -> bool:
     return field.type in (_F.TYPE_MESSAGE, _F.TYPE_GROUP)
 
 
-_WRAPPED_KIND = {
-    "google.protobuf.DoubleValue": _F.TYPE_DOUBLE,
-    "google.protobuf.FloatValue": _F.TYPE_FLOAT,
-    "google.protobuf.Int32Value": _F.TYPE_INT32,
-    "google.protobuf.Int64Value": _F.TYPE_INT64,
-    "google.protobuf.UInt32Value": _F.TYPE_UINT32,
-    "google.protobuf.UInt64Value": _F.TYPE_UINT64,
-    "google.protobuf.BoolValue": _F.TYPE_BOOL,
-    "google.protobuf.StringValue": _F.TYPE_STRING,
-    "google.protobuf.BytesValue": _F.TYPE_BYTES,
-}
+_WRAPPERS = frozenset(
+    {
+        "google.protobuf.DoubleValue",
+        "google.protobuf.FloatValue",
+        "google.protobuf.Int32Value",
+        "google.protobuf.Int64Value",
+        "google.protobuf.UInt32Value",
+        "google.protobuf.UInt64Value",
+        "google.protobuf.BoolValue",
+        "google.protobuf.StringValue",
+        "google.protobuf.BytesValue",
+    }
+)
 
 
 def _sub_message(field: FieldDescriptor, descriptor: Descriptor, value: Any) -> Message:
     full_name = descriptor.full_name
-    wrapped = _WRAPPED_KIND.get(full_name)
-    if wrapped is not None:
-        probe = descriptor.fields_by_name["value"]
-        _scalar(probe, value)  # CEL typing of the primitive (message_from_cel is lenient)
+    if full_name in _WRAPPERS:  # CEL typing of the primitive (message_from_cel is lenient)
+        wrapper = message_factory.GetMessageClass(descriptor)()
+        wrapper.value = _scalar(descriptor.fields_by_name["value"], value)  # type: ignore[attr-defined]
+        return wrapper
     elif full_name == "google.protobuf.Struct":
         if not isinstance(value, dict) or isinstance(value, MessageValue):
             raise _mismatch(field, "a map", value)
         if not all(isinstance(key, str) for key in value):
             raise BuildError(f"field {_where(field)}: a Struct's keys must be strings")
+    elif full_name == "google.protobuf.Value" and isinstance(value, MessageValue):
+        # A message in a JSON value: protobuf's JSON mapping (a FieldMask is "a,b").
+        inner = message_from_cel(value.descriptor, value, _where(field))
+        return json_format.ParseDict(json_format.MessageToDict(inner), struct_pb2.Value())
     elif full_name.startswith("google.protobuf."):
         pass  # Any, Value, ListValue, Timestamp, Duration: message_from_cel checks
     elif not isinstance(value, MessageValue) or value.type_name != full_name:
@@ -247,9 +284,8 @@ def _set(message: Message, field: FieldDescriptor, value: Any) -> None:
         target = getattr(message, name)
         for key, item in value.items():
             converted = _scalar(key_field, key)
-            if item is None and _is_message(value_field):
-                _null(value_field)
-                continue  # null values are left out (CEL: null means unset)
+            if item is None and _is_message(value_field) and _null(value_field):
+                continue
             if _is_message(value_field):
                 target[converted].CopyFrom(
                     _sub_message(value_field, message_type_of(value_field), item)
@@ -262,9 +298,8 @@ def _set(message: Message, field: FieldDescriptor, value: Any) -> None:
             raise _mismatch(field, "a list", value)
         container = getattr(message, name)
         for item in value:
-            if item is None and _is_message(field):
-                _null(field)
-                continue  # null elements are left out (CEL: null means unset)
+            if item is None and _is_message(field) and _null(field):
+                continue
             if _is_message(field):
                 container.add().CopyFrom(_sub_message(field, message_type_of(field), item))
             else:
@@ -272,19 +307,27 @@ def _set(message: Message, field: FieldDescriptor, value: Any) -> None:
         return
     if _is_message(field):
         descriptor = message_type_of(field)
-        if value is None:
-            if descriptor.full_name == "google.protobuf.Value":
-                getattr(message, name).null_value = 0
+        if value is None and _null(field):
             return  # null: the field stays unset
         getattr(message, name).CopyFrom(_sub_message(field, descriptor, value))
         return
     setattr(message, name, _element(field, value))
 
 
-def _null(field: FieldDescriptor) -> None:
-    """A null element of a repeated or map field: dropped, except where null is a value."""
-    if message_type_of(field).full_name == "google.protobuf.Value":
-        raise BuildError(f"field {_where(field)}: null elements are not supported here")
+_NULL_IS_A_VALUE = frozenset({"google.protobuf.Value", "google.protobuf.Any"})
+_NEVER_NULL = frozenset({"google.protobuf.Struct", "google.protobuf.ListValue"})
+
+
+def _null(field: FieldDescriptor) -> bool:
+    """Whether a null for message ``field`` is left out (unset); raises where it cannot be.
+
+    CEL: null unsets a message field and drops a list or map element, except that a Value or
+    Any holds it (as the JSON null) and a Struct or ListValue cannot be null.
+    """
+    full_name = message_type_of(field).full_name
+    if full_name in _NEVER_NULL:
+        raise BuildError(f"field {_where(field)}: a {full_name} cannot be null")
+    return full_name not in _NULL_IS_A_VALUE
 
 
 def _element(field: FieldDescriptor, value: Any) -> Any:
