@@ -92,3 +92,50 @@ def test_restart_from_a_failed_node_keeps_the_blackboard(solution: Solution) -> 
     (done,) = operation.update().find_nodes("first")
     assert done.failure_message == "counted as done: before the restart node"
     assert operation.metadata.execution == 2
+
+
+def test_executive_run_restarts_an_operation_from_start_node(solution: Solution) -> None:
+    skills, executive = solution.skills, solution.executive
+    said = skills.echo(text="kept")
+    first = BT.Task(said, name="first")
+    flaky = BT.Task(skills.fail_n_times(n=1, tag="client-run-restart"), name="flaky")
+    tree = BT.Sequence([first, flaky, BT.Task(skills.noop(), name="z")])
+    with pytest.raises(InvalidRequest, match="pass the operation"):
+        executive.run(tree, start_node="flaky")  # a new tree has nothing to restart
+    with pytest.raises(ExecutionFailed):
+        executive.run(tree)
+    operation = executive.operation
+    again = executive.run(operation, start_node="flaky", timeout=30)
+    assert again is operation and again.state is OperationState.SUCCEEDED
+    assert operation.metadata.execution == 2
+    (done,) = operation.update().find_nodes("first")
+    assert done.failure_message == "counted as done: before the restart node"
+    assert said.result is not None
+    assert operation.get_value(said.result).text == "kept"  # kept by default for a restart
+    # None: the latest operation; recover_from_nodes is Flowstate's name for the same.
+    assert executive.run(None, recover_from_nodes=["z"], timeout=30) is operation
+    assert operation.metadata.execution == 3
+    with pytest.raises(InvalidRequest, match="not both"):
+        executive.run(operation, start_node="z", recover_from_nodes=["z"])
+    # Neither: from the top, the blackboard cleared (kept only when asked).
+    assert executive.run(operation, timeout=30).state is OperationState.SUCCEEDED
+    assert operation.metadata.execution == 4
+    assert not [n for n in operation.find_nodes("first") if n.failure_message]
+
+
+def test_executive_run_restarts_a_suspended_operation(solution: Solution) -> None:
+    skills, executive = solution.skills, solution.executive
+    last = BT.Task(skills.noop(), name="last")
+    last.set_breakpoint(BT.BreakpointType.BEFORE)
+    one, two = BT.Task(skills.noop(), name="one"), BT.Task(skills.noop(), name="two")
+    tree = BT.Sequence([one, two, last])
+    operation = executive.run(tree, timeout=30)
+    assert operation.state is OperationState.SUSPENDED  # at 'last'
+    executive.run(operation, start_node="two", timeout=30)  # ends execution 1, runs from 'two'
+    assert (operation.state, operation.metadata.execution) == (OperationState.SUSPENDED, 2)
+    (held,) = operation.update().find_nodes("last")
+    assert held.state == bt_pb2.NODE_STATE_SELECTED  # its breakpoint again
+    (done,) = operation.find_nodes("one")
+    assert done.failure_message == "counted as done: before the restart node"
+    operation.resume()
+    assert operation.wait(timeout=30).state is OperationState.SUCCEEDED

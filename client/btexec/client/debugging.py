@@ -11,8 +11,8 @@ are in docs/debugging.md.
 from __future__ import annotations
 
 import enum
-from collections.abc import Iterator
-from typing import TYPE_CHECKING
+from collections.abc import Iterator, Sequence
+from typing import TYPE_CHECKING, Union
 
 from btexec.client.errors import InvalidRequest
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
@@ -22,6 +22,23 @@ from google.longrunning import operations_pb2
 if TYPE_CHECKING:
     from btexec.client.connection import Connection
     from btexec.client.nodes import Node
+
+
+NodeRef = Union["Node", bt_pb2.Node, str, tuple[str, int]]
+"""A node of an operation: the builder's node, its message, its unique name, or (tree_id,
+node_id)."""
+
+
+def restart_nodes(
+    start_node: NodeRef | None, recover_from_nodes: Sequence[NodeRef]
+) -> list[NodeRef]:
+    """The nodes executive.run restarts from: start_node (the issue's name) or
+    recover_from_nodes (Flowstate's), not both."""
+    if start_node is not None and recover_from_nodes:
+        raise InvalidRequest.before_sending(
+            "give start_node or recover_from_nodes, not both (start_node is one of them)", "run"
+        )
+    return [start_node] if start_node is not None else list(recover_from_nodes)
 
 
 class BreakpointType(enum.IntEnum):
@@ -184,9 +201,10 @@ class OperationDebugging:
         keep_blackboard: bool = True,
         step_wise: bool = False,
     ) -> executive_pb2.StartOperationRequest:
-        """Start this finished operation again from the nodes (Flowstate's recovery_nodes, at
-        most one per Parallel branch): what comes before them counts as done, Retry and
-        Loop counters are set as they stood; returns the request sent (wait() follows)."""
+        """Start this finished or suspended operation again from the nodes (Flowstate's
+        recovery_nodes, at most one per Parallel branch): what comes before them counts as
+        done, Retry and Loop counters are set as they stood; a suspended execution is ended
+        CANCELED first. Returns the request sent (wait() follows)."""
         request = executive_pb2.StartOperationRequest(
             name=self.name,
             keep_blackboard=keep_blackboard,

@@ -7,19 +7,23 @@ cancel/suspend/resume act on the latest operation this object started.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import grpc
 from btexec.client.blackboard import ValueRef
 from btexec.client.connection import Connection
+from btexec.client.debugging import NodeRef, restart_nodes
 from btexec.client.depth import check_request
 from btexec.client.descriptors import ProtoRegistry
-from btexec.client.errors import NoOperation
+from btexec.client.errors import InvalidRequest, NoOperation
 from btexec.client.operation import Operation
 from btexec.client.states import OperationState
 from btexec.client.tree import as_tree
+from btexec.client.trees import Fields, TreeRegistry
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2
+from btexec.v1 import tree_registry_pb2 as tr_pb2
 from google.longrunning import operations_pb2
 
 
@@ -45,24 +49,68 @@ class Executive:
         show_progress: bool = False,
         timeout: float | None = None,
         step_wise: bool = False,
+        start_node: NodeRef | None = None,
+        recover_from_nodes: Sequence[NodeRef] = (),
+        keep_blackboard: bool | None = None,
     ) -> Operation:
         """Run a tree, node, skill instance or list (a Sequence) and wait for its end.
+
+        Given an Operation (or None: the latest one this object started) instead, run that
+        operation again: from ``start_node`` (or Flowstate's ``recover_from_nodes``, at most
+        one per Parallel branch), keeping its blackboard unless keep_blackboard=False; or,
+        with neither, from the top (its blackboard cleared unless keep_blackboard=True).
+        docs/debugging.md says how this differs from Flowstate's start_node.
 
         Returns the operation on success (or when a Debug node suspends it); raises
         ExecutionFailed naming the failing node and its message on failure.
         """
-        operation = self.run_async(tree, step_wise=step_wise)
+        operation = self.run_async(
+            tree,
+            step_wise=step_wise,
+            start_node=start_node,
+            recover_from_nodes=recover_from_nodes,
+            keep_blackboard=keep_blackboard,
+        )
         return operation.wait(timeout, show_progress=show_progress, refresh=False)
 
     def run_async(
-        self, tree: object, *, show_progress: bool = False, step_wise: bool = False
+        self,
+        tree: object,
+        *,
+        show_progress: bool = False,
+        step_wise: bool = False,
+        start_node: NodeRef | None = None,
+        recover_from_nodes: Sequence[NodeRef] = (),
+        keep_blackboard: bool | None = None,
     ) -> Operation:
-        """Create and start an operation; return it once it has started.
+        """Create and start an operation; return it once it has started (run() has the
+        restart arguments).
 
         With step_wise it suspends before every node (resume(mode=BT.ResumeMode.STEP)).
 
         With show_progress a background thread prints the state changes as they come.
         """
+        nodes = restart_nodes(start_node, recover_from_nodes)
+        if tree is None or isinstance(tree, Operation):
+            operation = self.operation if tree is None else tree
+            self._operation = operation
+            if nodes:
+                keep = True if keep_blackboard is None else keep_blackboard
+                operation.restart_from(*nodes, keep_blackboard=keep, step_wise=step_wise)
+            else:
+                operation.rerun(
+                    wait=False, keep_blackboard=bool(keep_blackboard), step_wise=step_wise
+                )
+            if show_progress:
+                operation.print_progress_in_background()
+            return operation
+        if nodes or keep_blackboard is not None:
+            raise InvalidRequest.before_sending(
+                "start_node, recover_from_nodes and keep_blackboard run an operation again: "
+                "pass the operation (or None for the latest), e.g. "
+                "executive.run(operation, start_node='grip')",
+                "run",
+            )
         if isinstance(tree, bt_pb2.BehaviorTree):
             message = tree
             check_request(message, "run")  # as proto() does: InvalidRequest, not DecodeError

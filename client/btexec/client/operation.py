@@ -189,13 +189,27 @@ class Operation(OperationDebugging):
         return self
 
     def rerun(
-        self, *, wait: bool = True, show_progress: bool = False, timeout: float | None = None
+        self,
+        *,
+        wait: bool = True,
+        show_progress: bool = False,
+        timeout: float | None = None,
+        keep_blackboard: bool = False,
+        step_wise: bool = False,
     ) -> Self:
-        """Run a finished operation again; its blackboard is cleared first."""
+        """Run a finished operation again from the top; its blackboard is cleared first
+        unless keep_blackboard (restart_from starts from given nodes instead)."""
         self.proto = self._connection.call(
             "StartOperation",
             self._connection.executive.StartOperation,
-            executive_pb2.StartOperationRequest(name=self.name, rerun=True),
+            executive_pb2.StartOperationRequest(
+                name=self.name,
+                rerun=True,
+                keep_blackboard=keep_blackboard,
+                execution_mode=executive_pb2.EXECUTION_MODE_STEP_WISE
+                if step_wise
+                else executive_pb2.EXECUTION_MODE_UNSPECIFIED,
+            ),
         )
         return self.wait(timeout, show_progress=show_progress) if wait else self
 
