@@ -20,10 +20,8 @@ from btexec.client.errors import InvalidRequest, NoOperation
 from btexec.client.operation import Operation
 from btexec.client.states import OperationState
 from btexec.client.tree import as_tree
-from btexec.client.trees import Fields, TreeRegistry
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2
-from btexec.v1 import tree_registry_pb2 as tr_pb2
 from google.longrunning import operations_pb2
 
 
