@@ -56,6 +56,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     )
     parser.add_argument("--limit", type=int, default=0, help="only the newest N")
     parser.add_argument("--json", action="store_true", help="one JSON object per operation")
+    parser.add_argument(
+        "--db",
+        default="",
+        metavar="URL",
+        help="list from a fleet's PostgreSQL record (postgresql://...) instead of asking an "
+        "executive: every cell's operations, with a CELL column (commands/_fleet_ops.py)",
+    )
+    parser.add_argument("--cell", default="", metavar="C", help="with --db: only cell C's")
 
 
 def _states(given: list[str]) -> list[ex.OperationState.ValueType]:
@@ -94,6 +102,12 @@ def handle(args: argparse.Namespace) -> int:
     states = _states(args.state)
     if args.creator is not None and not args.creator.strip():
         raise CommandError("--creator needs a principal's name (as in the token file)")
+    if args.db:  # the fleet's record, no executive
+        from btexec.server.commands import _fleet_ops
+
+        return _fleet_ops.handle(args, list(states))
+    if args.cell:
+        raise CommandError("--cell names a cell of a fleet's record: give --db postgresql://...")
     client = Client.connect(args.address)
     try:
         operations = _all(client, states, (args.creator or "").strip(), args.mine)

@@ -42,12 +42,12 @@ import logging
 import threading
 import time
 from collections.abc import Collection, Iterable, Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import psycopg
 from btexec.server.events import EventRecord
 from btexec.server.replay import replay
-from btexec.server.store import postgres_cells, postgres_schema, schema
+from btexec.server.store import base, postgres_cells, postgres_schema, schema
 from btexec.server.store.base import AuditRecord, OperationRecord
 from btexec.server.store.errors import StoreError
 from btexec.server.store.event_batches import decode_events, encode_events
@@ -66,8 +66,12 @@ from btexec.server.store.sqlite import (
 from btexec.server.store.stored_record import record_from_row
 from btexec.v1 import behavior_tree_pb2, executive_pb2
 from google.protobuf import any_pb2
+from google.protobuf.message import DecodeError
 from psycopg import conninfo
 from psycopg.rows import dict_row
+
+if TYPE_CHECKING:
+    from btexec.server.store.base import TreeRecord
 
 log = logging.getLogger(__name__)
 
@@ -658,6 +662,47 @@ class PostgresStore:
             row["key"]: any_pb2.Any(type_url=row["type_url"], value=bytes(row["value"]))
             for row in rows
         }
+
+    # -- registered trees (TreeRegistry), per cell ---------------------------------------
+
+    def save_tree(self, record: TreeRecord) -> None:
+        data = record.tree.SerializeToString(deterministic=True)
+        self._write(
+            f"registered tree {record.tree_id}",
+            lambda conn: conn.execute(
+                "INSERT INTO btexec.trees (cell, id, tree, register_time) VALUES (%s, %s, %s, %s) "
+                "ON CONFLICT (cell, id) DO UPDATE SET tree = EXCLUDED.tree, "
+                "register_time = EXCLUDED.register_time",
+                [self.cell, record.tree_id, data, record.register_time],
+            ),
+        )
+
+    def delete_tree(self, tree_id: str) -> None:
+        self._write(
+            f"the deletion of registered tree {tree_id}",
+            lambda conn: conn.execute(
+                "DELETE FROM btexec.trees WHERE cell = %s AND id = %s", [self.cell, tree_id]
+            ),
+        )
+
+    def trees(self) -> list[TreeRecord]:
+        rows = self._read(
+            "the registered trees",
+            "SELECT id, tree, register_time FROM btexec.trees WHERE cell = %s ORDER BY id",
+            [self.cell],
+        )
+        records = []
+        for row in rows:
+            tree = behavior_tree_pb2.BehaviorTree()
+            try:
+                tree.ParseFromString(bytes(row["tree"]))
+            except DecodeError as error:
+                raise StoreError(
+                    f"registered tree {row['id']} of cell {self.cell} in {self.where} cannot be "
+                    f"read: {error}"
+                ) from None
+            records.append(base.TreeRecord(row["id"], tree, row["register_time"]))
+        return records
 
     def close(self) -> None:
         with self._write_lock:

@@ -22,6 +22,8 @@ Version 1 (the layout of the SQLite record's version 2, plus the cell):
 - ``event_batches``: one row per committed batch, as in SQLite (event_batches.py encodes
   ``data``), plus ``cell``.
 - ``blackboards``, ``audit``: as in SQLite, plus ``cell``.
+- ``trees``: the registered trees (TreeRegistry) of each cell, keyed by (cell, id): each
+  cell registers its own.
 
 Every row carries its cell, so the record can be queried, pruned and (docs/scale.md)
 partitioned by cell without a join.
@@ -107,9 +109,18 @@ CREATE TABLE btexec.audit (
 CREATE INDEX audit_by_cell ON btexec.audit (cell, seq);
 CREATE INDEX audit_by_principal ON btexec.audit (cell, principal, seq);
 CREATE INDEX audit_by_time ON btexec.audit (cell, time);
+CREATE TABLE btexec.trees (
+    cell text NOT NULL,
+    id text NOT NULL,
+    tree bytea NOT NULL,
+    register_time double precision NOT NULL,
+    PRIMARY KEY (cell, id)
+);
 """
 
-TABLES = frozenset({"meta", "cells", "operations", "event_batches", "blackboards", "audit"})
+TABLES = frozenset(
+    {"meta", "cells", "operations", "event_batches", "blackboards", "audit", "trees"}
+)
 
 Migration = Callable[[psycopg.Connection[tuple[object, ...]]], None]
 MIGRATIONS: dict[int, Migration] = {}

@@ -1,0 +1,244 @@
+"""Reading a fleet's PostgreSQL record across cells, without any executive.
+
+`btexec ops --db postgresql://…` and the fleet view (`btexec web --fleet-db`) read here:
+every cell's operations, each cell's health, one operation's events. Reads only, each on
+the reader's own connection in autocommit (every query sees the last commit; nothing here
+takes a lock an executive waits for). An executive's writes are committed before anything
+reads them (postgres.py), so what a query shows is what the cells' executives have told
+their clients, or less, never more.
+
+A cell is live while its executive holds the cell's advisory lock (postgres_cells.py): the
+lock lives exactly as long as that executive's writer session, so a killed executive is
+shown as down as soon as PostgreSQL notices its connection closed.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import psycopg
+from btexec.server.events import EventRecord
+from btexec.server.store import postgres_schema, schema
+from btexec.server.store.errors import StoreError
+from btexec.server.store.event_batches import decode_events
+from btexec.server.store.postgres import describe, is_postgres_url
+from btexec.server.store.postgres_cells import LOCK_CLASS
+from btexec.server.store.postgres_link import Conn, connect
+from psycopg.rows import dict_row
+
+
+@dataclass(frozen=True)
+class FleetOperation:
+    """One operation of some cell, as its row says (no tree: a list does not need it)."""
+
+    cell: str
+    operation_id: str
+    state: int  # an executive_pb2.OperationState number
+    tree_name: str
+    creator: str
+    create_time: float  # Unix seconds
+    start_time: float | None
+    end_time: float | None
+    execution: int
+    last_sequence: int
+    failure_reason: int | None
+    failure_message: str | None
+
+    @property
+    def name(self) -> str:
+        """The resource name its executive answers to, unique across the fleet."""
+        return f"operations/{self.operation_id}"
+
+
+@dataclass(frozen=True)
+class CellStatus:
+    """One cell: which executive opened it last and whether it is connected now."""
+
+    name: str
+    live: bool  # its executive holds the cell's lock (is connected to the record) now
+    address: str  # where its executive listens ('' before its first start completed)
+    host: str
+    pid: int
+    started: float | None  # Unix seconds of its executive's last start
+    operations: dict[int, int]  # operations by state number
+
+
+class FleetReader:
+    """Queries across cells on one connection (reopened once if it was lost)."""
+
+    def __init__(self, url: str) -> None:
+        if not is_postgres_url(url):
+            raise StoreError(
+                f"--db {url!r}: a fleet's record is a PostgreSQL URL (postgresql://USER@HOST:PORT/"
+                "DB); an SQLite record belongs to one executive: ask it with --address"
+            )
+        self.url = url
+        self.where = describe(url)
+        self._conn: Conn | None = None
+        self._checked = False
+
+    def _connection(self) -> Conn:
+        if self._conn is None or self._conn.closed:
+            try:
+                self._conn = connect(self.url)
+            except psycopg.OperationalError as error:
+                reason = " ".join(str(error).split())
+                raise StoreError(f"cannot reach the record {self.where}: {reason}") from None
+        return self._conn
+
+    def _query(self, what: str, sql: str, parameters: Sequence[Any]) -> list[dict[str, Any]]:
+        for attempt in (1, 2):
+            conn = self._connection()
+            try:
+                if not self._checked:
+                    self._check(conn)
+                with conn.cursor(row_factory=dict_row) as cursor:
+                    return list(cursor.execute(sql.encode(), parameters))
+            except psycopg.OperationalError as error:
+                if (conn.broken or conn.closed) and attempt == 1:
+                    self.close()
+                    continue
+                reason = " ".join(str(error).split())
+                raise StoreError(f"cannot read {what} from {self.where}: {reason}") from None
+            except psycopg.Error as error:
+                raise StoreError(f"cannot read {what} from {self.where}: {error}") from None
+        raise AssertionError("unreachable")
+
+    def _check(self, conn: Conn) -> None:
+        """A btexec record this code can read: the schema is there and not newer."""
+        row = conn.execute("SELECT to_regclass('btexec.meta') IS NOT NULL").fetchone()
+        if row is None or not row[0]:
+            raise StoreError(
+                f"{self.where} holds no btexec record (no table btexec.meta); an executive "
+                "started with this --db and a --cell creates it"
+            )
+        meta = {str(k): str(v) for k, v in conn.execute("SELECT key, value FROM btexec.meta")}
+        version = int(meta.get("schema_version", "0"))
+        if meta.get("application") != postgres_schema.APPLICATION:
+            raise StoreError(f"{self.where}: the schema btexec is not a btexec record")
+        if version > postgres_schema.VERSION:
+            raise StoreError(
+                f"{self.where} was written by a newer btexec (record schema {version}; this one "
+                f"knows up to {postgres_schema.VERSION}); upgrade btexec"
+            )
+        self._checked = True
+
+    def operations(
+        self,
+        cell: str = "",
+        states: Iterable[int] = (),
+        creator: str | None = None,
+        limit: int = 0,
+        newest_first: bool = False,
+    ) -> list[FleetOperation]:
+        """Operations of every cell (or of `cell`), oldest first (or newest first), at most
+        `limit` (0: all)."""
+        conditions = ["TRUE"]
+        parameters: list[Any] = []
+        if cell:
+            conditions.append("cell = %s")
+            parameters.append(cell)
+        wanted = sorted(set(states))
+        if wanted:
+            conditions.append("state = ANY(%s)")
+            parameters.append(wanted)
+        if creator is not None:
+            conditions.append("creator = %s")
+            parameters.append(creator)
+        order = "DESC" if newest_first else ""
+        parameters.append(limit if limit > 0 else None)
+        rows = self._query(
+            "the operations",
+            "SELECT cell, id, state, tree_name, creator, create_time, start_time, end_time, "
+            "execution, last_sequence, failure_reason, failure_message FROM btexec.operations "
+            f"WHERE {' AND '.join(conditions)} ORDER BY create_time {order}, id {order} LIMIT %s",
+            parameters,
+        )
+        return [
+            FleetOperation(
+                cell=row["cell"],
+                operation_id=row["id"],
+                state=row["state"],
+                tree_name=row["tree_name"],
+                creator=row["creator"],
+                create_time=row["create_time"],
+                start_time=row["start_time"],
+                end_time=row["end_time"],
+                execution=row["execution"],
+                last_sequence=row["last_sequence"],
+                failure_reason=row["failure_reason"],
+                failure_message=row["failure_message"],
+            )
+            for row in rows
+        ]
+
+    def cells(self) -> list[CellStatus]:
+        """Every cell that ever opened the record, by name, with its operations by state."""
+        rows = self._query(
+            "the cells",
+            "SELECT c.name, c.address, c.host, c.pid, c.started, EXISTS (SELECT 1 FROM pg_locks l "
+            "WHERE l.locktype = 'advisory' AND l.classid::bigint = %s AND l.objid::bigint = "
+            "c.lock_key AND l.objsubid = 2 AND l.granted) AS live FROM btexec.cells c ORDER BY "
+            "c.name",
+            [LOCK_CLASS],
+        )
+        counts: dict[str, dict[int, int]] = {}
+        for row in self._query(
+            "the operations by state",
+            "SELECT cell, state, count(*) AS n FROM btexec.operations GROUP BY cell, state",
+            [],
+        ):
+            counts.setdefault(row["cell"], {})[row["state"]] = row["n"]
+        return [
+            CellStatus(
+                name=row["name"],
+                live=bool(row["live"]),
+                address=row["address"],
+                host=row["host"],
+                pid=row["pid"],
+                started=row["started"],
+                operations=counts.get(row["name"], {}),
+            )
+            for row in rows
+        ]
+
+    def cell_of(self, operation_id: str) -> str | None:
+        """The cell that holds `operation_id` (a name or a bare id), or None."""
+        ident = operation_id.removeprefix("operations/")
+        rows = self._query(
+            f"operation {ident}", "SELECT cell FROM btexec.operations WHERE id = %s", [ident]
+        )
+        return str(rows[0]["cell"]) if rows else None
+
+    def events(self, operation_id: str, after_sequence: int = 0) -> list[EventRecord]:
+        """The committed events of one operation, whichever cell ran it, in order."""
+        ident = operation_id.removeprefix("operations/")
+        name = f"operations/{ident}"
+        rows = self._query(
+            f"the events of {name}",
+            "SELECT first_sequence, count, format, data FROM btexec.event_batches WHERE "
+            "operation_id = %s AND last_sequence > %s ORDER BY first_sequence",
+            [ident, after_sequence],
+        )
+        events: list[EventRecord] = []
+        for row in rows:
+            if row["format"] != schema.EVENTS_FORMAT:
+                raise StoreError(f"events of {name} are in format {row['format']}, unreadable here")
+            batch = decode_events(name, bytes(row["data"]), row["count"])
+            skip = max(0, after_sequence - row["first_sequence"] + 1)
+            events.extend(batch[skip:] if skip else batch)
+        return events
+
+    def close(self) -> None:
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+        self._checked = False
+
+    def __enter__(self) -> FleetReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
