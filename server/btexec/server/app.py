@@ -51,6 +51,10 @@ class Config:
     keep_seconds: float = 0.0
     keep_in_memory: int = Retention.keep_in_memory
     budget: BudgetLimits = field(default_factory=BudgetLimits)
+    # The cell's name in a PostgreSQL record shared by a fleet (--cell; store/postgres.py),
+    # and how long a lost connection to it is ridden out (--db-outage-limit, seconds).
+    db_cell: str = ""
+    db_outage_limit: float = 30.0
 
 
 def _check_listen(address: str) -> None:
@@ -75,13 +79,36 @@ class StartupError(Exception):
     """The executive cannot start; the message says why and what to change."""
 
 
-def open_store(db: str) -> Store:
+def open_store(db: str, cell: str = "", outage_limit: float = 30.0) -> Store:
+    if db.startswith(("postgresql://", "postgres://")):
+        return _open_postgres(db, cell, outage_limit)
+    if cell:
+        raise StartupError(
+            f"--cell {cell}: a cell is named only in a PostgreSQL record shared by a fleet "
+            "(--db postgresql://...); an SQLite or :memory: record is the executive's own"
+        )
     if db == ":memory:":
         return MemoryStore()
     from btexec.server.store.sqlite import SqliteStore, StoreError  # the record (DESIGN §8)
 
     try:
         return SqliteStore(db)
+    except StoreError as error:
+        raise StartupError(str(error)) from None
+
+
+def _open_postgres(db: str, cell: str, outage_limit: float) -> Store:
+    """The fleet's record (store/postgres.py), for this executive's cell."""
+    from btexec.server.store.postgres import PostgresStore, describe
+    from btexec.server.store.sqlite import StoreError
+
+    if not cell:
+        raise StartupError(
+            f"--db {describe(db)} is a PostgreSQL record shared by many cells: give the cell "
+            "this executive drives with --cell NAME (env BTEXEC_CELL)"
+        )
+    try:
+        return PostgresStore(db, cell, outage_limit)
     except StoreError as error:
         raise StartupError(str(error)) from None
 
@@ -117,7 +144,7 @@ class Executive:
         except SecurityError as error:
             raise StartupError(str(error)) from None
         self.loop_lag.start()
-        store = self._store = open_store(config.db)
+        store = self._store = open_store(config.db, config.db_cell, config.db_outage_limit)
         self.registry = registry = SkillRegistry(
             world_address=config.world_address, register_timeout=config.skill_register_timeout
         )
@@ -187,6 +214,9 @@ class Executive:
         if config.world and not config.world_address:
             registry.world_address = config.advertise or _reachable(self.address)
         await server.start()
+        announce = getattr(store, "announce", None)  # a fleet's record: where this cell is
+        if announce is not None:
+            await asyncio.to_thread(announce, config.advertise or _reachable(self.address))
         for name in ["", *names]:
             await health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
 

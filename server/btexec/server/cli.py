@@ -88,7 +88,24 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
     serve.add_argument(
         "--db",
         default=os.environ.get("BTEXEC_DB", "var/btexec.db"),
-        help="SQLite file for the record, or :memory: (env BTEXEC_DB; default %(default)s)",
+        help="SQLite file for the record, :memory:, or a PostgreSQL URL shared by a fleet "
+        "(postgresql://USER@HOST:PORT/DB, with --cell) (env BTEXEC_DB; default %(default)s)",
+    )
+    serve.add_argument(
+        "--cell",
+        default=os.environ.get("BTEXEC_CELL", ""),
+        metavar="NAME",
+        help="the cell this executive drives, in a PostgreSQL --db: every row it writes "
+        "carries it, and only one executive per cell may run (env BTEXEC_CELL)",
+    )
+    serve.add_argument(
+        "--db-outage-limit",
+        type=_outage,
+        default=os.environ.get("BTEXEC_DB_OUTAGE_LIMIT", "30"),
+        metavar="SECONDS",
+        help="how long a lost connection to a PostgreSQL --db is retried while trees keep "
+        "running; past it, operations fail with the reason (env BTEXEC_DB_OUTAGE_LIMIT; "
+        "default %(default)s)",
     )
     serve.add_argument(
         "--no-world", action="store_true", help="do not serve the PyBullet world in this process"
@@ -240,6 +257,13 @@ def _duration(text: str) -> float:
     return value
 
 
+def _outage(text: str) -> float:
+    seconds = _duration(text)
+    if seconds <= 0:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a duration > 0")
+    return seconds
+
+
 def _config(args: argparse.Namespace) -> Config:
     return Config(
         listen=args.listen,
@@ -265,6 +289,8 @@ def _config(args: argparse.Namespace) -> Config:
         keep_seconds=args.keep_for,
         keep_in_memory=args.keep_in_memory,
         budget=budget_limits(args),
+        db_cell=args.cell,
+        db_outage_limit=args.db_outage_limit,
     )
 
 
