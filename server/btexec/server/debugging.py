@@ -23,6 +23,7 @@ from typing import TYPE_CHECKING
 
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import FAILED, SELECTED, SUCCEEDED, RuntimeNode
+from btexec.server.nodes.choices import Branch, Selector
 from btexec.server.nodes.repeats import Loop, Retry
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
@@ -41,7 +42,7 @@ RESULT_SUCCEEDED = bt.ExecutionSettings.DISABLED_RESULT_STATE_SUCCEEDED
 RESULT_FAILED = bt.ExecutionSettings.DISABLED_RESULT_STATE_FAILED
 SKIPPED = "disabled (execution_settings): skipped"
 DONE = "counted as done: before the restart node"
-NO_RESTART_THROUGH = {"selector": "Selector", "branch": "Branch"}
+CHOOSERS = {"selector": "Selector", "branch": "Branch"}  # a restart replays their last choice
 
 
 class DebugError(Exception):
@@ -106,6 +107,7 @@ class Debugger:
         self._counters: dict[Key, int] = {}
         self._done: set[Key] = set()
         self._counted_done: set[Key] = set()  # skipped as done, until their AFTER boundary
+        self._choices: dict[Key, Key] = {}  # a Selector/Branch on a path -> its child to take
 
     # -- what is set -----------------------------------------------------------
 
@@ -270,13 +272,8 @@ class Debugger:
             up = parents.get(point)
             while up is not None:
                 ancestor, kind = up
-                if kind in NO_RESTART_THROUGH:
-                    raise DebugError(
-                        "invalid",
-                        f"recovery_nodes: {_name(runtime)} is under a {NO_RESTART_THROUGH[kind]} "
-                        f"({_name(self.node(*ancestor))}), whose choice a restart cannot replay; "
-                        "restart from that node instead",
-                    )
+                if kind in CHOOSERS:
+                    self._check_choice(runtime, ancestor, below, kind, history)
                 if ancestor in points:
                     raise DebugError(
                         "invalid",
@@ -300,12 +297,60 @@ class Debugger:
         self._paths = set(paths)
         self._done = set()
         self._counters = self._counters_from(history)
+        self._choices = {
+            ancestor: child
+            for ancestor, (child, _) in via.items()
+            if parents.get(child, (None, ""))[1] in CHOOSERS
+        }
 
     def clear_restart(self) -> None:
         self.pending = set()
         self._paths = set()
         self._counters = {}
         self._done = set()
+        self._choices = {}
+
+    def _check_choice(
+        self,
+        runtime: RuntimeNode,
+        chooser: Key,
+        child: Key,
+        kind: str,
+        history: list[EventRecord],
+    ) -> None:
+        """A restart node under a Selector or Branch: the last execution's events must show
+        it chose the child on the way (its last SELECTED child after its own last SELECTED),
+        so replaying that choice (`choice()`) continues the run where it was. Otherwise
+        INVALID_ARGUMENT naming what it chose."""
+        node = self.node(*chooser)
+        options = {(c.tree_id, c.node_id): c for c in _options(node)}
+        chosen: Key | None = None
+        for event in history:
+            if event.new_state != SELECTED or event.operation_state:
+                continue
+            key = (event.tree_id, event.node_id)
+            if key == chooser:
+                chosen = None
+            elif key in options:
+                chosen = key
+        if chosen == child:
+            return
+        what = "chose no branch" if chosen is None else f"chose {_name(options[chosen])}"
+        raise DebugError(
+            "invalid",
+            f"recovery_nodes: {_name(runtime)} is under {CHOOSERS[kind]} {_name(node)}, whose "
+            f"last execution {what}, not {_name(self.node(*child))}: a restart replays the "
+            f"last choice; restart from a node of that branch, or from the {CHOOSERS[kind]}",
+        )
+
+    def choice(self, node: RuntimeNode) -> RuntimeNode | None:
+        """The child a Selector or Branch on a restart path takes without evaluating its
+        conditions (the one its last execution chose, `_check_choice`); None otherwise.
+        Once only: when the node runs again (a Loop's next iteration) it chooses anew."""
+        if not self._choices:
+            return None
+        child = self._choices.pop((node.tree_id, node.node_id), None)
+        return None if child is None else self.node(*child)
 
     def _counters_from(self, history: list[EventRecord]) -> dict[Key, int]:
         """For each Retry/Loop with a counter key on a restart path: its counter as it stood
@@ -456,6 +501,15 @@ def _children(message: Message, tree_id: str) -> Iterator[tuple[str, bt.Node]]:
                         yield item.tree_id, item.root
                 elif isinstance(item, Message):
                     stack.append(item)
+
+
+def _options(node: RuntimeNode) -> list[RuntimeNode]:
+    """The children a Selector or Branch chooses among (not its conditions' trees)."""
+    if isinstance(node, Selector):
+        return [child for _, child in node.branches]
+    if isinstance(node, Branch):
+        return [child for child in (node.then_node, node.else_node) if child is not None]
+    return []
 
 
 def _name(node: RuntimeNode) -> str:

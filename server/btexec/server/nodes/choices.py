@@ -12,6 +12,9 @@ Branch: runs `then` when `if` holds, else `else`; a missing `else` for a
 false condition succeeds.
 
 A condition that fails to evaluate fails the node (EXPRESSION_ERROR).
+
+A restart from a node under a Selector or Branch (debugging.py) replays the choice the last
+execution made: the conditions are not evaluated again.
 """
 
 from __future__ import annotations
@@ -43,6 +46,10 @@ class Selector(RuntimeNode):
         self.branches = branches
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        replay = ctx.debugger.choice(self) if ctx.debugger is not None else None
+        if replay is not None:  # a restart from a node of this branch (debugging.py)
+            failure = await replay.run(ctx)
+            return None if failure is None else self.child_failed(replay, failure, "branch")
         for condition, node in self.branches:
             try:
                 holds = await condition.holds(ctx)
@@ -111,10 +118,14 @@ class Branch(RuntimeNode):
         self.else_node = else_node
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
-        try:
-            holds = await self.if_condition.holds(ctx)
-        except ConditionError as error:
-            return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
+        replay = ctx.debugger.choice(self) if ctx.debugger is not None else None
+        if replay is not None:  # a restart from a node of then or else (debugging.py)
+            holds = replay is self.then_node
+        else:
+            try:
+                holds = await self.if_condition.holds(ctx)
+            except ConditionError as error:
+                return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
         node = self.then_node if holds else self.else_node
         if node is None:
             return None
