@@ -49,6 +49,14 @@ class AuditRecord(NamedTuple):
     message: str
 
 
+class TreeRecord(NamedTuple):
+    """One registered tree (TreeRegistry, docs/trees.md) as the record keeps it."""
+
+    tree_id: str  # the id Tasks call it by (its tree.tree_id)
+    tree: behavior_tree_pb2.BehaviorTree  # as registered, signature included
+    register_time: float  # Unix seconds of its last registration
+
+
 class Store(Protocol):
     def save_operation(self, record: OperationRecord) -> None:
         """Insert or replace the operation's row."""
@@ -94,5 +102,17 @@ class Store(Protocol):
     def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]: ...
 
     def delete_operation(self, operation_id: str) -> None: ...
+
+    # Registered trees (TreeRegistry): a small table of their own, read once at start and
+    # written by RegisterTree/DeleteTree; the executive answers those only after the write.
+
+    def save_tree(self, record: TreeRecord) -> None:
+        """Insert or replace the registered tree `record.tree_id` (one transaction)."""
+
+    def delete_tree(self, tree_id: str) -> None:
+        """Remove the registered tree `tree_id`; nothing happens if it is not kept."""
+
+    def trees(self) -> list[TreeRecord]:
+        """Every registered tree, ordered by tree_id."""
 
     def close(self) -> None: ...

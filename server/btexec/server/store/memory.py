@@ -23,7 +23,7 @@ from itertools import islice
 from typing import Any
 
 from btexec.server.events import KEEP_IN_MEMORY, EventRecord
-from btexec.server.store.base import AuditRecord, OperationRecord
+from btexec.server.store.base import AuditRecord, OperationRecord, TreeRecord
 from google.protobuf import any_pb2
 
 SEQUENCE = EventRecord._fields.index("sequence")
@@ -46,6 +46,7 @@ class MemoryStore:
         self._blackboards: dict[str, dict[str, any_pb2.Any]] = {}
         self._audit: deque[AuditRecord] = deque(maxlen=MAX_AUDIT_ENTRIES)
         self._audit_seq = 0
+        self._trees: dict[str, TreeRecord] = {}
 
     def save_operation(self, record: OperationRecord) -> None:
         with self._lock:
@@ -158,6 +159,18 @@ class MemoryStore:
             self._events.pop(f"operations/{operation_id}", None)
             self._value_bytes.pop(f"operations/{operation_id}", None)
             self._blackboards.pop(operation_id, None)
+
+    def save_tree(self, record: TreeRecord) -> None:
+        with self._lock:
+            self._trees[record.tree_id] = record
+
+    def delete_tree(self, tree_id: str) -> None:
+        with self._lock:
+            self._trees.pop(tree_id, None)
+
+    def trees(self) -> list[TreeRecord]:
+        with self._lock:
+            return [self._trees[tree_id] for tree_id in sorted(self._trees)]
 
     def close(self) -> None:
         pass

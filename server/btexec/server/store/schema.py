@@ -29,6 +29,11 @@ Version 2 (issue 9: ownership and audit):
   the creation order for `ListOperations(creator=...)`.
 - ``audit``: one row per call that is not a read (security/audit.py), ``seq``
   an increasing integer key; bounded (sqlite.py: `AUDIT_KEEP`, and --keep-for).
+
+Version 3 (issue 13: reusable parameterised trees):
+
+- ``trees``: one row per registered tree (TreeRegistry): ``id`` its tree id, ``tree``
+  the serialized btexec.v1.BehaviorTree as registered, ``register_time`` Unix seconds.
 """
 
 from __future__ import annotations
@@ -38,7 +43,7 @@ from collections.abc import Callable
 from sqlite_utils import Database
 
 APPLICATION_ID = 0x62746578  # "btex"
-VERSION = 2
+VERSION = 3
 EVENTS_FORMAT = 1
 """event_batches.format: 1 = pickle (protocol 5) of the flat field list (event_batches.FIELDS)."""
 
@@ -96,6 +101,16 @@ def create(db: Database) -> None:
         strict=True,
     )
     _create_audit(db)
+    _create_trees(db)
+
+
+def _create_trees(db: Database) -> None:
+    db.table("trees").create(
+        {"id": str, "tree": bytes, "register_time": float},
+        pk="id",
+        not_null={"tree", "register_time"},
+        strict=True,
+    )
 
 
 def _creator_index(db: Database) -> None:
@@ -131,9 +146,14 @@ def _to_2(db: Database) -> None:
     _create_audit(db)
 
 
+def _to_3(db: Database) -> None:
+    """A version-2 file: no tree is registered yet."""
+    _create_trees(db)
+
+
 Migration = Callable[[Database], None]
 
-MIGRATIONS: dict[int, Migration] = {1: _to_2}
+MIGRATIONS: dict[int, Migration] = {1: _to_2, 2: _to_3}
 """MIGRATIONS[n] brings a file from version n to n + 1 (runs inside one transaction)."""
 
-TABLES = frozenset({"operations", "event_batches", "blackboards", "audit"})
+TABLES = frozenset({"operations", "event_batches", "blackboards", "audit", "trees"})

@@ -67,7 +67,7 @@ from typing import Any, Concatenate, ParamSpec, TypeVar
 from btexec.server.events import EventRecord
 from btexec.server.replay import replay
 from btexec.server.store import file_lock, opening, schema
-from btexec.server.store.base import AuditRecord, OperationRecord
+from btexec.server.store.base import AuditRecord, OperationRecord, TreeRecord
 from btexec.server.store.errors import StoreError
 from btexec.server.store.event_batches import (
     FIELDS,
@@ -82,6 +82,7 @@ from btexec.server.store.opening import SQLITE_HEADER
 from btexec.server.store.stored_record import StoredRecord, record_from_row
 from btexec.v1 import behavior_tree_pb2, executive_pb2
 from google.protobuf import any_pb2
+from google.protobuf.message import DecodeError
 from sqlite_utils import Database
 
 __all__ = [
@@ -688,6 +689,32 @@ class SqliteStore:
             skip = max(0, after_sequence - row["first_sequence"] + 1)
             events.extend(batch[skip:] if skip else batch)
         return events
+
+    def save_tree(self, record: TreeRecord) -> None:
+        data = record.tree.SerializeToString(deterministic=True)
+        with self._writing(f"registered tree {record.tree_id}", len(data)) as db:
+            db.execute(
+                "INSERT OR REPLACE INTO trees (id, tree, register_time) VALUES (?, ?, ?)",
+                [record.tree_id, data, record.register_time],
+            )
+
+    def delete_tree(self, tree_id: str) -> None:
+        with self._writing(f"the deletion of registered tree {tree_id}") as db:
+            db.execute("DELETE FROM trees WHERE id = ?", [tree_id])
+
+    def trees(self) -> list[TreeRecord]:
+        rows = self._read("trees", "the registered trees", order_by="id")
+        records = []
+        for row in rows:
+            tree = behavior_tree_pb2.BehaviorTree()
+            try:
+                tree.ParseFromString(row["tree"])
+            except DecodeError as error:
+                raise StoreError(
+                    f"registered tree {row['id']} in {self.path} cannot be read: {error}"
+                ) from None
+            records.append(TreeRecord(row["id"], tree, row["register_time"]))
+        return records
 
     def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]:
         rows = self._read(
