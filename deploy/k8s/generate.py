@@ -314,6 +314,9 @@ def executive(cell: Cell, settings: Settings) -> list[Doc]:
             *env(
                 BTEXEC_LISTEN=f"0.0.0.0:{EXECUTIVE_PORT}",
                 BTEXEC_ADDRESS=f"127.0.0.1:{EXECUTIVE_PORT}",
+                # What the executive announces in the record: the fleet view checks its
+                # health there (the server certificate names it).
+                BTEXEC_ADVERTISE=f"executive.{cell.namespace}:{EXECUTIVE_PORT}",
                 BTEXEC_DB=postgres_url("btexec"),
                 BTEXEC_TLS_CERT=f"{SECRETS_DIR}/server.pem",
                 BTEXEC_TLS_KEY=f"{SECRETS_DIR}/server.key",
@@ -690,9 +693,9 @@ def fleet_web(settings: Settings) -> list[Doc]:
         "args": [
             "web", "--listen", f"0.0.0.0:{WEB_PORT}",
             "--fleet-db", postgres_url("btexec_fleet"),
-            # Each cell's executive, for its health (TLS, trusting the cells' CAs).
-            "--cell-executive", f"executive.btexec-{{cell}}:{EXECUTIVE_PORT}",
-            # Each cell's web view, where an operation's link opens it.
+            # Each cell's web view, where an operation's link opens it. Each cell's health
+            # is asked of the address its executive announced (BTEXEC_ADVERTISE), over TLS
+            # trusting every cell's CA (the fleet-ca Secret).
             "--cell-web", f"https://{{cell}}.{settings.domain}",
         ],
         "env": [

@@ -368,3 +368,30 @@ def test_the_postgres_init_script_makes_a_read_only_fleet_role() -> None:
         "containers"
     ][0]["args"]
     assert args[args.index("--fleet-db") + 1].startswith("postgresql://btexec_fleet@")
+
+
+def test_btexec_containers_arguments_and_environment_parse(
+    fleet: Fleet, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Every `btexec serve` / `btexec web` container's args, with its environment, are
+    accepted by the real command line (a misspelt flag or a bad value would exit 2)."""
+    from btexec.server.cli import build_parser
+
+    parsed = 0
+    for pod in fleet.workloads():
+        for container in pod.containers:
+            args = [str(a) for a in container.get("args", [])]
+            if container.get("command") or not args or args[0] not in ("serve", "web"):
+                continue
+            with monkeypatch.context() as env:
+                for variable in container["env"]:
+                    env.setenv(variable["name"], str(variable.get("value", "secret")))
+                namespace = build_parser().parse_args(args)
+            if args[0] == "serve":
+                assert namespace.cell == pod.labels["btexec.io/cell"], pod
+                assert namespace.db.startswith("postgresql://"), pod
+                assert namespace.listen == "0.0.0.0:50051", pod
+            else:
+                assert namespace.listen == ("0.0.0.0", 8080), pod
+            parsed += 1
+    assert parsed == 2 * len(CELLS) + 1

@@ -40,8 +40,6 @@ spec:
         - 0.0.0.0:8080
         - --fleet-db
         - postgresql://btexec_fleet@postgres.btexec.svc:5432/btexec
-        - --cell-executive
-        - executive.btexec-{cell}:50051
         - --cell-web
         - https://{cell}.btexec.example
         env:

@@ -49,6 +49,8 @@ spec:
           value: 0.0.0.0:50051
         - name: BTEXEC_ADDRESS
           value: 127.0.0.1:50051
+        - name: BTEXEC_ADVERTISE
+          value: executive.btexec-cell-c:50051
         - name: BTEXEC_DB
           value: postgresql://btexec@postgres.btexec.svc:5432/btexec
         - name: BTEXEC_TLS_CERT

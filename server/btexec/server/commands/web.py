@@ -47,6 +47,23 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
         help="the executive (env BTEXEC_ADDRESS; default %(default)s)",
     )
     parser.add_argument(
+        "--fleet-db",
+        default=os.environ.get("BTEXEC_FLEET_DB", ""),
+        metavar="POSTGRESQL_URL",
+        help="serve the fleet page instead: every cell's operations and health, read from "
+        "the fleet's PostgreSQL record (postgresql://USER@HOST:PORT/DB; the password from "
+        "PGPASSWORD or ~/.pgpass; env BTEXEC_FLEET_DB); --executive is then not used",
+    )
+    parser.add_argument(
+        "--cell-web",
+        action="append",
+        default=[],
+        metavar="CELL=URL|URL",
+        help="with --fleet-db: where a cell's own web view is, so its operations link to "
+        "their pages: CELL=http://HOST:PORT (repeatable) or a URL with {cell} in it, e.g. "
+        "https://{cell}.btexec.example",
+    )
+    parser.add_argument(
         "--examples",
         default="examples/trees",
         metavar="DIR",
@@ -60,6 +77,8 @@ def _run(args: argparse.Namespace) -> int:
     from btexec.server.web.serve import serve  # starlette and uvicorn only for this command
 
     host, port = args.listen if isinstance(args.listen, tuple) else _address(args.listen)
+    if args.fleet_db:
+        return _run_fleet(args, host, port)
     examples = Path(args.examples).resolve()
     try:
         credentials = credentials_from(args)
@@ -67,6 +86,22 @@ def _run(args: argparse.Namespace) -> int:
             serve(host, port, args.executive, credentials, examples if examples.is_dir() else None)
         )
     except CredentialsError as error:
+        print(f"btexec web: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as error:
+        print(f"btexec web: cannot listen on {host}:{port}: {error.strerror}", file=sys.stderr)
+        return EXIT_USAGE
+
+
+def _run_fleet(args: argparse.Namespace, host: str, port: int) -> int:
+    from btexec.server.web.fleet import CellLinks, CellLinksError, serve_fleet
+    from btexec.server.web.fleet_query import FleetRecordError
+
+    try:
+        links = CellLinks.parse(args.cell_web)
+        credentials = credentials_from(args)
+        return asyncio.run(serve_fleet(host, port, args.fleet_db, credentials, links))
+    except (CellLinksError, CredentialsError, FleetRecordError) as error:
         print(f"btexec web: {error}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as error:
