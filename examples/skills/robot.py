@@ -12,9 +12,16 @@ them, docs/recovery.md): GRIPPER_JAMMED 2101 (grasp, release), OBJECT_NOT_FOUND 
 (estimate_pose), MOTION_BLOCKED 2303 (moves refused by the world: motion disabled, input 0
 safety_ok off), BAD_PARAMETERS 2. Other world failures keep their gRPC status number.
 
+Equipment (declared, so the executive reserves it around each call, docs/resources.md): the
+moves, grasp, release and enable_motion need slot `arm` (the world runs one motion at a time;
+grasp and release step it too), grasp and release also `gripper`; estimate_pose and snapshot
+look through slot `camera`, shared (read-only: several at once, and alongside a move).
+
 Fault drills: started with --fault-injection the server also offers `inject_fault` (a Struct
 {skill, code, times, after}): after `after` calls, the next `times` calls of that skill fail
-with that declared code.
+with that declared code; and `stall` / `unstall` (a Struct {skill}): from `stall` until
+`unstall`, calls of that skill wait before they act (holding their resources, as a slow or
+stuck device would), so a drill can hold the arm for as long as it needs.
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ from typing import Any
 
 import grpc
 from btexec.examples.v1 import robot_pb2
-from btexec.skills import ErrorCode, SkillContext, SkillError, main, skill
+from btexec.skills import ErrorCode, Resource, SkillContext, SkillError, main, skill
 from btexec.skills.world_client import WorldCallError, time_left, world_for
 from btexec.v1 import world_pb2
 from google.protobuf import empty_pb2, struct_pb2
@@ -64,12 +71,24 @@ MOTION_BLOCKED = ErrorCode(
 )
 MOVE_ERRORS = (MOTION_BLOCKED, BAD_PARAMETERS_ERROR)
 
+# The equipment the skills hold for their whole call (bound by Tasks to the cell's resources).
+ARM = Resource("arm", description="moves it (the world runs one motion at a time)")
+GRIPPER = Resource("gripper", description="opens or closes it")
+CAMERA = Resource("camera", shared=True, description="looks through it (read-only)")
+
 # Armed faults (--fault-injection): skill name -> codes its next calls fail with.
 _faults: dict[str, list[int]] = {}
 
 
-def _injected(name: str) -> None:
-    """Raise the next fault armed for this skill, if any."""
+# Stalled skills (--fault-injection): skill name -> the gate its calls wait at until unstall.
+_stalls: dict[str, asyncio.Event] = {}
+
+
+async def _injected(name: str) -> None:
+    """Wait while the skill is stalled, then raise the next fault armed for it, if any."""
+    gate = _stalls.get(name)
+    if gate is not None:
+        await gate.wait()
     armed = _faults.get(name)
     if armed:
         code = armed.pop(0)
@@ -102,12 +121,17 @@ def top_down(yaw: float) -> world_pb2.Quaternion:
     return world_pb2.Quaternion(x=math.cos(yaw / 2), y=math.sin(yaw / 2), z=0.0, w=0.0)
 
 
-@skill(parameters=robot_pb2.MoveToPoseParams, returns=robot_pb2.MoveResult, errors=MOVE_ERRORS)
+@skill(
+    parameters=robot_pb2.MoveToPoseParams,
+    returns=robot_pb2.MoveResult,
+    errors=MOVE_ERRORS,
+    resources=[ARM],
+)
 async def move_to_pose(
     params: robot_pb2.MoveToPoseParams, context: SkillContext
 ) -> robot_pb2.MoveResult:
     """Moves the gripper to a pose (plus offset_z), pointing down and aligned with its yaw."""
-    _injected("move_to_pose")
+    await _injected("move_to_pose")
     if not params.HasField("pose"):
         raise SkillError("move_to_pose needs a pose", code=BAD_PARAMETERS)
     target = world_pb2.Pose()
@@ -129,12 +153,17 @@ async def move_to_pose(
     )
 
 
-@skill(parameters=robot_pb2.MoveJointsParams, returns=robot_pb2.MoveResult, errors=MOVE_ERRORS)
+@skill(
+    parameters=robot_pb2.MoveJointsParams,
+    returns=robot_pb2.MoveResult,
+    errors=MOVE_ERRORS,
+    resources=[ARM],
+)
 async def move_joints(
     params: robot_pb2.MoveJointsParams, context: SkillContext
 ) -> robot_pb2.MoveResult:
     """Moves the arm to seven joint positions, or to a named pose ("home", "survey")."""
-    _injected("move_joints")
+    await _injected("move_joints")
     if params.positions:
         positions: tuple[float, ...] = tuple(params.positions)
     elif params.named_pose:
@@ -160,10 +189,15 @@ async def move_joints(
     )
 
 
-@skill(parameters=robot_pb2.GraspParams, returns=robot_pb2.GraspResult, errors=[GRIPPER_JAMMED])
+@skill(
+    parameters=robot_pb2.GraspParams,
+    returns=robot_pb2.GraspResult,
+    errors=[GRIPPER_JAMMED],
+    resources=[ARM, GRIPPER],
+)
 async def grasp(params: robot_pb2.GraspParams, context: SkillContext) -> robot_pb2.GraspResult:
     """Closes the gripper; fails if nothing is between the fingers."""
-    _injected("grasp")
+    await _injected("grasp")
     grasped = await world_for(context).grasp(params.force, timeout=time_left(context))
     return robot_pb2.GraspResult(object=grasped.object.name, object_pose=grasped.object.pose)
 
@@ -172,12 +206,13 @@ async def grasp(params: robot_pb2.GraspParams, context: SkillContext) -> robot_p
     parameters=robot_pb2.ReleaseParams,
     returns=robot_pb2.ReleaseResult,
     errors=[GRIPPER_JAMMED, MOTION_BLOCKED],
+    resources=[ARM, GRIPPER],
 )
 async def release(
     params: robot_pb2.ReleaseParams, context: SkillContext
 ) -> robot_pb2.ReleaseResult:
     """Opens the gripper; the held object drops and settles."""
-    _injected("release")
+    await _injected("release")
     released = await _moving(world_for(context).release(timeout=time_left(context)))
     return robot_pb2.ReleaseResult(
         object=released.object.name,
@@ -190,12 +225,13 @@ async def release(
     parameters=robot_pb2.ObjectPoseParams,
     returns=robot_pb2.ObjectPoseEstimate,
     errors=[OBJECT_NOT_FOUND, BAD_PARAMETERS_ERROR],
+    resources=[CAMERA],
 )
 async def estimate_pose(
     params: robot_pb2.ObjectPoseParams, context: SkillContext
 ) -> robot_pb2.ObjectPoseEstimate:
     """Estimates an object's pose with a score (low off-axis, far away or occluded)."""
-    _injected("estimate_pose")
+    await _injected("estimate_pose")
     if not params.object:
         raise SkillError("estimate_pose needs an object name", code=BAD_PARAMETERS)
     seen = await world_for(context).estimate_pose(
@@ -215,7 +251,11 @@ async def dio_read_input(params: empty_pb2.Empty, context: SkillContext) -> stru
     return values
 
 
-@skill(parameters=robot_pb2.MotionEnableParams, returns=robot_pb2.MotionEnableResult)
+@skill(
+    parameters=robot_pb2.MotionEnableParams,
+    returns=robot_pb2.MotionEnableResult,
+    resources=[ARM],
+)
 async def enable_motion(
     params: robot_pb2.MotionEnableParams, context: SkillContext
 ) -> robot_pb2.MotionEnableResult:
@@ -230,7 +270,7 @@ async def enable_motion(
     )
 
 
-@skill(parameters=robot_pb2.SnapshotParams, returns=robot_pb2.SnapshotResult)
+@skill(parameters=robot_pb2.SnapshotParams, returns=robot_pb2.SnapshotResult, resources=[CAMERA])
 async def snapshot(
     params: robot_pb2.SnapshotParams, context: SkillContext
 ) -> robot_pb2.SnapshotResult:
@@ -297,6 +337,35 @@ async def inject_fault(params: struct_pb2.Struct, context: SkillContext) -> empt
     return empty_pb2.Empty()
 
 
+def _stalled_skill(params: struct_pb2.Struct, drill: str) -> str:
+    name = dict(params.items()).get("skill")
+    if not any(s.name == name for s in SKILLS):
+        raise SkillError(f"{drill}: unknown skill {name!r}", BAD_PARAMETERS)
+    return str(name)
+
+
+@skill(parameters=struct_pb2.Struct, errors=[BAD_PARAMETERS_ERROR])
+async def stall(params: struct_pb2.Struct, context: SkillContext) -> empty_pb2.Empty:
+    """Fault drills: calls of `skill` wait (holding their resources) until unstall. Offered
+    only with --fault-injection."""
+    name = _stalled_skill(params, "stall")
+    _stalls.setdefault(name, asyncio.Event())
+    return empty_pb2.Empty()
+
+
+@skill(parameters=struct_pb2.Struct, errors=[BAD_PARAMETERS_ERROR])
+async def unstall(params: struct_pb2.Struct, context: SkillContext) -> empty_pb2.Empty:
+    """Fault drills: the calls of `skill` waiting since stall go on, and new ones no longer
+    wait. Offered only with --fault-injection."""
+    gate = _stalls.pop(_stalled_skill(params, "unstall"), None)
+    if gate is not None:
+        gate.set()
+    return empty_pb2.Empty()
+
+
+DRILLS = [inject_fault, stall, unstall]
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description="The robot skill server.")
     parser.add_argument(
@@ -309,4 +378,4 @@ def _parser() -> argparse.ArgumentParser:
 
 if __name__ == "__main__":
     drills = "--fault-injection" in sys.argv[1:]
-    main([*SKILLS, inject_fault] if drills else SKILLS, parser=_parser())
+    main([*SKILLS, *DRILLS] if drills else SKILLS, parser=_parser())

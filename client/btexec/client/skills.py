@@ -39,6 +39,8 @@ class SkillInfo:
     server_address: str
     # The SkillError codes it declares: (code, name, description).
     error_codes: tuple[tuple[int, str, str], ...] = ()
+    # The resource slots it declares: (slot, type, shared, description).
+    resources: tuple[tuple[str, str, bool, str], ...] = ()
 
     @classmethod
     def from_proto(cls, skill: skill_pb2.Skill, registry: ProtoRegistry) -> SkillInfo:
@@ -79,6 +81,7 @@ class SkillInfo:
             defaults,
             skill.server_address,
             tuple((e.code, e.name, e.description) for e in skill.error_codes),
+            tuple((r.name, r.type, r.shared, r.description) for r in skill.resources),
         )
 
 
@@ -109,6 +112,34 @@ class SkillCall:
             if return_value_key is not None
             else f"{key_prefix(self.skill_id)}_{uuid.uuid4().hex}"
         )
+        self.resources: dict[str, str] = {}  # slot -> cell resource (with_resources)
+        self.conflict_handling_mode = 0
+
+    def with_resources(self, conflict_handling_mode: str | None = None, **slots: str) -> SkillCall:
+        """Binds the skill's resource slots to the cell's resources, e.g.
+        ``skills.move_joints(named_pose="home").with_resources(arm="panda")``; a slot left
+        out binds to the cell's default. conflict_handling_mode "WAIT" (the default: queue
+        until free) or "FAIL" (fail at once naming the holder). Returns the call itself."""
+        declared = {slot for slot, *_ in self.info.resources}
+        for slot, resource in slots.items():
+            if slot not in declared:
+                raise ValueError(
+                    f"{self.skill_id} has no resource slot {slot!r} "
+                    f"(its slots: {', '.join(sorted(declared)) or 'none'})"
+                )
+            if not isinstance(resource, str) or not resource:
+                raise ValueError(f"{self.skill_id}: slot {slot!r} needs a resource name")
+        self.resources.update(slots)
+        if conflict_handling_mode is not None:
+            modes = {"WAIT": bt_pb2.CONFLICT_HANDLING_MODE_WAIT}
+            modes["FAIL"] = bt_pb2.CONFLICT_HANDLING_MODE_FAIL
+            if conflict_handling_mode.upper() not in modes:
+                raise ValueError(
+                    f"{self.skill_id}: conflict_handling_mode is WAIT or FAIL, "
+                    f"not {conflict_handling_mode!r}"
+                )
+            self.conflict_handling_mode = modes[conflict_handling_mode.upper()]
+        return self
 
     @classmethod
     def parameter_names(cls) -> list[str]:
@@ -131,6 +162,8 @@ class SkillCall:
                 for path, cel in self.assignments.items()
             ],
             return_value_name=self.return_value_key,
+            resources=self.resources,
+            conflict_handling_mode=self.conflict_handling_mode,  # type: ignore[arg-type]
         )
 
     def __repr__(self) -> str:
@@ -152,6 +185,12 @@ def _doc(info: SkillInfo) -> str:
     if info.error_codes:  # what an on_failure status / BT.ExtendedStatusMatch can match
         lines.append(f"Errors (ExtendedStatus component {info.skill_id!r}):")
         lines += [f"    {code} {name}: {text}" for code, name, text in info.error_codes]
+    if info.resources:  # what .with_resources(slot=...) binds (docs/resources.md)
+        lines.append("Resources (slot: type; held for the whole call):")
+        lines += [
+            f"    {slot}: {type_}{' (shared)' if shared else ''}{f' - {text}' if text else ''}"
+            for slot, type_, shared, text in info.resources
+        ]
     return "\n".join(lines)
 
 

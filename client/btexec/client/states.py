@@ -44,6 +44,7 @@ class NodeState(_NamedInt):
     SUSPENDED = bt_pb2.NODE_STATE_SUSPENDED
     CANCELING = bt_pb2.NODE_STATE_CANCELING
     CANCELED = bt_pb2.NODE_STATE_CANCELED
+    WAITING = bt_pb2.NODE_STATE_WAITING  # a Task waiting for a resource another Task holds
 
 
 class FailureReason(_NamedInt):
@@ -64,6 +65,7 @@ class FailureReason(_NamedInt):
     EXECUTIVE_RESTARTED = bt_pb2.FAILURE_REASON_EXECUTIVE_RESTARTED
     RESOURCE_EXHAUSTED = bt_pb2.FAILURE_REASON_RESOURCE_EXHAUSTED
     DISABLED = bt_pb2.FAILURE_REASON_DISABLED
+    RESOURCE_CONFLICT = bt_pb2.FAILURE_REASON_RESOURCE_CONFLICT
 
 
 TERMINAL = frozenset({OperationState.SUCCEEDED, OperationState.FAILED, OperationState.CANCELED})

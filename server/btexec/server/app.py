@@ -12,6 +12,9 @@ from btexec.server.budget import BudgetLimits
 from btexec.server.compiler import DECODABLE_DEPTH, Limits
 from btexec.server.loop_lag import LoopLagMonitor
 from btexec.server.operations import OperationError, OperationManager, Retention
+from btexec.server.resources.binding import Equipment, EquippedSkills
+from btexec.server.resources.cell import PYBULLET_CELL, Cell
+from btexec.server.resources.reservations import Reservations
 from btexec.server.security.audit import AuditInterceptor, AuditLog
 from btexec.server.security.config import Security, SecurityConfig, SecurityError
 from btexec.server.services.blackboard_service import MAX_VALUE_BYTES, BlackboardService
@@ -51,6 +54,8 @@ class Config:
     keep_seconds: float = 0.0
     keep_in_memory: int = Retention.keep_in_memory
     budget: BudgetLimits = field(default_factory=BudgetLimits)
+    # The cell's resources (--resource, --resource-file); None: the PyBullet cell's.
+    cell: Cell | None = None
     # The cell's name in a PostgreSQL record shared by a fleet (--cell; store/postgres.py),
     # and how long a lost connection to it is ridden out (--db-outage-limit, seconds).
     db_cell: str = ""
@@ -128,6 +133,7 @@ class Executive:
         self.loop_lag = LoopLagMonitor()
         self.security: Security | None = None
         self._audit: AuditLog | None = None
+        self.equipment: Equipment | None = None
 
     async def start(self) -> None:
         config = self.config
@@ -151,8 +157,15 @@ class Executive:
         for address in config.skill_servers:
             await self._add_skill_server(registry, address)
         retention = Retention(config.keep_operations, config.keep_seconds, config.keep_in_memory)
+        # Reservations live in memory only: a restart releases them (docs/resources.md).
+        self.equipment = Equipment(config.cell or Cell(PYBULLET_CELL), Reservations())
         self.manager = manager = OperationManager(
-            registry, registry.unpack, store, config.limits, retention, config.budget
+            EquippedSkills(registry, self.equipment),
+            registry.unpack,
+            store,
+            config.limits,
+            retention,
+            config.budget,
         )
         await self._recover(store)
         await self._reload_accepted(manager, store)

@@ -20,6 +20,7 @@ from btexec.server.budget import add_serve_flags as add_budget_flags
 from btexec.server.budget import budget_limits
 from btexec.server.compiler import DECODABLE_DEPTH, Limits
 from btexec.server.operations import Retention
+from btexec.server.resources.cell import CellError, cell_of
 from btexec.server.security.config import add_serve_flags, security_config
 from btexec.server.skill_registry import DEFAULT_REGISTER_TIMEOUT, MAX_REGISTER_TIMEOUT
 
@@ -224,6 +225,23 @@ def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type
         help="delete finished operations that ended longer ago than this: seconds, or a "
         "number with s, m, h or d, e.g. 12h (env BTEXEC_KEEP_FOR; default 0: forever)",
     )
+    serve.add_argument(
+        "--resource",
+        action="append",
+        default=[],
+        metavar="TYPE=NAME",
+        help="a resource of the cell, e.g. arm=panda (repeatable); Tasks bind their skills' "
+        "resource slots to these and never share one at once (docs/resources.md). With no "
+        "--resource and no --resource-file: the PyBullet cell's, arm=panda "
+        "gripper=panda_hand camera=camera",
+    )
+    serve.add_argument(
+        "--resource-file",
+        default="",
+        metavar="FILE",
+        help='the cell\'s resources as JSON: {"resources": [{"name": "panda", "type": "arm"}, '
+        "...]} (with --resource: both)",
+    )
     add_serve_flags(serve)  # TLS, tokens, skill-server TLS (btexec/server/security/config.py)
     add_budget_flags(serve)  # per-operation budgets (btexec/server/budget.py)
 
@@ -289,6 +307,7 @@ def _config(args: argparse.Namespace) -> Config:
         keep_seconds=args.keep_for,
         keep_in_memory=args.keep_in_memory,
         budget=budget_limits(args),
+        cell=cell_of(args.resource, args.resource_file),
         db_cell=args.cell,
         db_outage_limit=args.db_outage_limit,
     )
@@ -357,7 +376,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if args.command == "serve":
         cel.set_max_cost(args.max_cel_cost)  # one limit for the whole process
-        return asyncio.run(serve(_config(args)))
+        try:
+            config = _config(args)
+        except CellError as error:
+            print(f"btexec serve: {error}", file=sys.stderr)
+            return 2
+        return asyncio.run(serve(config))
     handler = getattr(args, "handler", None)
     if handler is None:
         parser.error(f"unknown command {args.command}")

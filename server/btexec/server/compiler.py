@@ -37,9 +37,11 @@ from btexec.server.nodes.leaves import Debug, Fail, RemoveValue, SetValue
 from btexec.server.nodes.repeats import Loop, Retry
 from btexec.server.nodes.subtree import SubTree
 from btexec.server.nodes.task import Task
+from btexec.server.resources.binding import BindingError, TaskEquipment, bind, equipment_of
 from btexec.server.tree_walk import count_nodes
 from btexec.skills.quoting import quote
 from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import skill_pb2
 from celpy import celtypes
 from google.protobuf import any_pb2
 from google.protobuf.descriptor import Descriptor
@@ -439,9 +441,36 @@ class _Compiler:
                 timeout = durations.timeout(call.timeout, f"{cpath}.timeout", positive=True)
             except durations.DurationError as error:
                 raise TreeError(error.field, error.message) from None
+        equipment = self.equipment(info, call, cpath, args)
         return Task(
-            *args, call.skill_id, parameters, tuple(assignments), call.return_value_name, timeout
+            *args,
+            call.skill_id,
+            parameters,
+            tuple(assignments),
+            call.return_value_name,
+            timeout,
+            equipment,
         )
+
+    def equipment(
+        self, info: object, call: bt.BehaviorCall, cpath: str, args: tuple[str, int, str]
+    ) -> TaskEquipment | None:
+        """The resources the Task reserves: its skill's slots bound to the cell's resources
+        (none without equipment, e.g. a bare registry in unit tests)."""
+        equipment = equipment_of(self.skills)
+        skill = getattr(info, "skill", None)
+        if equipment is None:
+            if call.resources:
+                raise TreeError(f"{cpath}.resources", "this executive has no cell resources")
+            return None
+        _, node_id, name = args
+        node = f"Task '{name}' (id {node_id})" if name else f"Task id {node_id}"
+        try:
+            return bind(
+                skill if isinstance(skill, skill_pb2.Skill) else None, call, equipment, node
+            )
+        except BindingError as error:
+            raise TreeError(f"{cpath}.{error.field}", error.message) from None
 
     def data(self, data: bt.DataNode, path: str, args: tuple[str, int, str]) -> RuntimeNode:
         operation = data.WhichOneof("operation")

@@ -11,7 +11,7 @@ if __name__ == "__main__":
 
 from btexec.skills.cli import main
 from btexec.skills.context import SkillContext
-from btexec.skills.definition import ErrorCode, SkillDefinition, skill
+from btexec.skills.definition import ErrorCode, Resource, SkillDefinition, skill
 from btexec.skills.descriptors import describe, file_descriptor_set
 from btexec.skills.errors import SkillError
 from btexec.skills.server import SkillServer, serve
@@ -19,6 +19,7 @@ from btexec.skills.service import SkillServicer
 
 __all__ = [
     "ErrorCode",
+    "Resource",
     "SkillContext",
     "SkillDefinition",
     "SkillError",

@@ -52,6 +52,56 @@ class ErrorCode:
 ErrorLike = ErrorCode | tuple[int, str] | tuple[int, str, str]
 
 
+@dataclass(frozen=True)
+class Resource:
+    """A piece of equipment a skill needs for its whole call: a named slot and the type of
+    resource that fits (a Task binds the slot to one of the cell's resources, and the
+    executive reserves it around the call, so two skills never drive one arm at once).
+    `shared` marks read-only use (a camera it looks through): shared holders run together,
+    an exclusive one runs alone. Published in DescribeSkills (Skill.resources), shown by
+    `btexec skills` and the client's skill help."""
+
+    name: str
+    type: str = ""
+    shared: bool = False
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.name, str) or not self.name.isidentifier():
+            raise ValueError(f"resource slot name {self.name!r} is not an identifier")
+        if not self.type:
+            object.__setattr__(self, "type", self.name)  # slot "arm" needs an "arm"
+        if not isinstance(self.type, str) or not self.type.isidentifier():
+            raise ValueError(
+                f"resource slot {self.name!r}: type {self.type!r} is not an identifier"
+            )
+
+    def proto(self) -> skill_pb2.ResourceSlot:
+        return skill_pb2.ResourceSlot(
+            name=self.name, type=self.type, shared=self.shared, description=self.description
+        )
+
+
+ResourceLike = Resource | str | tuple[str, str]
+"""A Resource, a slot name (its type the same: "arm"), or (slot, type)."""
+
+
+def _resources(skill_name: str, resources: Any) -> tuple[Resource, ...]:
+    """Declared slots as Resources; a slot declared twice is refused."""
+    found: dict[str, Resource] = {}
+    for item in resources or ():
+        if isinstance(item, Resource):
+            slot = item
+        elif isinstance(item, str):
+            slot = Resource(item)
+        else:
+            slot = Resource(*item)
+        if slot.name in found:
+            raise ValueError(f"skill '{skill_name}': resource slot '{slot.name}' is declared twice")
+        found[slot.name] = slot
+    return tuple(found.values())
+
+
 def _error_codes(skill_name: str, errors: Any) -> tuple[ErrorCode, ...]:
     """Declared codes as ErrorCodes; a code declared twice is refused."""
     found: dict[int, ErrorCode] = {}
@@ -75,6 +125,7 @@ class SkillDefinition:
     description: str = ""
     defaults: Message | None = None
     errors: tuple[ErrorCode, ...] = ()
+    resources: tuple[Resource, ...] = ()
     is_async: bool = field(init=False)
 
     def __post_init__(self) -> None:
@@ -133,6 +184,7 @@ def skill(
     name: str | None = ...,
     defaults: Message | None = ...,
     errors: Iterable[ErrorLike] = ...,
+    resources: Iterable[ResourceLike] = ...,
 ) -> Callable[[SkillFunction], SkillDefinition]: ...
 
 
@@ -146,6 +198,7 @@ def skill(
     name: str | None = None,
     defaults: Message | None = None,
     errors: Iterable[ErrorLike] = (),
+    resources: Iterable[ResourceLike] = (),
 ) -> SkillDefinition | Callable[[SkillFunction], SkillDefinition]:
     """Declares a skill. `@skill` alone takes and returns google.protobuf.Empty.
 
@@ -153,6 +206,8 @@ def skill(
     docstring. The function takes (params, context) and returns a `returns` message (None
     means an empty one); it may be async or sync (sync runs in a thread). `errors` declares
     the SkillError codes it may raise: ErrorCode(code, name, description) or such tuples.
+    `resources` declares the equipment it holds for its whole call: Resource(slot, type,
+    shared=...), a slot name ("arm": type "arm") or (slot, type) tuples.
     """
 
     def wrap(fn: SkillFunction) -> SkillDefinition:
@@ -165,6 +220,7 @@ def skill(
             description=description if description is not None else summary,
             defaults=defaults,
             errors=_error_codes(name or fn.__name__, errors),
+            resources=_resources(name or fn.__name__, resources),
         )
 
     if function is not None:

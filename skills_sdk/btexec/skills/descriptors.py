@@ -46,4 +46,5 @@ def describe(definition: SkillDefinition) -> skill_pb2.Skill:
         file_descriptor_set=file_descriptor_set([definition.parameters, definition.returns]),
         default_parameters=defaults,
         error_codes=[error.proto() for error in definition.errors],
+        resources=[slot.proto() for slot in definition.resources],
     )

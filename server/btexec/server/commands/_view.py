@@ -37,6 +37,7 @@ STATE_STYLES: dict[int, str] = {
     S.NODE_STATE_SUSPENDED: "bold dark_orange",
     S.NODE_STATE_CANCELING: "yellow",
     S.NODE_STATE_CANCELED: "bright_black",
+    S.NODE_STATE_WAITING: "bold bright_magenta",
 }
 
 # Fill colours for pictures (light, so black text stays readable).
@@ -51,6 +52,7 @@ STATE_FILLS: dict[int, str] = {
     S.NODE_STATE_SUSPENDED: "#fdd4a8",
     S.NODE_STATE_CANCELING: "#e9e3c9",
     S.NODE_STATE_CANCELED: "#c8cdd2",
+    S.NODE_STATE_WAITING: "#f9c6e6",
 }
 
 FINISHED = frozenset({S.NODE_STATE_SUCCEEDED, S.NODE_STATE_FAILED, S.NODE_STATE_CANCELED})
@@ -63,6 +65,7 @@ MARKS: dict[int, str] = {
     S.NODE_STATE_SUSPENDED: "⏸",
     S.NODE_STATE_SELECTED: "·",
     S.NODE_STATE_EVALUATING_CONDITION: "?",
+    S.NODE_STATE_WAITING: "⧗",
 }
 
 
@@ -98,7 +101,9 @@ def event_line(
         f"{head} node {where}{name} "
         f"{node_state_name(event.old_state)} -> {node_state_name(event.new_state)}"
     )
-    if event.failure_reason or event.failure_message:
+    if event.new_state == S.NODE_STATE_WAITING:  # what it waits for, and who holds it
+        line += f" ({event.failure_message})"
+    elif event.failure_reason or event.failure_message:
         line += f" ({failure_reason_name(event.failure_reason)}: {event.failure_message})"
     return line
 
@@ -150,6 +155,8 @@ class LiveTree:
             live.running_since = None
         if event.new_state == S.NODE_STATE_FAILED:
             live.reason = f"{failure_reason_name(event.failure_reason)}: {event.failure_message}"
+        elif event.new_state == S.NODE_STATE_WAITING:  # shown until it runs (RUNNING clears it)
+            live.reason = event.failure_message
 
     @property
     def finished(self) -> int:
@@ -194,7 +201,8 @@ class LiveTree:
         elif live.elapsed is not None:
             text.append(f" {live.elapsed:.2f} s", style="bright_black")
         if live.reason:
-            text.append(f"  {live.reason}", style="red")
+            waiting = live.state == S.NODE_STATE_WAITING
+            text.append(f"  {live.reason}", style=STATE_STYLES[live.state] if waiting else "red")
         return text
 
 

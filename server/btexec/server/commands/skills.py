@@ -206,6 +206,11 @@ def _describe(
             {"code": e.code, "name": e.name, "description": e.description}
             for e in skill.error_codes
         ]
+    if skill.resources:  # the equipment it holds for its whole call (docs/resources.md)
+        row["resources"] = [
+            {"slot": r.name, "type": r.type, "shared": r.shared, "description": r.description}
+            for r in skill.resources
+        ]
     if skill.HasField("default_parameters"):
         defaults = any_to_json(skill.default_parameters, pool)
         if defaults:
@@ -231,6 +236,9 @@ def _plain(rows: list[dict[str, object]]) -> None:
             print(f"  defaults: {json.dumps(row['defaults'])}")
         for error in row.get("errors", []):  # type: ignore[attr-defined]
             print(f"  error {error['code']} {error['name']}: {error['description']}")
+        for slot in row.get("resources", []):  # type: ignore[attr-defined]
+            shared = " (shared)" if slot["shared"] else ""
+            print(f"  resource {slot['slot']}: {slot['type']}{shared} {slot['description']}")
 
 
 def _table(rows: list[dict[str, object]]) -> None:
@@ -250,7 +258,7 @@ def _table(rows: list[dict[str, object]]) -> None:
             f"{row['server']}\n[{colour}]{state}[/]",
             f"[bright_black]{row['parameter_type']}[/]\n" + "\n".join(params),
             f"[bright_black]{row['return_type']}[/]\n" + "\n".join(returns),
-            str(row["description"]) + _errors_cell(row),
+            str(row["description"]) + _errors_cell(row) + _resources_cell(row),
         )
     Console().print(table)
 
@@ -261,3 +269,14 @@ def _errors_cell(row: dict[str, object]) -> str:
     if not isinstance(errors, list):
         return ""
     return "".join(f"\n[yellow]{e['code']} {e['name']}[/]" for e in errors)
+
+
+def _resources_cell(row: dict[str, object]) -> str:
+    """The resource slots it reserves (what a Task binds)."""
+    slots = row.get("resources")
+    if not isinstance(slots, list):
+        return ""
+    return "".join(
+        f"\n[magenta]uses {r['slot']}: {r['type']}{' (shared)' if r['shared'] else ''}[/]"
+        for r in slots
+    )

@@ -8,6 +8,10 @@ the wrong type (INVALID_PARAMETERS), an assignment expression that fails
 has checked it is positive and at most 30 days, so the call's deadline cannot
 overflow), or an unreachable skill server (SKILL_UNAVAILABLE). Assignments are evaluated when
 the Task starts and written into a copy of the parameters.
+
+A Task whose skill declares resources reserves them after its assignments and holds them for
+the whole call (resources/binding.py): it is WAITING while another Task holds one, or fails
+with RESOURCE_CONFLICT in conflict_handling_mode FAIL. The timeout counts the call only.
 """
 
 from __future__ import annotations
@@ -27,12 +31,13 @@ from google.protobuf.message import Message
 
 if TYPE_CHECKING:
     from btexec.server.context import ExecutionContext
+    from btexec.server.resources.binding import TaskEquipment
 
 R = bt.FailureReason
 
 
 class Task(RuntimeNode):
-    __slots__ = ("assignments", "parameters", "return_key", "skill_id", "timeout")
+    __slots__ = ("assignments", "equipment", "parameters", "return_key", "skill_id", "timeout")
 
     def __init__(
         self,
@@ -44,8 +49,10 @@ class Task(RuntimeNode):
         assignments: tuple[tuple[str, ParameterPath, Expression], ...],
         return_key: str,
         timeout: float | None,
+        equipment: TaskEquipment | None = None,
     ) -> None:
         super().__init__(tree_id, node_id, name)
+        self.equipment = equipment  # the resources it reserves around its call, if any
         self.skill_id = skill_id
         self.parameters = parameters
         self.assignments = assignments
@@ -81,6 +88,12 @@ class Task(RuntimeNode):
             node_id=self.node_id,
             node_name=self.name,
         )
+        reservation = None
+        if self.equipment is not None:
+            reserved = await self.equipment.reserve(self, ctx)
+            if isinstance(reserved, Failure):
+                return reserved
+            reservation = reserved
         try:
             result = await ctx.skills.call(self.skill_id, parameters, context, self.timeout)
         except SkillCallError as error:
@@ -91,6 +104,9 @@ class Task(RuntimeNode):
                     failure, self.skill_id, error.skill_code or 0, error.skill_message, declared
                 )
             return failure
+        finally:
+            if reservation is not None:
+                reservation.release()
         if self.return_key:
             ctx.blackboard.set_any(self.return_key, result, node=self)
         return None

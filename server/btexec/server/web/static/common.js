@@ -3,6 +3,7 @@
 export const ICONS = {
   UNSPECIFIED: "·", ACCEPTED: "○", SELECTED: "◎", EVALUATING_CONDITION: "?", RUNNING: "▶",
   SUCCEEDED: "✔", FAILED: "✖", SUSPENDED: "‖", SUSPENDING: "‖…", CANCELING: "⊘", CANCELED: "⊗",
+  WAITING: "⧗", // a Task waiting for equipment another Task holds
 };
 
 export async function api(path, options = {}) {

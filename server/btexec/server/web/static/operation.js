@@ -235,14 +235,17 @@ function showDetails(node) {
   const changes = (history.get(key) || []).filter((c) => c.sequence <= upTo);
   const table = el("table", {}, el("tr", {}, el("th", { text: "#" }), el("th", { text: "state" }), el("th", { text: "time" })));
   let failure = node.failure_reason ? `${node.failure_reason}: ${node.failure_message}` : "";
+  let waiting = ""; // what a WAITING Task waits for, and who holds it (docs/resources.md)
   for (const change of changes) {
     table.append(el("tr", {}, el("td", { text: String(change.sequence) }), el("td", {}, badge(change.state)),
       el("td", { text: change.time ? new Date(change.time).toISOString().slice(11, 23) : "" })));
     if (change.reason) failure = `${change.reason}: ${change.message}`;
+    waiting = change.state === "WAITING" ? change.message : "";
   }
   parts.push(breakpointControls(node));
   parts.push(el("h2", { text: "Profile" }), profileOf(node));
   parts.push(el("h2", { text: "State changes" }), table);
+  if (waiting) parts.push(el("h2", { text: "Waiting" }), el("pre", { class: "waiting", text: waiting }));
   if (failure) parts.push(el("h2", { text: "Failure" }), el("pre", { class: "error", text: failure }));
   box.replaceChildren(...parts);
 }
