@@ -132,6 +132,8 @@ class PostgresStore:
         self._trees: dict[str, behavior_tree_pb2.BehaviorTree] = {}
         self._last_sequence: dict[str, int] = {}
         self._audit_appended = 0
+        self._unrecorded: set[str] = set()  # their writes failed past the outage bound
+        self._settling = False
         self._closed = False
         self._lock_key = 0
         self.migrated_from = 0
@@ -173,18 +175,61 @@ class PostgresStore:
         self._write("the address of the executive", lambda c: postgres_cells.announce(
             c, self.cell, address))  # fmt: skip
 
-    def _write(self, what: str, work: Any) -> Any:
+    def _write(self, what: str, work: Any, operation: str = "") -> Any:
+        """`work` in one transaction on the writer connection. A write of `operation` that
+        failed because the record stayed unreachable past the bound is remembered, and once
+        the record is back that operation is ended in it (`_settle_unrecorded`)."""
         with self._write_lock:
             if self._closed:
                 raise StoreError(f"the record {self.where} is closed")
-            return self._link.run(what, work)
+            try:
+                result = self._link.run(what, work)
+            except StoreError:
+                if operation and self._link.down_since is not None:
+                    self._unrecorded.add(operation)
+                raise
+            if self._unrecorded and not self._settling:
+                self._settle_unrecorded()
+            return result
+
+    def _settle_unrecorded(self) -> None:
+        """The record is back after an outage past the bound: the operations whose events
+        it lost (the executive failed them, and could not record even that) are ended in
+        it as FAILED, with why, as a restart would; an operation whose end the executive
+        did record meanwhile is left as it is."""
+        self._settling = True
+        try:
+            doomed, self._unrecorded = sorted(self._unrecorded), set()
+            rows = self._link.run(
+                "the end of operations whose events were lost",
+                lambda conn: conn.execute(
+                    "SELECT id, execution FROM btexec.operations WHERE cell = %s AND "
+                    "id = ANY(%s) AND state = ANY(%s)",
+                    [self.cell, doomed, list(ACTIVE)],
+                ).fetchall(),
+            )
+            lost = executive_pb2.NodeFailure(
+                failure_reason=behavior_tree_pb2.FAILURE_REASON_UNSPECIFIED,
+                failure_message=(
+                    f"the executive could not record the operation: the record {self.where} "
+                    f"was unreachable for more than --db-outage-limit "
+                    f"{self._link.outage_limit:g} s"
+                ),
+            )
+            for ident, execution in rows:
+                log.warning("operation %s: ended in the record after its events were lost", ident)
+                self._end(str(ident), int(execution), executive_pb2.OPERATION_STATE_FAILED, lost)
+        except StoreError as error:  # tried again after the next write
+            log.warning("%s", error)
+        finally:
+            self._settling = False
 
     # -- writes (the writer thread) ------------------------------------------------
 
     def save_operation(self, record: OperationRecord) -> None:
         with self._write_lock:
             row = _RowWrite(self, record)
-            self._write(f"operation {record.operation_id}", row.write)
+            self._write(f"operation {record.operation_id}", row.write, record.operation_id)
             row.committed()
 
     def append_events(self, events: Sequence[EventRecord]) -> None:
@@ -192,8 +237,11 @@ class PostgresStore:
             return
         rows, _ = _batch_rows(events)
         with self._write_lock:
+            ident = events[0].operation.removeprefix("operations/")
             self._write(
-                f"events of {events[0].operation}", lambda conn: self._insert_batches(conn, rows)
+                f"events of {events[0].operation}",
+                lambda conn: self._insert_batches(conn, rows),
+                ident,
             )
             self._inserted(rows)
 
@@ -207,7 +255,7 @@ class PostgresStore:
                 self._insert_batches(conn, rows)
                 write.write(conn)
 
-            self._write(f"events of operations/{row.operation_id}", work)
+            self._write(f"events of operations/{row.operation_id}", work, row.operation_id)
             write.committed()
             self._inserted(rows)
 
