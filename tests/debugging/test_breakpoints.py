@@ -148,6 +148,10 @@ def test_cancel_while_suspended_at_a_breakpoint_ends_canceled(cell: Cell) -> Non
     session = Session(cell, three(BEFORE))
     session.start()
     assert session.until_stop()[-1] == ("op", "SUSPENDED", "b", "breakpoint BEFORE")
+    with pytest.raises(grpc.RpcError) as again:  # suspend in a wrong state names it
+        cell.ops.SuspendOperation(ex.SuspendOperationRequest(name=session.name))
+    assert again.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+    assert "is SUSPENDED; only a running operation can be suspended" in str(again.value.details())
     cell.ops.CancelOperation(ex.CancelOperationRequest(name=session.name))
     assert session.until_stop() == [
         ("op", "CANCELING"),

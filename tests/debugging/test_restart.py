@@ -97,9 +97,22 @@ def test_restart_inside_a_retry_restores_its_counter(cell: Cell) -> None:
     assert first.count(("try", "RUNNING")) == 2
     tree_id = session.metadata().behavior_tree.tree_id
     session.restart((tree_id, 1))  # the flaky Task: its third call succeeds
-    events = session.until_stop()
-    assert events[-1] == ("op", "SUCCEEDED")
-    assert events.count(("try", "RUNNING")) == 1
+    assert session.until_stop() == [  # the second try again: its counter as it stood
+        ("op", "RUNNING"),
+        ("retry", "SELECTED"),
+        ("retry", "RUNNING"),
+        ("body", "SELECTED"),
+        ("body", "RUNNING"),
+        ("try", "SELECTED"),
+        ("try", "RUNNING"),
+        ("try", "SUCCEEDED"),
+        ("seen", "SELECTED"),
+        ("seen", "RUNNING"),
+        ("seen", "SUCCEEDED"),
+        ("body", "SUCCEEDED"),
+        ("retry", "SUCCEEDED"),
+        ("op", "SUCCEEDED"),
+    ]
     assert _int(cell, session, "seen") == 1  # the second try's counter, as it stood
 
 
@@ -122,9 +135,26 @@ def test_restart_inside_a_loop_resumes_its_iteration(cell: Cell) -> None:
     assert first.count(("step", "RUNNING")) == 3  # iterations 0, 1, 2 (failed)
     tree_id = session.metadata().behavior_tree.tree_id
     session.restart((tree_id, 1))
-    events = session.until_stop()
-    assert events[-1] == ("op", "SUCCEEDED")
-    assert events.count(("step", "RUNNING")) == 2  # iterations 2 and 3 only
+    iteration = [
+        ("body", "SELECTED"),
+        ("body", "RUNNING"),
+        ("step", "SELECTED"),
+        ("step", "RUNNING"),
+        ("step", "SUCCEEDED"),
+        ("seen", "SELECTED"),
+        ("seen", "RUNNING"),
+        ("seen", "SUCCEEDED"),
+        ("body", "SUCCEEDED"),
+    ]
+    assert session.until_stop() == [  # iterations 2 and 3 only
+        ("op", "RUNNING"),
+        ("loop", "SELECTED"),
+        ("loop", "RUNNING"),
+        *iteration,
+        *iteration,
+        ("loop", "SUCCEEDED"),
+        ("op", "SUCCEEDED"),
+    ]
     assert _int(cell, session, "seen") == 3
 
 

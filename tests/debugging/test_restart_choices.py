@@ -112,8 +112,10 @@ def test_restart_under_a_branch_replays_then_or_else(cell: Cell) -> None:
     branch = bt.Node(
         id=ids(),
         name="if go",
-        branch=bt.BranchNode(**{"if": cel("go"), "then": then, "else": orelse}),
+        branch=bt.BranchNode(then=then),
     )
+    getattr(branch.branch, "if").CopyFrom(cel("go"))  # `if` and `else` are Python keywords
+    getattr(branch.branch, "else").CopyFrom(orelse)
     session = Session(cell, tree(seq(ids, data(ids, "set go", "go", "true"), branch, name="root")))
     session.start()
     assert session.until_stop()[-1] == ("op", "FAILED")

@@ -124,6 +124,10 @@ def test_step_on_a_running_operation_and_resume_of_a_finished_one_are_refused(
             session.resume(mode)
         assert refused.value.code() == grpc.StatusCode.FAILED_PRECONDITION
         assert f"is RUNNING; {word} needs a suspended operation" in str(refused.value.details())
+    with pytest.raises(grpc.RpcError) as running:
+        session.resume(ex.RESUME_MODE_CONTINUE)
+    assert running.value.code() == grpc.StatusCode.FAILED_PRECONDITION
+    assert "is RUNNING; only a suspended operation can be resumed" in str(running.value.details())
     with pytest.raises(grpc.RpcError) as unknown:
         session.resume(9)
     assert unknown.value.code() == grpc.StatusCode.INVALID_ARGUMENT
