@@ -22,6 +22,7 @@ from btexec.server.store.sqlite import SqliteStore
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 
+from tests.support.postgres import SKIPPED as POSTGRES_SKIPPED
 from tests.support.postgres import PostgresServer, postgres_server, postgres_url
 
 __all__ = ["postgres_server", "postgres_url"]  # fixtures, for pytest
@@ -126,3 +127,9 @@ def durable(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[Backend]
     made = Backend(request.param, tmp_path, request)
     yield made
     made.close_all()
+
+
+def pytest_terminal_summary(terminalreporter: Any) -> None:
+    """`make test` says when the PostgreSQL tests did not run, and how to make them run."""
+    if POSTGRES_SKIPPED:
+        terminalreporter.write_line(POSTGRES_SKIPPED[0], yellow=True)
