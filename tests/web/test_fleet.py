@@ -207,7 +207,7 @@ def test_bad_filters_flags_and_records_get_one_clear_error(
     empty = postgres_server.create_database()
     with started(fleet_argv(empty)) as web:
         status, body = _status(f"{web.address}/api/fleet")
-        assert status == 502 and "holds no btexec fleet record" in body["error"]
+        assert status == 502 and "holds no btexec record" in body["error"]
         with started(fleet_argv(postgres_server.url("nowhere"))) as lost:
             status, body = _status(f"{lost.address}/api/fleet")
             assert status == 502 and "nowhere" in body["error"]
