@@ -43,6 +43,10 @@ def test_a_session_stepping_stopping_at_breakpoints_and_restarting(cell: Cell) -
     assert restarted.lines[0] == f"{name}: execution 2 from grip"
     assert restarted.lines[-1] == f"{name} SUSPENDED at 'grip' (root:3): breakpoint BEFORE"
     assert any("'approach'" in line and "counted as done" in line for line in restarted.lines)
+    again = btexec(cell.executive.address, "restart", name, "grip")  # from SUSPENDED, too
+    assert again.status == 0, again.stderr
+    assert again.lines[0] == f"{name}: execution 3 from grip"
+    assert again.lines[-1] == f"{name} SUSPENDED at 'grip' (root:3): breakpoint BEFORE"
     placed = btexec(cell.executive.address, "resume", name)  # grip's second call succeeds
     assert placed.lines[-1] == f"{name} SUSPENDED at 'place' (root:4): breakpoint AFTER"
     assert any("'grip' RUNNING -> SUCCEEDED" in line for line in placed.lines)
