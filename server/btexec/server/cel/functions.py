@@ -16,6 +16,8 @@ from btexec.server.cel_values import (
     EPOCH,
     MessageValue,
     cel_type_name,
+    format_duration,
+    format_timestamp,
     is_integral,
     message_type_value,
 )
@@ -414,6 +416,16 @@ _SYMBOLS = {
 }
 
 
+def string_of(value: Any) -> Any:
+    """string(): timestamps in UTC with their fraction ('...05.5Z'), durations with theirs
+    ('1.5s'); celpy 0.5.0 drops both fractions and keeps a timestamp's offset."""
+    if isinstance(value, datetime.datetime):
+        return celtypes.StringType(format_timestamp(value))
+    if isinstance(value, datetime.timedelta):
+        return celtypes.StringType(format_duration(value))
+    return celtypes.StringType(value)
+
+
 # Calls whose name is also a type value (``int``, ``type``): the name alone stays celpy's type
 # class, a call goes to btexec's function.
-CALLS: dict[str, Callable[[Any], Any]] = {"type": type_of, "int": int_of}
+CALLS: dict[str, Callable[[Any], Any]] = {"type": type_of, "int": int_of, "string": string_of}
