@@ -320,7 +320,7 @@ def _damaged(db: Path) -> None:
     [
         (_garbage, "is not a btexec record (not an SQLite database: it starts with b'meeting "),
         (_foreign, "is an SQLite database but not a btexec record (application_id 0x0, tables: "),
-        (_newer, "was written by a newer btexec (record schema 7; this one knows up to 2)"),
+        (_newer, "was written by a newer btexec (record schema 7; this one knows up to 3)"),
         (_damaged, "is damaged"),
     ],
     ids=["garbage", "foreign", "newer", "damaged"],
