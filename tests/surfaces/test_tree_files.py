@@ -37,7 +37,13 @@ def test_both_forms_are_the_same_tree_and_write_back_identically(demo: str, tmp_
     for suffix in ("json", "txtpb"):
         written = tree_files.save_tree(from_json, tmp_path / f"{demo}.{suffix}", pool)  # type: ignore[arg-type]
         assert tree_files.load_tree(written, pool) == from_json  # type: ignore[arg-type]
-    assert (tmp_path / f"{demo}.txtpb").read_text() == (TREES / f"{demo}.txtpb").read_text()
+    # The shipped .txtpb is the writer's output plus '#' comment lines: the commented
+    # original of the tree (the writer drops comments; the .json mirrors it).
+    shipped = (TREES / f"{demo}.txtpb").read_text().splitlines()
+    rewritten = (tmp_path / f"{demo}.txtpb").read_text().splitlines()
+    assert [x for x in shipped if x.strip() and not x.lstrip().startswith("#")] == [
+        x for x in rewritten if x.strip() and not x.lstrip().startswith("#")
+    ]
 
 
 def test_save_takes_anything_with_proto(tmp_path: Path) -> None:
