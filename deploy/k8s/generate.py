@@ -884,6 +884,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--tag", default=Settings.tag)
     parser.add_argument("--domain", default=Settings.domain, help="the Ingress hosts' domain")
     parser.add_argument("--probes", choices=("grpc", "exec"), default=Settings.probes)
+    parser.add_argument("--ingress-class", default=Settings.ingress_class)
+    parser.add_argument(
+        "--ingress-namespace",
+        default=Settings.ingress_namespace,
+        help="where the ingress controller runs (its pods may reach the web views)",
+    )
+    parser.add_argument(
+        "--ingress-pod",
+        default=Settings.ingress_pod,
+        help="the ingress controller pods' app.kubernetes.io/name",
+    )
     parser.add_argument(
         "--check", action="store_true", help="write nothing; exit 1 naming every file that differs"
     )
@@ -909,7 +920,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"wrote the Secrets of {', '.join(names)} and the fleet to {out}/ (never commit)")
         return 0
     settings = Settings(
-        image_prefix=args.image_prefix, tag=args.tag, domain=args.domain, probes=args.probes
+        image_prefix=args.image_prefix,
+        tag=args.tag,
+        domain=args.domain,
+        ingress_class=args.ingress_class,
+        ingress_namespace=args.ingress_namespace,
+        ingress_pod=args.ingress_pod,
+        probes=args.probes,
     )
     files = all_files(cells, settings)
     out = args.out or HERE
