@@ -186,3 +186,19 @@ def test_a_message_literal_pays_for_its_fields() -> None:
     with pytest.raises(CelCostError):
         large.evaluate({"s": text})
     assert small.evaluate({}) is not None
+
+
+def test_a_message_literal_pays_for_nested_values_element_by_element() -> None:
+    rows = ct.ListType([ints(100) for _ in range(100)])  # 10,000 ints in 100 lists
+    expression = compile_expression("google.protobuf.ListValue{values: rows}")
+    with pytest.raises(CelCostError, match="cel inline cost"):
+        expression.evaluate({"rows": rows})
+    small = ct.ListType([ints(2)])
+    assert len(expression.evaluate({"rows": small})) == 1
+
+
+def test_a_long_chain_of_unknown_names_names_the_first_one() -> None:
+    chain = ".".join(f"n{i}" for i in range(300))
+    expression = compile_expression(f"{chain} == 1")
+    with pytest.raises(CelEvaluationError, match="unknown blackboard key 'n0'"):
+        expression.evaluate({})

@@ -8,7 +8,7 @@ import lark
 from btexec.server.cel.errors import CelCompileError
 from btexec.server.cel.functions import _FUNCTIONS
 from btexec.server.cel.tree import Tree, _unwrap, _where, subtrees
-from btexec.server.cel.types import qualified_name, resolve_enum
+from btexec.server.cel.types import Names
 from celpy.evaluation import base_functions
 
 _MACROS = {"has", "dyn"}
@@ -40,7 +40,12 @@ def _is_variable(tree: Any) -> bool:
     )
 
 
-def _check(root: Tree, container: str | None = None) -> None:
+def _enum(names: Names | None, node: Tree) -> bool:
+    """Whether ``node`` calls an enum type (``pkg.Enum(2)``): a function name after all."""
+    return names is not None and id(node) in names.enums
+
+
+def _check(root: Tree, names: Names | None = None) -> None:
     """Static checks celpy leaves to run time: function names, macro shapes.
 
     An enum type's name is a function too (``pkg.Enum(2)``, ``pkg.Enum('NAME')``)."""
@@ -54,10 +59,8 @@ def _check(root: Tree, container: str | None = None) -> None:
                     raise CelCompileError(
                         f"has() takes one field selection such as has(msg.field){_where(token)}"
                     )
-            elif name not in _MACROS and name not in _KNOWN_FUNCTIONS:
-                prefix = "." if node.data == "dot_ident_arg" else ""
-                if resolve_enum(container, prefix + name) is None:
-                    raise CelCompileError(f"unknown function {name!r}{_where(token)}")
+            elif name not in _MACROS and name not in _KNOWN_FUNCTIONS and not _enum(names, node):
+                raise CelCompileError(f"unknown function {name!r}{_where(token)}")
         elif node.data == "member_dot_arg":
             token = node.children[1]
             name = token.value
@@ -83,7 +86,5 @@ def _check(root: Tree, container: str | None = None) -> None:
                     raise CelCompileError(
                         f"the two variables of {name}() must differ{_where(token)}"
                     )
-            elif name not in _KNOWN_FUNCTIONS and name != "min":
-                target = qualified_name(node.children[0])
-                if target is None or resolve_enum(container, f"{target}.{name}") is None:
-                    raise CelCompileError(f"unknown function {name!r}{_where(token)}")
+            elif name not in _KNOWN_FUNCTIONS and name != "min" and not _enum(names, node):
+                raise CelCompileError(f"unknown function {name!r}{_where(token)}")

@@ -128,3 +128,25 @@ def size(value: Any) -> int:
     if isinstance(value, list | dict):
         return len(value) + 1
     return 1
+
+
+def charge_deep(meter: Meter, value: Any) -> None:
+    """Charges ``meter`` for visiting every element of ``value``, nested ones included.
+
+    For work that converts a value element by element (a message literal's fields become a
+    protobuf message and back): one unit an element, plus the text units of strings.
+    """
+    stack = [value]
+    while stack:
+        item = stack.pop()
+        if isinstance(item, str | bytes):
+            meter.charge(len(item) // TEXT_UNIT + 1)
+        elif isinstance(item, list):
+            meter.charge(1)
+            stack.extend(item)
+        elif isinstance(item, dict):
+            meter.charge(1)
+            stack.extend(item.keys())
+            stack.extend(item.values())
+        else:
+            meter.charge(1)

@@ -7,7 +7,7 @@ from typing import Any, cast
 
 import celpy
 import lark
-from btexec.server.cel.cost import Meter, install, size
+from btexec.server.cel.cost import Meter, charge_deep, install, size
 from btexec.server.cel.functions import (
     _FALSE,
     _FUNCTIONS,
@@ -21,19 +21,15 @@ from btexec.server.cel.limits import MAX_COMPREHENSION_STEPS
 from btexec.server.cel.tree import Tree, _unwrap
 from btexec.server.cel.types import (
     BuildError,
+    Names,
     build,
     enum_value,
-    qualified_name,
-    resolve_enum,
-    resolve_enum_constant,
-    resolve_message,
 )
 from btexec.server.cel_values import (
     MessageTypeValue,
     MessageValue,
     field_default,
     has_field,
-    message_type_value,
 )
 from celpy import celtypes
 from celpy.evaluation import (
@@ -57,6 +53,7 @@ _QUANTIFIERS = frozenset({"all", "exists", "exists_one"})
 # Functions whose work grows with the size of their arguments (charged by those sizes).
 _TRAVERSING = frozenset({"contains", "startsWith", "endsWith", "string", "bytes"})
 _MISSING = object()
+_NO_NAMES = Names()
 _QUANTIFIERS_2 = frozenset({"all", "exists", "exists_one", "existsOne"})
 _TWO_VARIABLE = _QUANTIFIERS_2 | {"transformList", "transformMap", "transformMapEntry"}
 
@@ -124,8 +121,10 @@ class _Evaluator(Evaluator):
         budget: list[int] | None = None,
         meter: Meter | None = None,
         step_costs: dict[int, int] | None = None,
+        names: Names | None = None,
     ) -> None:
         self.ast = ast
+        self.names = names if names is not None else _NO_NAMES
         self.base_activation = activation
         self.activation = activation
         self.level = 0
@@ -137,7 +136,13 @@ class _Evaluator(Evaluator):
 
     def sub_evaluator(self, ast: Tree) -> _Evaluator:
         return _Evaluator(
-            ast, self.activation, self.literals, self.budget, self.meter, self.step_costs
+            ast,
+            self.activation,
+            self.literals,
+            self.budget,
+            self.meter,
+            self.step_costs,
+            self.names,
         )
 
     def set_activation(self, values: Mapping[str, Any]) -> _Evaluator:
@@ -303,14 +308,7 @@ class _Evaluator(Evaluator):
 
     def _qualified(self, tree: Tree) -> Any:
         """A message type or enum constant named by the selection chain ``tree``, else None."""
-        name = qualified_name(tree)
-        if name is None:
-            return None
-        package = self.activation.package
-        descriptor = resolve_message(package, name)
-        if descriptor is not None:
-            return message_type_value(descriptor)
-        return resolve_enum_constant(package, name)
+        return self.names.values.get(id(tree))
 
     def member_dot_arg(self, tree: Tree) -> Any:
         """all/exists/exists_one with CEL's error rules and short-circuits; the rest: celpy."""
@@ -331,18 +329,12 @@ class _Evaluator(Evaluator):
                 return self._comprehend2(name, children[0], first, second, args[2:])
         if name == "min" and len(children) == 2:
             return self._min(children[0], tree)
-        if name not in self.activation.functions:
-            target = qualified_name(children[0])
-            enum = (
-                None
-                if target is None
-                else resolve_enum(self.activation.package, f"{target}.{name}")
-            )
-            if enum is not None:
-                return self._enum_call(enum, children[2] if len(children) == 3 else None, tree)
+        enum = self.names.enums.get(id(tree))
+        if enum is not None and name not in self.activation.functions:
+            return self._enum_call(enum, children[2] if len(children) == 3 else None, tree)
         return super().member_dot_arg(tree)
 
-    def _enum_call(self, enum: Any, exprlist: Any, tree: Tree) -> Any:
+    def _enum_call(self, enum: Any, exprlist: Any, tree: Tree | None = None) -> Any:
         """``pkg.Enum(2)``, ``pkg.Enum('NAME')``: the enum constant's int."""
         return self._enum_args(enum, self.visit(exprlist) if exprlist is not None else [])
 
@@ -409,6 +401,7 @@ class _Evaluator(Evaluator):
                     return CELEvalError(
                         f"no such overload: transformMapEntry() needs a map, got {_tn(result)}"
                     )
+                self.meter.charge(size(result))
                 for entry_key, entry_value in result.items():
                     if _map_get(entries, entry_key)[0]:
                         return CELEvalError(
@@ -513,6 +506,10 @@ class _Evaluator(Evaluator):
             return self.visit(child.children[0])
         if kind == "dot_ident":
             return self._root_ident(child.children[0], tree)
+        if kind in ("ident_arg", "dot_ident_arg"):
+            enum = self.names.enums.get(id(child))
+            if enum is not None and str(child.children[0]) not in self.activation.functions:
+                return self._enum_call(enum, child.children[1] if len(child.children) > 1 else None)
         return super().primary(tree)
 
     def _ident(self, token: Any, tree: Tree) -> Any:
@@ -541,9 +538,9 @@ class _Evaluator(Evaluator):
                 return activation.resolve_variable(name)
             except KeyError:
                 pass
-        descriptor = resolve_message(activation.package, name)
-        if descriptor is not None:
-            return message_type_value(descriptor)
+        resolved = self.names.values.get(id(tree))
+        if resolved is not None:
+            return resolved
         return CELEvalError(f"unknown blackboard key {name!r}", KeyError, (name,), tree=tree)
 
     def _root_ident(self, token: Any, tree: Tree) -> Any:
@@ -563,8 +560,7 @@ class _Evaluator(Evaluator):
     def member_object(self, tree: Tree) -> Any:
         """``pkg.Pose{x: 1.0}``: the message, built by ``types.build`` (well-known types are
         their CEL values: ``google.protobuf.Int64Value{value: 1}`` is ``1``)."""
-        name = qualified_name(tree.children[0])
-        descriptor = None if name is None else resolve_message(self.activation.package, name)
+        descriptor = self.names.messages.get(id(tree))
         if descriptor is not None:
             fields: Any = {}
             if len(tree.children) == 2:
@@ -577,7 +573,7 @@ class _Evaluator(Evaluator):
             for value in fields.values():
                 if isinstance(value, CELEvalError):
                     return value
-            self.meter.charge(sum(size(v) for v in fields.values()) + 1)
+            charge_deep(self.meter, fields)  # converted to protobuf and back, element by element
             try:
                 return build(descriptor, fields)
             except BuildError as ex:
@@ -649,9 +645,6 @@ class _Evaluator(Evaluator):
         name = name_token.value
         function = self.activation.functions.get(name)
         if function is None:
-            enum = resolve_enum(self.activation.package, name)
-            if enum is not None:
-                return self._enum_args(enum, exprlist)
             return CELEvalError(f"unknown function {name!r}", KeyError, (name,), token=name_token)
         if isinstance(exprlist, CELEvalError):
             return exprlist
@@ -678,8 +671,10 @@ class _Runner(celpy.InterpretedRunner):
         literals: dict[int, Any],
         nodes: int = 1,
         step_costs: dict[int, int] | None = None,
+        names: Names | None = None,
     ) -> None:
         super().__init__(environment, ast, _FUNCTIONS)
+        self.names = names if names is not None else _NO_NAMES
         base = self.new_activation()  # loads the environment's type annotations, once
         self.annotations = base.identifiers
         self.function_map = base.functions
@@ -710,5 +705,10 @@ class _Runner(celpy.InterpretedRunner):
         activation.functions = self.function_map
         activation.package = self.package
         return _Evaluator(
-            self.ast, activation, self.literals, meter=meter, step_costs=self.step_costs
+            self.ast,
+            activation,
+            self.literals,
+            meter=meter,
+            step_costs=self.step_costs,
+            names=self.names,
         ).evaluate()

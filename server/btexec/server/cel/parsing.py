@@ -21,6 +21,7 @@ from btexec.server.cel.literals import _literals
 from btexec.server.cel.pacing import collector_paused, paced
 from btexec.server.cel.quoted import restore, unquote
 from btexec.server.cel.tree import Tree, _compact, _depth, subtrees
+from btexec.server.cel.types import resolve_names
 from celpy import celtypes
 from celpy.celparser import CELParseError, CELParser
 
@@ -141,8 +142,9 @@ def _compile(
             raise CelCompileError(
                 f"expression nests too deeply ({compacted} levels, limit {MAX_NESTING_DEPTH})"
             )
+        resolved = resolve_names(ast, container)
         if check:
-            _check(ast, container)
+            _check(ast, resolved)
         literals = _literals(ast)
     except CelCompileError as ex:
         raise CelCompileError(ex.message, text) from None
@@ -155,7 +157,7 @@ def _compile(
             worst.cost,
             limit,
         )
-    runner = _Runner(environment, ast, literals, worst.nodes, worst.step_costs)
+    runner = _Runner(environment, ast, literals, worst.nodes, worst.step_costs, resolved)
     names = frozenset(str(n.children[0]) for n in subtrees(ast) if n.data == "ident")
     compiled = _Compiled(text, runner, worst.cost, limit, names)
     if container is None and _IDENTIFIER.fullmatch(stripped) and stripped not in _RESERVED:

@@ -14,15 +14,19 @@ every message type a skill or test module has imported), with CEL's container ru
 * Enum constants are ints (CEL's "legacy" enums, as btexec converts enum fields).
 * A message type is a type value (``cel_values.message_type_value``), equal only to itself.
 
-Resolution is cached per (container, name), hits and misses alike.
+Names are resolved once, when the expression is compiled (:func:`resolve_names`); the
+look-ups are cached per (container, name), hits and misses alike, in a bounded cache.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import lark
 from btexec.server.assignments import AssignmentError, message_from_cel
+from btexec.server.cel.pacing import paced
+from btexec.server.cel.tree import Tree, subtrees
 from btexec.server.cel_values import (
     ConversionError,
     MessageValue,
@@ -31,6 +35,7 @@ from btexec.server.cel_values import (
     is_map_field,
     message_to_cel,
     message_type_of,
+    message_type_value,
 )
 from celpy import celtypes
 from google.protobuf import descriptor_pool, json_format, message_factory, struct_pb2
@@ -40,6 +45,14 @@ from google.protobuf.message import Message
 _F = FieldDescriptor
 _MISS = object()
 _RESOLVED: dict[tuple[str | None, str, str], Any] = {}
+_MAX_RESOLVED = 4096  # cached look-ups (hits and misses); emptied when full
+
+
+def _remember(key: tuple[str | None, str, str], found: Any) -> None:
+    if len(_RESOLVED) >= _MAX_RESOLVED:
+        _RESOLVED.clear()  # expressions are user text: never let the cache grow without end
+    _RESOLVED[key] = found
+
 
 _INT_KINDS = {
     _F.TYPE_INT32: (-(2**31), 2**31),
@@ -60,30 +73,6 @@ _UINT_KINDS = {
 
 class BuildError(ValueError):
     """A message literal that does not fit its type (unknown field, wrong type, out of range)."""
-
-
-def qualified_name(node: Any) -> str | None:
-    """``a.b.C`` for a selection chain of plain names (``.a.b`` keeps its leading dot), else None.
-
-    ``node`` is a compacted parse tree: ``member_dot`` over ``primary(ident)``.
-    """
-    parts: list[str] = []
-    while isinstance(node, lark.Tree):
-        kind = node.data
-        if kind == "member_dot":
-            parts.append(str(node.children[1]))
-            node = node.children[0]
-        elif kind == "primary" or kind == "member":
-            node = node.children[0]
-        elif kind == "ident":
-            parts.append(str(node.children[0]))
-            return ".".join(reversed(parts))
-        elif kind == "dot_ident":
-            parts.append(str(node.children[0]))
-            return "." + ".".join(reversed(parts))
-        else:
-            return None
-    return None
 
 
 def _candidates(container: str | None, name: str) -> list[str]:
@@ -112,7 +101,7 @@ def resolve_message(container: str | None, name: str) -> Descriptor | None:
                 break
             except KeyError:
                 continue
-        _RESOLVED[key] = found
+        _remember(key, found)
     return found  # type: ignore[no-any-return]
 
 
@@ -135,7 +124,7 @@ def resolve_enum_constant(container: str | None, name: str) -> Any:
             if value is not None:
                 found = celtypes.IntType(value.number)
                 break
-        _RESOLVED[key] = found
+        _remember(key, found)
     return found
 
 
@@ -152,8 +141,80 @@ def resolve_enum(container: str | None, name: str) -> EnumDescriptor | None:
                 break
             except KeyError:
                 continue
-        _RESOLVED[key] = found
+        _remember(key, found)
     return found  # type: ignore[no-any-return]
+
+
+@dataclasses.dataclass
+class Names:
+    """What the names of one expression resolve to, found when it is compiled.
+
+    Keys are ``id()`` of parse-tree nodes. ``values``: a name or selection chain that is a
+    message type (its type value) or an enum constant (its int), used only where the name is
+    not a variable; ``messages``: the type of each message literal; ``enums``: the enum type
+    of each call such as ``pkg.Enum(2)``.
+    """
+
+    values: dict[int, Any] = dataclasses.field(default_factory=dict)
+    messages: dict[int, Descriptor] = dataclasses.field(default_factory=dict)
+    enums: dict[int, EnumDescriptor] = dataclasses.field(default_factory=dict)
+
+
+def resolve_names(root: Tree, container: str | None) -> Names:
+    """Resolves every qualified name in ``root`` once (at compile time, in ``container``).
+
+    Chains are named bottom-up in one pass, so a deep ``a.b.c...`` costs its length, not its
+    square, and evaluation only looks the node up.
+    """
+    nodes = list(subtrees(root))
+    names: dict[int, str] = {}
+    for node in reversed(nodes):  # subtrees yields a node before its descendants
+        kind = node.data
+        children = node.children
+        if kind == "primary" and children and isinstance(children[0], lark.Tree):
+            child = children[0]
+            if child.data == "ident":
+                names[id(node)] = str(child.children[0])
+            elif child.data == "dot_ident":
+                names[id(node)] = "." + str(child.children[0])
+        elif kind == "member" and len(children) == 1:
+            inner = names.get(id(children[0]))
+            if inner is not None:
+                names[id(node)] = inner
+        elif kind == "member_dot":
+            inner = names.get(id(children[0]))
+            if inner is not None:
+                names[id(node)] = f"{inner}.{children[1]}"
+    found = Names()
+    for node in paced(nodes):
+        kind = node.data
+        name = names.get(id(node))
+        if name is not None and kind in ("primary", "member_dot"):
+            descriptor = resolve_message(container, name)
+            if descriptor is not None:
+                found.values[id(node)] = message_type_value(descriptor)
+            elif kind == "member_dot":
+                constant = resolve_enum_constant(container, name)
+                if constant is not None:
+                    found.values[id(node)] = constant
+        elif kind == "member_object":
+            target = names.get(id(node.children[0]))
+            descriptor = None if target is None else resolve_message(container, target)
+            if descriptor is not None:
+                found.messages[id(node)] = descriptor
+        elif kind in ("ident_arg", "dot_ident_arg"):
+            prefix = "." if kind == "dot_ident_arg" else ""
+            enum = resolve_enum(container, prefix + str(node.children[0]))
+            if enum is not None:
+                found.enums[id(node)] = enum
+        elif kind == "member_dot_arg":
+            target = names.get(id(node.children[0]))
+            enum = (
+                None if target is None else resolve_enum(container, f"{target}.{node.children[1]}")
+            )
+            if enum is not None:
+                found.enums[id(node)] = enum
+    return found
 
 
 def enum_value(enum: EnumDescriptor, value: Any) -> Any:
