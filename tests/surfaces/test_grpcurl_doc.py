@@ -1,9 +1,11 @@
-"""docs/grpcurl.md, run: every command of the walk-through, verbatim, against a real executive.
+"""docs/grpcurl.md, run: every command of the walk-through, verbatim, in one fresh bash.
 
-The commands are read from the document (see doc_commands.py for the
-conventions), so the document cannot drift from what the server does. The executive is the
-document's: TLS with a `btexec dev-certs` kit written into a temporary folder, and tokens;
-the commands get ADDR, CA and TOKEN (the operator's) as the document sets them.
+The commands are read from the document (see doc_commands.py for the conventions), so the
+document cannot drift from what the server does. The page starts its own skill server and
+executive (TLS, tokens from `btexec dev-certs`, port 0, a record in its own folder) and
+stops them; the test gives it only a shell without the venv on PATH (shell_session.py).
+`secure_executive`, `_environment` and `_run` serve docs/debugging.md's test, which runs
+each command in a shell of its own against an executive started here.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ import pytest
 from tests.support.processes import BTEXEC, REPO, ServerProcess, executive_argv, started
 
 from .doc_commands import DocCommand, extract, mismatch
+from .shell_session import ShellSession
 
 DOC = REPO / "docs" / "grpcurl.md"
 COMMANDS = extract(DOC)
@@ -112,28 +115,54 @@ def test_the_document_covers_the_walk_through() -> None:
     assert all("-plaintext" not in call for call in calls)
     secured = [c for c in calls if '-cacert "$CA" -H "authorization: Bearer $TOKEN"' in c]
     assert len(secured) >= len(calls) - 2  # all but the two showing refusals
-    assert all(command.expected or command.assigns or "<<" in command.text for command in COMMANDS)
+    assert COMMANDS[0].text == 'export PATH="$PWD/.venv/bin:$PATH"'  # works in a fresh shell
+    assert all("var/" not in command.text for command in COMMANDS)  # the README's record
+    serve = next(c.text for c in COMMANDS if c.text.startswith("btexec serve "))
+    assert '--db "$WORK/btexec.db"' in serve and "--listen 127.0.0.1:0 " in serve
 
 
-def test_every_command_of_the_document(secure_executive: SecureExecutive, tmp_path: Path) -> None:
-    env = _environment(tmp_path, secure_executive)
-    work = tmp_path / "work"
-    work.mkdir()
-    for command in COMMANDS:
-        where = f"docs/grpcurl.md:{command.line}: {command.text.splitlines()[0]}"
-        status, output, value = _run(command, env, work)
-        assert status == command.exit_status, (
-            f"{where}\nexit status {status}, expected {command.exit_status}; output:\n{output}"
-        )
-        if command.assigns is not None:
-            assert value and value != "null", f"{where}\nset {command.assigns} to {value!r}"
-            env[command.assigns] = value
-        problem = mismatch(command, output)
-        assert problem is None, f"{where}\n{problem}; output:\n{output}"
+def _fresh_environment() -> dict[str, str]:
+    """A newcomer's shell: no venv on PATH, none of the page's variables set."""
+    assert shutil.which("jq"), "the walk-through uses jq (Debian package jq); install it"
+    env = {
+        key: value
+        for key, value in os.environ.items()
+        if key not in PAGE_VARIABLES and not key.startswith("BTEXEC_") and key != "VIRTUAL_ENV"
+    }
+    env["PATH"] = os.pathsep.join(
+        part for part in env.get("PATH", "").split(os.pathsep) if ".venv" not in part
+    )
+    return env
+
+
+PAGE_VARIABLES = {"ADDR", "CA", "TOKEN", "OP", "LONG", "WORK", "SKILLS", "PYTHONPATH"}
+
+
+def test_every_command_of_the_document(tmp_path: Path) -> None:
+    """The page from its first command to its last, in one fresh bash at the repository's
+    root: it starts (and stops) its own skill server and executive, on ports the system
+    picks, with a record of its own."""
+    session = ShellSession(REPO, _fresh_environment(), tmp_path)
+    try:
+        for command in COMMANDS:
+            where = f"docs/grpcurl.md:{command.line}: {command.text.splitlines()[0]}"
+            status, output = session.run(command.text)
+            assert status == command.exit_status, (
+                f"{where}\nexit status {status}, expected {command.exit_status}; output:\n{output}"
+            )
+            problem = mismatch(command, output)
+            assert problem is None, f"{where}\n{problem}; output:\n{output}"
+        for pid in ("$EXECUTIVE_PID", "$SKILLS_PID"):  # the page stopped its servers
+            _, alive = session.run(f'kill -0 "{pid}" 2>/dev/null; echo $?')
+            assert alive.strip() == "1", f"{pid} still runs after the page's last command"
+        _, there = session.run('test -e "$WORK"; echo $?')
+        assert there.strip() == "1", "the page's folder is still there"
+    finally:
+        session.close()
 
 
 def test_the_tree_of_the_walk_through_is_the_demo_tree_file() -> None:
     """The here-document that writes greet.json is examples/trees/greet.json, verbatim."""
-    (heredoc,) = [c for c in COMMANDS if c.text.startswith("cat > greet.json <<'EOF'")]
+    (heredoc,) = [c for c in COMMANDS if c.text.startswith("cat > \"$WORK/greet.json\" <<'EOF'")]
     body = heredoc.text.split("\n", 1)[1].rsplit("\nEOF", 1)[0]
     assert body + "\n" == (REPO / "examples" / "trees" / "greet.json").read_text()
