@@ -13,11 +13,11 @@ from tests.cel import conformance
 MIN_PASSING = 0.97
 MAX_SKIPPED = 100
 
-# btexec's passes per file when measured (celpy 0.5.0, cel-spec 508bd98): 1794 of 1810 run,
+# btexec's passes per file when measured (celpy 0.5.0, cel-spec 508bd98): 1800 of 1810 run,
 # 25 skipped (type_deduction's check-only cases: btexec has no type checker).
 FLOORS = {
     "basic": 43,
-    "comparisons": 400,
+    "comparisons": 406,
     "conversions": 109,
     "dynamic": 226,
     "enums": 79,
@@ -91,7 +91,7 @@ def test_btexec_keeps_its_measured_floors(results: Results) -> None:
 
 @pytest.mark.parametrize(
     "name",
-    [n for n in conformance.FILES if n not in ("comparisons", "enums", "timestamps", "wrappers")],
+    [n for n in conformance.FILES if n not in ("enums", "timestamps", "wrappers")],
 )
 def test_these_files_pass_completely(results: Results, name: str) -> None:
     _, wrapped = results
@@ -106,13 +106,6 @@ def test_the_known_failures_are_the_documented_ones(results: Results) -> None:
 
 
 KNOWN_FAILURES = [
-    # Any with a serialized value compared byte-wise when it cannot be unpacked
-    "eq_wrapper/eq_proto2_any_unpack_bytewise_fallback_not_equal",
-    "eq_wrapper/eq_proto2_any_unpack_bytewise_fallback_equal",
-    "eq_wrapper/eq_proto3_any_unpack_bytewise_fallback_not_equal",
-    "eq_wrapper/eq_proto3_any_unpack_bytewise_fallback_equal",
-    "ne_literal/ne_proto2_any_unpack_bytewise_fallback",
-    "ne_literal/ne_proto3_any_unpack_bytewise_fallback",
     # strong enums: btexec's enums are ints (legacy), so an enum's type is int
     "strong_proto2/type_global",
     "strong_proto2/type_nested",

@@ -292,6 +292,12 @@ def _value(msg: Any, resolve: ResolveAny | None = None) -> Any:
 
 
 def _any(msg: Any, resolve: ResolveAny | None) -> Any:
+    if not msg.type_url:
+        # No type to unpack into: CEL compares such an Any by its serialized bytes, so it
+        # stays an Any message (its fields: value).
+        plan = _PLANS.get(msg.DESCRIPTOR) or _plan_for(msg.DESCRIPTOR)
+        fields = {plan[f.number][0]: plan[f.number][1](v, resolve) for f, v in msg.ListFields()}
+        return MessageValue(msg.DESCRIPTOR, fields)
     return _convert_message(unpack_any(msg, resolve), resolve)
 
 

@@ -247,6 +247,8 @@ def build(descriptor: Descriptor, fields: dict[str, Any]) -> Any:
             if isinstance(ex, BuildError):
                 raise
             raise BuildError(f"field {field.full_name}: {str(ex)[:160]}") from None
+    if descriptor.full_name == "google.protobuf.Any" and not getattr(message, "type_url", ""):
+        raise BuildError("a google.protobuf.Any literal needs a type_url")
     return message_to_cel(message)
 
 
@@ -314,25 +316,56 @@ _WRAPPERS = frozenset(
 
 
 def _sub_message(field: FieldDescriptor, descriptor: Descriptor, value: Any) -> Message:
+    """The protobuf message a CEL value makes in a message field of type ``descriptor``."""
     full_name = descriptor.full_name
     if full_name in _WRAPPERS:  # CEL typing of the primitive (message_from_cel is lenient)
         wrapper = message_factory.GetMessageClass(descriptor)()
         wrapper.value = _scalar(descriptor.fields_by_name["value"], value)  # type: ignore[attr-defined]
         return wrapper
-    elif full_name == "google.protobuf.Struct":
-        if not isinstance(value, dict) or isinstance(value, MessageValue):
+    if full_name == "google.protobuf.Any" and isinstance(value, MessageValue):
+        packed = message_factory.GetMessageClass(descriptor)()
+        if _typeless_any(value):
+            packed.value = bytes(value.get("value", b""))  # type: ignore[attr-defined]
+        else:
+            packed.Pack(_rebuild(value))  # type: ignore[attr-defined]
+        return packed
+    if full_name == "google.protobuf.Value" and isinstance(value, MessageValue):
+        # A message in a JSON value: protobuf's JSON mapping (a FieldMask is "a,b").
+        inner = json_format.MessageToDict(_rebuild(value))
+        return json_format.ParseDict(inner, struct_pb2.Value())
+    if isinstance(value, MessageValue):
+        if value.type_name != full_name:
+            raise _mismatch(field, full_name, value)
+        return _rebuild(value)
+    if full_name == "google.protobuf.Struct":
+        if not isinstance(value, dict):
             raise _mismatch(field, "a map", value)
         if not all(isinstance(key, str) for key in value):
             raise BuildError(f"field {_where(field)}: a Struct's keys must be strings")
-    elif full_name == "google.protobuf.Value" and isinstance(value, MessageValue):
-        # A message in a JSON value: protobuf's JSON mapping (a FieldMask is "a,b").
-        inner = message_from_cel(value.descriptor, value, _where(field))
-        return json_format.ParseDict(json_format.MessageToDict(inner), struct_pb2.Value())
-    elif full_name.startswith("google.protobuf."):
-        pass  # Any, Value, ListValue, Timestamp, Duration: message_from_cel checks
-    elif not isinstance(value, MessageValue) or value.type_name != full_name:
+    elif not full_name.startswith("google.protobuf."):
         raise _mismatch(field, full_name, value)
+    # Any (of a primitive), Value, ListValue, Struct, Timestamp, Duration from their CEL form.
     return message_from_cel(descriptor, value, _where(field))
+
+
+def _rebuild(value: MessageValue) -> Message:
+    """The protobuf message of a converted message (its present fields, typed as they are)."""
+    descriptor = value.descriptor
+    message = message_factory.GetMessageClass(descriptor)()
+    for name, item in value.items():
+        field = descriptor.fields_by_name.get(str(name))
+        if field is None:  # an extension (msg.`pkg.ext`)
+            raise BuildError(
+                f"{descriptor.full_name}: a message with extension {str(name)!r} cannot be"
+                " put into another message"
+            )
+        _set(message, field, item)
+    return message
+
+
+def _typeless_any(value: Any) -> bool:
+    """An Any that names no type (kept as an Any message: CEL compares it by its bytes)."""
+    return isinstance(value, MessageValue) and value.type_name == "google.protobuf.Any"
 
 
 def _set(message: Message, field: FieldDescriptor, value: Any) -> None:
