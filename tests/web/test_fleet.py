@@ -172,7 +172,7 @@ def test_a_killed_executive_shows_down_and_its_restart_ends_its_run(
             wait_cell(page, "cell-c", "SERVING", True)
             page.wait_for_selector(f"tr[data-operation='{op}'][data-state=FAILED]", timeout=60_000)
             assert "restarted" in page.inner_text(f"tr[data-operation='{op}']")
-    assert [m for m in errors.messages if "ERR_" not in m] == []
+    assert errors.messages == []
     page.close()
 
 
@@ -211,4 +211,5 @@ def test_bad_filters_flags_and_records_get_one_clear_error(
         with started(fleet_argv(postgres_server.url("nowhere"))) as lost:
             status, body = _status(f"{lost.address}/api/fleet")
             assert status == 502 and "nowhere" in body["error"]
+            assert lost.stop() == 0  # SIGTERM: a clean stop
         assert web.process.poll() is None
