@@ -21,8 +21,10 @@ from btexec.client.operation import Operation
 from btexec.client.states import OperationState
 from btexec.client.tree import as_tree
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
+from btexec.client.trees import Fields, TreeRegistry
 from btexec.v1 import executive_pb2
 from google.longrunning import operations_pb2
+from btexec.v1 import tree_registry_pb2 as tr_pb2
 
 
 class Executive:
@@ -40,6 +42,7 @@ class Executive:
         )
         self._operation: Operation | None = None
 
+        self.trees = TreeRegistry(channel, rpc_timeout)  # registered trees (docs/trees.md)
     def run(
         self,
         tree: object,
@@ -137,6 +140,38 @@ class Executive:
 
     @property
     def operation(self) -> Operation:
+    def register_tree(
+        self,
+        tree: object,
+        *,
+        tree_id: str | None = None,
+        parameters: Fields | None = None,
+        results: Fields | None = None,
+        return_value: object = None,
+        description: str = "",
+    ) -> tr_pb2.RegisteredTree:
+        """Register a tree for Tasks to call by id like a skill (docs/trees.md), e.g.
+        ``register_tree(pick, tree_id="pick", parameters={"object": "string"},
+        results={"pose": "btexec.v1.Pose"}, return_value="{'pose': estimate.pose}")``.
+        ``solution.register_tree`` does this and reloads the skills catalog."""
+        return self.trees.register(
+            tree,
+            tree_id=tree_id,
+            parameters=parameters,
+            results=results,
+            return_value=return_value,
+            description=description,
+        )
+
+    def list_trees(self) -> list[tr_pb2.RegisteredTree]:
+        return self.trees.list()
+
+    def get_tree(self, tree_id: str) -> tr_pb2.RegisteredTree:
+        return self.trees.get(tree_id)
+
+    def delete_tree(self, tree_id: str) -> None:
+        self.trees.delete(tree_id)
+
         """The latest operation this executive object started."""
         if self._operation is None:
             raise NoOperation("no operation yet: run a tree first (executive.run(...))")

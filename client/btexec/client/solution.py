@@ -10,7 +10,8 @@ from btexec.client.connection import unary
 from btexec.client.credentials import Credentials, Pem
 from btexec.client.errors import ExecutiveUnavailable
 from btexec.client.executive import Executive
-from btexec.client.skills import Skills
+from btexec.client.skills import SkillCall, Skills
+from btexec.client.trees import Fields, listed_trees
 from btexec.v1 import skill_pb2, skill_pb2_grpc
 from google.protobuf.message import Message
 
@@ -41,6 +42,28 @@ class Solution:
         request = skill_pb2.RegisterSkillServerRequest(address=address)
         unary(f"RegisterSkillServer {address}", stub.RegisterSkillServer, request, self._timeout)
         return self.update_skills()
+
+    def register_tree(
+        self,
+        tree: object,
+        *,
+        tree_id: str | None = None,
+        parameters: Fields | None = None,
+        results: Fields | None = None,
+        return_value: object = None,
+        description: str = "",
+    ) -> type[SkillCall]:
+        """Register a tree (Executive.register_tree), reload the catalog, and return the
+        tree's class there (``solution.skills.<id>``)."""
+        registered = self.executive.register_tree(
+            tree,
+            tree_id=tree_id,
+            parameters=parameters,
+            results=results,
+            return_value=return_value,
+            description=description,
+        )
+        return self.update_skills()[registered.tree.tree_id]
 
     def message_class(self, full_name: str) -> type[Message]:
         """A message class of the skills' descriptors (or a well-known one), e.g. for BT.Data."""
@@ -75,7 +98,9 @@ def _list_skills(
     response = unary(
         f"ListSkills at {address}", stub.ListSkills, skill_pb2.ListSkillsRequest(), timeout
     )
-    return Skills.from_response(response, previous.registry if previous is not None else None)
+    # Registered trees are called like skills (docs/trees.md): the catalog has them too.
+    trees = [tree.skill for tree in listed_trees(channel, timeout)]
+    return Skills([*response.skills, *trees], previous.registry if previous is not None else None)
 
 
 def connect(

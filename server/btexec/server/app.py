@@ -5,7 +5,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import grpc
 from btexec.server.budget import BudgetLimits
@@ -33,6 +33,9 @@ from btexec.server.store.memory import MemoryStore
 from btexec.skills.request_decoding import RequestDecoding
 from btexec.v1 import blackboard_pb2, blackboard_pb2_grpc, executive_pb2, executive_pb2_grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
+
+if TYPE_CHECKING:
+    from btexec.server.tree_registry import TreeRegistry
 
 log = logging.getLogger(__name__)
 
@@ -127,6 +130,7 @@ class Executive:
         self.server: grpc.aio.Server | None = None
         self.registry: SkillRegistry | None = None
         self.manager: OperationManager | None = None
+        self.trees: TreeRegistry | None = None  # registered trees (tree_registry.py)
         self._world: Any = None
         self._pruner: asyncio.Task[None] | None = None
         self._store: Store | None = None
@@ -168,6 +172,12 @@ class Executive:
             config.budget,
         )
         await self._recover(store)
+        from btexec.server.services.tree_registry_service import load_trees
+        from btexec.server.tree_registry import TreeRegistry
+
+        self.trees = trees = TreeRegistry()  # before the reload: its trees may call them
+        await asyncio.to_thread(load_trees, trees, registry, store)
+        manager.trees = trees
         await self._reload_accepted(manager, store)
         manager.prune()
         if config.keep_seconds:
@@ -192,11 +202,13 @@ class Executive:
         from btexec.server.services.audit_service import add_audit_service
         from btexec.server.services.diagnostics_service import add_diagnostics_service
         from btexec.server.services.skill_registry_service import add_skill_registry_service
+        from btexec.server.services.tree_registry_service import add_tree_registry_service
 
         names = [
             executive_pb2.DESCRIPTOR.services_by_name["ExecutiveService"].full_name,
             blackboard_pb2.DESCRIPTOR.services_by_name["BlackboardService"].full_name,
             add_skill_registry_service(server, registry),
+            add_tree_registry_service(server, trees, registry, manager),
             add_audit_service(server, store, audit),
             add_diagnostics_service(
                 server, manager, self.loop_lag, lambda: executive_service.watchers.total

@@ -11,11 +11,11 @@ import contextlib
 import re
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import cast
+from typing import TYPE_CHECKING, Protocol, cast
 
 from btexec.server import conditions as cond
 from btexec.server import durations
-from btexec.server.assignments import PathError, check_path, parse_path
+from btexec.server.assignments import ParameterPath, PathError, check_path, parse_path
 from btexec.server.cel import (
     CelCompileError,
     CelCostEstimateError,
@@ -37,6 +37,7 @@ from btexec.server.nodes.leaves import Debug, Fail, RemoveValue, SetValue
 from btexec.server.nodes.repeats import Loop, Retry
 from btexec.server.nodes.subtree import SubTree
 from btexec.server.nodes.task import Task
+from btexec.server.nodes.tree_call import TreeCall
 from btexec.server.resources.binding import BindingError, TaskEquipment, bind, equipment_of
 from btexec.server.tree_walk import count_nodes
 from btexec.skills.quoting import quote
@@ -47,7 +48,16 @@ from google.protobuf import any_pb2
 from google.protobuf.descriptor import Descriptor
 from google.protobuf.message import DecodeError, Message
 
+if TYPE_CHECKING:
+    from btexec.server.tree_registry import RegisteredTree
+
 TREE_ID = re.compile(r"[a-zA-Z0-9][a-zA-Z0-9_-]*\Z")
+
+
+class TreeSource(Protocol):
+    """The registered trees a Task may call (btexec.server.tree_registry)."""
+
+    def get(self, tree_id: str) -> RegisteredTree | None: ...
 
 
 class TreeError(ValueError):
@@ -114,8 +124,19 @@ AnyResolver = Callable[[any_pb2.Any], Message]
 
 
 class _Compiler:
-    def __init__(self, skills: SkillInvoker, resolve: AnyResolver, limits: Limits) -> None:
+    def __init__(
+        self,
+        skills: SkillInvoker,
+        resolve: AnyResolver,
+        limits: Limits,
+        trees: TreeSource | None = None,
+        within: str = "",
+    ) -> None:
         self.skills = skills
+        self.trees = trees
+        # The registered trees being expanded, outermost first (recursion is refused).
+        self.calling: list[str] = [within] if within else []
+        self.prefix = ""  # inside a call's copy: its explicit tree ids get this prefix
         self.resolve = resolve
         self.limits = limits
         self.messages: list[bt.Node] = []
@@ -137,6 +158,8 @@ class _Compiler:
             raise TreeError(
                 _join(path, "tree_id"), f"'{tree.tree_id}' must match [a-zA-Z0-9][a-zA-Z0-9_-]*"
             )
+        elif self.prefix:  # a tree inside a called tree's copy: made unique per call
+            tree.tree_id = f"{self.prefix}-{tree.tree_id}"
         if tree.tree_id in self.tree_ids:
             raise TreeError(
                 _join(path, "tree_id"),
@@ -187,7 +210,7 @@ class _Compiler:
 
         runtime: RuntimeNode
         if kind == "task":
-            runtime = self.task(node.task, here, args)
+            runtime = self.task(node.task, here, args, depth)
         elif kind == "sequence":
             runtime = Sequence(
                 *args,
@@ -388,7 +411,9 @@ class _Compiler:
             if key:
                 del self.counters[key]
 
-    def task(self, task: bt.TaskNode, path: str, args: tuple[str, int, str]) -> RuntimeNode:
+    def task(
+        self, task: bt.TaskNode, path: str, args: tuple[str, int, str], depth: int
+    ) -> RuntimeNode:
         if not task.HasField("call_behavior"):
             raise TreeError(f"{path}.call_behavior", "missing: a Task needs call_behavior")
         call = task.call_behavior
@@ -397,13 +422,112 @@ class _Compiler:
             raise TreeError(f"{cpath}.skill_id", "missing")
         if problem := too_long(call.skill_id, "skill_id"):
             raise TreeError(cpath, problem)
+        task.ClearField("called_tree")  # output only: filled below for a registered tree
         info = self.skills.get(call.skill_id)
+        registered = self.trees.get(call.skill_id) if self.trees is not None else None
+        if registered is not None and info is not None:
+            raise TreeError(
+                f"{cpath}.skill_id",
+                f"'{call.skill_id}' is both a registered tree and a skill of the server at "
+                f"{getattr(info, 'address', '?')}; delete the tree or rename one of them",
+            )
+        if registered is not None:
+            return self.tree_call(task, path, args, registered, depth)
         if info is None:
             raise TreeError(
                 path,
-                f"unknown skill '{call.skill_id}' (not offered by any registered skill server)",
+                f"unknown skill '{call.skill_id}' (not offered by any registered skill server"
+                + (", and no tree of that id is registered)" if self.trees is not None else ")"),
             )
-        parameter_class = info.parameter_class
+        parameters, assignments = self.call_parameters(call, cpath, info.parameter_class, "skill")
+        timeout: float | None = None
+        if call.HasField("timeout"):  # range, signs, positive, at most 30 days
+            try:
+                timeout = durations.timeout(call.timeout, f"{cpath}.timeout", positive=True)
+            except durations.DurationError as error:
+                raise TreeError(error.field, error.message) from None
+        equipment = self.equipment(info, call, cpath, args)
+        return Task(
+            *args,
+            call.skill_id,
+            parameters,
+            tuple(assignments),
+            call.return_value_name,
+            timeout,
+            equipment,
+        )
+
+    def tree_call(
+        self,
+        task: bt.TaskNode,
+        path: str,
+        args: tuple[str, int, str],
+        registered: RegisteredTree,
+        depth: int,
+    ) -> RuntimeNode:
+        """A Task calling a registered tree: its own copy of the tree goes into the operation
+        (TaskNode.called_tree) and is compiled here like a SubTree, its tree ids made unique
+        per call; the call's scope is the copy's tree id (docs/trees.md)."""
+        call = task.call_behavior
+        cpath = f"{path}.call_behavior"
+        called_id = registered.tree_id
+        if called_id in self.calling:
+            chain = " -> ".join([*self.calling[self.calling.index(called_id) :], called_id])
+            raise TreeError(
+                path,
+                f"tree '{called_id}' calls itself: {chain} (recursion between registered trees "
+                "is refused)",
+            )
+        if call.HasField("timeout"):
+            raise TreeError(
+                f"{cpath}.timeout",
+                f"'{called_id}' is a registered tree: a call of one takes no timeout (give its "
+                "Tasks theirs)",
+            )
+        if call.resources:
+            raise TreeError(
+                f"{cpath}.resources",
+                f"'{called_id}' is a registered tree: its own Tasks bind their resources",
+            )
+        parameters, assignments = self.call_parameters(
+            call, cpath, registered.parameter_class, "tree"
+        )
+        tree_id, node_id, _ = args
+        scope = f"{tree_id}-{node_id}-{called_id}"
+        called = task.called_tree
+        called.CopyFrom(registered.tree)
+        called.tree_id = ""  # the compiler gives it `scope`
+        result = None
+        if registered.return_class is not None:
+            expression = self.expression(
+                registered.return_value_expression,
+                f"{path}.called_tree.signature.return_value_expression",
+            )
+            result = (expression, cast(Descriptor, registered.return_class.DESCRIPTOR))
+        outer = (self.prefix, self.counters)
+        self.prefix, self.counters = scope, {}  # its counters live in its own scope
+        self.calling.append(called_id)
+        try:
+            root = self.tree(called, f"{path}.called_tree", scope, depth + 1)
+        finally:
+            self.calling.pop()
+            self.prefix, self.counters = outer
+        return TreeCall(
+            *args,
+            called_id,
+            parameters,
+            assignments,
+            call.return_value_name,
+            root,
+            scope,
+            result,
+        )
+
+    def call_parameters(
+        self, call: bt.BehaviorCall, cpath: str, parameter_class: type[Message], noun: str
+    ) -> tuple[Message, tuple[tuple[str, ParameterPath, Expression], ...]]:
+        """The static parameters and compiled assignments of a call to a skill or a registered
+        tree (`noun`): one check, one wording for both."""
         expected = parameter_class.DESCRIPTOR.full_name
         data = b""
         if call.HasField("parameters"):
@@ -411,7 +535,7 @@ class _Compiler:
             if got != expected:
                 raise TreeError(
                     f"{cpath}.parameters",
-                    f"skill '{call.skill_id}' takes "
+                    f"{noun} '{call.skill_id}' takes "
                     f"{expected}, got {got or 'an Any without type_url'}",
                 )
             data = call.parameters.value
@@ -435,22 +559,7 @@ class _Compiler:
                 raise TreeError(f"{apath}.parameter_path", str(error)) from None
             expression = self.expression(assignment.cel_expression, f"{apath}.cel_expression")
             assignments.append((assignment.parameter_path, parsed, expression))
-        timeout: float | None = None
-        if call.HasField("timeout"):  # range, signs, positive, at most 30 days
-            try:
-                timeout = durations.timeout(call.timeout, f"{cpath}.timeout", positive=True)
-            except durations.DurationError as error:
-                raise TreeError(error.field, error.message) from None
-        equipment = self.equipment(info, call, cpath, args)
-        return Task(
-            *args,
-            call.skill_id,
-            parameters,
-            tuple(assignments),
-            call.return_value_name,
-            timeout,
-            equipment,
-        )
+        return parameters, tuple(assignments)
 
     def equipment(
         self, info: object, call: bt.BehaviorCall, cpath: str, args: tuple[str, int, str]
@@ -577,9 +686,16 @@ def _unquote(error: BaseException) -> str:
 
 
 def compile_tree(
-    tree: bt.BehaviorTree, skills: SkillInvoker, resolve: AnyResolver, limits: Limits | None = None
+    tree: bt.BehaviorTree,
+    skills: SkillInvoker,
+    resolve: AnyResolver,
+    limits: Limits | None = None,
+    trees: TreeSource | None = None,
+    within: str = "",
 ) -> CompiledTree:
-    """Validate and load a copy of the tree; raises TreeError."""
+    """Validate and load a copy of the tree; raises TreeError. Tasks may call the registered
+    `trees`; `within` names the registered tree being compiled (its registration), so a
+    call back to it is refused as recursion."""
     limits = limits or Limits()
     # Counted before anything is built: a refused tree leaves no runtime nodes behind.
     count = count_nodes(tree, limits.max_nodes)
@@ -591,7 +707,7 @@ def compile_tree(
         )
     copy = bt.BehaviorTree()
     copy.CopyFrom(tree)
-    compiler = _Compiler(skills, resolve, limits)
+    compiler = _Compiler(skills, resolve, limits, trees, within)
     try:
         root = compiler.tree(copy, "", copy.tree_id or "root", 0)
     finally:

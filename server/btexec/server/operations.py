@@ -21,7 +21,7 @@ from enum import Enum
 
 from btexec.server.blackboard import Blackboard
 from btexec.server.budget import BudgetLimits, EventBudget
-from btexec.server.compiler import CompiledTree, Limits, compile_tree
+from btexec.server.compiler import CompiledTree, Limits, TreeSource, compile_tree
 from btexec.server.context import Cause, ExecutionContext, SkillInvoker
 from btexec.server.debugging import Debugger, check_tree
 from btexec.server.events import TERMINAL_OPERATION_STATES, EventLog, EventRecord
@@ -183,6 +183,7 @@ class OperationManager:
         self.store = store
         self.writer = StoreWriter(store, self._store_failed)
         self.operations: dict[str, Operation] = {}
+        self.trees: TreeSource | None = None  # the registered trees Tasks may call (app.py)
 
     # -- lifecycle -----------------------------------------------------------
 
@@ -197,7 +198,7 @@ class OperationManager:
         from btexec.server.compiler import TreeError
 
         try:
-            compiled = compile_tree(tree, self.skills, self.resolve, self.limits)
+            compiled = compile_tree(tree, self.skills, self.resolve, self.limits, self.trees)
         except TreeError as error:
             raise OperationError(ErrorKind.INVALID, str(error)) from None
         problem = check_tree(compiled)  # breakpoint and execution_settings decorators

@@ -36,6 +36,36 @@ if TYPE_CHECKING:
 R = bt.FailureReason
 
 
+async def build_parameters(
+    node: RuntimeNode,
+    static: Message,
+    assignments: tuple[tuple[str, ParameterPath, Expression], ...],
+    ctx: ExecutionContext,
+) -> Message | Failure:
+    """The call's parameters: `static`, or a copy with the assignments written into it, or
+    the node's failure naming the assignment (shared with TreeCall: one wording)."""
+    if not assignments:
+        return static
+    parameters = type(static)()
+    parameters.CopyFrom(static)
+    for text, path, expression in assignments:
+        try:
+            value = await expression.evaluate_async(ctx.blackboard)
+        except CelError as error:
+            return node.fail(
+                R.FAILURE_REASON_EXPRESSION_ERROR,
+                f"assignment to '{text}' from '{expression.text}': {error}",
+            )
+        try:
+            assign(parameters, path, value)
+        except AssignmentError as error:
+            return node.fail(
+                R.FAILURE_REASON_INVALID_PARAMETERS,
+                f"assignment to '{text}' from '{expression.text}': {error}",
+            )
+    return parameters
+
+
 class Task(RuntimeNode):
     __slots__ = ("assignments", "equipment", "parameters", "return_key", "skill_id", "timeout")
 
@@ -63,25 +93,9 @@ class Task(RuntimeNode):
         return f"{super().label()} [skill {self.skill_id}]"
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
-        parameters = self.parameters
-        if self.assignments:
-            parameters = type(self.parameters)()
-            parameters.CopyFrom(self.parameters)
-            for text, path, expression in self.assignments:
-                try:
-                    value = await expression.evaluate_async(ctx.blackboard)
-                except CelError as error:
-                    return self.fail(
-                        R.FAILURE_REASON_EXPRESSION_ERROR,
-                        f"assignment to '{text}' from '{expression.text}': {error}",
-                    )
-                try:
-                    assign(parameters, path, value)
-                except AssignmentError as error:
-                    return self.fail(
-                        R.FAILURE_REASON_INVALID_PARAMETERS,
-                        f"assignment to '{text}' from '{expression.text}': {error}",
-                    )
+        parameters = await build_parameters(self, self.parameters, self.assignments, ctx)
+        if isinstance(parameters, Failure):
+            return parameters
         context = skill_pb2.SkillContext(
             operation=ctx.operation,
             tree_id=self.tree_id,

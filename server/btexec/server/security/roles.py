@@ -45,6 +45,9 @@ ROLE_OF: dict[str, str] = {
     **_methods(_BLACKBOARD, OPERATOR, "UpdateValue DeleteValue"),
     **_methods(_REGISTRY, VIEWER, "ListSkills GetSkill"),
     _REGISTRY + "RegisterSkillServer": ADMIN,
+    # Registered trees (TreeRegistry): anyone may see them; changing them is admin's.
+    **_methods("/btexec.v1.TreeRegistry/", VIEWER, "ListTrees GetTree"),
+    **_methods("/btexec.v1.TreeRegistry/", ADMIN, "RegisterTree DeleteTree"),
     "/btexec.v1.AuditService/ListAuditEntries": ADMIN,  # who did what: admin only
     # The world: reads for viewers; moving the robot and its I/O as an operator would through
     # a Task; SetObjectPose, ForceInputs, Step and Reset rewrite the simulation: admin.
