@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from typing import TYPE_CHECKING, NamedTuple
 
 from btexec.v1 import behavior_tree_pb2, executive_pb2
@@ -124,6 +124,32 @@ def _write_fields(event: executive_pb2.NodeStateEvent) -> tuple[str, str, bytes 
     return write.key, write.value.type_url, write.value.value
 
 
+BATCH_VALUE_BYTES = 1024 * 1024
+"""Written-value bytes past which a WatchOperationBatches message is split: gRPC clients
+refuse messages over 4 MB by default, and a Loop writing 1 MB images would otherwise put
+hundreds of them in one message. A single larger event still goes alone."""
+
+
+def message_sized(records: list[EventRecord]) -> Iterator[list[EventRecord]]:
+    """`records` in consecutive parts of at most BATCH_VALUE_BYTES written values each (all
+    of them in one part, the common case, without copying)."""
+    if not any(type(r.value) is bytes for r in records):
+        yield records
+        return
+    part: list[EventRecord] = []
+    size = 0
+    for record in records:
+        value = record.value
+        length = len(value) if type(value) is bytes else 0
+        if part and size + length > BATCH_VALUE_BYTES:
+            yield part
+            part, size = [], 0
+        part.append(record)
+        size += length
+    if part:
+        yield part
+
+
 class RecordBroken(Exception):
     """The operation's events after the last committed one could not be recorded."""
 
@@ -150,6 +176,13 @@ only its last committed event, so a Loop writing 1 MB images holds 16 MB, not WI
 FINISHED_KEEP = 100
 """Committed events a finished log keeps (its last ones); watchers read the rest from the
 store. --keep-in-memory finished operations are held, each with its log."""
+WIRE_KEPT = 256
+"""Wire forms (NodeStateEvent messages) a log keeps for its latest events (up to twice as
+many), shared by every watcher at the live edge: 10 watchers of one operation cost one
+to_proto per event, not ten (bench/load.py). Bounded because each message is an object the
+collector tracks; a watcher further behind builds its own."""
+MAX_BATCH_EVENTS = 1000
+"""The most events in one WatchOperationBatches message (executive.proto)."""
 
 
 def _forgotten(batch: list[EventRecord], done: Callable[[int], None]) -> None:
@@ -182,6 +215,7 @@ class EventLog:
         self.budget: EventBudget | None = None  # this execution's (budget.py), set at start
         self.execution = 0  # the current execution (reopen), which blackboard writes name
         self.value_bytes = 0  # of the written values in self.records (VALUE_BYTES_KEPT)
+        self._wire: dict[int, executive_pb2.NodeStateEvent] = {}  # sequence -> (WIRE_KEPT)
 
     def emit(
         self,
@@ -306,6 +340,9 @@ class EventLog:
             if self.value_bytes:
                 self.value_bytes -= _value_bytes(self.records[:drop])
             del self.records[:drop]
+            if self._wire:  # the wire forms of dropped events go with them
+                first = self.records[0].sequence
+                self._wire = {k: v for k, v in self._wire.items() if k >= first}
 
     def reopen(self, execution: int) -> None:
         """An execution starts: watchers wait for its events."""
@@ -330,34 +367,71 @@ class EventLog:
 
     async def follow(self, after_sequence: int) -> AsyncIterator[EventRecord]:
         """Committed events after the given sequence, until the execution ends."""
+        async for batch in self.follow_batches(after_sequence):
+            for record in batch:
+                yield record
+
+    async def follow_batches(
+        self, after_sequence: int, limit: int = MAX_BATCH_EVENTS
+    ) -> AsyncIterator[list[EventRecord]]:
+        """Committed events after the given sequence, until the execution ends, in lists:
+        each holds every event committed since the previous one was taken (at most
+        `limit`). A consumer that is slow to take them (a watcher whose client reads
+        slowly) gets larger lists, so it catches up in fewer messages, not one per event."""
         position = after_sequence
         while True:
             if self.records and position + 1 < self.records[0].sequence and self._history:
+                first_kept = self.records[0].sequence
+                batch: list[EventRecord] = []
                 for record in await self._history(position):  # dropped from memory already
-                    if record.sequence >= self.records[0].sequence:
+                    if record.sequence >= first_kept:
                         break
-                    position = record.sequence
-                    yield record
-                    if record.operation_state in TERMINAL_OPERATION_STATES:
-                        return
+                    batch.append(record)
+                    ended = record.operation_state in TERMINAL_OPERATION_STATES
+                    if ended or len(batch) >= limit:
+                        position = record.sequence
+                        yield batch
+                        if ended:
+                            return
+                        batch = []
+                if batch:
+                    position = batch[-1].sequence
+                    yield batch
                 if self.records and position + 1 < self.records[0].sequence:
                     position = self.records[0].sequence - 1  # the record no longer has them
                 continue
             if self.committed_sequence > position:
                 start = self._index_after(position)
-                for record in self.records[start:]:
-                    if record.sequence > self.committed_sequence:
-                        break
-                    position = record.sequence
-                    yield record
+                end = min(self._index_after(self.committed_sequence), start + limit)
+                batch = self.records[start:end]
+                for index, record in enumerate(batch):
                     if record.operation_state in TERMINAL_OPERATION_STATES:
+                        yield batch[: index + 1]
                         return  # this execution ended (a rerun is another stream)
+                if batch:
+                    position = batch[-1].sequence
+                    yield batch
                 continue
             if self.broken:
                 raise RecordBroken(self.broken)
             if self.closed:
                 return
             await self._changed.wait()
+
+    def wire(self, record: EventRecord) -> executive_pb2.NodeStateEvent:
+        """The record's wire form, built once for every watcher of the live edge (none
+        modifies it); WIRE_KEPT bounds how many are kept."""
+        sequence = record.sequence
+        event = self._wire.get(sequence)
+        if event is not None:
+            return event
+        event = to_proto(record)
+        if self.records and sequence >= self.records[0].sequence:  # not one read back
+            self._wire[sequence] = event
+            if len(self._wire) > 2 * WIRE_KEPT:
+                cutoff = self.committed_sequence - WIRE_KEPT
+                self._wire = {k: v for k, v in self._wire.items() if k > cutoff}
+        return event
 
     def close_for_good(self) -> None:
         """No events will ever come (the operation was deleted): watchers end."""
@@ -371,6 +445,7 @@ class EventLog:
         instead of a full garbage collection later (Operation.release)."""
         self._commit = _forgotten
         self.budget = None
+        self._wire = {}
 
     def break_record(self, message: str) -> None:
         """A write failed: watchers get what was committed, then this error.

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncGenerator, AsyncIterator, Callable
 from typing import TYPE_CHECKING, Any, TypeAlias
 
 import grpc
-from btexec.server.events import RecordBroken, to_proto
+from btexec.server.events import RecordBroken, message_sized, to_proto
 from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
 from btexec.server.security.ownership import check_owner, creator_name, listed_creator
 from btexec.server.services.debug_service import DebugHandlers, resume_with, start_with
@@ -195,20 +195,43 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
     async def WatchOperation(
         self, request: ex.WatchOperationRequest, context: Context
     ) -> AsyncIterator[ex.NodeStateEvent]:
+        async with contextlib.aclosing(self._watched(request, context)) as batches:
+            async for events in batches:
+                for event in events:
+                    yield event
+
+    async def WatchOperationBatches(
+        self, request: ex.WatchOperationBatchesRequest, context: Context
+    ) -> AsyncIterator[ex.NodeStateEventBatch]:
+        """WatchOperation's events, as many to a message as were committed meanwhile: under
+        load (many watchers, a slow client) the stream sends fewer, larger messages."""
+        async with contextlib.aclosing(self._watched(request, context)) as batches:
+            async for events in batches:
+                yield ex.NodeStateEventBatch(events=events)
+
+    async def _watched(
+        self, request: ex.WatchOperationRequest | ex.WatchOperationBatchesRequest, context: Context
+    ) -> AsyncGenerator[list[ex.NodeStateEvent]]:
         try:
             ident = operation_id(request.name)
             self.watchers.acquire(ident)
         except OperationError as error:
             await abort(context, error)
         try:
-            async for event in self._watch(ident, request, context):
-                yield event
+            async with contextlib.aclosing(self._watch(ident, request, context)) as batches:
+                async for events in batches:
+                    yield events
         finally:  # however the stream ends: done, cancelled by its client, or aborted
             self.watchers.release(ident)
 
     async def _watch(
-        self, ident: str, request: ex.WatchOperationRequest, context: Context
-    ) -> AsyncIterator[ex.NodeStateEvent]:
+        self,
+        ident: str,
+        request: ex.WatchOperationRequest | ex.WatchOperationBatchesRequest,
+        context: Context,
+    ) -> AsyncGenerator[list[ex.NodeStateEvent]]:
+        """The stream's events in lists (what was committed together, or meanwhile). A live
+        operation's come from its log, each event's message built once for all watchers."""
         try:
             operation = self.manager.operations.get(ident)
             stored = []
@@ -221,14 +244,16 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
             if request.after_sequence == 0 and stored:
                 last = stored[-1].execution  # the current (last) execution only, as documented
                 stored = [e for e in stored if e.execution == last]
-            for record_event in stored:
-                yield to_proto(record_event)
+            for part in message_sized(stored):
+                yield [to_proto(record_event) for record_event in part]
             return
         after = request.after_sequence
         if after == 0 and operation.execution > 1:
             after = operation.log.first_sequence_of_execution(operation.execution)
+        log = operation.log
         try:
-            async for event in operation.log.follow(after):
-                yield to_proto(event)
+            async for batch in log.follow_batches(after):
+                for part in message_sized(batch):
+                    yield [log.wire(record_event) for record_event in part]
         except RecordBroken as broken:
             await context.abort(grpc.StatusCode.DATA_LOSS, str(broken))

@@ -156,6 +156,10 @@ def _failure_columns(failure: executive_pb2.NodeFailure | None) -> dict[str, Any
 class SqliteStore:
     """The Store protocol on an SQLite file; raises StoreError with a clear message."""
 
+    group_commit = True
+    """The writer may append batches of several operations in one transaction (one
+    `append_events` call; all or nothing): StoreWriter._commit_group."""
+
     def __init__(self, path: str | os.PathLike[str]) -> None:
         self.path = os.fspath(path)
         if not self.path or self.path == ":memory:":

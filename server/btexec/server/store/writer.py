@@ -19,11 +19,71 @@ from typing import Any
 
 from btexec.server.events import EventRecord
 from btexec.server.store.base import OperationRecord, Store
+from btexec.server.store.memory import MemoryStore
 from google.protobuf import any_pb2
 
 log = logging.getLogger(__name__)
 
 ErrorHandler = Callable[[str, Exception], None]
+
+
+MAX_GROUP = 256
+"""The most event batches one transaction commits (StoreWriter._commit_group)."""
+
+
+class _Commit:
+    """A queued batch (and the row of a state it holds); called, it commits on its own."""
+
+    __slots__ = ("batch", "done", "row", "writer")
+
+    def __init__(
+        self,
+        writer: StoreWriter,
+        batch: list[EventRecord],
+        done: Callable[[int], None],
+        row: OperationRecord | None,
+    ) -> None:
+        self.writer, self.batch, self.done, self.row = writer, batch, done, row
+
+    def __call__(self) -> None:
+        writer, batch = self.writer, self.batch
+        operation = batch[0].operation
+        if operation in writer._failed:
+            return  # after a failed batch, later ones would leave a gap in the record
+        try:
+            if self.row is None:
+                writer.store.append_events(batch)
+            else:
+                writer.store.commit(batch, self.row)
+        except Exception as error:
+            writer._failed.add(operation)
+            writer._report(operation, error)
+            return
+        writer._loop.call_soon_threadsafe(self.done, batch[-1].sequence)
+
+
+class _Inline:
+    """The plain memory store's jobs, run at once on the loop: its writes take microseconds
+    and never block, and the hop to a thread and back cost more than the write (a
+    100-node run waited ~1-3 ms for its last commit on this loaded 2-core machine,
+    bench/control_flow.py). Done callbacks still come on a later loop turn, as from the
+    thread. A subclass of it (a test's held or failing store) keeps the thread."""
+
+    def put(self, job: Callable[[], None] | None) -> None:
+        if job is not None:
+            job()
+
+
+def _nothing() -> None:
+    """Stands for 'no further job' in StoreWriter._work."""
+
+
+_NOTHING = _nothing
+
+
+def _report_all(dones: list[tuple[Callable[[int], None], int]]) -> None:
+    for done, sequence in dones:
+        done(sequence)
 
 
 class StoreWriter:
@@ -32,16 +92,66 @@ class StoreWriter:
         self._on_error = on_error
         self._loop = asyncio.get_running_loop()
         self._failed: set[str] = set()  # operations whose events stopped being recorded
-        self._jobs: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
-        self._thread = threading.Thread(target=self._work, name="store-writer", daemon=True)
-        self._thread.start()
+        self._jobs: queue.SimpleQueue[Callable[[], None] | None] | _Inline
+        self._thread: threading.Thread | None = None
+        if type(store) is MemoryStore:
+            self._jobs = _Inline()
+        else:
+            jobs: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
+            self._jobs = jobs
+            self._thread = threading.Thread(
+                target=self._work, args=(jobs,), name="store-writer", daemon=True
+            )
+            self._thread.start()
 
-    def _work(self) -> None:
+    def _work(self, jobs: queue.SimpleQueue[Callable[[], None] | None]) -> None:
+        grouping = getattr(self.store, "group_commit", False)
         while True:
-            job = self._jobs.get()
+            job = jobs.get()
+            group: list[_Commit] = []
+            operations: set[str] = set()
+            while (
+                grouping
+                and type(job) is _Commit
+                and job.row is None
+                and job.batch[0].operation not in operations  # one batch of each at most
+                and len(group) < MAX_GROUP
+            ):
+                group.append(job)
+                operations.add(job.batch[0].operation)
+                try:
+                    job = jobs.get_nowait()
+                except queue.Empty:
+                    job = _NOTHING
+            if group:
+                self._commit_group(group)
             if job is None:
                 return
             job()
+
+    def _commit_group(self, group: list[_Commit]) -> None:
+        """Event batches queued together (of any operations), committed in one transaction
+        and reported to the loop in one call: under load (30 operations whose skills return
+        at once) a transaction and a loop wake-up per batch kept this thread and the loop
+        handing the GIL back and forth, and events waited their turn (bench/load.py). If the
+        group fails, its batches are retried one by one, so only the failing operation's
+        are lost (a store's append is all or nothing). Only stores that say so
+        (`group_commit`) are grouped, and a group holds one batch of each operation, so an
+        operation's batches still meet a failure one by one, as they did before."""
+        live = [commit for commit in group if commit.batch[0].operation not in self._failed]
+        if len(live) <= 1:
+            for commit in live:
+                commit()
+            return
+        try:
+            self.store.append_events([event for commit in live for event in commit.batch])
+        except Exception:
+            for commit in live:
+                commit()
+            return
+        self._loop.call_soon_threadsafe(
+            _report_all, [(commit.done, commit.batch[-1].sequence) for commit in live]
+        )
 
     def _report(self, operation: str, error: Exception) -> None:
         log.error("store write for %s failed: %s", operation, error)
@@ -55,24 +165,7 @@ class StoreWriter:
         row: OperationRecord | None = None,
     ) -> None:
         """Commit a batch, and with it (one transaction) the row of a state it holds."""
-        operation = batch[0].operation
-        store = self.store
-
-        def job() -> None:
-            if operation in self._failed:
-                return  # after a failed batch, later ones would leave a gap in the record
-            try:
-                if row is None:
-                    store.append_events(batch)
-                else:
-                    store.commit(batch, row)
-            except Exception as error:
-                self._failed.add(operation)
-                self._report(operation, error)
-                return
-            self._loop.call_soon_threadsafe(done, batch[-1].sequence)
-
-        self._jobs.put(job)
+        self._jobs.put(_Commit(self, batch, done, row))
 
     def resume(self, operation: str) -> None:
         """The operation's batches queued from now on are written again (after a failure)."""
@@ -134,5 +227,6 @@ class StoreWriter:
     async def close(self) -> None:
         await self.drain()
         self._jobs.put(None)
-        await asyncio.to_thread(self._thread.join)
+        if self._thread is not None:
+            await asyncio.to_thread(self._thread.join)
         self.store.close()
