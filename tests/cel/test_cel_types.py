@@ -118,6 +118,7 @@ def test_backticks_quote_field_names() -> None:
     assert run("{'content-type': 'json'}.`content-type` == 'json'", {})
     assert bool(run("has({'a.b': 1}.`a.b`)", {}))
     assert bool(run("'`x`' == '`' + 'x' + '`'", {}))  # inside strings they are just backticks
+    assert run("// it's `x`\n{'a-b': 1}.`a-b` // `y`", {}) == 1  # and inside comments
 
 
 @pytest.mark.parametrize(

@@ -7,9 +7,11 @@ import math
 from typing import Any
 
 import pytest
+from btexec.server.cel import compile_expression
 from btexec.server.cel_values import (
     ConversionError,
     MessageValue,
+    OpaqueAny,
     cel_to_any,
     cel_to_value,
     cel_type_name,
@@ -169,6 +171,18 @@ def test_any_of_an_unknown_type_is_a_clear_error() -> None:
     packed = any_pb2.Any(type_url="type.googleapis.com/no.such.Type", value=b"")
     with pytest.raises(ConversionError, match=r"cannot unpack Any of type .*no.such.Type"):
         message_to_cel(packed)
+
+
+def test_an_any_naming_no_type_stays_an_any_compared_by_its_bytes() -> None:
+    first = message_to_cel(Sample(payload=any_pb2.Any(value=b"\x08\x01")))
+    same_bytes = message_to_cel(Sample(payload=any_pb2.Any(value=b"\x08\x01")))
+    other = message_to_cel(Sample(payload=any_pb2.Any(value=b"\x08\x02")))
+    payload = first["payload"]
+    assert isinstance(payload, OpaqueAny) and cel_type_name(payload) == "google.protobuf.Any"
+    assert cel_to_any(payload) == any_pb2.Any(value=b"\x08\x01")  # written back as it came
+    expression = compile_expression("a == b")
+    assert bool(expression.evaluate({"a": first, "b": same_bytes}))
+    assert not bool(expression.evaluate({"a": first, "b": other}))
 
 
 def test_real_api_messages_convert() -> None:

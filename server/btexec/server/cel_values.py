@@ -46,6 +46,7 @@ __all__ = [
     "ConversionError",
     "MessageTypeValue",
     "MessageValue",
+    "OpaqueAny",
     "cel_to_any",
     "cel_to_value",
     "cel_type_name",
@@ -77,6 +78,21 @@ class MessageValue(celtypes.MessageType):
 
     def __repr__(self) -> str:
         return f"MessageValue({self.type_name}, {dict.__repr__(self)})"
+
+
+class OpaqueAny(celtypes.MessageType):
+    """A ``google.protobuf.Any`` that names no type: nothing to unpack it into.
+
+    CEL compares such an Any by its serialized bytes (cel-spec's "bytewise fallback"); it
+    reads as a map holding ``value`` (the bytes) and is written back as the same Any.
+    """
+
+    def __init__(self, data: bytes) -> None:
+        dict.__init__(self, {_string("value"): _bytes(data)})  # type: ignore[misc]
+        self.data = data
+
+    def __repr__(self) -> str:
+        return f"OpaqueAny({self.data!r})"
 
 
 class MessageTypeValue:
@@ -293,11 +309,7 @@ def _value(msg: Any, resolve: ResolveAny | None = None) -> Any:
 
 def _any(msg: Any, resolve: ResolveAny | None) -> Any:
     if not msg.type_url:
-        # No type to unpack into: CEL compares such an Any by its serialized bytes, so it
-        # stays an Any message (its fields: value).
-        plan = _PLANS.get(msg.DESCRIPTOR) or _plan_for(msg.DESCRIPTOR)
-        fields = {plan[f.number][0]: plan[f.number][1](v, resolve) for f, v in msg.ListFields()}
-        return MessageValue(msg.DESCRIPTOR, fields)
+        return OpaqueAny(bytes(msg.value))
     return _convert_message(unpack_any(msg, resolve), resolve)
 
 
@@ -412,6 +424,8 @@ def cel_type_name(value: Any) -> str:
         return "list"
     if isinstance(value, MessageValue):
         return value.type_name
+    if isinstance(value, OpaqueAny):
+        return "google.protobuf.Any"
     if isinstance(value, dict):
         return "map"
     if isinstance(value, datetime.datetime):
@@ -549,6 +563,8 @@ def cel_to_any(value: Any) -> any_pb2.Any:
         message = struct_pb2.ListValue()
         for item in value:
             fill_value(message.values.add(), item)
+    elif isinstance(value, OpaqueAny):
+        return any_pb2.Any(value=value.data)  # already an Any: not packed again
     elif isinstance(value, MessageValue):
         from btexec.server.assignments import message_from_cel
 

@@ -15,6 +15,7 @@ from btexec.server.cel.cost import TEXT_UNIT, charge, size
 from btexec.server.cel_values import (
     EPOCH,
     MessageValue,
+    OpaqueAny,
     cel_type_name,
     format_duration,
     format_timestamp,
@@ -122,6 +123,8 @@ def _equal(a: Any, b: Any) -> bool:
             return False
         charge(len(a) + 1)
         return all(_equal(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(a, OpaqueAny) or isinstance(b, OpaqueAny):  # an Any of no type: its bytes
+        return isinstance(a, OpaqueAny) and isinstance(b, OpaqueAny) and a.data == b.data
     if isinstance(a, MessageValue) or isinstance(b, MessageValue):
         return (
             isinstance(a, MessageValue)

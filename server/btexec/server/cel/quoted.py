@@ -4,8 +4,9 @@ grammar lacks.
 CEL allows a quoted name where a field name goes: after ``.`` and before ``:`` in a message
 literal. It names map keys that are not identifiers and fields named like reserved words or
 extensions (``msg.`pkg.ext```). Before parsing, each quoted name becomes a placeholder
-identifier (string literals are skipped, so a backtick inside one stays); after parsing, the
-placeholder tokens get the real names back, and a quoted name anywhere else is an error.
+identifier (string literals and comments are skipped, so a backtick inside one stays); after
+parsing, the placeholder tokens get the real names back, and a quoted name anywhere else is an
+error.
 """
 
 from __future__ import annotations
@@ -44,6 +45,12 @@ def unquote(text: str) -> tuple[str, dict[str, str]]:
             names[placeholder] = name
             out.append(placeholder)
             position = end + 1
+            continue
+        if text.startswith("//", position):  # a comment runs to the end of its line
+            end = text.find("\n", position)
+            end = length if end < 0 else end
+            out.append(text[position:end])
+            position = end
             continue
         start = _STRING_START.match(text, position)
         if start is not None and (position == 0 or not _is_word(text[position - 1])):

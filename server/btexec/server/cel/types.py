@@ -30,6 +30,7 @@ from btexec.server.cel.tree import Tree, subtrees
 from btexec.server.cel_values import (
     ConversionError,
     MessageValue,
+    OpaqueAny,
     cel_type_name,
     enum_type_of,
     is_map_field,
@@ -38,7 +39,7 @@ from btexec.server.cel_values import (
     message_type_value,
 )
 from celpy import celtypes
-from google.protobuf import descriptor_pool, json_format, message_factory, struct_pb2
+from google.protobuf import any_pb2, descriptor_pool, json_format, message_factory, struct_pb2
 from google.protobuf.descriptor import Descriptor, EnumDescriptor, FieldDescriptor
 from google.protobuf.message import Message
 
@@ -322,12 +323,11 @@ def _sub_message(field: FieldDescriptor, descriptor: Descriptor, value: Any) -> 
         wrapper = message_factory.GetMessageClass(descriptor)()
         wrapper.value = _scalar(descriptor.fields_by_name["value"], value)  # type: ignore[attr-defined]
         return wrapper
+    if full_name == "google.protobuf.Any" and isinstance(value, OpaqueAny):
+        return any_pb2.Any(value=value.data)
     if full_name == "google.protobuf.Any" and isinstance(value, MessageValue):
-        packed = message_factory.GetMessageClass(descriptor)()
-        if _typeless_any(value):
-            packed.value = bytes(value.get("value", b""))  # type: ignore[attr-defined]
-        else:
-            packed.Pack(_rebuild(value))  # type: ignore[attr-defined]
+        packed = any_pb2.Any()
+        packed.Pack(_rebuild(value))
         return packed
     if full_name == "google.protobuf.Value" and isinstance(value, MessageValue):
         # A message in a JSON value: protobuf's JSON mapping (a FieldMask is "a,b").
@@ -361,11 +361,6 @@ def _rebuild(value: MessageValue) -> Message:
             )
         _set(message, field, item)
     return message
-
-
-def _typeless_any(value: Any) -> bool:
-    """An Any that names no type (kept as an Any message: CEL compares it by its bytes)."""
-    return isinstance(value, MessageValue) and value.type_name == "google.protobuf.Any"
 
 
 def _set(message: Message, field: FieldDescriptor, value: Any) -> None:
