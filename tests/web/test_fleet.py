@@ -19,7 +19,11 @@ from typing import Any
 
 import pytest
 
-from tests.support.postgres import PostgresServer, postgres_server  # noqa: F401 (fixture)
+from tests.support.postgres import (  # noqa: F401 (postgres_server: a fixture)
+    PostgresServer,
+    postgres_cluster,
+    postgres_server,
+)
 from tests.support.processes import BTEXEC, ServerProcess, started
 from tests.web import trees
 from tests.web.browser import PageErrors, web_process
@@ -213,3 +217,38 @@ def test_bad_filters_flags_and_records_get_one_clear_error(
             assert status == 502 and "nowhere" in body["error"]
             assert lost.stop() == 0  # SIGTERM: a clean stop
         assert web.process.poll() is None
+
+
+def test_the_page_says_when_the_record_is_down_and_recovers(
+    browser: Any, skills: ServerProcess
+) -> None:
+    """PostgreSQL stopped under an open page (a cluster of its own): the page says it cannot
+    read the record, keeps its stream, and lists the fleet again once the server is back."""
+    with postgres_cluster() as server:
+        url = server.create_database()
+        with (
+            started(serve_cell(url, "cell-x", skills.address), ready_timeout=60) as x,
+            web_process(x.address) as web_x,
+            started(fleet_argv(url, f"cell-x={web_x.address}")) as fleet_web,
+        ):
+            op = start(web_x, trees.naps(1, 0.01))
+            page = browser.new_page()
+            errors = PageErrors(page)
+            page.goto(f"{fleet_web.address}/")
+            page.wait_for_selector(f"tr[data-operation='{op}'][data-state=SUCCEEDED]",
+                                   timeout=60_000)  # fmt: skip
+            server.stop("fast")
+            page.wait_for_selector("body[data-ready=error]", timeout=60_000)
+            assert "record: cannot" in page.inner_text("#status")
+            assert fleet_web.process.poll() is None
+            server.start()
+            page.wait_for_selector("body[data-ready=true]", timeout=60_000)
+            page.wait_for_selector(f"tr[data-operation='{op}'][data-state=SUCCEEDED]",
+                                   timeout=60_000)  # fmt: skip
+            wait_cell_health(page, "cell-x", "SERVING")
+            assert errors.messages == []
+            page.close()
+
+
+def wait_cell_health(page: Any, cell: str, health: str) -> None:
+    page.wait_for_selector(f"tr[data-cell='{cell}'][data-health={health}]", timeout=60_000)
