@@ -4,16 +4,14 @@
 from __future__ import annotations
 
 import pickle
-from pathlib import Path
 
 from btexec.server.events import EventRecord
 from btexec.server.replay import replay
 from btexec.server.store.event_batches import OLD_WIDTH, decode_events, encode_events
-from btexec.server.store.sqlite import SqliteStore
 from btexec.v1 import executive_pb2 as ex
 from google.protobuf import any_pb2, wrappers_pb2
 
-from tests.store.conftest import record
+from tests.store.conftest import Backend, record
 
 NAME = "operations/op"
 
@@ -36,9 +34,8 @@ def _write(sequence: int, execution: int, key: str, value: any_pb2.Any | None) -
     )
 
 
-def test_an_interrupted_execution_gets_the_blackboard_of_its_events(tmp_path: Path) -> None:
-    path = tmp_path / "record.db"
-    store = SqliteStore(path)
+def test_an_interrupted_execution_gets_the_blackboard_of_its_events(durable: Backend) -> None:
+    store = durable.open()
     running = ex.OPERATION_STATE_RUNNING
     store.save_operation(record("op", running, execution=2))
     events = [
@@ -56,7 +53,7 @@ def test_an_interrupted_execution_gets_the_blackboard_of_its_events(tmp_path: Pa
     store.save_blackboard("op", 2, {"stale": _text("an older copy")})
     store.close()
 
-    store = SqliteStore(path)  # the executive restarts on the file
+    store = durable.open()  # the executive restarts on the record
     try:
         assert store.recover_interrupted() == ["op"]
         held = store.blackboard("op")

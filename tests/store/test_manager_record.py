@@ -1,5 +1,5 @@
-"""The OperationManager writing through SqliteStore, in process: the record it leaves,
-a write error injected in the file, and retention."""
+"""The OperationManager writing through a durable store (SQLite and PostgreSQL), in
+process: the record it leaves, a write error injected, and retention."""
 
 from __future__ import annotations
 
@@ -15,14 +15,16 @@ from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 
 from tests.server.scripted import ScriptedSkills, resolve, seq, task
+from tests.store.conftest import Backend
 
 SUCCEEDED = ex.OPERATION_STATE_SUCCEEDED
 FAILED = ex.OPERATION_STATE_FAILED
 RUNNING = ex.OPERATION_STATE_RUNNING
 
 
-def manager_on(path: Path, skills: ScriptedSkills, **kw: Any) -> OperationManager:
-    return OperationManager(skills, resolve, SqliteStore(path), **kw)  # type: ignore[arg-type]
+def manager_on(path: Path | Backend, skills: ScriptedSkills, **kw: Any) -> OperationManager:
+    store = SqliteStore(path) if isinstance(path, Path) else path.open()
+    return OperationManager(skills, resolve, store, **kw)  # type: ignore[arg-type]
 
 
 async def run(manager: OperationManager, root: Any) -> Operation:
@@ -38,16 +40,15 @@ def two_echoes() -> Any:
     return seq(task("echo", key="first", text="one"), task("echo", key="second", text="two"))
 
 
-async def test_the_record_matches_what_the_executive_held(tmp_path: Path) -> None:
-    path = tmp_path / "record.db"
-    manager = manager_on(path, ScriptedSkills())
+async def test_the_record_matches_what_the_executive_held(durable: Backend) -> None:
+    manager = manager_on(durable, ScriptedSkills())
     operation = await run(manager, two_echoes())
     assert operation.state == SUCCEEDED
     held = list(operation.log.records)
     board = operation.blackboard.snapshot()
     await manager.close()
 
-    store = SqliteStore(path)
+    store = durable.open()
     try:
         got = store.get_operation(operation.id)
         assert got is not None and got.state == SUCCEEDED and got.execution == 1
@@ -120,14 +121,12 @@ async def test_a_write_error_fails_the_operation_and_keeps_what_was_committed(
 
 
 async def test_after_a_transient_write_error_the_end_is_recorded_with_its_events(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    durable: Backend, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """One failed batch: its events are dropped, numbering goes on from the last commit, and
     the FAILED end reaches the record with its row (no gap, row and events agree)."""
-    path = tmp_path / "record.db"
-    manager = manager_on(path, ScriptedSkills())
-    store = manager.store
-    assert isinstance(store, SqliteStore)
+    manager = manager_on(durable, ScriptedSkills())
+    store: Any = manager.store
     original = store._insert_batches
     calls: list[int] = []
 
@@ -144,7 +143,7 @@ async def test_after_a_transient_write_error_the_end_is_recorded_with_its_events
     assert operation.failure is not None and "injected I/O error" in operation.failure.message
     await manager.close()
 
-    reopened = SqliteStore(path)
+    reopened = durable.open()
     try:
         stored = reopened.events(operation.id)
         assert [e.sequence for e in stored] == list(range(1, len(stored) + 1))
@@ -158,9 +157,8 @@ async def test_after_a_transient_write_error_the_end_is_recorded_with_its_events
 
 
 async def test_retention_prunes_finished_operations_from_the_record_and_from_memory(
-    tmp_path: Path,
+    durable: Backend,
 ) -> None:
-    path = tmp_path / "record.db"
     skills = ScriptedSkills()
     release = asyncio.Event()
 
@@ -169,7 +167,7 @@ async def test_retention_prunes_finished_operations_from_the_record_and_from_mem
         return {}
 
     skills.skills["block"] = block
-    manager = manager_on(path, skills, retention=Retention(keep_operations=2))
+    manager = manager_on(durable, skills, retention=Retention(keep_operations=2))
 
     running = manager.create(bt.BehaviorTree(name="t", root=task("block")))
     manager.start(running.id)
@@ -178,7 +176,6 @@ async def test_retention_prunes_finished_operations_from_the_record_and_from_mem
     await asyncio.sleep(0)  # the writer's "forget these" callback runs on the loop
     newest = [op.id for op in finished[-2:]]
     store = manager.store
-    assert isinstance(store, SqliteStore)
     kept = [r.operation_id for r in store.list_operations()]
     # The running one is older than the limit but is never pruned; the newest two stay.
     assert kept == [running.id, *newest]
@@ -191,14 +188,13 @@ async def test_retention_prunes_finished_operations_from_the_record_and_from_mem
 
 
 async def test_a_pruning_backlog_goes_a_batch_per_writer_job(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    durable: Backend, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Turning retention on over many old operations: small jobs, each behind what was queued."""
     monkeypatch.setattr(operations, "PRUNE_BATCH", 2)
-    manager = manager_on(tmp_path / "record.db", ScriptedSkills())
+    manager = manager_on(durable, ScriptedSkills())
     finished = [await run(manager, two_echoes()) for _ in range(6)]
-    store = manager.store
-    assert isinstance(store, SqliteStore)
+    store: Any = manager.store
     calls: list[int] = []
     original = store.prune
 
