@@ -14,7 +14,8 @@ from __future__ import annotations
 import asyncio
 import json
 import signal
-from collections.abc import AsyncIterator, Sequence
+import time
+from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -70,6 +71,32 @@ class CellLinks:
         return url.rstrip("/") or None
 
 
+class SharedSnapshots:
+    """One snapshot per filter per LIST_POLL however many pages stream it: the record's
+    load grows with the filters in use, not with the people watching."""
+
+    def __init__(self, make: Callable[[list[int], str], Awaitable[dict[str, Any]]]) -> None:
+        self._make = make
+        self._made: dict[tuple[tuple[int, ...], str], tuple[float, str]] = {}
+        self._pending: dict[tuple[tuple[int, ...], str], asyncio.Task[str]] = {}
+
+    async def text(self, states: list[int], cell: str) -> str:
+        key = (tuple(sorted(states)), cell)
+        made = self._made.get(key)
+        if made is not None and time.monotonic() - made[0] < LIST_POLL:
+            return made[1]
+        task = self._pending.get(key)
+        if task is None:
+            task = self._pending[key] = asyncio.create_task(self._run(key))
+            task.add_done_callback(lambda _: self._pending.pop(key, None))
+        return await asyncio.shield(task)
+
+    async def _run(self, key: tuple[tuple[int, ...], str]) -> str:
+        text = json.dumps(await self._make(list(key[0]), key[1]), separators=(",", ":"))
+        self._made[key] = (time.monotonic(), text)
+        return text
+
+
 def _error(status: int, message: str) -> JSONResponse:
     return JSONResponse({"error": message}, status_code=status)
 
@@ -116,6 +143,8 @@ def build_fleet_app(record: FleetRecord, health: FleetHealth, links: CellLinks) 
             "operations": operations,
         }
 
+    shared = SharedSnapshots(snapshot)
+
     async def fleet(request: Request) -> Response:
         chosen = filters(request)
         if isinstance(chosen, JSONResponse):
@@ -132,7 +161,7 @@ def build_fleet_app(record: FleetRecord, health: FleetHealth, links: CellLinks) 
             yield f"retry: {RETRY_MS}\n\n"
             last = ""
             while True:
-                text = json.dumps(await snapshot(*chosen), separators=(",", ":"))
+                text = await shared.text(*chosen)
                 if text != last:
                     last = text
                     yield f"data: {text}\n\n"
