@@ -13,7 +13,7 @@ from tests.cel import conformance
 MIN_PASSING = 0.97
 MAX_SKIPPED = 100
 
-# btexec's passes per file when measured (celpy 0.5.0, cel-spec 508bd98): 1800 of 1810 run,
+# btexec's passes per file when measured (celpy 0.5.0, cel-spec 508bd98): 1804 of 1810 run,
 # 25 skipped (type_deduction's check-only cases: btexec has no type checker).
 FLOORS = {
     "basic": 43,
@@ -34,9 +34,9 @@ FLOORS = {
     "proto2": 118,
     "proto3": 85,
     "string": 51,
-    "timestamps": 75,
+    "timestamps": 78,
     "type_deduction": 22,
-    "wrappers": 35,
+    "wrappers": 36,
 }
 
 Results = tuple[dict[str, conformance.FileResult], dict[str, conformance.FileResult]]
@@ -91,7 +91,7 @@ def test_btexec_keeps_its_measured_floors(results: Results) -> None:
 
 @pytest.mark.parametrize(
     "name",
-    [n for n in conformance.FILES if n not in ("enums", "timestamps", "wrappers")],
+    [n for n in conformance.FILES if n != "enums"],
 )
 def test_these_files_pass_completely(results: Results, name: str) -> None:
     _, wrapped = results
@@ -113,9 +113,4 @@ KNOWN_FAILURES = [
     "strong_proto3/type_global",
     "strong_proto3/type_nested",
     "strong_proto3/field_type",
-    # nanoseconds: celpy's timestamps and durations hold microseconds
-    "timestamp_conversions/toString_timestamp_nanos",
-    "timestamp_range/add_duration_nanos_over",
-    "timestamp_range/add_duration_nanos_under",
-    "timestamp/to_json",
 ]

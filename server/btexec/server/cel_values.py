@@ -272,13 +272,68 @@ def _field_converter(field: FieldDescriptor) -> Callable[[Any, ResolveAny | None
 
 
 def _timestamp(msg: Any, _resolve: ResolveAny | None = None) -> celtypes.TimestampType:
-    moment = EPOCH + datetime.timedelta(seconds=msg.seconds, microseconds=msg.nanos // 1000)
-    return celtypes.TimestampType(moment)
+    return timestamp_from_nanos(msg.seconds * _NANOS + msg.nanos)
 
 
 def _duration(msg: Any, _resolve: ResolveAny | None = None) -> celtypes.DurationType:
-    micros = int(msg.nanos / 1000)  # truncates toward zero, like the nanos themselves
-    return celtypes.DurationType(datetime.timedelta(seconds=msg.seconds, microseconds=micros))
+    return duration_from_nanos(msg.seconds * _NANOS + msg.nanos)
+
+
+# --------------------------------------------------------------------------- nanoseconds
+#
+# celpy's timestamps and durations are Python datetimes and timedeltas: microseconds. CEL's
+# are protobuf's, nanoseconds. A time finer than a microsecond is one of these subclasses,
+# carrying the 1-999 nanoseconds past celpy's microseconds; btexec's arithmetic, comparisons
+# and formatting use :func:`time_nanos`, the exact count.
+
+_NANOS = 1_000_000_000
+
+
+class NanoTimestamp(celtypes.TimestampType):
+    """A timestamp with nanoseconds: ``extra_nanos`` (1-999) past its microseconds."""
+
+    extra_nanos: int = 0
+
+
+class NanoDuration(celtypes.DurationType):
+    """A duration with nanoseconds: ``extra_nanos`` (-999-999, the duration's sign) past its
+    microseconds."""
+
+    extra_nanos: int = 0
+
+
+def time_nanos(value: datetime.datetime | datetime.timedelta) -> int:
+    """A timestamp's nanoseconds since the epoch, or a duration's, exactly."""
+    delta = value - EPOCH if isinstance(value, datetime.datetime) else value
+    micros = (delta.days * 86_400 + delta.seconds) * 1_000_000 + delta.microseconds
+    return micros * 1000 + getattr(value, "extra_nanos", 0)
+
+
+def timestamp_from_nanos(total: int, zone: datetime.tzinfo | None = None) -> celtypes.TimestampType:
+    """The timestamp ``total`` ns after the epoch (in ``zone``, default UTC).
+
+    Raises OverflowError outside years 1-9999."""
+    micros, extra = divmod(total, 1000)
+    moment = EPOCH + datetime.timedelta(microseconds=micros)
+    if zone is not None and zone is not _UTC:
+        moment = moment.astimezone(zone)
+    if not extra:
+        return celtypes.TimestampType(moment)
+    value = NanoTimestamp(moment)
+    value.extra_nanos = extra
+    return value
+
+
+def duration_from_nanos(total: int) -> celtypes.DurationType:
+    """The duration of ``total`` ns; raises ValueError outside protobuf's +-10,000 years."""
+    micros = abs(total) // 1000 * (1 if total >= 0 else -1)
+    extra = total - micros * 1000
+    delta = datetime.timedelta(microseconds=micros)
+    if not extra:
+        return celtypes.DurationType(delta)
+    value = NanoDuration(delta)
+    value.extra_nanos = extra
+    return value
 
 
 def _struct(msg: Any, resolve: ResolveAny | None = None) -> celtypes.MapType:
@@ -438,19 +493,23 @@ def cel_type_name(value: Any) -> str:
 
 
 def format_duration(value: datetime.timedelta) -> str:
-    """A duration in protobuf JSON form: '1.5s', '-0.000001s'."""
-    micros = (value.days * 86400 + value.seconds) * 1_000_000 + value.microseconds
-    sign = "-" if micros < 0 else ""
-    seconds, rest = divmod(abs(micros), 1_000_000)
-    return f"{sign}{seconds}.{rest:06d}".rstrip("0").rstrip(".") + "s"
+    """A duration in protobuf JSON form: '1.5s', '-0.000001s', '0.000000001s'."""
+    nanos = time_nanos(value)
+    sign = "-" if nanos < 0 else ""
+    seconds, rest = divmod(abs(nanos), _NANOS)
+    return f"{sign}{seconds}.{rest:09d}".rstrip("0").rstrip(".") + "s"
 
 
 def format_timestamp(value: datetime.datetime) -> str:
-    """A timestamp in RFC 3339 UTC form, as protobuf JSON writes it."""
+    """A timestamp in RFC 3339 UTC form, as protobuf JSON writes it (to the nanosecond)."""
     utc = value.astimezone(_UTC) if value.tzinfo is not None else value
-    text = utc.strftime("%Y-%m-%dT%H:%M:%S")
-    if utc.microsecond:
-        text += f".{utc.microsecond:06d}".rstrip("0")
+    text = (
+        f"{utc.year:04d}-{utc.month:02d}-{utc.day:02d}"
+        f"T{utc.hour:02d}:{utc.minute:02d}:{utc.second:02d}"
+    )
+    fraction = utc.microsecond * 1000 + getattr(value, "extra_nanos", 0)
+    if fraction:
+        text += f".{fraction:09d}".rstrip("0")
     return text + "Z"
 
 
@@ -554,11 +613,12 @@ def cel_to_any(value: Any) -> any_pb2.Any:
     elif isinstance(value, bytes):
         message = wrappers_pb2.BytesValue(value=bytes(value))
     elif isinstance(value, datetime.datetime):
-        message = timestamp_pb2.Timestamp()
-        message.FromDatetime(value.astimezone(_UTC) if value.tzinfo else value)
+        seconds, nanos = divmod(time_nanos(value), _NANOS)
+        message = timestamp_pb2.Timestamp(seconds=seconds, nanos=nanos)
     elif isinstance(value, datetime.timedelta):
-        message = duration_pb2.Duration()
-        message.FromTimedelta(value)
+        total = time_nanos(value)
+        whole = abs(total) // _NANOS * (1 if total >= 0 else -1)
+        message = duration_pb2.Duration(seconds=whole, nanos=total - whole * _NANOS)
     elif isinstance(value, list):
         message = struct_pb2.ListValue()
         for item in value:

@@ -17,10 +17,13 @@ from btexec.server.cel_values import (
     MessageValue,
     OpaqueAny,
     cel_type_name,
+    duration_from_nanos,
     format_duration,
     format_timestamp,
     is_integral,
     message_type_value,
+    time_nanos,
+    timestamp_from_nanos,
 )
 from celpy import celtypes
 from celpy.evaluation import (
@@ -135,9 +138,9 @@ def _equal(a: Any, b: Any) -> bool:
     if isinstance(a, dict):
         return isinstance(b, dict) and _map_equal(a, b)
     if isinstance(a, datetime.datetime):
-        return isinstance(b, datetime.datetime) and a == b
+        return isinstance(b, datetime.datetime) and time_nanos(a) == time_nanos(b)
     if isinstance(a, datetime.timedelta):
-        return isinstance(b, datetime.timedelta) and a == b
+        return isinstance(b, datetime.timedelta) and time_nanos(a) == time_nanos(b)
     if isinstance(a, type) or isinstance(b, type):
         return a is b
     try:
@@ -177,6 +180,8 @@ def _ordering(compare: Callable[[Any, Any], bool], symbol: str) -> Callable[[Any
             return _TRUE if compare(int(a), int(b)) else _FALSE
         if kind in ("string", "bytes"):
             charge(min(size(a), size(b)))
+        elif kind in ("timestamp", "duration"):  # to the nanosecond
+            return _TRUE if compare(time_nanos(a), time_nanos(b)) else _FALSE
         return _TRUE if compare(a, b) else _FALSE
 
     return ordered
@@ -216,16 +221,9 @@ def _arithmetic(compute: Callable[[Any, Any], Any], symbol: str) -> Callable[[An
         elif symbol in _NUMERIC_ONLY and (kind_a is None or kind_b is None):
             # Python would repeat a string or list ('x' * n) or format a string ('%s' % x).
             return CELEvalError(f"no such overload: {_tn(a)} {symbol} {_tn(b)}")
-        result = compute(a, b)
-        if isinstance(a, datetime.datetime) and isinstance(result, datetime.timedelta):
-            nanos = (result.days * 86_400 + result.seconds) * 10**9 + result.microseconds * 1000
-            if not -(2**63) <= nanos < 2**63:  # as cel-go: a time difference is int64 nanos
-                return CELEvalError(f"duration out of range: {_tn(a)} {symbol} {_tn(b)}")
-        if isinstance(result, datetime.timedelta) and not (
-            -_MAX_DURATION_SECONDS <= result.days * 86_400 + result.seconds <= _MAX_DURATION_SECONDS
-        ):
-            return CELEvalError(f"duration out of range: {_tn(a)} {symbol} {_tn(b)}")
-        return result
+        if isinstance(a, _TIMES) and isinstance(b, _TIMES):
+            return _time_arithmetic(a, b, symbol)
+        return compute(a, b)
 
     return arithmetic
 
@@ -308,6 +306,32 @@ _UNIT_NANOS = {
     "h": 3_600_000_000_000,
 }
 _MAX_DURATION_NANOS = _MAX_DURATION_SECONDS * 1_000_000_000 + 999_999_999
+_TIMES = (datetime.datetime, datetime.timedelta)
+
+
+def _time_arithmetic(a: Any, b: Any, symbol: str) -> Any:
+    """Timestamps and durations, added and subtracted to the nanosecond, range-checked."""
+    where = f"{_tn(a)} {symbol} {_tn(b)}"
+    stamp_a, stamp_b = isinstance(a, datetime.datetime), isinstance(b, datetime.datetime)
+    left, right = time_nanos(a), time_nanos(b)
+    total = left + right if symbol == "+" else left - right
+    if symbol not in ("+", "-") or (stamp_a and stamp_b and symbol == "+"):
+        return CELEvalError(f"no such overload: {where}")
+    if stamp_b and not stamp_a:
+        if symbol == "-":
+            return CELEvalError(f"no such overload: {where}")
+        a, b = b, a  # duration + timestamp
+    if isinstance(a, datetime.datetime) and not (stamp_a and stamp_b):
+        try:
+            return timestamp_from_nanos(total, a.tzinfo)
+        except (OverflowError, ValueError):
+            return CELEvalError(f"timestamp out of range: {where}")
+    if stamp_a and stamp_b and not -(2**63) <= total < 2**63:
+        # as cel-go: a time difference is int64 nanoseconds
+        return CELEvalError(f"duration out of range: {where}")
+    if abs(total) > _MAX_DURATION_NANOS:
+        return CELEvalError(f"duration out of range: {where}")
+    return duration_from_nanos(total)
 
 
 def _duration(value: Any) -> Any:
@@ -315,7 +339,7 @@ def _duration(value: Any) -> Any:
     if isinstance(value, CELEvalError):
         return value
     if isinstance(value, datetime.timedelta):
-        return celtypes.DurationType(value)
+        return value  # already one (a copy would lose nanoseconds)
     if not isinstance(value, str):
         return CELEvalError(f"no such overload: duration({_tn(value)})")
     text = str(value)
@@ -333,8 +357,26 @@ def _duration(value: Any) -> Any:
         nanos = int(-total if match.group(1) == "-" else total)
     if abs(nanos) > _MAX_DURATION_NANOS:
         return CELEvalError(f"duration out of range: {_short(text)}")
-    micros = round(decimal.Decimal(nanos) / 1000)  # celpy keeps microseconds; round like it
-    return celtypes.DurationType(datetime.timedelta(microseconds=micros))
+    return duration_from_nanos(nanos)
+
+
+_FRACTION = re.compile(r"(\.[0-9]{6})([0-9]{1,3})(?=[Zz+-])")
+
+
+def _parse_timestamp(text: str) -> Any:
+    """celpy parses RFC 3339 (to the microsecond); the digits past the sixth are added here."""
+    extra = 0
+    match = _FRACTION.search(text)
+    if match is not None:
+        extra = int(match.group(2).ljust(3, "0"))
+        text = text[: match.start(2)] + text[match.end(2) :]
+    value = celtypes.TimestampType(text)
+    if not extra:
+        return value
+    try:
+        return timestamp_from_nanos(time_nanos(value) + extra, value.tzinfo)
+    except (OverflowError, ValueError):
+        return CELEvalError(f"timestamp out of range: {_short(text)}")
 
 
 def _timestamp(value: Any) -> Any:
@@ -344,9 +386,9 @@ def _timestamp(value: Any) -> Any:
         if len(value) > _MAX_TIME_TEXT:
             limit = _MAX_TIME_TEXT
             return CELEvalError(f"invalid timestamp: {len(value)} characters (limit {limit})")
-        return celtypes.TimestampType(value)
+        return _parse_timestamp(str(value))
     if isinstance(value, datetime.datetime):
-        return celtypes.TimestampType(value)
+        return value  # already one (a copy would lose nanoseconds)
     if isinstance(value, int) and not isinstance(value, _BOOLS):
         try:
             moment = EPOCH + datetime.timedelta(seconds=int(value))
@@ -398,6 +440,10 @@ def type_of(value: Any) -> Any:
     """type(): a message's type is its message type value, not celpy's generic map type."""
     if isinstance(value, MessageValue):
         return message_type_value(value.descriptor)
+    if isinstance(value, datetime.datetime):  # NanoTimestamp too
+        return celtypes.TimestampType
+    if isinstance(value, datetime.timedelta):
+        return celtypes.DurationType
     return celtypes.TypeType(value)
 
 
