@@ -7,8 +7,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from btexec.client import BT, connect
+from btexec.client.states import OperationState
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
-from btexec.v1 import executive_pb2
 
 from tests.resources.conftest import S, all_events, drill, node_is, watch_until
 from tests.support.processes import ServerProcess, executive_argv, started
@@ -40,7 +40,7 @@ def test_kill_9_while_holding_the_arm_releases_it_after_restart(
         drill(solution, "unstall", "move_joints")  # the killed call's stall, for the next move
         for operation in (holding, waiting):  # the record ended both
             again = solution.executive.get_operation(operation.name)
-            assert again.state == executive_pb2.OPERATION_STATE_FAILED
+            assert again.state == OperationState.FAILED
             assert again.failure is not None
             assert again.failure.failure_reason == bt_pb2.FAILURE_REASON_EXECUTIVE_RESTARTED
         after = BT.Task(

@@ -126,7 +126,8 @@ class Reservations:
 
     def _blocking(self, request: _Request, position: int) -> str:
         """What keeps `request` (at `position` in the queue) from being granted, for a
-        message; empty when nothing does."""
+        message; empty when nothing does. Waiters ahead are named by the first of them and
+        counted (a long queue makes no long message)."""
         parts = []
         for claim in request.claims:
             holders = [
@@ -135,17 +136,19 @@ class Reservations:
                 if any(_conflicts(claim, mine) for mine in other.claims)
             ]
             ahead = [
-                other.holder.describe()
+                other
                 for other in self._queue[:position]
                 if any(_conflicts(claim, theirs) for theirs in other.claims)
             ]
+            behind = ""
+            if ahead:
+                more = f" and {len(ahead) - 1} more" if len(ahead) > 1 else ""
+                behind = f"queued behind {ahead[0].holder.describe()}{more}"
             if holders:
                 text = f"{claim.label} held by {', '.join(holders)}"
-                if ahead:
-                    text += f" (queued behind {', '.join(ahead)})"
-                parts.append(text)
-            elif ahead:
-                parts.append(f"{claim.label}, queued behind {', '.join(ahead)}")
+                parts.append(f"{text} ({behind})" if behind else text)
+            elif behind:
+                parts.append(f"{claim.label}, {behind}")
         return "; ".join(parts)
 
     def _grant(self, request: _Request) -> None:
@@ -162,15 +165,30 @@ class Reservations:
                     del self._held[claim.resource]
         self._grant_waiters()
 
+    def _held_conflicts(self, claim: Claim) -> bool:
+        return any(
+            _conflicts(claim, theirs)
+            for other in self._held.get(claim.resource, ())
+            for theirs in other.claims
+        )
+
     def _grant_waiters(self) -> None:
-        """Grant the queue in order: each waiter nothing held and nobody ahead blocks."""
-        position = 0
-        while position < len(self._queue):
-            request = self._queue[position]
-            if self._blocking(request, position):
-                position += 1
+        """Grant the queue in order: each waiter nothing held and nobody ahead blocks. One
+        pass, remembering what the waiters left in the queue ask for (resource -> whether
+        any of them wants it exclusively), so a release costs O(queue), not O(queue^2)."""
+        ahead: dict[str, bool] = {}
+        kept: list[_Request] = []
+        for request in self._queue:
+            blocked = any(
+                claim.resource in ahead and (ahead[claim.resource] or not claim.shared)
+                for claim in request.claims
+            ) or any(self._held_conflicts(claim) for claim in request.claims)
+            if blocked:
+                kept.append(request)
+                for claim in request.claims:
+                    ahead[claim.resource] = ahead.get(claim.resource, False) or not claim.shared
                 continue
-            del self._queue[position]
             self._grant(request)
             if request.waiter is not None and not request.waiter.done():
                 request.waiter.set_result(None)
+        self._queue = kept
