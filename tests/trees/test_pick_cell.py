@@ -100,6 +100,8 @@ def test_the_cell_tree_picks_three_cubes_with_one_pick_tree(
         calls = [c for c in tree.root.sequence.children if c.task.HasField("called_tree")]
         assert [c.task.called_tree.tree_id for c in calls] == [f"root-{n}-pick" for n in (3, 4, 5)]
         assert all(c.task.called_tree.root.state == bt_pb2.NODE_STATE_SUCCEEDED for c in calls)
+        grasps = operation.find_nodes("grasp")  # the client walks into the called copies
+        assert [g.state for g in grasps] == [bt_pb2.NODE_STATE_SUCCEEDED] * 3
     assert in_tray(world) == dict.fromkeys(CUBES, True)
 
 

@@ -410,6 +410,9 @@ def _nodes(tree: bt_pb2.BehaviorTree) -> Iterator[tuple[str, bt_pb2.Node]]:
         if kind == "sub_tree":
             sub = node.sub_tree.tree
             children += [(sub.tree_id, sub.root)]
+        elif kind == "task" and node.task.HasField("called_tree"):  # a registered tree's copy
+            sub = node.task.called_tree
+            children += [(sub.tree_id, sub.root)]
         else:
             children += [(tree_id, child) for child in same_tree_children(node)]
             for condition in _node_conditions(node):

@@ -116,6 +116,8 @@ def _node(node: bt.Node, tree_id: str) -> NodeView:
         detail = call.skill_id
         if call.return_value_name:
             detail += f" -> {call.return_value_name}"
+        if node.task.HasField("called_tree"):  # a registered tree's copy (docs/trees.md)
+            edges.append(Edge(build(node.task.called_tree), "calls"))
     elif kind == "sequence":
         for item in node.sequence.children:
             child(item)
