@@ -12,6 +12,7 @@ from typing import Any
 
 import grpc
 from btexec.client.blackboard import ValueRef
+from btexec.client.call_site import named
 from btexec.client.connection import Connection
 from btexec.client.debugging import NodeRef, restart_nodes
 from btexec.client.depth import check_request
@@ -117,6 +118,7 @@ class Executive:
             check_request(message, "run")  # as proto() does: InvalidRequest, not DecodeError
         else:
             message = as_tree(tree, "run").proto()
+        message = named(message)  # `btexec ops` names it: its root, or the call site
         created = self._connection.call(
             "CreateOperation",
             self._connection.executive.CreateOperation,

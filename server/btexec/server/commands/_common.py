@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import functools
 import os
+import re
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -87,6 +88,8 @@ def add_command(
     )
     parser.add_argument(
         "--address",
+        "--executive",
+        dest="address",
         default=os.environ.get(ADDRESS_ENV, DEFAULT_ADDRESS),
         metavar="HOST:PORT",
         help=f"the executive (env {ADDRESS_ENV}; default %(default)s)",
@@ -178,14 +181,35 @@ def rpc_message(error: grpc.RpcError, address: str) -> str:
     code = error.code() if hasattr(error, "code") else None
     details = (error.details() if hasattr(error, "details") else None) or str(error)
     details = " ".join(str(details).split())
+    if code == grpc.StatusCode.UNAVAILABLE and _NOT_CONNECTED.match(details):
+        return unreachable(address, details)
     if code == grpc.StatusCode.UNAVAILABLE:
-        return f"cannot reach the executive at {address}: {details}"
+        return f"the executive at {address} is unavailable: {details}"
     if code == grpc.StatusCode.DEADLINE_EXCEEDED:
         return f"the executive at {address} did not answer in time: {details}"
     if code == grpc.StatusCode.UNAUTHENTICATED:
         details += f" (pass --token or set {TOKEN_ENV})"
     name = code.name if code is not None else "error"
     return f"the executive at {address} refused the request: {name}: {details}"
+
+
+# How gRPC's own details start when no connection could be made, as opposed to an executive
+# that answered UNAVAILABLE itself ("the record cannot be read", "skill server ... is
+# unreachable: ... failed to connect ...": a match at the start only).
+_NOT_CONNECTED = re.compile(
+    r"(failed to connect|connection refused|dns resolution|name resolution|socket closed|"
+    r"connection reset|empty address list|no route to host|handshake)",
+    re.IGNORECASE,
+)
+
+
+def unreachable(address: str, details: str) -> str:
+    """The first thing a newcomer without a running executive reads: what failed, and the
+    two ways out (start one, or point at the one they have), then gRPC's own words."""
+    return (
+        f"cannot reach the executive at {address}: start one with `btexec serve`, or point "
+        f"to yours with --address HOST:PORT or {ADDRESS_ENV} ({details})"
+    )
 
 
 def operation_name(text: str) -> str:
@@ -279,9 +303,12 @@ def load_tree_file(path: str, client: Client | None) -> behavior_tree_pb2.Behavi
         try:
             pool = client.pool()
         except grpc.RpcError as error:
+            # What to do comes first: the file's types are only missing for want of it.
+            unknown = re.search(r"unknown message type (?:\S*/)?([\w.]+)", str(first))
+            what = f" ({unknown.group(1)})" if unknown else ""
             raise CommandError(
-                f"{first}; the skills' types come from the executive, but: "
-                f"{rpc_message(error, client.address)}",
+                f"{rpc_message(error, client.address)}; {path} needs the skills' message "
+                f"types{what} from it",
                 EXIT_UNREACHABLE,
             ) from None
         return load_tree(path, pool)

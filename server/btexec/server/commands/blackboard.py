@@ -1,6 +1,7 @@
 """`btexec blackboard OP [KEY]`: an operation's blackboard values, rendered as JSON.
 
-Without KEY: an object of every key and its value. With KEY: that value.
+Without KEY: an object of every key and its value. With KEY: that value; a key the
+blackboard does not have is an error that lists the keys it has.
 Values are shown as protobuf JSON of their message (field names as in the
 .proto); the skills' types come from the executive's skill catalog.
 """
@@ -49,6 +50,28 @@ def _all_values(client: Client, name: str) -> list[bb.BlackboardValue]:
             return values
 
 
+SHOWN_KEYS = 20  # keys named after a missing one; the rest are counted
+
+
+def _keys_there(client: Client, name: str) -> str:
+    """What a missing key's error goes on with: the keys the blackboard has (sorted)."""
+    keys: list[str] = []
+    token = ""
+    while True:
+        response = client.blackboard.ListValues(
+            bb.ListValuesRequest(operation=name, page_token=token), timeout=CALL_TIMEOUT
+        )
+        keys += [value.key for value in response.values]
+        token = response.next_page_token
+        if not token:
+            break
+    if not keys:
+        return "the blackboard is empty"
+    keys.sort()
+    more = f" and {len(keys) - SHOWN_KEYS} more" if len(keys) > SHOWN_KEYS else ""
+    return f"its keys: {', '.join(keys[:SHOWN_KEYS])}{more}"
+
+
 def handle(args: argparse.Namespace) -> int:
     name = operation_name(args.operation)
     client = Client.connect(args.address)
@@ -63,7 +86,10 @@ def handle(args: argparse.Namespace) -> int:
                 values = _all_values(client, name)
         except grpc.RpcError as error:
             if error.code() == grpc.StatusCode.NOT_FOUND:
-                raise CommandError(str(error.details()), EXIT_UNREACHABLE) from None
+                message = str(error.details())
+                if args.key and not message.startswith("no operation"):
+                    message = f"{message}; {_keys_there(client, name)}"
+                raise CommandError(message, EXIT_UNREACHABLE) from None
             raise
         pool = client.pool()
     finally:

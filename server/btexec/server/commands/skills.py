@@ -1,5 +1,6 @@
 """`btexec skills`: the skill catalog, with each skill's parameter and return fields, and
-the skill servers with their state.
+the skill servers with their state; `btexec skills register ADDRESS` adds a skill server
+while the executive runs.
 
 Fields come from the message descriptors the skill servers publish, so the
 catalog is exactly what a Task's parameters and a CEL expression can use. A server's
@@ -33,7 +34,23 @@ from rich.table import Table
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
     parser = add_command(sub, "skills", "list the skills and their fields", __doc__ or "", handle)
-    parser.add_argument("skill", nargs="?", metavar="SKILL", help="show only this skill")
+    parser.add_argument(
+        "skill",
+        nargs="?",
+        metavar="SKILL",
+        help="show only this skill; `register ADDRESS` registers the skill server at ADDRESS",
+    )
+    parser.add_argument(
+        "server", nargs="?", metavar="ADDRESS", help="with register: the skill server's HOST:PORT"
+    )
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=None,
+        metavar="SECONDS",
+        help="with register: how long the executive waits for the server to describe its "
+        "skills (more than 0, at most 60; default: the executive's --skill-register-timeout)",
+    )
     parser.add_argument("--json", action="store_true", help="one JSON object per skill")
     parser.add_argument(
         "--servers",
@@ -43,6 +60,13 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
 
 
 def handle(args: argparse.Namespace) -> int:
+    if args.skill == "register":
+        return register_server(args)
+    if args.server is not None:
+        raise CommandError(
+            f"unexpected {args.server!r}: `btexec skills SKILL` shows one skill, "
+            "`btexec skills register ADDRESS` registers a skill server"
+        )
     client = Client.connect(args.address)
     try:
         response = client.skills.ListSkills(skill_pb2.ListSkillsRequest(), timeout=CALL_TIMEOUT)
@@ -71,6 +95,35 @@ def handle(args: argparse.Namespace) -> int:
     else:
         _plain(rows)
         _plain_servers(list(servers.values()))
+    return EXIT_OK
+
+
+def register_server(args: argparse.Namespace) -> int:
+    """`btexec skills register ADDRESS`: RegisterSkillServer at run time, as --skill-server
+    does at start-up; prints the server and the skills found (one JSON object with --json).
+    The executive's refusals (a bad address, a server that does not answer, a skill id
+    another server has) come back as one line, as every command's do."""
+    if not args.server:
+        raise CommandError("register needs the skill server's ADDRESS (HOST:PORT)")
+    request = skill_pb2.RegisterSkillServerRequest(address=args.server)
+    if args.timeout is not None:
+        if not 0 < args.timeout <= 60:
+            raise CommandError(
+                f"--timeout must be more than 0 and at most 60, got {args.timeout:g}"
+            )
+        request.timeout.FromNanoseconds(int(args.timeout * 1e9))
+    client = Client.connect(args.address)
+    try:
+        wait = (args.timeout or 0) + CALL_TIMEOUT  # the executive's wait, then its answer
+        response = client.skills.RegisterSkillServer(request, timeout=wait)
+    finally:
+        client.close()
+    row = _server_row(response.server)
+    ids = [skill.id for skill in response.skills]
+    if args.json:
+        print(json.dumps({**row, "skills": ids}))
+    else:
+        print(f"registered {row['address']} ({row['state']}): {len(ids)} skills: {', '.join(ids)}")
     return EXIT_OK
 
 
