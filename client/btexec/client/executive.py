@@ -21,11 +21,11 @@ from btexec.client.errors import InvalidRequest, NoOperation
 from btexec.client.operation import Operation
 from btexec.client.states import OperationState
 from btexec.client.tree import as_tree
-from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.client.trees import Fields, TreeRegistry
+from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2
-from google.longrunning import operations_pb2
 from btexec.v1 import tree_registry_pb2 as tr_pb2
+from google.longrunning import operations_pb2
 
 
 class Executive:
@@ -42,8 +42,8 @@ class Executive:
             channel, registry if registry is not None else ProtoRegistry(), rpc_timeout
         )
         self._operation: Operation | None = None
-
         self.trees = TreeRegistry(channel, rpc_timeout)  # registered trees (docs/trees.md)
+
     def run(
         self,
         tree: object,
@@ -140,8 +140,6 @@ class Executive:
             operation.print_progress_in_background()
         return operation
 
-    @property
-    def operation(self) -> Operation:
     def register_tree(
         self,
         tree: object,
@@ -174,6 +172,8 @@ class Executive:
     def delete_tree(self, tree_id: str) -> None:
         self.trees.delete(tree_id)
 
+    @property
+    def operation(self) -> Operation:
         """The latest operation this executive object started."""
         if self._operation is None:
             raise NoOperation("no operation yet: run a tree first (executive.run(...))")
