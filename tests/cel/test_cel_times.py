@@ -11,6 +11,8 @@ from btexec.server.cel import CelEvaluationError, compile_expression
 from btexec.server.cel_values import cel_to_any, message_to_cel, unpack_any
 from google.protobuf import duration_pb2, timestamp_pb2
 
+from tests.cel.messages import Sample
+
 
 def board() -> Blackboard:
     bb = Blackboard(resolve=unpack_any)
@@ -64,3 +66,11 @@ def test_nanoseconds_go_back_into_protobuf() -> None:
 def test_time_arithmetic_errors(text: str, message: str) -> None:
     with pytest.raises(CelEvaluationError, match=message):
         run(text)
+
+
+def test_a_message_literal_keeps_nanoseconds() -> None:
+    Sample()  # builds the test types into the default pool
+    stamp = "timestamp('2026-01-01T00:00:00.000000001Z')"
+    text = f"btexec.test.cel.v1.Sample{{stamp: {stamp}, took: duration('3ns')}}"
+    assert bool(run(f"{text}.stamp == {stamp} && {text}.took == duration('3ns')"))
+    assert not bool(run(f"{text}.stamp == timestamp('2026-01-01T00:00:00Z')"))

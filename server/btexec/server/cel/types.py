@@ -21,7 +21,9 @@ look-ups are cached per (container, name), hits and misses alike, in a bounded c
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+import datetime
+import importlib
+from typing import Any, cast
 
 import lark
 from btexec.server.assignments import AssignmentError, message_from_cel
@@ -31,6 +33,7 @@ from btexec.server.cel_values import (
     ConversionError,
     MessageValue,
     OpaqueAny,
+    cel_to_any,
     cel_type_name,
     enum_type_of,
     is_map_field,
@@ -39,9 +42,32 @@ from btexec.server.cel_values import (
     message_type_value,
 )
 from celpy import celtypes
-from google.protobuf import any_pb2, descriptor_pool, json_format, message_factory, struct_pb2
+from google.protobuf import (
+    any_pb2,
+    descriptor_pool,
+    duration_pb2,
+    json_format,
+    message_factory,
+    struct_pb2,
+    timestamp_pb2,
+)
 from google.protobuf.descriptor import Descriptor, EnumDescriptor, FieldDescriptor
 from google.protobuf.message import Message
+
+# btexec's own messages are always nameable: load their modules into the default pool (the
+# executive imports most of them anyway; a tool or test that uses CEL alone may not have).
+_BTEXEC_PROTOS = (
+    "audit",
+    "behavior_tree",
+    "blackboard",
+    "diagnostics",
+    "executive",
+    "skill",
+    "tree_registry",
+    "world",
+)
+for _name in _BTEXEC_PROTOS:
+    importlib.import_module(f"btexec.v1.{_name}_pb2")
 
 _F = FieldDescriptor
 _MISS = object()
@@ -323,6 +349,9 @@ def _sub_message(field: FieldDescriptor, descriptor: Descriptor, value: Any) -> 
         wrapper = message_factory.GetMessageClass(descriptor)()
         wrapper.value = _scalar(descriptor.fields_by_name["value"], value)  # type: ignore[attr-defined]
         return wrapper
+    if full_name in _TIME_TYPES and isinstance(value, _TIME_TYPES[full_name]):
+        # to the nanosecond (message_from_cel keeps microseconds)
+        return cel_to_any_message(cast(datetime.datetime | datetime.timedelta, value))
     if full_name == "google.protobuf.Any" and isinstance(value, OpaqueAny):
         return any_pb2.Any(value=value.data)
     if full_name == "google.protobuf.Any" and isinstance(value, MessageValue):
@@ -346,6 +375,24 @@ def _sub_message(field: FieldDescriptor, descriptor: Descriptor, value: Any) -> 
         raise _mismatch(field, full_name, value)
     # Any (of a primitive), Value, ListValue, Struct, Timestamp, Duration from their CEL form.
     return message_from_cel(descriptor, value, _where(field))
+
+
+_TIME_TYPES: dict[str, type] = {
+    "google.protobuf.Timestamp": datetime.datetime,
+    "google.protobuf.Duration": datetime.timedelta,
+}
+
+
+def cel_to_any_message(value: datetime.datetime | datetime.timedelta) -> Message:
+    """The Timestamp or Duration message of a CEL time, to the nanosecond."""
+    packed = cel_to_any(value)
+    message: Message = (
+        timestamp_pb2.Timestamp()
+        if isinstance(value, datetime.datetime)
+        else duration_pb2.Duration()
+    )
+    packed.Unpack(message)
+    return message
 
 
 def _rebuild(value: MessageValue) -> Message:
