@@ -144,6 +144,8 @@ def test_a_cancelled_waiter_leaves_the_queue(solution: Solution, executive: Serv
         cancelled.wait(60)
     states = [e.new_state for e in of_node(all_events(executive.address, cancelled), "gives up")]
     assert states[-3:] == [S.NODE_STATE_WAITING, S.NODE_STATE_CANCELING, S.NODE_STATE_CANCELED]
+    (node,) = cancelled.update().find_nodes("gives up")  # no stale "waiting for" once CANCELED
+    assert node.state == S.NODE_STATE_CANCELED and node.failure_message == ""
     drill(solution, "unstall", "move_joints")
     holding.wait(60)
     behind.wait(60)  # a cancelled waiter left in the queue would block it forever

@@ -12,6 +12,7 @@ shows NODE_STATE_WAITING naming the holders until it gets them, with FAIL it fai
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -177,6 +178,9 @@ class TaskEquipment:
             reservation = await self.reservations.acquire(
                 self.claims, holder, wait=not self.fail, on_wait=waiting
             )
+        except asyncio.CancelledError:
+            task.failure_message = ""  # CANCELED, no longer waiting for anything
+            raise
         except ResourceConflict as conflict:
             return task.fail(
                 bt.FAILURE_REASON_RESOURCE_CONFLICT,

@@ -111,11 +111,11 @@ class Reservations:
             raise ResourceConflict(blocked)
         request.waiter = asyncio.get_running_loop().create_future()
         self._queue.append(request)
-        if on_wait is not None:
-            on_wait(f"waiting for {blocked}")
         try:
+            if on_wait is not None:
+                on_wait(f"waiting for {blocked}")
             await request.waiter
-        except asyncio.CancelledError:
+        except BaseException:  # cancelled (or on_wait failed): out of the queue, nothing held
             if request.granted:  # granted in the same instant as the cancel
                 self._release(request)
             else:
