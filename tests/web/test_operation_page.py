@@ -407,3 +407,32 @@ def test_per_node_profile_across_runs(browser: Any, web: ServerProcess, stub: An
     assert page.locator("#details .profile svg rect").count() == 12
     assert errors.messages == []
     page.close()
+
+
+def test_breakpoint_marks_and_step_next_continue(
+    browser: Any, web: ServerProcess, stub: Any
+) -> None:
+    """The graph marks a node's breakpoints (BEFORE on the box's left edge, AFTER on its
+    right); Step runs to the next node boundary, Next over the node's subtree, Continue on."""
+    op = create(web, trees.naps(3, 0.05))
+    page, errors = open_operation(browser, web, op)
+    assert page.locator("g.node circle.bp").count() == 0
+    page.click("g.node[data-node-id='2']")
+    page.check("#break-BEFORE")
+    page.wait_for_selector("g.node[data-node-id='2'] circle.bp-before")
+    page.check("#break-AFTER")
+    page.wait_for_selector("g.node[data-node-id='2'] circle.bp-after")
+    page.uncheck("#break-AFTER")
+    page.wait_for_selector("g.node[data-node-id='2'] circle.bp-after", state="detached")
+    assert page.locator("g.node circle.bp").count() == 1
+    start(stub, op)
+    page.wait_for_selector("#suspended-at:has-text('nap 1')", timeout=60_000)
+    page.click("#btn-step")  # nap 1 runs; the next boundary is nap 2, SELECTED
+    page.wait_for_selector("#suspended-at:has-text('nap 2')", timeout=60_000)
+    assert page.get_attribute("g.node[data-node-id='2']", "data-state") == "SUCCEEDED"
+    page.click("#btn-next")  # a Task has no subtree: Next stops at the next node too
+    page.wait_for_selector("#suspended-at:has-text('nap 3')", timeout=60_000)
+    page.click("#btn-continue")
+    wait_operation_state(page, "SUCCEEDED", timeout=60_000)
+    assert errors.messages == []
+    page.close()

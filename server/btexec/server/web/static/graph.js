@@ -25,6 +25,7 @@ export class Graph {
     this.children = nodes.map(() => []);
     nodes.forEach((node, i) => { if (node.parent >= 0) this.children[node.parent].push(i); });
     this.folded = new Set();
+    this.marks = new Map(); // node key -> Set of breakpoint types ("BEFORE", "AFTER")
     this.elements = new Map();
     this.selected = null;
     container.addEventListener("click", (event) => this.click(event));
@@ -80,7 +81,7 @@ export class Graph {
         `<text x="6" y="24" class="sub">${escape(clip(sub, 44))}</text>` +
         `<text class="state" x="${STATE_X}" y="12">${ICONS[state] ?? ""} ${state}</text>` +
         `<text class="duration" x="${STATE_X}" y="24">${durations.get(key) ?? ""}</text>` +
-        fold + `</g>`);
+        this.markOf(key) + fold + `</g>`);
     });
     const width = maxDepth * INDENT + WIDTH + 10, height = rows.length * ROW + 4;
     this.container.innerHTML =
@@ -90,6 +91,33 @@ export class Graph {
       this.elements.set(keyOf(g.dataset.treeId, g.dataset.nodeId), g);
       if (this.selected !== null && Number(g.dataset.index) === this.selected) g.classList.add("selected");
     }
+  }
+
+  // Breakpoints on the node's box: a red dot at its left edge stops BEFORE, one at its
+  // right edge AFTER (a decorator's is hollow: it cannot be deleted at run time).
+  markOf(key) {
+    const types = this.marks.get(key);
+    if (!types) return "";
+    let svg = "";
+    for (const [type, x] of [["BEFORE", 0], ["AFTER", WIDTH]]) {
+      const point = types.get(type);
+      if (!point) continue;
+      const kind = point.from_decorator ? " decorator" : "";
+      svg += `<circle class="bp bp-${type.toLowerCase()}${kind}" cx="${x}" cy="${HEIGHT / 2}" r="4">` +
+        `<title>breakpoint ${type.toLowerCase()}${kind ? " (decorator)" : ""}</title></circle>`;
+    }
+    return svg;
+  }
+
+  // The operation's breakpoints ([{tree_id, node_id, type, from_decorator}]): redraws the marks.
+  setBreakpoints(points) {
+    this.marks = new Map();
+    for (const point of points) {
+      const key = keyOf(point.tree_id, point.node_id);
+      if (!this.marks.has(key)) this.marks.set(key, new Map());
+      this.marks.get(key).set(point.type, point);
+    }
+    this.onRelayout?.();
   }
 
   // One node's state changed: touch only its element, and only what differs (writes, never

@@ -304,6 +304,7 @@ async function refreshBreakpoints() {
   } catch (error) {
     breakpoints = []; // an executive without the debugging API
   }
+  graph?.setBreakpoints(breakpoints);
 }
 
 function breakpointControls(node) {
@@ -321,6 +322,7 @@ function breakpointControls(node) {
         breakpoints = await post(`/api/operations/${id}/breakpoints`, {
           tree_id: node.tree_id, node_id: node.node_id, type, delete: !input.checked,
         });
+        graph?.setBreakpoints(breakpoints);
       } catch (error) {
         message.textContent = error.message;
         input.checked = !input.checked;
