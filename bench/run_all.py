@@ -32,6 +32,7 @@ BENCHES = [
     "audit_overhead.py",
     "large_tree_calls.py",
     "answer_latency.py",
+    "fleet.py",  # M executives on one PostgreSQL record (skips without PostgreSQL)
 ]
 WITH_JSON = {
     "task_overhead.py",

@@ -15,6 +15,7 @@ import grpc
 import pytest
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
+from google.longrunning import operations_pb2
 
 from tests.fleet.fleet import cell_argv, rows, wait_until_unlocked
 from tests.store.test_restart import Client, Ids, echo, metadata, refused, seq, sleep
@@ -70,8 +71,14 @@ def test_two_cells_share_one_record_and_a_duplicate_cell_is_refused(
             assert other.value.code() == grpc.StatusCode.NOT_FOUND
 
             # Every row carries its cell; ids are the fleet's.
-            cells = dict(rows(postgres_url, "SELECT id, cell FROM btexec.operations"))
-            ident = lambda op: op.name.removeprefix("operations/")  # noqa: E731
+            cells = {
+                str(i): str(c)
+                for i, c in rows(postgres_url, "SELECT id, cell FROM btexec.operations")
+            }
+
+            def ident(op: operations_pb2.Operation) -> str:
+                return str(op.name).removeprefix("operations/")
+
             assert cells == {
                 ident(done_a): "cell-a",
                 ident(again): "cell-a",
@@ -166,10 +173,14 @@ def test_kill_9_of_one_executive_leaves_the_other_cells_operations_untouched(
             # cell-b's executive and its operations are as they were.
             assert metadata(other.get(running_b)).state == RUNNING
             assert metadata(other.get(finished_b.name)).state == SUCCEEDED
-            state_of = lambda op: rows(  # noqa: E731
-                postgres_url, "SELECT state FROM btexec.operations WHERE id = %s",
-                op.removeprefix("operations/"),
-            )[0][0]  # fmt: skip
+
+            def state_of(name: str) -> object:
+                return rows(
+                    postgres_url,
+                    "SELECT state FROM btexec.operations WHERE id = %s",
+                    name.removeprefix("operations/"),
+                )[0][0]
+
             assert state_of(running_a) == RUNNING  # nobody has recovered cell-a yet
 
             with started(cell_argv(postgres_url, "cell-a", skills.address)) as restarted:

@@ -25,7 +25,8 @@ Version 1 (the layout of the SQLite record's version 2, plus the cell):
 - ``trees``: the registered trees (TreeRegistry) of each cell, keyed by (cell, id): each
   cell registers its own.
 
-Every row carries its cell, so the record can be queried, pruned and (docs/scale.md)
+Large columns (event batches, trees) are compressed with LZ4 where the server offers it
+(`_fast_compression`). Every row carries its cell, so the record can be queried, pruned and
 partitioned by cell without a join.
 """
 
@@ -127,6 +128,21 @@ MIGRATIONS: dict[int, Migration] = {}
 """MIGRATIONS[n] brings a record from version n to n + 1 (inside the start-up transaction)."""
 
 
+def _fast_compression(conn: psycopg.Connection[tuple[object, ...]]) -> None:
+    """Event batches and trees compressed with LZ4 rather than pglz, where the server has
+    it (PostgreSQL 14+ built with lz4, as Debian's is). Measured here (bench/fleet.py's
+    overhead, 10,000-node control-flow tree): the PostgreSQL record took 1.96-2.10x the
+    in-memory store's time with pglz, 1.39-1.42x with LZ4 (pglz's CPU on a 2-core machine
+    competes with the executive's), and 2.04x with no compression at all. A server without
+    LZ4 keeps its default: only a bit slower, never wrong."""
+    for column in ("btexec.event_batches ALTER COLUMN data", "btexec.operations ALTER COLUMN tree"):
+        try:
+            with conn.transaction():  # a savepoint: its failure leaves the rest standing
+                conn.execute(f"ALTER TABLE {column} SET COMPRESSION lz4".encode())
+        except psycopg.Error:
+            return
+
+
 class SchemaProblem(Exception):
     """The database holds no usable btexec layout; the message says what and what to do."""
 
@@ -151,6 +167,7 @@ def prepare(conn: psycopg.Connection[tuple[object, ...]], where: str) -> int:
             "('schema_version', %s)",
             [APPLICATION, str(VERSION)],
         )
+        _fast_compression(conn)
         return VERSION
     meta: dict[str, str] = {}
     if "meta" in tables:

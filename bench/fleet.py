@@ -1,0 +1,236 @@
+"""Fleet bench (issue 15): many executives on one PostgreSQL record, and what the record costs.
+
+1. The record's overhead: the control-flow bench's tree (bench/control_flow.py, --size
+   nodes of Sequence, Branch, Loop and Data) runs in this process through the real
+   OperationManager, every event committed before it counts as done, on the in-memory
+   store and on the PostgreSQL record (a real server), runs interleaved; the ratio of the
+   medians is `bench fleet_pg_overhead: ratio X (target 1.5)`.
+2. Scale: for M = 1, 2, 4, 8, M real executives (`btexec serve --db postgresql://… --cell
+   cell-i`, one skill server for all) on one PostgreSQL server, each driven by its own
+   client thread for --seconds: the control-flow tree (--cell-size nodes) and the load
+   tree (bench/load.py's: --tasks `noop` Tasks), one after the other, each created, started
+   and waited for. Events committed per second is the growth of the record's event count
+   (sum of event_batches.count) over the window, divided by it; also operations per second,
+   commits (batch rows) per second, and bytes of record per event (docs/scale.md sizes a
+   factory from these).
+
+The server is a throwaway cluster made by initdb in a temporary folder
+(tests/support/postgres.py), with PostgreSQL's defaults (fsync and synchronous commit on).
+Without PostgreSQL's binaries the bench says how to install them and exits 0.
+
+    .venv/bin/python bench/fleet.py [--seconds 8] [--executives 1 2 4 8] [--repeats 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import concurrent.futures
+import gc
+import statistics
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import grpc
+import psycopg
+from btexec.server.operations import OperationManager
+from btexec.server.store.base import Store
+from btexec.server.store.memory import MemoryStore
+from btexec.server.store.postgres import PostgresStore
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import executive_pb2 as ex
+from btexec.v1 import executive_pb2_grpc
+
+from bench import results
+from bench.control_flow import NoSkills, btexec_run_seconds, build_tree, resolve
+from bench.load import small_tree
+from tests.support.postgres import INSTALL_HINT, PostgresServer, binaries
+from tests.support.processes import (
+    BTEXEC,
+    ServerProcess,
+    skill_server_argv,
+    start_server,
+    started,
+)
+
+TARGET = 1.5
+
+
+async def overhead(url: str, size: int, repeats: int) -> dict[str, float]:
+    """Median seconds per run on each store, runs interleaved."""
+    tree, nodes = build_tree(size)
+    stores: dict[str, Store] = {
+        "memory": MemoryStore(),
+        "postgres": PostgresStore(url, "overhead"),
+    }
+    managers = {
+        kind: OperationManager(NoSkills(), resolve, store)  # type: ignore[arg-type]
+        for kind, store in stores.items()
+    }
+    times: dict[str, list[float]] = {kind: [] for kind in managers}
+    events = 0
+    for manager in managers.values():
+        await btexec_run_seconds(manager, tree)  # warm up
+    for _ in range(repeats):
+        for kind, manager in managers.items():
+            elapsed, events = await btexec_run_seconds(manager, tree)
+            times[kind].append(elapsed)
+    for manager in managers.values():
+        await manager.close()
+    figures = {kind: statistics.median(values) for kind, values in times.items()}
+    figures["nodes"] = nodes
+    figures["events"] = events
+    return figures
+
+
+class Driver(threading.Thread):
+    """One executive's client: control-flow and load trees, one after the other."""
+
+    def __init__(self, address: str, trees: list[bt.BehaviorTree], until: float) -> None:
+        super().__init__(daemon=True)
+        self.channel = grpc.insecure_channel(address)
+        self.stub = executive_pb2_grpc.ExecutiveServiceStub(self.channel)
+        self.trees = trees
+        self.until = until
+        self.done = 0
+        self.failed: list[str] = []
+
+    def run_one(self, tree: bt.BehaviorTree) -> None:
+        created = self.stub.CreateOperation(ex.CreateOperationRequest(behavior_tree=tree))
+        self.stub.StartOperation(ex.StartOperationRequest(name=created.name))
+        request = ex.WaitOperationRequest(name=created.name)
+        request.timeout.FromSeconds(120)
+        ended = self.stub.WaitOperation(request, timeout=130)
+        meta = ex.RunMetadata()
+        ended.metadata.Unpack(meta)
+        if meta.state != ex.OPERATION_STATE_SUCCEEDED:
+            self.failed.append(f"{created.name}: {ex.OperationState.Name(meta.state)}")
+
+    def run(self) -> None:
+        turn = 0
+        try:
+            while time.monotonic() < self.until:
+                self.run_one(self.trees[turn % len(self.trees)])
+                turn += 1
+                self.done += 1
+        except grpc.RpcError as error:
+            self.failed.append(f"{error.code()}: {error.details()}")
+        finally:
+            self.channel.close()
+
+
+def record_totals(url: str) -> tuple[int, int, int]:
+    """(events, batch rows, bytes of the events table with its indexes) in the record."""
+    with psycopg.connect(url, autocommit=True) as conn:
+        row = conn.execute(
+            "SELECT coalesce(sum(count), 0), count(*), "
+            "pg_total_relation_size('btexec.event_batches') FROM btexec.event_batches"
+        ).fetchone()
+    assert row is not None
+    return int(row[0]), int(row[1]), int(row[2])
+
+
+def fleet_round(
+    server: PostgresServer, skills: str, count: int, args: argparse.Namespace
+) -> dict[str, Any]:
+    url = server.create_database()
+    argv = [BTEXEC, "serve", "--listen", "127.0.0.1:0", "--no-world", "--db", url]
+    with concurrent.futures.ThreadPoolExecutor(count) as pool:
+        starting = [
+            pool.submit(
+                start_server, [*argv, "--cell", f"cell-{i}", "--skill-server", skills], 60.0
+            )
+            for i in range(count)
+        ]
+        executives: list[ServerProcess] = [f.result() for f in starting]
+    try:
+        control, _ = build_tree(args.cell_size)
+        trees = [control, small_tree(args.tasks)]
+        for executive in executives:  # warm up: each tree once on each
+            warm = Driver(executive.address, trees, 0.0)
+            for tree in trees:
+                warm.run_one(tree)
+            warm.channel.close()
+        events0, rows0, _ = record_totals(url)
+        began = time.monotonic()
+        drivers = [Driver(e.address, trees, began + args.seconds) for e in executives]
+        for driver in drivers:
+            driver.start()
+        for driver in drivers:
+            driver.join()
+        elapsed = time.monotonic() - began
+        events1, rows1, size = record_totals(url)
+    finally:
+        for executive in executives:
+            executive.stop()
+    failed = [f for d in drivers for f in d.failed]
+    return {
+        "executives": count,
+        "seconds": elapsed,
+        "events_per_s": (events1 - events0) / elapsed,
+        "commits_per_s": (rows1 - rows0) / elapsed,
+        "operations_per_s": sum(d.done for d in drivers) / elapsed,
+        "bytes_per_event": size / max(events1, 1),
+        "events_per_commit": (events1 - events0) / max(rows1 - rows0, 1),
+        "failed": failed,
+    }
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=8.0)
+    parser.add_argument("--executives", type=int, nargs="+", default=[1, 2, 4, 8])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--size", type=int, default=10_000, help="overhead tree's nodes")
+    parser.add_argument("--cell-size", type=int, default=1000, help="each cell's control tree")
+    parser.add_argument("--tasks", type=int, default=20, help="the load tree's noop Tasks")
+    results.add_argument(parser)
+    args = parser.parse_args()
+    folder = binaries()
+    if folder is None:
+        print(f"bench fleet: skipped, no PostgreSQL server binaries; {INSTALL_HINT}")
+        return 0
+    server = PostgresServer(folder)
+    try:
+        server.start()
+        figures = asyncio.run(overhead(server.create_database(), args.size, args.repeats))
+        gc.collect()
+        ratio = figures["postgres"] / figures["memory"]
+        print(
+            f"control-flow tree, {figures['nodes']:.0f} nodes, {figures['events']:.0f} events, "
+            f"median of {args.repeats}: memory {figures['memory'] * 1e3:.1f} ms, "
+            f"PostgreSQL {figures['postgres'] * 1e3:.1f} ms"
+        )
+        rounds = []
+        with started(skill_server_argv()) as skill_process:
+            skills = skill_process.address
+            print(
+                f"{'cells':>5} {'events/s':>9} {'per cell':>9} {'commits/s':>9} "
+                f"{'events/commit':>13} {'ops/s':>7} {'B/event':>8}"
+            )
+            for count in args.executives:
+                row = fleet_round(server, skills, count, args)
+                rounds.append(row)
+                print(
+                    f"{count:>5} {row['events_per_s']:>9.0f} "
+                    f"{row['events_per_s'] / count:>9.0f} {row['commits_per_s']:>9.0f} "
+                    f"{row['events_per_commit']:>13.1f} {row['operations_per_s']:>7.1f} "
+                    f"{row['bytes_per_event']:>8.1f}",
+                    flush=True,
+                )
+                for failure in row["failed"][:3]:
+                    print(f"      failed: {failure}")
+    finally:
+        server.remove()
+    results.write(args, "fleet", {"overhead": figures, "rounds": rounds})
+    print(f"bench fleet_pg_overhead: ratio {ratio:.2f} (target {TARGET})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
