@@ -14,6 +14,7 @@ import pytest
 from btexec.client import BT, ExecutionCanceled, ExecutionFailed
 from btexec.client.solution import Solution
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
+from btexec.v1 import executive_pb2
 
 from tests.resources.conftest import (
     S,
@@ -218,3 +219,39 @@ def test_shared_camera_holders_run_together(solution: Solution, executive: Serve
         if e.new_state == S.NODE_STATE_RUNNING and e.node_name.startswith("look")
     ]
     assert max(starts) < min(ends)  # both held the camera at once
+
+
+def test_a_waiter_granted_while_its_operation_suspends_holds_without_moving(
+    solution: Solution, executive: ServerProcess
+) -> None:
+    """Leaving WAITING is a node boundary: suspended meanwhile, the Task gives the arm back
+    and holds with its operation (the arm is free for others); resumed, it moves."""
+    skills = solution.skills
+    drill(solution, "stall", "move_joints")
+    holding = solution.executive.run_async(move(skills, "survey", "busy"))
+    watch_until(executive.address, holding, node_is("busy", S.NODE_STATE_RUNNING))
+    paused = solution.executive.run_async(move(skills, "home", "paused"))
+    watch_until(executive.address, paused, node_is("paused", S.NODE_STATE_WAITING))
+    paused.suspend()
+    drill(solution, "unstall", "move_joints")
+    holding.wait(60)
+    seen = watch_until(
+        executive.address,
+        paused,
+        lambda e: e.operation_state == executive_pb2.OPERATION_STATE_SUSPENDED,
+    )
+    assert [e.new_state for e in of_node(seen, "paused")][-1] == S.NODE_STATE_WAITING
+    meanwhile = BT.Task(
+        skills.move_joints(named_pose="survey").with_resources(conflict_handling_mode="FAIL"),
+        name="meanwhile",
+    )
+    solution.executive.run(meanwhile, timeout=60)  # the suspended waiter holds nothing
+    assert paused.update().find_nodes("paused")[0].state == S.NODE_STATE_WAITING
+    paused.resume()
+    paused.wait(60)
+    events = all_events(executive.address, paused)
+    suspended = [
+        e.sequence for e in events if e.operation_state == executive_pb2.OPERATION_STATE_SUSPENDED
+    ]
+    ran = [e.sequence for e in of_node(events, "paused") if e.new_state == S.NODE_STATE_RUNNING]
+    assert suspended and ran[-1] > suspended[-1]  # its move began only after the resume

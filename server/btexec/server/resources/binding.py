@@ -164,7 +164,11 @@ class TaskEquipment:
 
     async def reserve(self, task: RuntimeNode, ctx: ExecutionContext) -> Reservation | Failure:
         """The reservation, after WAITING if it had to; a Failure in FAIL mode. Cancelled
-        while waiting, the Task leaves the queue (the CancelledError goes on)."""
+        while waiting, the Task leaves the queue (the CancelledError goes on).
+
+        Leaving WAITING is a node boundary: granted while a suspension is requested (or in
+        force), the Task gives the resources back and holds with the operation, so nothing
+        moves while it is suspended; on resume it asks again (and may wait again)."""
         holder = Holder(ctx.operation, task.tree_id, task.node_id, task.name)
         waited = False
 
@@ -172,20 +176,27 @@ class TaskEquipment:
             nonlocal waited
             waited = True
             task.failure_message = message  # what GetOperation shows while it waits
-            task.transition(ctx, WAITING, 0, message)
+            if task.state != WAITING:  # asking again after a suspension: still WAITING
+                task.transition(ctx, WAITING, 0, message)
 
         try:
-            reservation = await self.reservations.acquire(
-                self.claims, holder, wait=not self.fail, on_wait=waiting
-            )
+            while True:
+                try:
+                    reservation = await self.reservations.acquire(
+                        self.claims, holder, wait=not self.fail, on_wait=waiting
+                    )
+                except ResourceConflict as conflict:
+                    return task.fail(
+                        bt.FAILURE_REASON_RESOURCE_CONFLICT,
+                        f"{conflict.message} (conflict_handling_mode FAIL)",
+                    )
+                if not (waited and ctx.suspend_requested):
+                    break
+                reservation.release()  # the others may use it while this operation is held
+                await ctx.hold()
         except asyncio.CancelledError:
             task.failure_message = ""  # CANCELED, no longer waiting for anything
             raise
-        except ResourceConflict as conflict:
-            return task.fail(
-                bt.FAILURE_REASON_RESOURCE_CONFLICT,
-                f"{conflict.message} (conflict_handling_mode FAIL)",
-            )
         if waited:
             task.failure_message = ""
             task.transition(ctx, RUNNING)
