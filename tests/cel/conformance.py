@@ -12,7 +12,7 @@ through btexec's type provider (``btexec.server.cel.types``) against the cel-spe
 
 Rules: a test's ``expr`` is evaluated with its ``bindings`` and ``container``; the result is
 compared with ``value`` / ``typed_result.result`` (default ``true``) by type and value (int and
-uint differ, NaN equals NaN, maps ignore order, times compare at microseconds). For
+uint differ, NaN equals NaN, maps ignore order, times compare to the nanosecond). For
 ``eval_error`` / ``any_eval_errors`` any error counts (messages are not normative). Enum
 values are expected as ints (btexec's enums are CEL's "legacy" ones). Bindings holding
 messages are converted with ``cel_values.message_to_cel`` for both engines. Bare celpy runs
@@ -40,7 +40,12 @@ from typing import Any
 
 import celpy
 from btexec.server.cel import CelError, compile_expression
-from btexec.server.cel_values import cel_type_name, message_to_cel, message_type_value
+from btexec.server.cel_values import (
+    cel_type_name,
+    message_to_cel,
+    message_type_value,
+    time_nanos,
+)
 from celpy import celtypes
 from google.protobuf import descriptor_pool, text_format
 
@@ -293,7 +298,7 @@ def same(expected: Any, actual: Any) -> bool:
                 return False
         return True
     if isinstance(expected, datetime.datetime | datetime.timedelta):
-        return bool(expected == actual)
+        return time_nanos(expected) == time_nanos(actual)  # to the nanosecond
     if isinstance(expected, bool | int):
         return int(expected) == int(actual)
     return bool(expected == actual)
