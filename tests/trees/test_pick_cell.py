@@ -105,6 +105,17 @@ def test_the_cell_tree_picks_three_cubes_with_one_pick_tree(
     assert in_tray(world) == dict.fromkeys(CUBES, True)
 
 
+def test_btexec_run_reads_the_cell_file_with_the_tree_parameters_type(
+    registered: str, world: world_pb2_grpc.WorldServiceStub
+) -> None:
+    """pick_cell.json's static parameters are btexec.trees.pick.Parameters: `btexec run`
+    gets that type from the registry, as it gets a skill's."""
+    done = btexec(registered, "run", str(CELL))
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr
+    assert "SUCCEEDED" in done.stdout.splitlines()[-1]
+    assert in_tray(world) == dict.fromkeys(CUBES, True)
+
+
 def test_the_client_calls_pick_with_typed_parameters(
     registered: str, world: world_pb2_grpc.WorldServiceStub
 ) -> None:

@@ -275,10 +275,25 @@ class Client:
             self._skills = list(self.skills.ListSkills(request, timeout=CALL_TIMEOUT).skills)
         return self._skills
 
+    def list_trees(self) -> list[skill_pb2.Skill]:
+        """The registered trees as skills (their parameter and result messages); none from
+        an executive without a TreeRegistry."""
+        from btexec.v1 import tree_registry_pb2, tree_registry_pb2_grpc
+
+        stub = tree_registry_pb2_grpc.TreeRegistryStub(self.channel)
+        try:
+            listed = stub.ListTrees(tree_registry_pb2.ListTreesRequest(), timeout=CALL_TIMEOUT)
+        except grpc.RpcError as error:
+            if error.code() == grpc.StatusCode.UNIMPLEMENTED:
+                return []
+            raise
+        return [tree.skill for tree in listed.trees]
+
     def pool(self) -> descriptor_pool.DescriptorPool:
         """The skills' message types (parameters, results), fetched once from the registry."""
         if self._pool is None:
-            self._pool = descriptor_pool_for(s.file_descriptor_set for s in self.list_skills())
+            sets = [s.file_descriptor_set for s in [*self.list_skills(), *self.list_trees()]]
+            self._pool = descriptor_pool_for(sets)
         return self._pool
 
     def get_operation(self, name: str) -> operations_pb2.Operation:
