@@ -26,6 +26,7 @@ from btexec.server.cel import (
 )
 from btexec.server.cel.limits import EVALUATION_DEADLINE
 
+from tests.cel import conformance
 from tests.cel.conformance import same
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "cel.md"
@@ -110,3 +111,24 @@ def test_the_stated_limits_are_the_code_limits() -> None:
     }
     missing = [s for s in stated if s not in text]
     assert missing == []
+
+
+def test_the_conformance_table_is_what_the_run_gives() -> None:
+    cases = list(conformance.load_cases())
+    bare = conformance.run(conformance.bare_celpy, cases)
+    wrapped = conformance.run(conformance.btexec_engine, cases)
+    text = DOC.read_text(encoding="utf-8")
+    for name in conformance.FILES:
+        b, w = bare[name], wrapped[name]
+        row = (
+            f"| {name} | {w.run + w.skipped} | {w.skipped} | {b.passed}/{b.run} | "
+            f"{w.passed}/{w.run} |"
+        )
+        assert row in text, row
+    passed, run, skipped = conformance.totals(wrapped)
+    bare_passed = conformance.totals(bare)[0]
+    total = (
+        f"| **total** | **{run + skipped}** | **{skipped}** | **{bare_passed}/{run}** | "
+        f"**{passed}/{run} ({100 * passed / run:.1f} %)** |"
+    )
+    assert total in text, total
