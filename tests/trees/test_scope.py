@@ -80,3 +80,38 @@ def test_a_version_2_record_gets_the_trees_table(tmp_path: Path) -> None:
     finally:
         store.close()
     assert sqlite3.connect(db).execute("PRAGMA user_version").fetchone() == (3,)
+
+
+class _NoSkills:
+    """A skill registry with no skills (the trees below call only trees)."""
+
+    def get(self, skill_id: str) -> None:
+        return None
+
+    async def call(self, *args: object) -> None:
+        raise AssertionError("no skill is called")
+
+
+def test_a_cycle_in_the_registry_is_refused_at_create_time_too() -> None:
+    """Registration refuses cycles; a record that held one anyway (written by hand, or by an
+    older executive) still cannot make CreateOperation expand forever."""
+    from btexec.server.compiler import TreeError, compile_tree
+    from btexec.server.tree_registry import TreeLookup, build
+
+    def calling(tree_id: str, callee: str) -> bt_pb2.BehaviorTree:
+        tree = bt_pb2.BehaviorTree(tree_id=tree_id)
+        tree.root.id = 1
+        tree.root.task.call_behavior.skill_id = callee
+        return tree
+
+    trees = {t: build(calling(t, c), lambda name: None) for t, c in (("a", "b"), ("b", "a"))}
+    operation = calling("root", "a")
+    try:
+        compile_tree(operation, _NoSkills(), lambda value: value, trees=TreeLookup(trees))
+    except TreeError as error:
+        assert error.path == "root.task.called_tree.root.task.called_tree.root.task"
+        assert error.message == (
+            "tree 'a' calls itself: a -> b -> a (recursion between registered trees is refused)"
+        )
+    else:
+        raise AssertionError("a cycle was compiled")
