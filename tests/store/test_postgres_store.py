@@ -160,7 +160,8 @@ def test_commits_are_synchronous_whatever_the_database_default(postgres_url: str
         writer = store._link.conn
         assert writer is not None
         assert writer.execute("SHOW synchronous_commit").fetchone() == ("on",)
-        assert store._reader().execute("SHOW synchronous_commit").fetchone() == ("on",)
+        with store._reading() as reader:
+            assert reader.execute("SHOW synchronous_commit").fetchone() == ("on",)
     finally:
         store.close()
 

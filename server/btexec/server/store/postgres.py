@@ -37,11 +37,12 @@ background thread (no WAL checkpoints to run, autovacuum reclaims pruned rows).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import threading
 import time
-from collections.abc import Collection, Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import psycopg
@@ -75,6 +76,8 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
+MAX_READERS = 2
+"""Reader connections per store (per cell): besides its writer."""
 COLUMNS = (
     "tree_name",
     "state",
@@ -125,9 +128,9 @@ class PostgresStore:
             raise StoreError(f"--db {where}: {error}") from None
         self.path = where  # what record_from_row names in its errors
         self._write_lock = threading.RLock()
-        self._local = threading.local()
-        self._readers: list[Conn] = []
-        self._readers_lock = threading.Lock()
+        self._idle: list[Conn] = []  # reader connections not in use
+        self._reader_count = 0  # reader connections open, in use or idle
+        self._readers_free = threading.Condition()
         self._restartable: set[str] = set()
         self._trees: dict[str, behavior_tree_pb2.BehaviorTree] = {}
         self._last_sequence: dict[str, int] = {}
@@ -581,45 +584,54 @@ class PostgresStore:
     # -- reads (any thread) ----------------------------------------------------------
 
     def _read(self, what: str, query: str, parameters: Sequence[Any]) -> list[dict[str, Any]]:
-        """Rows on this thread's connection; a lost one is replaced once; errors name the
-        record."""
+        """Rows on a reader connection; a lost one is replaced once; errors name the record."""
         for attempt in (1, 2):
-            conn = self._reader()
-            try:
-                with conn.cursor(row_factory=dict_row) as cursor:
-                    return list(cursor.execute(query.encode(), parameters))
-            except psycopg.OperationalError as error:
-                if conn.broken or conn.closed:
-                    self._drop_reader(conn)
-                    if attempt == 1:
+            with self._reading() as conn:
+                try:
+                    with conn.cursor(row_factory=dict_row) as cursor:
+                        return list(cursor.execute(query.encode(), parameters))
+                except psycopg.OperationalError as error:
+                    if (conn.broken or conn.closed) and attempt == 1:
                         continue
-                reason = " ".join(str(error).split())
-                raise StoreError(f"cannot read {what} from {self.where}: {reason}") from None
-            except psycopg.Error as error:
-                raise StoreError(f"cannot read {what} from {self.where}: {error}") from None
+                    reason = " ".join(str(error).split())
+                    raise StoreError(f"cannot read {what} from {self.where}: {reason}") from None
+                except psycopg.Error as error:
+                    raise StoreError(f"cannot read {what} from {self.where}: {error}") from None
         raise AssertionError("unreachable")
 
-    def _reader(self) -> Conn:
-        conn: Conn | None = getattr(self._local, "conn", None)
-        if conn is None or conn.closed:
+    @contextlib.contextmanager
+    def _reading(self) -> Iterator[Conn]:
+        """One of at most MAX_READERS reader connections (autocommit: each query sees the
+        last commit), waiting for one to be free. Reads come from the executive's worker
+        threads (asyncio.to_thread); a bound keeps a fleet's connections countable: a cell
+        holds its writer plus MAX_READERS (docs/scale.md)."""
+        with self._readers_free:
+            while not self._idle and self._reader_count >= MAX_READERS:
+                self._readers_free.wait()
             if self._closed:
                 raise StoreError(f"the record {self.where} is closed")
+            conn = self._idle.pop() if self._idle else None
+            if conn is None:
+                self._reader_count += 1
+        if conn is None:
             try:
                 conn = connect(self.url)
             except psycopg.OperationalError as error:
+                with self._readers_free:
+                    self._reader_count -= 1
+                    self._readers_free.notify()
                 reason = " ".join(str(error).split())
                 raise StoreError(f"cannot reach the record {self.where}: {reason}") from None
-            with self._readers_lock:
-                self._readers.append(conn)
-            self._local.conn = conn
-        return conn
-
-    def _drop_reader(self, conn: Conn) -> None:
-        conn.close()
-        self._local.conn = None
-        with self._readers_lock:
-            if conn in self._readers:
-                self._readers.remove(conn)
+        try:
+            yield conn
+        finally:
+            with self._readers_free:
+                if conn.closed or conn.broken or self._closed:
+                    conn.close()
+                    self._reader_count -= 1
+                else:
+                    self._idle.append(conn)
+                self._readers_free.notify()
 
     def get_operation(self, operation_id: str) -> OperationRecord | None:
         rows = self._read(
@@ -756,11 +768,13 @@ class PostgresStore:
         with self._write_lock:
             if self._closed:
                 return
-            self._closed = True
-            with self._readers_lock:
-                readers, self._readers = self._readers, []
-            for conn in readers:
-                conn.close()
+            with self._readers_free:
+                self._closed = True
+                idle, self._idle = self._idle, []
+                self._reader_count -= len(idle)
+                self._readers_free.notify_all()
+            for conn in idle:
+                conn.close()  # those in use are closed when given back
             self._link.close()  # the session ends: PostgreSQL drops the cell's lock
 
 
