@@ -49,9 +49,11 @@ def register_greet(solution: Any) -> Any:
     )
 
 
-def task_calling(skill_id: str, node_id: int, name: str = "", **assignments: str) -> bt_pb2.Node:
-    """A Task node calling skill_id with CEL assignments (parameter path -> CEL)."""
-    node = bt_pb2.Node(id=node_id, name=name)
+def task_calling(
+    skill_id: str, node_id: int, label: str = "", /, **assignments: str
+) -> bt_pb2.Node:
+    """A Task node `label` calling skill_id with CEL assignments (parameter path -> CEL)."""
+    node = bt_pb2.Node(id=node_id, name=label)
     call = node.task.call_behavior
     call.skill_id = skill_id
     for path, cel in assignments.items():
