@@ -181,6 +181,8 @@ WIRE_KEPT = 256
 many), shared by every watcher at the live edge: 10 watchers of one operation cost one
 to_proto per event, not ten (bench/load.py). Bounded because each message is an object the
 collector tracks; a watcher further behind builds its own."""
+BATCHES_KEPT = 8
+"""WatchOperationBatches messages a log keeps for its watchers to share (wire_batch)."""
 MAX_BATCH_EVENTS = 1000
 """The most events in one WatchOperationBatches message (executive.proto)."""
 
@@ -216,6 +218,7 @@ class EventLog:
         self.execution = 0  # the current execution (reopen), which blackboard writes name
         self.value_bytes = 0  # of the written values in self.records (VALUE_BYTES_KEPT)
         self._wire: dict[int, executive_pb2.NodeStateEvent] = {}  # sequence -> (WIRE_KEPT)
+        self._batches: dict[tuple[int, int], executive_pb2.NodeStateEventBatch] = {}
 
     def emit(
         self,
@@ -418,6 +421,19 @@ class EventLog:
                 return
             await self._changed.wait()
 
+    def wire_batch(self, records: list[EventRecord]) -> executive_pb2.NodeStateEventBatch:
+        """The WatchOperationBatches message of these (consecutive, committed) records: the
+        watchers at the live edge take the same lists, so the last few messages are kept
+        (by first and last sequence) and shared instead of built once per watcher."""
+        key = (records[0].sequence, records[-1].sequence)
+        batch = self._batches.get(key)
+        if batch is None:
+            batch = executive_pb2.NodeStateEventBatch(events=[self.wire(r) for r in records])
+            self._batches[key] = batch
+            if len(self._batches) > BATCHES_KEPT:
+                del self._batches[next(iter(self._batches))]  # the oldest built
+        return batch
+
     def wire(self, record: EventRecord) -> executive_pb2.NodeStateEvent:
         """The record's wire form, built once for every watcher of the live edge (none
         modifies it); WIRE_KEPT bounds how many are kept."""
@@ -446,6 +462,7 @@ class EventLog:
         self._commit = _forgotten
         self.budget = None
         self._wire = {}
+        self._batches = {}
 
     def break_record(self, message: str) -> None:
         """A write failed: watchers get what was committed, then this error.

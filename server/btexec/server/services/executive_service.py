@@ -8,7 +8,7 @@ from collections.abc import AsyncGenerator, AsyncIterator, Callable
 from typing import TYPE_CHECKING, Any, TypeAlias
 
 import grpc
-from btexec.server.events import RecordBroken, message_sized, to_proto
+from btexec.server.events import EventLog, EventRecord, RecordBroken, message_sized, to_proto
 from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
 from btexec.server.security.ownership import check_owner, creator_name, listed_creator
 from btexec.server.services.debug_service import DebugHandlers, resume_with, start_with
@@ -195,43 +195,56 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
     async def WatchOperation(
         self, request: ex.WatchOperationRequest, context: Context
     ) -> AsyncIterator[ex.NodeStateEvent]:
-        async with contextlib.aclosing(self._watched(request, context)) as batches:
-            async for events in batches:
-                for event in events:
-                    yield event
+        ident = await self._acquire(request, context)
+        try:
+            async with contextlib.aclosing(self._watch(ident, request, context)) as parts:
+                async for log, records in parts:
+                    if log is None:
+                        for record in records:
+                            yield to_proto(record)
+                    else:
+                        for record in records:
+                            yield log.wire(record)
+        finally:  # however the stream ends: done, cancelled by its client, or aborted
+            self.watchers.release(ident)
 
     async def WatchOperationBatches(
         self, request: ex.WatchOperationBatchesRequest, context: Context
     ) -> AsyncIterator[ex.NodeStateEventBatch]:
         """WatchOperation's events, as many to a message as were committed meanwhile: under
-        load (many watchers, a slow client) the stream sends fewer, larger messages."""
-        async with contextlib.aclosing(self._watched(request, context)) as batches:
-            async for events in batches:
-                yield ex.NodeStateEventBatch(events=events)
+        load (many watchers, a slow client) the stream sends fewer, larger messages, and
+        watchers at the same place share one message (EventLog.wire_batch)."""
+        ident = await self._acquire(request, context)
+        try:
+            async with contextlib.aclosing(self._watch(ident, request, context)) as parts:
+                async for log, records in parts:
+                    if log is None:
+                        yield ex.NodeStateEventBatch(events=[to_proto(r) for r in records])
+                    else:
+                        yield log.wire_batch(records)
+        finally:
+            self.watchers.release(ident)
 
-    async def _watched(
+    async def _acquire(
         self, request: ex.WatchOperationRequest | ex.WatchOperationBatchesRequest, context: Context
-    ) -> AsyncGenerator[list[ex.NodeStateEvent]]:
+    ) -> str:
+        """The watched operation's id, with a slot for the stream (aborts past a limit)."""
         try:
             ident = operation_id(request.name)
             self.watchers.acquire(ident)
         except OperationError as error:
             await abort(context, error)
-        try:
-            async with contextlib.aclosing(self._watch(ident, request, context)) as batches:
-                async for events in batches:
-                    yield events
-        finally:  # however the stream ends: done, cancelled by its client, or aborted
-            self.watchers.release(ident)
+        return ident
 
     async def _watch(
         self,
         ident: str,
         request: ex.WatchOperationRequest | ex.WatchOperationBatchesRequest,
         context: Context,
-    ) -> AsyncGenerator[list[ex.NodeStateEvent]]:
-        """The stream's events in lists (what was committed together, or meanwhile). A live
-        operation's come from its log, each event's message built once for all watchers."""
+    ) -> AsyncGenerator[tuple[EventLog | None, list[EventRecord]]]:
+        """The stream's events in lists (what was committed together, or meanwhile), with
+        the live log they come from (None: read back from the store), whose wire forms
+        every watcher shares."""
         try:
             operation = self.manager.operations.get(ident)
             stored = []
@@ -245,7 +258,7 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
                 last = stored[-1].execution  # the current (last) execution only, as documented
                 stored = [e for e in stored if e.execution == last]
             for part in message_sized(stored):
-                yield [to_proto(record_event) for record_event in part]
+                yield None, part
             return
         after = request.after_sequence
         if after == 0 and operation.execution > 1:
@@ -254,6 +267,6 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
         try:
             async for batch in log.follow_batches(after):
                 for part in message_sized(batch):
-                    yield [log.wire(record_event) for record_event in part]
+                    yield log, part
         except RecordBroken as broken:
             await context.abort(grpc.StatusCode.DATA_LOSS, str(broken))
