@@ -11,8 +11,9 @@
    tree (bench/load.py's: --tasks `noop` Tasks), one after the other, each created, started
    and waited for. Events committed per second is the growth of the record's event count
    (sum of event_batches.count) over the window, divided by it; also operations per second,
-   commits (batch rows) per second, and bytes of record per event (docs/scale.md sizes a
-   factory from these).
+   commits (batch rows) per second, bytes of record and of WAL per event, and the
+   PostgreSQL server's own CPU (share of one core, and microseconds per event): docs/scale.md
+   sizes a factory from these.
 
 The server is a throwaway cluster made by initdb in a temporary folder
 (tests/support/postgres.py), with PostgreSQL's defaults (fsync and synchronous commit on).
@@ -27,6 +28,7 @@ import argparse
 import asyncio
 import concurrent.futures
 import gc
+import os
 import statistics
 import sys
 import threading
@@ -124,15 +126,35 @@ class Driver(threading.Thread):
             self.channel.close()
 
 
-def record_totals(url: str) -> tuple[int, int, int]:
-    """(events, batch rows, bytes of the events table with its indexes) in the record."""
+def record_totals(url: str) -> tuple[int, int, int, int]:
+    """(events, batch rows, bytes of the events table with its indexes, WAL position in
+    bytes) of the record."""
     with psycopg.connect(url, autocommit=True) as conn:
         row = conn.execute(
             "SELECT coalesce(sum(count), 0), count(*), "
-            "pg_total_relation_size('btexec.event_batches') FROM btexec.event_batches"
+            "pg_total_relation_size('btexec.event_batches'), "
+            "pg_wal_lsn_diff(pg_current_wal_lsn(), '0/0') FROM btexec.event_batches"
         ).fetchone()
     assert row is not None
-    return int(row[0]), int(row[1]), int(row[2])
+    return int(row[0]), int(row[1]), int(row[2]), int(row[3])
+
+
+def server_cpu_seconds(server: PostgresServer) -> float:
+    """User + system CPU of the postmaster and all its processes (Linux /proc)."""
+    postmaster = int((server.data / "postmaster.pid").read_text().split()[0])
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        pid, ppid = int(entry.name), int(fields[1])
+        if pid == postmaster or ppid == postmaster:
+            total += (int(fields[11]) + int(fields[12])) / tick
+    return total
 
 
 def fleet_round(
@@ -156,7 +178,8 @@ def fleet_round(
             for tree in trees:
                 warm.run_one(tree)
             warm.channel.close()
-        events0, rows0, _ = record_totals(url)
+        events0, rows0, _, wal0 = record_totals(url)
+        cpu0 = server_cpu_seconds(server)
         began = time.monotonic()
         drivers = [Driver(e.address, trees, began + args.seconds) for e in executives]
         for driver in drivers:
@@ -164,7 +187,8 @@ def fleet_round(
         for driver in drivers:
             driver.join()
         elapsed = time.monotonic() - began
-        events1, rows1, size = record_totals(url)
+        cpu = server_cpu_seconds(server) - cpu0
+        events1, rows1, size, wal1 = record_totals(url)
     finally:
         for executive in executives:
             executive.stop()
@@ -177,6 +201,9 @@ def fleet_round(
         "operations_per_s": sum(d.done for d in drivers) / elapsed,
         "bytes_per_event": size / max(events1, 1),
         "events_per_commit": (events1 - events0) / max(rows1 - rows0, 1),
+        "wal_bytes_per_event": (wal1 - wal0) / max(events1 - events0, 1),
+        "server_cpu_share": cpu / elapsed,  # of one core
+        "server_us_per_event": cpu * 1e6 / max(events1 - events0, 1),
         "failed": failed,
     }
 
@@ -211,7 +238,8 @@ def main() -> int:
             skills = skill_process.address
             print(
                 f"{'cells':>5} {'events/s':>9} {'per cell':>9} {'commits/s':>9} "
-                f"{'events/commit':>13} {'ops/s':>7} {'B/event':>8}"
+                f"{'events/commit':>13} {'ops/s':>7} {'B/event':>8} {'WAL B/ev':>8} "
+                f"{'server CPU':>10} {'us/ev':>6}"
             )
             for count in args.executives:
                 row = fleet_round(server, skills, count, args)
@@ -220,7 +248,8 @@ def main() -> int:
                     f"{count:>5} {row['events_per_s']:>9.0f} "
                     f"{row['events_per_s'] / count:>9.0f} {row['commits_per_s']:>9.0f} "
                     f"{row['events_per_commit']:>13.1f} {row['operations_per_s']:>7.1f} "
-                    f"{row['bytes_per_event']:>8.1f}",
+                    f"{row['bytes_per_event']:>8.1f} {row['wal_bytes_per_event']:>8.1f} "
+                    f"{row['server_cpu_share']:>9.0%} {row['server_us_per_event']:>6.1f}",
                     flush=True,
                 )
                 for failure in row["failed"][:3]:
