@@ -38,7 +38,8 @@ What btexec adds to celpy 0.5.0 (see ../shared/notes/cel.md):
   type values (``type(m) == btexec.v1.Pose``), enum constants and ``pkg.Enum(2)``, resolved
   against the default descriptor pool once, at compile time. Backtick-quoted field names
   (``quoted.py``), proto2 extensions by full name, the two-variable comprehensions and
-  ``transformList``/``transformMap``/``transformMapEntry``. docs/cel.md is the user's view;
+  ``transformList``/``transformMap``/``transformMapEntry``; timestamps and durations to the
+  nanosecond (``cel_values.NanoTimestamp``/``NanoDuration``). docs/cel.md is the user's view;
   ``tests/cel/conformance.py`` measures all of this against cel-spec.
 * Blackboard keys must be CEL identifiers; a plain ``dict`` with dotted names ("a.b") is
   still resolved the celpy way (the conformance tests use that).
