@@ -176,11 +176,12 @@ only its last committed event, so a Loop writing 1 MB images holds 16 MB, not WI
 FINISHED_KEEP = 100
 """Committed events a finished log keeps (its last ones); watchers read the rest from the
 store. --keep-in-memory finished operations are held, each with its log."""
-WIRE_KEPT = 256
+WIRE_KEPT = 64
 """Wire forms (NodeStateEvent messages) a log keeps for its latest events (up to twice as
 many), shared by every watcher at the live edge: 10 watchers of one operation cost one
 to_proto per event, not ten (bench/load.py). Bounded because each message is an object the
-collector tracks; a watcher further behind builds its own."""
+collector tracks and costs ~1 KB (at 256, 30 running and 100 kept operations held ~20 MB
+more); a watcher further behind builds its own."""
 BATCHES_KEPT = 8
 """WatchOperationBatches messages a log keeps for its watchers to share (wire_batch)."""
 MAX_BATCH_EVENTS = 1000
@@ -344,7 +345,7 @@ class EventLog:
                 self.value_bytes -= _value_bytes(self.records[:drop])
             del self.records[:drop]
             if self._wire:  # the wire forms of dropped events go with them
-                first = self.records[0].sequence
+                first = max(self.records[0].sequence, self.committed_sequence - WIRE_KEPT)
                 self._wire = {k: v for k, v in self._wire.items() if k >= first}
 
     def reopen(self, execution: int) -> None:
