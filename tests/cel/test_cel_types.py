@@ -67,6 +67,8 @@ def test_presence_follows_protobuf() -> None:
         ("btexec.v1.Pose{w: 1.0}", "no such field 'w' on btexec.v1.Pose"),
         ("btexec.v1.WorldObject{pose: {'x': 1.0}}", "is btexec.v1.Pose, not map"),
         ("btexec.v1.WorldObject{name: 1/0}", "division by zero"),
+        ("int{value: 1}", "int is not a message type"),
+        ("cube{}", "btexec.v1.WorldObject is not a message type"),
     ],
 )
 def test_a_literal_that_does_not_fit_is_an_evaluation_error(text: str, message: str) -> None:

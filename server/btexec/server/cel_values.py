@@ -559,7 +559,7 @@ def fill_value(result: struct_pb2.Value, value: Any) -> None:
     elif isinstance(value, datetime.timedelta):
         result.string_value = format_duration(value)
     elif isinstance(value, type):
-        result.string_value = _type_value_name(value)
+        result.string_value = type_value_name(value)
     else:
         raise ConversionError(f"cannot convert a CEL {cel_type_name(value)} to a JSON value")
 
@@ -587,7 +587,8 @@ _TYPE_VALUE_NAMES: dict[type, str] = {
 }
 
 
-def _type_value_name(value: type) -> str:
+def type_value_name(value: type) -> str:
+    """The CEL name of a type value: 'int', 'google.protobuf.Timestamp', 'btexec.v1.Pose'."""
     return _TYPE_VALUE_NAMES.get(value, value.__name__)
 
 

@@ -30,6 +30,7 @@ from btexec.server.cel_values import (
     MessageValue,
     field_default,
     has_field,
+    type_value_name,
 )
 from celpy import celtypes
 from celpy.evaluation import (
@@ -40,15 +41,6 @@ from celpy.evaluation import (
     Referent,
 )
 
-# Wrapper literals: the class celpy maps the wrapper name to -> the value of an empty one.
-_WRAPPER_CLASSES: dict[type, Any] = {
-    celtypes.BoolType: _FALSE,
-    celtypes.IntType: celtypes.IntType(0),
-    celtypes.UintType: celtypes.UintType(0),
-    celtypes.DoubleType: celtypes.DoubleType(0.0),
-    celtypes.StringType: celtypes.StringType(""),
-    celtypes.BytesType: celtypes.BytesType(b""),
-}
 _QUANTIFIERS = frozenset({"all", "exists", "exists_one"})
 # Functions whose work grows with the size of their arguments (charged by those sizes).
 _TRAVERSING = frozenset({"contains", "startsWith", "endsWith", "string", "bytes"})
@@ -578,29 +570,11 @@ class _Evaluator(Evaluator):
                 return build(descriptor, fields)
             except BuildError as ex:
                 return CELEvalError(str(ex), tree=tree)
-        if len(tree.children) == 2:
-            kind = self.visit(tree.children[0])
-            primitive = _WRAPPER_CLASSES.get(kind) if isinstance(kind, type) else None
-            if primitive is not None:
-                fields = self.visit(tree.children[1])
-                if isinstance(fields, CELEvalError):
-                    return fields
-                value = dict.get(fields, "value", _MISSING)
-                if isinstance(value, CELEvalError):
-                    return value
-                if value is _MISSING:
-                    return primitive
-                try:
-                    return kind(value)
-                except (TypeError, ValueError) as ex:
-                    return CELEvalError(
-                        f"no such overload: {kind.__name__}({_tn(value)})", type(ex)
-                    )
-        elif len(tree.children) == 1:
-            kind = self.visit(tree.children[0])
-            if isinstance(kind, type) and kind in _WRAPPER_CLASSES:
-                return _WRAPPER_CLASSES[kind]
-        return super().member_object(tree)
+        kind = self.visit(tree.children[0])  # not a message type: say what it is
+        if isinstance(kind, CELEvalError):
+            return kind
+        name = type_value_name(kind) if isinstance(kind, type) else _tn(kind)
+        return CELEvalError(f"{name} is not a message type (in a message literal)", tree=tree)
 
     def literal(self, tree: Tree) -> Any:
         value = self.literals.get(id(tree), _MISSING)
