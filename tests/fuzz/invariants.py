@@ -6,8 +6,10 @@ of one WatchOperation stream and the final Operation from GetOperation.
 
 The node-state machine is the one in behavior_tree.proto and nodes/base.py:
 ACCEPTED -> SELECTED -> (EVALUATING_CONDITION) -> RUNNING -> SUCCEEDED | FAILED, a Debug node
-RUNNING <-> SUSPENDED, cancellation (from any live state) CANCELING -> CANCELED, and a node
-run again by a Loop or a Retry goes from its last end state back to SELECTED.
+RUNNING <-> SUSPENDED, a Task waiting for equipment RUNNING -> WAITING -> RUNNING
+(resources/binding.py; it stays WAITING while its operation is suspended), cancellation (from
+any live state, WAITING included) CANCELING -> CANCELED, and a node run again by a Loop or a
+Retry goes from its last end state back to SELECTED.
 """
 
 from __future__ import annotations
@@ -29,14 +31,17 @@ FAILED = N.NODE_STATE_FAILED
 SUSPENDED = N.NODE_STATE_SUSPENDED
 CANCELING = N.NODE_STATE_CANCELING
 CANCELED = N.NODE_STATE_CANCELED
+WAITING = N.NODE_STATE_WAITING
 NODE_ENDS = frozenset({SUCCEEDED, FAILED, CANCELED})
 
 NODE_MOVES: dict[int, frozenset[int]] = {
     ACCEPTED: frozenset({SELECTED}),
     SELECTED: frozenset({EVALUATING, RUNNING, CANCELING}),
     EVALUATING: frozenset({RUNNING, FAILED, CANCELING}),
-    RUNNING: frozenset({SUCCEEDED, FAILED, SUSPENDED, CANCELING}),
+    RUNNING: frozenset({SUCCEEDED, FAILED, SUSPENDED, WAITING, CANCELING}),
     SUSPENDED: frozenset({RUNNING, CANCELING}),
+    # A Task leaves the resource queue holding everything it asked for, or cancelled.
+    WAITING: frozenset({RUNNING, CANCELING}),
     CANCELING: frozenset({CANCELED}),
     SUCCEEDED: frozenset({SELECTED}),
     FAILED: frozenset({SELECTED}),

@@ -75,6 +75,30 @@ def test_illegal_and_inconsistent_transitions_are_reported() -> None:
     assert any("not in the tree" in p for p in check(events))
 
 
+def test_a_task_waiting_for_equipment_is_a_legal_detour_but_ends_only_through_running() -> None:
+    waited = good_run()
+    waited[3:4] = [
+        node_event(4, 1, inv.RUNNING, inv.WAITING),
+        node_event(5, 1, inv.WAITING, inv.RUNNING),
+        node_event(6, 1, inv.RUNNING, inv.SUCCEEDED),
+    ]
+    waited[-1] = op_event(7, inv.OP_SUCCEEDED)
+    assert check(waited) == []
+    cancelled = [
+        *good_run()[:3],
+        node_event(4, 1, inv.RUNNING, inv.WAITING),
+        op_event(5, inv.OP_CANCELING),
+        node_event(6, 1, inv.WAITING, inv.CANCELING),
+        node_event(7, 1, inv.CANCELING, inv.CANCELED),
+        op_event(8, inv.OP_CANCELED),
+    ]
+    assert check(cancelled) == []
+    skipped = [*waited[:4], node_event(5, 1, inv.WAITING, inv.SUCCEEDED)]
+    assert any("WAITING -> SUCCEEDED is not a legal transition" in p for p in check(skipped))
+    early = [*good_run()[:2], node_event(3, 1, inv.SELECTED, inv.WAITING)]
+    assert any("SELECTED -> WAITING is not a legal transition" in p for p in check(early))
+
+
 def final_operation(state: int, node_state: int) -> operations_pb2.Operation:
     tree = bt.BehaviorTree(tree_id="t", root=bt.Node(id=1, state=node_state, fail=bt.FailNode()))  # type: ignore[arg-type]
     meta = ex.RunMetadata(behavior_tree=tree, state=state, last_sequence=5, execution=1)  # type: ignore[arg-type]
