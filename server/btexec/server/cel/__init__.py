@@ -34,9 +34,10 @@ What btexec adds to celpy 0.5.0 (see ../shared/notes/cel.md):
   ``has(m.f)`` from field presence; ``all``/``exists``/``exists_one`` follow CEL's error
   rules; comprehension variables shadow blackboard keys; ``0.0/0.0`` is NaN; string and
   bytes literals decode every CEL escape (celpy 0.5.0 drops some, and newlines in '''...''').
-* A type provider (``types.py``): message literals (``btexec.v1.Pose{x: 1.0}``), message
-  type values (``type(m) == btexec.v1.Pose``), enum constants and ``pkg.Enum(2)``, resolved
-  against the default descriptor pool once, at compile time. Backtick-quoted field names
+* A type provider (``types.py``, ``messages.py``): message literals
+  (``btexec.v1.Pose{x: 1.0}``), message type values (``type(m) == btexec.v1.Pose``), enum
+  constants and ``pkg.Enum(2)``, resolved against the default descriptor pool once, at
+  compile time. Backtick-quoted field names
   (``quoted.py``), proto2 extensions by full name, the two-variable comprehensions and
   ``transformList``/``transformMap``/``transformMapEntry``; timestamps and durations to the
   nanosecond (``cel_values.NanoTimestamp``/``NanoDuration``). docs/cel.md is the user's view;

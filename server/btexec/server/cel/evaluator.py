@@ -18,13 +18,9 @@ from btexec.server.cel.functions import (
     _tn,
 )
 from btexec.server.cel.limits import MAX_COMPREHENSION_STEPS
+from btexec.server.cel.messages import BuildError, build, enum_value
 from btexec.server.cel.tree import Tree, _unwrap
-from btexec.server.cel.types import (
-    BuildError,
-    Names,
-    build,
-    enum_value,
-)
+from btexec.server.cel.types import Names
 from btexec.server.cel_values import (
     MessageTypeValue,
     MessageValue,
@@ -550,7 +546,7 @@ class _Evaluator(Evaluator):
         return CELEvalError(f"unknown blackboard key {name!r}", KeyError, (name,), tree=tree)
 
     def member_object(self, tree: Tree) -> Any:
-        """``pkg.Pose{x: 1.0}``: the message, built by ``types.build`` (well-known types are
+        """``pkg.Pose{x: 1.0}``: the message, built by ``messages.build`` (well-known types are
         their CEL values: ``google.protobuf.Int64Value{value: 1}`` is ``1``)."""
         descriptor = self.names.messages.get(id(tree))
         if descriptor is not None:
