@@ -15,6 +15,7 @@ import re
 from dataclasses import dataclass
 from typing import NoReturn, cast
 
+from btexec.v1.cel_names import CEL_RESERVED
 from google.protobuf import descriptor as _descriptor
 from google.protobuf.message import Message
 
@@ -22,32 +23,6 @@ FieldDescriptor = _descriptor.FieldDescriptor
 Descriptor = _descriptor.Descriptor
 
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
-# CEL reserved words cannot name a variable.
-CEL_RESERVED = frozenset(
-    [
-        "true",
-        "false",
-        "null",
-        "in",
-        "as",
-        "break",
-        "const",
-        "continue",
-        "else",
-        "for",
-        "function",
-        "if",
-        "import",
-        "let",
-        "loop",
-        "package",
-        "namespace",
-        "return",
-        "var",
-        "void",
-        "while",
-    ]
-)
 
 _WRAPPERS = {
     "google.protobuf.DoubleValue": "double",

@@ -8,7 +8,6 @@ import threading
 
 import celpy
 import lark
-from btexec.client.blackboard_value import CEL_RESERVED
 from btexec.server.cel import limits
 from btexec.server.cel.checks import _check
 from btexec.server.cel.cost import number
@@ -22,6 +21,7 @@ from btexec.server.cel.pacing import collector_paused, paced
 from btexec.server.cel.quoted import restore, unquote
 from btexec.server.cel.tree import Tree, _compact, _depth, subtrees
 from btexec.server.cel.types import resolve_names
+from btexec.v1.cel_names import CEL_RESERVED
 from celpy import celtypes
 from celpy.celparser import CELParseError, CELParser
 
