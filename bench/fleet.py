@@ -14,6 +14,10 @@
    commits (batch rows) per second, bytes of record and of WAL per event, and the
    PostgreSQL server's own CPU (share of one core, and microseconds per event): docs/scale.md
    sizes a factory from these.
+3. Small commits: 1 and 8 cells, each its own thread and store, committing --commits batches
+   of --per-commit events straight through PostgresStore.append_events (a real cell's skills
+   return one by one, so its commits are small): commits per second, and the server's CPU
+   and WAL per commit.
 
 The server is a throwaway cluster made by initdb in a temporary folder
 (tests/support/postgres.py), with PostgreSQL's defaults (fsync and synchronous commit on).
@@ -88,6 +92,47 @@ async def overhead(url: str, size: int, repeats: int) -> dict[str, float]:
     figures["nodes"] = nodes
     figures["events"] = events
     return figures
+
+
+def small_commits(
+    server: PostgresServer, writers: int, commits: int, per_commit: int
+) -> dict[str, float]:
+    """`writers` cells (one thread and store each) committing `commits` batches of
+    `per_commit` events each, as a cell whose skills return one by one does: commits per
+    second in all, and the server's CPU and WAL per commit."""
+    from tests.store.conftest import events, record
+
+    url = server.create_database()
+    stores = [PostgresStore(url, f"small-{i}") for i in range(writers)]
+    for i, store in enumerate(stores):
+        store.save_operation(record(f"small-{i}"))
+
+    def write(index: int) -> None:
+        store = stores[index]
+        for n in range(commits):
+            store.append_events(events(f"small-{index}", n * per_commit + 1, per_commit))
+
+    _, _, _, wal0 = record_totals(url)
+    cpu0 = server_cpu_seconds(server)
+    began = time.monotonic()
+    threads = [threading.Thread(target=write, args=(i,)) for i in range(writers)]
+    for thread in threads:
+        thread.start()
+    for thread in threads:
+        thread.join()
+    elapsed = time.monotonic() - began
+    cpu = server_cpu_seconds(server) - cpu0
+    _, _, _, wal1 = record_totals(url)
+    for store in stores:
+        store.close()
+    total = writers * commits
+    return {
+        "writers": writers,
+        "per_commit": per_commit,
+        "commits_per_s": total / elapsed,
+        "server_us_per_commit": cpu * 1e6 / total,
+        "wal_bytes_per_commit": (wal1 - wal0) / total,
+    }
 
 
 class Driver(threading.Thread):
@@ -216,6 +261,8 @@ def main() -> int:
     parser.add_argument("--size", type=int, default=10_000, help="overhead tree's nodes")
     parser.add_argument("--cell-size", type=int, default=1000, help="each cell's control tree")
     parser.add_argument("--tasks", type=int, default=20, help="the load tree's noop Tasks")
+    parser.add_argument("--commits", type=int, default=2000, help="small commits per writer")
+    parser.add_argument("--per-commit", type=int, default=3, help="events per small commit")
     results.add_argument(parser)
     args = parser.parse_args()
     folder = binaries()
@@ -254,9 +301,20 @@ def main() -> int:
                 )
                 for failure in row["failed"][:3]:
                     print(f"      failed: {failure}")
+        print(f"small commits ({args.per_commit} events each), one thread and cell per writer:")
+        print(f"{'writers':>7} {'commits/s':>9} {'server us/commit':>16} {'WAL B/commit':>12}")
+        small = []
+        for writers in (1, 8):
+            row = small_commits(server, writers, args.commits, args.per_commit)
+            small.append(row)
+            print(
+                f"{writers:>7} {row['commits_per_s']:>9.0f} {row['server_us_per_commit']:>16.0f} "
+                f"{row['wal_bytes_per_commit']:>12.0f}",
+                flush=True,
+            )
     finally:
         server.remove()
-    results.write(args, "fleet", {"overhead": figures, "rounds": rounds})
+    results.write(args, "fleet", {"overhead": figures, "rounds": rounds, "small_commits": small})
     print(f"bench fleet_pg_overhead: ratio {ratio:.2f} (target {TARGET})")
     return 0
 

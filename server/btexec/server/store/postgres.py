@@ -178,7 +178,7 @@ class PostgresStore:
         self._write("the address of the executive", lambda c: postgres_cells.announce(
             c, self.cell, address))  # fmt: skip
 
-    def _write(self, what: str, work: Any, operation: str = "") -> Any:
+    def _write(self, what: str, work: Any, operation: str = "", transaction: bool = True) -> Any:
         """`work` in one transaction on the writer connection. A write of `operation` that
         failed because the record stayed unreachable past the bound is remembered, and once
         the record is back that operation is ended in it (`_settle_unrecorded`)."""
@@ -186,7 +186,7 @@ class PostgresStore:
             if self._closed:
                 raise StoreError(f"the record {self.where} is closed")
             try:
-                result = self._link.run(what, work)
+                result = self._link.run(what, work, transaction)
             except StoreError:
                 if operation and self._link.down_since is not None:
                     self._unrecorded.add(operation)
@@ -241,10 +241,11 @@ class PostgresStore:
         rows, _ = _batch_rows(events)
         with self._write_lock:
             ident = events[0].operation.removeprefix("operations/")
-            self._write(
+            self._write(  # one INSERT statement: atomic without BEGIN and COMMIT
                 f"events of {events[0].operation}",
                 lambda conn: self._insert_batches(conn, rows),
                 ident,
+                transaction=False,
             )
             self._inserted(rows)
 
@@ -286,13 +287,13 @@ class PostgresStore:
                 )
             pending[ident] = last
         new = [(*row, self.cell) for row in rows if (row[0], row[1]) not in written]
-        if new:
-            with conn.cursor() as cursor:
-                cursor.executemany(
-                    "INSERT INTO btexec.event_batches (operation_id, first_sequence, "
-                    "last_sequence, count, format, data, cell) VALUES (%s, %s, %s, %s, %s, %s, %s)",
-                    new,
-                )
+        if new:  # one statement for every row: all or nothing even outside a transaction
+            values = ", ".join(["(%s, %s, %s, %s, %s, %s, %s)"] * len(new))
+            conn.execute(
+                "INSERT INTO btexec.event_batches (operation_id, first_sequence, last_sequence, "
+                f"count, format, data, cell) VALUES {values}".encode(),
+                [value for row in new for value in row],
+            )
 
     def _holds_batch(self, conn: Conn, ident: str, first: int, last: int) -> bool:
         row = conn.execute(

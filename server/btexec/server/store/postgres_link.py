@@ -87,8 +87,14 @@ class Link:
             raise
         self.conn = conn
 
-    def run(self, what: str, work: Callable[[Conn], R]) -> R:
-        """`work` in one transaction; StoreError naming `what` and the record if it fails."""
+    def run(self, what: str, work: Callable[[Conn], R], transaction: bool = True) -> R:
+        """`work` in one transaction; StoreError naming `what` and the record if it fails.
+
+        With `transaction` False, `work` runs in autocommit: for a write that is a single
+        statement (atomic on its own), which then costs one round trip instead of three
+        (BEGIN, the statement, COMMIT): a small commit took ~3.8 ms here under load with
+        them and ~3.0 ms without (265 -> 329 commits/s, bench/fleet.py small commits, on
+        this 2-core machine at load average 12)."""
         self.retrying = False
         while True:
             if self.fenced:
@@ -97,7 +103,10 @@ class Link:
             try:
                 if conn is None:
                     conn = self._reconnect(what)
-                with conn.transaction():
+                if transaction:
+                    with conn.transaction():
+                        result = work(conn)
+                else:
                     result = work(conn)
             except psycopg.OperationalError as error:
                 if conn is not None and not conn.broken and not conn.closed:
