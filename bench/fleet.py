@@ -122,7 +122,7 @@ def small_commits(
         thread.join()
     elapsed = time.monotonic() - began
     cpu = server_cpu_seconds(server) - cpu0
-    _, _, _, wal1 = record_totals(url)
+    _, _, size, wal1 = record_totals(url)
     for store in stores:
         store.close()
     total = writers * commits
@@ -132,6 +132,7 @@ def small_commits(
         "commits_per_s": total / elapsed,
         "server_us_per_commit": cpu * 1e6 / total,
         "wal_bytes_per_commit": (wal1 - wal0) / total,
+        "record_bytes_per_commit": size / total,
     }
 
 
@@ -263,6 +264,7 @@ def main() -> int:
     parser.add_argument("--tasks", type=int, default=20, help="the load tree's noop Tasks")
     parser.add_argument("--commits", type=int, default=2000, help="small commits per writer")
     parser.add_argument("--per-commit", type=int, default=3, help="events per small commit")
+    parser.add_argument("--no-fleet", action="store_true", help="skip the M-executive rounds")
     results.add_argument(parser)
     args = parser.parse_args()
     folder = binaries()
@@ -288,7 +290,7 @@ def main() -> int:
                 f"{'events/commit':>13} {'ops/s':>7} {'B/event':>8} {'WAL B/ev':>8} "
                 f"{'server CPU':>10} {'us/ev':>6}"
             )
-            for count in args.executives:
+            for count in [] if args.no_fleet else args.executives:
                 row = fleet_round(server, skills, count, args)
                 rounds.append(row)
                 print(
@@ -302,14 +304,17 @@ def main() -> int:
                 for failure in row["failed"][:3]:
                     print(f"      failed: {failure}")
         print(f"small commits ({args.per_commit} events each), one thread and cell per writer:")
-        print(f"{'writers':>7} {'commits/s':>9} {'server us/commit':>16} {'WAL B/commit':>12}")
+        print(
+            f"{'writers':>7} {'commits/s':>9} {'server us/commit':>16} {'WAL B/commit':>12} "
+            f"{'record B/commit':>15}"
+        )
         small = []
         for writers in (1, 8):
             row = small_commits(server, writers, args.commits, args.per_commit)
             small.append(row)
             print(
                 f"{writers:>7} {row['commits_per_s']:>9.0f} {row['server_us_per_commit']:>16.0f} "
-                f"{row['wal_bytes_per_commit']:>12.0f}",
+                f"{row['wal_bytes_per_commit']:>12.0f} {row['record_bytes_per_commit']:>15.0f}",
                 flush=True,
             )
     finally:
