@@ -129,9 +129,16 @@ def _init_script(fleet: Fleet, server: PostgresServer, url: str, folder: Path) -
 
 
 @pytest.fixture(scope="module")
+def envs() -> dict[str, dict[str, str]]:
+    """Each process's environment as started (filled by `cell`), for its probes."""
+    return {}
+
+
+@pytest.fixture(scope="module")
 def cell(
     manifests: Fleet,
     database: tuple[PostgresServer, str],
+    envs: dict[str, dict[str, str]],
     tmp_path_factory: pytest.TempPathFactory,
 ) -> Iterator[dict[str, ServerProcess]]:
     server, url = database
@@ -147,6 +154,7 @@ def cell(
 
     def run(namespace: str, name: str, rename: dict[str, str]) -> Any:
         argv, env = _process(manifests, manifests.pod(namespace, name), folder / name, rename)
+        envs[name] = env
         return started(argv, env=env, ready_timeout=90)
 
     port = free_port()
@@ -226,14 +234,62 @@ def test_the_cell_runs_pick_and_place_with_tokens(
     assert len(listing.operations) == 1
 
 
+def test_the_exec_probes_pass_against_the_running_cell(
+    cell: dict[str, ServerProcess], envs: dict[str, dict[str, str]], tmp_path: Path
+) -> None:
+    """`generate.py --probes exec` (clusters without gRPC probe TLS): each probe command, in
+    its container's environment, says SERVING over TLS; pointed at a closed port, it fails."""
+    done = subprocess.run(
+        [PYTHON, str(REPO / "deploy/k8s/generate.py"), "--probes", "exec", "--out",
+         str(tmp_path), "--cell", f"{CELL}:robot"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    variant = Fleet.load(manifest_files(tmp_path))
+    closed = f"127.0.0.1:{free_port()}"
+    for name, server in (("executive", "executive"), ("skills-robot", "robot"), ("world", "world")):
+        command = variant.pod(NS, name).containers[0]["livenessProbe"]["exec"]["command"]
+        for address, ok in ((cell[server].address, True), (closed, False)):
+            env = dict(envs[name], BTEXEC_ADDRESS=address, SKILL_SERVER_PORT=address.split(":")[1])
+            argv = [{"btexec": BTEXEC, "python": PYTHON}[command[0]], *command[1:]]
+            argv = [a.replace("127.0.0.1:50054", address) for a in argv]
+            probe = subprocess.run(argv, env=dict(os.environ, **env), capture_output=True,
+                                   text=True, timeout=60)  # fmt: skip
+            assert (probe.returncode == 0) == ok, (name, address, probe.stdout + probe.stderr)
+            if ok:
+                assert "SERVING" in probe.stdout, name
+
+
 def _get(url: str) -> Any:
     with urllib.request.urlopen(url, timeout=30) as answer:
         return json.load(answer)
 
 
+ENABLE = {
+    "name": "enable",
+    "root": {"id": 1, "name": "enable", "task": {"call_behavior": {
+        "skill_id": "enable_motion",
+        "parameters": {"@type": "type.googleapis.com/btexec.examples.v1.MotionEnableParams"},
+    }}},
+}  # fmt: skip
+
+
 def test_the_web_views_and_the_fleet_role(
-    cell: dict[str, ServerProcess], database: tuple[PostgresServer, str]
+    cell: dict[str, ServerProcess],
+    database: tuple[PostgresServer, str],
+    certs: tuple[Path, dict[str, str]],
+    tmp_path: Path,
 ) -> None:
+    root, tokens = certs
+    tree = tmp_path / "enable.json"
+    tree.write_text(json.dumps(ENABLE))
+    done = subprocess.run(
+        [BTEXEC, "run", "--plain", "--address", cell["executive"].address, str(tree)],
+        env=dict(os.environ, BTEXEC_CA_CERT=str(root / CELL / "ca.pem"),
+                 BTEXEC_TOKEN=tokens["operator"]),
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout + done.stderr
     # The cell's web view is a client of a token-checking executive over TLS.
     assert _get(f"{cell['web'].address}/api/session") == {"signed_in": False, "needs_token": True}
     # The fleet view: the cell, healthy at the address it announced, and its operations
@@ -242,11 +298,20 @@ def test_the_web_views_and_the_fleet_role(
     (row,) = fleet["cells"]
     assert (row["name"], row["health"], row["connected"]) == (CELL, "SERVING", True)
     assert row["address"] == cell["executive"].address
+    ids = [op["id"] for op in fleet["operations"]]
+    assert ids
     for op in fleet["operations"]:
         assert op["url"] == f"https://{CELL}.btexec.example/operations/{op['id']}"
-    # The fleet's login reads everything and writes nothing.
+    # `btexec ops --db` with the fleet's login lists the cell's operation (docs/deploy.md).
     _, url = database
-    with psycopg.connect(url.replace("btexec@", "btexec_fleet@"), autocommit=True) as conn:
+    fleet_url = url.replace("btexec@", "btexec_fleet@")
+    done = subprocess.run(
+        [BTEXEC, "ops", "--db", fleet_url, "--json"], capture_output=True, text=True, timeout=60
+    )
+    assert done.returncode == 0, done.stderr
+    assert all(ident in done.stdout for ident in ids)
+    # The fleet's login reads everything and writes nothing.
+    with psycopg.connect(fleet_url, autocommit=True) as conn:
         assert conn.execute("SELECT count(*) FROM btexec.cells").fetchone() == (1,)
         with pytest.raises(psycopg.errors.InsufficientPrivilege):
             conn.execute("DELETE FROM btexec.operations")
