@@ -9,6 +9,7 @@ from __future__ import annotations
 import threading
 
 import pytest
+from btexec.server.store.base import Store
 from btexec.server.store.errors import StoreError
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
@@ -67,6 +68,16 @@ def test_operation_events_and_blackboard_round_trip(backend: Backend) -> None:
         assert reopened.events("missing") == []
     finally:
         reopened.close()
+
+
+def test_every_backend_has_every_member_of_the_store_protocol(backend: Backend) -> None:
+    """The executive calls these without probing (no getattr): a backend lacking one would
+    fail only when that path runs (a restart, a retention pass, a fleet announcement)."""
+    store = backend.open()
+    declared = [name for name in vars(Store) if not name.startswith("_")]
+    assert {"prune", "recover_interrupted", "announce", "group_commit"} <= set(declared)
+    assert [name for name in declared if not hasattr(store, name)] == []
+    assert isinstance(store.group_commit, bool)
 
 
 def test_a_batch_of_several_operations_is_split(backend: Backend) -> None:
@@ -177,8 +188,8 @@ def test_recovery_fails_what_was_running_with_a_contiguous_terminal_event(durabl
         reopened.close()
 
 
-def test_prune_by_count_keeps_the_newest_and_never_what_runs(durable: Backend) -> None:
-    store = durable.open()
+def test_prune_by_count_keeps_the_newest_and_never_what_runs(backend: Backend) -> None:
+    store = backend.open()
     for index in range(6):
         state = RUNNING if index == 0 else SUCCEEDED
         store.save_operation(record(f"op{index}", state, 100.0 + index))
@@ -192,8 +203,8 @@ def test_prune_by_count_keeps_the_newest_and_never_what_runs(durable: Backend) -
     assert store.prune(keep_operations=1, limit=1) == ["op1"]  # oldest first, a few at a time
 
 
-def test_prune_by_age_uses_the_end_time(durable: Backend) -> None:
-    store = durable.open()
+def test_prune_by_age_uses_the_end_time(backend: Backend) -> None:
+    store = backend.open()
     store.save_operation(record("old", SUCCEEDED, 100.0, end_time=200.0))
     store.save_operation(record("new", SUCCEEDED, 100.0, end_time=4e9))
     store.save_operation(record("running", RUNNING, 50.0))
@@ -201,9 +212,9 @@ def test_prune_by_age_uses_the_end_time(durable: Backend) -> None:
     assert [r.operation_id for r in store.list_operations()] == ["running", "new"]
 
 
-def test_a_pruned_operation_can_be_recorded_again(durable: Backend) -> None:
+def test_a_pruned_operation_can_be_recorded_again(backend: Backend) -> None:
     """A rerun racing its own pruning: the next save re-creates the row, tree included."""
-    store = durable.open()
+    store = backend.open()
     store.save_operation(record("a", SUCCEEDED, 1.0, end_time=2.0))
     store.append_events(events("a", 1, 3))
     assert store.prune(keep_seconds=1.0) == ["a"]

@@ -239,9 +239,8 @@ class Executive:
         if config.world and not config.world_address:
             registry.world_address = config.advertise or _reachable(self.address)
         await server.start()
-        announce = getattr(store, "announce", None)  # a fleet's record: where this cell is
-        if announce is not None:
-            await asyncio.to_thread(announce, config.advertise or _reachable(self.address))
+        # a fleet's record: where this cell is
+        await asyncio.to_thread(store.announce, config.advertise or _reachable(self.address))
         for name in ["", *names]:
             await health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
 
@@ -279,13 +278,11 @@ class Executive:
             manager.add(compiled, record.operation_id, record.create_time, record.creator)
 
     async def _recover(self, store: Store) -> None:
-        """Hook for the durable store: mark operations that were running as failed."""
-        recover = getattr(store, "recover_interrupted", None)
-        if recover is not None:
-            try:
-                await asyncio.to_thread(recover)
-            except Exception as error:  # the store's errors name the file and what to do
-                raise StartupError(f"cannot recover the record: {error}") from None
+        """Mark operations that a previous executive left running as failed."""
+        try:
+            await asyncio.to_thread(store.recover_interrupted)
+        except Exception as error:  # the store's errors name the file and what to do
+            raise StartupError(f"cannot recover the record: {error}") from None
 
     async def _prune_every(self, seconds: float) -> None:
         while True:

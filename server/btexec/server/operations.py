@@ -553,14 +553,15 @@ class OperationManager:
         Only finished operations go; whatever is running or not yet started is protected.
         """
         retention = self.retention
-        prune = getattr(self.store, "prune", None)
-        if prune is None or (retention.keep_operations <= 0 and retention.keep_seconds <= 0):
+        if retention.keep_operations <= 0 and retention.keep_seconds <= 0:
             return
         protect = frozenset(i for i, op in self.operations.items() if not op.finished)
         loop = asyncio.get_running_loop()
 
         def job() -> None:
-            removed = prune(retention.keep_operations, retention.keep_seconds, protect, PRUNE_BATCH)
+            removed = self.store.prune(
+                retention.keep_operations, retention.keep_seconds, protect, PRUNE_BATCH
+            )
             if removed:
                 loop.call_soon_threadsafe(self._forget, removed)
             if len(removed) == PRUNE_BATCH:  # more to go, after whatever was queued meanwhile

@@ -10,7 +10,7 @@ event, so a crash can never leave a row and its events disagreeing.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
@@ -58,6 +58,35 @@ class TreeRecord(NamedTuple):
 
 
 class Store(Protocol):
+    """Every method the executive calls on its record, and nothing it must probe for: the
+    memory, SQLite and PostgreSQL stores all implement the whole of it."""
+
+    @property
+    def group_commit(self) -> bool:
+        """True when event batches of several operations may share one transaction
+        (`append_events` of their concatenation); the writer then groups what is queued
+        together (store/writer.py). False keeps one transaction per batch."""
+
+    def recover_interrupted(self) -> list[str]:
+        """At start, before anything runs: end what a previous executive left running
+        (FAILED, FAILURE_REASON_EXECUTIVE_RESTARTED, an event after its last committed one);
+        returns their ids."""
+
+    def prune(
+        self,
+        keep_operations: int = 0,
+        keep_seconds: float = 0.0,
+        protect: Collection[str] = (),
+        limit: int = 0,
+    ) -> list[str]:
+        """Delete finished operations beyond the newest `keep_operations` or ended more than
+        `keep_seconds` ago (0 = no limit), oldest first, never one in `protect`, at most
+        `limit` (0: all) at a time; returns their ids (--keep-operations, --keep-for)."""
+
+    def announce(self, address: str) -> None:
+        """Once listening: where this executive is reached. A fleet's shared record (the
+        PostgreSQL store) lists it for the fleet view; a record of one executive ignores it."""
+
     def save_operation(self, record: OperationRecord) -> None:
         """Insert or replace the operation's row."""
 

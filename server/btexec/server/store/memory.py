@@ -18,11 +18,11 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from itertools import islice
 from typing import Any
 
-from btexec.server.events import KEEP_IN_MEMORY, EventRecord
+from btexec.server.events import KEEP_IN_MEMORY, TERMINAL_OPERATION_STATES, EventRecord
 from btexec.server.store.base import AuditRecord, OperationRecord, TreeRecord
 from google.protobuf import any_pb2
 
@@ -38,6 +38,8 @@ MAX_AUDIT_ENTRIES = 10_000
 
 
 class MemoryStore:
+    group_commit = False  # a batch appended under the lock costs no transaction to share
+
     def __init__(self) -> None:
         self._lock = threading.RLock()  # commit() holds it across its two writes
         self._operations: dict[str, OperationRecord] = {}
@@ -159,6 +161,47 @@ class MemoryStore:
             self._events.pop(f"operations/{operation_id}", None)
             self._value_bytes.pop(f"operations/{operation_id}", None)
             self._blackboards.pop(operation_id, None)
+
+    def announce(self, address: str) -> None:
+        """No fleet shares a memory store: nobody to tell."""
+
+    def recover_interrupted(self) -> list[str]:
+        """Nothing to recover: a new memory store starts empty, no earlier run in it."""
+        return []
+
+    def prune(
+        self,
+        keep_operations: int = 0,
+        keep_seconds: float = 0.0,
+        protect: Collection[str] = (),
+        limit: int = 0,
+    ) -> list[str]:
+        """The retention limits, as SqliteStore.prune applies them, over the kept rows."""
+        if keep_operations <= 0 and keep_seconds <= 0:
+            return []
+        with self._lock:
+            newest = sorted(
+                self._operations.values(),
+                key=lambda r: (r.create_time, r.operation_id),
+                reverse=True,
+            )
+            spared = {r.operation_id for r in newest[:keep_operations]}
+            oldest = time.time() - keep_seconds
+            doomed = [
+                r.operation_id
+                for r in reversed(newest)
+                if r.state in TERMINAL_OPERATION_STATES
+                and r.operation_id not in protect
+                and (
+                    (keep_operations > 0 and r.operation_id not in spared)
+                    or (keep_seconds > 0 and r.end_time is not None and r.end_time < oldest)
+                )
+            ]
+            if limit > 0:
+                doomed = doomed[:limit]
+            for operation_id in doomed:
+                self.delete_operation(operation_id)
+        return doomed
 
     def save_tree(self, record: TreeRecord) -> None:
         with self._lock:

@@ -113,6 +113,8 @@ def describe(url: str) -> str:
 class PostgresStore:
     """The Store protocol on a PostgreSQL database, for one cell; raises StoreError."""
 
+    group_commit = False  # one transaction per batch, as before the Store protocol said so
+
     def __init__(self, url: str, cell: str, outage_limit: float = OUTAGE_LIMIT) -> None:
         self.url = url
         self.where = where = describe(url)

@@ -394,6 +394,9 @@ class SqliteStore:
             _delete(db, [operation_id])
         self._forget([operation_id])
 
+    def announce(self, address: str) -> None:
+        """A SQLite record belongs to one executive (its lock file): no fleet to tell."""
+
     @_serialized
     def recover_interrupted(self) -> list[str]:
         """Fail what was running when the executive died; returns their ids.

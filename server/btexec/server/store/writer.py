@@ -105,7 +105,7 @@ class StoreWriter:
             self._thread.start()
 
     def _work(self, jobs: queue.SimpleQueue[Callable[[], None] | None]) -> None:
-        grouping = getattr(self.store, "group_commit", False)
+        grouping = self.store.group_commit
         while True:
             job = jobs.get()
             group: list[_Commit] = []
