@@ -53,3 +53,23 @@ class CelCostEstimateError(CelCompileError):
         super().__init__(message)
         self.estimate = estimate
         self.limit = limit
+
+
+def detach(error: BaseException) -> None:
+    """Drops the frames ``error`` came through; re-raise it (``raise``) where it leaves the engine.
+
+    A traceback keeps every frame it passed alive, and with them their locals: a refused
+    compile's whole parse tree (13,000 lark Trees for 2 KB), a failed evaluation's partial
+    results. A gRPC handler that aborts with it puts it in a reference cycle (grpc.aio's
+    AbortError, its traceback, the handler's frames), so all of that waited for the cyclic
+    collector, whose single collection of ~50,000 objects held the loop 70-280 ms (measured
+    here: the gen1 collection just after a sliced evaluation). Without the frames, a refused
+    expression is freed by reference counting when its request ends. The message is the
+    product (CelError never needs its frames); the chain of contexts loses its frames too.
+    """
+    link: BaseException | None = error
+    while link is not None:
+        link.__traceback__ = None
+        if link.__suppress_context__:
+            link.__context__ = None
+        link = link.__cause__ or link.__context__

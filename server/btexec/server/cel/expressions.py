@@ -8,7 +8,13 @@ from collections.abc import Iterator, Mapping
 from typing import Any, Protocol
 
 from btexec.server.cel.cost import Meter
-from btexec.server.cel.errors import CelCostError, CelError, CelEvaluationError, UnknownKeyError
+from btexec.server.cel.errors import (
+    CelCostError,
+    CelError,
+    CelEvaluationError,
+    UnknownKeyError,
+    detach,
+)
 from btexec.server.cel.evaluator import _Runner
 from btexec.server.cel.functions import _BOOLS, _FALSE, _TRUE
 from btexec.server.cel.limits import EVALUATION_DEADLINE, INLINE_COST
@@ -162,6 +168,13 @@ class _Compiled:
         return await sliced(self._run, snapshot, meter)
 
     def _run(self, variables: Mapping[str, Any], meter: Meter) -> Any:
+        try:
+            return self._evaluate(variables, meter)
+        except CelError as error:  # its frames would keep the evaluation's values (errors.py)
+            detach(error)
+            raise
+
+    def _evaluate(self, variables: Mapping[str, Any], meter: Meter) -> Any:
         try:
             return self.runner.evaluate(variables, meter)
         except CELEvalError as ex:

@@ -11,7 +11,7 @@ import lark
 from btexec.server.cel import limits
 from btexec.server.cel.checks import _check
 from btexec.server.cel.cost import number
-from btexec.server.cel.errors import CelCompileError, CelCostEstimateError
+from btexec.server.cel.errors import CelCompileError, CelCostEstimateError, detach
 from btexec.server.cel.estimate import estimate
 from btexec.server.cel.evaluator import _Runner
 from btexec.server.cel.expressions import Expression, _Compiled, _Constant, _Key
@@ -116,7 +116,11 @@ def compile_expression(
     if container is None and stripped in ("true", "false"):
         return _Constant(text, stripped == "true")
     with collector_paused():  # parsing allocates a lot; a collection would hold the loop
-        return _compile(text, stripped, container, check, max_cost)
+        try:
+            return _compile(text, stripped, container, check, max_cost)
+        except CelCompileError as error:  # its frames would keep the parse tree (errors.py)
+            detach(error)
+            raise
 
 
 def _compile(
