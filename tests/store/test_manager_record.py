@@ -127,16 +127,18 @@ async def test_after_a_transient_write_error_the_end_is_recorded_with_its_events
     the FAILED end reaches the record with its row (no gap, row and events agree)."""
     manager = manager_on(durable, ScriptedSkills())
     store: Any = manager.store
-    original = store._insert_batches
+    # The step that checks and inserts a commit's batches (SQLite) or builds them (PostgreSQL).
+    step = "_insert_batches" if hasattr(store, "_insert_batches") else "_new_batches"
+    original = getattr(store, step)
     calls: list[int] = []
 
-    def fail_the_second(db: Any, rows: Any) -> None:
+    def fail_the_second(db: Any, rows: Any) -> Any:
         calls.append(1)
         if len(calls) == 2:
             raise StoreError("injected I/O error")
-        original(db, rows)
+        return original(db, rows)
 
-    monkeypatch.setattr(store, "_insert_batches", fail_the_second)
+    monkeypatch.setattr(store, step, fail_the_second)
     operation = await run(manager, seq(*[task("sleep", seconds=0.01) for _ in range(4)]))
     assert len(calls) >= 3  # the end came after the failed batch
     assert operation.state == FAILED

@@ -234,7 +234,12 @@ class PostgresStore:
     def save_operation(self, record: OperationRecord) -> None:
         with self._write_lock:
             row = _RowWrite(self, record)
-            self._write(f"operation {record.operation_id}", row.write, record.operation_id)
+            self._write(
+                f"operation {record.operation_id}",
+                lambda conn: row.write(conn, []),
+                record.operation_id,
+                transaction=False,
+            )
             row.committed()
 
     def append_events(self, events: Sequence[EventRecord]) -> None:
@@ -245,28 +250,30 @@ class PostgresStore:
             ident = events[0].operation.removeprefix("operations/")
             self._write(  # one INSERT statement: atomic without BEGIN and COMMIT
                 f"events of {events[0].operation}",
-                lambda conn: self._insert_batches(conn, rows),
+                lambda conn: self._execute(conn, _batch_insert(self._new_batches(conn, rows))),
                 ident,
                 transaction=False,
             )
             self._inserted(rows)
 
     def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
-        """The batch holding a state event and the row saying that state: one transaction."""
+        """The batch holding a state event and the row saying that state, all or nothing:
+        one statement (the batch's INSERT in a WITH clause of the row's), so one round trip."""
         rows, _ = _batch_rows(events) if events else ([], 0)
         with self._write_lock:
             write = _RowWrite(self, row)
-
-            def work(conn: Conn) -> None:
-                self._insert_batches(conn, rows)
-                write.write(conn)
-
-            self._write(f"events of operations/{row.operation_id}", work, row.operation_id)
+            self._write(
+                f"events of operations/{row.operation_id}",
+                lambda conn: write.write(conn, self._new_batches(conn, rows)),
+                row.operation_id,
+                transaction=False,
+            )
             write.committed()
             self._inserted(rows)
 
-    def _insert_batches(self, conn: Conn, rows: list[_BatchRow]) -> None:
-        """Insert batch rows in the caller's transaction, refusing overlaps and gaps."""
+    def _new_batches(self, conn: Conn, rows: list[_BatchRow]) -> list[tuple[Any, ...]]:
+        """The batch rows to insert (with their cell), refusing overlaps and gaps; a batch
+        the record holds already after a lost connection is left out (it was committed)."""
         pending: dict[str, int] = {}
         written: set[tuple[str, int]] = set()  # committed just before a connection went
         for ident, first, last, *_ in rows:
@@ -288,14 +295,12 @@ class PostgresStore:
                     f"events {known + 1}..{first - 1} (an earlier write failed)"
                 )
             pending[ident] = last
-        new = [(*row, self.cell) for row in rows if (row[0], row[1]) not in written]
-        if new:  # one statement for every row: all or nothing even outside a transaction
-            values = ", ".join(["(%s, %s, %s, %s, %s, %s, %s)"] * len(new))
-            conn.execute(
-                "INSERT INTO btexec.event_batches (operation_id, first_sequence, last_sequence, "
-                f"count, format, data, cell) VALUES {values}".encode(),
-                [value for row in new for value in row],
-            )
+        return [(*row, self.cell) for row in rows if (row[0], row[1]) not in written]
+
+    @staticmethod
+    def _execute(conn: Conn, statement: tuple[str, list[Any]]) -> None:
+        if statement[0]:
+            conn.execute(statement[0].encode(), statement[1])
 
     def _holds_batch(self, conn: Conn, ident: str, first: int, last: int) -> bool:
         row = conn.execute(
@@ -781,6 +786,18 @@ class PostgresStore:
             self._link.close()  # the session ends: PostgreSQL drops the cell's lock
 
 
+def _batch_insert(batches: list[tuple[Any, ...]]) -> tuple[str, list[Any]]:
+    """One INSERT of every batch row ('' when there is none): all or nothing on its own."""
+    if not batches:
+        return "", []
+    values = ", ".join(["(%s, %s, %s, %s, %s, %s, %s)"] * len(batches))
+    return (
+        "INSERT INTO btexec.event_batches (operation_id, first_sequence, last_sequence, "
+        f"count, format, data, cell) VALUES {values}",
+        [value for row in batches for value in row],
+    )
+
+
 def _bytes(row: dict[str, Any]) -> dict[str, Any]:
     """bytea columns as bytes (psycopg may hand back memoryview-like buffers)."""
     for key in ("tree", "failure"):
@@ -816,29 +833,51 @@ class _RowWrite:
             record.creator,
         ]
 
-    def write(self, conn: Conn) -> None:
+    def write(self, conn: Conn, batches: list[tuple[Any, ...]]) -> None:
+        """The row, with `batches` inserted by the same statement (autocommit: the
+        statement is the transaction). The statement ends `SELECT 1 / count(rows written)`:
+        a row that is not there to update, or that belongs to another cell, divides by zero,
+        and that error undoes the whole statement, batches included."""
+        try:
+            conn.execute(*self._statement(batches, with_tree=not self.unchanged))
+            return
+        except psycopg.errors.DivisionByZero:
+            if self.unchanged:  # no row to update (pruned meanwhile): write it whole
+                try:
+                    conn.execute(*self._statement(batches, with_tree=True))
+                    return
+                except psycopg.errors.DivisionByZero:
+                    pass
+        record = self.record
+        raise StoreError(
+            f"operation {record.operation_id} belongs to another cell of the record "
+            f"{self.store.where}, not to cell {self.store.cell}; operation ids are unique "
+            "across cells"
+        )
+
+    def _statement(
+        self, batches: list[tuple[Any, ...]], with_tree: bool
+    ) -> tuple[bytes, list[Any]]:
         record, cell = self.record, self.store.cell
         values = self._values()
-        if self.unchanged:
-            cursor = conn.execute(
+        batch_sql, parameters = _batch_insert(batches)
+        prefix = f"WITH batch AS ({batch_sql}), " if batch_sql else "WITH "
+        if with_tree:
+            row_sql = (
+                f"INSERT INTO btexec.operations (id, cell, tree, {', '.join(COLUMNS)}) VALUES "
+                f"(%s, %s, %s, {', '.join(['%s'] * len(COLUMNS))}) ON CONFLICT (id) DO UPDATE "
+                f"SET tree = EXCLUDED.tree, {', '.join(f'{c} = EXCLUDED.{c}' for c in COLUMNS)} "
+                "WHERE btexec.operations.cell = EXCLUDED.cell RETURNING 1"
+            )
+            parameters += [record.operation_id, cell, record.tree.SerializeToString(), *values]
+        else:
+            row_sql = (
                 f"UPDATE btexec.operations SET {', '.join(f'{c} = %s' for c in COLUMNS)} "
-                "WHERE id = %s AND cell = %s",
-                [*values, record.operation_id, cell],
+                "WHERE id = %s AND cell = %s RETURNING 1"
             )
-            if cursor.rowcount == 1:
-                return
-        cursor = conn.execute(
-            f"INSERT INTO btexec.operations (id, cell, tree, {', '.join(COLUMNS)}) VALUES "
-            f"(%s, %s, %s, {', '.join(['%s'] * len(COLUMNS))}) ON CONFLICT (id) DO UPDATE SET "
-            f"tree = EXCLUDED.tree, {', '.join(f'{c} = EXCLUDED.{c}' for c in COLUMNS)} "
-            "WHERE btexec.operations.cell = EXCLUDED.cell",
-            [record.operation_id, cell, record.tree.SerializeToString(), *values],
-        )
-        if cursor.rowcount != 1:
-            raise StoreError(
-                f"operation {record.operation_id} belongs to another cell of the record "
-                f"{self.store.where}, not to cell {cell}; operation ids are unique across cells"
-            )
+            parameters += [*values, record.operation_id, cell]
+        sql = f"{prefix}written AS ({row_sql}) SELECT 1 / (SELECT count(*) FROM written)::int"
+        return sql.encode(), parameters
 
     def committed(self) -> None:
         store, ident = self.store, self.record.operation_id
