@@ -18,6 +18,7 @@ from collections.abc import Sequence
 
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
+from btexec.v1.enums import short_name
 from google.longrunning import operations_pb2
 from google.rpc import code_pb2
 
@@ -32,6 +33,7 @@ SUSPENDED = N.NODE_STATE_SUSPENDED
 CANCELING = N.NODE_STATE_CANCELING
 CANCELED = N.NODE_STATE_CANCELED
 WAITING = N.NODE_STATE_WAITING
+# The ends are stated here again, not taken from btexec.v1.enums: the oracle stays independent.
 NODE_ENDS = frozenset({SUCCEEDED, FAILED, CANCELED})
 
 NODE_MOVES: dict[int, frozenset[int]] = {
@@ -77,11 +79,11 @@ NodeKey = tuple[str, int]
 
 
 def node_name(state: int) -> str:
-    return N.Name(state).removeprefix("NODE_STATE_")  # type: ignore[arg-type]
+    return short_name(N, state)
 
 
 def op_name(state: int) -> str:
-    return OS.Name(state).removeprefix("OPERATION_STATE_")  # type: ignore[arg-type]
+    return short_name(OS, state)
 
 
 def metadata(operation: operations_pb2.Operation) -> ex.RunMetadata:

@@ -10,6 +10,7 @@ import enum
 
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2
+from btexec.v1.enums import OPERATION_ENDS
 
 
 class _NamedInt(enum.IntEnum):
@@ -68,7 +69,7 @@ class FailureReason(_NamedInt):
     RESOURCE_CONFLICT = bt_pb2.FAILURE_REASON_RESOURCE_CONFLICT
 
 
-TERMINAL = frozenset({OperationState.SUCCEEDED, OperationState.FAILED, OperationState.CANCELED})
+TERMINAL = frozenset(OperationState(state) for state in OPERATION_ENDS)  # btexec.v1.enums
 
 
 def name_of(enum_type: type[enum.IntEnum], number: int) -> str:

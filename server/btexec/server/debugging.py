@@ -27,6 +27,7 @@ from btexec.server.nodes.choices import Branch, Selector
 from btexec.server.nodes.repeats import Loop, Retry
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
+from btexec.v1.enums import short_name
 from google.protobuf.message import Message
 
 if TYPE_CHECKING:
@@ -56,7 +57,7 @@ class DebugError(Exception):
 
 
 def type_name(kind: int) -> str:
-    return bt.BreakpointType.Name(kind).removeprefix("BREAKPOINT_TYPE_")  # type: ignore[arg-type]
+    return short_name(bt.BreakpointType, kind)
 
 
 def check_tree(compiled: CompiledTree) -> str:
@@ -190,7 +191,7 @@ class Debugger:
             raise DebugError(
                 "precondition",
                 f"node {node_id} of tree '{tree_id}' is "
-                f"{bt.NodeState.Name(runtime.state).removeprefix('NODE_STATE_')}"  # type: ignore[arg-type]
+                f"{short_name(bt.NodeState, runtime.state)}"
                 "; execution settings change only for a node not selected now",
             )
         copy = bt.ExecutionSettings()

@@ -15,6 +15,7 @@ from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from typing import TYPE_CHECKING, NamedTuple
 
 from btexec.v1 import behavior_tree_pb2, executive_pb2
+from btexec.v1.enums import OPERATION_ENDS
 from google.protobuf import wrappers_pb2
 
 if TYPE_CHECKING:
@@ -22,14 +23,6 @@ if TYPE_CHECKING:
 
 NodeState = behavior_tree_pb2.NodeState
 OperationState = executive_pb2.OperationState
-
-TERMINAL_OPERATION_STATES = frozenset(
-    {
-        executive_pb2.OPERATION_STATE_SUCCEEDED,
-        executive_pb2.OPERATION_STATE_FAILED,
-        executive_pb2.OPERATION_STATE_CANCELED,
-    }
-)
 
 
 class EventRecord(NamedTuple):
@@ -259,7 +252,7 @@ class EventLog:
         if self.budget is not None:
             self.budget.charge(failure_message)
         if operation_state:
-            terminal = operation_state in TERMINAL_OPERATION_STATES
+            terminal = operation_state in OPERATION_ENDS
             self._terminal_sequence = self.last_sequence if terminal else 0
         if not self._flush_scheduled:
             self._flush_scheduled = True
@@ -391,7 +384,7 @@ class EventLog:
                     if record.sequence >= first_kept:
                         break
                     batch.append(record)
-                    ended = record.operation_state in TERMINAL_OPERATION_STATES
+                    ended = record.operation_state in OPERATION_ENDS
                     if ended or len(batch) >= limit:
                         position = record.sequence
                         yield batch
@@ -409,7 +402,7 @@ class EventLog:
                 end = min(self._index_after(self.committed_sequence), start + limit)
                 batch = self.records[start:end]
                 for index, record in enumerate(batch):
-                    if record.operation_state in TERMINAL_OPERATION_STATES:
+                    if record.operation_state in OPERATION_ENDS:
                         yield batch[: index + 1]
                         return  # this execution ended (a rerun is another stream)
                 if batch:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1.enums import short_name
 
 R = bt.FailureReason
 
@@ -30,4 +31,4 @@ class Failure:
 
 
 def reason_name(reason: int) -> str:
-    return R.Name(reason).removeprefix("FAILURE_REASON_")  # type: ignore[arg-type]
+    return short_name(R, reason)

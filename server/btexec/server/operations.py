@@ -24,13 +24,14 @@ from btexec.server.budget import BudgetLimits, EventBudget
 from btexec.server.compiler import CompiledTree, Limits, TreeSource, compile_tree
 from btexec.server.context import Cause, ExecutionContext, SkillInvoker
 from btexec.server.debugging import Debugger, check_tree
-from btexec.server.events import TERMINAL_OPERATION_STATES, EventLog, EventRecord
+from btexec.server.events import EventLog, EventRecord
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import CANCELING, RUNNING
 from btexec.server.store.base import OperationRecord, Store
 from btexec.server.store.writer import StoreWriter
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
+from btexec.v1.enums import OPERATION_ENDS, short_name
 from google.protobuf import any_pb2
 from google.protobuf.message import Message
 
@@ -67,7 +68,7 @@ class OperationError(Exception):
 
 
 def state_name(state: int) -> str:
-    return ex.OperationState.Name(state).removeprefix("OPERATION_STATE_")  # type: ignore[arg-type]
+    return short_name(ex.OperationState, state)
 
 
 class Operation:
@@ -105,7 +106,7 @@ class Operation:
 
     @property
     def finished(self) -> bool:
-        return self.state in TERMINAL_OPERATION_STATES
+        return self.state in OPERATION_ENDS
 
     def release(self) -> None:
         """The executive forgets it: drop the callbacks that point back at it, so reference
@@ -450,7 +451,7 @@ class OperationManager:
             operation_state=state,
         )
         # Node states are part of the record at the end of a run; meanwhile the events are.
-        terminal = state in TERMINAL_OPERATION_STATES
+        terminal = state in OPERATION_ENDS
         operation.pending_row = operation.record(with_states=terminal)  # with the event's batch
 
     def _held(self, operation: Operation, context: ExecutionContext, state: int) -> None:
@@ -502,7 +503,7 @@ class OperationManager:
             raise OperationError(
                 ErrorKind.PRECONDITION,
                 f"operation '{operation_id}' is {state_name(operation.state)}; "
-                f"{ex.ResumeMode.Name(mode).removeprefix('RESUME_MODE_')} needs a suspended "  # type: ignore[arg-type]
+                f"{short_name(ex.ResumeMode, mode)} needs a suspended "
                 "operation",
             )
         if operation.state not in (SUSPENDED, SUSPENDING) or context is None:

@@ -40,6 +40,7 @@ from btexec.v1 import (
     skill_pb2,
     skill_pb2_grpc,
 )
+from btexec.v1.enums import short_name
 from google.longrunning import operations_pb2
 from google.protobuf import any_pb2, descriptor_pool, json_format, message_factory
 from google.protobuf.message import DecodeError, Message
@@ -220,25 +221,16 @@ def operation_name(text: str) -> str:
     return text if text.startswith("operations/") else f"operations/{text}"
 
 
-def enum_name(enum: object, value: int, prefix: str) -> str:
-    """A NodeState / OperationState / FailureReason value as its short name (RUNNING)."""
-    try:
-        full: str = enum.Name(value)  # type: ignore[attr-defined]
-    except ValueError:
-        return str(value)
-    return full.removeprefix(prefix)
-
-
 def node_state_name(value: int) -> str:
-    return enum_name(behavior_tree_pb2.NodeState, value, "NODE_STATE_")
+    return short_name(behavior_tree_pb2.NodeState, value)
 
 
 def operation_state_name(value: int) -> str:
-    return enum_name(executive_pb2.OperationState, value, "OPERATION_STATE_")
+    return short_name(executive_pb2.OperationState, value)
 
 
 def failure_reason_name(value: int) -> str:
-    return enum_name(behavior_tree_pb2.FailureReason, value, "FAILURE_REASON_")
+    return short_name(behavior_tree_pb2.FailureReason, value)
 
 
 @dataclass

@@ -18,6 +18,7 @@ from btexec.server.commands._common import (
 from btexec.server.commands._model import NodeKey, NodeView, build, walk
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2
+from btexec.v1.enums import NODE_ENDS, OPERATION_ENDS
 from google.protobuf import descriptor_pool
 from rich.console import Group, RenderableType
 from rich.text import Text
@@ -55,7 +56,6 @@ STATE_FILLS: dict[int, str] = {
     S.NODE_STATE_WAITING: "#f9c6e6",
 }
 
-FINISHED = frozenset({S.NODE_STATE_SUCCEEDED, S.NODE_STATE_FAILED, S.NODE_STATE_CANCELED})
 MARKS: dict[int, str] = {
     S.NODE_STATE_RUNNING: "▶",
     S.NODE_STATE_SUCCEEDED: "✔",
@@ -143,14 +143,14 @@ class LiveTree:
             self.operation_state = event.operation_state
             if event.operation_state == executive_pb2.OPERATION_STATE_RUNNING:
                 self.started, self.ended = now, None
-            elif event.operation_state in _OPERATION_DONE:
+            elif event.operation_state in OPERATION_ENDS:
                 self.ended = now
             return
         live = self.nodes.setdefault((event.tree_id, event.node_id), _NodeLive())
         live.state = event.new_state
         if event.new_state == S.NODE_STATE_RUNNING:
             live.running_since, live.elapsed, live.reason = now, None, ""
-        elif event.new_state in FINISHED and live.running_since is not None:
+        elif event.new_state in NODE_ENDS and live.running_since is not None:
             live.elapsed = now - live.running_since
             live.running_since = None
         if event.new_state == S.NODE_STATE_FAILED:
@@ -160,7 +160,7 @@ class LiveTree:
 
     @property
     def finished(self) -> int:
-        return sum(1 for live in self.nodes.values() if live.state in FINISHED)
+        return sum(1 for live in self.nodes.values() if live.state in NODE_ENDS)
 
     def elapsed(self) -> float:
         return (self.ended if self.ended is not None else time.monotonic()) - self.started
@@ -206,13 +206,6 @@ class LiveTree:
         return text
 
 
-_OPERATION_DONE = frozenset(
-    {
-        executive_pb2.OPERATION_STATE_SUCCEEDED,
-        executive_pb2.OPERATION_STATE_FAILED,
-        executive_pb2.OPERATION_STATE_CANCELED,
-    }
-)
 _OPERATION_STYLES: dict[int, str] = {
     executive_pb2.OPERATION_STATE_RUNNING: "bold yellow",
     executive_pb2.OPERATION_STATE_SUCCEEDED: "bold green",

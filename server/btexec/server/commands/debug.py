@@ -29,9 +29,9 @@ from btexec.server.commands._common import (
 from btexec.server.commands._view import event_line
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
+from btexec.v1.enums import OPERATION_ENDS, short_name
 from google.longrunning import operations_pb2
 
-TERMINAL = {ex.OPERATION_STATE_SUCCEEDED, ex.OPERATION_STATE_FAILED, ex.OPERATION_STATE_CANCELED}
 PROMPT = "[Enter] step  [n] next  [c] continue  [q] cancel > "
 
 
@@ -134,7 +134,7 @@ def _break(args: argparse.Namespace) -> int:
                 ex.ListBreakpointsRequest(name=name), timeout=CALL_TIMEOUT
             )
             for point, decorator in zip(listed.breakpoints, listed.from_decorator, strict=True):
-                word = bt.BreakpointType.Name(point.type).removeprefix("BREAKPOINT_TYPE_")
+                word = short_name(bt.BreakpointType, point.type)
                 origin = "decorator" if decorator else "run time"
                 print(f"{point.tree_id}:{point.node_id} {word} ({origin})")
             return EXIT_OK
@@ -232,7 +232,7 @@ def _until_stop(stream: Iterator[ex.NodeStateEvent], name: str, show: Callable[[
         if event.operation_state == ex.OPERATION_STATE_SUSPENDED:
             show(_stopped(name, event))
             return EXIT_OK
-        if event.operation_state in TERMINAL:
+        if event.operation_state in OPERATION_ENDS:
             state = operation_state_name(event.operation_state)
             show(f"{name} {state}")
             return EXIT_OK if event.operation_state == ex.OPERATION_STATE_SUCCEEDED else EXIT_FAILED

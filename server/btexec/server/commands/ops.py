@@ -23,12 +23,13 @@ from btexec.server.commands._common import (
 )
 from btexec.server.commands._view import format_duration, timestamp_text
 from btexec.v1 import executive_pb2 as ex
+from btexec.v1.enums import short_name
 from google.longrunning import operations_pb2
 from rich.console import Console
 from rich.table import Table
 
 STATES = [
-    value.name.removeprefix("OPERATION_STATE_").lower()
+    short_name(ex.OperationState, value.number).lower()
     for value in ex.OperationState.DESCRIPTOR.values
     if value.number != ex.OPERATION_STATE_UNSPECIFIED
 ]

@@ -24,9 +24,9 @@ from btexec.server.commands._common import (
     CommandError,
     add_command,
     any_to_json,
-    enum_name,
 )
 from btexec.v1 import skill_pb2
+from btexec.v1.enums import short_name
 from google.protobuf import descriptor, descriptor_pool
 from rich.console import Console
 from rich.table import Table
@@ -132,7 +132,7 @@ def _server_row(server: skill_pb2.SkillServer) -> dict[str, object]:
     since_ns = server.since.ToNanoseconds()
     row: dict[str, object] = {
         "address": server.address,
-        "state": enum_name(skill_pb2.SkillServerState, server.state, "SKILL_SERVER_STATE_"),
+        "state": short_name(skill_pb2.SkillServerState, server.state),
         "since": datetime.fromtimestamp(since_ns / 1e9, UTC).isoformat(timespec="seconds"),
         "for_seconds": round(max(time.time_ns() - since_ns, 0) / 1e9, 1),
         "skills": list(server.skill_ids),

@@ -24,7 +24,6 @@ from btexec.server.cel import (
     compile_expression,
 )
 from btexec.server.cel.slicing import sliced
-from btexec.server.events import TERMINAL_OPERATION_STATES
 from btexec.server.operations import ACCEPTED, ErrorKind, OperationError, OperationManager
 from btexec.server.security.ownership import require_owner
 from btexec.server.services.errors import (
@@ -37,6 +36,7 @@ from btexec.server.services.errors import (
 from btexec.server.services.value_pages import page_of_values
 from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import blackboard_pb2_grpc
+from btexec.v1.enums import OPERATION_ENDS
 from google.protobuf import any_pb2, empty_pb2
 from google.protobuf.message import DecodeError
 
@@ -89,7 +89,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         event (its last_sequence counts it), and a finished execution's saved blackboard
         follows it (queued before the event, so the record never lacks a value it told)."""
         operation = self.manager.operations.get(operation_id(name, "operation"))
-        if operation is None or operation.state not in (ACCEPTED, *TERMINAL_OPERATION_STATES):
+        if operation is None or operation.state not in (ACCEPTED, *OPERATION_ENDS):
             return  # a run's row goes with its next state event
         if operation.finished:
             board = operation.blackboard

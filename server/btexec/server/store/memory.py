@@ -22,8 +22,9 @@ from collections.abc import Collection, Iterable, Mapping, Sequence
 from itertools import islice
 from typing import Any
 
-from btexec.server.events import KEEP_IN_MEMORY, TERMINAL_OPERATION_STATES, EventRecord
+from btexec.server.events import KEEP_IN_MEMORY, EventRecord
 from btexec.server.store.base import AuditRecord, OperationRecord, TreeRecord
+from btexec.v1.enums import OPERATION_ENDS
 from google.protobuf import any_pb2
 
 SEQUENCE = EventRecord._fields.index("sequence")
@@ -190,7 +191,7 @@ class MemoryStore:
             doomed = [
                 r.operation_id
                 for r in reversed(newest)
-                if r.state in TERMINAL_OPERATION_STATES
+                if r.state in OPERATION_ENDS
                 and r.operation_id not in protect
                 and (
                     (keep_operations > 0 and r.operation_id not in spared)

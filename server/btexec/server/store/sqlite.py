@@ -81,6 +81,7 @@ from btexec.server.store.maintenance import CHECKPOINT_BYTES, LATE_TREE_DELAY, B
 from btexec.server.store.opening import SQLITE_HEADER
 from btexec.server.store.stored_record import StoredRecord, record_from_row
 from btexec.v1 import behavior_tree_pb2, executive_pb2
+from btexec.v1.enums import OPERATION_ENDS
 from google.protobuf import any_pb2
 from google.protobuf.message import DecodeError
 from sqlite_utils import Database
@@ -110,11 +111,7 @@ ACTIVE = (
     executive_pb2.OPERATION_STATE_SUSPENDED,
     executive_pb2.OPERATION_STATE_CANCELING,
 )
-TERMINAL = (
-    executive_pb2.OPERATION_STATE_SUCCEEDED,
-    executive_pb2.OPERATION_STATE_FAILED,
-    executive_pb2.OPERATION_STATE_CANCELED,
-)
+TERMINAL = tuple(sorted(OPERATION_ENDS))  # btexec.v1.enums's, as SQL parameters
 RESTARTED = behavior_tree_pb2.FAILURE_REASON_EXECUTIVE_RESTARTED
 RESTARTED_MESSAGE = "executive restarted"
 COMMIT_OVERHEAD = 3 * 4096

@@ -22,6 +22,7 @@ from btexec.server.web.camera import Camera
 from btexec.server.web.gateway import CALL_TIMEOUT, Gateway, Metadata, token_metadata
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import blackboard_pb2, executive_pb2, skill_pb2, world_pb2
+from btexec.v1.enums import NODE_ENDS, short_name
 from starlette.applications import Starlette
 from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse, Response, StreamingResponse
@@ -49,7 +50,6 @@ _HTTP_OF = {
 _NO_WORLD = (grpc.StatusCode.UNIMPLEMENTED,)
 # How many past runs of a tree the per-node profile reads (each is one WatchOperation).
 PROFILE_RUNS = 50
-_ENDS = (bt.NODE_STATE_SUCCEEDED, bt.NODE_STATE_FAILED, bt.NODE_STATE_CANCELED)
 # The resume buttons: Resume keeps the mode, Continue leaves step-wise mode, Step and Next step.
 _RESUME_MODES = {
     "resume": executive_pb2.RESUME_MODE_UNSPECIFIED,
@@ -307,7 +307,7 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
                 at = views.millis(event.time) or 0.0
                 if event.new_state == bt.NODE_STATE_RUNNING:
                     started.setdefault(key, at)
-                elif event.new_state in _ENDS and key in started:
+                elif event.new_state in NODE_ENDS and key in started:
                     durations.setdefault(key, []).append(at - started.pop(key))
         return JSONResponse({"runs": min(len(runs), PROFILE_RUNS), "durations": durations})
 
@@ -323,7 +323,7 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
                 {
                     "tree_id": point.tree_id,
                     "node_id": point.node_id,
-                    "type": bt.BreakpointType.Name(point.type).removeprefix("BREAKPOINT_TYPE_"),
+                    "type": short_name(bt.BreakpointType, point.type),
                     "from_decorator": decorator,
                 }
                 for point, decorator in zip(answer.breakpoints, answer.from_decorator, strict=False)
@@ -373,9 +373,7 @@ def build_app(gateway: Gateway, examples: Path | None = None) -> Starlette:
                     "parameter_fields": _fields(skill, skill.parameter_type),
                     "return_fields": _fields(skill, skill.return_type),
                     "server_address": skill.server_address,
-                    "server_state": skill_pb2.SkillServerState.Name(
-                        skill.server_state
-                    ).removeprefix("SKILL_SERVER_STATE_"),
+                    "server_state": short_name(skill_pb2.SkillServerState, skill.server_state),
                 }
             )
         return JSONResponse({"skills": listed, "servers": list(states.values())})

@@ -20,6 +20,7 @@ import psycopg
 from btexec.server.store.errors import StoreError
 from btexec.server.store.fleet_query import CellStatus, FleetOperation, FleetReader
 from btexec.v1 import behavior_tree_pb2, executive_pb2
+from btexec.v1.enums import short_name
 from psycopg import conninfo
 
 # Newest first, at most this many operations on the page.
@@ -39,11 +40,7 @@ class FleetRecordError(Exception):
 
 
 def state_name(value: int) -> str:
-    try:
-        name = executive_pb2.OperationState.Name(executive_pb2.OperationState.ValueType(value))
-    except ValueError:
-        return str(value)
-    return str(name).removeprefix("OPERATION_STATE_")
+    return short_name(executive_pb2.OperationState, value)
 
 
 def state_value(name: str) -> int:
@@ -56,12 +53,7 @@ def state_value(name: str) -> int:
 
 
 def _reason(value: int | None) -> str:
-    reasons = behavior_tree_pb2.FailureReason
-    if not value:
-        return ""
-    if value not in reasons.values():
-        return str(value)
-    return str(reasons.Name(reasons.ValueType(value))).removeprefix("FAILURE_REASON_")
+    return short_name(behavior_tree_pb2.FailureReason, value) if value else ""
 
 
 def _millis(seconds: float | None) -> float | None:

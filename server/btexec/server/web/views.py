@@ -12,6 +12,7 @@ from typing import Any
 from btexec.server.commands import _model
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2
+from btexec.v1.enums import short_name
 from google.longrunning import operations_pb2
 from google.protobuf import any_pb2, descriptor_pool, json_format, timestamp_pb2
 from google.protobuf.message import Message
@@ -20,23 +21,16 @@ from google.rpc import status_pb2
 Json = dict[str, Any]
 
 
-def _short(enum: Any, value: int, prefix: str) -> str:
-    try:
-        return str(enum.Name(value)).removeprefix(prefix)
-    except ValueError:
-        return str(value)
-
-
 def node_state(value: int) -> str:
-    return _short(bt.NodeState, value, "NODE_STATE_")
+    return short_name(bt.NodeState, value)
 
 
 def operation_state(value: int) -> str:
-    return _short(executive_pb2.OperationState, value, "OPERATION_STATE_")
+    return short_name(executive_pb2.OperationState, value)
 
 
 def failure_reason(value: int) -> str:
-    return "" if value == 0 else _short(bt.FailureReason, value, "FAILURE_REASON_")
+    return "" if value == 0 else short_name(bt.FailureReason, value)
 
 
 def millis(stamp: timestamp_pb2.Timestamp) -> float | None:
