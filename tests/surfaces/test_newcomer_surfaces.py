@@ -136,6 +136,7 @@ def test_ops_names_trees_built_in_python(executive: ServerProcess) -> None:
     assert named.metadata.behavior_tree.name == "pick and place"
     assert task.metadata.behavior_tree.name == "noop"  # a Task is named after its skill
     listed = btexec(executive.address, "ops", "--json")
+    assert listed.status == 0, listed.stderr
     trees = {row["operation"]: row["tree"] for row in map(json.loads, listed.lines)}
     assert trees[unnamed.name] == unnamed.metadata.behavior_tree.name
     assert trees[named.name] == "pick and place"
