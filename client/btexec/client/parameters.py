@@ -25,21 +25,10 @@ from btexec.client.blackboard_value import (
     shape_of_element,
     shape_of_field,
 )
+from btexec.v1 import scalars
 from google.protobuf.descriptor import EnumDescriptor, FieldDescriptor, OneofDescriptor
 from google.protobuf.message import Message
 
-_INT_RANGES = {
-    FieldDescriptor.TYPE_INT32: (-(2**31), 2**31 - 1),
-    FieldDescriptor.TYPE_SINT32: (-(2**31), 2**31 - 1),
-    FieldDescriptor.TYPE_SFIXED32: (-(2**31), 2**31 - 1),
-    FieldDescriptor.TYPE_INT64: (-(2**63), 2**63 - 1),
-    FieldDescriptor.TYPE_SINT64: (-(2**63), 2**63 - 1),
-    FieldDescriptor.TYPE_SFIXED64: (-(2**63), 2**63 - 1),
-    FieldDescriptor.TYPE_UINT32: (0, 2**32 - 1),
-    FieldDescriptor.TYPE_FIXED32: (0, 2**32 - 1),
-    FieldDescriptor.TYPE_UINT64: (0, 2**64 - 1),
-    FieldDescriptor.TYPE_FIXED64: (0, 2**64 - 1),
-}
 _TYPE_NAMES = {
     FieldDescriptor.TYPE_DOUBLE: "double",
     FieldDescriptor.TYPE_FLOAT: "float",
@@ -261,13 +250,13 @@ class _Filler:
         if kind == FieldDescriptor.TYPE_BOOL:
             if isinstance(value, bool):
                 return value
-        elif kind in _INT_RANGES:
+        elif kind in scalars.INTEGERS:
             if isinstance(value, int) and not isinstance(value, bool):
-                low, high = _INT_RANGES[kind]
-                if not low <= value <= high:
+                values = scalars.INTEGERS[kind]
+                if value not in values:
                     raise ValueError(
                         f"{self.skill}: parameter {path!r} expects {_TYPE_NAMES[kind]}, and "
-                        f"{value} is outside [{low}, {high}]"
+                        f"{value} is outside {scalars.bounds(values)}"
                     )
                 return value
         elif kind in (FieldDescriptor.TYPE_DOUBLE, FieldDescriptor.TYPE_FLOAT):

@@ -29,6 +29,7 @@ from btexec.server.cel_values import (
     is_map_field,
     message_type_of,
 )
+from btexec.v1 import scalars
 from celpy import celtypes
 from google.protobuf import any_pb2, message_factory, struct_pb2
 from google.protobuf.descriptor import Descriptor, FieldDescriptor
@@ -149,18 +150,6 @@ _SCALAR_NAMES = {
     _F.TYPE_SFIXED64: "sfixed64",
     _F.TYPE_SINT32: "sint32",
     _F.TYPE_SINT64: "sint64",
-}
-_INT_RANGES = {
-    _F.TYPE_INT32: (-(2**31), 2**31),
-    _F.TYPE_SINT32: (-(2**31), 2**31),
-    _F.TYPE_SFIXED32: (-(2**31), 2**31),
-    _F.TYPE_INT64: (-(2**63), 2**63),
-    _F.TYPE_SINT64: (-(2**63), 2**63),
-    _F.TYPE_SFIXED64: (-(2**63), 2**63),
-    _F.TYPE_UINT32: (0, 2**32),
-    _F.TYPE_FIXED32: (0, 2**32),
-    _F.TYPE_UINT64: (0, 2**64),
-    _F.TYPE_FIXED64: (0, 2**64),
 }
 _FLOAT_MAX = 3.4028234663852886e38
 
@@ -293,14 +282,13 @@ def _scalar(field: FieldDescriptor, value: Any, where: str) -> Any:
         if kind == _F.TYPE_FLOAT and math.isfinite(number) and abs(number) > _FLOAT_MAX:
             raise _mismatch(where, expected, value, "out of range")
         return number
-    if kind in _INT_RANGES:
+    if kind in scalars.INTEGERS:
         if is_bool or not isinstance(value, int | float):
             raise _mismatch(where, expected, value)
         if isinstance(value, float) and not is_integral(value):
             raise _mismatch(where, expected, value, "not a whole number")
-        low, high = _INT_RANGES[kind]
         integer = int(value)
-        if not low <= integer < high:
+        if integer not in scalars.INTEGERS[kind]:
             raise _mismatch(where, expected, value, "out of range")
         return integer
     if kind == _F.TYPE_BOOL:
@@ -325,7 +313,7 @@ def _scalar(field: FieldDescriptor, value: Any, where: str) -> Any:
         if is_bool or not isinstance(value, int):
             raise _mismatch(where, expected, value)
         number = int(value)
-        if not -(2**31) <= number < 2**31:
+        if number not in scalars.ENUM:
             raise _mismatch(where, expected, value, "out of range")
         if enum.is_closed and number not in enum.values_by_number:
             raise _mismatch(where, expected, value, f"{enum.name} has no such value")

@@ -29,6 +29,7 @@ from btexec.server.cel_values import (
     message_to_cel,
     message_type_of,
 )
+from btexec.v1 import scalars
 from celpy import celtypes
 from google.protobuf import (
     any_pb2,
@@ -43,21 +44,7 @@ from google.protobuf.message import Message
 
 _F = FieldDescriptor
 
-_INT_KINDS = {
-    _F.TYPE_INT32: (-(2**31), 2**31),
-    _F.TYPE_SINT32: (-(2**31), 2**31),
-    _F.TYPE_SFIXED32: (-(2**31), 2**31),
-    _F.TYPE_INT64: (-(2**63), 2**63),
-    _F.TYPE_SINT64: (-(2**63), 2**63),
-    _F.TYPE_SFIXED64: (-(2**63), 2**63),
-    _F.TYPE_ENUM: (-(2**31), 2**31),
-}
-_UINT_KINDS = {
-    _F.TYPE_UINT32: 2**32,
-    _F.TYPE_FIXED32: 2**32,
-    _F.TYPE_UINT64: 2**64,
-    _F.TYPE_FIXED64: 2**64,
-}
+_INT_KINDS = {**scalars.SIGNED, _F.TYPE_ENUM: scalars.ENUM}  # CEL int (an enum is one too)
 
 
 class BuildError(ValueError):
@@ -72,7 +59,7 @@ def enum_value(enum: EnumDescriptor, value: Any) -> Any:
             raise BuildError(f"{enum.full_name} has no value named {str(value)!r}")
         return celtypes.IntType(named.number)
     if isinstance(value, int) and not isinstance(value, celtypes.BoolType | bool):
-        if not -(2**31) <= int(value) < 2**31:
+        if int(value) not in scalars.ENUM:
             raise BuildError(f"{enum.full_name}({int(value)}): out of range for an enum")
         return celtypes.IntType(int(value))
     raise BuildError(f"no such overload: {enum.full_name}({cel_type_name(value)})")
@@ -111,14 +98,13 @@ def _scalar(field: FieldDescriptor, value: Any) -> Any:
     if kind in _INT_KINDS:
         if is_bool or isinstance(value, celtypes.UintType) or not isinstance(value, int):
             raise _mismatch(field, "int", value)
-        low, high = _INT_KINDS[kind]
-        if not low <= int(value) < high:
+        if int(value) not in _INT_KINDS[kind]:
             raise BuildError(f"field {_where(field)}: {int(value)} is out of range")
         return int(value)
-    if kind in _UINT_KINDS:
+    if kind in scalars.UNSIGNED:
         if not isinstance(value, celtypes.UintType):
             raise _mismatch(field, "uint", value)
-        if int(value) >= _UINT_KINDS[kind]:
+        if int(value) not in scalars.UNSIGNED[kind]:
             raise BuildError(f"field {_where(field)}: {int(value)} is out of range")
         return int(value)
     if kind in (_F.TYPE_DOUBLE, _F.TYPE_FLOAT):
