@@ -213,3 +213,28 @@ def test_kill_9_of_one_executive_leaves_the_other_cells_operations_untouched(
                 )
         finally:
             other.close()
+
+
+def _ops_refused(*argv: str) -> tuple[int, str]:
+    result = subprocess.run(
+        [BTEXEC, "ops", *argv], cwd=REPO, capture_output=True, text=True, timeout=60
+    )
+    assert result.stdout == "" and "Traceback" not in result.stderr, result
+    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+    return result.returncode, result.stderr
+
+
+def test_fleet_queries_refuse_bad_input_with_one_clear_line(postgres_url: str) -> None:
+    code, message = _ops_refused("--db", "postgresql://fleet:s3cret@127.0.0.1:1/factory")
+    assert code == 3 and "cannot reach the record postgresql://127.0.0.1:1/factory" in message
+    assert "s3cret" not in message
+    code, message = _ops_refused("--db", postgres_url)  # a database no executive has used
+    assert code == 2 and "holds no btexec record (no table btexec.meta)" in message, message
+    code, message = _ops_refused("--db", "var/btexec.db")
+    assert code == 2 and "a fleet's record is a PostgreSQL URL" in message, message
+    code, message = _ops_refused("--cell", "cell-a")
+    assert code == 2 and "--cell names a cell of a fleet's record" in message, message
+    code, message = _ops_refused("--db", postgres_url, "--mine")
+    assert code == 2 and "--mine needs an executive" in message, message
+    code, message = _ops_refused("--db", postgres_url, "--cell", "Not A Cell")
+    assert code == 2 and "a cell name is 1-63 lowercase" in message, message
