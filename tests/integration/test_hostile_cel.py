@@ -224,11 +224,10 @@ def test_hostile_cel_is_refused_or_fails_and_the_loop_keeps_answering(executive:
     assert probe.failures == []
     assert probe.answers > 0
     assert probe.slowest < 0.5
-    # Known gap: about one run in five holds the loop 70-115 ms around the costly-but-allowed
-    # Evaluate (its evaluation alone, measured in-process, holds it 6-12 ms); the cause is
-    # not found yet. Until it is, this test bounds the hold at twice DESIGN's 50 ms (it was
-    # seconds before CEL had a cost model) and prints the figure.
-    assert loop.hold <= 2 * LOOP_LAG_LIMIT, loop
+    # DESIGN's 50 ms. Until CEL errors dropped their frames (cel/errors.py, detach), the
+    # refusals above left ~50,000 objects (their parse trees) in reference cycles, and the one
+    # collection that freed them held the loop 70-280 ms, mostly right after the costly Evaluate.
+    assert loop.hold <= LOOP_LAG_LIMIT, loop
 
 
 def test_max_cel_cost_sets_the_limit_for_create_and_evaluate() -> None:
