@@ -17,7 +17,11 @@ The same rules as the SQLite record:
 
 - Committed before visible: a write returns once its transaction has committed, and the
   executive shows nothing before that (DESIGN §10). A state change's row goes in the same
-  transaction as the batch holding its state event (`commit`).
+  transaction as the batch holding its state event (`commit`). The writes the executive
+  makes all the time (a batch; a batch with its row; a created row) are each one statement
+  in autocommit, so one round trip: each round trip is a GIL hand-off between the writer
+  thread and the busy interpreter, and BEGIN/COMMIT around them cost the control-flow bench
+  ~0.1-0.4x of the in-memory store's time (bench/fleet.py).
 - Acknowledged means durable: every connection runs with synchronous_commit = on (whatever
   the server's default), so COMMIT returns once the commit is flushed to the server's WAL.
 - One executive per cell: an advisory lock (postgres_cells.py); a second executive for the
@@ -31,7 +35,7 @@ The same rules as the SQLite record:
 Operation ids are the table's key across cells (they are uuid4s), so `operations/{id}`
 names one operation in the whole fleet; a row of another cell with the same id is refused.
 
-A run's final tree goes in with its final row, in the same transaction: PostgreSQL needs no
+A run's final tree goes in with its final row, in the same statement: PostgreSQL needs no
 background thread (no WAL checkpoints to run, autovacuum reclaims pruned rows).
 """
 

@@ -1,8 +1,8 @@
 """The writer's connection to the PostgreSQL record, and what happens when it is lost.
 
 Every write of the record runs here, on the store writer's one thread (writer.py), as one
-transaction on one connection: the connection that holds the cell's advisory lock, so no
-write can land without it.
+transaction (or one statement in autocommit, atomic on its own) on one connection: the
+connection that holds the cell's advisory lock, so no write can land without it.
 
 Losing the connection (the server restarted, the network went away) is not an error of the
 operation whose write was under way. The write is retried on a new connection, with backoff
@@ -16,8 +16,8 @@ reason, and so does every later write at once, except one reconnection attempt e
 period: the executive fails each operation with that reason (operations.py:
 `_store_failed`), and once the record is back, new writes go in again.
 
-A transaction whose COMMIT was under way when the connection went may have committed or
-not; the retry finds out: the batch caches are dropped on reconnection and re-read from the
+A write whose commit was under way when the connection went may have committed or not;
+the retry finds out: the batch caches are dropped on reconnection and re-read from the
 record, and a batch the record already holds exactly is taken as written (`retrying`).
 A reconnection takes the cell's lock again first (postgres_cells.relock).
 """
