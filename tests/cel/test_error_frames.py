@@ -1,11 +1,13 @@
-"""A CEL error leaves the engine without the frames it was raised through.
+"""A CEL error (and a refused tree's) leaves the engine without the frames it was raised through.
 
 Those frames hold a refused compile's parse tree (1,600 lark Trees for the expression below;
-13,000 for the nine refusals of test_hostile_cel) and a failed evaluation's scopes and values. Kept by the error, they were freed
-only by the cyclic collector once gRPC's abort put the error in a reference cycle, and that one
-collection held the executive's loop 70-280 ms (test_hostile_cel's loop hold). Here: while the
-caller still holds the error, no parse tree is alive (counted with the collector off, so only
-reference counting frees anything) and no evaluator frame is in the error's traceback.
+13,000 for the nine refusals of test_hostile_cel), a refused tree's half-compiled nodes
+(34,000 objects for 300 nodes) and a failed evaluation's scopes and values. Kept by the error,
+they were freed only by the cyclic collector once gRPC's abort put the error in a reference
+cycle, and that one collection held the executive's loop 70-280 ms (test_hostile_cel's loop
+hold). Here: while the caller still holds the error, none of that is alive (counted with the
+collector off, so only reference counting frees anything) and no evaluator frame is in the
+error's traceback.
 """
 
 from __future__ import annotations
@@ -19,7 +21,13 @@ from typing import Any
 import lark
 import pytest
 from btexec.server.cel import CelCostError, CelError, compile_expression
+from btexec.server.operations import OperationError, OperationManager
+from btexec.server.store.memory import MemoryStore
+from btexec.v1 import behavior_tree_pb2 as bt
 from celpy import celtypes
+
+from tests.integration.trees import Counter, seq, tree
+from tests.server.scripted import ScriptedSkills, resolve
 
 
 def literal(n: int) -> str:
@@ -107,3 +115,31 @@ def test_an_evaluation_error_keeps_none_of_the_evaluators_frames() -> None:
         compile_expression("big[0] / (big[1] - 1) > 0").evaluate(big())
     assert "division by zero" in str(info.value)
     assert evaluator_frames(info.value) == []
+
+
+def test_a_refused_tree_does_not_keep_its_half_compiled_nodes() -> None:
+    """CreateOperation's path: 300 compiled nodes before the one that is refused."""
+    ids = Counter()
+    nodes = [_data(ids, f"[1, 2, 3].map(x, x * 2).size() + {i}") for i in range(300)]
+    request = tree(seq(ids, *nodes, _data(ids, "1 +")))
+    compile_expression("k == [1, 2]")
+
+    async def refused() -> tuple[OperationError, int]:
+        manager = OperationManager(ScriptedSkills(), resolve, MemoryStore())  # type: ignore[arg-type]
+        try:
+            with collector_off():
+                before = len(gc.get_objects())
+                with pytest.raises(OperationError) as info:
+                    manager.compile(request)
+                return info.value, len(gc.get_objects()) - before
+        finally:
+            await manager.close()
+
+    error, grown = asyncio.run(refused())
+    assert "children[300]" in error.message
+    assert grown < 1000, f"{grown} objects alive through the error's frames"
+
+
+def _data(ids: Counter, expression: str) -> bt.Node:
+    write = bt.DataNode.CreateOrUpdate(blackboard_key="a", cel_expression=expression)
+    return bt.Node(id=ids(), data=bt.DataNode(create_or_update=write))

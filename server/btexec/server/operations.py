@@ -196,11 +196,13 @@ class OperationManager:
 
     def compile(self, tree: bt.BehaviorTree) -> CompiledTree:
         """Validate and compile a tree; touches no shared state, so it may run in a thread."""
+        from btexec.server.cel.errors import detach
         from btexec.server.compiler import TreeError
 
         try:
             compiled = compile_tree(tree, self.skills, self.resolve, self.limits, self.trees)
         except TreeError as error:
+            detach(error)  # its frames hold the half-compiled tree (34,000 objects for 300 nodes)
             raise OperationError(ErrorKind.INVALID, str(error)) from None
         problem = check_tree(compiled)  # breakpoint and execution_settings decorators
         if problem:
