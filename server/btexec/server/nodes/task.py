@@ -23,8 +23,8 @@ from btexec.server.cel import CelError, Expression
 from btexec.server.extended_status import skill_status
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RuntimeNode
-from btexec.server.skill_failures import SkillErrorCall
 from btexec.server.skill_errors import SkillCallError
+from btexec.server.skill_failures import SkillErrorCall
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import skill_pb2
 from google.protobuf.message import Message
