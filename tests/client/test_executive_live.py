@@ -64,10 +64,10 @@ def test_run_async_then_wait_prints_one_line_per_change(
     sequences = [event.sequence for event in operation.events]
     assert sequences == list(range(1, len(sequences) + 1))
     assert len(lines) == len(operation.events)
-    assert lines[0].endswith(f"operation {operation.name}: RUNNING")
-    assert lines[-1].endswith(f"operation {operation.name}: SUCCEEDED")
-    assert any(line.endswith("sequence (node 1): RUNNING -> SUCCEEDED") for line in lines)
-    assert any(line.endswith("echo (node 3): RUNNING -> SUCCEEDED") for line in lines)
+    assert lines[0].endswith("operation RUNNING")
+    assert lines[-1].endswith("operation SUCCEEDED")
+    assert any(line.endswith("node #1 (sequence) RUNNING -> SUCCEEDED") for line in lines)
+    assert any(line.endswith("node #3 'echo' RUNNING -> SUCCEEDED") for line in lines)
 
 
 def test_run_async_can_print_progress_in_the_background(
@@ -77,7 +77,7 @@ def test_run_async_can_print_progress_in_the_background(
     assert operation.progress_thread is not None
     operation.progress_thread.join(30)
     lines = capsys.readouterr().out.splitlines()
-    assert lines[-1].endswith(f"operation {operation.name}: SUCCEEDED")
+    assert lines[-1].endswith("operation SUCCEEDED")
     assert len(lines) == len(operation.events) >= 5
     assert operation.wait(timeout=30).state is OperationState.SUCCEEDED
     assert capsys.readouterr().out == ""  # the events were printed once
@@ -116,7 +116,7 @@ def test_debug_suspends_run_and_resume_continues(
     operation = executive.run([BT.Debug(name="pause"), after], timeout=30, show_progress=True)
     assert operation.state is OperationState.SUSPENDED
     lines = capsys.readouterr().out.splitlines()
-    assert lines[-1].endswith(f"operation {operation.name}: SUSPENDED")
+    assert lines[-1].endswith("operation SUSPENDED")
     assert len(lines) == len(operation.events)
     assert not executive.is_available(after.result)
     executive.resume()

@@ -16,7 +16,7 @@ from btexec.client import (
 from btexec.client.connection import Connection
 from btexec.client.descriptors import ProtoRegistry
 from btexec.client.operation import Operation
-from btexec.client.progress import format_event
+from btexec.client.progress import event_line
 from btexec.client.values import python_value
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2
@@ -120,20 +120,24 @@ def test_progress_lines() -> None:
         old_state=bt_pb2.NODE_STATE_RUNNING,
         new_state=bt_pb2.NODE_STATE_SUCCEEDED,
     )
-    assert format_event(event, "root") == "[   7] echo (node 3): RUNNING -> SUCCEEDED"
+    # The CLI's format (btexec events/run/debug): sequence, time (none here), node, move, why.
+    assert event_line(event, "root") == "    7 --:--:--.--- node #3 'echo' RUNNING -> SUCCEEDED"
     event.tree_id = "sub"
-    assert format_event(event, "root") == "[   7] echo (tree sub node 3): RUNNING -> SUCCEEDED"
+    assert event_line(event, "root").endswith("node sub#3 'echo' RUNNING -> SUCCEEDED")
     event.node_name = ""
     event.new_state = bt_pb2.NODE_STATE_FAILED
     event.failure_reason = bt_pb2.FAILURE_REASON_SKILL_ERROR
     event.failure_message = "code 3: no"
-    assert format_event(event, "sub", "task") == (
-        "[   7] task (node 3): RUNNING -> FAILED [SKILL_ERROR: code 3: no]"
+    assert event_line(event, "sub", kind="task").endswith(
+        "node #3 (task) RUNNING -> FAILED (SKILL_ERROR: code 3: no)"
     )
+    event.new_state, event.failure_reason = bt_pb2.NODE_STATE_WAITING, 0
+    event.failure_message = "waiting for arm 'panda'"
+    assert event_line(event, "sub").endswith("RUNNING -> WAITING (waiting for arm 'panda')")
     operation_event = executive_pb2.NodeStateEvent(
         sequence=9, operation="operations/x", operation_state=executive_pb2.OPERATION_STATE_FAILED
     )
-    assert format_event(operation_event) == "[   9] operation operations/x: FAILED"
+    assert event_line(operation_event) == "    9 --:--:--.--- operation FAILED"
 
 
 def test_values_from_evaluate() -> None:

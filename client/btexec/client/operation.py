@@ -26,7 +26,7 @@ from btexec.client.errors import (
     rejected,
 )
 from btexec.client.ids import same_tree_children
-from btexec.client.progress import format_event
+from btexec.client.progress import event_line
 from btexec.client.replay import Replay, replay
 from btexec.client.states import TERMINAL, FailureReason, OperationState, name_of
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
@@ -356,7 +356,7 @@ class Operation(OperationDebugging):
             self.events.append(event)
         if show_progress:
             kind = kinds.get((event.tree_id, event.node_id), "")
-            print(format_event(event, root_tree_id, kind), flush=True)
+            print(event_line(event, root_tree_id, kind=kind), flush=True)
 
     def _sleep(self, seconds: float, deadline: float | None) -> None:
         if deadline is not None:

@@ -9,7 +9,6 @@ import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 
-from btexec.client.replay import write_text
 from btexec.server.commands._common import (
     failure_reason_name,
     node_state_name,
@@ -19,7 +18,6 @@ from btexec.server.commands._model import NodeKey, NodeView, build, walk
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2
 from btexec.v1.enums import NODE_ENDS, OPERATION_ENDS
-from google.protobuf import descriptor_pool
 from rich.console import Group, RenderableType
 from rich.text import Text
 from rich.tree import Tree
@@ -67,45 +65,6 @@ MARKS: dict[int, str] = {
     S.NODE_STATE_EVALUATING_CONDITION: "?",
     S.NODE_STATE_WAITING: "⧗",
 }
-
-
-def event_time(event: executive_pb2.NodeStateEvent) -> str:
-    """The event's time of day, local, to the millisecond."""
-    if not event.HasField("time"):
-        return "--:--:--.---"
-    moment = event.time.ToDatetime(tzinfo=UTC).astimezone()
-    return moment.strftime("%H:%M:%S.") + f"{moment.microsecond // 1000:03d}"
-
-
-def event_line(
-    event: executive_pb2.NodeStateEvent,
-    root_tree: str = "",
-    pool: descriptor_pool.DescriptorPool | None = None,
-) -> str:
-    """One event as one plain line: sequence, time, node, transition, failure; or a
-    blackboard write, its value as JSON (its type from `pool`, the skills' messages)."""
-    head = f"{event.sequence:>5} {event_time(event)}"
-    if event.HasField("blackboard"):  # a write, its value cut short
-        by = ""
-        if event.node_id:
-            name = f" {event.node_name!r}" if event.node_name else ""
-            by = f" (by{name} #{event.node_id})"
-        return f"{head} blackboard {write_text(event.blackboard, pool=pool)}{by}"
-    if event.operation_state:
-        return f"{head} operation {operation_state_name(event.operation_state)}"
-    where = f"#{event.node_id}"
-    if event.tree_id and event.tree_id != root_tree:
-        where = f"{event.tree_id}#{event.node_id}"
-    name = f" {event.node_name!r}" if event.node_name else ""
-    line = (
-        f"{head} node {where}{name} "
-        f"{node_state_name(event.old_state)} -> {node_state_name(event.new_state)}"
-    )
-    if event.new_state == S.NODE_STATE_WAITING:  # what it waits for, and who holds it
-        line += f" ({event.failure_message})"
-    elif event.failure_reason or event.failure_message:
-        line += f" ({failure_reason_name(event.failure_reason)}: {event.failure_message})"
-    return line
 
 
 @dataclass

@@ -12,6 +12,7 @@ import base64
 import json
 
 import grpc
+from btexec.client.progress import event_line
 from btexec.server.commands._common import (
     EXIT_INTERRUPTED,
     EXIT_OK,
@@ -22,7 +23,6 @@ from btexec.server.commands._common import (
     metadata,
     operation_name,
 )
-from btexec.server.commands._view import event_line
 from btexec.v1 import executive_pb2 as ex
 from google.protobuf import descriptor_pool, json_format
 

@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable
 
 import grpc
+from btexec.client.progress import event_line
 from btexec.server.commands._common import (
     CALL_TIMEOUT,
     EXIT_FAILED,
@@ -35,7 +36,7 @@ from btexec.server.commands._common import (
     rpc_message,
 )
 from btexec.server.commands._model import build, walk
-from btexec.server.commands._view import LiveTree, event_line, format_duration
+from btexec.server.commands._view import LiveTree, format_duration
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from google.longrunning import operations_pb2
