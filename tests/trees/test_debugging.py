@@ -5,6 +5,7 @@ processes)."""
 from __future__ import annotations
 
 import grpc
+from btexec.client import BT
 from btexec.client.solution import Solution
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import blackboard_pb2, blackboard_pb2_grpc, executive_pb2, executive_pb2_grpc
@@ -62,3 +63,24 @@ def test_a_breakpoint_inside_a_call_suspends_there_and_resume_finishes_it(
         stub.ResumeOperation(executive_pb2.ResumeOperationRequest(name=created.name), timeout=30)
     done = solution.executive.get_operation(created.name).wait(60)
     assert done.get_value("hello.seen") == "ada" and done.get_value("hello.number") == 7.0
+
+
+def test_a_restart_from_a_node_inside_a_call_keeps_the_calls_scope(solution: Solution) -> None:
+    """Restarting from `note` (inside the call) skips `say` as done: `note` reads the `said`
+    that `say` wrote in the call's scope in the execution before."""
+    greet = register_greet(solution)
+    call = greet(name="ada", times=3, return_value_key="hello")
+    tree = BT.BehaviorTree("restarted", BT.Task(call, name="greet ada"), tree_id="restarted")
+    first = solution.executive.run(tree, timeout=60)
+    assert first.get_value("hello.seen") == "ada"
+    note = next(
+        child.id
+        for child in solution.executive.get_tree("greet").tree.root.sequence.children
+        if child.name == "note"
+    )
+    again = solution.executive.run(first, start_node=("restarted-1-greet", note), timeout=60)
+    assert again.get_value("hello.seen") == "ada" and again.get_value("hello.number") == 3.0
+    events = again.history()
+    last = max(e.execution for e in events)
+    said = [e for e in events if e.execution == last and e.node_name == "say"]
+    assert said and said[-1].failure_message == "counted as done: before the restart node"

@@ -1,14 +1,14 @@
 """TreeCall: a Task whose skill_id names a registered tree (docs/trees.md).
 
 It takes parameters like a skill call (the static message plus assignments, evaluated when
-it starts, with the Task's own code and wording: tasks.build_parameters), then runs its own
+it starts, with the Task's own code and wording: task.build_parameters), then runs its own
 copy of the tree (compiled into the operation at CreateOperation: TaskNode.called_tree) in a
-blackboard scope of its own (tree_scope.py), emptied at every start: the parameters are at
-`params` there. When the tree's root succeeds, the signature's return_value_expression is
-evaluated in that scope and converted to the Result message like an assignment; the result
-goes to return_value_name in the caller's scope. The tree's failure is the Task's, its
-status (ExtendedStatus) carried up unchanged, so a recovery around the call matches what
-failed inside.
+blackboard scope of its own (tree_scope.py), emptied at every start (but for a restart from a
+node inside it, debugging.py): the parameters are at `params` there. When the tree's root
+succeeds, the signature's return_value_expression is evaluated in that scope and converted to
+the Result message like an assignment; the result goes to return_value_name in the caller's
+scope. The tree's failure is the Task's, its status (ExtendedStatus) carried up unchanged, so
+a recovery around the call matches what failed inside.
 """
 
 from __future__ import annotations
@@ -74,7 +74,11 @@ class TreeCall(RuntimeNode):
         if isinstance(parameters, Failure):
             return parameters
         inner = scoped_context(ctx, self.scope)
-        inner.blackboard.clear()  # a rerun, or the next iteration of a Loop: start empty
+        restarting = ctx.debugger is not None and bool(ctx.debugger.pending)
+        if not restarting:  # a rerun, or a Loop's next iteration: start empty
+            inner.blackboard.clear()
+        # (A restart from a node inside the call keeps the scope: the nodes before that one
+        # are skipped as done, and what they wrote is what the rest reads.)
         inner.blackboard.set_message(PARAMS_KEY, parameters, node=self)
         failure = await self.root.run(inner)
         if failure is not None:
