@@ -3,8 +3,9 @@
 1. The record's overhead: the control-flow bench's tree (bench/control_flow.py, --size
    nodes of Sequence, Branch, Loop and Data) runs in this process through the real
    OperationManager, every event committed before it counts as done, on the in-memory
-   store and on the PostgreSQL record (a real server), runs interleaved; the ratio of the
-   medians is `bench fleet_pg_overhead: ratio X (target 1.5)`.
+   store and on the PostgreSQL record (a real server), runs interleaved; the median of
+   each pair's ratio (PostgreSQL run / the in-memory run before it) is
+   `bench fleet_pg_overhead: ratio X (target 1.5)`.
 2. Scale: for M = 1, 2, 4, 8, M real executives (`btexec serve --db postgresql://… --cell
    cell-i`, one skill server for all) on one PostgreSQL server, each driven by its own
    client thread for --seconds: the control-flow tree (--cell-size nodes) and the load
@@ -89,6 +90,11 @@ async def overhead(url: str, size: int, repeats: int) -> dict[str, float]:
     for manager in managers.values():
         await manager.close()
     figures = {kind: statistics.median(values) for kind, values in times.items()}
+    # Each PostgreSQL run against the in-memory run right before it: the machine's load
+    # changes from second to second (other work on two shared cores), alike for a pair.
+    figures["ratio"] = statistics.median(
+        pg / memory for pg, memory in zip(times["postgres"], times["memory"], strict=True)
+    )
     figures["nodes"] = nodes
     figures["events"] = events
     return figures
@@ -258,7 +264,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=8.0)
     parser.add_argument("--executives", type=int, nargs="+", default=[1, 2, 4, 8])
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=11)
     parser.add_argument("--size", type=int, default=10_000, help="overhead tree's nodes")
     parser.add_argument("--cell-size", type=int, default=1000, help="each cell's control tree")
     parser.add_argument("--tasks", type=int, default=20, help="the load tree's noop Tasks")
@@ -276,7 +282,7 @@ def main() -> int:
         server.start()
         figures = asyncio.run(overhead(server.create_database(), args.size, args.repeats))
         gc.collect()
-        ratio = figures["postgres"] / figures["memory"]
+        ratio = figures["ratio"]
         print(
             f"control-flow tree, {figures['nodes']:.0f} nodes, {figures['events']:.0f} events, "
             f"median of {args.repeats}: memory {figures['memory'] * 1e3:.1f} ms, "

@@ -97,6 +97,10 @@ COLUMNS = (
     "creator",
 )
 OPERATION_COLUMNS = "id, tree, " + ", ".join(COLUMNS)
+PLACES = ["%b" if column == "failure" else "%s" for column in COLUMNS]
+"""Placeholders of COLUMNS: bytes go in binary (%b), not hex-encoded text (twice the size,
+encoded here and decoded by the server)."""
+SETTERS = ", ".join(f"{column} = {place}" for column, place in zip(COLUMNS, PLACES, strict=True))
 
 
 def is_postgres_url(db: str) -> bool:
@@ -346,7 +350,7 @@ class PostgresStore:
                 with conn.cursor() as cursor:
                     cursor.executemany(
                         "INSERT INTO btexec.blackboards (operation_id, key, execution, "
-                        "type_url, value, cell) VALUES (%s, %s, %s, %s, %s, %s)",
+                        "type_url, value, cell) VALUES (%s, %s, %s, %s, %b, %s)",
                         rows,
                     )
 
@@ -470,7 +474,7 @@ class PostgresStore:
                 )
                 conn.execute(
                     "INSERT INTO btexec.event_batches (operation_id, first_sequence, "
-                    "last_sequence, count, format, data, cell) VALUES (%s, %s, %s, 1, %s, %s, %s)",
+                    "last_sequence, count, format, data, cell) VALUES (%s, %s, %s, 1, %s, %b, %s)",
                     [
                         ident,
                         event.sequence,
@@ -483,7 +487,7 @@ class PostgresStore:
             columns = _failure_columns(end_failure)
             conn.execute(
                 "UPDATE btexec.operations SET state = %s, end_time = %s, last_sequence = %s, "
-                "failure_reason = %s, failure_message = %s, failure = %s WHERE id = %s",
+                "failure_reason = %s, failure_message = %s, failure = %b WHERE id = %s",
                 [
                     event.operation_state,
                     event.time_ns / 1e9,
@@ -742,7 +746,7 @@ class PostgresStore:
         self._write(
             f"registered tree {record.tree_id}",
             lambda conn: conn.execute(
-                "INSERT INTO btexec.trees (cell, id, tree, register_time) VALUES (%s, %s, %s, %s) "
+                "INSERT INTO btexec.trees (cell, id, tree, register_time) VALUES (%s, %s, %b, %s) "
                 "ON CONFLICT (cell, id) DO UPDATE SET tree = EXCLUDED.tree, "
                 "register_time = EXCLUDED.register_time",
                 [self.cell, record.tree_id, data, record.register_time],
@@ -794,7 +798,7 @@ def _batch_insert(batches: list[tuple[Any, ...]]) -> tuple[str, list[Any]]:
     """One INSERT of every batch row ('' when there is none): all or nothing on its own."""
     if not batches:
         return "", []
-    values = ", ".join(["(%s, %s, %s, %s, %s, %s, %s)"] * len(batches))
+    values = ", ".join(["(%s, %s, %s, %s, %s, %b, %s)"] * len(batches))
     return (
         "INSERT INTO btexec.event_batches (operation_id, first_sequence, last_sequence, "
         f"count, format, data, cell) VALUES {values}",
@@ -869,15 +873,14 @@ class _RowWrite:
         if with_tree:
             row_sql = (
                 f"INSERT INTO btexec.operations (id, cell, tree, {', '.join(COLUMNS)}) VALUES "
-                f"(%s, %s, %s, {', '.join(['%s'] * len(COLUMNS))}) ON CONFLICT (id) DO UPDATE "
+                f"(%s, %s, %b, {', '.join(PLACES)}) ON CONFLICT (id) DO UPDATE "
                 f"SET tree = EXCLUDED.tree, {', '.join(f'{c} = EXCLUDED.{c}' for c in COLUMNS)} "
                 "WHERE btexec.operations.cell = EXCLUDED.cell RETURNING 1"
             )
             parameters += [record.operation_id, cell, record.tree.SerializeToString(), *values]
         else:
             row_sql = (
-                f"UPDATE btexec.operations SET {', '.join(f'{c} = %s' for c in COLUMNS)} "
-                "WHERE id = %s AND cell = %s RETURNING 1"
+                f"UPDATE btexec.operations SET {SETTERS} WHERE id = %s AND cell = %s RETURNING 1"
             )
             parameters += [*values, record.operation_id, cell]
         sql = f"{prefix}written AS ({row_sql}) SELECT 1 / (SELECT count(*) FROM written)::int"
