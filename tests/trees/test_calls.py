@@ -83,3 +83,40 @@ def test_one_tree_called_three_times_in_one_operation_each_with_its_own_scope_an
     assert params == {"ada", "bob", "cy"}
     # Nothing of the calls' scopes leaked into the caller's.
     assert not {"said", "seen", "params"} & names
+
+
+def test_a_failure_inside_a_call_carries_its_status_out_for_a_selective_recovery(
+    solution: Solution,
+) -> None:
+    """The inner skill's SkillError (component = skill id, its code) is what a status_match
+    around the call matches: the recovery for code 42 runs, not the catch-all."""
+    from btexec.client.trees import PARAMS
+
+    broken = solution.register_tree(
+        BT.BehaviorTree(
+            "broken",
+            BT.Task(solution.skills.fail(message=PARAMS.why, code=42), name="inner fail"),
+            tree_id="broken",
+        ),
+        parameters={"why": "string"},
+    )
+    call = BT.Task(broken(why=BT.CelExpression("'jammed'")), name="call broken")
+    call.on_failure.emit_extended_status_to("call_error")
+    recovery = BT.Fallback(
+        tries=[
+            BT.Fallback.Try(
+                BT.ExtendedStatusMatch("call_error", component="fail", code=42),
+                BT.Data(blackboard_key="recovered", cel_expression="call_error.user_message"),
+            ),
+            BT.Fallback.Try(None, BT.Fail("no recovery", name="give up")),
+        ],
+        name="recovery",
+    )
+    operation = solution.executive.run(
+        BT.Fallback(tries=[BT.Fallback.Try(None, call), BT.Fallback.Try(None, recovery)]),
+        timeout=60,
+    )
+    assert "jammed" in operation.get_value("recovered")
+    status: Any = operation.blackboard.get_message("call_error")
+    assert (status.component, status.code) == ("fail", 42)
+    assert "inner fail" in status.debug_message  # the node where it began, inside the call
