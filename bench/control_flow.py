@@ -110,6 +110,13 @@ def py_trees_run_seconds(
     return elapsed
 
 
+def repeats_for(size: int, repeats: int) -> int:
+    """Runs per size: a 100-node run takes ~1 ms, and a median of 7 such short runs on a busy
+    machine was mostly noise (4x apart between back-to-back runs), so small trees get
+    proportionally more runs (70 at 100 nodes), large ones `repeats`."""
+    return max(repeats, repeats * 1000 // size)
+
+
 async def measure(size: int, repeats: int, store: Store) -> tuple[float, float, int, int]:
     """(btexec µs/node, py_trees µs/node, nodes, events per run), runs interleaved so that
     noise on the machine hits both alike."""
@@ -118,9 +125,10 @@ async def measure(size: int, repeats: int, store: Store) -> tuple[float, float, 
     theirs_tree, theirs_root = py_trees_tree(nodes)
     ours, theirs = [], []
     events = 0
-    await btexec_run_seconds(manager, tree)  # warm up both
-    py_trees_run_seconds(theirs_tree, theirs_root)
-    for _ in range(repeats):
+    for _ in range(3):  # warm up both
+        await btexec_run_seconds(manager, tree)
+        py_trees_run_seconds(theirs_tree, theirs_root)
+    for _ in range(repeats_for(size, repeats)):
         elapsed, events = await btexec_run_seconds(manager, tree)
         ours.append(elapsed)
         theirs.append(py_trees_run_seconds(theirs_tree, theirs_root))
@@ -145,7 +153,10 @@ async def main() -> None:
     results.add_argument(parser)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as folder:
-        print(f"store: {args.store}; median of {args.repeats} runs each")
+        print(
+            f"store: {args.store}; median of {args.repeats} runs each "
+            f"({repeats_for(args.sizes[0], args.repeats)} at {args.sizes[0]} nodes)"
+        )
         print(
             f"{'nodes':>7} {'events':>7} {'btexec us/node':>15} {'py_trees us/node':>17} "
             f"{'ratio':>6}"

@@ -3,7 +3,7 @@
 Three panels: the latency distribution under load (bench/load.py, one curve per load), the
 control-flow cost per node from 100 to 10,000 nodes next to py_trees (bench/control_flow.py),
 and the per-Task overhead next to the raw round trip it is measured against
-(bench/task_overhead.py, bench/skill_server.py, bench/parallel_skills.py).
+(bench/task_overhead.py, bench/skill_server.py, bench/parallel_skills.py), all in ms.
 
     .venv/bin/python bench/plot.py [bench/results.json] [--out docs/performance.svg]
 """
@@ -34,6 +34,7 @@ def latency_panel(axis: Any, fanout: dict[str, Any] | None) -> None:
         label = f"{load['slots']} ops x {load['watchers']} watchers: p99 {load['p99_ms']:.0f} ms"
         axis.plot(values, fractions, label=label)
     axis.axvline(100, color="grey", linestyle="--", linewidth=0.8)
+    axis.text(100, 2, " 100 ms: the 30 x 10 target", fontsize=7, color="grey")
     axis.set_xscale("log")
     axis.set_xlabel("event time to receipt (ms, log)")
     axis.set_ylabel("events received within (%)")
@@ -70,7 +71,8 @@ def task_panel(axis: Any, figures: dict[str, Any]) -> None:
         bars.append(("sleep(0.05)\nbeyond 50 ms", server["sleep_ms"] - 50.0))
     parallel = figures.get("parallel_skills")
     if parallel:
-        bars.append(("100 x sleep(0.1)\nParallel beyond 100 ms", parallel["wall_ms"] - 100.0))
+        per_task = (parallel["wall_ms"] - 100.0) / 100
+        bars.append(("Parallel of 100 sleep(0.1):\nbeyond 100 ms, per Task", per_task))
     if not bars:
         axis.text(0.5, 0.5, "not measured", ha="center", transform=axis.transAxes)
         return

@@ -6,12 +6,18 @@ the sleep call takes beyond its 50 ms is the server's cost of running a skill th
 waits (its task, its timer, its context); divided by the bare noop round trip it is the
 ratio (1.0: a waiting skill costs no more than an empty one).
 
+For scale it measures the same against a bare grpc.aio server in its own process (no SDK:
+the handler awaits asyncio.sleep itself; `--serve-bare` is that server): what the bare one
+takes beyond the sleep is gRPC's and the machine's (the wake-ups of the client's, the
+server's loop and gRPC's poller threads after 50 ms idle), not the SDK's.
+
     .venv/bin/python bench/skill_server.py [--calls 100]
 """
 
 from __future__ import annotations
 
 import argparse
+import asyncio
 import statistics
 import sys
 import time
@@ -49,25 +55,64 @@ def request(skill_id: str, params: object) -> skill_pb2.ExecuteSkillRequest:
     return skill_pb2.ExecuteSkillRequest(skill_id=skill_id, parameters=packed)
 
 
+class BareServicer(skill_pb2_grpc.SkillServiceServicer):
+    """noop and sleep with nothing around them: the floor any skill server stands on."""
+
+    async def ExecuteSkill(
+        self, request: skill_pb2.ExecuteSkillRequest, context: object
+    ) -> skill_pb2.ExecuteSkillResponse:
+        if request.skill_id == "sleep":
+            params = basic_pb2.SleepParams()
+            request.parameters.Unpack(params)
+            await asyncio.sleep(params.seconds)
+        return skill_pb2.ExecuteSkillResponse()
+
+
+async def serve_bare() -> None:
+    server = grpc.aio.server()
+    skill_pb2_grpc.add_SkillServiceServicer_to_server(BareServicer(), server)
+    port = server.add_insecure_port("127.0.0.1:0")
+    await server.start()
+    print(f"bare grpc.aio server listening on 127.0.0.1:{port}", flush=True)
+    await server.wait_for_termination()
+
+
+def measure(argv: list[str], calls: int) -> tuple[float, float]:
+    """(noop, sleep) median round trips in ms, interleaved so noise hits both alike."""
+    noop = request("noop", empty_pb2.Empty())
+    sleep = request("sleep", basic_pb2.SleepParams(seconds=SLEEP))
+    with started(argv) as server, grpc.insecure_channel(server.address) as channel:
+        stub = skill_pb2_grpc.SkillServiceStub(channel)
+        noops, sleeps = [], []
+        for _ in range(3):
+            noops.append(median_ms(stub, noop, calls))
+            sleeps.append(median_ms(stub, sleep, calls // 4 or 1))
+    return statistics.median(noops), statistics.median(sleeps)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--calls", type=int, default=100)
+    parser.add_argument("--serve-bare", action="store_true", help=argparse.SUPPRESS)
     results.add_argument(parser)
     args = parser.parse_args()
-    noop = request("noop", empty_pb2.Empty())
-    sleep = request("sleep", basic_pb2.SleepParams(seconds=SLEEP))
-    with started(skill_server_argv()) as server, grpc.insecure_channel(server.address) as channel:
-        stub = skill_pb2_grpc.SkillServiceStub(channel)
-        noops, sleeps = [], []
-        for _ in range(3):  # interleaved, so the machine's noise hits both alike
-            noops.append(median_ms(stub, noop, args.calls))
-            sleeps.append(median_ms(stub, sleep, args.calls // 4 or 1))
-    noop_ms, sleep_ms = statistics.median(noops), statistics.median(sleeps)
+    if args.serve_bare:
+        asyncio.run(serve_bare())
+        return
+    noop_ms, sleep_ms = measure(skill_server_argv(), args.calls)
+    bare_noop, bare_sleep = measure([sys.executable, __file__, "--serve-bare"], args.calls)
     overhead = sleep_ms - SLEEP * 1e3
     ratio = overhead / noop_ms
+    bare_overhead = bare_sleep - SLEEP * 1e3
     print(f"raw noop round trip: {noop_ms:.3f} ms (median)")
     print(f"raw sleep({SLEEP:g}) round trip: {sleep_ms:.3f} ms: {overhead:.3f} ms beyond the sleep")
-    results.write(args, "skill_server", {"noop_ms": noop_ms, "sleep_ms": sleep_ms, "ratio": ratio})
+    print(
+        f"bare grpc.aio server (no SDK): noop {bare_noop:.3f} ms, sleep({SLEEP:g}) "
+        f"{bare_overhead:.3f} ms beyond the sleep: ratio {bare_overhead / bare_noop:.2f}"
+    )
+    figures = {"noop_ms": noop_ms, "sleep_ms": sleep_ms, "ratio": ratio}
+    figures |= {"bare_noop_ms": bare_noop, "bare_sleep_ms": bare_sleep}
+    results.write(args, "skill_server", figures)
     print(f"bench skill_server: ratio {ratio:.2f} (target {TARGET})")
 
 
