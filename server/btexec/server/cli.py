@@ -12,7 +12,7 @@ import pkgutil
 import signal
 import sys
 from collections.abc import Callable, Sequence
-from typing import NoReturn
+from typing import NoReturn, cast
 
 from btexec.server import cel
 from btexec.server.app import Config, Executive, StartupError
@@ -64,7 +64,7 @@ def _cel_cost(text: str) -> int:
     return value
 
 
-def _serve_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     serve = sub.add_parser(
         "serve",
         help="start the executive",
@@ -326,6 +326,9 @@ async def serve(config: Config) -> int:
         await executive.stop(0)
         return 2
     loop.add_signal_handler(signal.SIGHUP, executive.reload_tokens)
+    # lark builds the CEL parser on its first compile (~130 ms of CPU): build it here, before
+    # the first request, not on the loop while serving one.
+    cel.compile_expression("k == 1")
     # What start-up loaded (modules, descriptors, the CEL grammar) never becomes garbage; left
     # to the collector, each full collection walks it all while holding the loop (~50 ms here).
     gc.freeze()
@@ -345,14 +348,20 @@ class _Parser(argparse.ArgumentParser):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="btexec", description="btexec: a behavior-tree executive for robot cells")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    # The subcommands' parsers are _Parsers too; the commands only need ArgumentParser's API.
+    sub = cast(
+        "argparse._SubParsersAction[argparse.ArgumentParser]",
+        parser.add_subparsers(dest="command", metavar="COMMAND", required=True),
+    )
     _serve_parser(sub)
     for register in _command_modules():
         register(sub)
     return parser
 
 
-def _command_modules() -> list[Callable[[argparse._SubParsersAction], None]]:  # type: ignore[type-arg]
+def _command_modules() -> list[
+    Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]
+]:
     """Every other subcommand lives in btexec.server.commands.<name>, with register(sub)."""
     try:
         import btexec.server.commands as commands
