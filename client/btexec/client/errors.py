@@ -91,8 +91,8 @@ _BY_CODE: dict[grpc.StatusCode, type[RequestRejected]] = {
 
 def rejected(rpc: str, error: grpc.RpcError) -> BtexecError:
     """The client error for a failed call (DEADLINE_EXCEEDED becomes Timeout)."""
-    code = error.code()  # type: ignore[attr-defined]
-    details = error.details() or ""  # type: ignore[attr-defined]
+    code = error.code()
+    details = error.details() or ""
     if code == grpc.StatusCode.DEADLINE_EXCEEDED:
         return Timeout(f"{rpc}: no answer in time: {details}".rstrip(": "))
     return _BY_CODE.get(code, RequestRejected)(rpc, code, details)

@@ -325,7 +325,7 @@ class Operation(OperationDebugging):
                         return True
                 return False
             except grpc.RpcError as error:
-                code = error.code()  # type: ignore[attr-defined]
+                code = error.code()
                 if code == grpc.StatusCode.DEADLINE_EXCEEDED:
                     raise self._timeout() from None
                 if code != grpc.StatusCode.UNAVAILABLE:
@@ -337,7 +337,7 @@ class Operation(OperationDebugging):
                         "WatchOperation",
                         code,
                         f"the executive stayed unreachable for {RECONNECT_WINDOW:.0f} s while "
-                        f"following {self.name}: {error.details()}",  # type: ignore[attr-defined]
+                        f"following {self.name}: {error.details()}",
                     ) from None
                 self._sleep(delay, deadline)
                 delay = min(delay * 2, 1.0)

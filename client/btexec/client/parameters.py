@@ -26,6 +26,7 @@ from btexec.client.blackboard_value import (
     shape_of_field,
 )
 from btexec.v1 import scalars
+from google.protobuf import duration_pb2, struct_pb2, timestamp_pb2
 from google.protobuf.descriptor import EnumDescriptor, FieldDescriptor, OneofDescriptor
 from google.protobuf.message import Message
 
@@ -220,23 +221,25 @@ class _Filler:
         try:
             if name in WRAPPERS and not isinstance(value, Mapping):
                 field = descriptor.fields_by_name["value"]
+                # one of nine wrapper classes, whose value field's type scalar() checked
                 target.value = self.scalar(field, value, path)  # type: ignore[attr-defined]
                 return
             if name == "google.protobuf.Duration" and _is_seconds(value):
                 seconds = value.total_seconds() if isinstance(value, timedelta) else value
-                target.FromNanoseconds(round(float(seconds) * 1e9))  # type: ignore[attr-defined, arg-type]
+                nanoseconds = round(float(cast(float, seconds)) * 1e9)
+                cast(duration_pb2.Duration, target).FromNanoseconds(nanoseconds)
                 return
             if name == "google.protobuf.Timestamp" and isinstance(value, datetime):
-                target.FromDatetime(value)  # type: ignore[attr-defined]
+                cast(timestamp_pb2.Timestamp, target).FromDatetime(value)
                 return
             if name == "google.protobuf.Struct" and isinstance(value, Mapping):
-                target.update(value)  # type: ignore[attr-defined]
+                cast(struct_pb2.Struct, target).update(value)
                 return
             if name == "google.protobuf.ListValue" and isinstance(value, list | tuple):
-                target.extend(value)  # type: ignore[attr-defined]
+                cast(struct_pb2.ListValue, target).extend(value)
                 return
             if name == "google.protobuf.Value":
-                _set_value(target, value)
+                _set_value(cast(struct_pb2.Value, target), value)
                 return
         except (TypeError, ValueError) as error:
             raise TypeError(f"{self.skill}: parameter {path!r} ({name}): {error}") from None
@@ -309,20 +312,21 @@ def _is_seconds(value: object) -> bool:
     )
 
 
-def _set_value(target: Message, value: object) -> None:
-    """A google.protobuf.Value from plain Python data (JSON-like)."""
+def _set_value(target: struct_pb2.Value, value: object) -> None:
+    """A google.protobuf.Value from plain Python data (JSON-like). The caller's message may
+    come from another pool than struct_pb2's (a skill's types): same fields, same methods."""
     if value is None:
-        target.null_value = 0  # type: ignore[attr-defined]
+        target.null_value = struct_pb2.NULL_VALUE
     elif isinstance(value, bool):
-        target.bool_value = value  # type: ignore[attr-defined]
+        target.bool_value = value
     elif isinstance(value, int | float):
-        target.number_value = float(value)  # type: ignore[attr-defined]
+        target.number_value = float(value)
     elif isinstance(value, str):
-        target.string_value = value  # type: ignore[attr-defined]
+        target.string_value = value
     elif isinstance(value, Mapping):
-        target.struct_value.update(value)  # type: ignore[attr-defined]
+        target.struct_value.update(value)
     elif isinstance(value, list | tuple):
-        target.list_value.extend(value)  # type: ignore[attr-defined]
+        target.list_value.extend(value)
     else:
         raise TypeError(f"{type(value).__name__} is not JSON-like data")
 

@@ -88,7 +88,7 @@ class OpaqueAny(celtypes.MessageType):
     """
 
     def __init__(self, data: bytes) -> None:
-        dict.__init__(self, {_string("value"): _bytes(data)})  # type: ignore[misc]
+        dict.__init__(self, {_string("value"): _bytes(data)})
         self.data = data
 
     def __repr__(self) -> str:

@@ -50,7 +50,7 @@ class ScopedBlackboard(Blackboard):
         self._prefix = scope + SEPARATOR
 
     # What the operation's blackboard keeps for all scopes: read and set on the parent.
-    @property  # type: ignore[override]
+    @property
     def version(self) -> int:
         return self.parent.version
 
@@ -58,7 +58,7 @@ class ScopedBlackboard(Blackboard):
     def version(self, value: int) -> None:
         self.parent.version = value
 
-    @property  # type: ignore[override]
+    @property
     def bytes(self) -> int:
         return self.parent.bytes
 
@@ -66,7 +66,7 @@ class ScopedBlackboard(Blackboard):
     def bytes(self, value: int) -> None:
         self.parent.bytes = value
 
-    @property  # type: ignore[override]
+    @property
     def max_bytes(self) -> int:
         return self.parent.max_bytes
 
@@ -74,7 +74,7 @@ class ScopedBlackboard(Blackboard):
     def max_bytes(self, value: int) -> None:
         self.parent.max_bytes = value
 
-    @property  # type: ignore[override]
+    @property
     def on_full(self) -> Callable[[str], None] | None:
         return self.parent.on_full
 
@@ -82,7 +82,7 @@ class ScopedBlackboard(Blackboard):
     def on_full(self, value: Callable[[str], None] | None) -> None:
         self.parent.on_full = value
 
-    @property  # type: ignore[override]
+    @property
     def log(self) -> EventLog | None:
         return self.parent.log
 

@@ -43,7 +43,7 @@ def probe(address: str, timeout: float = 3.0) -> tuple[bool, str]:
                 health_pb2.HealthCheckRequest(), timeout=timeout
             )
         except grpc.RpcError as error:
-            return False, f"{address}: {error.code().name}: {error.details()}"  # type: ignore[attr-defined]
+            return False, f"{address}: {error.code().name}: {error.details()}"
     status = health_pb2.HealthCheckResponse.ServingStatus.Name(answer.status)
     return answer.status == health_pb2.HealthCheckResponse.SERVING, f"{address}: {status}"
 

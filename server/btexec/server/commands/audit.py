@@ -34,7 +34,7 @@ _AGE = re.compile(r"^(\d+(?:\.\d+)?)([smhd])$")
 _UNIT = {"s": 1, "m": 60, "h": 3600, "d": 86400}
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = add_command(sub, "audit", "list who did what", __doc__ or "", handle)
     parser.add_argument("--principal", default="", metavar="P", help="only P's calls")
     parser.add_argument(

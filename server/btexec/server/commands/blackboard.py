@@ -28,7 +28,7 @@ from rich.console import Console
 from rich.json import JSON
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = add_command(sub, "blackboard", "show blackboard values", __doc__ or "", handle)
     parser.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
     parser.add_argument("key", nargs="?", metavar="KEY", help="one key (default: all)")

@@ -24,7 +24,7 @@ from btexec.v1 import executive_pb2 as ex
 from google.protobuf import duration_pb2
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = add_command(sub, "cancel", "cancel an operation", __doc__ or "", handle)
     parser.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
     parser.add_argument("--no-wait", action="store_true", help="do not wait for it to end")

@@ -35,7 +35,7 @@ from google.longrunning import operations_pb2
 PROMPT = "[Enter] step  [n] next  [c] continue  [q] cancel > "
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     doc = __doc__ or ""
     brk = add_command(sub, "break", "set or delete a breakpoint", doc, _break)
     _operation_and_node(brk)

@@ -22,7 +22,7 @@ from typing import NoReturn
 from btexec.server.security.dev_ca import SERVICE_FILES, DevCertsError, write_kit
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser: argparse.ArgumentParser = sub.add_parser(
         "dev-certs",
         help="write a development CA, certificates and tokens",

@@ -27,7 +27,7 @@ from btexec.v1 import executive_pb2 as ex
 from google.protobuf import descriptor_pool, json_format
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = add_command(sub, "events", "show an operation's events", __doc__ or "", handle)
     parser.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
     parser.add_argument(

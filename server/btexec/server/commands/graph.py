@@ -39,7 +39,7 @@ SUFFIXES = {".dot": "dot", ".gv": "dot", ".svg": "svg", ".mmd": "mermaid", ".md"
 _TYPE_NAME = re.compile(r"(?:type\.googleapis\.com/|Type )([A-Za-z_][\w.]*)")
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = add_command(sub, "graph", "draw a tree or an operation", __doc__ or "", handle)
     parser.add_argument(
         "target", metavar="FILE|OP", help="a tree file (.json, .txtpb) or an operation id"

@@ -26,7 +26,7 @@ from btexec.v1 import diagnostics_pb2, diagnostics_pb2_grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = add_command(sub, "health", "check that the executive serves", __doc__ or "", handle)
     parser.add_argument("--service", default="", help="one service's full name (default: all)")
     parser.add_argument(

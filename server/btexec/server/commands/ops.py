@@ -38,7 +38,7 @@ STATES = [
 COLUMNS = ("operation", "state", "tree", "creator", "created", "started", "duration", "error")
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = add_command(sub, "ops", "list operations", __doc__ or "", handle)
     parser.add_argument(
         "--state",

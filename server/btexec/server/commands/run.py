@@ -49,7 +49,7 @@ REFRESH_SECONDS = 0.1
 _END = object()
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = add_command(
         sub,
         "run",

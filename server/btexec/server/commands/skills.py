@@ -32,7 +32,7 @@ from rich.console import Console
 from rich.table import Table
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = add_command(sub, "skills", "list the skills and their fields", __doc__ or "", handle)
     parser.add_argument(
         "skill",

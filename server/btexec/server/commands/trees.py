@@ -31,7 +31,7 @@ from google.protobuf import json_format
 ACTIONS = ("list", "show", "register", "delete")
 
 
-def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser = add_command(
         sub, "trees", "list, show, register or delete registered trees", __doc__ or "", handle
     )

@@ -416,7 +416,7 @@ class SqliteStore:
         interrupted = [(str(ident), int(execution)) for ident, execution in rows]
         for ident, execution in interrupted:
             restarted = executive_pb2.NodeFailure(
-                failure_reason=RESTARTED,  # type: ignore[arg-type]
+                failure_reason=RESTARTED,
                 failure_message=RESTARTED_MESSAGE,
             )
             self._end(ident, execution, executive_pb2.OPERATION_STATE_FAILED, restarted)

@@ -26,7 +26,7 @@ class StoredRecord(OperationRecord):
         self._tree: behavior_tree_pb2.BehaviorTree | None = None
         super().__init__(tree=None, **fields)  # type: ignore[arg-type]
 
-    @property  # type: ignore[override]
+    @property
     def tree(self) -> behavior_tree_pb2.BehaviorTree:
         if self._tree is None:
             data, self._tree_bytes = self._tree_bytes or b"", None
