@@ -34,12 +34,12 @@ class EventRecord(NamedTuple):
     tree_id: str
     node_id: int
     node_name: str
-    old_state: int
-    new_state: int
-    failure_reason: int
+    old_state: NodeState.ValueType
+    new_state: NodeState.ValueType
+    failure_reason: behavior_tree_pb2.FailureReason.ValueType
     failure_message: str
     time_ns: int
-    operation_state: int = 0
+    operation_state: OperationState.ValueType = executive_pb2.OPERATION_STATE_UNSPECIFIED
     # A blackboard write (write_event): the key; its value's type_url ("" when deleted);
     # the serialized value (bytes), a counter (an int: an Int64Value), or None (deleted).
     key: str = ""
@@ -69,11 +69,11 @@ def to_proto(record: EventRecord) -> executive_pb2.NodeStateEvent:
         tree_id=record.tree_id,
         node_id=record.node_id,
         node_name=record.node_name,
-        old_state=record.old_state,  # type: ignore[arg-type]
-        new_state=record.new_state,  # type: ignore[arg-type]
-        failure_reason=record.failure_reason,  # type: ignore[arg-type]
+        old_state=record.old_state,
+        new_state=record.new_state,
+        failure_reason=record.failure_reason,
         failure_message=record.failure_message,
-        operation_state=record.operation_state,  # type: ignore[arg-type]
+        operation_state=record.operation_state,
     )
     event.time.FromNanoseconds(record.time_ns)
     if record.key:

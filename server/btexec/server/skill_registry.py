@@ -95,7 +95,7 @@ class _Server:
     channel: grpc.aio.Channel
     stub: skill_pb2_grpc.SkillServiceAsyncStub
     skill_ids: tuple[str, ...] = ()
-    state: int = skill_pb2.SKILL_SERVER_STATE_UNSPECIFIED
+    state: skill_pb2.SkillServerState.ValueType = skill_pb2.SKILL_SERVER_STATE_UNSPECIFIED
     since_ns: int = 0
     last_error: str = ""
     skill_set_change: str = ""
@@ -104,7 +104,7 @@ class _Server:
     def describe(self) -> skill_pb2.SkillServer:
         described = skill_pb2.SkillServer(
             address=self.address,
-            state=self.state,  # type: ignore[arg-type]
+            state=self.state,
             last_error=self.last_error,
             skill_ids=self.skill_ids,
             skill_set_change=self.skill_set_change,
@@ -332,7 +332,9 @@ class SkillRegistry:
         self._set_state(server, SERVING, "")
         return [route.info.skill for route in routes]
 
-    def _set_state(self, server: _Server, state: int, why: str) -> None:
+    def _set_state(
+        self, server: _Server, state: skill_pb2.SkillServerState.ValueType, why: str
+    ) -> None:
         """Records a state change (`since` moves only when the state does) and shows it on
         the server's skills."""
         if why:
@@ -341,7 +343,7 @@ class SkillRegistry:
             return
         server.state, server.since_ns = state, time.time_ns()
         for skill_id in server.skill_ids:
-            self._routes[skill_id].info.skill.server_state = state  # type: ignore[assignment]
+            self._routes[skill_id].info.skill.server_state = state
         if state == SERVING:
             log.info("skill server %s is serving", server.address)
         else:
@@ -397,7 +399,7 @@ class SkillRegistry:
                         f" {full_name!r}, which its descriptors do not define"
                     )
                 classes.append(cls)
-            skill.server_state = server.state  # type: ignore[assignment]
+            skill.server_state = server.state
             info = SkillInfo(skill, classes[0], classes[1])
             routes.append(_Route(info, server, TYPE_URL_PREFIX + skill.parameter_type))
         return routes

@@ -61,9 +61,11 @@ from btexec.server.store.sqlite import (
     ACTIVE,
     AUDIT_KEEP,
     AUDIT_TRIM_EVERY,
+    NO_FAILURE_REASON,
     RESTARTED,
     RESTARTED_MESSAGE,
     TERMINAL,
+    UNSPECIFIED_NODE_STATE,
     _batch_rows,
     _BatchRow,
     _failure_columns,
@@ -453,7 +455,7 @@ class PostgresStore:
                 end_failure = failure if same else None
                 if not same and event.operation_state == executive_pb2.OPERATION_STATE_FAILED:
                     end_failure = executive_pb2.NodeFailure(
-                        failure_reason=event.failure_reason,  # type: ignore[arg-type]
+                        failure_reason=event.failure_reason,
                         failure_message=event.failure_message,
                     )
             else:
@@ -465,12 +467,12 @@ class PostgresStore:
                     "",
                     0,
                     "",
-                    0,
-                    0,
-                    failure.failure_reason if failure is not None else 0,
+                    UNSPECIFIED_NODE_STATE,
+                    UNSPECIFIED_NODE_STATE,
+                    failure.failure_reason if failure is not None else NO_FAILURE_REASON,
                     failure.failure_message if failure is not None else "",
                     time.time_ns(),
-                    state,
+                    executive_pb2.OperationState.ValueType(state),
                 )
                 conn.execute(
                     "INSERT INTO btexec.event_batches (operation_id, first_sequence, "

@@ -113,6 +113,8 @@ ACTIVE = (
 )
 TERMINAL = tuple(sorted(OPERATION_ENDS))  # btexec.v1.enums's, as SQL parameters
 RESTARTED = behavior_tree_pb2.FAILURE_REASON_EXECUTIVE_RESTARTED
+NO_FAILURE_REASON = behavior_tree_pb2.FAILURE_REASON_UNSPECIFIED
+UNSPECIFIED_NODE_STATE = behavior_tree_pb2.NODE_STATE_UNSPECIFIED  # an operation's event
 RESTARTED_MESSAGE = "executive restarted"
 COMMIT_OVERHEAD = 3 * 4096
 """What a commit adds to the WAL beyond its rows (index, table and header pages)."""
@@ -477,7 +479,7 @@ class SqliteStore:
                 failure = failure if same else None
                 if not same and event.operation_state == executive_pb2.OPERATION_STATE_FAILED:
                     failure = executive_pb2.NodeFailure(
-                        failure_reason=event.failure_reason,  # type: ignore[arg-type]
+                        failure_reason=event.failure_reason,
                         failure_message=event.failure_message,
                     )
             else:
@@ -488,12 +490,12 @@ class SqliteStore:
                     "",
                     0,
                     "",
-                    0,
-                    0,
-                    failure.failure_reason if failure is not None else 0,
+                    UNSPECIFIED_NODE_STATE,
+                    UNSPECIFIED_NODE_STATE,
+                    failure.failure_reason if failure is not None else NO_FAILURE_REASON,
                     failure.failure_message if failure is not None else "",
                     time.time_ns(),
-                    state,
+                    executive_pb2.OperationState.ValueType(state),
                 )
                 db.table("event_batches").insert(
                     {
