@@ -1,13 +1,17 @@
-"""What the crash-consistency test checks: the SQLite record read straight from the file,
-and the rules (DESIGN §10) that everything a client was told must satisfy against it.
+"""What the crash-consistency test checks: the record read straight from the SQLite file or
+the PostgreSQL database, and the rules (DESIGN §10) that everything a client was told must
+satisfy against it.
 
-The file is read with plain sqlite3 (the executive holds the store's lock, and a test
-must not trust the code under test to read its own record back).
+The file is read with plain sqlite3, the database with plain psycopg in one REPEATABLE READ
+transaction (the executive holds the store's lock, and a test must not trust the code under
+test to read its own record back).
 """
 
 from __future__ import annotations
 
+import re
 import sqlite3
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -75,13 +79,42 @@ class Stored:
         return state
 
 
-def _connect(db: Path) -> sqlite3.Connection:
+Record = Path | str
+"""An SQLite file, or a PostgreSQL URL (its tables are in the schema btexec)."""
+
+
+class _Postgres:
+    """The few reads below on a PostgreSQL record: the same SQL, its tables in btexec, one
+    snapshot for the whole read."""
+
+    def __init__(self, url: str) -> None:
+        import psycopg
+
+        self.conn = psycopg.connect(url)
+        self.conn.isolation_level = psycopg.IsolationLevel.REPEATABLE_READ
+        self.conn.read_only = True
+
+    def execute(self, sql: str, parameters: Sequence[Any] = ()) -> Any:
+        if sql == "BEGIN":
+            return None  # the first query begins the transaction
+        sql = re.sub(
+            r"\b(FROM|JOIN) (operations|event_batches|blackboards)\b", r"\1 btexec.\2", sql
+        )
+        return self.conn.execute(sql.replace("?", "%s").encode(), list(parameters))
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def _connect(db: Record) -> Any:
+    if isinstance(db, str):
+        return _Postgres(db)
     conn = sqlite3.connect(db, timeout=10.0)
     conn.execute("PRAGMA query_only = ON")
     return conn
 
 
-def _stored(conn: sqlite3.Connection, row: tuple[Any, ...]) -> tuple[str, Stored]:
+def _stored(conn: Any, row: tuple[Any, ...]) -> tuple[str, Stored]:
     ident, state, last, execution, failure = row
     reason_message = None
     if failure is not None:
@@ -104,7 +137,7 @@ def _stored(conn: sqlite3.Connection, row: tuple[Any, ...]) -> tuple[str, Stored
 _ROW = "SELECT id, state, last_sequence, execution, failure FROM operations"
 
 
-def read_record(db: Path) -> dict[str, Stored]:
+def read_record(db: Record) -> dict[str, Stored]:
     """Every operation in the file (one read transaction: a consistent view)."""
     conn = _connect(db)
     try:
@@ -114,7 +147,7 @@ def read_record(db: Path) -> dict[str, Stored]:
         conn.close()
 
 
-def read_some(db: Path, idents: set[str]) -> dict[str, Stored]:
+def read_some(db: Record, idents: set[str]) -> dict[str, Stored]:
     """The named operations that the file has (one read transaction)."""
     conn = _connect(db)
     try:
@@ -129,7 +162,7 @@ def read_some(db: Path, idents: set[str]) -> dict[str, Stored]:
         conn.close()
 
 
-def read_one(db: Path, ident: str) -> Stored | None:
+def read_one(db: Record, ident: str) -> Stored | None:
     conn = _connect(db)
     try:
         conn.execute("BEGIN")
