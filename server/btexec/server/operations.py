@@ -275,8 +275,8 @@ class OperationManager:
         cannot be recorded either, the answer is DATA_LOSS rather than a state the record
         does not hold.
         """
-        while operation.turning is not None:  # a restart from SUSPENDED under way
-            await asyncio.shield(operation.turning)
+        if operation.turning is not None:  # a restart from SUSPENDED under way
+            await asyncio.wait([operation.turning])  # a cancelled turn ends the wait too
         for _ in range(2):
             view = operation.record(with_states)
             if await self._durable(operation, view.last_sequence, operation.rows_queued):
@@ -475,6 +475,8 @@ class OperationManager:
                 "operation can be cancelled",
             )
         if operation.state == OP_CANCELING:
+            if operation.turning is not None:  # a restart from SUSPENDED not begun: none now
+                operation.turning.cancel()
             return operation
         self._set_state(operation, OP_CANCELING, ("", 0, "", why) if why else None)
         assert operation.context is not None and operation.task is not None

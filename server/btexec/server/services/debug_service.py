@@ -109,7 +109,8 @@ def restart_suspended(
     only the held nodes and their running ancestors end CANCELED; the CANCELING event says
     why), and once it has ended, with its blackboard saved, the next execution starts from
     the nodes. Each execution keeps its own number in the record. Answers about the
-    operation wait meanwhile (Operation.turning), so StartOperation answers RUNNING."""
+    operation wait meanwhile (Operation.turning), so StartOperation answers RUNNING. A
+    CancelOperation in between (the operation is CANCELING then) calls the restart off."""
     history = [r for r in operation.log.records if r.execution == operation.execution]
     debugged(operation, lambda: operation.debug.plan_restart(points, history))
     old = operation.context
@@ -119,16 +120,21 @@ def restart_suspended(
     manager.cancel(operation.id, f"ended for a restart from recovery_nodes {where}")
 
     async def turn() -> None:
+        await operation.done.wait()
         try:
-            await operation.done.wait()
             manager.start(operation.id, True, step_wise, request.keep_blackboard)
         except OperationError as error:  # the record broke meanwhile: it says so itself
             log.warning("restart of %s did not start: %s", operation.name, error.message)
             operation.debug.clear_restart()
-        finally:
-            operation.turning = None
+
+    def turned(task: asyncio.Future[None]) -> None:
+        """Also when CancelOperation cancelled the turn, even before its first step."""
+        operation.turning = None
+        if task.cancelled():  # it ends CANCELED: no restart
+            operation.debug.clear_restart()
 
     operation.turning = asyncio.ensure_future(turn())
+    operation.turning.add_done_callback(turned)
     return operation
 
 
