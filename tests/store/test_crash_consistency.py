@@ -1,6 +1,7 @@
 """Committed before told (DESIGN §10), under kill -9 at random moments.
 
-A real executive on an SQLite file and the example skill server; client threads
+A real executive on an SQLite file (or on a real PostgreSQL record, for its cell) and the
+example skill server; client threads
 create, start, wait on, watch, cancel and read operations at the same time and
 write down everything they are told. At a random moment (seeded; the seed is
 printed, BTEXEC_CRASH_SEED=N repeats the choices) the executive is killed with
@@ -26,7 +27,6 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable
-from pathlib import Path
 
 import grpc
 import pytest
@@ -36,8 +36,10 @@ from btexec.v1 import executive_pb2 as ex
 from btexec.v1 import executive_pb2_grpc
 from google.longrunning import operations_pb2
 
+from tests.store.conftest import Backend
 from tests.store.crash_record import (
     TERMINAL,
+    Record,
     Told,
     consistency_problems,
     read_one,
@@ -64,8 +66,10 @@ CALL_TIMEOUT = 10.0
 EXPECTED = {grpc.StatusCode.FAILED_PRECONDITION}
 
 
-def executive_argv(db: Path, skills: str) -> list[str]:
+def executive_argv(db: Record, skills: str) -> list[str]:
     argv = [BTEXEC, "serve", "--listen", "127.0.0.1:0", "--db", str(db), "--no-world"]
+    if isinstance(db, str):  # the PostgreSQL record: this executive's cell in it
+        argv += ["--cell", "cell-a"]
     return [*argv, "--skill-server", skills]
 
 
@@ -233,7 +237,7 @@ class Client(threading.Thread):
 class Workload:
     """The clients of one round, what they were told and what a live check found."""
 
-    def __init__(self, address: str, db: Path, rng: random.Random, told: list[Told]) -> None:
+    def __init__(self, address: str, db: Record, rng: random.Random, told: list[Told]) -> None:
         self.db = db
         self.told = told
         self.problems: list[str] = []
@@ -265,7 +269,7 @@ class Workload:
         self.channel.close()
 
 
-def record_problems(db: Path, told: list[Told], everything: bool = False) -> list[str]:
+def record_problems(db: Record, told: list[Told], everything: bool = False) -> list[str]:
     """What was told, checked against the record at rest, and the rows of those operations
     against their events; with `everything`, every operation in the file."""
     wanted = {entry.operation for entry in told}
@@ -280,7 +284,7 @@ def record_problems(db: Path, told: list[Told], everything: bool = False) -> lis
 
 
 def crash(
-    executive: ServerProcess, db: Path, rng: random.Random, told: list[Told], lags: list[float]
+    executive: ServerProcess, db: Record, rng: random.Random, told: list[Told], lags: list[float]
 ) -> list[str]:
     """Client traffic, then SIGKILL at a random moment; what the live checks found. The
     loop lag under that traffic is noted (printed, not asserted: the machine is shared)."""
@@ -297,11 +301,11 @@ def crash(
 
 
 @pytest.mark.timeout(240)
-def test_kill_9_at_random_moments_loses_nothing_any_client_was_told(tmp_path: Path) -> None:
+def test_kill_9_at_random_moments_loses_nothing_any_client_was_told(durable: Backend) -> None:
     seed = int(os.environ.get("BTEXEC_CRASH_SEED") or random.SystemRandom().randrange(2**32))
     print(f"\ncrash consistency: seed {seed} (BTEXEC_CRASH_SEED={seed} repeats the choices)")
     rng = random.Random(seed)
-    db = tmp_path / "record.db"
+    db: Record = durable.url or durable.path  # the SQLite file, or the PostgreSQL database
     told: list[Told] = []
     found: dict[str, int] = {}  # each discrepancy once, with the round that found it
     began = time.monotonic()
