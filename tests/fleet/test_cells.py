@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import subprocess
 import threading
+from pathlib import Path
 
 import grpc
 import pytest
@@ -238,3 +239,33 @@ def test_fleet_queries_refuse_bad_input_with_one_clear_line(postgres_url: str) -
     assert code == 2 and "--mine needs an executive" in message, message
     code, message = _ops_refused("--db", postgres_url, "--cell", "Not A Cell")
     assert code == 2 and "a cell name is 1-63 lowercase" in message, message
+
+
+def test_serve_refuses_a_bad_fleet_record_with_one_clear_line(
+    postgres_url: str, skills: ServerProcess, tmp_path: Path
+) -> None:
+    """Each refusal at start: exit 2, one line naming the flag and what to do, no traceback."""
+    base = [BTEXEC, "serve", "--listen", "127.0.0.1:0", "--no-world"]
+    output = refused([*base, "--db", postgres_url])
+    assert "is a PostgreSQL record shared by many cells: give the cell" in output, output
+    output = refused([*base, "--db", str(tmp_path / "record.db"), "--cell", "cell-a"])
+    assert "--cell cell-a: a cell is named only in a PostgreSQL record" in output, output
+    output = refused(cell_argv(postgres_url, "Cell A", skills.address))
+    assert "--cell 'Cell A': a cell name is 1-63 lowercase" in output, output
+    output = refused(
+        cell_argv("postgresql://fleet:s3cret@127.0.0.1:1/factory", "a", skills.address)
+    )
+    assert "cannot reach the record postgresql://127.0.0.1:1/factory" in output, output
+    assert "s3cret" not in output
+    output = refused([*cell_argv(postgres_url, "cell-a", skills.address), "--db-outage-limit", "0"])
+    assert "--db-outage-limit" in output and "is not a duration > 0" in output, output
+
+    # A record written by a newer btexec: refused, and left as it was.
+    with started(cell_argv(postgres_url, "cell-a", skills.address)):
+        pass
+    rows(
+        postgres_url, "UPDATE btexec.meta SET value = '99' WHERE key = 'schema_version' RETURNING 1"
+    )
+    output = refused(cell_argv(postgres_url, "cell-b", skills.address))
+    assert "was written by a newer btexec (record schema 99; this one knows up to" in output
+    assert rows(postgres_url, "SELECT count(*) FROM btexec.cells WHERE name = 'cell-b'") == [(0,)]
