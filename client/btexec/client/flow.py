@@ -202,13 +202,15 @@ class Fallback(Node):
         items: tuple[object, ...] = tries
         if len(items) == 1 and isinstance(items[0], list):
             items = tuple(items[0])
+        checked: list[Fallback.Try] = []
         for index, attempt in enumerate(items):
             if not isinstance(attempt, Fallback.Try):
                 raise TypeError(
                     f"{self.label} try {index}: expected Fallback.Try(condition, node), "
                     f"not {type(attempt).__name__}"
                 )
-        self.tries = list(items)  # type: ignore[arg-type]
+            checked.append(attempt)
+        self.tries = checked
         return self
 
     @property

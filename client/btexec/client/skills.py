@@ -113,7 +113,7 @@ class SkillCall:
             else f"{key_prefix(self.skill_id)}_{uuid.uuid4().hex}"
         )
         self.resources: dict[str, str] = {}  # slot -> cell resource (with_resources)
-        self.conflict_handling_mode = 0
+        self.conflict_handling_mode = bt_pb2.CONFLICT_HANDLING_MODE_UNSPECIFIED
 
     def with_resources(self, conflict_handling_mode: str | None = None, **slots: str) -> SkillCall:
         """Binds the skill's resource slots to the cell's resources, e.g.
@@ -163,7 +163,7 @@ class SkillCall:
             ],
             return_value_name=self.return_value_key,
             resources=self.resources,
-            conflict_handling_mode=self.conflict_handling_mode,  # type: ignore[arg-type]
+            conflict_handling_mode=self.conflict_handling_mode,
         )
 
     def __repr__(self) -> str:

@@ -101,20 +101,22 @@ class TreeRegistry:
         elif description:
             message.signature.description = description
         check_request(message, "register_tree")
-        return self._call(  # type: ignore[no-any-return]
+        registered: tr_pb2.RegisteredTree = self._call(
             f"RegisterTree {message.tree_id}",
             self._stub.RegisterTree,
             tr_pb2.RegisterTreeRequest(tree=message),
         )
+        return registered
 
     def list(self) -> list[tr_pb2.RegisteredTree]:
         response = self._call("ListTrees", self._stub.ListTrees, tr_pb2.ListTreesRequest())
         return list(response.trees)
 
     def get(self, tree_id: str) -> tr_pb2.RegisteredTree:
-        return self._call(  # type: ignore[no-any-return]
+        found: tr_pb2.RegisteredTree = self._call(
             f"GetTree {tree_id}", self._stub.GetTree, tr_pb2.GetTreeRequest(id=tree_id)
         )
+        return found
 
     def delete(self, tree_id: str) -> None:
         self._call(

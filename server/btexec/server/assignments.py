@@ -31,7 +31,7 @@ from btexec.server.cel_values import (
 )
 from btexec.v1 import scalars
 from celpy import celtypes
-from google.protobuf import any_pb2, message_factory, struct_pb2
+from google.protobuf import any_pb2, duration_pb2, message_factory, struct_pb2, timestamp_pb2
 from google.protobuf.descriptor import Descriptor, FieldDescriptor
 from google.protobuf.message import Message
 
@@ -389,17 +389,18 @@ def message_from_cel(descriptor: Descriptor, value: Any, where: str) -> Message:
     expected = str(full_name)
     if full_name in _WRAPPER_VALUE:
         value_field = descriptor.fields_by_name["value"]
+        # one of nine wrapper classes, whose value field's type _scalar() checked
         message.value = _scalar(value_field, value, where)  # type: ignore[attr-defined]
         return message
     if full_name == "google.protobuf.Timestamp":
         if not isinstance(value, datetime.datetime):
             raise _mismatch(where, "timestamp", value)
-        message.FromDatetime(value)  # type: ignore[attr-defined]
+        cast(timestamp_pb2.Timestamp, message).FromDatetime(value)  # maybe another pool's
         return message
     if full_name == "google.protobuf.Duration":
         if not isinstance(value, datetime.timedelta):
             raise _mismatch(where, "duration", value)
-        message.FromTimedelta(value)  # type: ignore[attr-defined]
+        cast(duration_pb2.Duration, message).FromTimedelta(value)
         return message
     if full_name in (
         "google.protobuf.Value",

@@ -19,7 +19,7 @@ run time (by tree_id and node_id); run-time ones stay with the operation across 
 from __future__ import annotations
 
 from collections.abc import Iterator
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeAlias
 
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import FAILED, SELECTED, SUCCEEDED, RuntimeNode
@@ -36,6 +36,7 @@ if TYPE_CHECKING:
     from btexec.server.events import EventRecord
 
 Key = tuple[str, int]
+BreakpointKind: TypeAlias = bt.BreakpointType.ValueType
 BEFORE = bt.BREAKPOINT_TYPE_BEFORE
 AFTER = bt.BREAKPOINT_TYPE_AFTER
 DISABLED = bt.ExecutionSettings.MODE_DISABLED
@@ -93,12 +94,14 @@ class Debugger:
 
     def __init__(self, compiled: CompiledTree) -> None:
         self.compiled = compiled
-        self.runtime_breakpoints: dict[tuple[str, int, int], None] = {}  # creation order
+        self.runtime_breakpoints: dict[tuple[str, int, BreakpointKind], None] = {}  # in order
         self.runtime_settings: dict[Key, bt.ExecutionSettings] = {}
         self.step_wise = False
         self.over: Key | None = None  # NEXT: no step stop inside this node's subtree
         self.cause: Key | None = None  # the node of the last stop
-        self._decorated: tuple[dict[Key, set[int]], dict[Key, bt.ExecutionSettings]] | None = None
+        self._decorated: (
+            tuple[dict[Key, set[BreakpointKind]], dict[Key, bt.ExecutionSettings]] | None
+        ) = None
         self._nodes: dict[Key, RuntimeNode] | None = None
         self._parents: dict[Key, tuple[Key, str]] | None = None
         # A restart from nodes (recovery_nodes): those not reached yet, their strict
@@ -112,10 +115,10 @@ class Debugger:
 
     # -- what is set -----------------------------------------------------------
 
-    def decorated(self) -> tuple[dict[Key, set[int]], dict[Key, bt.ExecutionSettings]]:
+    def decorated(self) -> tuple[dict[Key, set[BreakpointKind]], dict[Key, bt.ExecutionSettings]]:
         """The decorators' breakpoints and settings, read once (about 60 ns a node)."""
         if self._decorated is None:
-            points: dict[Key, set[int]] = {}
+            points: dict[Key, set[BreakpointKind]] = {}
             settings: dict[Key, bt.ExecutionSettings] = {}
             pairs = zip(self.compiled.messages, self.compiled.runtimes, strict=True)
             for message, runtime in pairs:
@@ -157,10 +160,10 @@ class Debugger:
     def breakpoints(self) -> Iterator[tuple[bt.Breakpoint, bool]]:
         """Every breakpoint and whether it is a decorator's."""
         for tree_id, node_id, kind in self.runtime_breakpoints:
-            yield bt.Breakpoint(tree_id=tree_id, node_id=node_id, type=kind), False  # type: ignore[arg-type]
+            yield bt.Breakpoint(tree_id=tree_id, node_id=node_id, type=kind), False
         for (tree_id, node_id), kinds in self.decorated()[0].items():
             for kind in kinds:
-                yield bt.Breakpoint(tree_id=tree_id, node_id=node_id, type=kind), True  # type: ignore[arg-type]
+                yield bt.Breakpoint(tree_id=tree_id, node_id=node_id, type=kind), True
 
     def add_breakpoint(self, point: bt.Breakpoint) -> bt.Breakpoint:
         if point.type not in (BEFORE, AFTER):

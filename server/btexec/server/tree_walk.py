@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 from btexec.v1 import behavior_tree_pb2 as bt
+from google.protobuf.message import Message
 
 _Item = tuple[str, bt.Node | bt.Condition]
 
@@ -67,9 +68,9 @@ def _push_children(stack: list[_Item], tree_id: str, node: bt.Node) -> None:
             stack.append((sub.tree_id, sub.root))
 
 
-def _push_if(stack: list[_Item], tree_id: str, message: object, *fields: str) -> None:
+def _push_if(stack: list[_Item], tree_id: str, message: Message, *fields: str) -> None:
     for name in fields:
-        if message.HasField(name):  # type: ignore[attr-defined]
+        if message.HasField(name):
             stack.append((tree_id, getattr(message, name)))
 
 

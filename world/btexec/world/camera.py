@@ -55,11 +55,11 @@ def camera_model(
         pos, orn = ee()
         axis = rotate(orn, (0, 0, 1))
         up = rotate(orn, (1, 0, 0))
-        eye = tuple(p + 0.01 * a for p, a in zip(pos, axis, strict=True))
-        target = tuple(e + 0.5 * a for e, a in zip(eye, axis, strict=True))
+        eye = (pos[0] + 0.01 * axis[0], pos[1] + 0.01 * axis[1], pos[2] + 0.01 * axis[2])
+        target = (eye[0] + 0.5 * axis[0], eye[1] + 0.5 * axis[1], eye[2] + 0.5 * axis[2])
         return camera, CameraModel(
-            eye,  # type: ignore[arg-type]
-            target,  # type: ignore[arg-type]
+            eye,
+            target,
             up,
             60,
             WRIST_HALF_VIEW,

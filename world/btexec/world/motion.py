@@ -7,7 +7,7 @@ serve other calls, pace, or cancel (`close()`) between chunks.
 from __future__ import annotations
 
 from collections.abc import Generator
-from typing import TypeVar
+from typing import TypeVar, cast
 
 from btexec.world.errors import ErrorKind, WorldError
 
@@ -29,7 +29,7 @@ def run_to_end(motion: Motion[T]) -> T:
         try:
             next(motion)
         except StopIteration as stop:
-            return stop.value  # type: ignore[no-any-return]
+            return cast(T, stop.value)  # the generator's return value
 
 
 def step_budget(max_steps: int) -> int:

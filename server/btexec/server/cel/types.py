@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-from typing import Any
+from typing import Any, cast
 
 import lark
 from btexec.server.cel.pacing import paced
@@ -81,7 +81,7 @@ def resolve_message(container: str | None, name: str) -> Descriptor | None:
             except KeyError:
                 continue
         _remember(key, found)
-    return found  # type: ignore[no-any-return]
+    return cast("Descriptor | None", found)  # the cache holds Any
 
 
 def resolve_enum_constant(container: str | None, name: str) -> Any:
@@ -121,7 +121,7 @@ def resolve_enum(container: str | None, name: str) -> EnumDescriptor | None:
             except KeyError:
                 continue
         _remember(key, found)
-    return found  # type: ignore[no-any-return]
+    return cast("EnumDescriptor | None", found)  # the cache holds Any
 
 
 @dataclasses.dataclass

@@ -209,10 +209,10 @@ def _resume(args: argparse.Namespace) -> int:
     return _with_client(args, lambda client, name: _go_on(client, name, mode, not args.no_wait))
 
 
-def _go_on(client: Client, name: str, mode: int, wait: bool) -> int:
+def _go_on(client: Client, name: str, mode: ex.ResumeMode.ValueType, wait: bool) -> int:
     """Resume with the mode; with wait, print the events up to the next stop or the end."""
     resumed = client.executive.ResumeOperation(
-        ex.ResumeOperationRequest(name=name, mode=mode),  # type: ignore[arg-type]
+        ex.ResumeOperationRequest(name=name, mode=mode),
         timeout=CALL_TIMEOUT,
     )
     if not wait:

@@ -287,9 +287,11 @@ def _plain(rows: list[dict[str, object]]) -> None:
             print(f"  {label}: {row[type_key]} {{{shown}}}")
         if "defaults" in row:
             print(f"  defaults: {json.dumps(row['defaults'])}")
-        for error in row.get("errors", []):  # type: ignore[attr-defined]
+        errors, slots = row.get("errors", []), row.get("resources", [])
+        assert isinstance(errors, list) and isinstance(slots, list)  # as _row built them
+        for error in errors:
             print(f"  error {error['code']} {error['name']}: {error['description']}")
-        for slot in row.get("resources", []):  # type: ignore[attr-defined]
+        for slot in slots:
             shared = " (shared)" if slot["shared"] else ""
             print(f"  resource {slot['slot']}: {slot['type']}{shared} {slot['description']}")
 
