@@ -160,6 +160,8 @@ def test_commits_are_synchronous_whatever_the_database_default(postgres_url: str
         writer = store._link.conn
         assert writer is not None
         assert writer.execute("SHOW synchronous_commit").fetchone() == ("on",)
+        # A dead executive host's session (and its cell's lock) is dropped in seconds.
+        assert writer.execute("SHOW tcp_keepalives_idle").fetchone() == ("10",)
         with store._reading() as reader:
             assert reader.execute("SHOW synchronous_commit").fetchone() == ("on",)
     finally:

@@ -44,14 +44,29 @@ CONNECT_TIMEOUT = 5
 """Seconds a connection attempt may take (libpq's connect_timeout, whole seconds)."""
 
 
+KEEPALIVE = (10, 5, 3)
+"""TCP keepalives (idle, interval seconds; probes), both ways: without them a cell whose host
+died without closing its connection (power, network) would keep its advisory lock on the
+server until the kernel's default timeout (about two hours), and no replacement executive
+could take the cell; with them the server drops that session, and the lock, within ~25 s."""
+
+
 def connect(url: str) -> Conn:
     """A connection in autocommit mode (transactions are explicit) with synchronous commit
     on whatever the server's default: a commit returns once it is on the server's disk."""
+    idle, interval, count = KEEPALIVE
     return psycopg.connect(
         url,
         autocommit=True,
         connect_timeout=CONNECT_TIMEOUT,
-        options="-c synchronous_commit=on",
+        options=(
+            f"-c synchronous_commit=on -c tcp_keepalives_idle={idle} "
+            f"-c tcp_keepalives_interval={interval} -c tcp_keepalives_count={count}"
+        ),
+        keepalives=1,
+        keepalives_idle=idle,
+        keepalives_interval=interval,
+        keepalives_count=count,
         application_name="btexec",
     )
 
