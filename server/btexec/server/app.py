@@ -30,6 +30,7 @@ from btexec.server.skill_registry import (
 )
 from btexec.server.store.base import Store
 from btexec.server.store.memory import MemoryStore
+from btexec.skills.health_port import HealthListen, HealthPort, HealthPortError
 from btexec.skills.request_decoding import RequestDecoding
 from btexec.v1 import blackboard_pb2, blackboard_pb2_grpc, executive_pb2, executive_pb2_grpc
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
@@ -63,6 +64,8 @@ class Config:
     # and how long a lost connection to it is ridden out (--db-outage-limit, seconds).
     db_cell: str = ""
     db_outage_limit: float = 30.0
+    # A plaintext port serving only grpc.health.v1 (--health-port; btexec.skills.health_port).
+    health: HealthListen | None = None
 
 
 def _check_listen(address: str) -> None:
@@ -138,10 +141,17 @@ class Executive:
         self.security: Security | None = None
         self._audit: AuditLog | None = None
         self.equipment: Equipment | None = None
+        self._health: health.aio.HealthServicer | None = None
+        self.health_port: HealthPort | None = None
 
     async def start(self) -> None:
         config = self.config
         _check_listen(config.listen)
+        if config.health is not None:
+            try:  # e.g. the main port itself: refused before anything opens
+                config.health.address(config.listen)
+            except HealthPortError as error:
+                raise StartupError(str(error)) from None
         if config.limits.max_depth > DECODABLE_DEPTH:  # such trees could never be decoded
             raise StartupError(
                 f"--max-depth {config.limits.max_depth}: at most {DECODABLE_DEPTH} (protobuf "
@@ -225,7 +235,7 @@ class Executive:
             self._world = WorldProxy(config.world_address)
             server.add_generic_rpc_handlers((self._world,))
             names.append(SERVICE)
-        health_servicer = health.aio.HealthServicer()
+        health_servicer = self._health = health.aio.HealthServicer()
         health_pb2_grpc.add_HealthServicer_to_server(health_servicer, server)
         names.append(health_pb2.DESCRIPTOR.services_by_name["Health"].full_name)
         enable_reflection(server, names, lambda: getattr(registry, "descriptor_pool", None))
@@ -243,6 +253,12 @@ class Executive:
         await asyncio.to_thread(store.announce, config.advertise or _reachable(self.address))
         for name in ["", *names]:
             await health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
+        if config.health is not None:  # after the main port: a passing probe means it is up
+            self.health_port = HealthPort(health_servicer, config.health)
+            try:
+                await self.health_port.start(config.listen)
+            except HealthPortError as error:
+                raise StartupError(str(error)) from None
 
     def reload_tokens(self) -> None:
         """SIGHUP: re-read the --tokens file; the tokens in force stay if it is bad."""
@@ -294,8 +310,12 @@ class Executive:
         await self.loop_lag.stop()
         if self._pruner is not None:
             self._pruner.cancel()
+        if self._health is not None:  # both ports answer NOT_SERVING from here on
+            await self._health.enter_graceful_shutdown()
         if self.server is not None:
             await self.server.stop(grace)
+        if self.health_port is not None:  # after the main port: probes see it drain
+            await self.health_port.stop()
         if self._audit is not None:
             self._audit.flush_soon()  # the last calls' entries, before the writer closes
         if self.manager is not None:

@@ -23,6 +23,7 @@ from btexec.server.operations import Retention
 from btexec.server.resources.cell import CellError, cell_of
 from btexec.server.security.config import add_serve_flags, security_config
 from btexec.server.skill_registry import DEFAULT_REGISTER_TIMEOUT, MAX_REGISTER_TIMEOUT
+from btexec.skills.health_port import HealthPortError, add_health_flags, health_from_args
 
 
 def _positive(text: str) -> int:
@@ -244,6 +245,7 @@ def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     )
     add_serve_flags(serve)  # TLS, tokens, skill-server TLS (btexec/server/security/config.py)
     add_budget_flags(serve)  # per-operation budgets (btexec/server/budget.py)
+    add_health_flags(serve, env_prefix="BTEXEC")  # plaintext health-only port (probes)
 
 
 _UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
@@ -310,6 +312,7 @@ def _config(args: argparse.Namespace) -> Config:
         cell=cell_of(args.resource, args.resource_file),
         db_cell=args.cell,
         db_outage_limit=args.db_outage_limit,
+        health=health_from_args(args),
     )
 
 
@@ -332,6 +335,8 @@ async def serve(config: Config) -> int:
     # What start-up loaded (modules, descriptors, the CEL grammar) never becomes garbage; left
     # to the collector, each full collection walks it all while holding the loop (~50 ms here).
     gc.freeze()
+    if executive.health_port is not None:  # before the line scripts wait for
+        print(executive.health_port.announce(), flush=True)
     print(f"btexec executive listening on {executive.address}", flush=True)
     await stop.wait()
     print("btexec executive stopping", flush=True)
@@ -387,7 +392,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         cel.set_max_cost(args.max_cel_cost)  # one limit for the whole process
         try:
             config = _config(args)
-        except CellError as error:
+        except (CellError, HealthPortError) as error:
             print(f"btexec serve: {error}", file=sys.stderr)
             return 2
         return asyncio.run(serve(config))

@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 
 from btexec.skills import world_client
 from btexec.skills.definition import SkillDefinition
+from btexec.skills.health_port import add_health_flags, health_from_args
 from btexec.skills.server import serve, split_address
 from btexec.skills.tls import TlsConfigError, add_server_flags, tls_from_args
 
@@ -32,7 +33,8 @@ def main(
     configure: Callable[[argparse.Namespace], None] | None = None,
 ) -> None:
     """Parses `--listen HOST:PORT`, the TLS flags (`--tls-cert`, `--tls-key`,
-    `--tls-client-ca`, `--insecure`) and `--log-level`, and serves `skills` until
+    `--tls-client-ca`, `--insecure`), the health port (`--health-port`, `--health-address`)
+    and `--log-level`, and serves `skills` until
     SIGINT/SIGTERM. Plaintext off loopback refuses to start without --insecure (exit 2).
 
     A script with flags of its own passes its `parser`; `configure` gets the parsed
@@ -70,6 +72,7 @@ def main(
         "line of this file (the executive's --skill-token-file; needs TLS; re-read on SIGHUP; "
         "env BTEXEC_SKILLS_EXECUTIVE_TOKEN_HASH)",
     )
+    add_health_flags(parser, env_prefix="BTEXEC_SKILLS")
     world_client.add_world_flags(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr)
@@ -85,6 +88,7 @@ def main(
             insecure=args.insecure,
             callers=args.allow_client_subject,
             executive_token_file=args.executive_token_hash,
+            health_port=health_from_args(args),
         )
     except TlsConfigError as error:
         print(f"skill server: {error}", file=sys.stderr)

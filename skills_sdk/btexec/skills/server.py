@@ -11,6 +11,7 @@ from types import TracebackType
 import grpc
 from btexec.skills.callers import ExecutiveOnly, read_token_hashes
 from btexec.skills.definition import SkillDefinition
+from btexec.skills.health_port import HealthListen, HealthPort
 from btexec.skills.request_decoding import RequestDecoding
 from btexec.skills.service import SkillServicer
 from btexec.skills.tls import ServerTls, TlsConfigError, bind
@@ -45,13 +46,15 @@ class SkillServer:
         callers: Iterable[str] = (),
         executive_token_hashes: Iterable[bytes] = (),
         executive_token_file: str = "",
+        health_port: HealthListen | None = None,
     ) -> None:
         """`tls`: serve TLS (mTLS with its client_ca); plaintext off loopback needs
         `insecure` (btexec.skills.tls). `callers`: ExecuteSkill only from client
         certificates naming one of them (btexec.skills.callers; needs mTLS).
         `executive_token_hashes`, or the file holding them (re-read on SIGHUP):
         ExecuteSkill only with a token of one of these SHA-256 digests (the executive's
-        shared token; needs TLS)."""
+        shared token; needs TLS). `health_port`: also serve the health status alone, in
+        plaintext, there (btexec.skills.health_port)."""
         self._host, self._port = split_address(listen)
         self._tls, self._insecure = tls, insecure
         self._callers = tuple(callers)
@@ -67,6 +70,7 @@ class SkillServer:
         self._grace = grace
         self._server: grpc.aio.Server | None = None
         self._health = health.aio.HealthServicer()
+        self._health_port = HealthPort(self._health, health_port) if health_port else None
         self._address = ""
         # SIGHUP: re-read the executive token hashes (set once started).
         self.reload_credentials: Callable[[], None] = lambda: None
@@ -110,7 +114,14 @@ class SkillServer:
             await self._health.set(service, health_pb2.HealthCheckResponse.SERVING)
         self._server = server
         self._address = f"{self._host}:{port}"
+        if self._health_port is not None:
+            await self._health_port.start(listen)
         return self._address
+
+    @property
+    def health_address(self) -> str:
+        """HOST:PORT of the health-only port ('' without one)."""
+        return self._health_port.address if self._health_port is not None else ""
 
     async def stop(self, grace: float | None = None) -> None:
         """Stops serving: health turns NOT_SERVING, calls in flight get `grace` seconds to
@@ -124,6 +135,8 @@ class SkillServer:
         await runs.wait_idle(self._grace if grace is None else grace)
         runs.cancel_all()
         await server.stop(1.0)
+        if self._health_port is not None:  # last: probes see NOT_SERVING while it drains
+            await self._health_port.stop()
 
     async def run(self) -> None:
         """Serves until SIGINT or SIGTERM, then stops cleanly."""
@@ -135,6 +148,8 @@ class SkillServer:
         loop.add_signal_handler(signal.SIGHUP, lambda: self.reload_credentials())
         try:
             address = await self.start()
+            if self._health_port is not None:
+                print(self._health_port.announce(), flush=True)
             print(f"skill server listening on {address}", flush=True)
             await stop.wait()
         finally:
@@ -164,6 +179,7 @@ def serve(
     callers: Iterable[str] = (),
     executive_token_hashes: Iterable[bytes] = (),
     executive_token_file: str = "",
+    health_port: HealthListen | None = None,
 ) -> None:
     """Runs a skill server in this process until SIGINT/SIGTERM (blocks)."""
     server = SkillServer(
@@ -174,5 +190,6 @@ def serve(
         callers=callers,
         executive_token_hashes=executive_token_hashes,
         executive_token_file=executive_token_file,
+        health_port=health_port,
     )
     asyncio.run(server.run())

@@ -3,7 +3,9 @@
 Prints `world listening on HOST:PORT` once ready; stops cleanly on SIGINT or SIGTERM.
 Serves WorldService, gRPC health and (when grpcio-reflection is installed) reflection.
 TLS as every btexec server (--tls-cert, --tls-key, --tls-client-ca; btexec.skills.tls):
-plaintext off loopback refuses to start without --insecure.
+plaintext off loopback refuses to start without --insecure. `--health-port PORT` also
+serves the health status alone, in plaintext, on a port of its own (btexec.skills.health_port:
+for Kubernetes' native gRPC probes).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import signal
 import sys
 
 import grpc
+from btexec.skills.health_port import HealthPort, add_health_flags, health_from_args
 from btexec.skills.request_decoding import RequestDecoding
 from btexec.skills.tls import (
     TlsConfigError,
@@ -38,6 +41,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         help="pace motions to this multiple of real time (default 0: as fast as possible)",
     )
     add_server_flags(parser, env_prefix="BTEXEC_WORLD")
+    add_health_flags(parser, env_prefix="BTEXEC_WORLD")
     args = parser.parse_args(argv)
     if ":" not in args.listen:
         parser.error(f"--listen must be HOST:PORT, got {args.listen!r}")
@@ -49,6 +53,9 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         args.tls = tls_from_args(args)
         if args.tls is None:
             check_plaintext(args.listen, args.insecure)
+        args.health = health_from_args(args)
+        if args.health is not None:
+            args.health.address(args.listen)  # not the main port
     except TlsConfigError as error:
         # Before the world starts: a refusal costs nothing.
         print(f"python -m btexec.world: {error}", file=sys.stderr)
@@ -77,13 +84,26 @@ async def _serve(args: argparse.Namespace) -> None:
     await server.start()
     for name in ("", handle.service_name):
         await health_servicer.set(name, health_pb2.HealthCheckResponse.SERVING)
+    health_port = HealthPort(health_servicer, args.health) if args.health else None
+    if health_port is not None:
+        try:
+            await health_port.start(args.listen)
+        except TlsConfigError as error:
+            await server.stop(0)
+            await handle.close()
+            print(f"python -m btexec.world: {error}", file=sys.stderr)
+            sys.exit(2)
+        print(health_port.announce(), flush=True)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     print(f"world listening on {host}:{port}", flush=True)
     await stop.wait()
+    await health_servicer.enter_graceful_shutdown()  # both ports: NOT_SERVING
     await server.stop(grace=1.0)
+    if health_port is not None:  # after the main port: probes see it drain
+        await health_port.stop()
     await handle.close()
 
 
