@@ -70,17 +70,19 @@ class ResumeMode(enum.IntEnum):
     NEXT = executive_pb2.RESUME_MODE_NEXT
 
 
-def breakpoint_type(value: BreakpointType | str | None, where: str) -> int:
+def breakpoint_type(
+    value: BreakpointType | str | None, where: str
+) -> bt_pb2.BreakpointType.ValueType:
     """A breakpoint type from the enum or its name ("before", "after"); 0 for None."""
     if value is None:
-        return 0
+        return bt_pb2.BREAKPOINT_TYPE_UNSPECIFIED
     if isinstance(value, str):
         try:
-            return int(BreakpointType[value.upper()])
+            value = BreakpointType[value.upper()]
         except KeyError:
             raise ValueError(f"{where}: breakpoint type {value!r} is not BEFORE or AFTER") from None
     if isinstance(value, BreakpointType):
-        return int(value)
+        return bt_pb2.BreakpointType.ValueType(value)
     raise TypeError(f"{where}: a breakpoint type is BT.BreakpointType, not {value!r}")
 
 
@@ -103,7 +105,9 @@ def execution_settings(
             ) from None
     if not isinstance(result_state, DisabledResultState):
         raise TypeError(f"{where}: a result state is BT.DisabledResultState, not {result_state!r}")
-    settings.disabled_result_state = int(result_state)  # type: ignore[assignment]
+    settings.disabled_result_state = bt_pb2.ExecutionSettings.DisabledResultState.ValueType(
+        result_state
+    )
     return settings
 
 
@@ -113,12 +117,12 @@ class NodeDebug:
     __slots__ = ("breakpoint", "settings")
 
     def __init__(self) -> None:
-        self.breakpoint = 0
+        self.breakpoint: bt_pb2.BreakpointType.ValueType = bt_pb2.BREAKPOINT_TYPE_UNSPECIFIED
         self.settings: bt_pb2.ExecutionSettings | None = None
 
     def fill(self, decorators: bt_pb2.Decorators) -> None:
         if self.breakpoint:
-            decorators.breakpoint = self.breakpoint  # type: ignore[assignment]
+            decorators.breakpoint = self.breakpoint
         if self.settings is not None:
             decorators.execution_settings.CopyFrom(self.settings)
 
@@ -248,4 +252,4 @@ class OperationDebugging:
     ) -> bt_pb2.Breakpoint:
         tree_id, node_id = self.identify(node)
         kind = breakpoint_type(type, "add_breakpoint")
-        return bt_pb2.Breakpoint(tree_id=tree_id, node_id=node_id, type=kind)  # type: ignore[arg-type]
+        return bt_pb2.Breakpoint(tree_id=tree_id, node_id=node_id, type=kind)

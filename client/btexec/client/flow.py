@@ -105,7 +105,8 @@ class Parallel(_Composite):
 
     def _fill(self, message: bt_pb2.Node, build: Build) -> None:
         super()._fill(message, build)
-        message.parallel.failure_policy = int(self.failure_policy)  # type: ignore[assignment]
+        policy = bt_pb2.ParallelNode.FailurePolicy.ValueType(self.failure_policy)
+        message.parallel.failure_policy = policy
 
 
 class Selector(Node):

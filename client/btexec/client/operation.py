@@ -183,7 +183,7 @@ class Operation(OperationDebugging):
             self._connection.executive.ResumeOperation,
             executive_pb2.ResumeOperationRequest(
                 name=self.name,
-                mode=int(mode) if mode is not None else 0,  # type: ignore[arg-type]
+                mode=executive_pb2.ResumeMode.ValueType(mode or 0),  # a client ResumeMode
             ),
         )
         return self

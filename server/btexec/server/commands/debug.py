@@ -31,6 +31,7 @@ from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1.enums import OPERATION_ENDS, short_name
 from google.longrunning import operations_pb2
+from google.protobuf.message import Message
 
 PROMPT = "[Enter] step  [n] next  [c] continue  [q] cancel > "
 
@@ -113,7 +114,7 @@ def _node(client: Client, name: str, text: str) -> tuple[str, int]:
 
 
 def _walk(tree: bt.BehaviorTree) -> Iterator[tuple[str, bt.Node]]:
-    stack: list[tuple[str, object]] = [(tree.tree_id, tree.root)]
+    stack: list[tuple[str, Message]] = [(tree.tree_id, tree.root)]
     while stack:
         tree_id, item = stack.pop()
         if isinstance(item, bt.Node):
@@ -121,7 +122,7 @@ def _walk(tree: bt.BehaviorTree) -> Iterator[tuple[str, bt.Node]]:
         if isinstance(item, bt.BehaviorTree):
             stack.append((item.tree_id, item.root))
             continue
-        for field, value in item.ListFields():  # type: ignore[attr-defined]
+        for field, value in item.ListFields():
             if field.message_type is not None:
                 for inner in value if field.is_repeated else [value]:
                     stack.append((tree_id, inner))
