@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import sys
 import threading
-import time
 from collections.abc import Iterator, Mapping
 from typing import Any
 
@@ -271,11 +270,11 @@ def test_too_deep_nesting_is_rejected_at_compile_time() -> None:
 
 def test_duration_strings_cannot_take_exponential_time() -> None:
     expression = compile_expression("duration(text) > duration('1s')")
+    # celpy 0.5.0's own parse took 2.9 s for 24 letters, doubling with each: these 40-odd
+    # would take days, so a regression fails by the test timeout, with no clock read here.
     for text in ["a" * 40 + "!", "1" * 30 + "a" * 30 + "!", "1h" * 31 + "!"]:
-        started = time.perf_counter()
         with pytest.raises(CelEvaluationError, match=r"^invalid duration"):
             expression.evaluate({"text": ct.StringType(text)})
-        assert time.perf_counter() - started < 1.0  # celpy 0.5.0: 2.9 s for 24 letters
     with pytest.raises(CelEvaluationError, match=r"^invalid duration: 100 characters \(limit"):
         expression.evaluate({"text": ct.StringType("1s" * 50)})
     with pytest.raises(CelEvaluationError, match=r"^duration out of range"):

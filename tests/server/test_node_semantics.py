@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 
+from btexec.server.operations import Operation
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from google.protobuf import wrappers_pb2
@@ -70,36 +71,70 @@ async def test_empty_sequence_succeeds(harness: Harness) -> None:
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
 
 
+async def run_or_hang(harness: Harness, root: bt.Node) -> Operation:
+    """harness.run, where a tree that never ends is a failure (not a hung test)."""
+    return await asyncio.wait_for(harness.run(tree(root)), 10)
+
+
 async def test_parallel_children_run_concurrently(harness: Harness) -> None:
-    root = par(task("sleep", seconds=0.2), task("sleep", seconds=0.2), task("sleep", seconds=0.2))
-    loop_ = asyncio.get_running_loop()
-    started = loop_.time()
-    op = await harness.run(tree(root))
+    # Each call returns only once all three have started: run one after another, the first
+    # would wait for ever (run_or_hang fails); no clock is read.
+    meeting = asyncio.Barrier(3)
+
+    async def meet(params: dict[str, object]) -> dict[str, object]:
+        await meeting.wait()
+        return {}
+
+    harness.skills.skills["meet"] = meet
+    op = await run_or_hang(harness, par(task("meet"), task("meet"), task("meet")))
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
-    assert loop_.time() - started < 0.5  # three 0.2 s sleeps, together
+    assert len(harness.skills.called("meet")) == 3
 
 
 async def test_parallel_cancel_siblings_cancels_running_sleep(harness: Harness) -> None:
-    root = par(
-        task("sleep", name="long", seconds=10),
-        seq(task("sleep", seconds=0.05), task("fail", name="boom")),
-    )
-    loop_ = asyncio.get_running_loop()
-    started = loop_.time()
-    op = await harness.run(tree(root))
-    assert loop_.time() - started < 0.5
+    # "long" never ends by itself, and "boom" fails only once "long" is running: the tree
+    # ends only if the failure cancels its sibling.
+    long_running, cancelled = asyncio.Event(), []
+
+    async def forever(params: dict[str, object]) -> dict[str, object]:
+        long_running.set()
+        try:
+            await asyncio.Event().wait()
+        except asyncio.CancelledError:
+            cancelled.append("long")
+            raise
+        return {}
+
+    async def boom(params: dict[str, object]) -> dict[str, object]:
+        await long_running.wait()
+        return await harness.skills.skills["fail"](params)
+
+    harness.skills.skills.update(forever=forever, boom=boom)
+    op = await run_or_hang(harness, par(task("forever", name="long"), task("boom", name="boom")))
     assert op.state == ex.OPERATION_STATE_FAILED
-    assert harness.skills.cancelled == ["sleep"]
+    assert cancelled == ["long"]
     assert transitions(op, "long")[-2:] == [S.NODE_STATE_CANCELING, S.NODE_STATE_CANCELED]
 
 
 async def test_parallel_wait_for_all_lets_siblings_finish(harness: Harness) -> None:
+    # "slow" returns only after "boom" has failed, so it is provably running then.
+    failed = asyncio.Event()
+
+    async def slow(params: dict[str, object]) -> dict[str, object]:
+        await failed.wait()
+        return {}
+
+    async def boom(params: dict[str, object]) -> dict[str, object]:
+        failed.set()
+        return await harness.skills.skills["fail"](params)
+
+    harness.skills.skills.update(slow=slow, boom=boom)
     root = par(
-        task("sleep", name="slow", seconds=0.1),
-        task("fail", name="boom"),
+        task("slow", name="slow"),
+        task("boom", name="boom"),
         policy=bt.ParallelNode.FailurePolicy.FAILURE_POLICY_WAIT_FOR_ALL,
     )
-    op = await harness.run(tree(root))
+    op = await run_or_hang(harness, root)
     assert op.state == ex.OPERATION_STATE_FAILED
     assert transitions(op, "slow")[-1] == S.NODE_STATE_SUCCEEDED
     assert harness.skills.cancelled == []

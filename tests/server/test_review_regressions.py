@@ -39,12 +39,21 @@ async def _until(predicate: object, timeout: float = 5.0) -> None:
     await asyncio.wait_for(wait(), timeout)
 
 
+async def _settle(turns: int = 200) -> None:
+    """Let every step that is ready run: these tests do no I/O (scripted skills, a memory
+    store written on the loop), so whatever could move moves within a few loop turns. No
+    clock: a slow machine takes longer over the same turns."""
+    for _ in range(turns):
+        await asyncio.sleep(0)
+
+
 async def test_an_endless_loop_of_data_nodes_still_lets_a_cancel_in(harness: Harness) -> None:
     # Without the event-rate budget, which would end this flood itself (test_budget.py).
     harness.manager.budget = BudgetLimits(max_events_per_second=0)
     op = harness.manager.create(tree(loop(data_cel("x", "1"))))
     harness.manager.start(op.id)
-    await asyncio.sleep(0.05)  # the loop runs; the event loop must still serve us
+    # The loop runs (hundreds of events) and the event loop still serves this test.
+    await _until(lambda: op.log.last_sequence > 500)
     harness.manager.cancel(op.id)
     await asyncio.wait_for(op.done.wait(), 5)
     assert op.state == ex.OPERATION_STATE_CANCELED
@@ -53,7 +62,8 @@ async def test_an_endless_loop_of_data_nodes_still_lets_a_cancel_in(harness: Har
 async def test_an_endless_retry_around_fail_still_lets_a_cancel_in(harness: Harness) -> None:
     op = harness.manager.create(tree(retry(fail("again"))))
     harness.manager.start(op.id)
-    await asyncio.sleep(0.05)
+    # A try has failed: the Retry is waiting (its default backoff) or trying again.
+    await _until(lambda: any(e.new_state == S.NODE_STATE_FAILED for e in op.log.records))
     harness.manager.cancel(op.id)
     await asyncio.wait_for(op.done.wait(), 5)
     assert op.state == ex.OPERATION_STATE_CANCELED
@@ -76,8 +86,10 @@ async def test_debug_holds_its_parallel_siblings_too(harness: Harness) -> None:
     op = harness.manager.create(tree(root))
     harness.manager.start(op.id)
     await _until(lambda: op.state == ex.OPERATION_STATE_SUSPENDED)
-    await asyncio.sleep(0.05)
-    assert len(harness.skills.called("echo")) < 3
+    held_at, calls = op.log.last_sequence, len(harness.skills.called("echo"))
+    await _settle()  # anything not held would move now
+    assert op.log.last_sequence == held_at and len(harness.skills.called("echo")) == calls
+    assert calls < 3
     harness.manager.resume(op.id)
     await asyncio.wait_for(op.done.wait(), 5)
     assert op.state == ex.OPERATION_STATE_SUCCEEDED
@@ -94,7 +106,7 @@ async def test_operation_stays_suspended_while_any_node_is_held(harness: Harness
             n.name == "b" and n.state == S.NODE_STATE_SUSPENDED for n in op.compiled.nodes()
         )
     )
-    await asyncio.sleep(0.02)
+    await _settle()
     assert op.state == ex.OPERATION_STATE_SUSPENDED
     states = [e.operation_state for e in op.log.records if e.operation_state]
     assert states.count(ex.OPERATION_STATE_SUSPENDED) == 1
@@ -128,7 +140,7 @@ async def test_deleting_an_accepted_operation_ends_its_watchers(harness: Harness
             seen.append(event)
 
     watcher = asyncio.create_task(watch())
-    await asyncio.sleep(0.01)
+    await _settle()  # the watcher is following
     harness.manager.delete(op.id)
     await asyncio.wait_for(watcher, 2)
     assert seen == []

@@ -115,9 +115,12 @@ async def test_context_sleep_raises_once_cancelled() -> None:
 def test_context_deadline_comes_from_the_message_or_the_grpc_deadline() -> None:
     message = skill_pb2.SkillContext(operation="operations/1", node_id=3, node_name="n")
     assert SkillContext.from_proto(message).deadline is None
+    before = datetime.now(UTC)
     near = SkillContext.from_proto(message, time_remaining=5).deadline
+    after = datetime.now(UTC)
+    # Bracketed by two readings, so a slow scheduler cannot make it fail (nor pass wrongly).
     assert near is not None
-    assert abs((near - datetime.now(UTC)).total_seconds() - 5) < 1
+    assert before + timedelta(seconds=5) <= near <= after + timedelta(seconds=5)
     message.deadline.FromDatetime(datetime(2030, 1, 2, 3, 4, 5, tzinfo=UTC))
     context = SkillContext.from_proto(message, time_remaining=5)
     assert context.deadline == datetime(2030, 1, 2, 3, 4, 5, tzinfo=UTC)
