@@ -18,15 +18,28 @@ skill returned, the packed CEL result, a counter's int), so no protobuf is built
 `clear` emits nothing: each execution starts with an empty blackboard, and its first
 event (the operation's RUNNING) stands for the clear. A writer node, when the caller
 names it (`node`), is named in its event; a client's write names none.
+
+Big values (DESIGN §10: nothing holds the loop over 50 ms): a value over
+:data:`SLICE_BYTES` serialized is converted to CEL only inside a slice (``cel/slicing.py``),
+where the conversion pauses every few hundred elements; an inline read of it raises
+``CelCostError`` for the inline cost, so the evaluation starts again in slices. And the CEL
+form of a value over :data:`CACHE_MAX_BYTES` is not kept: it is one GC-tracked object per
+element (350,000 for a 3.8 MB ListValue), which made every later full collection take
+130-140 ms; it is converted again, in slices, by each evaluation that reads it, and freed
+in slices after (``release``).
 """
 
 from __future__ import annotations
 
 import asyncio
+import sys
 from collections.abc import Callable, Iterator, Mapping
 from typing import TYPE_CHECKING, Any, Protocol
 
 from btexec.server import budget, cel_values
+from btexec.server.cel import cost
+from btexec.server.cel.errors import CelCostError
+from btexec.server.cel.pacing import in_slice, must_slice, pause
 from celpy import celtypes
 from google.protobuf import any_pb2, wrappers_pb2
 from google.protobuf.message import Message
@@ -50,6 +63,16 @@ _UNSET: Any = object()
 INT64_TYPE_URL = "type.googleapis.com/google.protobuf.Int64Value"
 COUNTER_BYTES = 16  # a counter's share: an Int64Value, packed
 
+SLICE_BYTES = 32 * 1024
+"""Serialized bytes past which a value converts to CEL only in slices (~3,000 numbers:
+a few ms of conversion, like the inline cost)."""
+
+CACHE_MAX_BYTES = 256 * 1024
+"""Serialized bytes past which a value's CEL form is not kept after the evaluation that
+needed it (~25,000 numbers: ~10 ms added to every full collection while kept)."""
+
+_RELEASE_EVERY = 4096  # list elements freed between two pauses (release)
+
 
 class BlackboardFull(Exception):
     """A write would take the blackboard past its budget; the message names the limit."""
@@ -71,6 +94,69 @@ class _Entry:
         self._any = packed
         self._cel = cel
         self.size = size  # the key's length plus the value's serialized bytes
+
+    def cel(self, key: str, resolve: MessageResolver) -> Any:
+        """The CEL form (see the module docstring for big values)."""
+        value = self._cel
+        if value is not _UNSET:
+            return value
+        if self.size > SLICE_BYTES and must_slice():
+            raise CelCostError(
+                f"reading blackboard key {key!r} ({self.size} bytes) needs more than "
+                "the inline cost (cel inline cost)",
+                "cel inline cost",
+                cost.current(),
+            )
+        value = cel_values.message_to_cel(self.message(resolve), resolve)
+        if self.size <= CACHE_MAX_BYTES:
+            self._cel = value
+        return value
+
+    def message(self, resolve: MessageResolver) -> Message:
+        if self._message is None:
+            assert self._any is not None
+            unpack = cel_values.unpack_paced if in_slice() else cel_values.unpack_any
+            self._message = unpack(self._any, resolve)
+        return self._message
+
+    @property
+    def kept(self) -> bool:
+        """Whether the CEL form is kept (False: each read converts anew)."""
+        return self._cel is not _UNSET or self.size <= CACHE_MAX_BYTES
+
+
+class Frozen(Mapping[str, Any]):
+    """Some keys' values as they are now, converted to CEL when read (a sliced evaluation's
+    view: the loop may write the blackboard between its slices)."""
+
+    def __init__(self, entries: dict[str, _Entry], resolve: MessageResolver) -> None:
+        self._entries = entries
+        self._resolve = resolve
+
+    def __getitem__(self, key: str) -> Any:
+        return self._entries[key].cel(key, self._resolve)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def release(self, values: Mapping[str, Any]) -> None:
+        """Frees, in paced steps, the CEL forms in ``values`` (read from this view) that are
+        not kept and that nothing else holds: freeing 350,000 elements at once is ~30 ms."""
+        for key in list(values):  # not items(): its iterator holds the last pair
+            value = values[key]
+            entry = self._entries.get(key)
+            if entry is None or entry.kept or not isinstance(value, list):
+                continue
+            # 3: ``values``' reference, this frame's and getrefcount's argument; more means
+            # the evaluation's result holds it.
+            if sys.getrefcount(value) > 3:
+                continue
+            while len(value) > _RELEASE_EVERY:
+                del value[-_RELEASE_EVERY:]
+                pause()
 
 
 class Blackboard(Mapping[str, Any]):
@@ -98,10 +184,17 @@ class Blackboard(Mapping[str, Any]):
         if self.log is not None:
             self._record(key, url, message.SerializeToString(), size, node)
 
-    def set_any(self, key: str, value: any_pb2.Any, node: Writer | None = None) -> None:
+    def set_any(
+        self,
+        key: str,
+        value: any_pb2.Any,
+        node: Writer | None = None,
+        message: Message | None = None,
+    ) -> None:
+        """``message``: ``value`` unpacked, when the caller has it (not parsed again)."""
         url = value.type_url
         size = len(key) + value.ByteSize()
-        self._put(key, _Entry(url, None, value, _UNSET, size))
+        self._put(key, _Entry(url, message, value, _UNSET, size))
         log = self.log
         if log is not None:  # inlined _record: a Task result is the most frequent write
             if node is None:
@@ -175,9 +268,18 @@ class Blackboard(Mapping[str, Any]):
     def __getitem__(self, key: str) -> Any:
         """The CEL value of a key (converted once per write)."""
         entry = self._entries[key]
-        if entry._cel is _UNSET:
-            entry._cel = cel_values.message_to_cel(self._message_of(entry), self._resolve)
-        return entry._cel
+        value = entry._cel
+        if value is _UNSET:
+            return entry.cel(key, self._resolve)
+        return value
+
+    def frozen(self, keys: frozenset[str], prefix: str = "") -> Frozen:
+        """A view of ``keys`` (those present, each under ``prefix``: a tree call's scope) as
+        they are now, for a sliced evaluation."""
+        entries = self._entries
+        return Frozen(
+            {key: entries[prefix + key] for key in keys if prefix + key in entries}, self._resolve
+        )
 
     def __contains__(self, key: object) -> bool:
         return key in self._entries
@@ -205,7 +307,7 @@ class Blackboard(Mapping[str, Any]):
     def get_int(self, key: str, default: int) -> int:
         """A counter's current value (it may have been written from outside)."""
         entry = self._entries.get(key)
-        if entry is None:
+        if entry is None or entry.size > SLICE_BYTES:  # a big value is no count
             return default
         try:
             value = self[key]
@@ -214,12 +316,6 @@ class Blackboard(Mapping[str, Any]):
         if isinstance(value, int) and not isinstance(value, (bool, celtypes.BoolType)):
             return int(value)  # a CEL bool is an int subclass too: not a count
         return default
-
-    def _message_of(self, entry: _Entry) -> Message:
-        if entry._message is None:
-            assert entry._any is not None
-            entry._message = cel_values.unpack_any(entry._any, self._resolve)
-        return entry._message
 
     def snapshot(self) -> dict[str, any_pb2.Any]:
         return {key: self.get_any(key) for key in self._entries}

@@ -2,7 +2,7 @@
 
 celpy knows nothing of protobuf, and ``json_format.MessageToDict`` breaks ordinary conditions
 (int64 as strings, enums as names, camelCase names, defaults dropped). This module converts
-from the descriptor instead, once per blackboard write:
+from the descriptor instead, at most once per blackboard write:
 
 * field names stay snake_case; int32/int64/sint/sfixed -> int, uint/fixed -> uint,
   float/double -> double, enums -> int, bytes -> bytes, repeated -> list, map -> map;
@@ -15,6 +15,9 @@ A converted message is a :class:`MessageValue` holding only the fields that are 
 (set message/optional/oneof fields, non-empty repeated fields, non-default proto3 scalars).
 The CEL engine (the ``cel`` package) returns the declared default for an absent field, and answers
 ``has(m.f)`` from presence, so both reading defaults and ``has()`` follow CEL's rules.
+
+Conversion pauses every :data:`PACE_EVERY` elements (``pacing.pause``): in a slice, a
+multi-megabyte value converts without holding the event loop.
 
 The reverse direction: :func:`cel_to_value` (a ``google.protobuf.Value``, for the Evaluate RPC),
 :func:`cel_to_any` (for Data nodes) and :func:`cel_type_name` (for error messages).
@@ -40,7 +43,7 @@ from google.protobuf import (
     wrappers_pb2,
 )
 from google.protobuf.descriptor import Descriptor, EnumDescriptor, FieldDescriptor
-from google.protobuf.message import Message
+from google.protobuf.message import DecodeError, Message
 
 __all__ = [
     "ConversionError",
@@ -50,8 +53,11 @@ __all__ = [
     "cel_to_any",
     "cel_to_value",
     "cel_type_name",
+    "merge_in_pieces",
     "message_to_cel",
     "message_type_value",
+    "parse_paced",
+    "unpack_paced",
 ]
 
 ResolveAny = Callable[[any_pb2.Any], Message]
@@ -262,13 +268,52 @@ def _field_converter(field: FieldDescriptor) -> Callable[[Any, ResolveAny | None
             result = celtypes.MapType()
             for k, v in value.items():
                 dict.__setitem__(result, key_convert(k, resolve), value_convert(v, resolve))
+                _tick()
             return result
 
         return convert_map
     element = _element_converter(field)
     if field.is_repeated:
-        return lambda value, resolve: celtypes.ListType([element(v, resolve) for v in value])
+        return lambda value, resolve: _paced_list(value, lambda v: element(v, resolve))
     return element
+
+
+# --------------------------------------------------------------------------- pacing
+#
+# A blackboard value may be megabytes (a 3.8 MB ListValue is 350,000 numbers: ~240 ms of
+# conversion). Conversion pauses (``pacing.pause``) every PACE_EVERY elements, counted
+# across nested containers, so in a slice (``slicing.py``) the loop runs between them;
+# inline, or off the loop, a pause costs nothing. The blackboard decides where a value is
+# converted (blackboard.py: a big one only in slices).
+
+PACE_EVERY = 256
+"""Elements converted between two pauses: ~0.1-0.5 ms of work."""
+
+
+class _Pace:
+    count = 0  # elements converted since the last pause (any thread: a race only shifts it)
+
+
+def _tick(units: int = 1) -> None:
+    _Pace.count += units
+    if _Pace.count >= PACE_EVERY:
+        _Pace.count = 0
+        from btexec.server.cel.pacing import pause  # here: the cel package imports this module
+
+        pause()
+
+
+def _paced_list(values: Any, convert: Callable[[Any], Any]) -> celtypes.ListType:
+    """``ListType([convert(v) for v in values])``, pausing every :data:`PACE_EVERY`."""
+    count = len(values)
+    if count <= PACE_EVERY:
+        _tick(count)
+        return celtypes.ListType([convert(v) for v in values])
+    result = celtypes.ListType()
+    for start in range(0, count, PACE_EVERY):
+        result.extend([convert(v) for v in values[start : start + PACE_EVERY]])
+        _tick(PACE_EVERY)
+    return result
 
 
 def _timestamp(msg: Any, _resolve: ResolveAny | None = None) -> celtypes.TimestampType:
@@ -340,11 +385,12 @@ def _struct(msg: Any, resolve: ResolveAny | None = None) -> celtypes.MapType:
     result = celtypes.MapType()
     for key, value in msg.fields.items():
         dict.__setitem__(result, _string(key), _value(value))
+        _tick()
     return result
 
 
 def _list_value(msg: Any, resolve: ResolveAny | None = None) -> celtypes.ListType:
-    return celtypes.ListType([_value(v) for v in msg.values])
+    return _paced_list(msg.values, _value)
 
 
 def _value(msg: Any, resolve: ResolveAny | None = None) -> Any:
@@ -390,6 +436,99 @@ def unpack_any(packed: any_pb2.Any, resolve: ResolveAny | None = None) -> Messag
     if not packed.Unpack(message):  # pragma: no cover - type checked above
         raise ConversionError(f"cannot unpack Any of type {packed.type_url!r}")
     return message
+
+
+PIECE_BYTES = 64 * 1024
+"""Serialized bytes parsed in one step by :func:`merge_in_pieces` (~1-3 ms with the scan)."""
+
+PACED_PARSE_BYTES = 512 * 1024
+"""Values over this are parsed in pieces when paced (:func:`unpack_paced`): a whole parse
+runs ~5-10 ms a MB here, cutting costs ~5x that in CPU, so smaller ones parse whole."""
+
+
+def unpack_paced(packed: any_pb2.Any, resolve: ResolveAny | None = None) -> Message:
+    """:func:`unpack_any`, a value over :data:`PACED_PARSE_BYTES` parsed in pieces (pausing
+    between them: in a slice, the loop runs between them)."""
+    if len(packed.value) <= PACED_PARSE_BYTES:
+        return unpack_any(packed, resolve)
+    message = unpack_any(any_pb2.Any(type_url=packed.type_url), resolve)  # an empty one
+    try:
+        merge_in_pieces(message, packed.value)
+    except DecodeError as ex:
+        raise ConversionError(
+            f"cannot unpack Any of type {packed.type_url!r}: {ex!s}"[:200]
+        ) from None
+    return message
+
+
+def parse_paced(packed: any_pb2.Any, resolve: ResolveAny) -> Message:
+    """``resolve(packed)``, parsed in pieces like :func:`unpack_paced`; raises what
+    ``resolve`` raises for the type, ``DecodeError`` for bytes that are not the type."""
+    if len(packed.value) <= PACED_PARSE_BYTES:
+        return resolve(packed)
+    message = resolve(any_pb2.Any(type_url=packed.type_url))
+    merge_in_pieces(message, packed.value)
+    return message
+
+
+def merge_in_pieces(message: Message, data: bytes, piece: int = PIECE_BYTES) -> None:
+    """``message.MergeFromString(data)`` in pieces of about ``piece`` bytes, pausing between.
+
+    Why it is the same: a serialized message is a sequence of fields, and parsing the
+    concatenation of two serializations is merging them (protobuf's encoding guarantee:
+    repeated and map fields append, scalars take the last, messages merge). The pieces are
+    cut at top-level field boundaries, so a 3.8 MB ListValue (350,000 fields) becomes ~60
+    steps of ~0.5 ms instead of one ~30 ms parse that nothing can interrupt. A single huge
+    field (a Value holding the list) stays one step; a group (proto2) ends the cutting.
+    """
+    from btexec.server.cel.pacing import pause  # here: the cel package imports this module
+
+    end = len(data)
+    start = pos = 0
+    while pos < end:
+        tag = data[pos]
+        if tag < 0x80 and tag & 7 == 2 and pos + 1 < end and data[pos + 1] < 0x80:
+            pos += 2 + data[pos + 1]  # the usual field: a short one, length-delimited
+            if pos - start >= piece and pos <= end:
+                message.MergeFromString(data[start:pos])
+                start = pos
+                pause()
+            continue
+        tag, pos = _varint(data, pos)
+        wire = tag & 7
+        if wire == 0:
+            _, pos = _varint(data, pos)
+        elif wire == 2:
+            length, pos = _varint(data, pos)
+            pos += length
+        elif wire == 1:
+            pos += 8
+        elif wire == 5:
+            pos += 4
+        else:  # a group, or not a field at all: the rest in one step (its error, if any)
+            break
+        if pos - start >= piece and pos <= end:
+            message.MergeFromString(data[start:pos])
+            start = pos
+            pause()
+    if start < end:
+        message.MergeFromString(data[start:])
+
+
+def _varint(data: bytes, pos: int) -> tuple[int, int]:
+    """The varint at ``pos`` and the position after it (past the end: a bad one)."""
+    result = shift = 0
+    end = len(data)
+    while pos < end:
+        byte = data[pos]
+        pos += 1
+        result |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return result, pos
+        shift += 7
+        if shift > 63:
+            break
+    return result, end + 1
 
 
 def _wrapper(convert: Callable[[Any], Any]) -> Callable[[Any, ResolveAny | None], Any]:

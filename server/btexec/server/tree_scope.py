@@ -23,7 +23,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any, cast
 
-from btexec.server.blackboard import Blackboard, Writer
+from btexec.server.blackboard import Blackboard, Frozen, Writer
 from google.protobuf import any_pb2
 from google.protobuf.message import Message
 
@@ -95,8 +95,14 @@ class ScopedBlackboard(Blackboard):
     def set_message(self, key: str, message: Message, node: Writer | None = None) -> None:
         self.parent.set_message(self._prefix + key, message, node)
 
-    def set_any(self, key: str, value: any_pb2.Any, node: Writer | None = None) -> None:
-        self.parent.set_any(self._prefix + key, value, node)
+    def set_any(
+        self,
+        key: str,
+        value: any_pb2.Any,
+        node: Writer | None = None,
+        message: Message | None = None,
+    ) -> None:
+        self.parent.set_any(self._prefix + key, value, node, message)
 
     def set_counter(self, key: str, value: int, node: Writer | None = None) -> None:
         self.parent.set_counter(self._prefix + key, value, node)
@@ -129,6 +135,9 @@ class ScopedBlackboard(Blackboard):
 
     def __len__(self) -> int:
         return sum(1 for key in self.parent if key.startswith(self._prefix))
+
+    def frozen(self, keys: frozenset[str], prefix: str = "") -> Frozen:
+        return self.parent.frozen(keys, self._prefix + prefix)
 
     def type_url(self, key: str) -> str:
         return self.parent.type_url(self._prefix + key)

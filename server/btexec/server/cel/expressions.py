@@ -97,6 +97,7 @@ class _Snapshot(Mapping[str, Any]):
 
     def __init__(self, variables: Mapping[str, Any], names: frozenset[str]) -> None:
         self._values: dict[str, Any] = {}
+        self.read = self._values  # what it read (to release)
         self._errors: dict[str, Exception] = {}
         for name in names:
             try:
@@ -159,13 +160,31 @@ class _Compiled:
             if error.meter is not inline or inline.limit >= self.max_cost:
                 raise
         # Past the loop's share: start again in slices, with the whole limit, over the values
-        # as they are now (the blackboard may change between slices).
-        snapshot: Mapping[str, Any] = (
-            dict(variables) if type(variables) is dict else _Snapshot(variables, self.names)
+        # as they are now (the blackboard may change between slices). A blackboard's values
+        # are converted to CEL in the slices too (a big one cannot be inline: blackboard.py).
+        frozen = getattr(variables, "frozen", None)
+        source: Mapping[str, Any] = (
+            dict(variables)
+            if type(variables) is dict
+            else frozen(self.names)
+            if frozen is not None
+            else variables
         )
         deadline = time.monotonic() + EVALUATION_DEADLINE
         meter = Meter(self.max_cost, "cel max cost", deadline=deadline, paced=True)
-        return await sliced(self._run, snapshot, meter)
+        return await sliced(self._run_sliced, source, meter)
+
+    def _run_sliced(self, source: Mapping[str, Any], meter: Meter) -> Any:
+        """In a slice: read the values, evaluate, then free in slices the big CEL forms the
+        blackboard does not keep (``Frozen.release``)."""
+        if type(source) is dict:
+            return self._run(source, meter)
+        snapshot = _Snapshot(source, self.names)
+        result = self._run(snapshot, meter)
+        release = getattr(source, "release", None)
+        if release is not None:
+            release(snapshot.read)
+        return result
 
     def _run(self, variables: Mapping[str, Any], meter: Meter) -> Any:
         try:
@@ -253,10 +272,16 @@ class _Key:
             return self.compiled.evaluate(variables)  # a type name, or the proper error
 
     async def evaluate_async(self, variables: Mapping[str, Any]) -> Any:
-        return self.evaluate(variables)  # one read: never costly
+        try:
+            return self.evaluate(variables)  # one read: costly only for a big value
+        except CelCostError:  # its conversion is only done in slices (blackboard.py)
+            return await self.compiled.evaluate_async(variables)
 
     async def evaluate_bool_async(self, variables: Mapping[str, Any]) -> bool:
-        return self.evaluate_bool(variables)
+        try:
+            return self.evaluate_bool(variables)
+        except CelCostError:
+            return await self.compiled.evaluate_bool_async(variables)
 
     def evaluate_bool(self, variables: Mapping[str, Any]) -> bool:
         try:

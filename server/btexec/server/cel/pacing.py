@@ -43,6 +43,17 @@ class Slice(greenlet.greenlet):  # type: ignore[misc]
     deadline = 0.0
 
 
+def in_slice() -> bool:
+    """Whether this runs in a :class:`Slice` (where :func:`pause` lets the loop run)."""
+    return isinstance(greenlet.getcurrent(), Slice)
+
+
+def must_slice() -> bool:
+    """Whether long work here would hold the event loop: on the loop's thread, outside a
+    :class:`Slice` (where :func:`pause` cannot give the loop its turn)."""
+    return threading.get_ident() == _MAIN_THREAD and not isinstance(greenlet.getcurrent(), Slice)
+
+
 def pause() -> None:
     """Lets the event loop run, if this work could be holding it up (see the docstring)."""
     current = greenlet.getcurrent()

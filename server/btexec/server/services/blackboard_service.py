@@ -38,7 +38,7 @@ from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import blackboard_pb2_grpc
 from btexec.v1.enums import OPERATION_ENDS
 from google.protobuf import any_pb2, empty_pb2
-from google.protobuf.message import DecodeError
+from google.protobuf.message import DecodeError, Message
 
 if TYPE_CHECKING:
     Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
@@ -138,11 +138,13 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
     ) -> bb.BlackboardValue:
         board = await self._owned_board(request.operation, context)
         self._check_write(request.key, request.value)
-        try:
+        message = await self._parsed(request.value)  # the board may change meanwhile:
+        try:  # its room is checked after
             board.check_room(request.key, request.value)
         except BlackboardFull as full:
             raise OperationError(ErrorKind.EXHAUSTED, str(full)) from None
-        board.set_any(request.key, request.value)
+        # with its parsed message: a read does not parse the value again
+        board.set_any(request.key, request.value, message=message)
         self._keep_final(request.operation)
         value = self._value(board, request.key)
         await self._committed(request.operation)
@@ -157,8 +159,14 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
                 ErrorKind.INVALID,
                 f"value is {value.ByteSize()} bytes; the limit is {MAX_VALUE_BYTES}",
             )
+
+    async def _parsed(self, value: any_pb2.Any) -> Message:
+        """The value, unpacked (a big one in pieces, in slices: a 3.8 MB ListValue's whole
+        parse held the loop ~30 ms); raises OperationError (INVALID) naming what is wrong."""
         try:
-            self.manager.resolve(value)
+            if len(value.value) > cel_values.PACED_PARSE_BYTES:
+                return await sliced(cel_values.parse_paced, value, self.manager.resolve)
+            return self.manager.resolve(value)
         except (KeyError, ValueError) as error:
             raise OperationError(ErrorKind.INVALID, f"value: {error}") from None
         except DecodeError:
