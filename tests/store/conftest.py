@@ -55,10 +55,10 @@ def events(ident: str, first: int, count: int, execution: int = 1) -> list[Event
             f"node {sequence % 7 + 1} é",
             bt.NodeState.NODE_STATE_RUNNING,
             bt.NodeState.NODE_STATE_SUCCEEDED,
-            bt.FAILURE_REASON_SKILL_ERROR if sequence % 11 == 0 else 0,
+            bt.FAILURE_REASON_SKILL_ERROR if sequence % 11 == 0 else bt.FAILURE_REASON_UNSPECIFIED,
             "boom\x00\n" if sequence % 11 == 0 else "",
             time.time_ns(),
-            0,
+            ex.OPERATION_STATE_UNSPECIFIED,  # a node's event
         )
         for sequence in range(first, first + count)
     ]
