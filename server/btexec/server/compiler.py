@@ -28,14 +28,11 @@ from btexec.server.context import SkillInvoker
 from btexec.server.extended_status import StatusMatch, emit_settings
 from btexec.server.memory import LARGE_TREE_NODES, release_free_memory
 from btexec.server.names import too_long
-from btexec.server.nodes.backoff import BackoffError, backoff_of
 from btexec.server.nodes.base import RuntimeNode
-from btexec.server.nodes.choices import Branch, Fallback, Selector
-from btexec.server.nodes.composites import Parallel, Sequence
+from btexec.server.nodes.building import TreeError as TreeError  # callers import it from here
 from btexec.server.nodes.for_each import ForEachLoop
-from btexec.server.nodes.leaves import Debug, Fail, RemoveValue, SetValue
-from btexec.server.nodes.repeats import Loop, Retry
-from btexec.server.nodes.subtree import SubTree
+from btexec.server.nodes.kinds import KINDS
+from btexec.server.nodes.leaves import RemoveValue, SetValue
 from btexec.server.nodes.task import Task
 from btexec.server.nodes.tree_call import TreeCall
 from btexec.server.resources.binding import BindingError, TaskEquipment, bind, equipment_of
@@ -58,15 +55,6 @@ class TreeSource(Protocol):
     """The registered trees a Task may call (btexec.server.tree_registry)."""
 
     def get(self, tree_id: str) -> RegisteredTree | None: ...
-
-
-class TreeError(ValueError):
-    """A tree that cannot run; `str()` names the path and the problem."""
-
-    def __init__(self, path: str, message: str) -> None:
-        super().__init__(f"{path}: {message}")
-        self.path = path
-        self.message = message
 
 
 DECODABLE_DEPTH = 47
@@ -121,6 +109,49 @@ class CompiledTree:
 
 
 AnyResolver = Callable[[any_pb2.Any], Message]
+
+
+class _Site:
+    """The `Site` (nodes/building.py) of one node being built: the compiler's services bound
+    to its place (tree, id, depth), so a kind's builder needs none of them."""
+
+    __slots__ = ("args", "compiler", "depth", "here", "ids")
+
+    def __init__(
+        self,
+        compiler: _Compiler,
+        here: str,
+        args: tuple[str, int, str],
+        ids: dict[int, str],
+        depth: int,
+    ) -> None:
+        self.compiler = compiler
+        self.here = here
+        self.args = args
+        self.ids = ids
+        self.depth = depth
+
+    def child(self, message: bt.Node, path: str) -> RuntimeNode:
+        return self.compiler.node(message, path, self.args[0], self.ids, self.depth + 1)
+
+    def condition(self, message: bt.Condition, path: str) -> cond.Condition:
+        return self.compiler.condition(message, path, self.args[0], self.args[1], self.depth)
+
+    def counter(self, key: str, path: str) -> contextlib.AbstractContextManager[None]:
+        return self.compiler.counter(key, path)
+
+    def subtree(self, tree: bt.BehaviorTree, path: str) -> RuntimeNode:
+        tree_id, node_id = self.args[0], self.args[1]
+        return self.compiler.tree(tree, path, f"{tree_id}-{node_id}", self.depth + 1)
+
+    def task(self, message: bt.TaskNode) -> RuntimeNode:
+        return self.compiler.task(message, self.here, self.args, self.depth)
+
+    def data(self, message: bt.DataNode) -> RuntimeNode:
+        return self.compiler.data(message, self.here, self.args)
+
+    def for_each(self, message: bt.LoopNode) -> RuntimeNode:
+        return self.compiler.for_each(message, self.here, self.args, self.child)
 
 
 class _Compiler:
@@ -202,132 +233,8 @@ class _Compiler:
                 "parallel, selector, fallback, retry, loop, branch, data, fail, "
                 "sub_tree, debug)",
             )
-        here = f"{path}.{kind}"
-        args = (tree_id, node.id, node.name)
-
-        def child(message: bt.Node, child_path: str) -> RuntimeNode:
-            return self.node(message, child_path, tree_id, ids, depth + 1)
-
-        runtime: RuntimeNode
-        if kind == "task":
-            runtime = self.task(node.task, here, args, depth)
-        elif kind == "sequence":
-            runtime = Sequence(
-                *args,
-                tuple(
-                    child(c, f"{here}.children[{i}]") for i, c in enumerate(node.sequence.children)
-                ),
-            )
-        elif kind == "parallel":
-            policy = node.parallel.failure_policy
-            if policy not in bt.ParallelNode.FailurePolicy.values():
-                raise TreeError(f"{here}.failure_policy", f"unknown failure policy {policy}")
-            runtime = Parallel(
-                *args,
-                tuple(
-                    child(c, f"{here}.children[{i}]") for i, c in enumerate(node.parallel.children)
-                ),
-                node.parallel.failure_policy,
-            )
-        elif kind == "selector":
-            branches = []
-            for i, branch in enumerate(node.selector.branches):
-                bpath = f"{here}.branches[{i}]"
-                if not branch.HasField("condition"):
-                    raise TreeError(
-                        f"{bpath}.condition", "missing: a Selector branch needs a condition"
-                    )
-                if not branch.HasField("node"):
-                    raise TreeError(f"{bpath}.node", "missing: a Selector branch needs a node")
-                branches.append(
-                    (
-                        self.condition(
-                            branch.condition, f"{bpath}.condition", tree_id, node.id, depth
-                        ),
-                        child(branch.node, f"{bpath}.node"),
-                    )
-                )
-            runtime = Selector(*args, tuple(branches))
-        elif kind == "fallback":
-            tries = []
-            for i, attempt in enumerate(node.fallback.tries):
-                tpath = f"{here}.tries[{i}]"
-                if not attempt.HasField("node"):
-                    raise TreeError(f"{tpath}.node", "missing: a Fallback try needs a node")
-                condition = (
-                    self.condition(attempt.condition, f"{tpath}.condition", tree_id, node.id, depth)
-                    if attempt.HasField("condition")
-                    else None
-                )
-                tries.append((condition, child(attempt.node, f"{tpath}.node")))
-            runtime = Fallback(*args, tuple(tries))
-        elif kind == "retry":
-            retry = node.retry
-            if not retry.HasField("child"):
-                raise TreeError(f"{here}.child", "missing: a Retry needs a child")
-            try:
-                backoff = backoff_of(retry)
-            except BackoffError as error:
-                raise TreeError(f"{here}.backoff.{error.field}", error.message) from None
-            with self.counter(retry.retry_counter_key, f"{here}.retry_counter_key"):
-                runtime = Retry(
-                    *args,
-                    child(retry.child, f"{here}.child"),
-                    retry.max_tries,
-                    child(retry.recovery, f"{here}.recovery")
-                    if retry.HasField("recovery")
-                    else None,
-                    retry.retry_counter_key,
-                    backoff,
-                )
-        elif kind == "loop" and node.loop.HasField("for_each"):
-            runtime = self.for_each(node.loop, here, args, child)
-        elif kind == "loop":
-            loop = node.loop
-            if not loop.HasField("do"):
-                raise TreeError(f"{here}.do", "missing: a Loop needs a do child")
-            with self.counter(loop.loop_counter_key, f"{here}.loop_counter_key"):
-                while_condition = (
-                    self.condition(getattr(loop, "while"), f"{here}.while", tree_id, node.id, depth)
-                    if loop.HasField("while")
-                    else None
-                )
-                runtime = Loop(
-                    *args,
-                    child(loop.do, f"{here}.do"),
-                    while_condition,
-                    loop.max_times,
-                    loop.loop_counter_key,
-                )
-        elif kind == "branch":
-            branch_node = node.branch
-            if not branch_node.HasField("if"):
-                raise TreeError(f"{here}.if", "missing: a Branch needs an if condition")
-            if not branch_node.HasField("then"):
-                raise TreeError(f"{here}.then", "missing: a Branch needs a then child")
-            if_condition = self.condition(
-                getattr(branch_node, "if"), f"{here}.if", tree_id, node.id, depth
-            )
-            runtime = Branch(
-                *args,
-                if_condition,
-                child(branch_node.then, f"{here}.then"),
-                child(getattr(branch_node, "else"), f"{here}.else")
-                if branch_node.HasField("else")
-                else None,
-            )
-        elif kind == "data":
-            runtime = self.data(node.data, here, args)
-        elif kind == "fail":
-            runtime = Fail(*args, node.fail.failure_message)
-        elif kind == "sub_tree":
-            if not node.sub_tree.HasField("tree"):
-                raise TreeError(f"{here}.tree", "missing: a SubTree needs a tree")
-            sub = node.sub_tree.tree
-            root = self.tree(sub, f"{here}.tree", f"{tree_id}-{node.id}", depth + 1)
-            runtime = SubTree(*args, root, sub.tree_id)
-        else:  # debug
-            runtime = Debug(*args, node.debug.fail_on_resume)
+        site = _Site(self, f"{path}.{kind}", (tree_id, node.id, node.name), ids, depth)
+        runtime = KINDS[kind](node, site)
         if node.HasField("decorators") and node.decorators.HasField("condition"):
             runtime.condition = self.condition(
                 node.decorators.condition, f"{path}.decorators.condition", tree_id, node.id, depth

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 from btexec.server.conditions import Condition, ConditionError
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RuntimeNode
+from btexec.server.nodes.building import Site, TreeError
 from btexec.v1 import behavior_tree_pb2 as bt
 
 if TYPE_CHECKING:
@@ -135,3 +136,50 @@ class Branch(RuntimeNode):
             if failure is None
             else self.child_failed(node, failure, "then" if holds else "else")
         )
+
+
+def build_selector(node: bt.Node, site: Site) -> RuntimeNode:
+    branches = []
+    for i, branch in enumerate(node.selector.branches):
+        bpath = f"{site.here}.branches[{i}]"
+        if not branch.HasField("condition"):
+            raise TreeError(f"{bpath}.condition", "missing: a Selector branch needs a condition")
+        if not branch.HasField("node"):
+            raise TreeError(f"{bpath}.node", "missing: a Selector branch needs a node")
+        branches.append(
+            (
+                site.condition(branch.condition, f"{bpath}.condition"),
+                site.child(branch.node, f"{bpath}.node"),
+            )
+        )
+    return Selector(*site.args, tuple(branches))
+
+
+def build_fallback(node: bt.Node, site: Site) -> RuntimeNode:
+    tries = []
+    for i, attempt in enumerate(node.fallback.tries):
+        tpath = f"{site.here}.tries[{i}]"
+        if not attempt.HasField("node"):
+            raise TreeError(f"{tpath}.node", "missing: a Fallback try needs a node")
+        condition = (
+            site.condition(attempt.condition, f"{tpath}.condition")
+            if attempt.HasField("condition")
+            else None
+        )
+        tries.append((condition, site.child(attempt.node, f"{tpath}.node")))
+    return Fallback(*site.args, tuple(tries))
+
+
+def build_branch(node: bt.Node, site: Site) -> RuntimeNode:
+    here, branch = site.here, node.branch
+    if not branch.HasField("if"):
+        raise TreeError(f"{here}.if", "missing: a Branch needs an if condition")
+    if not branch.HasField("then"):
+        raise TreeError(f"{here}.then", "missing: a Branch needs a then child")
+    if_condition = site.condition(getattr(branch, "if"), f"{here}.if")
+    return Branch(
+        *site.args,
+        if_condition,
+        site.child(branch.then, f"{here}.then"),
+        site.child(getattr(branch, "else"), f"{here}.else") if branch.HasField("else") else None,
+    )

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RuntimeNode
+from btexec.server.nodes.building import Site, TreeError
 from btexec.v1 import behavior_tree_pb2 as bt
 
 if TYPE_CHECKING:
@@ -85,3 +86,22 @@ async def _cancel_all(tasks: set[asyncio.Task[Failure | None]]) -> None:
     for task in tasks:
         task.cancel()
     await asyncio.gather(*tasks, return_exceptions=True)
+
+
+def build_sequence(node: bt.Node, site: Site) -> RuntimeNode:
+    here = site.here
+    children = node.sequence.children
+    return Sequence(
+        *site.args, tuple(site.child(c, f"{here}.children[{i}]") for i, c in enumerate(children))
+    )
+
+
+def build_parallel(node: bt.Node, site: Site) -> RuntimeNode:
+    here, parallel = site.here, node.parallel
+    policy = parallel.failure_policy
+    if policy not in bt.ParallelNode.FailurePolicy.values():
+        raise TreeError(f"{here}.failure_policy", f"unknown failure policy {policy}")
+    children = tuple(
+        site.child(c, f"{here}.children[{i}]") for i, c in enumerate(parallel.children)
+    )
+    return Parallel(*site.args, children, policy)

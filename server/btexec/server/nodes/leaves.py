@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING
 from btexec.server.cel import CelError, Expression
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RUNNING, SUSPENDED, RuntimeNode
+from btexec.server.nodes.building import Site
 from btexec.skills.quoting import quote
 from btexec.v1 import behavior_tree_pb2 as bt
 from google.protobuf import any_pb2
@@ -101,3 +102,11 @@ class Debug(RuntimeNode):
         if self.fail_on_resume:
             return self.fail(R.FAILURE_REASON_FAILED_ON_RESUME, "resumed with fail_on_resume")
         return None
+
+
+def build_fail(node: bt.Node, site: Site) -> RuntimeNode:
+    return Fail(*site.args, node.fail.failure_message)
+
+
+def build_debug(node: bt.Node, site: Site) -> RuntimeNode:
+    return Debug(*site.args, node.debug.fail_on_resume)

@@ -31,8 +31,9 @@ from typing import TYPE_CHECKING
 
 from btexec.server.conditions import Condition, ConditionError
 from btexec.server.failures import Failure
-from btexec.server.nodes.backoff import Backoff, wait
+from btexec.server.nodes.backoff import Backoff, BackoffError, backoff_of, wait
 from btexec.server.nodes.base import RuntimeNode
+from btexec.server.nodes.building import Site, TreeError
 from btexec.v1 import behavior_tree_pb2 as bt
 
 if TYPE_CHECKING:
@@ -145,3 +146,43 @@ class Loop(RuntimeNode):
         finally:
             if key:
                 board.remove(key, node=self)
+
+
+def build_retry(node: bt.Node, site: Site) -> RuntimeNode:
+    here, retry = site.here, node.retry
+    if not retry.HasField("child"):
+        raise TreeError(f"{here}.child", "missing: a Retry needs a child")
+    try:
+        backoff = backoff_of(retry)
+    except BackoffError as error:
+        raise TreeError(f"{here}.backoff.{error.field}", error.message) from None
+    with site.counter(retry.retry_counter_key, f"{here}.retry_counter_key"):
+        return Retry(
+            *site.args,
+            site.child(retry.child, f"{here}.child"),
+            retry.max_tries,
+            site.child(retry.recovery, f"{here}.recovery") if retry.HasField("recovery") else None,
+            retry.retry_counter_key,
+            backoff,
+        )
+
+
+def build_loop(node: bt.Node, site: Site) -> RuntimeNode:
+    here, loop = site.here, node.loop
+    if loop.HasField("for_each"):
+        return site.for_each(loop)  # nodes/for_each.py: its checks need the blackboard types
+    if not loop.HasField("do"):
+        raise TreeError(f"{here}.do", "missing: a Loop needs a do child")
+    with site.counter(loop.loop_counter_key, f"{here}.loop_counter_key"):
+        while_condition = (
+            site.condition(getattr(loop, "while"), f"{here}.while")
+            if loop.HasField("while")
+            else None
+        )
+        return Loop(
+            *site.args,
+            site.child(loop.do, f"{here}.do"),
+            while_condition,
+            loop.max_times,
+            loop.loop_counter_key,
+        )
