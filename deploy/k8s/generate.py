@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import base64
+import ipaddress
 import secrets as random_secrets
 import sys
 from collections.abc import Iterable, Sequence
@@ -49,6 +50,10 @@ ROLE = "btexec.io/role"  # on namespaces: cell or fleet
 EXECUTIVE_PORT = 50051
 WORLD_PORT = 50054
 WEB_PORT = 8080
+# Every gRPC server's plaintext, health-only port (--health-port; btexec.skills.health_port):
+# the kubelet's native gRPC probes ask it, with no certificate and no token. Every pod has
+# its own network namespace, so they all use the same number.
+HEALTH_PORT = 8081
 POSTGRES_PORT = 5432
 SKILL_SERVERS = {  # name: (script, port)
     "skills-basic": ("basic.py", 50052),
@@ -86,7 +91,12 @@ class Settings:
     ingress_class: str = "nginx"
     ingress_namespace: str = "ingress-nginx"
     ingress_pod: str = "ingress-nginx"  # the controller pods' app.kubernetes.io/name
-    probes: str = "grpc"  # grpc (native, TLS mode) or exec (btexec health in the container)
+    # grpc: native gRPC probes on the plaintext health port; exec: the images' own health
+    # check of the TLS port run in the container (and no plaintext port at all).
+    probes: str = "grpc"
+    # Where the kubelet's probes come from, as CIDRs (the nodes' addresses): the health
+    # port's NetworkPolicy rule admits only these; none: any source (docs/deploy.md).
+    probe_sources: tuple[str, ...] = ()
 
     @property
     def executive_image(self) -> str:
@@ -207,17 +217,30 @@ def secret_env(name: str, secret: str, key: str) -> Doc:
     return {"name": name, "valueFrom": {"secretKeyRef": {"name": secret, "key": key}}}
 
 
-def grpc_probes(port: int, exec_command: Sequence[str], settings: Settings) -> Doc:
-    """Native gRPC probes on grpc.health.v1 (every btexec server serves it on its TLS port).
+def health_port(settings: Settings) -> list[Doc]:
+    """The containerPort of the health-only listener (none with exec probes)."""
+    if settings.probes == "exec":
+        return []
+    return [{"name": "health", "containerPort": HEALTH_PORT, "protocol": "TCP"}]
 
-    The kubelet speaks TLS to it with `mode: TLS` (no certificate check; the GRPCContainerProbeTLS
-    feature of Kubernetes 1.37). `--probes exec` runs the images' own TLS health check instead,
-    for clusters without that feature (docs/deploy.md)."""
+
+def health_env(prefix: str, settings: Settings) -> dict[str, str]:
+    """The server's --health-port, as its environment variable (none with exec probes)."""
+    return {} if settings.probes == "exec" else {f"{prefix}_HEALTH_PORT": str(HEALTH_PORT)}
+
+
+def grpc_probes(exec_command: Sequence[str], settings: Settings) -> Doc:
+    """Native gRPC probes on grpc.health.v1 at the plaintext health-only port: the kubelet
+    probes in plaintext (a TLS probe mode is alpha), and the port serves nothing but the
+    health status the TLS port serves, so it needs no certificate and no token.
+
+    `--probes exec` runs the images' own TLS health check of the main port instead (a Python
+    process per probe, but it exercises the TLS port itself, and no port is plaintext)."""
     if settings.probes == "exec":
         action: Doc = {"exec": {"command": list(exec_command)}}
         timeout = 5
     else:
-        action = {"grpc": {"port": port, "mode": "TLS"}}
+        action = {"grpc": {"port": HEALTH_PORT}}
         timeout = 3
     return {
         "startupProbe": {**action, "periodSeconds": 2, "timeoutSeconds": timeout,
@@ -325,11 +348,15 @@ def executive(cell: Cell, settings: Settings) -> list[Doc]:
                 BTEXEC_SKILL_TOKEN_FILE=f"{SECRETS_DIR}/executive.token",
                 BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem",
                 BTEXEC_SKILL_SERVERS=skill_addresses,
+                **health_env("BTEXEC", settings),
             ),
             secret_env("PGPASSWORD", POSTGRES_SECRET, "password"),
         ],
-        "ports": [{"name": "grpc", "containerPort": EXECUTIVE_PORT, "protocol": "TCP"}],
-        **grpc_probes(EXECUTIVE_PORT, ["btexec", "health"], settings),
+        "ports": [
+            {"name": "grpc", "containerPort": EXECUTIVE_PORT, "protocol": "TCP"},
+            *health_port(settings),
+        ],
+        **grpc_probes(["btexec", "health"], settings),
         "resources": resources("250m", "256Mi", "2", "1Gi"),
         "securityContext": container_security(),
         "volumeMounts": mounts(),
@@ -372,6 +399,7 @@ def skill_server(cell: Cell, name: str, settings: Settings) -> list[Doc]:
         BTEXEC_SKILLS_TLS_KEY=f"{SECRETS_DIR}/server.key",
         BTEXEC_SKILLS_EXECUTIVE_TOKEN_HASH=f"{SECRETS_DIR}/executive.token.sha256",
         BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem",
+        **health_env("BTEXEC_SKILLS", settings),
     )
     if name == "skills-robot":
         # The world is its own pod, over TLS; it takes no token (NetworkPolicy world-ingress).
@@ -383,8 +411,11 @@ def skill_server(cell: Cell, name: str, settings: Settings) -> list[Doc]:
         "command": ["python", f"examples/skills/{script}"],
         "args": ["--listen", f"0.0.0.0:{port}"],
         "env": env(**variables),
-        "ports": [{"name": "grpc", "containerPort": port, "protocol": "TCP"}],
-        **grpc_probes(port, ["python", "-m", "btexec.skills.health"], settings),
+        "ports": [
+            {"name": "grpc", "containerPort": port, "protocol": "TCP"},
+            *health_port(settings),
+        ],
+        **grpc_probes(["python", "-m", "btexec.skills.health"], settings),
         "resources": resources("50m", "96Mi", "1", "256Mi"),
         "securityContext": container_security(),
         "volumeMounts": mounts(),
@@ -416,13 +447,13 @@ def world(cell: Cell, settings: Settings) -> list[Doc]:
             BTEXEC_WORLD_TLS_CERT=f"{SECRETS_DIR}/server.pem",
             BTEXEC_WORLD_TLS_KEY=f"{SECRETS_DIR}/server.key",
             BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem",
+            **health_env("BTEXEC_WORLD", settings),
         ),
-        "ports": [{"name": "grpc", "containerPort": WORLD_PORT, "protocol": "TCP"}],
-        **grpc_probes(
-            WORLD_PORT,
-            ["btexec", "health", "--address", f"127.0.0.1:{WORLD_PORT}"],
-            settings,
-        ),
+        "ports": [
+            {"name": "grpc", "containerPort": WORLD_PORT, "protocol": "TCP"},
+            *health_port(settings),
+        ],
+        **grpc_probes(["btexec", "health", "--address", f"127.0.0.1:{WORLD_PORT}"], settings),
         "resources": resources("250m", "256Mi", "1", "768Mi"),
         "securityContext": container_security(),
         "volumeMounts": mounts(),
@@ -506,19 +537,43 @@ def ingress_controller(settings: Settings) -> Doc:
     return peer(settings.ingress_pod, {"kubernetes.io/metadata.name": settings.ingress_namespace})
 
 
-def policy(name: str, namespace: str, target: str | None, peers: list[Doc], port: int) -> Doc:
+def policy(
+    name: str,
+    namespace: str,
+    target: str | None,
+    peers: list[Doc],
+    port: int,
+    probes: Settings | None = None,
+) -> Doc:
+    """Ingress to `target` on `port` from `peers`; with `probes` (a gRPC server, native
+    probes), its health port from where the kubelet probes come too."""
     spec: Doc = {
         "podSelector": {"matchLabels": selector(target)} if target else {},
         "policyTypes": ["Ingress"],
     }
     if peers:
         spec["ingress"] = [{"from": peers, "ports": [{"protocol": "TCP", "port": port}]}]
+    if probes is not None and probes.probes == "grpc":
+        spec.setdefault("ingress", []).append(probe_rule(probes))
     return {
         "apiVersion": "networking.k8s.io/v1",
         "kind": "NetworkPolicy",
         "metadata": meta(name, namespace, {PART_OF: "btexec"}),
         "spec": spec,
     }
+
+
+def probe_rule(settings: Settings) -> Doc:
+    """The health port, for the kubelet. Its probes come from the pod's node, which the
+    NetworkPolicy API always lets through (kubernetes.io: "traffic to and from the node
+    where a Pod is running is always allowed"), but not every plugin keeps to that (e.g.
+    when node traffic is masqueraded, or host policies are on). So the rule is explicit:
+    from the nodes' CIDRs when given (--probe-source), else from anywhere: the port answers
+    only the health status, and refuses every other call (docs/deploy.md)."""
+    rule: Doc = {"ports": [{"protocol": "TCP", "port": HEALTH_PORT}]}
+    if settings.probe_sources:
+        rule = {"from": [{"ipBlock": {"cidr": cidr}} for cidr in settings.probe_sources], **rule}
+    return rule
 
 
 def default_deny(namespace: str) -> Doc:
@@ -536,18 +591,19 @@ def cell_policies(cell: Cell, settings: Settings) -> list[Doc]:
     docs = [default_deny(ns)]
     for name in cell.skill_servers:
         docs.append(
-            policy(f"{name}-ingress", ns, name, [peer("executive")], SKILL_SERVERS[name][1])
-        )
+            policy(f"{name}-ingress", ns, name, [peer("executive")], SKILL_SERVERS[name][1],
+                   settings)
+        )  # fmt: skip
     if cell.world:
         docs.append(
             policy("world-ingress", ns, "world", [peer("executive"), peer("skills-robot")],
-                   WORLD_PORT)
+                   WORLD_PORT, settings)
         )  # fmt: skip
     fleet = {"kubernetes.io/metadata.name": FLEET_NAMESPACE}
     docs.append(
         policy("executive-ingress", ns, "executive",
                [peer("web"), peer("fleet-web", fleet), ingress_controller(settings)],
-               EXECUTIVE_PORT)
+               EXECUTIVE_PORT, settings)
     )  # fmt: skip
     docs.append(policy("web-ingress", ns, "web", [ingress_controller(settings)], WEB_PORT))
     return docs
@@ -858,6 +914,13 @@ def differences(files: dict[str, str], out: Path) -> list[str]:
     return found
 
 
+def _cidr(text: str) -> str:
+    try:
+        return str(ipaddress.ip_network(text, strict=True))
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"not a CIDR: {error}") from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("what", nargs="?", choices=("manifests", "secrets"), default="manifests")
@@ -883,7 +946,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--image-prefix", default=Settings.image_prefix)
     parser.add_argument("--tag", default=Settings.tag)
     parser.add_argument("--domain", default=Settings.domain, help="the Ingress hosts' domain")
-    parser.add_argument("--probes", choices=("grpc", "exec"), default=Settings.probes)
+    parser.add_argument(
+        "--probes",
+        choices=("grpc", "exec"),
+        default=Settings.probes,
+        help="grpc: native gRPC probes on each server's plaintext health-only port "
+        f"{HEALTH_PORT} (default); exec: the images' TLS health check of the main port, and "
+        "no plaintext port",
+    )
+    parser.add_argument(
+        "--probe-source",
+        dest="probe_sources",
+        type=_cidr,
+        action="append",
+        default=[],
+        metavar="CIDR",
+        help="the nodes' addresses, where the kubelet's probes come from: the health port's "
+        "NetworkPolicy rule admits only these (repeatable; default: any source)",
+    )
     parser.add_argument("--ingress-class", default=Settings.ingress_class)
     parser.add_argument(
         "--ingress-namespace",
@@ -927,7 +1007,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         ingress_namespace=args.ingress_namespace,
         ingress_pod=args.ingress_pod,
         probes=args.probes,
+        probe_sources=tuple(args.probe_sources),
     )
+    if settings.probe_sources and settings.probes == "exec":
+        parser.error("--probe-source is for --probes grpc (exec probes use no health port)")
     files = all_files(cells, settings)
     out = args.out or HERE
     if args.check:

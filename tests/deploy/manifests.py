@@ -5,7 +5,8 @@ NetworkPolicy semantics modelled (the parts the manifests use): a pod selected b
 of type Ingress accepts everything; once selected, only what some selecting policy's `from`
 peers allow. A peer with only a podSelector means pods of the policy's namespace; with a
 namespaceSelector, pods in the namespaces it matches (every namespace carries its
-`kubernetes.io/metadata.name` label, as the API server sets it).
+`kubernetes.io/metadata.name` label, as the API server sets it); an ipBlock, the addresses
+it names (the nodes', for the kubelet's probes); a rule without `from`, any source.
 """
 
 from __future__ import annotations
@@ -158,9 +159,10 @@ class Fleet:
             spaces = [policy_namespace]
         return [p for p in self.pods if p.namespace in spaces and matches(pod_selector, p.labels)]
 
-    def allowed_sources(self, pod: Pod) -> tuple[set[str], set[int]] | None:
-        """Who (namespace/name) may open a connection to `pod`, and to which ports; None:
-        anyone (no policy selects it)."""
+    def allowed_sources(self, pod: Pod) -> dict[int, set[str] | None] | None:
+        """By port: who (namespace/name, or "ipBlock CIDR") may open a connection to `pod`
+        there; None for a port open to any source (a rule without `from`). None: anyone on
+        every port (no policy selects it)."""
         selecting = [
             p
             for p in self.policies
@@ -170,11 +172,18 @@ class Fleet:
         ]
         if not selecting:
             return None
-        sources: set[str] = set()
-        ports: set[int] = set()
+        found: dict[int, set[str] | None] = {}
         for policy in selecting:
             for rule in policy["spec"].get("ingress") or []:
-                for peer in rule.get("from") or []:
-                    sources.update(str(p) for p in self.peer_pods(pod.namespace, peer))
-                ports.update(p["port"] for p in rule.get("ports") or [])
-        return sources, ports
+                sources: set[str] | None = None
+                if "from" in rule:
+                    sources = set()
+                    for peer in rule["from"]:
+                        if "ipBlock" in peer:
+                            sources.add(f"ipBlock {peer['ipBlock']['cidr']}")
+                        else:
+                            sources.update(str(p) for p in self.peer_pods(pod.namespace, peer))
+                for port in [p["port"] for p in rule.get("ports") or []]:
+                    known = found.get(port, set())
+                    found[port] = None if sources is None or known is None else known | sources
+        return found

@@ -28,6 +28,8 @@ from tests.support.processes import BTEXEC, PYTHON, REPO
 
 CELLS = {"cell-a": "robot", "cell-b": "robot", "cell-c": "basic"}
 SECRETS_DIR = "/run/secrets/btexec/"
+GRPC_SERVERS = ("executive", "skills-robot", "skills-basic", "world")
+PROBES = ("startupProbe", "readinessProbe", "livenessProbe")
 
 
 @pytest.fixture(scope="module")
@@ -85,7 +87,8 @@ def test_kubernetes_validate_refuses_an_unknown_field(tmp_path: Path) -> None:
 
 
 def test_other_variants_validate_too(tmp_path: Path) -> None:
-    """Exec probes (clusters without gRPC probe TLS), another prefix, five cells."""
+    """Exec probes (the TLS port's own health check, no plaintext port), another prefix,
+    five cells."""
     cells = [f"--cell=line-{i}:{'robot' if i % 2 else 'basic'}" for i in range(1, 6)]
     done = generate(
         "--out", str(tmp_path), "--probes", "exec", "--image-prefix", "registry.example/btexec",
@@ -104,6 +107,24 @@ def test_other_variants_validate_too(tmp_path: Path) -> None:
             )
             if "startupProbe" in container:
                 assert "exec" in container["livenessProbe"], pod
+                # No health port: nothing of this variant is plaintext.
+                assert _health_port(container) is None, pod
+                assert len(container["ports"]) == 1, pod
+    for policy in variant.policies:
+        for rule in policy["spec"].get("ingress") or []:
+            assert "from" in rule, policy["metadata"]
+
+
+def _health_port(container: dict[str, object]) -> int | None:
+    """The port of the server's health-only listener: --health-port, else the
+    *_HEALTH_PORT variable of its environment (BTEXEC_, BTEXEC_SKILLS_, BTEXEC_WORLD_)."""
+    args = [str(a) for a in container.get("args", [])]  # type: ignore[attr-defined]
+    if "--health-port" in args:
+        return int(args[args.index("--health-port") + 1])
+    for variable in container.get("env", []):  # type: ignore[attr-defined]
+        if variable["name"].endswith("_HEALTH_PORT"):
+            return int(variable["value"])
+    return None
 
 
 def _listen_port(container: dict[str, object]) -> int:
@@ -120,26 +141,51 @@ def _listen_port(container: dict[str, object]) -> int:
 
 
 def test_probes_check_the_port_each_server_listens_on(fleet: Fleet) -> None:
+    """gRPC servers: native probes of the whole server's grpc.health.v1 (no service name)
+    on the plaintext health-only port the server is told to open (no alpha `mode: TLS`: the
+    kubelet probes in plaintext); web views: HTTP on their port."""
     checked = 0
     for pod in fleet.workloads():
         for container in pod.containers:
             declared = {p["containerPort"] for p in container["ports"]}
-            probes = [container[k] for k in ("startupProbe", "readinessProbe", "livenessProbe")
-                      if k in container]  # fmt: skip
+            probes = [container[k] for k in PROBES if k in container]
             assert {"readinessProbe", "livenessProbe"} <= set(container), pod
             if pod.name == "postgres":
                 continue
             port = _listen_port(container)
-            assert declared == {port}, pod
+            health = _health_port(container)
+            if pod.name in GRPC_SERVERS:
+                assert health is not None and health != port, pod
+                assert declared == {port, health}, pod
+                assert len(probes) == 3, pod
+            else:
+                assert health is None and declared == {port}, pod
             for probe in probes:
                 if "grpc" in probe:
-                    # The standard grpc.health.v1 service (no service name: the whole
-                    # server), over TLS like every other call to it.
-                    assert probe["grpc"] == {"port": port, "mode": "TLS"}, pod
+                    assert probe["grpc"] == {"port": health}, pod
                 else:
                     assert probe["httpGet"]["port"] == port, pod
                 checked += 1
     assert checked >= 25
+
+
+def test_probe_sources_narrow_the_health_port_rule(tmp_path: Path) -> None:
+    """--probe-source CIDR: the health port admits only the nodes' addresses given; a bad
+    CIDR, or one with exec probes, is one clear error."""
+    done = generate("--out", str(tmp_path), "--cell", "cell-a:robot",
+                    "--probe-source", "10.0.0.0/16", "--probe-source", "fd00::/64")  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    paths = manifest_files(tmp_path)
+    assert validate(paths).returncode == 0
+    variant = Fleet.load(paths)
+    for name in ("executive", "skills-robot", "world"):
+        allowed = variant.allowed_sources(variant.pod("btexec-cell-a", name))
+        assert allowed is not None
+        assert allowed[8081] == {"ipBlock 10.0.0.0/16", "ipBlock fd00::/64"}, name
+    bad = generate("--out", str(tmp_path), "--probe-source", "10.0.0.1/16")
+    assert bad.returncode == 2 and "--probe-source: not a CIDR" in bad.stderr, bad.stderr
+    both = generate("--out", str(tmp_path), "--probes", "exec", "--probe-source", "10.0.0.0/8")
+    assert both.returncode == 2 and "--probe-source is for --probes grpc" in both.stderr
 
 
 def test_services_reach_the_ports_pods_serve(fleet: Fleet) -> None:
@@ -189,7 +235,7 @@ def test_network_policy_selectors_match_real_pods(fleet: Fleet) -> None:
         targets = fleet.selected(namespace, policy["spec"]["podSelector"])
         assert targets, f"{name} selects no pod"
         for rule in policy["spec"].get("ingress") or []:
-            for peer in rule["from"]:
+            for peer in rule.get("from", []):
                 assert fleet.peer_pods(namespace, peer), f"{name}: {peer} matches no pod"
             for port in rule["ports"]:
                 assert all(port["port"] in t.ports() for t in targets), f"{name}: {port}"
@@ -207,14 +253,21 @@ def test_network_policy_selectors_match_real_pods(fleet: Fleet) -> None:
 def test_who_may_reach_whom(fleet: Fleet) -> None:
     """Only the executive reaches skill servers; only the web views (the cell's and the
     fleet's) and the ingress controller reach the executive; PostgreSQL only from executives
-    and the fleet view; the world only from its cell's executive and robot skill server."""
+    and the fleet view; the world only from its cell's executive and robot skill server.
+    The gRPC servers' health-only ports are open to any source (the kubelet's probes come
+    from the node; without --probe-source the manifests cannot know its addresses), and no
+    other port is."""
 
     executives = {str(p) for p in fleet.workloads() if p.name == "executive"}
     for pod in fleet.workloads():
         allowed = fleet.allowed_sources(pod)
         assert allowed is not None, f"{pod} is open to every pod"
-        sources, ports = allowed
-        assert ports == pod.ports(), pod
+        assert set(allowed) == pod.ports(), pod
+        (health,) = [_health_port(c) for c in pod.containers]
+        if pod.name in GRPC_SERVERS:
+            assert health is not None and allowed.pop(health) is None, pod
+        (sources,) = allowed.values()  # the one other port
+        assert sources is not None, f"{pod} is open to every source"
         ns = pod.namespace
         if pod.name.startswith("skills-"):
             expected = {f"{ns}/executive"}
@@ -391,6 +444,7 @@ def test_btexec_containers_arguments_and_environment_parse(
                 assert namespace.cell == pod.labels["btexec.io/cell"], pod
                 assert namespace.db.startswith("postgresql://"), pod
                 assert namespace.listen == "0.0.0.0:50051", pod
+                assert namespace.health_port == 8081, pod
             else:
                 assert namespace.listen == ("0.0.0.0", 8080), pod
             parsed += 1

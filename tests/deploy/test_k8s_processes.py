@@ -4,7 +4,7 @@ only the Secret files its volume projects (decoded from the Secret manifests tha
 `btexec dev-certs` + `generate.py secrets` made), against a real PostgreSQL set up by the
 manifest's own init script. Only what a cluster would change is changed: service names
 become the processes' loopback addresses, and 0.0.0.0 with a fixed port becomes loopback
-with a free one.
+with a free one (the health-only ports too: every pod's is 8081, all on one loopback here).
 
 It shows the wiring holds: TLS everywhere and tokens where the manifests put them, the
 executive reaching the robot skill server and the standalone world, the pick-and-place tree
@@ -100,6 +100,8 @@ def _process(
     env = {
         v["name"]: local(str(v["value"])) for v in container["env"] if "value" in v
     }  # PGPASSWORD (a secretKeyRef) is not needed: the test cluster trusts loopback
+    for name in [n for n in env if n.endswith("_HEALTH_PORT")]:
+        env[name] = str(free_port())
     return argv, env
 
 
@@ -200,6 +202,33 @@ def test_every_server_answers_health_over_tls_only(
             assert answer.status == health_pb2.HealthCheckResponse.SERVING, name
         with grpc.insecure_channel(cell[name].address) as plain, pytest.raises(grpc.RpcError):
             health_pb2_grpc.HealthStub(plain).Check(health_pb2.HealthCheckRequest(), timeout=5)
+
+
+def test_the_native_probes_pass_in_plaintext_without_certificates(
+    cell: dict[str, ServerProcess], manifests: Fleet, envs: dict[str, dict[str, str]]
+) -> None:
+    """What the kubelet's `grpc:` probe does: a plaintext grpc.health.v1 Check of the whole
+    server (no service name), no certificate, no token, at the port the probe names (the
+    server's health port; here renamed to the free one its environment was given)."""
+    for name, server in (("executive", "executive"), ("skills-robot", "robot"), ("world", "world")):
+        (container,) = manifests.pod(NS, name).containers
+        probes = {container[k]["grpc"]["port"] for k in ("startupProbe", "readinessProbe",
+                                                          "livenessProbe")}  # fmt: skip
+        (variable,) = [v for v in container["env"] if v["name"].endswith("_HEALTH_PORT")]
+        assert probes == {int(variable["value"])}, name
+        address = f"127.0.0.1:{envs[name][variable['name']]}"
+        assert any(address in line for line in cell[server].output), cell[server].output
+        with grpc.insecure_channel(address) as plain:
+            answer = health_pb2_grpc.HealthStub(plain).Check(
+                health_pb2.HealthCheckRequest(), timeout=30
+            )
+            assert answer.status == health_pb2.HealthCheckResponse.SERVING, name
+            # ...and nothing else there: the executive's API is on its TLS port only.
+            with pytest.raises(grpc.RpcError) as refused:
+                executive_pb2_grpc.ExecutiveServiceStub(plain).ListOperations(
+                    executive_pb2.ListOperationsRequest(), timeout=30
+                )
+            assert refused.value.code() == grpc.StatusCode.UNIMPLEMENTED, name
 
 
 def test_the_cell_runs_pick_and_place_with_tokens(

@@ -52,28 +52,30 @@ spec:
           value: /run/secrets/btexec/server.key
         - name: BTEXEC_CA_CERT
           value: /run/secrets/btexec/ca.pem
+        - name: BTEXEC_WORLD_HEALTH_PORT
+          value: '8081'
         ports:
         - name: grpc
           containerPort: 50054
           protocol: TCP
+        - name: health
+          containerPort: 8081
+          protocol: TCP
         startupProbe:
           grpc:
-            port: 50054
-            mode: TLS
+            port: 8081
           periodSeconds: 2
           timeoutSeconds: 3
           failureThreshold: 60
         readinessProbe:
           grpc:
-            port: 50054
-            mode: TLS
+            port: 8081
           periodSeconds: 5
           timeoutSeconds: 3
           failureThreshold: 2
         livenessProbe:
           grpc:
-            port: 50054
-            mode: TLS
+            port: 8081
           periodSeconds: 10
           timeoutSeconds: 3
           failureThreshold: 3

@@ -68,6 +68,8 @@ spec:
           value: /run/secrets/btexec/ca.pem
         - name: BTEXEC_SKILL_SERVERS
           value: skills-robot:50053
+        - name: BTEXEC_HEALTH_PORT
+          value: '8081'
         - name: PGPASSWORD
           valueFrom:
             secretKeyRef:
@@ -77,24 +79,24 @@ spec:
         - name: grpc
           containerPort: 50051
           protocol: TCP
+        - name: health
+          containerPort: 8081
+          protocol: TCP
         startupProbe:
           grpc:
-            port: 50051
-            mode: TLS
+            port: 8081
           periodSeconds: 2
           timeoutSeconds: 3
           failureThreshold: 60
         readinessProbe:
           grpc:
-            port: 50051
-            mode: TLS
+            port: 8081
           periodSeconds: 5
           timeoutSeconds: 3
           failureThreshold: 2
         livenessProbe:
           grpc:
-            port: 50051
-            mode: TLS
+            port: 8081
           periodSeconds: 10
           timeoutSeconds: 3
           failureThreshold: 3

@@ -32,6 +32,9 @@ spec:
     ports:
     - protocol: TCP
       port: 50053
+  - ports:
+    - protocol: TCP
+      port: 8081
 ---
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy
@@ -57,6 +60,9 @@ spec:
     ports:
     - protocol: TCP
       port: 50054
+  - ports:
+    - protocol: TCP
+      port: 8081
 ---
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy
@@ -91,6 +97,9 @@ spec:
     ports:
     - protocol: TCP
       port: 50051
+  - ports:
+    - protocol: TCP
+      port: 8081
 ---
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy

@@ -53,30 +53,32 @@ spec:
           value: /run/secrets/btexec/executive.token.sha256
         - name: BTEXEC_CA_CERT
           value: /run/secrets/btexec/ca.pem
+        - name: BTEXEC_SKILLS_HEALTH_PORT
+          value: '8081'
         - name: BTEXEC_SKILLS_WORLD_TLS_CA
           value: /run/secrets/btexec/ca.pem
         ports:
         - name: grpc
           containerPort: 50053
           protocol: TCP
+        - name: health
+          containerPort: 8081
+          protocol: TCP
         startupProbe:
           grpc:
-            port: 50053
-            mode: TLS
+            port: 8081
           periodSeconds: 2
           timeoutSeconds: 3
           failureThreshold: 60
         readinessProbe:
           grpc:
-            port: 50053
-            mode: TLS
+            port: 8081
           periodSeconds: 5
           timeoutSeconds: 3
           failureThreshold: 2
         livenessProbe:
           grpc:
-            port: 50053
-            mode: TLS
+            port: 8081
           periodSeconds: 10
           timeoutSeconds: 3
           failureThreshold: 3

@@ -67,6 +67,8 @@ spec:
           value: /run/secrets/btexec/ca.pem
         - name: BTEXEC_SKILL_SERVERS
           value: skills-basic:50052
+        - name: BTEXEC_HEALTH_PORT
+          value: '8081'
         - name: PGPASSWORD
           valueFrom:
             secretKeyRef:
@@ -76,24 +78,24 @@ spec:
         - name: grpc
           containerPort: 50051
           protocol: TCP
+        - name: health
+          containerPort: 8081
+          protocol: TCP
         startupProbe:
           grpc:
-            port: 50051
-            mode: TLS
+            port: 8081
           periodSeconds: 2
           timeoutSeconds: 3
           failureThreshold: 60
         readinessProbe:
           grpc:
-            port: 50051
-            mode: TLS
+            port: 8081
           periodSeconds: 5
           timeoutSeconds: 3
           failureThreshold: 2
         livenessProbe:
           grpc:
-            port: 50051
-            mode: TLS
+            port: 8081
           periodSeconds: 10
           timeoutSeconds: 3
           failureThreshold: 3

@@ -32,6 +32,9 @@ spec:
     ports:
     - protocol: TCP
       port: 50052
+  - ports:
+    - protocol: TCP
+      port: 8081
 ---
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy
@@ -66,6 +69,9 @@ spec:
     ports:
     - protocol: TCP
       port: 50051
+  - ports:
+    - protocol: TCP
+      port: 8081
 ---
 apiVersion: networking.k8s.io/v1
 kind: NetworkPolicy

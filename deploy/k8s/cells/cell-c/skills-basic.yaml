@@ -53,28 +53,30 @@ spec:
           value: /run/secrets/btexec/executive.token.sha256
         - name: BTEXEC_CA_CERT
           value: /run/secrets/btexec/ca.pem
+        - name: BTEXEC_SKILLS_HEALTH_PORT
+          value: '8081'
         ports:
         - name: grpc
           containerPort: 50052
           protocol: TCP
+        - name: health
+          containerPort: 8081
+          protocol: TCP
         startupProbe:
           grpc:
-            port: 50052
-            mode: TLS
+            port: 8081
           periodSeconds: 2
           timeoutSeconds: 3
           failureThreshold: 60
         readinessProbe:
           grpc:
-            port: 50052
-            mode: TLS
+            port: 8081
           periodSeconds: 5
           timeoutSeconds: 3
           failureThreshold: 2
         livenessProbe:
           grpc:
-            port: 50052
-            mode: TLS
+            port: 8081
           periodSeconds: 10
           timeoutSeconds: 3
           failureThreshold: 3
