@@ -111,7 +111,7 @@ class ExecutionContext:
         blackboard: Blackboard,
         skills: SkillInvoker,
         log: EventLog,
-        on_suspend: Callable[[ExecutionContext, int], None] | None = None,
+        on_suspend: Callable[[ExecutionContext, ex.OperationState.ValueType], None] | None = None,
     ) -> None:
         self.operation = operation
         self.execution = execution

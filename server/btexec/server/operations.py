@@ -82,7 +82,7 @@ class Operation:
         self.compiled = compiled
         self.log = log_
         self.blackboard = blackboard
-        self.state: int = ACCEPTED
+        self.state: ex.OperationState.ValueType = ACCEPTED
         self.create_time = time.time()
         self.start_time: float | None = None
         self.end_time: float | None = None
@@ -419,7 +419,7 @@ class OperationManager:
         # (SqliteStore.recover_interrupted); _finish saves the final one.
         self._finish(operation, final)
 
-    def _finish(self, operation: Operation, final: int) -> None:
+    def _finish(self, operation: Operation, final: ex.OperationState.ValueType) -> None:
         """The end of an execution: final state, record, blackboard; once per execution."""
         if operation.finished or operation.done.is_set():
             return
@@ -434,7 +434,9 @@ class OperationManager:
         self.prune()
         self._trim_memory()
 
-    def _set_state(self, operation: Operation, state: int, cause: Cause | None = None) -> None:
+    def _set_state(
+        self, operation: Operation, state: ex.OperationState.ValueType, cause: Cause | None = None
+    ) -> None:
         operation.state = state
         tree_id, node_id, node_name, message = cause or ("", 0, "", "")  # a breakpoint's node
         reason = 0
@@ -456,7 +458,9 @@ class OperationManager:
         terminal = state in OPERATION_ENDS
         operation.pending_row = operation.record(with_states=terminal)  # with the event's batch
 
-    def _held(self, operation: Operation, context: ExecutionContext, state: int) -> None:
+    def _held(
+        self, operation: Operation, context: ExecutionContext, state: ex.OperationState.ValueType
+    ) -> None:
         """The context's suspension moved (RUNNING, SUSPENDING, SUSPENDED): only while this
         execution runs, not canceling or done (a late call_soon of an ended one)."""
         live = (OP_RUNNING, SUSPENDING, SUSPENDED)

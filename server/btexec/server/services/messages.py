@@ -24,7 +24,7 @@ def record_message(record: OperationRecord) -> operations_pb2.Operation:
     """The wire form of an operation, from its record (live or stored)."""
     metadata = ex.RunMetadata(
         behavior_tree=record.tree,
-        state=record.state,  # type: ignore[arg-type]
+        state=record.state,
         create_time=_timestamp(record.create_time),
         start_time=_timestamp(record.start_time),
         end_time=_timestamp(record.end_time),

@@ -25,7 +25,7 @@ class OperationRecord:
 
     operation_id: str
     tree: behavior_tree_pb2.BehaviorTree
-    state: int = executive_pb2.OPERATION_STATE_ACCEPTED
+    state: executive_pb2.OperationState.ValueType = executive_pb2.OPERATION_STATE_ACCEPTED
     create_time: float = 0.0
     start_time: float | None = None
     end_time: float | None = None
