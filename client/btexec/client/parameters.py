@@ -222,7 +222,7 @@ class _Filler:
             if name in WRAPPERS and not isinstance(value, Mapping):
                 field = descriptor.fields_by_name["value"]
                 # one of nine wrapper classes, whose value field's type scalar() checked
-                target.value = self.scalar(field, value, path)  # type: ignore[attr-defined]
+                target.value = self.scalar(field, value, path)  # type: ignore[attr-defined]  # a wrapper
                 return
             if name == "google.protobuf.Duration" and _is_seconds(value):
                 seconds = value.total_seconds() if isinstance(value, timedelta) else value

@@ -212,7 +212,7 @@ def skill_class(info: SkillInfo) -> type[SkillCall]:
             "return_value_key", inspect.Parameter.KEYWORD_ONLY, default=None, annotation="str"
         )
     )
-    cls.__signature__ = inspect.Signature(parameters)  # type: ignore[attr-defined]
+    cls.__signature__ = inspect.Signature(parameters)  # type: ignore[attr-defined]  # for help()
     return cls
 
 

@@ -390,7 +390,7 @@ def message_from_cel(descriptor: Descriptor, value: Any, where: str) -> Message:
     if full_name in _WRAPPER_VALUE:
         value_field = descriptor.fields_by_name["value"]
         # one of nine wrapper classes, whose value field's type _scalar() checked
-        message.value = _scalar(value_field, value, where)  # type: ignore[attr-defined]
+        message.value = _scalar(value_field, value, where)  # type: ignore[attr-defined]  # a wrapper
         return message
     if full_name == "google.protobuf.Timestamp":
         if not isinstance(value, datetime.datetime):

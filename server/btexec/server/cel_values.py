@@ -75,7 +75,7 @@ class MessageValue(celtypes.MessageType):
     """A protobuf message as CEL sees it: a map of its present fields plus its descriptor."""
 
     def __init__(self, descriptor: Descriptor, fields: dict[celtypes.StringType, Any]) -> None:
-        dict.__init__(self, fields)  # type: ignore[misc]
+        dict.__init__(self, fields)  # type: ignore[misc]  # celpy's MessageType is a dict
         self.descriptor = descriptor
 
     @property

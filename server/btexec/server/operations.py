@@ -149,7 +149,7 @@ def _node_failure(failure: Failure) -> ex.NodeFailure:
         tree_id=failure.origin_tree,
         node_id=failure.origin_id,
         node_name=failure.origin_name,
-        failure_reason=failure.origin_reason or failure.reason,  # type: ignore[arg-type]
+        failure_reason=failure.origin_reason or failure.reason,  # type: ignore[arg-type]  # Failure: int
         failure_message=failure.origin_message or failure.message,
     )
 

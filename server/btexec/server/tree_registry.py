@@ -188,7 +188,7 @@ def _signature_file(
             )
             scalar = SCALARS.get(declared.type)
             if scalar is not None:
-                added.type = scalar  # type: ignore[assignment]
+                added.type = scalar  # type: ignore[assignment]  # a FieldDescriptorProto.Type number
                 continue
             descriptor = lookup(declared.type) if declared.type else None
             if descriptor is None:

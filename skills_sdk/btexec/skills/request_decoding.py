@@ -201,7 +201,7 @@ def checked(handler: Handler) -> Handler:
     if behavior is None:
         return handler
     decode = _decoder(deserialize, _type_name(deserialize))
-    return handler._replace(  # type: ignore[attr-defined, no-any-return]
+    return handler._replace(  # type: ignore[attr-defined, no-any-return]  # grpc's handler: a namedtuple, typed abstract
         request_deserializer=decode, **{field: behavior}
     )
 

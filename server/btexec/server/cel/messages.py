@@ -150,7 +150,7 @@ def _sub_message(field: FieldDescriptor, descriptor: Descriptor, value: Any) -> 
     full_name = descriptor.full_name
     if full_name in _WRAPPERS:  # CEL typing of the primitive (message_from_cel is lenient)
         wrapper = message_factory.GetMessageClass(descriptor)()
-        wrapper.value = _scalar(descriptor.fields_by_name["value"], value)  # type: ignore[attr-defined]
+        wrapper.value = _scalar(descriptor.fields_by_name["value"], value)  # type: ignore[attr-defined]  # any of the wrappers
         return wrapper
     if full_name in _TIME_TYPES and isinstance(value, _TIME_TYPES[full_name]):
         # to the nanosecond (message_from_cel keeps microseconds)

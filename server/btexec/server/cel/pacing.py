@@ -27,7 +27,7 @@ import time
 from collections.abc import Iterable, Iterator
 from typing import TypeVar
 
-import greenlet  # type: ignore[import-untyped]
+import greenlet
 
 T = TypeVar("T")
 
@@ -37,7 +37,7 @@ EVERY = 32
 _MAIN_THREAD = threading.main_thread().ident  # where the executive's event loop runs
 
 
-class Slice(greenlet.greenlet):  # type: ignore[misc]
+class Slice(greenlet.greenlet):  # type: ignore[misc]  # greenlet ships no types: Any
     """A greenlet running sliced work on the loop's thread; ``deadline`` ends its slice."""
 
     deadline = 0.0

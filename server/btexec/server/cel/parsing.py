@@ -59,7 +59,7 @@ def _parse(environment: celpy.Environment, text: str) -> Tree:
         last = None
         for token in paced(interactive.iter_parse(), every=2):
             last = token
-        return interactive.feed_eof(last)  # type: ignore[no-untyped-call, no-any-return]
+        return interactive.feed_eof(last)  # type: ignore[no-untyped-call, no-any-return]  # lark is untyped
     except (lark.exceptions.UnexpectedToken, lark.exceptions.UnexpectedCharacters) as ex:
         raise CELParseError(
             ex.get_context(text), *ex.args, line=ex.line, column=ex.column

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable
 from typing import Any, TypeVar
 
-import greenlet  # type: ignore[import-untyped]
+import greenlet
 from btexec.server.cel import cost
 from btexec.server.cel.pacing import Slice, collector_paused
 
@@ -50,7 +50,7 @@ async def _sliced(function: Callable[..., T], *args: Any) -> T:
         finally:
             meter = cost.install(outer)  # the loop's own evaluations see their own meters
         if work.dead:
-            return result  # type: ignore[no-any-return]
+            return result  # type: ignore[no-any-return]  # what the greenlet returned: Any
         resume_args = ()
         try:
             await asyncio.sleep(0)  # everything else that is due runs now

@@ -101,7 +101,7 @@ def add_command(
         print(f"btexec {name}: {message} (see btexec {name} --help)", file=sys.stderr)
         sys.exit(EXIT_USAGE)
 
-    parser.error = one_line_error  # type: ignore[method-assign]
+    parser.error = one_line_error  # type: ignore[method-assign]  # one line, not usage
     parser.set_defaults(handler=handles_errors(name, handler))
     return parser
 

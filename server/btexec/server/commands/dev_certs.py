@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         print(f"btexec dev-certs: {message} (see btexec dev-certs --help)", file=sys.stderr)
         sys.exit(2)
 
-    parser.error = one_line_error  # type: ignore[method-assign]
+    parser.error = one_line_error  # type: ignore[method-assign]  # one line, not usage
     parser.set_defaults(handler=handle)
 
 

@@ -56,7 +56,7 @@ class RequestSizeLimit(grpc.aio.ServerInterceptor):
                 return Undecodable(tree_bytes_message(len(data), limit))
             return parse(data) if parse is not None else data
 
-        return handler._replace(request_deserializer=measured)  # type: ignore[attr-defined, no-any-return]
+        return handler._replace(request_deserializer=measured)  # type: ignore[attr-defined, no-any-return]  # grpc's handler: a namedtuple, typed abstract
 
     async def intercept_service(
         self,

@@ -35,7 +35,7 @@ def operation_answer(record: OperationRecord) -> operations_pb2.Operation:
     """record_message(record), with the tree serialized into the metadata only once."""
     # No tree at all (None leaves the field unset): the bytes are then record_message's own,
     # field 1 first as protobuf writes it, and answers compare equal byte for byte.
-    message = record_message(dataclasses.replace(record, tree=None))  # type: ignore[arg-type]
+    message = record_message(dataclasses.replace(record, tree=None))  # type: ignore[arg-type]  # tree=None: the answer leaves it out
     tree = record.tree.SerializeToString()
     message.metadata.value = _TREE_TAG + _varint(len(tree)) + tree + message.metadata.value
     return message

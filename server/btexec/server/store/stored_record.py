@@ -24,7 +24,7 @@ class StoredRecord(OperationRecord):
         self._path = path
         self._tree_bytes: bytes | None = tree
         self._tree: behavior_tree_pb2.BehaviorTree | None = None
-        super().__init__(tree=None, **fields)  # type: ignore[arg-type]
+        super().__init__(tree=None, **fields)  # type: ignore[arg-type]  # parsed lazily
 
     @property
     def tree(self) -> behavior_tree_pb2.BehaviorTree:
@@ -49,7 +49,7 @@ class StoredRecord(OperationRecord):
             return NotImplemented
         return all(getattr(self, f.name) == getattr(other, f.name) for f in fields(OperationRecord))
 
-    __hash__ = None  # type: ignore[assignment]
+    __hash__ = None  # type: ignore[assignment]  # mutable, as the dataclass it extends
 
 
 def record_from_row(path: str, row: Mapping[str, Any]) -> OperationRecord:
