@@ -202,3 +202,15 @@ def test_a_big_value_is_not_kept_in_cel_form_and_is_not_converted_inline() -> No
     assert asyncio.run(expression.evaluate_async(board))
     gc.collect()
     assert len(gc.get_objects()) - before < N // 10  # not 350,000 CEL values kept
+
+
+def test_a_big_cel_result_written_by_a_data_node_is_read_back_in_slices() -> None:
+    board = Blackboard(cel_values.unpack_any)
+    numbers = cel_values.message_to_cel(big_list())
+    board.set_cel("w", numbers)  # what a Data node does with its result
+    del numbers
+    assert board.bytes > CACHE_MAX_BYTES
+    expression = compile_expression(f"size(w) == {N} && w[{N - 1}] == {LAST}")
+    with pytest.raises(CelCostError, match="cel inline cost"):
+        expression.evaluate(board)  # not kept in CEL form: converted again, in slices
+    assert asyncio.run(expression.evaluate_async(board))

@@ -214,7 +214,8 @@ class Blackboard(Mapping[str, Any]):
         packed = cel_values.cel_to_any(value)
         url = packed.type_url
         size = len(key) + packed.ByteSize()
-        self._put(key, _Entry(url, None, packed, value, size))
+        kept = value if size <= CACHE_MAX_BYTES else _UNSET  # a big one: see the docstring
+        self._put(key, _Entry(url, None, packed, kept, size))
         if self.log is not None:
             self._record(key, url, packed.value, size, node)
 
