@@ -543,18 +543,18 @@ def policy(
     target: str | None,
     peers: list[Doc],
     port: int,
-    probes: Settings | None = None,
+    grpc_server: Settings | None = None,
 ) -> Doc:
-    """Ingress to `target` on `port` from `peers`; with `probes` (a gRPC server, native
-    probes), its health port from where the kubelet probes come too."""
+    """Ingress to `target` on `port` from `peers`; for a `grpc_server` (its settings) with
+    native probes, its health port from where the kubelet's probes come too."""
     spec: Doc = {
         "podSelector": {"matchLabels": selector(target)} if target else {},
         "policyTypes": ["Ingress"],
     }
     if peers:
         spec["ingress"] = [{"from": peers, "ports": [{"protocol": "TCP", "port": port}]}]
-    if probes is not None and probes.probes == "grpc":
-        spec.setdefault("ingress", []).append(probe_rule(probes))
+    if grpc_server is not None and grpc_server.probes == "grpc":
+        spec.setdefault("ingress", []).append(probe_rule(grpc_server))
     return {
         "apiVersion": "networking.k8s.io/v1",
         "kind": "NetworkPolicy",
