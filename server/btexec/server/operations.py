@@ -11,6 +11,7 @@ OperationError with a kind the service layer maps to a status code.
 from __future__ import annotations
 
 import asyncio
+import builtins
 import contextlib
 import logging
 import time
@@ -18,6 +19,7 @@ import uuid
 from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass
 from enum import Enum
+from typing import Any, TypeVar
 
 from btexec.server.blackboard import Blackboard
 from btexec.server.budget import BudgetLimits, EventBudget
@@ -34,6 +36,8 @@ from btexec.v1 import executive_pb2 as ex
 from btexec.v1.enums import OPERATION_ENDS, short_name
 from google.protobuf import any_pb2
 from google.protobuf.message import Message
+
+T = TypeVar("T")
 
 log = logging.getLogger(__name__)
 
@@ -554,6 +558,59 @@ class OperationManager:
     def list(self, states: set[int]) -> list[Operation]:
         return [op for op in self.operations.values() if not states or op.state in states]
 
+    # -- the record, as the services read it ---------------------------------
+    # The gRPC handlers ask these (and `settled`, `wait`, the controls above): none of them
+    # touches the store or its writer, and the "live or stored?" question is `held`.
+
+    def held(self, operation_id: str) -> Operation | None:
+        """The operation while the executive holds it, or None (the record may have it)."""
+        return self.operations.get(operation_id)
+
+    async def stored(self, operation_id: str) -> OperationRecord:
+        """An operation only the record holds (from before a restart, or past
+        --keep-in-memory): NOT_FOUND if the record has none either."""
+        record = await store_read(self.store.get_operation, operation_id)
+        if record is None:
+            raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{operation_id}'")
+        return record
+
+    async def recorded(self, operation_id: str) -> bool:
+        """Whether the record has a row for the operation."""
+        return await store_read(self.store.get_operation, operation_id) is not None
+
+    async def stored_events(
+        self, operation_id: str, after_sequence: int
+    ) -> builtins.list[EventRecord]:
+        """A stored operation's committed events after `after_sequence`."""
+        return await store_read(self.store.events, operation_id, after_sequence)
+
+    async def stored_blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]:
+        """A stored operation's last saved blackboard."""
+        return await store_read(self.store.blackboard, operation_id)
+
+    async def listed(
+        self, states: builtins.list[int], limit: int, after_id: str, creator: str | None
+    ) -> builtins.list[OperationRecord]:
+        """A page of the record in creation order, once every state change queued so far
+        is in it (so a live operation's row is not older than what was told)."""
+        await self.writer.drain()
+        return await store_read(self.store.list_operations, states, limit, after_id, creator)
+
+    async def forget(self, operation_id: str) -> None:
+        """DeleteOperation: out of memory (if held) and out of the record, returning once
+        the record no longer has it."""
+        if operation_id in self.operations:
+            self.delete(operation_id)
+        else:
+            self.writer.run(lambda: self.store.delete_operation(operation_id))
+        await self.writer.drain()
+
+    def keep_final_blackboard(self, operation: Operation) -> None:
+        """A finished execution's blackboard saved again (after a client's write to it)."""
+        self.writer.save_blackboard(
+            operation.id, operation.execution, operation.blackboard.snapshot()
+        )
+
     # -- record --------------------------------------------------------------
 
     def prune(self) -> None:
@@ -658,3 +715,13 @@ class OperationManager:
 
 
 __all__ = ["ErrorKind", "Operation", "OperationError", "OperationManager", "Retention"]
+
+
+async def store_read(read: Callable[..., T], *args: Any) -> T:
+    """A read of the record, off the event loop; a store failure is UNAVAILABLE, never UNKNOWN."""
+    try:
+        return await asyncio.to_thread(read, *args)
+    except OperationError:
+        raise
+    except Exception as error:
+        raise OperationError(ErrorKind.UNAVAILABLE, f"the record cannot be read: {error}") from None

@@ -23,6 +23,7 @@ from btexec.server.cel import (
     UnknownKeyError,
     compile_expression,
 )
+from btexec.server.cel.pacing import free_paced
 from btexec.server.cel.slicing import sliced
 from btexec.server.operations import ACCEPTED, ErrorKind, OperationError, OperationManager
 from btexec.server.security.ownership import require_owner
@@ -30,14 +31,13 @@ from btexec.server.services.errors import (
     blackboard_key,
     operation_id,
     request_timeout,
-    store_read,
     translated,
 )
 from btexec.server.services.value_pages import page_of_values
 from btexec.v1 import blackboard_pb2 as bb
 from btexec.v1 import blackboard_pb2_grpc
 from btexec.v1.enums import OPERATION_ENDS
-from google.protobuf import any_pb2, empty_pb2
+from google.protobuf import any_pb2, empty_pb2, struct_pb2
 from google.protobuf.message import DecodeError, Message
 
 if TYPE_CHECKING:
@@ -52,14 +52,12 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
     async def _board(self, name: str) -> Blackboard:
         """The live blackboard, or one rebuilt from the store for a past operation."""
         ident = operation_id(name, "operation")
-        operation = self.manager.operations.get(ident)
+        operation = self.manager.held(ident)
         if operation is not None:
             return operation.blackboard
-        record = await store_read(self.manager.store.get_operation, ident)
-        if record is None:
-            raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
+        await self.manager.stored(ident)  # NOT_FOUND unless the record has it
         board = Blackboard(self.manager.resolve)
-        for key, value in (await store_read(self.manager.store.blackboard, ident)).items():
+        for key, value in (await self.manager.stored_blackboard(ident)).items():
             board.set_any(key, value)
         return board
 
@@ -73,7 +71,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
     async def _committed(self, name: str) -> None:
         """Until what a live operation's blackboard holds now is committed (no-op for a
         past one): every write so far has an event at or below the log's last sequence."""
-        operation = self.manager.operations.get(operation_id(name, "operation"))
+        operation = self.manager.held(operation_id(name, "operation"))
         if operation is None:
             return
         sequence = operation.log.last_sequence
@@ -88,12 +86,11 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         """A write to a finished (or never started) operation: its row goes with the write's
         event (its last_sequence counts it), and a finished execution's saved blackboard
         follows it (queued before the event, so the record never lacks a value it told)."""
-        operation = self.manager.operations.get(operation_id(name, "operation"))
+        operation = self.manager.held(operation_id(name, "operation"))
         if operation is None or operation.state not in (ACCEPTED, *OPERATION_ENDS):
             return  # a run's row goes with its next state event
         if operation.finished:
-            board = operation.blackboard
-            self.manager.writer.save_blackboard(operation.id, operation.execution, board.snapshot())
+            self.manager.keep_final_blackboard(operation)
         operation.pending_row = operation.record(with_states=operation.finished)
 
     def _live_board(self, name: str) -> Blackboard:
@@ -192,7 +189,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         blackboard_key(request.key)
         ident = operation_id(request.operation, "operation")
         board = await self._board(request.operation)
-        if ident not in self.manager.operations and request.key not in board:
+        if self.manager.held(ident) is None and request.key not in board:
             raise OperationError(
                 ErrorKind.NOT_FOUND,
                 f"no blackboard key '{request.key}' in {request.operation} (it has finished)",
@@ -229,10 +226,18 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             raise OperationError(
                 ErrorKind.PRECONDITION, f"'{request.cel_expression}': {error}"
             ) from None
-        value = (  # a large list or map (up to the cost limit) converts in slices too
-            await sliced(cel_values.cel_to_value, result)
-            if isinstance(result, list | dict)
-            else cel_values.cel_to_value(result)
-        )
+        answer = bb.EvaluateResponse(cel_type=cel_values.cel_type_name(result))
+        if isinstance(result, list | dict):  # a large one (up to the cost limit): in slices,
+            box = [result]  # filled in place (no copy) and freed in slices after (pacing.py)
+            del result
+            await sliced(_fill_and_free, answer.value, box)
+        else:
+            cel_values.fill_value(answer.value, result)
         await self._committed(request.operation)  # the values it was computed from
-        return bb.EvaluateResponse(value=value, cel_type=cel_values.cel_type_name(result))
+        return answer
+
+
+def _fill_and_free(target: struct_pb2.Value, box: list[Any]) -> None:
+    """Fills ``target`` with the JSON-like form of ``box``'s value, then frees the value."""
+    cel_values.fill_value(target, box[0])
+    free_paced(box)

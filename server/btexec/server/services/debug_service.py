@@ -158,7 +158,7 @@ class DebugHandlers:
 
     def _held(self, name: str) -> Operation:
         ident = operation_id(name)
-        operation = self.manager.operations.get(ident)
+        operation = self.manager.held(ident)
         if operation is None:
             raise OperationError(
                 ErrorKind.NOT_FOUND,

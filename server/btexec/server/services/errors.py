@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import functools
 from collections.abc import Awaitable, Callable
 from typing import Any, NoReturn, TypeVar
@@ -11,6 +10,7 @@ import grpc
 from btexec.server import durations
 from btexec.server.names import MAX_NAME_CHARS, too_long
 from btexec.server.operations import ErrorKind, OperationError
+from btexec.server.operations import store_read as store_read  # the services' record reads
 from google.protobuf import duration_pb2
 
 CODES = {
@@ -43,16 +43,6 @@ def translated(
             await abort(context, error)
 
     return run
-
-
-async def store_read(read: Callable[..., T], *args: Any) -> T:
-    """A read of the record, off the event loop; a store failure is UNAVAILABLE, never UNKNOWN."""
-    try:
-        return await asyncio.to_thread(read, *args)
-    except OperationError:
-        raise
-    except Exception as error:
-        raise OperationError(ErrorKind.UNAVAILABLE, f"the record cannot be read: {error}") from None
 
 
 async def abort(context: grpc.aio.ServicerContext[Any, Any], error: OperationError) -> NoReturn:

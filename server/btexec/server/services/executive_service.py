@@ -17,7 +17,6 @@ from btexec.server.services.errors import (
     operation_id,
     request_timeout,
     short,
-    store_read,
     translated,
 )
 from btexec.server.services.list_view import listed
@@ -41,13 +40,6 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
         limits = manager.limits
         self.watchers = Watchers(limits.max_watchers, limits.max_watchers_per_operation)
 
-    async def _stored(self, ident: str) -> OperationRecord:
-        """An operation the executive no longer holds in memory (e.g. from before a restart)."""
-        record = await store_read(self.manager.store.get_operation, ident)
-        if record is None:
-            raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
-        return record
-
     async def _told(self, operation: Operation) -> operations_pb2.Operation:
         """Every answer about a live operation: what the record holds (DESIGN §10), once
         committed, never the state in memory that a crash could still take back."""
@@ -58,9 +50,9 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
     ) -> operations_pb2.Operation:
         """Start, cancel, suspend or resume; a past operation says it cannot be controlled."""
         ident = operation_id(name)
-        operation = self.manager.operations.get(ident)
+        operation = self.manager.held(ident)
         if operation is None:
-            stored = await self._stored(ident)  # NOT_FOUND unless the record has it
+            stored = await self.manager.stored(ident)  # NOT_FOUND unless the record has it
             check_owner(ident, stored.creator)  # an operator controls only its own
             raise OperationError(
                 ErrorKind.PRECONDITION,
@@ -113,9 +105,10 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
         self, request: ex.GetOperationRequest, context: Context
     ) -> operations_pb2.Operation:
         ident = operation_id(request.name)
-        if ident in self.manager.operations:
-            return await self._told(self.manager.operations[ident])
-        return record_message(await self._stored(ident))
+        operation = self.manager.held(ident)
+        if operation is not None:
+            return await self._told(operation)
+        return record_message(await self.manager.stored(ident))
 
     @translated
     async def ListOperations(
@@ -133,20 +126,12 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
                 raise OperationError(ErrorKind.INVALID, f"states: unknown state {state}")
         short(request.page_token, "page_token")
         creator = listed_creator(request.creator, request.mine)
-        if (
-            request.page_token
-            and await store_read(self.manager.store.get_operation, request.page_token) is None
-        ):
+        if request.page_token and not await self.manager.recorded(request.page_token):
             raise OperationError(
                 ErrorKind.INVALID, f"page_token '{request.page_token}' is not valid"
             )
-        await self.manager.writer.drain()  # the store has every state change queued so far
-        records = await store_read(
-            self.manager.store.list_operations,
-            list(request.states),
-            size + 1,
-            request.page_token,
-            creator,
+        records = await self.manager.listed(
+            list(request.states), size + 1, request.page_token, creator
         )
         page = records[:size]
         messages = await asyncio.gather(*(self._listed(record) for record in page))
@@ -155,7 +140,7 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
 
     async def _listed(self, record: OperationRecord) -> operations_pb2.Operation:
         """A listed operation: as committed since (if live), else as the page read it."""
-        operation = self.manager.operations.get(record.operation_id)
+        operation = self.manager.held(record.operation_id)
         if operation is not None:
             with contextlib.suppress(OperationError):  # record broke: the row read holds
                 return record_message(
@@ -174,8 +159,8 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
         if remaining is not None:
             timeout = remaining - 0.05 if timeout is None else min(timeout, remaining - 0.05)
         ident = operation_id(request.name)
-        if ident not in self.manager.operations:  # a past operation is done already
-            return record_message(await self._stored(ident))
+        if self.manager.held(ident) is None:  # a past operation is done already
+            return record_message(await self.manager.stored(ident))
         return await self._told(await self.manager.wait(ident, timeout))
 
     @translated
@@ -183,13 +168,10 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
         self, request: ex.DeleteOperationRequest, context: Context
     ) -> empty_pb2.Empty:
         ident = operation_id(request.name)
-        if ident in self.manager.operations:
-            check_owner(ident, self.manager.operations[ident].creator)
-            self.manager.delete(ident)
-        else:
-            check_owner(ident, (await self._stored(ident)).creator)
-            self.manager.writer.run(lambda: self.manager.store.delete_operation(ident))
-        await self.manager.writer.drain()  # answered once the record no longer has it
+        operation = self.manager.held(ident)
+        creator = operation.creator if operation else (await self.manager.stored(ident)).creator
+        check_owner(ident, creator)
+        await self.manager.forget(ident)  # answered once the record no longer has it
         return empty_pb2.Empty()
 
     async def WatchOperation(
@@ -246,11 +228,11 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
         the live log they come from (None: read back from the store), whose wire forms
         every watcher shares."""
         try:
-            operation = self.manager.operations.get(ident)
+            operation = self.manager.held(ident)
             stored = []
             if operation is None:
-                await self._stored(ident)
-                stored = await store_read(self.manager.store.events, ident, request.after_sequence)
+                await self.manager.stored(ident)
+                stored = await self.manager.stored_events(ident, request.after_sequence)
         except OperationError as error:
             await abort(context, error)
         if operation is None:
