@@ -32,14 +32,13 @@ in slices after (``release``).
 from __future__ import annotations
 
 import asyncio
-import sys
 from collections.abc import Callable, Iterator, Mapping
 from typing import TYPE_CHECKING, Any, Protocol
 
 from btexec.server import budget, cel_values
 from btexec.server.cel import cost
 from btexec.server.cel.errors import CelCostError
-from btexec.server.cel.pacing import in_slice, must_slice, pause
+from btexec.server.cel.pacing import free_paced, in_slice, must_slice
 from celpy import celtypes
 from google.protobuf import any_pb2, wrappers_pb2
 from google.protobuf.message import Message
@@ -70,8 +69,6 @@ a few ms of conversion, like the inline cost)."""
 CACHE_MAX_BYTES = 256 * 1024
 """Serialized bytes past which a value's CEL form is not kept after the evaluation that
 needed it (~25,000 numbers: ~10 ms added to every full collection while kept)."""
-
-_RELEASE_EVERY = 4096  # list elements freed between two pauses (release)
 
 
 class BlackboardFull(Exception):
@@ -146,17 +143,9 @@ class Frozen(Mapping[str, Any]):
         """Frees, in paced steps, the CEL forms in ``values`` (read from this view) that are
         not kept and that nothing else holds: freeing 350,000 elements at once is ~30 ms."""
         for key in list(values):  # not items(): its iterator holds the last pair
-            value = values[key]
             entry = self._entries.get(key)
-            if entry is None or entry.kept or not isinstance(value, list):
-                continue
-            # 3: ``values``' reference, this frame's and getrefcount's argument; more means
-            # the evaluation's result holds it.
-            if sys.getrefcount(value) > 3:
-                continue
-            while len(value) > _RELEASE_EVERY:
-                del value[-_RELEASE_EVERY:]
-                pause()
+            if entry is not None and not entry.kept:
+                free_paced([values[key]], held_elsewhere=1)  # 1: ``values`` keeps it
 
 
 class Blackboard(Mapping[str, Any]):

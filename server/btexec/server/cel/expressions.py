@@ -180,8 +180,13 @@ class _Compiled:
         if type(source) is dict:
             return self._run(source, meter)
         snapshot = _Snapshot(source, self.names)
-        result = self._run(snapshot, meter)
         release = getattr(source, "release", None)
+        try:
+            result = self._run(snapshot, meter)
+        except CelError:  # not GreenletExit: an abandoned work cannot pause
+            if release is not None:
+                release(snapshot.read)
+            raise
         if release is not None:
             release(snapshot.read)
         return result

@@ -22,10 +22,11 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import sys
 import threading
 import time
 from collections.abc import Iterable, Iterator
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import greenlet
 
@@ -85,6 +86,27 @@ def collector_paused() -> Iterator[None]:
             _collector_holds -= 1
             if _collector_holds == 0 and _collector_was_enabled:
                 gc.enable()
+
+
+FREE_EVERY = 4096
+"""List elements freed between two pauses by :func:`free_paced` (~0.3-1 ms)."""
+
+
+def free_paced(box: list[Any], held_elsewhere: int = 0) -> None:
+    """Empties ``box``; a list in it that nothing else holds (``held_elsewhere``: references
+    the caller knows of and keeps) is freed in steps, pausing between them.
+
+    Why: freeing a 350,000-element CEL list at once held the loop 30-40 ms. Only references
+    are dropped, so elements held elsewhere live on; a list held elsewhere is left whole.
+    """
+    while box:
+        value = box.pop()
+        # 2: this frame's reference and getrefcount's argument
+        if not isinstance(value, list) or sys.getrefcount(value) > 2 + held_elsewhere:
+            continue
+        while len(value) > FREE_EVERY:
+            del value[-FREE_EVERY:]
+            pause()
 
 
 def paced(items: Iterable[T], every: int = EVERY) -> Iterator[T]:
