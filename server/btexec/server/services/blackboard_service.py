@@ -31,7 +31,6 @@ from btexec.server.services.errors import (
     blackboard_key,
     operation_id,
     request_timeout,
-    store_read,
     translated,
 )
 from btexec.server.services.value_pages import page_of_values
@@ -53,14 +52,12 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
     async def _board(self, name: str) -> Blackboard:
         """The live blackboard, or one rebuilt from the store for a past operation."""
         ident = operation_id(name, "operation")
-        operation = self.manager.operations.get(ident)
+        operation = self.manager.held(ident)
         if operation is not None:
             return operation.blackboard
-        record = await store_read(self.manager.store.get_operation, ident)
-        if record is None:
-            raise OperationError(ErrorKind.NOT_FOUND, f"no operation '{ident}'")
+        await self.manager.stored(ident)  # NOT_FOUND unless the record has it
         board = Blackboard(self.manager.resolve)
-        for key, value in (await store_read(self.manager.store.blackboard, ident)).items():
+        for key, value in (await self.manager.stored_blackboard(ident)).items():
             board.set_any(key, value)
         return board
 
@@ -74,7 +71,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
     async def _committed(self, name: str) -> None:
         """Until what a live operation's blackboard holds now is committed (no-op for a
         past one): every write so far has an event at or below the log's last sequence."""
-        operation = self.manager.operations.get(operation_id(name, "operation"))
+        operation = self.manager.held(operation_id(name, "operation"))
         if operation is None:
             return
         sequence = operation.log.last_sequence
@@ -89,12 +86,11 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         """A write to a finished (or never started) operation: its row goes with the write's
         event (its last_sequence counts it), and a finished execution's saved blackboard
         follows it (queued before the event, so the record never lacks a value it told)."""
-        operation = self.manager.operations.get(operation_id(name, "operation"))
+        operation = self.manager.held(operation_id(name, "operation"))
         if operation is None or operation.state not in (ACCEPTED, *OPERATION_ENDS):
             return  # a run's row goes with its next state event
         if operation.finished:
-            board = operation.blackboard
-            self.manager.writer.save_blackboard(operation.id, operation.execution, board.snapshot())
+            self.manager.keep_final_blackboard(operation)
         operation.pending_row = operation.record(with_states=operation.finished)
 
     def _live_board(self, name: str) -> Blackboard:
@@ -193,7 +189,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         blackboard_key(request.key)
         ident = operation_id(request.operation, "operation")
         board = await self._board(request.operation)
-        if ident not in self.manager.operations and request.key not in board:
+        if self.manager.held(ident) is None and request.key not in board:
             raise OperationError(
                 ErrorKind.NOT_FOUND,
                 f"no blackboard key '{request.key}' in {request.operation} (it has finished)",
