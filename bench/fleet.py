@@ -76,8 +76,7 @@ async def overhead(url: str, size: int, repeats: int) -> dict[str, float]:
         "postgres": PostgresStore(url, "overhead"),
     }
     managers = {
-        kind: OperationManager(NoSkills(), resolve, store)
-        for kind, store in stores.items()
+        kind: OperationManager(NoSkills(), resolve, store) for kind, store in stores.items()
     }
     times: dict[str, list[float]] = {kind: [] for kind in managers}
     events = 0
