@@ -4,8 +4,8 @@ btexec's engine (``compile_expression(...).evaluate_bool(blackboard)``, the blac
 values converted once per write) against bare celpy ``program.evaluate(activation)`` of the
 same expression compiled by celpy, over the same already-converted activation. Both see the
 same 21 blackboard entries. The ratio is btexec's median µs per evaluation divided by bare
-celpy's; target at most 1.5. Also printed: the conversion cost paid once per write, and the
-literal fast paths.
+celpy's; target at most 0.1 (issue 10). Also printed: the conversion cost paid once per
+write, and the literal fast paths.
 
 The message types (a ``PoseResult`` with a nested ``Pose``) are built at run time from a
 descriptor, so the benchmark needs no generated code.
@@ -167,7 +167,7 @@ def main() -> None:
         f"bare key 'has_failed': btexec {key_us:.2f} µs"
     )
     ratio = btexec_us / bare_us  # against celpy's best case, the single-entry activation
-    print(f"bench cel: ratio {ratio:.2f} (target 1.5)")
+    print(f"bench cel: ratio {ratio:.2f} (target 0.1)")
 
 
 if __name__ == "__main__":
