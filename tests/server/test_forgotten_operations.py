@@ -1,6 +1,6 @@
 """An operation the executive forgets is freed at once, not left for the garbage collector.
 
-Under load (bench/load.py) every forgotten operation used to be a cycle (its callbacks close
+Under load (bench/memory_load.py) every forgotten operation used to be a cycle (its callbacks close
 over it), so a thousand of them piled up until a full collection freed them in one go,
 holding the event loop for 50-100 ms. Reference counting must free each one as it goes.
 """

@@ -2,7 +2,7 @@
 
 A PASSIVE checkpoint beside a writer that never pauses never catches up, and SQLite
 starts the WAL over only at a write that finds it wholly checkpointed: under load the
-file grew by 40-100 KB per operation and never shrank (0.5 GB in 30 s of bench/load.py).
+file grew by 40-100 KB per operation and never shrank (0.5 GB in 30 s of bench/memory_load.py).
 maintenance.py truncates it past a bound, and when the writes stop.
 """
 

@@ -116,7 +116,7 @@ class Operation:
         """The executive forgets it: drop the callbacks that point back at it, so reference
         counting frees it at once. Left as cycles, every forgotten operation waited for a
         full collection, which then freed a thousand of them in one go and held the loop
-        for 50-100 ms under load (bench/load.py). An RPC still holding it can read it."""
+        for 50-100 ms under load (bench/memory_load.py). An RPC still holding it can read it."""
         self.log.release()
         self.blackboard.on_full = None
         self.context = None

@@ -48,7 +48,7 @@ class Background:
     The WAL's bound. A PASSIVE checkpoint beside a writer that never pauses never catches
     up with it, and SQLite starts the WAL over only at a write that finds it wholly
     checkpointed: under load the file grew by 40-100 KB per operation (0.5 GB in 30 s of
-    bench/load.py) and never shrank. So once the WAL holds more than WAL_LIMIT_CHECKPOINTS x
+    bench/memory_load.py) and never shrank. So once the WAL holds more than WAL_LIMIT_CHECKPOINTS x
     CHECKPOINT_BYTES, and after IDLE_SECONDS without a write, a TRUNCATE checkpoint runs
     with the store's write lock held: the PASSIVE one before it copied nearly everything,
     so the writer waits only for the rest (a few ms here; `longest_hold`) and the WAL
