@@ -29,7 +29,7 @@ from btexec.server.debugging import Debugger, check_tree
 from btexec.server.events import EventLog, EventRecord
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import CANCELING, RUNNING
-from btexec.server.store.base import OperationRecord, Store
+from btexec.server.store.base import OperationRecord, Store, TreeRecord
 from btexec.server.store.writer import StoreWriter
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
@@ -604,6 +604,36 @@ class OperationManager:
         else:
             self.writer.run(lambda: self.store.delete_operation(operation_id))
         await self.writer.drain()
+
+    async def save_tree(self, record: TreeRecord) -> None:
+        """RegisterTree's write, in order with the rest; raises what the store raised."""
+        await self._written(lambda: self.store.save_tree(record))
+
+    async def delete_tree(self, tree_id: str) -> None:
+        """DeleteTree's write, in order with the rest; raises what the store raised."""
+        await self._written(lambda: self.store.delete_tree(tree_id))
+
+    async def _written(self, call: Callable[[], None]) -> None:
+        """Run a store write on the writer thread and wait for it (its error raised here)."""
+        loop = asyncio.get_running_loop()
+        future: asyncio.Future[BaseException | None] = loop.create_future()
+
+        def settle(error: BaseException | None) -> None:
+            if not future.done():
+                future.set_result(error)
+
+        def job() -> None:
+            error: BaseException | None = None
+            try:
+                call()
+            except Exception as failed:  # the store's errors name the file
+                error = failed
+            loop.call_soon_threadsafe(settle, error)
+
+        self.writer.run(job)
+        error = await future
+        if error is not None:
+            raise error
 
     def keep_final_blackboard(self, operation: Operation) -> None:
         """A finished execution's blackboard saved again (after a client's write to it)."""

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias, cast
 
 import grpc
@@ -106,7 +106,7 @@ class TreeRegistryServicer(tr_grpc.TreeRegistryServicer):
                     context, grpc.StatusCode.INVALID_ARGUMENT, f"tree '{tree_id}': {problem}"
                 )
             record = TreeRecord(tree_id, registered.tree, registered.register_time)
-            await self._write(context, f"tree '{tree_id}'", lambda: self._store.save_tree(record))
+            await self._write(context, f"tree '{tree_id}'", self._manager.save_tree(record))
             self._trees.put(registered)
         return self.describe(registered)
 
@@ -142,9 +142,7 @@ class TreeRegistryServicer(tr_grpc.TreeRegistryServicer):
             registered = await self._find(request.id, context)
             tree_id = registered.tree_id
             await self._write(
-                context,
-                f"the deletion of tree '{tree_id}'",
-                lambda: self._store.delete_tree(tree_id),
+                context, f"the deletion of tree '{tree_id}'", self._manager.delete_tree(tree_id)
             )
             self._trees.remove(tree_id)
         return tr.DeleteTreeResponse()
@@ -164,31 +162,12 @@ class TreeRegistryServicer(tr_grpc.TreeRegistryServicer):
             )
         return registered
 
-    @property
-    def _store(self) -> Store:
-        return self._manager.store
-
-    async def _write(self, context: Context, what: str, call: Callable[[], None]) -> None:
-        """Run a store write on the writer thread (in order with the rest) and wait for it;
-        a failure is the caller's UNAVAILABLE and nothing changes in memory."""
-        loop = asyncio.get_running_loop()
-        future: asyncio.Future[BaseException | None] = loop.create_future()
-
-        def settle(error: BaseException | None) -> None:
-            if not future.done():
-                future.set_result(error)
-
-        def job() -> None:
-            error: BaseException | None = None
-            try:
-                call()
-            except Exception as failed:  # the store's errors name the file
-                error = failed
-            loop.call_soon_threadsafe(settle, error)
-
-        self._manager.writer.run(job)
-        error = await future
-        if error is not None:
+    async def _write(self, context: Context, what: str, write: Awaitable[None]) -> None:
+        """Await the manager's store write; a failure is the caller's UNAVAILABLE and
+        nothing changes in memory."""
+        try:
+            await write
+        except Exception as error:  # the store's errors name the file
             await _abort(context, grpc.StatusCode.UNAVAILABLE, f"cannot record {what}: {error}")
 
 
