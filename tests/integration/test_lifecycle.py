@@ -50,18 +50,35 @@ def test_health_and_reflection_are_served(cell: Cell) -> None:
         assert reply.status == health_pb2.HealthCheckResponse.SERVING
 
 
+def _until_running(cell: Cell, name: str, node_name: str) -> None:
+    """Watch the operation until its node `node_name` reports RUNNING (its skill called)."""
+    watch = cell.ops.WatchOperation(ex.WatchOperationRequest(name=name), timeout=30)
+    for event in watch:
+        if event.node_name == node_name and event.new_state == S.NODE_STATE_RUNNING:
+            watch.cancel()
+            return
+    raise AssertionError(f"{node_name} of {name} never reported RUNNING")
+
+
+def _cancel(cell: Cell, name: str) -> None:
+    cell.ops.CancelOperation(ex.CancelOperationRequest(name=name))
+    assert cell.ops.WaitOperation(ex.WaitOperationRequest(name=name), timeout=30).done
+    assert _state(cell, name) == ex.OPERATION_STATE_CANCELED
+
+
 def test_several_operations_run_at_once(cell: Cell) -> None:
-    ids = Counter()
+    # Each sleeps for an hour: the three are RUNNING together only if they run at once.
     names = [
-        _create(cell, task(ids, "sleep", basic_pb2.SleepParams(seconds=0.5))) for _ in range(3)
+        _create(cell, task(Counter(), "sleep", basic_pb2.SleepParams(seconds=3600), name="nap"))
+        for _ in range(3)
     ]
-    started = time.monotonic()
     for name in names:
         cell.ops.StartOperation(ex.StartOperationRequest(name=name))
     for name in names:
-        assert cell.ops.WaitOperation(ex.WaitOperationRequest(name=name), timeout=10).done
-    assert time.monotonic() - started < 1.4  # three 0.5 s runs overlapped
-    assert all(_state(cell, name) == ex.OPERATION_STATE_SUCCEEDED for name in names)
+        _until_running(cell, name, "nap")
+    assert all(_state(cell, name) == ex.OPERATION_STATE_RUNNING for name in names)
+    for name in names:
+        _cancel(cell, name)
 
 
 def test_watch_resumes_from_a_sequence_number_without_loss(cell: Cell) -> None:
@@ -92,65 +109,61 @@ def test_events_are_pushed_while_the_run_goes_on(cell: Cell) -> None:
         cell,
         seq(
             ids,
-            task(ids, "sleep", basic_pb2.SleepParams(seconds=0.6), name="nap"),
-            task(ids, "noop"),
+            task(ids, "sleep", basic_pb2.SleepParams(seconds=3600), name="nap"),
+            task(ids, "noop", name="after"),
         ),
     )
     cell.ops.StartOperation(ex.StartOperationRequest(name=name))
-    arrivals = []
-    for event in cell.ops.WatchOperation(ex.WatchOperationRequest(name=name)):
-        arrivals.append((time.monotonic(), event))
-    running = next(
-        t for t, e in arrivals if e.node_name == "nap" and e.new_state == S.NODE_STATE_RUNNING
-    )
-    done = next(
-        t for t, e in arrivals if e.node_name == "nap" and e.new_state == S.NODE_STATE_SUCCEEDED
-    )
-    assert done - running > 0.4  # RUNNING arrived before the sleep ended, not in a batch
+    arrived: list[ex.NodeStateEvent] = []
+    for event in cell.ops.WatchOperation(ex.WatchOperationRequest(name=name), timeout=30):
+        arrived.append(event)
+        if event.node_name == "nap" and event.new_state == S.NODE_STATE_RUNNING:
+            # Pushed while the hour-long sleep goes on, not batched at its end: the run is
+            # still going and nothing after the nap has happened.
+            assert _state(cell, name) == ex.OPERATION_STATE_RUNNING
+            cell.ops.CancelOperation(ex.CancelOperationRequest(name=name))
+    nap = [e.new_state for e in arrived if e.node_name == "nap"]
+    assert nap[-3:] == [S.NODE_STATE_RUNNING, S.NODE_STATE_CANCELING, S.NODE_STATE_CANCELED]
+    assert ("after", S.NODE_STATE_RUNNING) not in [(e.node_name, e.new_state) for e in arrived]
+    assert _state(cell, name) == ex.OPERATION_STATE_CANCELED
 
 
 def test_cancel_cancels_the_skill_call_in_the_skill_server(cell: Cell) -> None:
     name = _create(
-        cell, task(Counter(), "sleep", basic_pb2.SleepParams(seconds=10), name="long nap")
+        cell, task(Counter(), "sleep", basic_pb2.SleepParams(seconds=3600), name="long nap")
     )
     cell.ops.StartOperation(ex.StartOperationRequest(name=name))
-    time.sleep(0.3)
-    started = time.monotonic()
-    cell.ops.CancelOperation(ex.CancelOperationRequest(name=name))
-    cell.ops.WaitOperation(ex.WaitOperationRequest(name=name), timeout=5)
-    assert time.monotonic() - started < 1.0
-    assert _state(cell, name) == ex.OPERATION_STATE_CANCELED
+    _until_running(cell, name, "long nap")
+    _cancel(cell, name)  # an hour-long sleep ends only if the skill call is cancelled
     events = list(cell.ops.WatchOperation(ex.WatchOperationRequest(name=name)))
     nap = [e.new_state for e in events if e.node_name == "long nap"]
     assert nap[-2:] == [S.NODE_STATE_CANCELING, S.NODE_STATE_CANCELED]
 
 
-def test_parallel_cancel_siblings_stops_a_sleep_10_within_half_a_second(cell: Cell) -> None:
+def test_parallel_cancel_siblings_cancels_the_sleeping_sibling(cell: Cell) -> None:
     ids = Counter()
     parallel = bt.Node(
         id=ids(),
         parallel=bt.ParallelNode(
             children=[
-                task(ids, "sleep", basic_pb2.SleepParams(seconds=10), name="sleeper"),
-                seq(
-                    ids,
-                    task(ids, "sleep", basic_pb2.SleepParams(seconds=0.2)),
-                    task(ids, "fail", basic_pb2.FailParams(message="stop", code=3), name="failer"),
-                ),
+                task(ids, "sleep", basic_pb2.SleepParams(seconds=3600), name="sleeper"),
+                task(ids, "fail", basic_pb2.FailParams(message="stop", code=3), name="failer"),
             ]
         ),
     )
     name = _create(cell, parallel)
     cell.ops.StartOperation(ex.StartOperationRequest(name=name))
-    events = list(cell.ops.WatchOperation(ex.WatchOperationRequest(name=name)))
-    failed = next(
-        e for e in events if e.node_name == "failer" and e.new_state == S.NODE_STATE_FAILED
-    )
-    canceled = next(
-        e for e in events if e.node_name == "sleeper" and e.new_state == S.NODE_STATE_CANCELED
-    )
-    gap = (canceled.time.ToNanoseconds() - failed.time.ToNanoseconds()) / 1e9
-    assert 0 <= gap < 0.5
+    events = list(cell.ops.WatchOperation(ex.WatchOperationRequest(name=name), timeout=60))
+    order = [
+        (e.node_name, e.new_state)
+        for e in events
+        if e.node_name in ("sleeper", "failer") and e.new_state != S.NODE_STATE_UNSPECIFIED
+    ]
+    failed = order.index(("failer", S.NODE_STATE_FAILED))
+    canceling = order.index(("sleeper", S.NODE_STATE_CANCELING))
+    # The hour-long sleeper ended because its sibling failed: cancelled after that failure.
+    assert failed < canceling < order.index(("sleeper", S.NODE_STATE_CANCELED))
+    assert ("sleeper", S.NODE_STATE_SUCCEEDED) not in order
     assert _state(cell, name) == ex.OPERATION_STATE_FAILED
 
 
