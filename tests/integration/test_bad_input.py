@@ -7,7 +7,7 @@ disturbed.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import grpc
 import pytest
@@ -22,16 +22,30 @@ from .conftest import Cell
 from .trees import Counter, cel, echo, seq, task, tree
 
 R = bt.FailureReason
+S = bt.NodeState
 
 
 @pytest.fixture(scope="module")
-def background(cell: Cell) -> str:
-    """A long, healthy operation that runs while the bad input arrives."""
+def background(cell: Cell) -> Iterator[str]:
+    """A healthy operation that runs while the bad input arrives: an endless Loop of short
+    sleeps (counting its iterations in `ticks`), so it is still running whenever a test
+    looks at it, however slow the machine; the last test cancels it (and so does the end
+    of the module, if that test did not run)."""
     ids = Counter()
-    sleeps = [task(ids, "sleep", basic_pb2.SleepParams(seconds=0.2)) for _ in range(15)]
-    op = cell.ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=tree(seq(ids, *sleeps))))
+    tick = task(ids, "sleep", basic_pb2.SleepParams(seconds=0.2), name="tick")
+    loop = bt.Node(id=ids(), name="forever", loop=bt.LoopNode(do=tick, loop_counter_key="ticks"))
+    op = cell.ops.CreateOperation(ex.CreateOperationRequest(behavior_tree=tree(loop)))
     cell.ops.StartOperation(ex.StartOperationRequest(name=op.name))
-    return op.name
+    yield op.name
+    if not cell.ops.GetOperation(ex.GetOperationRequest(name=op.name)).done:
+        cell.ops.CancelOperation(ex.CancelOperationRequest(name=op.name))
+        cell.ops.WaitOperation(ex.WaitOperationRequest(name=op.name), timeout=30)
+
+
+def _state(cell: Cell, name: str) -> int:
+    metadata = ex.RunMetadata()
+    cell.ops.GetOperation(ex.GetOperationRequest(name=name)).metadata.Unpack(metadata)
+    return int(metadata.state)
 
 
 def _deep(depth: int) -> bt.Node:
@@ -292,12 +306,25 @@ def test_register_unreachable_skill_server_is_unavailable(cell: Cell, background
 
 
 def test_background_operation_was_not_disturbed(cell: Cell, background: str) -> None:
+    # Still running after all the bad input, and still going: its loop counter moves on.
+    assert _state(cell, background) == ex.OPERATION_STATE_RUNNING
+    ticks = bb.GetValueRequest(operation=background, key="ticks")
+    before = cell.board.GetValue(ticks).value
+    watch = cell.ops.WatchOperation(ex.WatchOperationRequest(name=background), timeout=60)
+    for event in watch:  # each finished tick is followed by the counter's next value
+        finished = event.node_name == "tick" and event.new_state == S.NODE_STATE_SUCCEEDED
+        if finished and cell.board.GetValue(ticks).value != before:
+            watch.cancel()
+            break
+    else:
+        raise AssertionError("the background operation ended before it was cancelled")
+    cell.ops.CancelOperation(ex.CancelOperationRequest(name=background))
     done = cell.ops.WaitOperation(ex.WaitOperationRequest(name=background), timeout=30)
-    metadata = ex.RunMetadata()
-    done.metadata.Unpack(metadata)
-    assert metadata.state == ex.OPERATION_STATE_SUCCEEDED
+    assert done.done
+    assert _state(cell, background) == ex.OPERATION_STATE_CANCELED
     events = list(cell.ops.WatchOperation(ex.WatchOperationRequest(name=background)))
     assert [e.sequence for e in events] == list(range(1, len(events) + 1))
+    assert not [e for e in events if e.new_state == S.NODE_STATE_FAILED]
 
 
 def test_skill_server_down_fails_the_task_with_unavailable() -> None:
