@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -144,7 +145,11 @@ class Executive:
         self._health: health.aio.HealthServicer | None = None
         self.health_port: HealthPort | None = None
 
-    async def start(self) -> None:
+    async def start(self, before_serving: Callable[[], None] | None = None) -> None:
+        """Start everything, then serve. `before_serving` runs once all is loaded but before
+        gRPC takes a call (btexec serve freezes the collector's view there): what exists
+        after that point includes the server's per-call state, which must stay collectable.
+        """
         config = self.config
         _check_listen(config.listen)
         if config.health is not None:
@@ -248,6 +253,8 @@ class Executive:
         self.address = f"{host}:{port}"
         if config.world and not config.world_address:
             registry.world_address = config.advertise or _reachable(self.address)
+        if before_serving is not None:
+            before_serving()
         await server.start()
         # a fleet's record: where this cell is
         await asyncio.to_thread(store.announce, config.advertise or _reachable(self.address))

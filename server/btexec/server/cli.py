@@ -316,6 +316,22 @@ def _config(args: argparse.Namespace) -> Config:
     )
 
 
+def _settle() -> None:
+    """Once start-up has loaded everything, before the first call is taken.
+
+    lark builds the CEL parser on its first compile (~130 ms of CPU): built here, not on the
+    loop while serving a request. What start-up loaded (modules, descriptors, the CEL
+    grammar) never becomes garbage; left to the collector, each full collection walks it
+    all while holding the loop (~50 ms here), so it is frozen. Frozen before gRPC serves,
+    never after: the server's waiting per-call states (grpc's RPCState) would be frozen
+    too, and the cycle a refused call leaves (its abort exception's frames hold its context
+    and so its RPCState, which holds the exception) could then never be collected, keeping
+    the refused request with it (a 50,001-node tree, ~15 MB: test_limits.py).
+    """
+    cel.compile_expression("k == 1")
+    gc.freeze()
+
+
 async def serve(config: Config) -> int:
     executive = Executive(config)
     stop = asyncio.Event()
@@ -323,18 +339,12 @@ async def serve(config: Config) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     try:
-        await executive.start()
+        await executive.start(before_serving=_settle)
     except StartupError as error:
         print(f"btexec serve: {error}", file=sys.stderr)
         await executive.stop(0)
         return 2
     loop.add_signal_handler(signal.SIGHUP, executive.reload_tokens)
-    # lark builds the CEL parser on its first compile (~130 ms of CPU): build it here, before
-    # the first request, not on the loop while serving one.
-    cel.compile_expression("k == 1")
-    # What start-up loaded (modules, descriptors, the CEL grammar) never becomes garbage; left
-    # to the collector, each full collection walks it all while holding the loop (~50 ms here).
-    gc.freeze()
     if executive.health_port is not None:  # before the line scripts wait for
         print(executive.health_port.announce(), flush=True)
     print(f"btexec executive listening on {executive.address}", flush=True)
