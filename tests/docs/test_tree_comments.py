@@ -5,16 +5,12 @@ is the commented original and the JSON must read to the same tree)."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
 from btexec.client import tree_files
-from btexec.examples.v1 import basic_pb2, robot_pb2
-from btexec.server import tree_registry
-from google.protobuf import descriptor_pb2
-from google.protobuf.descriptor import Descriptor
 
+from tests.support.example_pool import examples_pool
 from tests.support.processes import REPO
 
 TREES = REPO / "examples" / "trees"
@@ -23,25 +19,8 @@ JSON = sorted(TREES.rglob("*.json"))
 
 
 def _pool() -> object:
-    """The example skills' messages, and those of every registered-tree example (a tree with
-    a signature: its Parameters and Result, as the executive builds them)."""
-    files = descriptor_pb2.FileDescriptorSet()
-    for module in (basic_pb2, robot_pb2):
-        module.DESCRIPTOR.CopyToProto(files.file.add())
-    skills = tree_files.descriptor_pool_for([files])
-
-    def lookup(name: str) -> Descriptor | None:
-        try:
-            return skills.FindMessageTypeByName(name)
-        except KeyError:
-            return None
-
-    sets = [files]
-    for path in JSON:
-        if "signature" in json.loads(path.read_text()):
-            tree = tree_files.load_tree(path, skills)
-            sets.append(tree_registry.build(tree, lookup).skill.file_descriptor_set)
-    return tree_files.descriptor_pool_for(sets)
+    """The example skills' and registered trees' messages (tests/support/example_pool.py)."""
+    return examples_pool(TREES)
 
 
 def uncommented_nodes(text: str) -> list[int]:

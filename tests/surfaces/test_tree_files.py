@@ -7,10 +7,9 @@ from pathlib import Path
 import pytest
 from btexec.client import tree_files
 from btexec.client.tree_files import TreeFileError, UnknownTypeError
-from btexec.examples.v1 import basic_pb2
 from btexec.v1 import behavior_tree_pb2 as bt
-from google.protobuf import descriptor_pb2
 
+from tests.support.example_pool import examples_pool
 from tests.support.processes import ServerProcess
 
 from .cli_support import TREES, btexec
@@ -19,9 +18,7 @@ DEMOS = sorted(path.stem for path in TREES.glob("*.json"))
 
 
 def _examples_pool() -> object:
-    files = descriptor_pb2.FileDescriptorSet()
-    basic_pb2.DESCRIPTOR.CopyToProto(files.file.add())
-    return tree_files.descriptor_pool_for([files])
+    return examples_pool(TREES)
 
 
 def test_every_demo_tree_comes_in_both_forms() -> None:
@@ -97,7 +94,12 @@ def test_suffix_and_unreadable_files(tmp_path: Path) -> None:
         tree_files.load_tree(binary)
 
 
-@pytest.mark.parametrize("demo", DEMOS)
+# The registered-tree examples need the robot cell and a registered `pick`: they run in
+# tests/trees/test_pick_cell.py; the others need only the basic skill server.
+BASIC_DEMOS = [demo for demo in DEMOS if not demo.startswith("pick")]
+
+
+@pytest.mark.parametrize("demo", BASIC_DEMOS)
 @pytest.mark.parametrize("suffix", ["json", "txtpb"])
 def test_the_demo_trees_run(demo: str, suffix: str, executive: ServerProcess) -> None:
     result = btexec(executive.address, "run", str(TREES / f"{demo}.{suffix}"))
