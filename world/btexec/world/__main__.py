@@ -5,7 +5,8 @@ Serves WorldService, gRPC health and (when grpcio-reflection is installed) refle
 TLS as every btexec server (--tls-cert, --tls-key, --tls-client-ca; btexec.skills.tls):
 plaintext off loopback refuses to start without --insecure. `--health-port PORT` also
 serves the health status alone, in plaintext, on a port of its own (btexec.skills.health_port:
-for Kubernetes' native gRPC probes).
+for Kubernetes' native gRPC probes). `--tokens FILE` (env BTEXEC_WORLD_TOKENS) requires a
+bearer token of a role fit for each call (btexec.world.security), re-read on SIGHUP.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import logging
 import signal
 import sys
 
@@ -26,6 +28,8 @@ from btexec.skills.tls import (
     check_plaintext,
     tls_from_args,
 )
+from btexec.skills.tokens import TokenFileError, load_tokens
+from btexec.world.security import add_token_flags, gate_from_args
 from btexec.world.service import serve_world
 from grpc_health.v1 import health, health_pb2, health_pb2_grpc
 
@@ -42,6 +46,7 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
     )
     add_server_flags(parser, env_prefix="BTEXEC_WORLD")
     add_health_flags(parser, env_prefix="BTEXEC_WORLD")
+    add_token_flags(parser)
     args = parser.parse_args(argv)
     if ":" not in args.listen:
         parser.error(f"--listen must be HOST:PORT, got {args.listen!r}")
@@ -56,7 +61,8 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
         args.health = health_from_args(args)
         if args.health is not None:
             args.health.address(args.listen)  # not the main port
-    except TlsConfigError as error:
+        args.gate = gate_from_args(args)
+    except (TlsConfigError, TokenFileError) as error:
         # Before the world starts: a refusal costs nothing.
         print(f"python -m btexec.world: {error}", file=sys.stderr)
         sys.exit(2)
@@ -64,7 +70,9 @@ def _parse(argv: list[str] | None) -> argparse.Namespace:
 
 
 async def _serve(args: argparse.Namespace) -> None:
-    server = grpc.aio.server(interceptors=[RequestDecoding()])
+    gate = args.gate
+    interceptors: list[grpc.aio.ServerInterceptor] = [] if gate is None else [gate]
+    server = grpc.aio.server(interceptors=[*interceptors, RequestDecoding()])
     try:  # bad certificate files are found here, before the world starts
         port = bind(server, args.listen, args.tls, args.insecure)
     except TlsConfigError as error:
@@ -98,6 +106,7 @@ async def _serve(args: argparse.Namespace) -> None:
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
+    loop.add_signal_handler(signal.SIGHUP, _reload_tokens, args)
     print(f"world listening on {host}:{port}", flush=True)
     await stop.wait()
     await health_servicer.enter_graceful_shutdown()  # both ports: NOT_SERVING
@@ -105,6 +114,22 @@ async def _serve(args: argparse.Namespace) -> None:
     if health_port is not None:  # after the main port: probes see it drain
         await health_port.stop()
     await handle.close()
+
+
+def _reload_tokens(args: argparse.Namespace) -> None:
+    """SIGHUP: the token file again (revoking or adding a principal); a bad file keeps the
+    tokens in force."""
+    log = logging.getLogger("btexec.world")
+    if args.gate is None:
+        log.warning("SIGHUP: no --tokens file to reload")
+        return
+    try:
+        table = load_tokens(args.tokens)
+    except TokenFileError as error:
+        log.error("SIGHUP: kept the previous tokens: %s", error)
+        return
+    args.gate.replace(table)
+    log.warning("SIGHUP: tokens reloaded, %d principals from %s", len(table), table.path)
 
 
 def main(argv: list[str] | None = None) -> None:

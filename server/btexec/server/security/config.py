@@ -40,6 +40,7 @@ class SkillTls:
     cert: str = ""
     key: str = ""
     token_file: str = ""  # the shared token it presents (skill servers: --executive-token-hash)
+    world_token_file: str = ""  # the token it presents to --world-address (the world's --tokens)
 
 
 @dataclass(frozen=True)
@@ -88,8 +89,14 @@ class Security:
             if skill.ca
             else None
         )
+        if skill.world_token_file and not skill.ca:
+            raise TlsConfigError(
+                "--world-token-file needs --skill-tls-ca: the token is sent only over TLS"
+            )
         token = read_token(skill.token_file, "--skill-token-file") if skill.token_file else ""
         dialing.configure(credentials, token)
+        world = skill.world_token_file
+        dialing.set_world_token(read_token(world, "--world-token-file") if world else "")
 
     def interceptors(self) -> list[grpc.aio.ServerInterceptor]:
         return [self.authenticator] if self.authenticator is not None else []
@@ -101,6 +108,7 @@ class Security:
         """Re-reads the token file and the --skill-token-file (SIGHUP); a bad file keeps
         what is in force."""
         self._reload_skill_token()
+        self._reload_world_token()
         if self.authenticator is None:
             log.warning("SIGHUP: no --tokens file to reload")
             return
@@ -124,6 +132,18 @@ class Security:
             log.error("SIGHUP: kept the previous skill token: %s", error)
             return
         log.warning("SIGHUP: skill token reloaded from %s", path)
+
+    def _reload_world_token(self) -> None:
+        """The token presented to a standalone world, from now on (rotation as above)."""
+        path = self.config.skill_tls.world_token_file
+        if not path:
+            return
+        try:
+            dialing.set_world_token(read_token(path, "--world-token-file"))
+        except TokenFileError as error:
+            log.error("SIGHUP: kept the previous world token: %s", error)
+            return
+        log.warning("SIGHUP: world token reloaded from %s", path)
 
 
 def add_serve_flags(parser: argparse.ArgumentParser) -> None:
@@ -173,9 +193,16 @@ def add_serve_flags(parser: argparse.ArgumentParser) -> None:
         "--skill-token-file",
         default=env("BTEXEC_SKILL_TOKEN_FILE", ""),
         metavar="PATH",
-        help="present the token in this file to skill servers and --world-address (skill "
-        "servers check it with --executive-token-hash; needs --skill-tls-ca; "
-        "env BTEXEC_SKILL_TOKEN_FILE)",
+        help="present the token in this file to skill servers (they check it with "
+        "--executive-token-hash; needs --skill-tls-ca; env BTEXEC_SKILL_TOKEN_FILE)",
+    )
+    group.add_argument(
+        "--world-token-file",
+        default=env("BTEXEC_WORLD_TOKEN_FILE", ""),
+        metavar="PATH",
+        help="present the token in this file (the executive's own principal, admin in the "
+        "world's --tokens file) with every world call forwarded to --world-address; "
+        "re-read on SIGHUP (needs --skill-tls-ca; env BTEXEC_WORLD_TOKEN_FILE)",
     )
 
 
@@ -188,7 +215,11 @@ def security_config(args: argparse.Namespace) -> SecurityConfig:
         insecure=args.insecure,
         tokens=args.tokens,
         skill_tls=SkillTls(
-            args.skill_tls_ca, args.skill_tls_cert, args.skill_tls_key, args.skill_token_file
+            args.skill_tls_ca,
+            args.skill_tls_cert,
+            args.skill_tls_key,
+            args.skill_token_file,
+            args.world_token_file,
         ),
         allow_skill_servers=tuple(args.allow_skill_server or args.env_allow_skill_servers),
     )

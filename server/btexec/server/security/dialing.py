@@ -18,6 +18,7 @@ import grpc
 
 _credentials: grpc.ChannelCredentials | None = None
 _metadata: tuple[tuple[str, str], ...] | None = None
+_world_metadata: tuple[tuple[str, str], ...] | None = None
 
 
 def configure(credentials: grpc.ChannelCredentials | None, token: str = "") -> None:
@@ -38,6 +39,18 @@ def set_token(token: str) -> None:
 def skill_metadata() -> tuple[tuple[str, str], ...] | None:
     """The metadata of an ExecuteSkill call: the shared token, or None."""
     return _metadata
+
+
+def set_world_token(token: str) -> None:
+    """The token WorldProxy presents to a standalone world (`--world-token-file`, '' for
+    none): the executive's own principal there, never its callers' tokens."""
+    global _world_metadata
+    _world_metadata = (("authorization", f"Bearer {token}"),) if token else None
+
+
+def world_metadata() -> tuple[tuple[str, str], ...] | None:
+    """The metadata of a forwarded world call: the executive's world token, or None."""
+    return _world_metadata
 
 
 def dial(address: str, options: Sequence[tuple[str, Any]] = ()) -> grpc.aio.Channel:

@@ -3,6 +3,13 @@
 Clients then reach the world at the executive's address whichever way it is
 deployed. Every call is forwarded byte for byte (no decoding), with its deadline,
 and the world's status comes back unchanged.
+
+A world with `--tokens` gets the executive's own token (`--world-token-file`,
+dialing.world_metadata), not the caller's: the caller's token belongs to the executive's
+token file, which the world does not share, and the executive has already checked the
+caller's role for this world RPC (roles.py), so the world only needs to know the call comes
+through the executive. Forwarding callers' tokens would hand each one to another server
+and make every user a principal of the world too.
 """
 
 from __future__ import annotations
@@ -10,7 +17,7 @@ from __future__ import annotations
 from typing import Any
 
 import grpc
-from btexec.server.security.dialing import dial
+from btexec.server.security.dialing import dial, world_metadata
 from btexec.v1 import world_pb2
 
 SERVICE = world_pb2.DESCRIPTOR.services_by_name["WorldService"].full_name
@@ -30,7 +37,9 @@ class WorldProxy(grpc.GenericRpcHandler):
 
         async def forward(request: bytes, context: grpc.aio.ServicerContext[Any, Any]) -> bytes:
             try:
-                reply: bytes = await call(request, timeout=context.time_remaining())
+                reply: bytes = await call(
+                    request, timeout=context.time_remaining(), metadata=world_metadata()
+                )
             except grpc.aio.AioRpcError as error:
                 code = error.code()
                 details = error.details() or ""
