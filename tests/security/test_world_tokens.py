@@ -16,7 +16,7 @@ from pathlib import Path
 import grpc
 import pytest
 from btexec.client import BT, connect
-from btexec.skills.tokens import token_digest
+from btexec.skills.tokens import Principal, load_tokens, token_digest
 from btexec.v1 import world_pb2 as pb
 from btexec.v1 import world_pb2_grpc
 from grpc_health.v1 import health_pb2, health_pb2_grpc
@@ -227,3 +227,16 @@ def test_the_executive_world_token_needs_tls(kit: Kit) -> None:
     )
     assert done.returncode == 2
     assert "--world-token-file needs --skill-tls-ca" in done.stderr
+
+
+def test_dev_certs_writes_the_world_token_file(kit: Kit) -> None:
+    """`btexec dev-certs` writes world.tokens: the executive admin, the skill servers operator,
+    no one else (the executive's users are not the world's)."""
+    table = load_tokens(kit.path("world.tokens"))
+    assert len(table) == 2
+    executive = kit.read("executive.token").decode().strip()
+    skills = kit.read("skills.token").decode().strip()
+    assert table.lookup(executive) == Principal("btexec-executive", "admin")
+    assert table.lookup(skills) == Principal("dev-skills", "operator")
+    assert table.lookup(kit.tokens["admin"]) is None
+    assert executive not in kit.read("world.tokens").decode()

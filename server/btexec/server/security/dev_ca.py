@@ -31,8 +31,11 @@ DEFAULT_HOSTS = ("localhost", "127.0.0.1", "::1")
 # Service tokens: the executive's shared token towards skill servers (executive.token; skill
 # servers keep its hash, executive.token.sha256), and the skill servers' own token for world
 # calls (skills.token, principal SKILLS_PRINCIPAL with the operator role in `tokens`).
-SERVICE_FILES = ("executive.token", "executive.token.sha256", "skills.token")
+# world.tokens is a standalone world's --tokens file: the executive (its executive.token,
+# --world-token-file) as admin, the skill servers (skills.token) as operator.
+SERVICE_FILES = ("executive.token", "executive.token.sha256", "skills.token", "world.tokens")
 SKILLS_PRINCIPAL = "dev-skills"
+EXECUTIVE_PRINCIPAL = "btexec-executive"
 FILES = (
     "ca.pem",
     "ca.key",
@@ -191,6 +194,12 @@ def write_kit(directory: Path, hosts: Iterable[str] = (), force: bool = False) -
         digest = token_digest(executive_token) + "\n"
         _write(directory / "executive.token.sha256", digest.encode(), private=True)
         _write(directory / "skills.token", (skills_token + "\n").encode(), private=True)
+        world = [
+            "# a standalone world's --tokens (python -m btexec.world): ROLE PRINCIPAL SHA256HEX",
+            f"admin {EXECUTIVE_PRINCIPAL} {token_digest(executive_token)}",
+            f"operator {SKILLS_PRINCIPAL} {token_digest(skills_token)}",
+        ]
+        _write(directory / "world.tokens", ("\n".join(world) + "\n").encode(), private=True)
     except OSError as error:
         raise DevCertsError(f"cannot write into {directory}: {error.strerror}") from None
     return Issued(directory, tokens)
