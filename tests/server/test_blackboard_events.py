@@ -197,7 +197,7 @@ async def test_large_values_count_toward_the_record_budget() -> None:
 def test_btexec_events_json_shows_a_value_of_an_unknown_type_as_base64() -> None:
     import json
 
-    from btexec.server.commands.events import event_json
+    from btexec.client.cli.events import event_json
     from btexec.server.events import EventRecord
 
     base = ("operations/x", 4, 1, "", 3, "n", 0, 0, 0, "", 1_000, 0)
@@ -228,14 +228,18 @@ async def test_large_written_values_are_held_in_memory_within_a_byte_bound(
     monkeypatch.setattr(memory, "MAX_VALUE_BYTES_PER_OPERATION", 5_000)
     store = MemoryStore()
 
-    def commit(batch: list[Any], done: Callable[[int], None]) -> None:
-        store.append_events(batch)
-        done(batch[-1].sequence)
+    class Recorder:
+        def on_events(self, batch: list[Any]) -> None:
+            store.append_events(batch)
+            log.committed(batch[-1].sequence)
+
+        def on_close(self) -> None:
+            pass
 
     async def history(after: int) -> list[Any]:
         return store.events("x", after)
 
-    log = EventLog("operations/x", commit, history)
+    log = EventLog("operations/x", Recorder(), history)
     log.reopen(1)
     value = _string("v" * 1_000)
     for _ in range(20):  # 20 KB of values in 20 events, far below the count bounds

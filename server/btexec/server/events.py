@@ -1,9 +1,12 @@
 """The one event seam: every state change of a node or an operation, every blackboard write.
 
 Nodes emit `EventRecord`s (plain tuples: cheap on the hot path). Each
-operation's `EventLog` numbers them, hands batches to the store writer, and
-only then makes them visible to watchers, so a client is never shown an event
-that is not committed. Protobuf messages are built only for a reader
+operation's `EventLog` numbers them and shows them, a batch at a time, to its
+subscribers: peers behind one small interface (`EventSubscriber`, like BT.CPP's
+StatusChangeLogger). Its recorder (the store writer's, store/writer.py) sees each
+batch first and says when it is committed; only then do the other subscribers (the
+watchers' `LiveEdge`, anything added with `subscribe`) see it, so a client is never
+shown an event that is not committed. Protobuf messages are built only for a reader
 (`to_proto`), never while the tree runs.
 """
 
@@ -12,7 +15,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
-from typing import TYPE_CHECKING, NamedTuple
+from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 from btexec.v1 import behavior_tree_pb2, executive_pb2
 from btexec.v1.enums import OPERATION_ENDS
@@ -147,8 +150,48 @@ class RecordBroken(Exception):
     """The operation's events after the last committed one could not be recorded."""
 
 
-Committer = Callable[[list[EventRecord], Callable[[int], None]], None]
-"""Takes a batch and a callback to call (on the loop) with the last committed sequence."""
+class EventSubscriber(Protocol):
+    """A peer shown an operation's events: the recorder, the watchers' live edge, a test.
+
+    Called on the event loop, in sequence order, each batch once; a subscriber must not
+    block (the store writer hands its batches to its own thread) nor modify the batch (all
+    subscribers get the same list). A log's recorder gets each batch as it is flushed and
+    acknowledges it with `EventLog.committed`; every other subscriber gets a batch only
+    once it is committed.
+    """
+
+    def on_events(self, batch: list[EventRecord]) -> None:
+        """The next events (consecutive sequences, after those of the previous call)."""
+
+    def on_close(self) -> None:
+        """No events follow until the log is reopened: an execution's end is committed, or
+        the operation was deleted."""
+
+
+class LiveEdge:
+    """The watchers' subscription: one wake-up shared by every follower of a log
+    (follow_batches, and answers waiting for a commit), set once per committed batch
+    rather than once per watcher; followers read the events from the log itself."""
+
+    __slots__ = ("_changed",)
+
+    def __init__(self) -> None:
+        self._changed = asyncio.Event()
+
+    def on_events(self, batch: list[EventRecord]) -> None:
+        self.wake()
+
+    def on_close(self) -> None:
+        self.wake()
+
+    def wake(self) -> None:
+        """Wake whoever waits now (those that wait later wait for the next wake)."""
+        self._changed.set()
+        self._changed = asyncio.Event()
+
+    async def wait(self) -> None:
+        await self._changed.wait()
+
 
 History = Callable[[int], Awaitable[list[EventRecord]]]
 """Committed events after a sequence, read back from the store."""
@@ -181,8 +224,20 @@ MAX_BATCH_EVENTS = 1000
 """The most events in one WatchOperationBatches message (executive.proto)."""
 
 
-def _forgotten(batch: list[EventRecord], done: Callable[[int], None]) -> None:
-    """The committer of a log whose operation was forgotten: nothing more is recorded."""
+class _Forgotten:
+    """The recorder of a log whose operation was forgotten (or not yet given one):
+    nothing is recorded."""
+
+    __slots__ = ()
+
+    def on_events(self, batch: list[EventRecord]) -> None:
+        pass
+
+    def on_close(self) -> None:
+        pass
+
+
+_FORGOTTEN = _Forgotten()
 
 
 def _value_bytes(records: list[EventRecord]) -> int:
@@ -193,9 +248,16 @@ def _value_bytes(records: list[EventRecord]) -> int:
 class EventLog:
     """The numbered events of one operation, published once committed."""
 
-    def __init__(self, operation: str, commit: Committer, history: History | None = None) -> None:
+    def __init__(
+        self,
+        operation: str,
+        recorder: EventSubscriber = _FORGOTTEN,
+        history: History | None = None,
+    ) -> None:
         self.operation = operation
-        self._commit = commit
+        self.recorder = recorder  # sees batches first; acknowledges them with committed()
+        self.live = LiveEdge()  # the watchers' wake-up, always the first of the others
+        self._subscribers: list[EventSubscriber] = [self.live]
         self._history = history  # without one, nothing is ever dropped from memory
         self._execution_starts: dict[int, int] = {}  # execution -> sequence before its first
         self.records: list[EventRecord] = []
@@ -203,7 +265,6 @@ class EventLog:
         self.committed_sequence = 0
         self._pending: list[EventRecord] = []
         self._flush_scheduled = False
-        self._changed = asyncio.Event()
         self._loop = asyncio.get_running_loop()
         self.closed = False  # True when no more events will come (terminal state committed)
         self._terminal_sequence = 0
@@ -311,13 +372,34 @@ class EventLog:
         if not self._pending:
             return
         batch, self._pending = self._pending, []
-        self._commit(batch, self._committed)
+        self.recorder.on_events(batch)
 
-    def _committed(self, sequence: int) -> None:
-        if sequence > self.committed_sequence:
+    def subscribe(self, subscriber: EventSubscriber) -> None:
+        """Show `subscriber` every batch committed from now on (after those before it)."""
+        self._subscribers.append(subscriber)
+
+    def unsubscribe(self, subscriber: EventSubscriber) -> None:
+        self._subscribers.remove(subscriber)
+
+    def committed(self, sequence: int) -> None:
+        """The recorder's acknowledgement: events up to `sequence` are committed (on the
+        loop, in order). The newly committed ones go to the subscribers, then the log
+        trims what it keeps in memory."""
+        previous = self.committed_sequence
+        if sequence > previous:
             self.committed_sequence = sequence
-        if self._terminal_sequence and self.committed_sequence >= self._terminal_sequence:
+            subscribers = self._subscribers
+            if len(subscribers) == 1:  # the live edge alone needs no list of them
+                self.live.wake()
+            else:
+                batch = self.records[self._index_after(previous) : self._index_after(sequence)]
+                for subscriber in subscribers:
+                    subscriber.on_events(batch)
+        terminal = self._terminal_sequence
+        if terminal and self.committed_sequence >= terminal and not self.closed:
             self.closed = True
+            for subscriber in self._subscribers:
+                subscriber.on_close()
         if self._history is not None:
             window = min(WINDOW, KEEP_IN_MEMORY)
             if self.closed and not self.broken:
@@ -326,8 +408,6 @@ class EventLog:
                 self._trim(window)
             if self.value_bytes > VALUE_BYTES_KEPT:
                 self._trim(1)
-        self._changed.set()
-        self._changed = asyncio.Event()
 
     def _trim(self, keep: int) -> None:
         """Drop the oldest committed events from memory but `keep` (the store has them)."""
@@ -351,16 +431,15 @@ class EventLog:
     async def wait_committed(self, sequence: int) -> None:
         """Until the events up to `sequence` are committed, or the record breaks."""
         while self.committed_sequence < sequence and not self.broken:
-            await self._changed.wait()
+            await self.live.wait()
 
     async def changed(self) -> None:
         """Until the next commit, failure or notify()."""
-        await self._changed.wait()
+        await self.live.wait()
 
     def notify(self) -> None:
         """Wake whoever waits in changed() (something else about the record changed)."""
-        self._changed.set()
-        self._changed = asyncio.Event()
+        self.live.wake()
 
     async def follow(self, after_sequence: int) -> AsyncIterator[EventRecord]:
         """Committed events after the given sequence, until the execution ends."""
@@ -413,7 +492,7 @@ class EventLog:
                 raise RecordBroken(self.broken)
             if self.closed:
                 return
-            await self._changed.wait()
+            await self.live.wait()
 
     def wire_batch(self, records: list[EventRecord]) -> executive_pb2.NodeStateEventBatch:
         """The WatchOperationBatches message of these (consecutive, committed) records: the
@@ -446,14 +525,15 @@ class EventLog:
     def close_for_good(self) -> None:
         """No events will ever come (the operation was deleted): watchers end."""
         self.closed = True
-        self._changed.set()
-        self._changed = asyncio.Event()
+        for subscriber in self._subscribers:
+            subscriber.on_close()
 
     def release(self) -> None:
         """The executive forgets the operation: drop what points back at it (the commit
         callback and the budget close over it), so reference counting frees it at once
         instead of a full garbage collection later (Operation.release)."""
-        self._commit = _forgotten
+        self.recorder = _FORGOTTEN
+        self._subscribers = [self.live]
         self.budget = None
         self._wire = {}
         self._batches = {}
@@ -473,7 +553,7 @@ class EventLog:
         self.last_sequence = self.committed_sequence
         if self._terminal_sequence > self.committed_sequence:
             self._terminal_sequence = 0
-        self.notify()
+        self.live.wake()  # watchers raise RecordBroken; the run's FAILED end may follow
 
     def _index_after(self, sequence: int) -> int:
         """Index of the first record with a larger sequence (records are sorted)."""

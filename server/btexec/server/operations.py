@@ -229,16 +229,15 @@ class OperationManager:
         if not operation_id:  # one reloaded after a restart was acknowledged already
             self.check_room(len(compiled.nodes()))
         operation_id = operation_id or uuid.uuid4().hex
+        log_ = EventLog(f"operations/{operation_id}", history=self._history_reader(operation_id))
         operation = Operation(
             operation_id,
             compiled,
-            EventLog(
-                f"operations/{operation_id}",
-                lambda batch, done: self._commit(operation, batch, done),
-                self._history_reader(operation_id),
-            ),
+            log_,
             Blackboard(self.resolve, self.budget.max_blackboard_bytes),
         )
+        # The store writer records its events first; the watchers see them once committed.
+        log_.recorder = self.writer.recorder(lambda: self._take_row(operation), log_.committed)
         operation.blackboard.on_full = lambda message: self._exhausted(operation, message)
         operation.blackboard.log = operation.log  # every write is an event (events.py)
         if create_time:
@@ -260,14 +259,11 @@ class OperationManager:
 
         self.writer.save_operation(operation.record(with_states=False), done)
 
-    def _commit(
-        self, operation: Operation, batch: list[EventRecord], done: Callable[[int], None]
-    ) -> None:
-        """The log's flush: the batch, with the row of the last state change in it."""
+    @staticmethod
+    def _take_row(operation: Operation) -> OperationRecord | None:
+        """The row of the last state change, which the log's next batch carries."""
         row, operation.pending_row = operation.pending_row, None
-        if row is not None:
-            row.last_sequence = batch[-1].sequence  # the row's events end with this batch
-        self.writer.commit_events(batch, done, row)
+        return row
 
     async def settled(self, operation: Operation, with_states: bool = True) -> OperationRecord:
         """The operation as the record holds it, for an answer to a client.

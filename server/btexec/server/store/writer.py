@@ -86,6 +86,32 @@ def _report_all(dones: list[tuple[Callable[[int], None], int]]) -> None:
         done(sequence)
 
 
+class OperationRecorder:
+    """The store writer as an operation's recorder, the first of its log's subscribers
+    (events.EventSubscriber): each batch, with the row of the last state change in it, is
+    queued for the writer's thread, and `committed` (EventLog.committed) is called on the
+    loop once it is, so the log shows it to the other subscribers only then."""
+
+    __slots__ = ("_committed", "_take_row", "_writer")
+
+    def __init__(
+        self,
+        writer: StoreWriter,
+        take_row: Callable[[], OperationRecord | None],
+        committed: Callable[[int], None],
+    ) -> None:
+        self._writer, self._take_row, self._committed = writer, take_row, committed
+
+    def on_events(self, batch: list[EventRecord]) -> None:
+        row = self._take_row()
+        if row is not None:
+            row.last_sequence = batch[-1].sequence  # the row's events end with this batch
+        self._writer.commit_events(batch, self._committed, row)
+
+    def on_close(self) -> None:
+        """Nothing to do: the end's row was committed with its batch."""
+
+
 class StoreWriter:
     def __init__(self, store: Store, on_error: ErrorHandler | None = None) -> None:
         self.store = store
@@ -166,6 +192,12 @@ class StoreWriter:
     ) -> None:
         """Commit a batch, and with it (one transaction) the row of a state it holds."""
         self._jobs.put(_Commit(self, batch, done, row))
+
+    def recorder(
+        self, take_row: Callable[[], OperationRecord | None], committed: Callable[[int], None]
+    ) -> OperationRecorder:
+        """An operation's recorder (an EventSubscriber, events.py) writing through this."""
+        return OperationRecorder(self, take_row, committed)
 
     def resume(self, operation: str) -> None:
         """The operation's batches queued from now on are written again (after a failure)."""
