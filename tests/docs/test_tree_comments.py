@@ -18,11 +18,6 @@ TEXT = sorted(TREES.rglob("*.txtpb"))
 JSON = sorted(TREES.rglob("*.json"))
 
 
-def _pool() -> object:
-    """The example skills' and registered trees' messages (tests/support/example_pool.py)."""
-    return examples_pool(TREES)
-
-
 def uncommented_nodes(text: str) -> list[int]:
     """Ids of the nodes whose opening line (the line before `id: N`) has no comment above."""
     lines = text.splitlines()
@@ -64,6 +59,6 @@ def test_every_text_tree_explains_itself(path: Path) -> None:
 def test_every_json_tree_mirrors_a_commented_text_tree(path: Path) -> None:
     text = path.with_suffix(".txtpb")
     assert text.exists(), f"{path.relative_to(REPO)}: no commented {text.name} beside it"
-    pool = _pool()
-    from_json = tree_files.load_tree(path, pool)  # type: ignore[arg-type]
-    assert from_json == tree_files.load_tree(text, pool)  # type: ignore[arg-type]
+    pool = examples_pool()
+    from_json = tree_files.load_tree(path, pool)
+    assert from_json == tree_files.load_tree(text, pool)
