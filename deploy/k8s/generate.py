@@ -68,12 +68,18 @@ DEFAULT_CELLS = ("cell-a:robot", "cell-b:robot", "cell-c:basic")
 SECRETS_DIR = "/run/secrets/btexec"
 # The files of a cell's Secrets (btexec dev-certs writes them) and who mounts which.
 TLS_SECRET = "btexec-tls"  # ca.pem, server.pem, server.key
-TOKENS_SECRET = "btexec-tokens"  # tokens, executive.token, executive.token.sha256
+TOKENS_SECRET = "btexec-tokens"  # tokens, executive.token(.sha256), skills.token, world.tokens
 POSTGRES_SECRET = "postgres-auth"  # password (the btexec role), fleet-password (btexec_fleet)
 FLEET_CA_SECRET = "fleet-ca"  # ca.pem: every cell's CA, for the fleet view's health checks
 SECRET_FILES = {
     TLS_SECRET: ("ca.pem", "server.pem", "server.key"),
-    TOKENS_SECRET: ("tokens", "executive.token", "executive.token.sha256"),
+    TOKENS_SECRET: (
+        "tokens",
+        "executive.token",
+        "executive.token.sha256",
+        "skills.token",
+        "world.tokens",
+    ),
 }
 
 NON_ROOT = 10001  # the images' btexec user (Dockerfile)
@@ -327,6 +333,11 @@ def executive(cell: Cell, settings: Settings) -> list[Doc]:
     the_labels = labels("executive", "executive", cell)
     args = ["serve", "--cell", cell.name, "--skill-server-wait", "60"]
     args += ["--world-address", f"world:{WORLD_PORT}"] if cell.world else ["--no-world"]
+    # The executive's own principal on the world (admin in world.tokens): it forwards world
+    # calls for its callers after checking their roles itself.
+    world_token = (
+        {"BTEXEC_WORLD_TOKEN_FILE": f"{SECRETS_DIR}/executive.token"} if cell.world else {}
+    )
     skill_addresses = ",".join(f"{s}:{SKILL_SERVERS[s][1]}" for s in cell.skill_servers)
     container = {
         "name": "executive",
@@ -346,6 +357,7 @@ def executive(cell: Cell, settings: Settings) -> list[Doc]:
                 BTEXEC_TOKENS=f"{SECRETS_DIR}/tokens",
                 BTEXEC_SKILL_TLS_CA=f"{SECRETS_DIR}/ca.pem",
                 BTEXEC_SKILL_TOKEN_FILE=f"{SECRETS_DIR}/executive.token",
+                **world_token,
                 BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem",
                 BTEXEC_SKILL_SERVERS=skill_addresses,
                 **health_env("BTEXEC", settings),
@@ -401,9 +413,13 @@ def skill_server(cell: Cell, name: str, settings: Settings) -> list[Doc]:
         BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem",
         **health_env("BTEXEC_SKILLS", settings),
     )
+    token_files: tuple[str, ...] = ("executive.token.sha256",)
     if name == "skills-robot":
-        # The world is its own pod, over TLS; it takes no token (NetworkPolicy world-ingress).
+        # The world is its own pod, over TLS, and requires a token: this server's own
+        # principal (dev-skills, operator in world.tokens); NetworkPolicy world-ingress too.
         variables["BTEXEC_SKILLS_WORLD_TLS_CA"] = f"{SECRETS_DIR}/ca.pem"
+        variables["BTEXEC_SKILLS_WORLD_TOKEN_FILE"] = f"{SECRETS_DIR}/skills.token"
+        token_files += ("skills.token",)
     container = {
         "name": name,
         "image": settings.skill_image,
@@ -424,7 +440,7 @@ def skill_server(cell: Cell, name: str, settings: Settings) -> list[Doc]:
         secret_volume(
             [
                 (TLS_SECRET, ("ca.pem", "server.pem", "server.key")),
-                (TOKENS_SECRET, ("executive.token.sha256",)),
+                (TOKENS_SECRET, token_files),
             ]
         ),
         tmp_volume(),
@@ -446,6 +462,8 @@ def world(cell: Cell, settings: Settings) -> list[Doc]:
         "env": env(
             BTEXEC_WORLD_TLS_CERT=f"{SECRETS_DIR}/server.pem",
             BTEXEC_WORLD_TLS_KEY=f"{SECRETS_DIR}/server.key",
+            # Who may call: the executive (admin) and the robot skill server (operator).
+            BTEXEC_WORLD_TOKENS=f"{SECRETS_DIR}/world.tokens",
             BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem",
             **health_env("BTEXEC_WORLD", settings),
         ),
@@ -458,7 +476,15 @@ def world(cell: Cell, settings: Settings) -> list[Doc]:
         "securityContext": container_security(),
         "volumeMounts": mounts(),
     }
-    volumes = [secret_volume([(TLS_SECRET, ("ca.pem", "server.pem", "server.key"))]), tmp_volume()]
+    volumes = [
+        secret_volume(
+            [
+                (TLS_SECRET, ("ca.pem", "server.pem", "server.key")),
+                (TOKENS_SECRET, ("world.tokens",)),
+            ]
+        ),
+        tmp_volume(),
+    ]
     # One replica: the world is one simulated cell (PyBullet, one thread owns it).
     spec = pod_spec([container], volumes)
     return [

@@ -57,6 +57,8 @@ spec:
           value: '8081'
         - name: BTEXEC_SKILLS_WORLD_TLS_CA
           value: /run/secrets/btexec/ca.pem
+        - name: BTEXEC_SKILLS_WORLD_TOKEN_FILE
+          value: /run/secrets/btexec/skills.token
         ports:
         - name: grpc
           containerPort: 50053
@@ -120,6 +122,8 @@ spec:
               items:
               - key: executive.token.sha256
                 path: executive.token.sha256
+              - key: skills.token
+                path: skills.token
       - name: tmp
         emptyDir:
           sizeLimit: 64Mi

@@ -64,6 +64,8 @@ spec:
           value: /run/secrets/btexec/ca.pem
         - name: BTEXEC_SKILL_TOKEN_FILE
           value: /run/secrets/btexec/executive.token
+        - name: BTEXEC_WORLD_TOKEN_FILE
+          value: /run/secrets/btexec/executive.token
         - name: BTEXEC_CA_CERT
           value: /run/secrets/btexec/ca.pem
         - name: BTEXEC_SKILL_SERVERS

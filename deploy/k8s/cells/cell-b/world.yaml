@@ -50,6 +50,8 @@ spec:
           value: /run/secrets/btexec/server.pem
         - name: BTEXEC_WORLD_TLS_KEY
           value: /run/secrets/btexec/server.key
+        - name: BTEXEC_WORLD_TOKENS
+          value: /run/secrets/btexec/world.tokens
         - name: BTEXEC_CA_CERT
           value: /run/secrets/btexec/ca.pem
         - name: BTEXEC_WORLD_HEALTH_PORT
@@ -112,6 +114,11 @@ spec:
                 path: server.pem
               - key: server.key
                 path: server.key
+          - secret:
+              name: btexec-tokens
+              items:
+              - key: world.tokens
+                path: world.tokens
       - name: tmp
         emptyDir:
           sizeLimit: 64Mi
