@@ -14,13 +14,23 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import grpc
-from btexec.client import BT, connect
+from btexec.client import BT, NodeState, Operation, connect
 from btexec.client.solution import Solution
 from btexec.v1 import behavior_tree_pb2, world_pb2, world_pb2_grpc
 from google.protobuf import struct_pb2
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from launch import executive, skill_server
+
+__all__ = [
+    "SEED",
+    "Cell",
+    "empty_cell",
+    "inject_fault",
+    "robot_cell",
+    "skill_server",
+    "succeeded",
+]
 
 SEED = 0  # the world's seed: where the cubes start
 
@@ -67,3 +77,13 @@ def inject_fault(solution: Solution, skill: str, code: int, times: int = 1) -> N
     call = behavior_tree_pb2.BehaviorCall(skill_id="inject_fault")
     call.parameters.Pack(fault)
     solution.executive.run(BT.Task(call), timeout=30)
+
+
+def succeeded(operation: Operation) -> list[str]:
+    """The names of the nodes that succeeded, in the order of the operation's events (a node
+    that ran twice is there twice): what ran, read from the event stream."""
+    return [
+        event.node_name
+        for event in operation.history()
+        if NodeState(event.new_state) is NodeState.SUCCEEDED
+    ]

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from btexec.client import BT, NodeState
-from cell import robot_cell
+from btexec.client import BT
+from cell import robot_cell, succeeded
 
 THRESHOLD = 0.75  # a score above this is a pose to grasp by
 
@@ -46,11 +46,7 @@ if __name__ == "__main__":
     with robot_cell() as cell:
         node, estimate = perceive(cell.solution.skills, "red_cube")
         operation = cell.solution.executive.run(node)
-        closer = [
-            e
-            for e in operation.history()
-            if e.node_name == "red_cube: look closer" and e.new_state == NodeState.SUCCEEDED
-        ]
+        closer = [name for name in succeeded(operation) if name == "red_cube: look closer"]
         print(f"operation: {operation.state.name}")
         print(f"looked closer: {len(closer)} time(s)")
         score = operation.get_value(estimate.result.score)

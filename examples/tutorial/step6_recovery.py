@@ -6,8 +6,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from btexec.client import BT, NodeState
-from cell import inject_fault, robot_cell
+from btexec.client import BT
+from cell import inject_fault, robot_cell, succeeded
 from step4_perceive import perceive
 from step5_pick_and_place import slot, transfer
 
@@ -59,11 +59,7 @@ if __name__ == "__main__":
             name="pick with recovery",
         )
         operation = cell.solution.executive.run(tree)
-        ran = [
-            e.node_name
-            for e in operation.history()
-            if e.node_name.startswith("recover:") and e.new_state == NodeState.SUCCEEDED
-        ]
+        ran = [name for name in succeeded(operation) if name.startswith("recover:")]
         status = operation.get_value(BT.BlackboardValue("error_red_cube"))
         print(f"operation: {operation.state.name}")
         print(f"the fault: {status.component} {status.code} {status.title}")

@@ -3,8 +3,8 @@ fault drills jam the gripper and blind the camera once each."""
 
 from __future__ import annotations
 
-from btexec.client import BT, NodeState
-from cell import inject_fault, robot_cell
+from btexec.client import BT
+from cell import inject_fault, robot_cell, succeeded
 from step5_pick_and_place import slot
 from step6_recovery import GRIPPER_JAMMED, pick_with_recovery
 
@@ -24,11 +24,7 @@ if __name__ == "__main__":
         inject_fault(cell.solution, "estimate_pose", 2202)  # OBJECT_NOT_FOUND: the first look
         inject_fault(cell.solution, "grasp", GRIPPER_JAMMED)  # and the first grasp jams
         operation = cell.solution.executive.run(tree, timeout=300)
-        ran = [
-            e.node_name
-            for e in operation.history()
-            if e.node_name.endswith(("survey", "re-home")) and e.new_state == NodeState.SUCCEEDED
-        ]
+        ran = [name for name in succeeded(operation) if name.endswith(("survey", "re-home"))]
         print(f"operation: {operation.state.name}")
         print(f"recovered by: {', '.join(ran)}")
         for obj in cell.objects():
