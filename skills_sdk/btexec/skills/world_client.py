@@ -29,10 +29,10 @@ import os
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from pathlib import Path
 from typing import Any, TypeVar
 
 import grpc
+from btexec.skills import tokens
 from btexec.skills.context import SkillContext
 from btexec.skills.errors import SkillError
 from btexec.skills.tls import TlsConfigError, channel_credentials, is_loopback
@@ -86,17 +86,12 @@ def configure(access: WorldAccess) -> None:
 
 
 def read_token(path: str) -> str:
-    """The token in a file (its first non-comment line); TlsConfigError naming the file."""
+    """The token in a file (its first non-comment line); TlsConfigError naming the file
+    (the skill server's start reports TlsConfigError as its one line)."""
     try:
-        text = Path(path).read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as error:
-        reason = getattr(error, "strerror", None) or str(error)
-        raise TlsConfigError(f"--world-token-file {path}: cannot read: {reason}") from None
-    lines = [line.strip() for line in text.splitlines()]
-    token = next((line for line in lines if line and not line.startswith("#")), "")
-    if not token or any(c.isspace() for c in token):
-        raise TlsConfigError(f"--world-token-file {path}: expected one token on its first line")
-    return token
+        return tokens.read_token(path, "--world-token-file")
+    except tokens.TokenFileError as error:
+        raise TlsConfigError(str(error)) from None
 
 
 def add_world_flags(parser: argparse.ArgumentParser) -> None:
