@@ -4,8 +4,8 @@ until the Task runs."""
 
 from __future__ import annotations
 
+from btexec.client.cli._view import LiveTree
 from btexec.client.progress import event_line
-from btexec.server.commands._view import LiveTree
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2
 from rich.console import Console

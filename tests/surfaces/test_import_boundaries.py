@@ -3,10 +3,12 @@
 btexec ships five distributions from one tree (protos/ btexec-api, client/ btexec-client,
 skills_sdk/ btexec-skills, world/ btexec-world, server/ btexec-server). An import across a
 boundary that the dependencies do not declare works in this checkout and breaks an install of
-that distribution alone (`pip install btexec-client` must not need the executive or PyBullet).
-Inside the server, only the operator tools (the CLI's `commands/` and the web view, clients of
-an executive over gRPC) may use the client library: the interpreter, the services and the store
-must not depend on it. Every import counts, inside functions and under TYPE_CHECKING too, since
+that distribution alone (`pip install btexec-client` must not need the executive or PyBullet,
+and gives the whole operator CLI, btexec.client.cli). Inside the server, only its parts of the
+CLI (`cli.py`'s `serve` and `commands/`: `web`, `dev-certs`, `ops --db`, which the client's CLI
+finds through entry points, never by import) and the web view, clients of an executive over
+gRPC, may use the client library: the interpreter, the services and the store must not depend
+on it. Every import counts, inside functions and under TYPE_CHECKING too, since
 each one ties the two packages together. An ast walk, no import-linter: the rules are few.
 """
 
@@ -27,8 +29,9 @@ DISTRIBUTIONS = {
     "world": ("btexec-world", ("btexec.world",)),
     "server": ("btexec-server", ("btexec.server",)),
 }
-# Server subpackages that are clients of an executive and may use btexec.client.
-SERVER_OPERATOR_TOOLS = ("btexec.server.commands", "btexec.server.web")
+# Server modules that are parts of the client's CLI or clients of an executive, and may use
+# btexec.client.
+SERVER_OPERATOR_TOOLS = ("btexec.server.cli", "btexec.server.commands", "btexec.server.web")
 
 
 def within(module: str, packages: tuple[str, ...]) -> bool:
@@ -120,5 +123,23 @@ def test_the_check_reports_each_kind_of_leak() -> None:
         "btexec.server.cel.parsing:1 imports btexec.client.blackboard_value: "
         "only the operator tools may"
     ]
-    assert violations("server", "btexec.server.commands.run", interpreter) == []
+    assert violations("server", "btexec.server.commands.web", interpreter) == []
+    assert violations("server", "btexec.server.cli", interpreter) == []
+    assert violations("client", "btexec.client.cli.ops", "from btexec.server import cli\n")
     assert violations("client", "btexec.client.x", "from btexec.v1 import skill_pb2\n") == []
+
+
+def test_the_cli_is_the_clients_and_the_server_only_adds_to_it() -> None:
+    """The `btexec` script is btexec-client's; btexec-server declares its subcommands as entry
+    points naming modules it ships (so a client-only install never imports them)."""
+    client = tomllib.loads((ROOT / "client" / "pyproject.toml").read_text())["project"]
+    server = tomllib.loads((ROOT / "server" / "pyproject.toml").read_text())["project"]
+    assert client["scripts"] == {"btexec": "btexec.client.cli.main:main"}
+    assert "scripts" not in server
+    points = server["entry-points"]
+    assert sorted(points["btexec.commands"]) == ["dev-certs", "serve", "web"]
+    for value in [*points["btexec.commands"].values(), *points["btexec.ops_db"].values()]:
+        module = value.split(":")[0]
+        assert within(module, ("btexec.server",)), value
+        path = ROOT / "server" / Path(*module.split("."))
+        assert path.with_suffix(".py").is_file(), value

@@ -15,7 +15,7 @@ from typing import Any
 
 import grpc
 import pytest
-from btexec.server.commands import _model
+from btexec.client.cli import _model
 from btexec.v1 import executive_pb2, executive_pb2_grpc
 from google.longrunning import operations_pb2
 

@@ -1,19 +1,22 @@
-"""`btexec`: the command line. `btexec serve` starts the executive."""
+"""`btexec serve`: starts the executive.
+
+The `btexec` command line is the client's (btexec.client.cli, shipped with btexec-client);
+this distribution adds `serve` to it through its ``btexec.commands`` entry point, as it adds
+`web`, `dev-certs` and `ops --db` (btexec.server.commands). build_parser and main are the
+whole CLI's, kept here for callers that start the executive in-process.
+"""
 
 from __future__ import annotations
 
 import argparse
 import asyncio
 import gc
-import importlib
-import logging
 import os
-import pkgutil
 import signal
 import sys
-from collections.abc import Callable, Sequence
-from typing import NoReturn, cast
+from collections.abc import Sequence
 
+from btexec.client.cli import main as client_cli
 from btexec.server import cel
 from btexec.server.app import Config, Executive, StartupError
 from btexec.server.budget import add_serve_flags as add_budget_flags
@@ -71,6 +74,7 @@ def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         help="start the executive",
         description="Start the executive: every service on one gRPC port.",
     )
+    serve.set_defaults(handler=run_serve)
     serve.add_argument(
         "--listen",
         default=os.environ.get("BTEXEC_LISTEN", "127.0.0.1:50051"),
@@ -354,62 +358,29 @@ async def serve(config: Config) -> int:
     return 0
 
 
-class _Parser(argparse.ArgumentParser):
-    """Bad arguments are one line on stderr (subparsers inherit this class)."""
+def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """`btexec serve`, added to the client's CLI (btexec.client.cli) by this distribution's
+    ``btexec.commands`` entry point (server/pyproject.toml)."""
+    _serve_parser(sub)
 
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+def run_serve(args: argparse.Namespace) -> int:
+    cel.set_max_cost(args.max_cel_cost)  # one limit for the whole process
+    try:
+        config = _config(args)
+    except (CellError, HealthPortError) as error:
+        print(f"btexec serve: {error}", file=sys.stderr)
+        return 2
+    return asyncio.run(serve(config))
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="btexec", description="btexec: a behavior-tree executive for robot cells")
-    # The subcommands' parsers are _Parsers too; the commands only need ArgumentParser's API.
-    sub = cast(
-        "argparse._SubParsersAction[argparse.ArgumentParser]",
-        parser.add_subparsers(dest="command", metavar="COMMAND", required=True),
-    )
-    _serve_parser(sub)
-    for register in _command_modules():
-        register(sub)
-    return parser
-
-
-def _command_modules() -> list[
-    Callable[[argparse._SubParsersAction[argparse.ArgumentParser]], None]
-]:
-    """Every other subcommand lives in btexec.server.commands.<name>, with register(sub)."""
-    try:
-        import btexec.server.commands as commands
-    except ImportError:
-        return []
-    found = []
-    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
-        module = importlib.import_module(f"btexec.server.commands.{info.name}")
-        register = getattr(module, "register", None)
-        if register is not None:
-            found.append(register)
-    return found
+    """The whole `btexec` parser, serve included (the CLI itself is btexec.client.cli)."""
+    return client_cli.build_parser()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=os.environ.get("BTEXEC_LOG", "WARNING"),
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-    )
-    if args.command == "serve":
-        cel.set_max_cost(args.max_cel_cost)  # one limit for the whole process
-        try:
-            config = _config(args)
-        except (CellError, HealthPortError) as error:
-            print(f"btexec serve: {error}", file=sys.stderr)
-            return 2
-        return asyncio.run(serve(config))
-    handler = getattr(args, "handler", None)
-    if handler is None:
-        parser.error(f"unknown command {args.command}")
-    return int(handler(args))
+    return client_cli.main(argv)
 
 
 if __name__ == "__main__":

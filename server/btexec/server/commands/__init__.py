@@ -1,11 +1,6 @@
-"""The btexec subcommands other than `serve`: one module each, with ``register(sub)``.
+"""The btexec subcommands that need the server's modules: `web`, `dev-certs`, `ops --db`.
 
-btexec.server.cli discovers every module here that has ``register``; modules
-whose names start with an underscore are shared helpers. These commands are
-clients of a running executive: they speak only the gRPC API (never the
-interpreter), so they behave exactly like any remote client.
-
-Exit status, for every command: 0 success, 1 the operation failed or was
-cancelled, 2 bad input (arguments, tree file), 3 the executive cannot be
-reached or refused the request, 130 interrupted (Ctrl-C).
+The CLI itself is the client's (btexec.client.cli); these modules join it through the
+``btexec.commands`` and ``btexec.ops_db`` entry points in server/pyproject.toml, so a
+client-only install lists them and says what to install instead of failing on an import.
 """

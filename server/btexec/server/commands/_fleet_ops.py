@@ -13,13 +13,13 @@ import sys
 from datetime import UTC, datetime
 from typing import Any
 
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     EXIT_OK,
     EXIT_UNREACHABLE,
     CommandError,
     operation_state_name,
 )
-from btexec.server.commands._view import format_duration
+from btexec.client.cli._view import format_duration
 from btexec.server.store.errors import StoreError
 from btexec.server.store.fleet_query import FleetOperation, FleetReader
 from btexec.server.store.postgres_cells import check_name

@@ -8,12 +8,12 @@ import os
 import sys
 from pathlib import Path
 
-from btexec.client.credentials import CredentialsError
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     EXIT_USAGE,
     add_credential_flags,
     credentials_from,
 )
+from btexec.client.credentials import CredentialsError
 
 DEFAULT_LISTEN = "127.0.0.1:8080"
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 
 import grpc
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     CALL_TIMEOUT,
     EXIT_OK,
     EXIT_UNREACHABLE,

@@ -16,8 +16,7 @@ import sys
 import time
 from datetime import UTC, datetime
 
-from btexec.client.tree_files import descriptor_pool_for
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     CALL_TIMEOUT,
     EXIT_OK,
     Client,
@@ -25,6 +24,7 @@ from btexec.server.commands._common import (
     add_command,
     any_to_json,
 )
+from btexec.client.tree_files import descriptor_pool_for
 from btexec.v1 import skill_pb2
 from btexec.v1.enums import short_name
 from google.protobuf import descriptor, descriptor_pool

@@ -16,14 +16,14 @@ import sys
 import time
 from datetime import UTC, datetime
 
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     CALL_TIMEOUT,
     EXIT_OK,
     Client,
     CommandError,
     add_command,
 )
-from btexec.server.commands._view import timestamp_text
+from btexec.client.cli._view import timestamp_text
 from btexec.v1 import audit_pb2, audit_pb2_grpc
 from google.protobuf import timestamp_pb2
 from rich.console import Console

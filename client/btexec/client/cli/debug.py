@@ -13,8 +13,7 @@ import sys
 from collections.abc import Callable, Iterator
 
 import grpc
-from btexec.client.progress import event_line
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     CALL_TIMEOUT,
     EXIT_FAILED,
     EXIT_OK,
@@ -27,6 +26,7 @@ from btexec.server.commands._common import (
     operation_name,
     operation_state_name,
 )
+from btexec.client.progress import event_line
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1.enums import OPERATION_ENDS, short_name

@@ -15,7 +15,7 @@ import argparse
 import json
 from datetime import UTC, datetime
 
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     CALL_TIMEOUT,
     EXIT_OK,
     Client,

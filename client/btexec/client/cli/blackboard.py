@@ -13,7 +13,7 @@ import json
 import sys
 
 import grpc
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     CALL_TIMEOUT,
     EXIT_OK,
     EXIT_UNREACHABLE,

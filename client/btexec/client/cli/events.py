@@ -12,8 +12,7 @@ import base64
 import json
 
 import grpc
-from btexec.client.progress import event_line
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_UNREACHABLE,
@@ -23,6 +22,7 @@ from btexec.server.commands._common import (
     metadata,
     operation_name,
 )
+from btexec.client.progress import event_line
 from btexec.v1 import executive_pb2 as ex
 from google.protobuf import descriptor_pool, json_format
 

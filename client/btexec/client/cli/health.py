@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 
 import grpc
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     EXIT_FAILED,
     EXIT_OK,
     EXIT_UNREACHABLE,

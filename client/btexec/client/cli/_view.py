@@ -9,12 +9,12 @@ import time
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     failure_reason_name,
     node_state_name,
     operation_state_name,
 )
-from btexec.server.commands._model import NodeKey, NodeView, build, walk
+from btexec.client.cli._model import NodeKey, NodeView, build, walk
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2
 from btexec.v1.enums import NODE_ENDS, OPERATION_ENDS

@@ -10,9 +10,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from xml.sax.saxutils import escape
 
-from btexec.server.commands._common import failure_reason_name, node_state_name
-from btexec.server.commands._model import NodeView, walk
-from btexec.server.commands._view import STATE_FILLS
+from btexec.client.cli._common import failure_reason_name, node_state_name
+from btexec.client.cli._model import NodeView, walk
+from btexec.client.cli._view import STATE_FILLS
 from btexec.v1 import behavior_tree_pb2 as bt
 
 MAX_LINE = 42

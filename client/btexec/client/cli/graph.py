@@ -19,8 +19,7 @@ import sys
 from pathlib import Path
 
 import grpc
-from btexec.client.tree_files import FORMATS, UnknownTypeError, load_tree
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     EXIT_OK,
     EXIT_UNREACHABLE,
     Client,
@@ -30,8 +29,9 @@ from btexec.server.commands._common import (
     operation_name,
     operation_state_name,
 )
-from btexec.server.commands._model import build
-from btexec.server.commands._pictures import RENDERERS
+from btexec.client.cli._model import build
+from btexec.client.cli._pictures import RENDERERS
+from btexec.client.tree_files import FORMATS, UnknownTypeError, load_tree
 from btexec.v1 import behavior_tree_pb2 as bt
 from google.protobuf import descriptor_pb2, descriptor_pool
 

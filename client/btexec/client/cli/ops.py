@@ -12,7 +12,7 @@ import argparse
 import json
 import sys
 
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     CALL_TIMEOUT,
     EXIT_OK,
     Client,
@@ -21,7 +21,8 @@ from btexec.server.commands._common import (
     metadata,
     operation_state_name,
 )
-from btexec.server.commands._view import format_duration, timestamp_text
+from btexec.client.cli._plugins import server_part
+from btexec.client.cli._view import format_duration, timestamp_text
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1.enums import short_name
 from google.longrunning import operations_pb2
@@ -104,9 +105,13 @@ def handle(args: argparse.Namespace) -> int:
     if args.creator is not None and not args.creator.strip():
         raise CommandError("--creator needs a principal's name (as in the token file)")
     if args.db:  # the fleet's record, no executive
-        from btexec.server.commands import _fleet_ops
-
-        return _fleet_ops.handle(args, list(states))
+        fleet_ops = server_part("btexec.ops_db", "handle")  # btexec-server's PostgreSQL reader
+        if fleet_ops is None:
+            raise CommandError(
+                "--db reads a fleet's PostgreSQL record, which needs the btexec server: "
+                "pip install btexec-server (or ask an executive: drop --db)"
+            )
+        return int(fleet_ops(args, list(states)))
     if args.cell:
         raise CommandError("--cell names a cell of a fleet's record: give --db postgresql://...")
     client = Client.connect(args.address)

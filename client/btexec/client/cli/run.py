@@ -17,8 +17,7 @@ import time
 from collections.abc import Callable
 
 import grpc
-from btexec.client.progress import event_line
-from btexec.server.commands._common import (
+from btexec.client.cli._common import (
     CALL_TIMEOUT,
     EXIT_FAILED,
     EXIT_INTERRUPTED,
@@ -35,8 +34,9 @@ from btexec.server.commands._common import (
     operation_state_name,
     rpc_message,
 )
-from btexec.server.commands._model import build, walk
-from btexec.server.commands._view import LiveTree, format_duration
+from btexec.client.cli._model import build, walk
+from btexec.client.cli._view import LiveTree, format_duration
+from btexec.client.progress import event_line
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from google.longrunning import operations_pb2
@@ -74,7 +74,7 @@ def handle(args: argparse.Namespace) -> int:
     client = Client.connect(args.address)
     try:
         if args.step:
-            from btexec.server.commands.debug import run_stepping
+            from btexec.client.cli.debug import run_stepping
 
             return run_stepping(client, args.file)
         return _run(client, args.file, plain=args.plain or not sys.stdout.isatty())
