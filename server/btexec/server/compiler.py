@@ -98,8 +98,8 @@ class CompiledTree:
     def render(self) -> bt.BehaviorTree:
         """The tree with each node's current state, reason and message."""
         for message, runtime in zip(self.messages, self.runtimes, strict=True):
-            message.state = runtime.state  # type: ignore[assignment]  # RuntimeNode: int
-            message.failure_reason = runtime.failure_reason  # type: ignore[assignment]  # int
+            message.state = runtime.state
+            message.failure_reason = runtime.failure_reason
             message.failure_message = runtime.failure_message
         return self.tree
 

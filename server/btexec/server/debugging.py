@@ -431,9 +431,9 @@ class Debugger:
                 self._restore(parent, key, ctx)
         node.failure_message = DONE
         if fails:
-            node.transition(ctx, FAILED, 0, DONE)
+            node.transition(ctx, FAILED, bt.FAILURE_REASON_UNSPECIFIED, DONE)
             return node.fail(bt.FAILURE_REASON_UNSPECIFIED, DONE)
-        node.transition(ctx, SUCCEEDED, 0, DONE)
+        node.transition(ctx, SUCCEEDED, bt.FAILURE_REASON_UNSPECIFIED, DONE)
         return None
 
     def _has(self, key: Key, kind: int) -> bool:

@@ -281,11 +281,13 @@ class EventLog:
         tree_id: str,
         node_id: int,
         node_name: str,
-        old_state: int,
-        new_state: int,
-        failure_reason: int = 0,
+        old_state: NodeState.ValueType,
+        new_state: NodeState.ValueType,
+        failure_reason: behavior_tree_pb2.FailureReason.ValueType = (
+            behavior_tree_pb2.FAILURE_REASON_UNSPECIFIED
+        ),
         failure_message: str = "",
-        operation_state: int = 0,
+        operation_state: OperationState.ValueType = executive_pb2.OPERATION_STATE_UNSPECIFIED,
     ) -> EventRecord:
         self.last_sequence += 1
         record = _new_record(

@@ -153,7 +153,7 @@ def _node_failure(failure: Failure) -> ex.NodeFailure:
         tree_id=failure.origin_tree,
         node_id=failure.origin_id,
         node_name=failure.origin_name,
-        failure_reason=failure.origin_reason or failure.reason,  # type: ignore[arg-type]  # Failure: int
+        failure_reason=failure.origin_reason or failure.reason,
         failure_message=failure.origin_message or failure.message,
     )
 
@@ -439,7 +439,7 @@ class OperationManager:
     ) -> None:
         operation.state = state
         tree_id, node_id, node_name, message = cause or ("", 0, "", "")  # a breakpoint's node
-        reason = 0
+        reason = bt.FAILURE_REASON_UNSPECIFIED
         if state == FAILED and operation.failure is not None:
             reason = operation.failure.reason
             message = operation.failure.message
@@ -448,8 +448,8 @@ class OperationManager:
             tree_id,
             node_id,
             node_name,
-            0,
-            0,
+            bt.NODE_STATE_UNSPECIFIED,  # an operation's event: no node state
+            bt.NODE_STATE_UNSPECIFIED,
             reason,
             message,
             operation_state=state,

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from btexec.server.failures import Reason
+
 
 class SkillCallError(Exception):
     """A skill call that failed, ready to fail its Task node.
@@ -11,7 +13,7 @@ class SkillCallError(Exception):
     error, else None.
     """
 
-    def __init__(self, reason: int, message: str, skill_code: int | None = None) -> None:
+    def __init__(self, reason: Reason, message: str, skill_code: int | None = None) -> None:
         super().__init__(message)
         self.reason = reason
         self.message = message

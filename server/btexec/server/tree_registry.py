@@ -40,7 +40,7 @@ FIELD_NAME = re.compile(r"[a-zA-Z_][a-zA-Z0-9_]*\Z")
 MAX_FIELDS = 100
 PACKAGE = "btexec.trees"
 F = descriptor_pb2.FieldDescriptorProto
-SCALARS: dict[str, int] = {
+SCALARS: dict[str, F.Type.ValueType] = {
     "double": F.TYPE_DOUBLE,
     "float": F.TYPE_FLOAT,
     "int32": F.TYPE_INT32,
@@ -188,7 +188,7 @@ def _signature_file(
             )
             scalar = SCALARS.get(declared.type)
             if scalar is not None:
-                added.type = scalar  # type: ignore[assignment]  # a FieldDescriptorProto.Type number
+                added.type = scalar
                 continue
             descriptor = lookup(declared.type) if declared.type else None
             if descriptor is None:

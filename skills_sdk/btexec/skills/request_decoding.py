@@ -201,9 +201,41 @@ def checked(handler: Handler) -> Handler:
     if behavior is None:
         return handler
     decode = _decoder(deserialize, _type_name(deserialize))
-    return handler._replace(  # type: ignore[attr-defined, no-any-return]  # grpc's handler: a namedtuple, typed abstract
-        request_deserializer=decode, **{field: behavior}
+    return rebuilt(handler, decode, behavior)
+
+
+_MAKERS = {  # (request_streaming, response_streaming): grpc's constructor of that kind
+    (False, False): grpc.unary_unary_rpc_method_handler,
+    (False, True): grpc.unary_stream_rpc_method_handler,
+    (True, False): grpc.stream_unary_rpc_method_handler,
+    (True, True): grpc.stream_stream_rpc_method_handler,
+}
+
+
+def rebuilt(
+    handler: Handler,
+    request_deserializer: Callable[[bytes], Any] | None,
+    behavior: Callable[..., Any] | None = None,
+) -> Handler:
+    """`handler` with another request deserializer (and behavior, if given), made by grpc's
+    public constructors: the same namedtuple its `_replace` would give, which the type
+    stubs do not know (RpcMethodHandler is abstract there)."""
+    streams = (handler.request_streaming, handler.response_streaming)
+    if behavior is None:
+        behavior = getattr(handler, _BEHAVIORS[streams])
+    return _MAKERS[streams](
+        behavior,
+        request_deserializer=request_deserializer,
+        response_serializer=handler.response_serializer,
     )
+
+
+_BEHAVIORS = {
+    (False, False): "unary_unary",
+    (False, True): "unary_stream",
+    (True, False): "stream_unary",
+    (True, True): "stream_stream",
+}
 
 
 class RequestDecoding(grpc.aio.ServerInterceptor):

@@ -46,11 +46,11 @@ async def _sliced(function: Callable[..., T], *args: Any) -> T:
             cost.install(meter)
         work.deadline = time.perf_counter() + SLICE
         try:
-            result = work.switch(*resume_args)
+            result: T = work.switch(*resume_args)  # what `function` returned, once dead
         finally:
             meter = cost.install(outer)  # the loop's own evaluations see their own meters
         if work.dead:
-            return result  # type: ignore[no-any-return]  # what the greenlet returned: Any
+            return result
         resume_args = ()
         try:
             await asyncio.sleep(0)  # everything else that is due runs now

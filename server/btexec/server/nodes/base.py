@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeAlias
 
 from btexec.server.conditions import ConditionError
-from btexec.server.failures import Failure
+from btexec.server.failures import NO_REASON, Failure, Reason
 from btexec.v1 import behavior_tree_pb2 as bt
 
 if TYPE_CHECKING:
@@ -36,6 +36,8 @@ FAILED = S.NODE_STATE_FAILED
 SUSPENDED = S.NODE_STATE_SUSPENDED
 CANCELING = S.NODE_STATE_CANCELING
 CANCELED = S.NODE_STATE_CANCELED
+State: TypeAlias = bt.NodeState.ValueType
+"""A node state: the proto enum's value type, so the wire message takes it as it is."""
 
 
 class RuntimeNode:
@@ -58,8 +60,8 @@ class RuntimeNode:
         self.name = name
         self.condition: Condition | None = None
         self.on_failure: EmitStatus | None = None  # decorators.on_failure (issue 13)
-        self.state: int = ACCEPTED
-        self.failure_reason = 0
+        self.state: State = ACCEPTED
+        self.failure_reason: Reason = NO_REASON
         self.failure_message = ""
 
     def label(self) -> str:
@@ -67,11 +69,11 @@ class RuntimeNode:
 
     def reset(self) -> None:
         self.state = ACCEPTED
-        self.failure_reason = 0
+        self.failure_reason = NO_REASON
         self.failure_message = ""
 
     def transition(
-        self, ctx: ExecutionContext, new: int, reason: int = 0, message: str = ""
+        self, ctx: ExecutionContext, new: State, reason: Reason = NO_REASON, message: str = ""
     ) -> None:
         old = self.state
         self.state = new
@@ -79,7 +81,7 @@ class RuntimeNode:
             ctx.execution, self.tree_id, self.node_id, self.name, old, new, reason, message
         )
 
-    def fail(self, reason: int, message: str) -> Failure:
+    def fail(self, reason: Reason, message: str) -> Failure:
         """A failure that starts at this node."""
         return Failure(reason, message, self.tree_id, self.node_id, self.name, message, reason)
 
@@ -93,7 +95,7 @@ class RuntimeNode:
         await ctx.pace()  # before the suspend check: no await between it and SELECTED
         if ctx.suspend_requested:
             await ctx.hold()
-        self.failure_reason = 0
+        self.failure_reason = NO_REASON
         self.failure_message = ""
         self.transition(ctx, SELECTED)
         try:

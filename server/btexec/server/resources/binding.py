@@ -177,7 +177,7 @@ class TaskEquipment:
             waited = True
             task.failure_message = message  # what GetOperation shows while it waits
             if task.state != WAITING:  # asking again after a suspension: still WAITING
-                task.transition(ctx, WAITING, 0, message)
+                task.transition(ctx, WAITING, bt.FAILURE_REASON_UNSPECIFIED, message)
 
         try:
             while True:

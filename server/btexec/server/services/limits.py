@@ -15,7 +15,7 @@ from collections.abc import Awaitable, Callable
 from typing import TYPE_CHECKING, Any, TypeVar, cast
 
 import grpc
-from btexec.skills.request_decoding import Undecodable
+from btexec.skills.request_decoding import Undecodable, rebuilt
 
 ENVELOPE_BYTES = 64 * 1024  # a request's own fields around its tree or value
 CREATE_OPERATION = "/btexec.v1.ExecutiveService/CreateOperation"
@@ -56,7 +56,7 @@ class RequestSizeLimit(grpc.aio.ServerInterceptor):
                 return Undecodable(tree_bytes_message(len(data), limit))
             return parse(data) if parse is not None else data
 
-        return handler._replace(request_deserializer=measured)  # type: ignore[attr-defined, no-any-return]  # grpc's handler: a namedtuple, typed abstract
+        return rebuilt(handler, measured)
 
     async def intercept_service(
         self,

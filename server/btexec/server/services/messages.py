@@ -20,10 +20,11 @@ def _timestamp(seconds: float | None) -> timestamp_pb2.Timestamp | None:
     return stamp
 
 
-def record_message(record: OperationRecord) -> operations_pb2.Operation:
-    """The wire form of an operation, from its record (live or stored)."""
+def record_message(record: OperationRecord, with_tree: bool = True) -> operations_pb2.Operation:
+    """The wire form of an operation, from its record (live or stored); without its tree
+    (the field unset) when `with_tree` is False (operation_answers adds it as bytes)."""
     metadata = ex.RunMetadata(
-        behavior_tree=record.tree,
+        behavior_tree=record.tree if with_tree else None,
         state=record.state,
         create_time=_timestamp(record.create_time),
         start_time=_timestamp(record.start_time),

@@ -9,8 +9,6 @@ the answer, and everything else is built as before.
 
 from __future__ import annotations
 
-import dataclasses
-
 from btexec.server.services.messages import record_message
 from btexec.server.store.base import OperationRecord
 from btexec.v1 import executive_pb2
@@ -35,7 +33,7 @@ def operation_answer(record: OperationRecord) -> operations_pb2.Operation:
     """record_message(record), with the tree serialized into the metadata only once."""
     # No tree at all (None leaves the field unset): the bytes are then record_message's own,
     # field 1 first as protobuf writes it, and answers compare equal byte for byte.
-    message = record_message(dataclasses.replace(record, tree=None))  # type: ignore[arg-type]  # tree=None: the answer leaves it out
+    message = record_message(record, with_tree=False)
     tree = record.tree.SerializeToString()
     message.metadata.value = _TREE_TAG + _varint(len(tree)) + tree + message.metadata.value
     return message

@@ -12,6 +12,9 @@ from btexec.server.store.errors import StoreError
 from btexec.v1 import behavior_tree_pb2, executive_pb2
 from google.protobuf.message import DecodeError
 
+_UNPARSED = behavior_tree_pb2.BehaviorTree()
+"""What StoredRecord hands the dataclass's __init__ for its tree, which stays unparsed."""
+
 
 class StoredRecord(OperationRecord):
     """A record read from the file; its tree is parsed when first used.
@@ -24,7 +27,7 @@ class StoredRecord(OperationRecord):
         self._path = path
         self._tree_bytes: bytes | None = tree
         self._tree: behavior_tree_pb2.BehaviorTree | None = None
-        super().__init__(tree=None, **fields)  # type: ignore[arg-type]  # parsed lazily
+        super().__init__(tree=_UNPARSED, **fields)  # the setter keeps the bytes for later
 
     @property
     def tree(self) -> behavior_tree_pb2.BehaviorTree:
@@ -40,7 +43,7 @@ class StoredRecord(OperationRecord):
 
     @tree.setter
     def tree(self, value: behavior_tree_pb2.BehaviorTree | None) -> None:
-        if value is not None:
+        if value is not None and value is not _UNPARSED:
             self._tree, self._tree_bytes = value, None
 
     def __eq__(self, other: object) -> bool:
@@ -49,7 +52,7 @@ class StoredRecord(OperationRecord):
             return NotImplemented
         return all(getattr(self, f.name) == getattr(other, f.name) for f in fields(OperationRecord))
 
-    __hash__ = None  # type: ignore[assignment]  # mutable, as the dataclass it extends
+    # Unhashable (mutable), as the dataclass it extends: defining __eq__ sets __hash__ to None.
 
 
 def record_from_row(path: str, row: Mapping[str, Any]) -> OperationRecord:
