@@ -173,7 +173,9 @@ def test_suspend_and_resume_between_nodes(cell: Cell) -> None:
         cell,
         seq(
             ids,
-            task(ids, "sleep", basic_pb2.SleepParams(seconds=0.3)),
+            # Long enough that the SuspendOperation sent right after the start arrives while
+            # the sleep runs, even on a loaded machine (the suspend then waits for its end).
+            task(ids, "sleep", basic_pb2.SleepParams(seconds=2.0)),
             task(ids, "echo", basic_pb2.EchoParams(text="after"), key="after"),
         ),
     )

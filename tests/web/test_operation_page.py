@@ -252,6 +252,8 @@ def test_reconnect_after_the_web_process_is_killed(
             "ERR_EMPTY_RESPONSE",
             "ERR_CONNECTION_RESET",
             "ERR_INCOMPLETE_CHUNKED_ENCODING",
+            # a world snapshot (PNG) cut off by the kill mid-body
+            "ERR_CONTENT_LENGTH_MISMATCH",
         )
         assert [m for m in errors.messages if not any(d in m for d in down)] == []
         page.close()
