@@ -9,7 +9,7 @@ from __future__ import annotations
 import base64
 from typing import Any
 
-from btexec.server.commands import _model
+from btexec.client.cli import _model
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2
 from btexec.v1.enums import short_name
