@@ -16,6 +16,10 @@
    SUSPENDED, the last one's wake-up made it RUNNING). Worse, a Debug node reached right
    after ResumeOperation, before the held nodes had woken, slipped through the old
    suspension: the breakpoint never suspended the operation.
+5. A node woken by a resume slipped past a suspension a sibling had begun since (seed
+   3849242366 case 1036: a Parallel's Debug child and an empty Sequence held at their node
+   boundary together; on resume the Debug woke first and suspended again, and the Sequence,
+   woken from the ended suspension, was SELECTED while the operation was SUSPENDED).
 """
 
 from __future__ import annotations
@@ -162,6 +166,26 @@ async def test_nodes_held_together_go_on_once_the_operation_runs() -> None:
         operation = manager.create(tree(root))
         manager.start(operation.id)
         await _state(operation, ex.OPERATION_STATE_SUSPENDED)
+        manager.resume(operation.id)
+        await operation.done.wait()
+        await operation.log.wait_committed(operation.log.last_sequence)
+        assert operation.state == ex.OPERATION_STATE_SUCCEEDED
+        assert _stream_problems(operation) == []
+    finally:
+        await manager.close()
+
+
+async def test_a_node_woken_by_a_resume_joins_a_suspension_begun_since() -> None:
+    manager = OperationManager(ScriptedSkills(), resolve, MemoryStore())
+    try:
+        # All three wait at their node boundary while "first" holds; on resume "second"
+        # wakes before "third" and holds again.
+        root = par(debug(name="first"), debug(name="second"), seq(task("echo"), name="third"))
+        operation = manager.create(tree(root))
+        manager.start(operation.id)
+        await _state(operation, ex.OPERATION_STATE_SUSPENDED)
+        manager.resume(operation.id)
+        await _state(operation, ex.OPERATION_STATE_SUSPENDED)  # held by "second"
         manager.resume(operation.id)
         await operation.done.wait()
         await operation.log.wait_committed(operation.log.last_sequence)

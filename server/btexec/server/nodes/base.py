@@ -93,7 +93,9 @@ class RuntimeNode:
 
     async def _lifecycle(self, ctx: ExecutionContext) -> Failure | None:
         await ctx.pace()  # before the suspend check: no await between it and SELECTED
-        if ctx.suspend_requested:
+        # `while`, not `if`: a node woken by a resume may find a new suspension already begun
+        # by a sibling that woke first (a Parallel's Debug child); it joins that one.
+        while ctx.suspend_requested:
             await ctx.hold()
         self.failure_reason = NO_REASON
         self.failure_message = ""
