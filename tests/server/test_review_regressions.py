@@ -97,7 +97,7 @@ async def test_debug_holds_its_parallel_siblings_too(harness: Harness) -> None:
 
 
 async def test_operation_stays_suspended_while_any_node_is_held(harness: Harness) -> None:
-    inner = par(debug(name="a"), fail("cancels a"))
+    inner = par(debug(name="a"), fail("cancels a", name="sibling"))
     root = par(inner, debug(name="b"), policy=WAIT_FOR_ALL)
     op = harness.manager.create(tree(root))
     harness.manager.start(op.id)
@@ -110,6 +110,19 @@ async def test_operation_stays_suspended_while_any_node_is_held(harness: Harness
     assert op.state == ex.OPERATION_STATE_SUSPENDED
     states = [e.operation_state for e in op.log.records if e.operation_state]
     assert states.count(ex.OPERATION_STATE_SUSPENDED) == 1
+    harness.manager.resume(op.id)
+    # "a" and its sibling waited at their node boundary; "a" wakes first and its Debug
+    # suspends again, so the sibling selects nothing until the next resume.
+    await _until(
+        lambda: any(
+            n.name == "a" and n.state == S.NODE_STATE_SUSPENDED for n in op.compiled.nodes()
+        )
+    )
+    await _settle()
+    assert op.state == ex.OPERATION_STATE_SUSPENDED
+    assert not any(
+        n.name == "sibling" and n.state != S.NODE_STATE_ACCEPTED for n in op.compiled.nodes()
+    )
     harness.manager.resume(op.id)
     await asyncio.wait_for(op.done.wait(), 5)
     assert op.state == ex.OPERATION_STATE_FAILED
