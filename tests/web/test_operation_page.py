@@ -16,7 +16,7 @@ from typing import Any
 import grpc
 import pytest
 from btexec.client.cli import _model
-from btexec.v1 import executive_pb2, executive_pb2_grpc
+from btexec.v1 import behavior_tree_pb2, executive_pb2, executive_pb2_grpc
 from google.longrunning import operations_pb2
 
 from tests.support.processes import REPO, ServerProcess
@@ -257,6 +257,57 @@ def test_reconnect_after_the_web_process_is_killed(
         )
         assert [m for m in errors.messages if not any(d in m for d in down)] == []
         page.close()
+
+
+# Holds the page's animation frames (the DOM pass that draws events) until RELEASE_FRAMES.
+HOLD_FRAMES = """() => { window.__held = []; window.__raf = window.requestAnimationFrame;
+  window.requestAnimationFrame = (f) => window.__held.push(f); }"""
+RELEASE_FRAMES = """() => { window.requestAnimationFrame = window.__raf;
+  for (const f of window.__held.splice(0)) f(performance.now()); }"""
+
+
+def test_a_relayout_between_an_event_and_its_frame_keeps_every_state(
+    browser: Any, web: ServerProcess, stub: Any
+) -> None:
+    """A redraw of the whole graph (here: the breakpoint list answering late, as on a loaded
+    machine) that lands after an event arrived but before its animation frame drew it still
+    shows that node's every state in turn. It used to draw the row at its newest state at
+    once: test_reconnect_after_the_web_process_is_killed's flake, root/1's ACCEPTED -> RUNNING
+    never shown."""
+    op = create(web, trees.naps(2, 0.05))
+    page = browser.new_page()
+    errors = PageErrors(page)
+    held: list[Any] = []  # the page's breakpoint request, answered once events are pending
+    page.route(f"**/api/operations/{op}/breakpoints", lambda route: held.append(route))
+    page.goto(f"{base(web)}/operations/{op}")
+    page.wait_for_selector("main[data-ready=true]", timeout=60_000)
+    page.evaluate(OBSERVE)
+    tree_id = page.get_attribute("g.node[data-node-id='3']", "data-tree-id")
+    point = behavior_tree_pb2.Breakpoint(
+        tree_id=tree_id, node_id=3, type=behavior_tree_pb2.BREAKPOINT_TYPE_BEFORE
+    )
+    name = f"operations/{op}"
+    stub.CreateBreakpoint(executive_pb2.CreateBreakpointRequest(name=name, breakpoint=point))
+    page.evaluate(HOLD_FRAMES)
+    start(stub, op)
+    # The operation's RUNNING, the root's and nap 1's: received, none drawn yet.
+    page.wait_for_function("window.__btexec.events >= 3", timeout=60_000)
+    assert page.get_attribute("g.node[data-node-id='1']", "data-state") == "ACCEPTED"
+    assert len(held) == 1
+    held[0].continue_()
+    page.wait_for_selector("g.node[data-node-id='3'] circle.bp-before", timeout=30_000)
+    page.evaluate(RELEASE_FRAMES)
+    wait_operation_state(page, "SUSPENDED", timeout=60_000)
+    stub.ResumeOperation(
+        executive_pb2.ResumeOperationRequest(name=name, mode=executive_pb2.RESUME_MODE_CONTINUE)
+    )
+    wait_operation_state(page, "SUCCEEDED", timeout=60_000)
+    page.wait_for_selector("#stream-status:has-text('run ended')", timeout=30_000)
+    events = events_of(stub, op)
+    keys = list(page.evaluate(DOM_STATES))
+    assert page.evaluate(SHOWN) == shown_from_record(events, keys)
+    assert errors.messages == []
+    page.close()
 
 
 def test_replay_slider_shows_the_record_at_event_n(

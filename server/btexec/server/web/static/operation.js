@@ -145,6 +145,15 @@ function flush() {
   updateTimeline();
 }
 
+// A full redraw (a fold, new breakpoint marks) draws each row at one state. Live, the states
+// events brought since the last frame are drawn first, in order: a redraw straight to `live`
+// would skip them (a row born RUNNING never showed ACCEPTED -> RUNNING), and the next frame
+// would then write them again after the newest one, backwards.
+function relayout() {
+  if (replayAt === null && (dirty.size || pendingOperations.length)) flush();
+  graph.render(replayAt === null ? live : stateAt(replayAt), durations());
+}
+
 function listen(after) {
   source?.close();
   const status = document.getElementById("stream-status");
@@ -527,7 +536,7 @@ async function load() {
   showSummary(op);
   const started = performance.now();
   graph = new Graph(document.getElementById("graph"), op.nodes, showDetails);
-  graph.onRelayout = () => graph.render(replayAt === null ? live : stateAt(replayAt), durations());
+  graph.onRelayout = relayout;
   for (const node of op.nodes) live.set(keyOf(node.tree_id, node.node_id), node.state);
   graph.render(live, new Map());
   probe.renderMs = performance.now() - started;
