@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any, cast
 
 from btexec.server.cel_values import (
+    WRAPPER_TYPES,
     MessageValue,
     cel_to_any,
     cel_type_name,
@@ -364,19 +365,6 @@ def _map_value_name(field: FieldDescriptor) -> str:
     return _field_type_name(message_type_of(field).fields_by_name["value"])
 
 
-_WRAPPER_VALUE = {
-    "google.protobuf.DoubleValue",
-    "google.protobuf.FloatValue",
-    "google.protobuf.Int32Value",
-    "google.protobuf.Int64Value",
-    "google.protobuf.UInt32Value",
-    "google.protobuf.UInt64Value",
-    "google.protobuf.BoolValue",
-    "google.protobuf.StringValue",
-    "google.protobuf.BytesValue",
-}
-
-
 def message_from_cel(descriptor: Descriptor, value: Any, where: str) -> Message:
     """Builds a message of type ``descriptor`` from a celpy value.
 
@@ -387,7 +375,7 @@ def message_from_cel(descriptor: Descriptor, value: Any, where: str) -> Message:
     message = message_factory.GetMessageClass(descriptor)()
     full_name = descriptor.full_name
     expected = str(full_name)
-    if full_name in _WRAPPER_VALUE:
+    if full_name in WRAPPER_TYPES:
         value_field = descriptor.fields_by_name["value"]
         # one of nine wrapper classes, whose value field's type _scalar() checked
         message.value = _scalar(value_field, value, where)  # type: ignore[attr-defined]  # a wrapper

@@ -46,6 +46,7 @@ from google.protobuf.descriptor import Descriptor, EnumDescriptor, FieldDescript
 from google.protobuf.message import DecodeError, Message
 
 __all__ = [
+    "WRAPPER_TYPES",
     "ConversionError",
     "MessageTypeValue",
     "MessageValue",
@@ -165,6 +166,10 @@ _WRAPPERS: dict[str, Callable[[Any], Any]] = {
     "google.protobuf.StringValue": _string,
     "google.protobuf.BytesValue": _bytes,
 }
+
+WRAPPER_TYPES = frozenset(_WRAPPERS)
+"""The nine ``google.protobuf.*Value`` wrappers: each a message holding one primitive
+``value``, which CEL reads as that primitive (an unset wrapper field as null)."""
 
 # Per descriptor: field number -> (CEL name, converter(value, resolve_any)).
 _FieldPlan = tuple[celtypes.StringType, Callable[[Any, ResolveAny | None], Any]]

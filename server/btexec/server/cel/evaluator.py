@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from typing import Any, cast
 
 import celpy
@@ -408,10 +408,19 @@ class _Evaluator(Evaluator):
         pairs: list[tuple[Any, Any]],
         body: Tree,
     ) -> Any:
+        bindings = ({names[0]: key, names[1]: item} for key, item in pairs)
+        return self._quantified(name, nested, bindings, body)
+
+    @staticmethod
+    def _quantified(
+        name: str, nested: _Evaluator, bindings: Iterable[dict[str, Any]], body: Tree
+    ) -> Any:
+        """all/exists/exists_one (existsOne) of ``body`` under each of ``bindings``, with CEL's
+        error rules: a short-circuit wins over an error, else the first error is the result."""
         error: CELEvalError | None = None
         count = 0
-        for key, item in pairs:
-            nested.set_activation({names[0]: key, names[1]: item})
+        for binding in bindings:
+            nested.set_activation(binding)
             value = nested.visit(body)
             if isinstance(value, CELEvalError):
                 error = error or value
@@ -450,29 +459,8 @@ class _Evaluator(Evaluator):
         if not isinstance(target, list | dict) or isinstance(target, MessageValue):
             return CELEvalError(f"no such overload: {_tn(target)}.{name}()", token=variable)
         nested = self.sub_evaluator(body)
-        error: CELEvalError | None = None
-        count = 0
-        for item in list(target):
-            nested.set_activation({variable.value: item})
-            value = nested.visit(body)
-            if isinstance(value, CELEvalError):
-                error = error or value
-                continue
-            if not isinstance(value, celtypes.BoolType):
-                error = error or CELEvalError(
-                    f"no such overload: the predicate of {name}() is {_tn(value)}, not bool"
-                )
-                continue
-            if name == "exists" and value:
-                return _TRUE
-            if name == "all" and not value:
-                return _FALSE
-            count += bool(value)
-        if error is not None:
-            return error
-        if name == "exists_one":
-            return _TRUE if count == 1 else _FALSE
-        return _TRUE if name == "all" else _FALSE
+        bindings = ({variable.value: item} for item in list(target))
+        return self._quantified(name, nested, bindings, body)
 
     def member_index(self, tree: Tree) -> Any:
         member_tree, index_tree = tree.children

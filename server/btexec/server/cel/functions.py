@@ -43,20 +43,22 @@ def _tn(value: Any) -> str:
     return cel_type_name(value)
 
 
+_ORDER_KINDS = {
+    "bool": "bool",
+    "int": "number",
+    "uint": "number",
+    "double": "number",
+    "string": "string",
+    "bytes": "bytes",
+    "google.protobuf.Timestamp": "timestamp",
+    "google.protobuf.Duration": "duration",
+}
+"""The CEL types `<` orders (cel_type_name -> its ordering): numbers across int, uint and
+double; each of the others only with itself."""
+
+
 def _order_kind(value: Any) -> str | None:
-    if isinstance(value, _BOOLS):
-        return "bool"
-    if isinstance(value, int | float):
-        return "number"
-    if isinstance(value, str):
-        return "string"
-    if isinstance(value, bytes):
-        return "bytes"
-    if isinstance(value, datetime.datetime):
-        return "timestamp"
-    if isinstance(value, datetime.timedelta):
-        return "duration"
-    return None
+    return _ORDER_KINDS.get(cel_type_name(value))
 
 
 def _key_candidates(key: Any) -> tuple[Any, ...]:

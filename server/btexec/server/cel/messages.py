@@ -19,6 +19,7 @@ from typing import Any, cast
 
 from btexec.server.assignments import AssignmentError, message_from_cel
 from btexec.server.cel_values import (
+    WRAPPER_TYPES,
     ConversionError,
     MessageValue,
     OpaqueAny,
@@ -130,25 +131,10 @@ def _is_message(field: FieldDescriptor) -> bool:
     return field.type in (_F.TYPE_MESSAGE, _F.TYPE_GROUP)
 
 
-_WRAPPERS = frozenset(
-    {
-        "google.protobuf.DoubleValue",
-        "google.protobuf.FloatValue",
-        "google.protobuf.Int32Value",
-        "google.protobuf.Int64Value",
-        "google.protobuf.UInt32Value",
-        "google.protobuf.UInt64Value",
-        "google.protobuf.BoolValue",
-        "google.protobuf.StringValue",
-        "google.protobuf.BytesValue",
-    }
-)
-
-
 def _sub_message(field: FieldDescriptor, descriptor: Descriptor, value: Any) -> Message:
     """The protobuf message a CEL value makes in a message field of type ``descriptor``."""
     full_name = descriptor.full_name
-    if full_name in _WRAPPERS:  # CEL typing of the primitive (message_from_cel is lenient)
+    if full_name in WRAPPER_TYPES:  # CEL typing of the primitive (message_from_cel is lenient)
         wrapper = message_factory.GetMessageClass(descriptor)()
         wrapper.value = _scalar(descriptor.fields_by_name["value"], value)  # type: ignore[attr-defined]  # any of the wrappers
         return wrapper

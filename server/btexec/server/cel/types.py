@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+from collections.abc import Callable
 from typing import Any, cast
 
 import lark
@@ -27,6 +28,7 @@ from btexec.server.cel_values import message_type_value
 from celpy import celtypes
 from google.protobuf import descriptor_pool
 from google.protobuf.descriptor import Descriptor, EnumDescriptor
+from google.protobuf.descriptor_pool import DescriptorPool
 
 # btexec's own messages are always nameable: load their modules into the default pool (the
 # executive imports most of them anyway; a tool or test that uses CEL alone may not have).
@@ -48,12 +50,6 @@ _RESOLVED: dict[tuple[str | None, str, str], Any] = {}
 _MAX_RESOLVED = 4096  # cached look-ups (hits and misses); emptied when full
 
 
-def _remember(key: tuple[str | None, str, str], found: Any) -> None:
-    if len(_RESOLVED) >= _MAX_RESOLVED:
-        _RESOLVED.clear()  # expressions are user text: never let the cache grow without end
-    _RESOLVED[key] = found
-
-
 def _candidates(container: str | None, name: str) -> list[str]:
     """CEL's resolution order: ``a.b.N``, ``a.N``, ``N`` in container ``a.b``; ``.N`` is ``N``."""
     if name.startswith("."):
@@ -67,61 +63,60 @@ def _candidates(container: str | None, name: str) -> list[str]:
     return found
 
 
-def resolve_message(container: str | None, name: str) -> Descriptor | None:
-    """The message type ``name`` names in ``container``, or None."""
-    key = (container, name, "message")
+def _resolved(
+    container: str | None, name: str, kind: str, find: Callable[[DescriptorPool, str], Any]
+) -> Any:
+    """The first of ``name``'s candidates that ``find`` knows in the default pool (``find``
+    returns None for one it does not), or None; cached per (container, name, kind)."""
+    key = (container, name, kind)
     found = _RESOLVED.get(key, _MISS)
     if found is _MISS:
         found = None
         pool = descriptor_pool.Default()
         for candidate in _candidates(container, name):
-            try:
-                found = pool.FindMessageTypeByName(candidate)
+            found = find(pool, candidate)
+            if found is not None:
                 break
-            except KeyError:
-                continue
-        _remember(key, found)
-    return cast("Descriptor | None", found)  # the cache holds Any
+        if len(_RESOLVED) >= _MAX_RESOLVED:
+            _RESOLVED.clear()  # expressions are user text: never let the cache grow without end
+        _RESOLVED[key] = found
+    return found
+
+
+def _message_type(pool: DescriptorPool, full_name: str) -> Descriptor | None:
+    try:
+        return pool.FindMessageTypeByName(full_name)
+    except KeyError:
+        return None
+
+
+def _enum_type(pool: DescriptorPool, full_name: str) -> EnumDescriptor | None:
+    try:
+        return pool.FindEnumTypeByName(full_name)
+    except KeyError:
+        return None
+
+
+def _enum_constant(pool: DescriptorPool, full_name: str) -> Any:
+    enum_name, _, value_name = full_name.rpartition(".")
+    enum = _enum_type(pool, enum_name) if enum_name else None
+    value = enum.values_by_name.get(value_name) if enum is not None else None
+    return celtypes.IntType(value.number) if value is not None else None
+
+
+def resolve_message(container: str | None, name: str) -> Descriptor | None:
+    """The message type ``name`` names in ``container``, or None."""
+    return cast("Descriptor | None", _resolved(container, name, "message", _message_type))
 
 
 def resolve_enum_constant(container: str | None, name: str) -> Any:
     """The int of enum constant ``name`` (``pkg.Enum.VALUE``) in ``container``, or None."""
-    key = (container, name, "enum")
-    found = _RESOLVED.get(key, _MISS)
-    if found is _MISS:
-        found = None
-        pool = descriptor_pool.Default()
-        for candidate in _candidates(container, name):
-            enum_name, _, value_name = candidate.rpartition(".")
-            if not enum_name:
-                continue
-            try:
-                enum = pool.FindEnumTypeByName(enum_name)
-            except KeyError:
-                continue
-            value = enum.values_by_name.get(value_name)
-            if value is not None:
-                found = celtypes.IntType(value.number)
-                break
-        _remember(key, found)
-    return found
+    return _resolved(container, name, "enum", _enum_constant)
 
 
 def resolve_enum(container: str | None, name: str) -> EnumDescriptor | None:
     """The enum type ``name`` names in ``container``, or None."""
-    key = (container, name, "enum type")
-    found = _RESOLVED.get(key, _MISS)
-    if found is _MISS:
-        found = None
-        pool = descriptor_pool.Default()
-        for candidate in _candidates(container, name):
-            try:
-                found = pool.FindEnumTypeByName(candidate)
-                break
-            except KeyError:
-                continue
-        _remember(key, found)
-    return cast("EnumDescriptor | None", found)  # the cache holds Any
+    return cast("EnumDescriptor | None", _resolved(container, name, "enum type", _enum_type))
 
 
 @dataclasses.dataclass
