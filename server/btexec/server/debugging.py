@@ -398,13 +398,16 @@ class Debugger:
         return True
 
     def _leads_to_pending(self, ancestor: Key) -> bool:
+        return any(self._below(ancestor, point) for point in self.pending)
+
+    def _below(self, ancestor: Key, key: Key) -> bool:
+        """Whether ``key`` is a descendant of ``ancestor`` (not ``ancestor`` itself)."""
         parents = self.parents()
-        for point in self.pending:
-            up = parents.get(point)
-            while up is not None:
-                if up[0] == ancestor:
-                    return True
-                up = parents.get(up[0])
+        up = parents.get(key)
+        while up is not None:
+            if up[0] == ancestor:
+                return True
+            up = parents.get(up[0])
         return False
 
     def _restore(self, parent: tuple[Key, str] | None, key: Key, ctx: ExecutionContext) -> None:
@@ -443,16 +446,7 @@ class Debugger:
         return kinds is not None and kind in kinds
 
     def _inside_over(self, key: Key) -> bool:
-        over = self.over
-        if over is None:
-            return False
-        parents = self.parents()
-        up = parents.get(key)
-        while up is not None:
-            if up[0] == over:
-                return True
-            up = parents.get(up[0])
-        return False
+        return self.over is not None and self._below(self.over, key)
 
     async def _stop(self, node: RuntimeNode, ctx: ExecutionContext, why: str) -> None:
         self.cause = (node.tree_id, node.node_id)

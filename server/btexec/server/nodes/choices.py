@@ -19,7 +19,8 @@ execution made: the conditions are not evaluated again.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from collections.abc import Iterable
+from typing import TYPE_CHECKING, cast
 
 from btexec.server.conditions import Condition, ConditionError
 from btexec.server.failures import Failure
@@ -139,35 +140,43 @@ class Branch(RuntimeNode):
 
 
 def build_selector(node: bt.Node, site: Site) -> RuntimeNode:
-    branches = []
-    for i, branch in enumerate(node.selector.branches):
-        bpath = f"{site.here}.branches[{i}]"
-        if not branch.HasField("condition"):
-            raise TreeError(f"{bpath}.condition", "missing: a Selector branch needs a condition")
-        if not branch.HasField("node"):
-            raise TreeError(f"{bpath}.node", "missing: a Selector branch needs a node")
-        branches.append(
-            (
-                site.condition(branch.condition, f"{bpath}.condition"),
-                site.child(branch.node, f"{bpath}.node"),
-            )
-        )
-    return Selector(*site.args, tuple(branches))
+    branches = _guarded(
+        site, node.selector.branches, "branches", "a Selector branch", condition_needed=True
+    )
+    # every branch has its condition: _guarded refused one without
+    return Selector(*site.args, cast("tuple[tuple[Condition, RuntimeNode], ...]", branches))
 
 
 def build_fallback(node: bt.Node, site: Site) -> RuntimeNode:
-    tries = []
-    for i, attempt in enumerate(node.fallback.tries):
-        tpath = f"{site.here}.tries[{i}]"
-        if not attempt.HasField("node"):
-            raise TreeError(f"{tpath}.node", "missing: a Fallback try needs a node")
+    tries = _guarded(site, node.fallback.tries, "tries", "a Fallback try", condition_needed=False)
+    return Fallback(*site.args, tries)
+
+
+def _guarded(
+    site: Site,
+    entries: Iterable[bt.SelectorNode.Branch | bt.FallbackNode.Try],
+    field: str,
+    what: str,
+    *,
+    condition_needed: bool,
+) -> tuple[tuple[Condition | None, RuntimeNode], ...]:
+    """(condition, node) of each of a Selector's branches or a Fallback's tries, in order,
+    each checked where it stands (``field[i]``): the node is needed, the condition where
+    ``condition_needed``; a condition compiles before its node is built."""
+    built = []
+    for i, entry in enumerate(entries):
+        path = f"{site.here}.{field}[{i}]"
+        if condition_needed and not entry.HasField("condition"):
+            raise TreeError(f"{path}.condition", f"missing: {what} needs a condition")
+        if not entry.HasField("node"):
+            raise TreeError(f"{path}.node", f"missing: {what} needs a node")
         condition = (
-            site.condition(attempt.condition, f"{tpath}.condition")
-            if attempt.HasField("condition")
+            site.condition(entry.condition, f"{path}.condition")
+            if entry.HasField("condition")
             else None
         )
-        tries.append((condition, site.child(attempt.node, f"{tpath}.node")))
-    return Fallback(*site.args, tuple(tries))
+        built.append((condition, site.child(entry.node, f"{path}.node")))
+    return tuple(built)
 
 
 def build_branch(node: bt.Node, site: Site) -> RuntimeNode:

@@ -18,6 +18,7 @@ from btexec.server.cel import CelError, Expression
 from btexec.server.cel_values import ConversionError, cel_type_name
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RuntimeNode
+from btexec.server.nodes.counter import Counter
 from btexec.skills.quoting import quote
 from btexec.v1 import behavior_tree_pb2 as bt
 from google.protobuf import any_pb2
@@ -71,37 +72,28 @@ class ForEachLoop(RuntimeNode):
         if isinstance(items, Failure):
             return items
         board = ctx.blackboard
-        key = self.counter_key
-        index = 0
-        if key:
-            board.set_counter(key, 0, node=self)
         try:
-            while True:
-                if key:
-                    index = board.get_int(key, index)
-                if not 0 <= index < len(items):
-                    return None
-                item = items[index]
-                try:
-                    if isinstance(item, any_pb2.Any):
-                        board.set_any(self.value_key, item, node=self)
-                    else:
-                        board.set_cel(self.value_key, item, node=self)
-                except (ConversionError, TypeError, ValueError) as error:
-                    return self.fail(
-                        R.FAILURE_REASON_EXPRESSION_ERROR,
-                        f"for_each item {index} cannot be stored at '{self.value_key}': {error}",
-                    )
-                failure = await self.do.run(ctx)
-                if failure is not None:
-                    failed = self.child_failed(self.do, failure)
-                    return failed.passed_up(failed.reason, f"item {index}: {failed.message}")
-                if key:
-                    index = board.get_int(key, index)
-                index += 1
-                if key:
-                    board.set_counter(key, index, node=self)
+            with Counter(board, self.counter_key, self) as counter:
+                while True:
+                    index = counter.read()
+                    if not 0 <= index < len(items):
+                        return None
+                    item = items[index]
+                    try:
+                        if isinstance(item, any_pb2.Any):
+                            board.set_any(self.value_key, item, node=self)
+                        else:
+                            board.set_cel(self.value_key, item, node=self)
+                    except (ConversionError, TypeError, ValueError) as error:
+                        return self.fail(
+                            R.FAILURE_REASON_EXPRESSION_ERROR,
+                            f"for_each item {index} cannot be stored at '{self.value_key}': "
+                            f"{error}",
+                        )
+                    failure = await self.do.run(ctx)
+                    if failure is not None:
+                        failed = self.child_failed(self.do, failure)
+                        return failed.passed_up(failed.reason, f"item {index}: {failed.message}")
+                    counter.advance()
         finally:
-            if key:
-                board.remove(key, node=self)
             board.remove(self.value_key, node=self)

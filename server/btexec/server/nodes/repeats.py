@@ -34,6 +34,7 @@ from btexec.server.failures import Failure
 from btexec.server.nodes.backoff import Backoff, BackoffError, backoff_of, wait
 from btexec.server.nodes.base import RuntimeNode
 from btexec.server.nodes.building import Site, TreeError
+from btexec.server.nodes.counter import Counter
 from btexec.v1 import behavior_tree_pb2 as bt
 
 if TYPE_CHECKING:
@@ -64,18 +65,13 @@ class Retry(RuntimeNode):
         self.backoff = backoff
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
-        board = ctx.blackboard
-        key = self.counter_key
-        tries = 0
         delays = self.backoff.delays() if self.backoff is not None else None
-        if key:
-            board.set_counter(key, 0, node=self)
-        try:
+        with Counter(ctx.blackboard, self.counter_key, self) as counter:
             while True:
                 failure = await self.child.run(ctx)
                 if failure is None:
                     return None
-                tries = (board.get_int(key, tries) if key else tries) + 1
+                tries = counter.read() + 1
                 if self.max_tries and tries >= self.max_tries:
                     failed = self.child_failed(self.child, failure)
                     return failed.passed_up(
@@ -86,13 +82,9 @@ class Retry(RuntimeNode):
                     if recovery_failure is not None:
                         failed = self.child_failed(self.recovery, recovery_failure, "recovery")
                         return failed.passed_up(R.FAILURE_REASON_RECOVERY_FAILED, failed.message)
-                if key:
-                    board.set_counter(key, tries, node=self)
+                counter.write(tries)
                 if delays is not None:
                     await wait(ctx, next(delays))
-        finally:
-            if key:
-                board.remove(key, node=self)
 
 
 class Loop(RuntimeNode):
@@ -115,15 +107,9 @@ class Loop(RuntimeNode):
         self.counter_key = counter_key
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
-        board = ctx.blackboard
-        key = self.counter_key
-        iteration = 0
-        if key:
-            board.set_counter(key, 0, node=self)
-        try:
+        with Counter(ctx.blackboard, self.counter_key, self) as counter:
             while True:
-                if key:
-                    iteration = board.get_int(key, iteration)
+                iteration = counter.read()
                 if self.max_times and iteration >= self.max_times:
                     return None
                 if self.while_condition is not None:
@@ -138,14 +124,7 @@ class Loop(RuntimeNode):
                     return failed.passed_up(
                         failed.reason, f"iteration {iteration}: {failed.message}"
                     )
-                if key:
-                    iteration = board.get_int(key, iteration)
-                iteration += 1
-                if key:
-                    board.set_counter(key, iteration, node=self)
-        finally:
-            if key:
-                board.remove(key, node=self)
+                counter.advance()
 
 
 def build_retry(node: bt.Node, site: Site) -> RuntimeNode:
