@@ -9,11 +9,12 @@ unreachable executive or a refused request print one line on stderr
 from __future__ import annotations
 
 import argparse
+import contextlib
 import functools
 import os
 import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import NoReturn
 
@@ -78,8 +79,12 @@ def add_command(
     help_text: str,
     description: str,
     handler: Handler,
+    *,
+    operation: bool = False,
 ) -> argparse.ArgumentParser:
-    """Adds subcommand `name` with the --address option, errors as one line, and `handler`."""
+    """Adds subcommand `name` with the --address option, errors as one line, and `handler`;
+    with `operation`, its first argument is OP, an operation id with or without the
+    operations/ prefix (operation_name reads it)."""
     parser: argparse.ArgumentParser = sub.add_parser(
         name,
         help=help_text,
@@ -103,6 +108,8 @@ def add_command(
 
     parser.error = one_line_error  # type: ignore[method-assign]  # one line, not usage
     parser.set_defaults(handler=handles_errors(name, handler))
+    if operation:
+        parser.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
     return parser
 
 
@@ -294,6 +301,45 @@ class Client:
             request, timeout=CALL_TIMEOUT
         )
         return result
+
+
+def connected(address: str) -> contextlib.closing[Client]:
+    """`with connected(args.address) as client:` what every command does with the executive:
+    stubs on one channel, closed at the end whatever happens."""
+    return contextlib.closing(Client.connect(address))
+
+
+@contextlib.contextmanager
+def refusal(
+    *codes: grpc.StatusCode,
+    say: Callable[[str], str] = str,
+    status: int = EXIT_UNREACHABLE,
+) -> Iterator[None]:
+    """The executive's answer with one of `codes` (NOT_FOUND, say) becomes the command's own
+    one line, worded by `say` from gRPC's details; every other failure goes on to
+    handles_errors, which words it as a failed call."""
+    try:
+        yield
+    except grpc.RpcError as error:
+        if error.code() not in codes:
+            raise
+        raise CommandError(say(str(error.details())), status) from None
+
+
+def create_operation(client: Client, path: str) -> str:
+    """CreateOperation for the tree in `path` (the name of the new operation); a tree the
+    executive refuses (INVALID_ARGUMENT) is bad input naming the file."""
+    tree = load_tree_file(path, client)
+    with refusal(
+        grpc.StatusCode.INVALID_ARGUMENT,
+        say=lambda details: f"{path}: the executive refused the tree: {details}",
+        status=EXIT_USAGE,
+    ):
+        created = client.executive.CreateOperation(
+            executive_pb2.CreateOperationRequest(behavior_tree=tree), timeout=CALL_TIMEOUT
+        )
+    name: str = created.name
+    return name
 
 
 def load_tree_file(path: str, client: Client | None) -> behavior_tree_pb2.BehaviorTree:

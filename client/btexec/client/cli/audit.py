@@ -10,9 +10,7 @@ an age such as 30s, 10m, 2h, 7d), --limit (the newest N).
 from __future__ import annotations
 
 import argparse
-import json
 import re
-import sys
 import time
 from datetime import UTC, datetime
 
@@ -22,12 +20,12 @@ from btexec.client.cli._common import (
     Client,
     CommandError,
     add_command,
+    connected,
 )
+from btexec.client.cli._rows import print_rows
 from btexec.client.cli._view import timestamp_text
 from btexec.v1 import audit_pb2, audit_pb2_grpc
 from google.protobuf import timestamp_pb2
-from rich.console import Console
-from rich.table import Table
 
 COLUMNS = ("time", "principal", "rpc", "operation", "outcome")
 _AGE = re.compile(r"^(\d+(?:\.\d+)?)([smhd])$")
@@ -89,11 +87,8 @@ def handle(args: argparse.Namespace) -> int:
         stamp = timestamp_pb2.Timestamp()
         stamp.FromNanoseconds(int(since_seconds(args.since) * 1e9))
         request.since.CopyFrom(stamp)
-    client = Client.connect(args.address)
-    try:
+    with connected(args.address) as client:
         entries = _entries(client, request)
-    finally:
-        client.close()
     if args.limit:
         entries = entries[-args.limit :]
     rows = [
@@ -108,19 +103,12 @@ def handle(args: argparse.Namespace) -> int:
         }
         for entry in entries
     ]
-    if args.json:
-        for row in rows:
-            print(json.dumps(row))
-    elif sys.stdout.isatty():
-        table = Table(title=f"{len(rows)} audit entries")
-        for column in COLUMNS:
-            table.add_column(column, no_wrap=column != "outcome")
-        for row in rows:
-            style = "" if row["code"] == "OK" else "red"
-            table.add_row(*(str(row[c]) for c in COLUMNS), style=style)
-        Console().print(table)
-    else:
-        print("\t".join(c.upper() for c in COLUMNS))
-        for row in rows:
-            print("\t".join(str(row[c]) for c in COLUMNS))
+    print_rows(
+        rows,
+        COLUMNS,
+        what="audit entries",
+        as_json=args.json,
+        wrapped="outcome",
+        style=lambda row: "" if row["code"] == "OK" else "red",
+    )
     return EXIT_OK

@@ -9,6 +9,7 @@ Values are shown as protobuf JSON of their message (field names as in the
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 
@@ -16,12 +17,12 @@ import grpc
 from btexec.client.cli._common import (
     CALL_TIMEOUT,
     EXIT_OK,
-    EXIT_UNREACHABLE,
     Client,
-    CommandError,
     add_command,
     any_to_json,
+    connected,
     operation_name,
+    refusal,
 )
 from btexec.v1 import blackboard_pb2 as bb
 from rich.console import Console
@@ -29,8 +30,9 @@ from rich.json import JSON
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = add_command(sub, "blackboard", "show blackboard values", __doc__ or "", handle)
-    parser.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
+    parser = add_command(
+        sub, "blackboard", "show blackboard values", __doc__ or "", handle, operation=True
+    )
     parser.add_argument("key", nargs="?", metavar="KEY", help="one key (default: all)")
     parser.add_argument("--types", action="store_true", help="show each value's type URL beside it")
 
@@ -72,11 +74,18 @@ def _keys_there(client: Client, name: str) -> str:
     return f"its keys: {', '.join(keys[:SHOWN_KEYS])}{more}"
 
 
+def _not_found(client: Client, name: str, key: str | None, details: str) -> str:
+    """NOT_FOUND's details; for a missing key (not a missing operation) with the keys there."""
+    if key and not details.startswith("no operation"):
+        return f"{details}; {_keys_there(client, name)}"
+    return details
+
+
 def handle(args: argparse.Namespace) -> int:
     name = operation_name(args.operation)
-    client = Client.connect(args.address)
-    try:
-        try:
+    with connected(args.address) as client:
+        not_found = functools.partial(_not_found, client, name, args.key)
+        with refusal(grpc.StatusCode.NOT_FOUND, say=not_found):
             if args.key:
                 value = client.blackboard.GetValue(
                     bb.GetValueRequest(operation=name, key=args.key), timeout=CALL_TIMEOUT
@@ -84,16 +93,7 @@ def handle(args: argparse.Namespace) -> int:
                 values = [value]
             else:
                 values = _all_values(client, name)
-        except grpc.RpcError as error:
-            if error.code() == grpc.StatusCode.NOT_FOUND:
-                message = str(error.details())
-                if args.key and not message.startswith("no operation"):
-                    message = f"{message}; {_keys_there(client, name)}"
-                raise CommandError(message, EXIT_UNREACHABLE) from None
-            raise
         pool = client.pool()
-    finally:
-        client.close()
     rendered: dict[str, object] = {}
     for value in values:
         data = any_to_json(value.value, pool)

@@ -13,20 +13,22 @@ from btexec.client.cli._common import (
     CALL_TIMEOUT,
     EXIT_OK,
     EXIT_UNREACHABLE,
-    Client,
     CommandError,
     add_command,
+    connected,
     metadata,
     operation_name,
     operation_state_name,
+    refusal,
 )
 from btexec.v1 import executive_pb2 as ex
 from google.protobuf import duration_pb2
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = add_command(sub, "cancel", "cancel an operation", __doc__ or "", handle)
-    parser.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
+    parser = add_command(
+        sub, "cancel", "cancel an operation", __doc__ or "", handle, operation=True
+    )
     parser.add_argument("--no-wait", action="store_true", help="do not wait for it to end")
     parser.add_argument(
         "--timeout", type=float, default=10.0, help="seconds to wait (default %(default)s)"
@@ -35,18 +37,15 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def handle(args: argparse.Namespace) -> int:
     name = operation_name(args.operation)
-    client = Client.connect(args.address)
-    try:
-        try:
+    with connected(args.address) as client:
+        with refusal(
+            grpc.StatusCode.FAILED_PRECONDITION,
+            grpc.StatusCode.NOT_FOUND,
+            say=lambda details: f"cannot cancel {name}: {details}",
+        ):
             operation = client.executive.CancelOperation(
                 ex.CancelOperationRequest(name=name), timeout=CALL_TIMEOUT
             )
-        except grpc.RpcError as error:
-            if error.code() in (grpc.StatusCode.FAILED_PRECONDITION, grpc.StatusCode.NOT_FOUND):
-                raise CommandError(
-                    f"cannot cancel {name}: {error.details()}", EXIT_UNREACHABLE
-                ) from None
-            raise
         if not args.no_wait and not operation.done:
             seconds = max(args.timeout, 0.0)
             request = ex.WaitOperationRequest(
@@ -54,8 +53,6 @@ def handle(args: argparse.Namespace) -> int:
                 timeout=duration_pb2.Duration(nanos=int(seconds % 1 * 1e9), seconds=int(seconds)),
             )
             operation = client.executive.WaitOperation(request, timeout=seconds + CALL_TIMEOUT)
-    finally:
-        client.close()
     state = operation_state_name(metadata(operation).state)
     print(f"{name} {state}")
     if not args.no_wait and not operation.done:

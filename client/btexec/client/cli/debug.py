@@ -21,10 +21,12 @@ from btexec.client.cli._common import (
     Client,
     CommandError,
     add_command,
-    load_tree_file,
+    connected,
+    create_operation,
     metadata,
     operation_name,
     operation_state_name,
+    refusal,
 )
 from btexec.client.progress import event_line
 from btexec.v1 import behavior_tree_pb2 as bt
@@ -38,23 +40,27 @@ PROMPT = "[Enter] step  [n] next  [c] continue  [q] cancel > "
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     doc = __doc__ or ""
-    brk = add_command(sub, "break", "set or delete a breakpoint", doc, _break)
-    _operation_and_node(brk)
+    brk = add_command(sub, "break", "set or delete a breakpoint", doc, _break, operation=True)
+    _node_argument(brk)
     brk.add_argument("--after", action="store_true", help="stop once the node is terminal")
     brk.add_argument("--delete", action="store_true", help="delete the breakpoint instead")
     brk.add_argument("--list", action="store_true", help="list the breakpoints (NODE unused)")
-    step = add_command(sub, "step", "run a suspended operation to the next node", doc, _step)
-    step.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
+    step = add_command(
+        sub, "step", "run a suspended operation to the next node", doc, _step, operation=True
+    )
     step.add_argument(
         "--next", action="store_true", help="do not stop inside the node it stopped at"
     )
-    resume = add_command(sub, "resume", "resume a suspended operation", doc, _resume)
-    resume.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
+    resume = add_command(
+        sub, "resume", "resume a suspended operation", doc, _resume, operation=True
+    )
     resume.add_argument(
         "--no-wait", action="store_true", help="return at once, not at the next stop"
     )
-    disable = add_command(sub, "disable", "skip a node from its next selection", doc, _disable)
-    _operation_and_node(disable)
+    disable = add_command(
+        sub, "disable", "skip a node from its next selection", doc, _disable, operation=True
+    )
+    _node_argument(disable)
     disable.add_argument(
         "--result",
         choices=["succeeded", "failed"],
@@ -62,9 +68,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     )
     disable.add_argument("--enable", action="store_true", help="run the node again")
     restart = add_command(
-        sub, "restart", "run a finished operation again from nodes", doc, _restart
+        sub, "restart", "run a finished operation again from nodes", doc, _restart, operation=True
     )
-    restart.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
     restart.add_argument("nodes", metavar="NODE", nargs="+", help="at most one per Parallel branch")
     restart.add_argument(
         "--clear-blackboard", action="store_true", help="start from an empty blackboard"
@@ -72,27 +77,20 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     restart.add_argument("--step", action="store_true", help="step-wise from there")
 
 
-def _operation_and_node(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
+def _node_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "node", metavar="NODE", nargs="?", default="", help="node id, TREE_ID:NODE_ID or name"
     )
 
 
 def _with_client(args: argparse.Namespace, action: Callable[[Client, str], int]) -> int:
-    client = Client.connect(args.address)
-    try:
+    refused = (
+        grpc.StatusCode.INVALID_ARGUMENT,
+        grpc.StatusCode.FAILED_PRECONDITION,
+        grpc.StatusCode.NOT_FOUND,
+    )
+    with connected(args.address) as client, refusal(*refused, status=EXIT_USAGE):
         return action(client, operation_name(args.operation))
-    except grpc.RpcError as error:
-        if error.code() in (
-            grpc.StatusCode.INVALID_ARGUMENT,
-            grpc.StatusCode.FAILED_PRECONDITION,
-            grpc.StatusCode.NOT_FOUND,
-        ):
-            raise CommandError(str(error.details()), EXIT_USAGE) from None
-        raise
-    finally:
-        client.close()
 
 
 def _node(client: Client, name: str, text: str) -> tuple[str, int]:
@@ -249,18 +247,7 @@ def _stopped(name: str, event: ex.NodeStateEvent) -> str:
 
 def run_stepping(client: Client, path: str) -> int:
     """`btexec run FILE --step`: start step-wise, stop before every node and ask what next."""
-    tree = load_tree_file(path, client)
-    try:
-        created = client.executive.CreateOperation(
-            ex.CreateOperationRequest(behavior_tree=tree), timeout=CALL_TIMEOUT
-        )
-    except grpc.RpcError as error:
-        if error.code() == grpc.StatusCode.INVALID_ARGUMENT:
-            raise CommandError(
-                f"{path}: the executive refused the tree: {error.details()}"
-            ) from None
-        raise
-    name = created.name
+    name = create_operation(client, path)
     started: operations_pb2.Operation = client.executive.StartOperation(
         ex.StartOperationRequest(name=name, execution_mode=ex.EXECUTION_MODE_STEP_WISE),
         timeout=CALL_TIMEOUT,

@@ -15,12 +15,13 @@ import grpc
 from btexec.client.cli._common import (
     EXIT_INTERRUPTED,
     EXIT_OK,
-    EXIT_UNREACHABLE,
     Client,
     CommandError,
     add_command,
+    connected,
     metadata,
     operation_name,
+    refusal,
 )
 from btexec.client.progress import event_line
 from btexec.v1 import executive_pb2 as ex
@@ -28,8 +29,9 @@ from google.protobuf import descriptor_pool, json_format
 
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    parser = add_command(sub, "events", "show an operation's events", __doc__ or "", handle)
-    parser.add_argument("operation", metavar="OP", help="operation id (operations/ID or ID)")
+    parser = add_command(
+        sub, "events", "show an operation's events", __doc__ or "", handle, operation=True
+    )
     parser.add_argument(
         "-f", "--follow", action="store_true", help="keep printing new events until it ends"
     )
@@ -41,14 +43,9 @@ def handle(args: argparse.Namespace) -> int:
     name = operation_name(args.operation)
     if args.after < 0:
         raise CommandError(f"--after must be >= 0, got {args.after}")
-    client = Client.connect(args.address)
-    try:
-        try:
+    with connected(args.address) as client:
+        with refusal(grpc.StatusCode.NOT_FOUND):
             meta = metadata(client.get_operation(name))
-        except grpc.RpcError as error:
-            if error.code() == grpc.StatusCode.NOT_FOUND:
-                raise CommandError(str(error.details()), EXIT_UNREACHABLE) from None
-            raise
         last = meta.last_sequence
         if not args.follow and last <= args.after:
             return EXIT_OK
@@ -73,8 +70,6 @@ def handle(args: argparse.Namespace) -> int:
         except grpc.RpcError as error:
             if error.code() != grpc.StatusCode.CANCELLED:
                 raise
-    finally:
-        client.close()
     return EXIT_OK
 
 

@@ -21,13 +21,13 @@ from pathlib import Path
 import grpc
 from btexec.client.cli._common import (
     EXIT_OK,
-    EXIT_UNREACHABLE,
-    Client,
     CommandError,
     add_command,
+    connected,
     metadata,
     operation_name,
     operation_state_name,
+    refusal,
 )
 from btexec.client.cli._model import build
 from btexec.client.cli._pictures import RENDERERS
@@ -73,19 +73,12 @@ def handle(args: argparse.Namespace) -> int:
         caption = Path(args.target).name
     else:
         name = operation_name(args.target)
-        client = Client.connect(args.address)
-        try:
+        neither = f"{args.target!r} is neither a tree file nor a known operation"
+        with (
+            connected(args.address) as client,
+            refusal(grpc.StatusCode.NOT_FOUND, say=lambda details: f"{neither}: {details}"),
+        ):
             operation = client.get_operation(name)
-        except grpc.RpcError as error:
-            if error.code() == grpc.StatusCode.NOT_FOUND:
-                raise CommandError(
-                    f"{args.target!r} is neither a tree file nor a known operation: "
-                    f"{error.details()}",
-                    EXIT_UNREACHABLE,
-                ) from None
-            raise
-        finally:
-            client.close()
         meta = metadata(operation)
         tree = meta.behavior_tree
         caption = f"{name} {operation_state_name(meta.state)}"
@@ -106,13 +99,11 @@ def _tree_file(path: str, address: str) -> bt.BehaviorTree:
         return load_tree(path)
     except UnknownTypeError:
         pass
-    client = Client.connect(address)
-    try:
-        return load_tree(path, client.pool())
-    except grpc.RpcError:
-        return _structure_only(path)
-    finally:
-        client.close()
+    with connected(address) as client:
+        try:
+            return load_tree(path, client.pool())
+        except grpc.RpcError:
+            return _structure_only(path)
 
 
 def _structure_only(path: str) -> bt.BehaviorTree:

@@ -9,8 +9,6 @@ column is the principal whose token created each one ('' when tokens are off).
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 
 from btexec.client.cli._common import (
     CALL_TIMEOUT,
@@ -18,16 +16,16 @@ from btexec.client.cli._common import (
     Client,
     CommandError,
     add_command,
+    connected,
     metadata,
     operation_state_name,
 )
 from btexec.client.cli._plugins import server_part
+from btexec.client.cli._rows import print_rows
 from btexec.client.cli._view import format_duration, timestamp_text
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1.enums import short_name
 from google.longrunning import operations_pb2
-from rich.console import Console
-from rich.table import Table
 
 STATES = [
     short_name(ex.OperationState, value.number).lower()
@@ -114,11 +112,8 @@ def handle(args: argparse.Namespace) -> int:
         return int(fleet_ops(args, list(states)))
     if args.cell:
         raise CommandError("--cell names a cell of a fleet's record: give --db postgresql://...")
-    client = Client.connect(args.address)
-    try:
+    with connected(args.address) as client:
         operations = _all(client, states, (args.creator or "").strip(), args.mine)
-    finally:
-        client.close()
     rows = []
     for operation in operations:
         meta = metadata(operation)
@@ -148,22 +143,14 @@ def handle(args: argparse.Namespace) -> int:
         )
     if args.limit:
         rows = rows[-args.limit :]
-    if args.json:
-        for row in rows:
-            print(json.dumps(row))
-    elif sys.stdout.isatty():
-        table = Table(title=f"{len(rows)} operations")
-        for column in COLUMNS:
-            table.add_column(column, no_wrap=column != "error")
-        for row in rows:
-            table.add_row(
-                *(str(row[c]) for c in COLUMNS), style=_ROW_STYLES.get(str(row["state"]), "")
-            )
-        Console().print(table)
-    else:
-        print("\t".join(c.upper() for c in COLUMNS))
-        for row in rows:
-            print("\t".join(str(row[c]) for c in COLUMNS))
+    print_rows(
+        rows,
+        COLUMNS,
+        what="operations",
+        as_json=args.json,
+        wrapped="error",
+        style=lambda row: _ROW_STYLES.get(str(row["state"]), ""),
+    )
     return EXIT_OK
 
 

@@ -23,12 +23,12 @@ from btexec.client.cli._common import (
     EXIT_INTERRUPTED,
     EXIT_OK,
     EXIT_UNREACHABLE,
-    EXIT_USAGE,
     Client,
     CommandError,
     add_command,
+    connected,
+    create_operation,
     failure_reason_name,
-    load_tree_file,
     metadata,
     node_failure,
     operation_state_name,
@@ -71,30 +71,16 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
-    client = Client.connect(args.address)
-    try:
+    with connected(args.address) as client:
         if args.step:
             from btexec.client.cli.debug import run_stepping
 
             return run_stepping(client, args.file)
         return _run(client, args.file, plain=args.plain or not sys.stdout.isatty())
-    finally:
-        client.close()
 
 
 def _run(client: Client, path: str, plain: bool) -> int:
-    tree = load_tree_file(path, client)
-    try:
-        created = client.executive.CreateOperation(
-            ex.CreateOperationRequest(behavior_tree=tree), timeout=CALL_TIMEOUT
-        )
-    except grpc.RpcError as error:
-        if error.code() == grpc.StatusCode.INVALID_ARGUMENT:
-            raise CommandError(
-                f"{path}: the executive refused the tree: {error.details()}", EXIT_USAGE
-            ) from None
-        raise
-    name = created.name
+    name = create_operation(client, path)
     started = client.executive.StartOperation(
         ex.StartOperationRequest(name=name), timeout=CALL_TIMEOUT
     )

@@ -19,10 +19,10 @@ from datetime import UTC, datetime
 from btexec.client.cli._common import (
     CALL_TIMEOUT,
     EXIT_OK,
-    Client,
     CommandError,
     add_command,
     any_to_json,
+    connected,
 )
 from btexec.client.tree_files import descriptor_pool_for
 from btexec.v1 import skill_pb2
@@ -67,11 +67,8 @@ def handle(args: argparse.Namespace) -> int:
             f"unexpected {args.server!r}: `btexec skills SKILL` shows one skill, "
             "`btexec skills register ADDRESS` registers a skill server"
         )
-    client = Client.connect(args.address)
-    try:
+    with connected(args.address) as client:
         response = client.skills.ListSkills(skill_pb2.ListSkillsRequest(), timeout=CALL_TIMEOUT)
-    finally:
-        client.close()
     skills = list(response.skills)
     servers = {server.address: _server_row(server) for server in response.servers}
     if args.skill:
@@ -112,12 +109,9 @@ def register_server(args: argparse.Namespace) -> int:
                 f"--timeout must be more than 0 and at most 60, got {args.timeout:g}"
             )
         request.timeout.FromNanoseconds(int(args.timeout * 1e9))
-    client = Client.connect(args.address)
-    try:
+    with connected(args.address) as client:
         wait = (args.timeout or 0) + CALL_TIMEOUT  # the executive's wait, then its answer
         response = client.skills.RegisterSkillServer(request, timeout=wait)
-    finally:
-        client.close()
     row = _server_row(response.server)
     ids = [skill.id for skill in response.skills]
     if args.json:

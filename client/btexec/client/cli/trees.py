@@ -21,6 +21,7 @@ from btexec.client.cli._common import (
     Client,
     CommandError,
     add_command,
+    connected,
     load_tree_file,
 )
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
@@ -45,8 +46,7 @@ def handle(args: argparse.Namespace) -> int:
     if args.action in ("show", "register", "delete") and not args.target:
         what = "FILE" if args.action == "register" else "ID"
         raise CommandError(f"trees {args.action} needs {what}")
-    client = Client.connect(args.address)
-    try:
+    with connected(args.address) as client:
         stub = tr_grpc.TreeRegistryStub(client.channel)
         if args.action == "register":
             tree = load_tree_file(args.target, client)
@@ -66,8 +66,6 @@ def handle(args: argparse.Namespace) -> int:
                 print(json.dumps(_row(registered)) if args.json else _line(registered))
             if not trees and not args.json:
                 print("no registered trees (btexec trees register FILE)")
-    finally:
-        client.close()
     return EXIT_OK
 
 
