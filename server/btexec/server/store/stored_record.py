@@ -56,10 +56,12 @@ class StoredRecord(OperationRecord):
 
 
 def record_from_row(path: str, row: Mapping[str, Any]) -> OperationRecord:
+    """An operation's row (SQLite's or PostgreSQL's: bytea may come as a buffer) as a record
+    whose tree is parsed when first used; StoreError naming `path` when it is damaged."""
     ident = row["id"]
     try:
         failure = (
-            executive_pb2.NodeFailure.FromString(row["failure"])
+            executive_pb2.NodeFailure.FromString(bytes(row["failure"]))
             if row["failure"] is not None
             else None
         )
@@ -68,7 +70,7 @@ def record_from_row(path: str, row: Mapping[str, Any]) -> OperationRecord:
         raise StoreError(f"operation {ident} in {path} is damaged: {error}") from None
     return StoredRecord(
         path,
-        row["tree"],
+        bytes(row["tree"]),
         operation_id=ident,
         state=row["state"],
         create_time=row["create_time"],
