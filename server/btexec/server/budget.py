@@ -42,6 +42,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from btexec.server.flag_types import count
+
 RATE_WINDOW_SECONDS = 2
 """The window over which `max_events_per_second` is averaged: short, so that a flood is
 stopped after 20,000 events (~3 MB) at the default rate, before the records it leaves in
@@ -210,14 +212,29 @@ def _size_argument(text: str) -> int:
         raise argparse.ArgumentTypeError(str(error)) from None
 
 
-def _count_argument(text: str) -> int:
-    try:
-        value = int(text.replace("_", "").replace(",", ""))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"'{text}' is negative")
-    return value
+_FLAGS: tuple[tuple[str, str, Callable[[str], int], str], ...] = (
+    ("--max-events-per-operation", "max_events", count, "events one execution may emit"),
+    (
+        "--max-events-per-second",
+        "max_events_per_second",
+        count,
+        f"events per second one execution may emit, on average over {RATE_WINDOW_SECONDS} s",
+    ),
+    (
+        "--max-record-bytes-per-operation",
+        "max_record_bytes",
+        _size_argument,
+        "estimated bytes of record one execution's events may take, e.g. 512M",
+    ),
+    (
+        "--max-blackboard-bytes",
+        "max_blackboard_bytes",
+        _size_argument,
+        "bytes of keys and values one operation's blackboard may hold",
+    ),
+)
+"""(flag, BudgetLimits field, type, help): one row per budget; a size flag (_size_argument)
+shows its default as a size, the others as a number."""
 
 
 def add_serve_flags(serve: argparse.ArgumentParser) -> None:
@@ -229,43 +246,18 @@ def add_serve_flags(serve: argparse.ArgumentParser) -> None:
         "executive and the other operations go on. Each counts per execution (a rerun "
         "starts afresh); 0 means no limit.",
     )
-    group.add_argument(
-        "--max-events-per-operation",
-        type=_count_argument,
-        default=default.max_events,
-        metavar="N",
-        help="events one execution may emit (default %(default)s)",
-    )
-    group.add_argument(
-        "--max-events-per-second",
-        type=_count_argument,
-        default=default.max_events_per_second,
-        metavar="N",
-        help=f"events per second one execution may emit, on average over "
-        f"{RATE_WINDOW_SECONDS} s (default %(default)s)",
-    )
-    group.add_argument(
-        "--max-record-bytes-per-operation",
-        type=_size_argument,
-        default=default.max_record_bytes,
-        metavar="SIZE",
-        help=f"estimated bytes of record one execution's events may take, e.g. 512M "
-        f"(default {size_text(default.max_record_bytes)})",
-    )
-    group.add_argument(
-        "--max-blackboard-bytes",
-        type=_size_argument,
-        default=default.max_blackboard_bytes,
-        metavar="SIZE",
-        help=f"bytes of keys and values one operation's blackboard may hold "
-        f"(default {size_text(default.max_blackboard_bytes)})",
-    )
+    for flag, field, kind, text in _FLAGS:
+        value = getattr(default, field)
+        sized = kind is _size_argument
+        group.add_argument(
+            flag,
+            type=kind,
+            default=value,
+            dest=field,
+            metavar="SIZE" if sized else "N",
+            help=f"{text} (default {size_text(value) if sized else '%(default)s'})",
+        )
 
 
 def budget_limits(args: argparse.Namespace) -> BudgetLimits:
-    return BudgetLimits(
-        max_events=args.max_events_per_operation,
-        max_events_per_second=args.max_events_per_second,
-        max_record_bytes=args.max_record_bytes_per_operation,
-        max_blackboard_bytes=args.max_blackboard_bytes,
-    )
+    return BudgetLimits(**{field: getattr(args, field) for _, field, _, _ in _FLAGS})

@@ -14,7 +14,7 @@ import gc
 import os
 import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from btexec.client.cli import main as client_cli
 from btexec.server import cel
@@ -22,21 +22,12 @@ from btexec.server.app import Config, Executive, StartupError
 from btexec.server.budget import add_serve_flags as add_budget_flags
 from btexec.server.budget import budget_limits
 from btexec.server.compiler import DECODABLE_DEPTH, Limits
+from btexec.server.flag_types import count, positive
 from btexec.server.operations import Retention
 from btexec.server.resources.cell import CellError, cell_of
 from btexec.server.security.config import add_serve_flags, security_config
 from btexec.server.skill_registry import DEFAULT_REGISTER_TIMEOUT, MAX_REGISTER_TIMEOUT
 from btexec.skills.health_port import HealthPortError, add_health_flags, health_from_args
-
-
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {value}")
-    return value
 
 
 def _register_timeout(text: str) -> float:
@@ -53,7 +44,7 @@ def _register_timeout(text: str) -> float:
 
 def _depth(text: str) -> int:
     """A depth protobuf can decode: deeper trees could never arrive (DECODABLE_DEPTH)."""
-    value = _positive(text)
+    value = positive(text)
     if value > DECODABLE_DEPTH:
         raise argparse.ArgumentTypeError(
             f"at most {DECODABLE_DEPTH} (protobuf decodes no deeper request), got {value}"
@@ -62,10 +53,67 @@ def _depth(text: str) -> int:
 
 
 def _cel_cost(text: str) -> int:
-    value = _positive(text)
+    value = positive(text)
     if value < cel.INLINE_COST:
         raise argparse.ArgumentTypeError(f"must be at least {cel.INLINE_COST}, got {value}")
     return value
+
+
+_LIMIT_FLAGS: tuple[tuple[str, Callable[[str], int], str | None, str], ...] = (
+    (
+        "--max-nodes",
+        positive,
+        None,
+        "largest tree accepted (default %(default)s: Create, Start and Get of a tree "
+        "that large each hold the event loop up to ~40 ms; raising it trades responsiveness, "
+        "~60-80 ms at 100,000 nodes)",
+    ),
+    (
+        "--max-depth",
+        _depth,
+        None,
+        f"deepest tree accepted, in levels (default and most: {DECODABLE_DEPTH}; SubTree, "
+        "Selector and Fallback levels count 3 toward protobuf's nesting limit, so at most 31)",
+    ),
+    (
+        "--max-tree-bytes",
+        positive,
+        "BYTES",
+        "largest CreateOperation tree, serialized (default %(default)s)",
+    ),
+    (
+        "--max-live-operations",
+        positive,
+        "N",
+        "operations accepted, running, suspended or canceling at once; past it "
+        "CreateOperation is RESOURCE_EXHAUSTED (default %(default)s)",
+    ),
+    (
+        "--max-live-nodes",
+        positive,
+        "N",
+        "nodes of those operations together (about 1.2 KB of memory each); past it "
+        "CreateOperation is RESOURCE_EXHAUSTED (default %(default)s)",
+    ),
+    (
+        "--max-watchers",
+        positive,
+        "N",
+        "open WatchOperation streams in total (default %(default)s)",
+    ),
+    (
+        "--max-watchers-per-operation",
+        positive,
+        "N",
+        "open WatchOperation streams on one operation (default %(default)s)",
+    ),
+)
+"""(flag, type, metavar, help): one row per field of compiler.Limits, the field named as
+its flag (--max-nodes: Limits.max_nodes), its default the field's; _config reads them back."""
+
+
+def _dest(flag: str) -> str:
+    return flag.removeprefix("--").replace("-", "_")
 
 
 def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -131,28 +179,10 @@ def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "0.0.0.0 as 127.0.0.1)",
     )
     serve.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
-    serve.add_argument(
-        "--max-nodes",
-        type=_positive,
-        default=Limits.max_nodes,
-        help="largest tree accepted (default %(default)s: Create, Start and Get of a tree "
-        "that large each hold the event loop up to ~40 ms; raising it trades responsiveness, "
-        "~60-80 ms at 100,000 nodes)",
-    )
-    serve.add_argument(
-        "--max-depth",
-        type=_depth,
-        default=Limits.max_depth,
-        help=f"deepest tree accepted, in levels (default and most: {DECODABLE_DEPTH}; SubTree, "
-        "Selector and Fallback levels count 3 toward protobuf's nesting limit, so at most 31)",
-    )
-    serve.add_argument(
-        "--max-tree-bytes",
-        type=_positive,
-        default=Limits.max_tree_bytes,
-        metavar="BYTES",
-        help="largest CreateOperation tree, serialized (default %(default)s)",
-    )
+    for flag, kind, metavar, text in _LIMIT_FLAGS:
+        serve.add_argument(
+            flag, type=kind, default=getattr(Limits, _dest(flag)), metavar=metavar, help=text
+        )
     serve.add_argument(
         "--max-cel-cost",
         type=_cel_cost,
@@ -163,38 +193,8 @@ def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         "refused at create time, one going over it at run time fails (default %(default)s)",
     )
     serve.add_argument(
-        "--max-live-operations",
-        type=_positive,
-        default=Limits.max_live_operations,
-        metavar="N",
-        help="operations accepted, running, suspended or canceling at once; past it "
-        "CreateOperation is RESOURCE_EXHAUSTED (default %(default)s)",
-    )
-    serve.add_argument(
-        "--max-live-nodes",
-        type=_positive,
-        default=Limits.max_live_nodes,
-        metavar="N",
-        help="nodes of those operations together (about 1.2 KB of memory each); past it "
-        "CreateOperation is RESOURCE_EXHAUSTED (default %(default)s)",
-    )
-    serve.add_argument(
-        "--max-watchers",
-        type=_positive,
-        default=Limits.max_watchers,
-        metavar="N",
-        help="open WatchOperation streams in total (default %(default)s)",
-    )
-    serve.add_argument(
-        "--max-watchers-per-operation",
-        type=_positive,
-        default=Limits.max_watchers_per_operation,
-        metavar="N",
-        help="open WatchOperation streams on one operation (default %(default)s)",
-    )
-    serve.add_argument(
         "--keep-in-memory",
-        type=_count,
+        type=count,
         default=Retention.keep_in_memory,
         metavar="N",
         help="finished operations held in memory; older ones are read back from the "
@@ -216,7 +216,7 @@ def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     )
     serve.add_argument(
         "--keep-operations",
-        type=_count,
+        type=count,
         default=os.environ.get("BTEXEC_KEEP_OPERATIONS", "0"),
         metavar="N",
         help="keep the N most recent operations in the record; older finished ones are "
@@ -255,16 +255,6 @@ def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
 _UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
 
 
-def _count(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"{value} is negative")
-    return value
-
-
 def _duration(text: str) -> float:
     """'3600', '90m', '12h', '30d' -> seconds (retention ages)."""
     number, scale = text.strip(), 1.0
@@ -298,15 +288,7 @@ def _config(args: argparse.Namespace) -> Config:
         advertise=args.advertise,
         seed=args.seed,
         security=security_config(args),
-        limits=Limits(
-            max_nodes=args.max_nodes,
-            max_depth=args.max_depth,
-            max_tree_bytes=args.max_tree_bytes,
-            max_live_operations=args.max_live_operations,
-            max_live_nodes=args.max_live_nodes,
-            max_watchers=args.max_watchers,
-            max_watchers_per_operation=args.max_watchers_per_operation,
-        ),
+        limits=Limits(**{_dest(flag): getattr(args, _dest(flag)) for flag, *_ in _LIMIT_FLAGS}),
         skill_server_wait=args.skill_server_wait,
         skill_register_timeout=args.skill_register_timeout,
         keep_operations=args.keep_operations,

@@ -15,28 +15,11 @@ from __future__ import annotations
 import argparse
 import os
 
-from btexec.skills.tokens import OPEN, TokenGate, TokenTable, load_tokens
+from btexec.skills.roles import ADMIN, COMMON, WORLD
+from btexec.skills.tokens import TokenGate, TokenTable, load_tokens
 
-VIEWER, OPERATOR, ADMIN = "viewer", "operator", "admin"
-_WORLD = "/btexec.v1.WorldService/"
-
-
-def _methods(role: str, names: str) -> dict[str, str]:
-    return {_WORLD + name: role for name in names.split()}
-
-
-ROLE_OF: dict[str, str] = {
-    "/grpc.health.v1.Health/Check": OPEN,
-    "/grpc.health.v1.Health/Watch": OPEN,
-    # Reflection tells what the world serves: only to someone with a valid token.
-    "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo": VIEWER,
-    "/grpc.reflection.v1.ServerReflection/ServerReflectionInfo": VIEWER,
-    **_methods(
-        VIEWER,
-        "ListObjects GetObject GetRobotState ReadIo RenderSnapshot EstimatePose GetWorldInfo",
-    ),
-    **_methods(OPERATOR, "MoveRobot Grasp Release SetMotionEnabled WriteOutputs"),
-}
+ROLE_OF: dict[str, str] = {**COMMON, **WORLD}
+"""The world's role table: the rows the executive's table has too (btexec.skills.roles)."""
 
 
 def role_for(method: str) -> str:

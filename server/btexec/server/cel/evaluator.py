@@ -182,30 +182,28 @@ class _Evaluator(Evaluator):
         return self.visit(children[1] if condition else children[2])
 
     def conditionalor(self, tree: Tree) -> Any:
-        children = tree.children
-        if len(children) == 1:
-            return self.visit(children[0])
-        left = self.visit(children[0])
-        if isinstance(left, celtypes.BoolType) and left:
-            return left
-        right = self.visit(children[1])
-        try:
-            return celtypes.logical_or(left, right)
-        except TypeError:
-            return CELEvalError(f"no such overload: {_tn(left)} || {_tn(right)}", tree=tree)
+        return self._logical(tree, True, celtypes.logical_or, "||")
 
     def conditionaland(self, tree: Tree) -> Any:
+        return self._logical(tree, False, celtypes.logical_and, "&&")
+
+    def _logical(
+        self, tree: Tree, decisive: bool, combine: Callable[[Any, Any], Any], symbol: str
+    ) -> Any:
+        """``||`` and ``&&``: a left operand that is the ``decisive`` bool is the answer
+        without the right one; otherwise celpy combines both (an error on one side gives way
+        to the other side's decisive value, as cel-spec says)."""
         children = tree.children
         if len(children) == 1:
             return self.visit(children[0])
         left = self.visit(children[0])
-        if isinstance(left, celtypes.BoolType) and not left:
+        if isinstance(left, celtypes.BoolType) and bool(left) is decisive:
             return left
         right = self.visit(children[1])
         try:
-            return celtypes.logical_and(left, right)
+            return combine(left, right)
         except TypeError:
-            return CELEvalError(f"no such overload: {_tn(left)} && {_tn(right)}", tree=tree)
+            return CELEvalError(f"no such overload: {_tn(left)} {symbol} {_tn(right)}", tree=tree)
 
     def _binary(self, tree: Tree) -> Any:
         children = tree.children

@@ -170,40 +170,42 @@ def add_serve_flags(parser: argparse.ArgumentParser) -> None:
         "(env BTEXEC_ALLOW_SKILL_SERVERS, comma-separated)",
     )
     parser.set_defaults(env_allow_skill_servers=env_allowed)
-    group.add_argument(
+    for flag, metavar, text in _PATH_FLAGS:
+        name = "BTEXEC_" + flag.removeprefix("--").replace("-", "_").upper()
+        group.add_argument(
+            flag, default=env(name, ""), metavar=metavar, help=text.format(env=f"env {name}")
+        )
+
+
+_PATH_FLAGS = (
+    (
         "--skill-tls-ca",
-        default=env("BTEXEC_SKILL_TLS_CA", ""),
-        metavar="PEM",
-        help="dial skill servers and --world-address over TLS, trusting this CA "
-        "(env BTEXEC_SKILL_TLS_CA)",
-    )
-    group.add_argument(
+        "PEM",
+        "dial skill servers and --world-address over TLS, trusting this CA ({env})",
+    ),
+    (
         "--skill-tls-cert",
-        default=env("BTEXEC_SKILL_TLS_CERT", ""),
-        metavar="PEM",
-        help="the executive's client certificate for them (mTLS; env BTEXEC_SKILL_TLS_CERT)",
-    )
-    group.add_argument(
-        "--skill-tls-key",
-        default=env("BTEXEC_SKILL_TLS_KEY", ""),
-        metavar="PEM",
-        help="its private key (env BTEXEC_SKILL_TLS_KEY)",
-    )
-    group.add_argument(
+        "PEM",
+        "the executive's client certificate for them (mTLS; {env})",
+    ),
+    ("--skill-tls-key", "PEM", "its private key ({env})"),
+    (
         "--skill-token-file",
-        default=env("BTEXEC_SKILL_TOKEN_FILE", ""),
-        metavar="PATH",
-        help="present the token in this file to skill servers (they check it with "
-        "--executive-token-hash; needs --skill-tls-ca; env BTEXEC_SKILL_TOKEN_FILE)",
-    )
-    group.add_argument(
+        "PATH",
+        "present the token in this file to skill servers (they check it with "
+        "--executive-token-hash; needs --skill-tls-ca; {env})",
+    ),
+    (
         "--world-token-file",
-        default=env("BTEXEC_WORLD_TOKEN_FILE", ""),
-        metavar="PATH",
-        help="present the token in this file (the executive's own principal, admin in the "
+        "PATH",
+        "present the token in this file (the executive's own principal, admin in the "
         "world's --tokens file) with every world call forwarded to --world-address; "
-        "re-read on SIGHUP (needs --skill-tls-ca; env BTEXEC_WORLD_TOKEN_FILE)",
-    )
+        "re-read on SIGHUP (needs --skill-tls-ca; {env})",
+    ),
+)
+"""(flag, metavar, help): the file flags of skill-server TLS and tokens, each defaulting to
+its environment variable, BTEXEC_ and the flag's name (--skill-tls-ca: BTEXEC_SKILL_TLS_CA),
+which `{env}` in its help names."""
 
 
 def security_config(args: argparse.Namespace) -> SecurityConfig:

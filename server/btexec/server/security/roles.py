@@ -6,57 +6,45 @@ table only says which role may call at all. The standard health service is open 
 
 from __future__ import annotations
 
-VIEWER, OPERATOR, ADMIN = "viewer", "operator", "admin"
-OPEN = ""  # no token needed
+from btexec.skills.roles import ADMIN, COMMON, OPEN, OPERATOR, VIEWER, WORLD, methods
+
+__all__ = ["ADMIN", "DEFAULT_ROLE", "OPEN", "OPERATOR", "ROLE_OF", "VIEWER", "role_for"]
+
 DEFAULT_ROLE = ADMIN
 
-_EXECUTIVE = "/btexec.v1.ExecutiveService/"
-_BLACKBOARD = "/btexec.v1.BlackboardService/"
-_REGISTRY = "/btexec.v1.SkillRegistry/"
-_WORLD = "/btexec.v1.WorldService/"
-
-
-def _methods(prefix: str, role: str, names: str) -> dict[str, str]:
-    return {prefix + name: role for name in names.split()}
+_EXECUTIVE = "btexec.v1.ExecutiveService"
+_BLACKBOARD = "btexec.v1.BlackboardService"
+_REGISTRY = "btexec.v1.SkillRegistry"
+_TREES = "btexec.v1.TreeRegistry"
 
 
 ROLE_OF: dict[str, str] = {
-    "/grpc.health.v1.Health/Check": OPEN,
-    "/grpc.health.v1.Health/Watch": OPEN,
-    # Reflection tells what the executive serves: only to someone with a valid token.
-    "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo": VIEWER,
-    "/grpc.reflection.v1.ServerReflection/ServerReflectionInfo": VIEWER,
+    **COMMON,  # health open to all, reflection to any valid token (btexec.skills.roles)
     "/btexec.v1.DiagnosticsService/GetDiagnostics": VIEWER,
-    **_methods(_EXECUTIVE, VIEWER, "GetOperation ListOperations WaitOperation WatchOperation"),
-    **_methods(
+    **methods(_EXECUTIVE, VIEWER, "GetOperation ListOperations WaitOperation WatchOperation"),
+    **methods(
         _EXECUTIVE,
         OPERATOR,
         "CreateOperation StartOperation CancelOperation DeleteOperation SuspendOperation "
         "ResumeOperation",
     ),
     # Debugging (debugging.py): reading breakpoints is a view; setting them steers the run.
-    _EXECUTIVE + "ListBreakpoints": VIEWER,
-    **_methods(
+    **methods(_EXECUTIVE, VIEWER, "ListBreakpoints"),
+    **methods(
         _EXECUTIVE,
         OPERATOR,
         "CreateBreakpoint DeleteBreakpoint DeleteAllBreakpoints SetNodeExecutionSettings",
     ),
-    **_methods(_BLACKBOARD, VIEWER, "GetValue ListValues AwaitValue Evaluate"),
-    **_methods(_BLACKBOARD, OPERATOR, "UpdateValue DeleteValue"),
-    **_methods(_REGISTRY, VIEWER, "ListSkills GetSkill"),
-    _REGISTRY + "RegisterSkillServer": ADMIN,
+    **methods(_BLACKBOARD, VIEWER, "GetValue ListValues AwaitValue Evaluate"),
+    **methods(_BLACKBOARD, OPERATOR, "UpdateValue DeleteValue"),
+    **methods(_REGISTRY, VIEWER, "ListSkills GetSkill"),
+    **methods(_REGISTRY, ADMIN, "RegisterSkillServer"),
     # Registered trees (TreeRegistry): anyone may see them; changing them is admin's.
-    **_methods("/btexec.v1.TreeRegistry/", VIEWER, "ListTrees GetTree"),
-    **_methods("/btexec.v1.TreeRegistry/", ADMIN, "RegisterTree DeleteTree"),
+    **methods(_TREES, VIEWER, "ListTrees GetTree"),
+    **methods(_TREES, ADMIN, "RegisterTree DeleteTree"),
     "/btexec.v1.AuditService/ListAuditEntries": ADMIN,  # who did what: admin only
-    # The world: reads for viewers; moving the robot and its I/O as an operator would through
-    # a Task; SetObjectPose, ForceInputs, Step and Reset rewrite the simulation: admin.
-    **_methods(
-        _WORLD,
-        VIEWER,
-        "ListObjects GetObject GetRobotState ReadIo RenderSnapshot EstimatePose GetWorldInfo",
-    ),
-    **_methods(_WORLD, OPERATOR, "MoveRobot Grasp Release SetMotionEnabled WriteOutputs"),
+    # The world, forwarded to --world-address or served here: as the world's own table.
+    **WORLD,
 }
 
 
