@@ -15,17 +15,18 @@ shown as down as soon as PostgreSQL notices its connection closed.
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import psycopg
 from btexec.server.events import EventRecord
-from btexec.server.store import postgres_schema, schema
+from btexec.server.store import postgres_schema
 from btexec.server.store.errors import StoreError
-from btexec.server.store.event_batches import decode_events
 from btexec.server.store.postgres import describe, is_postgres_url
 from btexec.server.store.postgres_cells import LOCK_CLASS
 from btexec.server.store.postgres_link import Conn, connect
+from btexec.server.store.sql_dialect import POSTGRES, Where
+from btexec.server.store.sql_rows import events_from_rows
 from psycopg.rows import dict_row
 
 
@@ -50,6 +51,10 @@ class FleetOperation:
     def name(self) -> str:
         """The resource name its executive answers to, unique across the fleet."""
         return f"operations/{self.operation_id}"
+
+
+_ROW_FIELDS = tuple(field.name for field in fields(FleetOperation) if field.name != "operation_id")
+"""FleetOperation's fields that are its row's columns of the same name (its id is `id`)."""
 
 
 @dataclass(frozen=True)
@@ -135,42 +140,23 @@ class FleetReader:
     ) -> list[FleetOperation]:
         """Operations of every cell (or of `cell`), oldest first (or newest first), at most
         `limit` (0: all)."""
-        conditions = ["TRUE"]
-        parameters: list[Any] = []
+        where = Where(POSTGRES)
         if cell:
-            conditions.append("cell = %s")
-            parameters.append(cell)
+            where.add("cell = %s", cell)
         wanted = sorted(set(states))
         if wanted:
-            conditions.append("state = ANY(%s)")
-            parameters.append(wanted)
+            where.among("state", wanted)
         if creator is not None:
-            conditions.append("creator = %s")
-            parameters.append(creator)
+            where.add("creator = %s", creator)
         order = "DESC" if newest_first else ""
-        parameters.append(limit if limit > 0 else None)
         rows = self._query(
             "the operations",
-            "SELECT cell, id, state, tree_name, creator, create_time, start_time, end_time, "
-            "execution, last_sequence, failure_reason, failure_message FROM btexec.operations "
-            f"WHERE {' AND '.join(conditions)} ORDER BY create_time {order}, id {order} LIMIT %s",
-            parameters,
+            f"SELECT id, {', '.join(_ROW_FIELDS)} FROM btexec.operations{where.clause} "
+            f"ORDER BY create_time {order}, id {order} LIMIT %s",
+            [*where.parameters, limit if limit > 0 else None],
         )
         return [
-            FleetOperation(
-                cell=row["cell"],
-                operation_id=row["id"],
-                state=row["state"],
-                tree_name=row["tree_name"],
-                creator=row["creator"],
-                create_time=row["create_time"],
-                start_time=row["start_time"],
-                end_time=row["end_time"],
-                execution=row["execution"],
-                last_sequence=row["last_sequence"],
-                failure_reason=row["failure_reason"],
-                failure_message=row["failure_message"],
-            )
+            FleetOperation(operation_id=row["id"], **{name: row[name] for name in _ROW_FIELDS})
             for row in rows
         ]
 
@@ -222,14 +208,7 @@ class FleetReader:
             "operation_id = %s AND last_sequence > %s ORDER BY first_sequence",
             [ident, after_sequence],
         )
-        events: list[EventRecord] = []
-        for row in rows:
-            if row["format"] != schema.EVENTS_FORMAT:
-                raise StoreError(f"events of {name} are in format {row['format']}, unreadable here")
-            batch = decode_events(name, bytes(row["data"]), row["count"])
-            skip = max(0, after_sequence - row["first_sequence"] + 1)
-            events.extend(batch[skip:] if skip else batch)
-        return events
+        return events_from_rows(name, rows, after_sequence)
 
     def close(self) -> None:
         if self._conn is not None:
