@@ -13,21 +13,19 @@ from __future__ import annotations
 
 import asyncio
 import json
-import signal
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import uvicorn
 from btexec.client.credentials import Credentials
-from btexec.server.web.app import LIST_POLL, RETRY_MS, STATIC
-from btexec.server.web.fleet_health import FleetHealth
-from btexec.server.web.fleet_query import FleetRecord, FleetRecordError, state_value
-from btexec.server.web.serve import SHUTDOWN_GRACE, _bind, _Server, url_of
+from btexec.server.web.fleet_health import FleetHealth, Health
+from btexec.server.web.fleet_query import CellRow, FleetRecord, FleetRecordError, state_value
+from btexec.server.web.replies import LIST_POLL, STATIC, error, page, polled_stream
+from btexec.server.web.serve import bind, run_app
 from starlette.applications import Starlette
 from starlette.requests import Request
-from starlette.responses import FileResponse, JSONResponse, Response, StreamingResponse
+from starlette.responses import JSONResponse, Response
 from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
@@ -97,85 +95,74 @@ class SharedSnapshots:
         return text
 
 
-def _error(status: int, message: str) -> JSONResponse:
-    return JSONResponse({"error": message}, status_code=status)
+def _filters(request: Request) -> tuple[list[int], str] | JSONResponse:
+    """The `state` and `cell` query parameters, or a 400 naming the unknown state."""
+    try:
+        states = [state_value(s) for s in request.query_params.getlist("state") if s]
+    except ValueError as failure:
+        return error(400, str(failure))
+    return states, request.query_params.get("cell", "")
+
+
+def _cell_json(cell: CellRow, check: Health, web: str | None) -> dict[str, Any]:
+    return {
+        "name": cell.name,
+        "connected": cell.connected,
+        "health": check.status,
+        "health_detail": check.detail,
+        "address": cell.address,
+        "host": cell.host,
+        "pid": cell.pid,
+        "started": cell.started * 1000.0 if cell.started else None,
+        "live": cell.live,
+        "web": web,
+    }
+
+
+async def fleet_snapshot(
+    record: FleetRecord, health: FleetHealth, links: CellLinks, states: list[int], cell: str
+) -> dict[str, Any]:
+    """The page's whole view: every cell with its health, the operations (of `states`, in
+    `cell`) each with its link; {"error": ...} when the record cannot be read."""
+    try:
+        cells = await record.cells()
+        operations = await record.operations(states, cell)
+    except FleetRecordError as failure:
+        return {"error": str(failure)}
+    checks = await asyncio.gather(*(health.check(c.address) for c in cells))
+    webs = {c.name: links.web(c.name) for c in cells}
+    for op in operations:
+        web = webs.get(op["cell"]) or links.web(op["cell"])
+        op["url"] = f"{web}/operations/{op['id']}" if web else None
+    return {
+        "record": record.where,
+        "cells": [_cell_json(c, h, webs[c.name]) for c, h in zip(cells, checks, strict=True)],
+        "operations": operations,
+    }
 
 
 def build_fleet_app(record: FleetRecord, health: FleetHealth, links: CellLinks) -> Starlette:
-    async def page(request: Request) -> Response:
-        return FileResponse(STATIC / "fleet.html", headers={"Cache-Control": "no-cache"})
-
-    def filters(request: Request) -> tuple[list[int], str] | JSONResponse:
-        try:
-            states = [state_value(s) for s in request.query_params.getlist("state") if s]
-        except ValueError as error:
-            return _error(400, str(error))
-        return states, request.query_params.get("cell", "")
-
     async def snapshot(states: list[int], cell: str) -> dict[str, Any]:
-        try:
-            cells = await record.cells()
-            operations = await record.operations(states, cell)
-        except FleetRecordError as error:
-            return {"error": str(error)}
-        checks = await asyncio.gather(*(health.check(c.address) for c in cells))
-        webs = {c.name: links.web(c.name) for c in cells}
-        for op in operations:
-            web = webs.get(op["cell"]) or links.web(op["cell"])
-            op["url"] = f"{web}/operations/{op['id']}" if web else None
-        return {
-            "record": record.where,
-            "cells": [
-                {
-                    "name": c.name,
-                    "connected": c.connected,
-                    "health": check.status,
-                    "health_detail": check.detail,
-                    "address": c.address,
-                    "host": c.host,
-                    "pid": c.pid,
-                    "started": c.started * 1000.0 if c.started else None,
-                    "live": c.live,
-                    "web": webs[c.name],
-                }
-                for c, check in zip(cells, checks, strict=True)
-            ],
-            "operations": operations,
-        }
+        return await fleet_snapshot(record, health, links, states, cell)
 
     shared = SharedSnapshots(snapshot)
 
     async def fleet(request: Request) -> Response:
-        chosen = filters(request)
+        chosen = _filters(request)
         if isinstance(chosen, JSONResponse):
             return chosen
         found = await snapshot(*chosen)
         return JSONResponse(found, status_code=502 if "error" in found else 200)
 
     async def stream(request: Request) -> Response:
-        chosen = filters(request)
+        chosen = _filters(request)
         if isinstance(chosen, JSONResponse):
             return chosen
-
-        async def body() -> AsyncIterator[str]:
-            yield f"retry: {RETRY_MS}\n\n"
-            last = ""
-            while True:
-                text = await shared.text(*chosen)
-                if text != last:
-                    last = text
-                    yield f"data: {text}\n\n"
-                await asyncio.sleep(LIST_POLL)
-
-        return StreamingResponse(
-            body(),
-            media_type="text/event-stream",
-            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
-        )
+        return polled_stream(lambda: shared.text(*chosen))
 
     return Starlette(
         routes=[
-            Route("/", page),
+            Route("/", page("fleet.html")),
             Route("/api/fleet", fleet),
             Route("/api/fleet-stream", stream),
             Mount("/static", StaticFiles(directory=STATIC), name="static"),
@@ -189,29 +176,11 @@ async def serve_fleet(
     """Like serve.serve, for the fleet page (FleetRecordError on a URL that cannot parse)."""
     record = FleetRecord(fleet_db)
     health = FleetHealth(credentials)
-    sock = _bind(host, port)
-    config = uvicorn.Config(
-        build_fleet_app(record, health, links),
-        log_level="warning",
-        access_log=False,
-        timeout_graceful_shutdown=SHUTDOWN_GRACE,
-        lifespan="off",
-    )
-    server = _Server(config)
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, setattr, server, "should_exit", True)
-    task = asyncio.create_task(server.serve(sockets=[sock]))
-    ready = asyncio.create_task(server.ready.wait())
-    await asyncio.wait({task, ready}, return_when=asyncio.FIRST_COMPLETED)
-    ready.cancel()
-    if server.started:
-        print(f"btexec web (fleet of {record.where}) listening on {url_of(sock)}", flush=True)
-    try:
-        await task
-    finally:
+    sock = bind(host, port)
+
+    async def close() -> None:
         await health.close()
         await record.close()
-        sock.close()
-    print("btexec web stopped", flush=True)
-    return 0 if server.started else 1
+
+    app = build_fleet_app(record, health, links)
+    return await run_app(app, sock, f"btexec web (fleet of {record.where})", close)

@@ -7,13 +7,14 @@ import asyncio
 import contextlib
 import signal
 import socket
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
 
 import uvicorn
 from btexec.client.credentials import Credentials
 from btexec.server.web.app import build_app
 from btexec.server.web.gateway import Gateway
+from starlette.applications import Starlette
 
 # Open SSE streams never end by themselves: a stop waits this long for them, then closes them.
 SHUTDOWN_GRACE = 1
@@ -37,7 +38,8 @@ class _Server(uvicorn.Server):
         yield
 
 
-def _bind(host: str, port: int) -> socket.socket:
+def bind(host: str, port: int) -> socket.socket:
+    """A listening socket, bound before uvicorn starts so that port 0's choice is known."""
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     sock = socket.socket(family, socket.SOCK_STREAM)
     sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -53,12 +55,11 @@ def url_of(sock: socket.socket) -> str:
     return f"http://{shown}:{port}"
 
 
-async def serve(
-    host: str, port: int, executive: str, credentials: Credentials, examples: Path | None
+async def run_app(
+    app: Starlette, sock: socket.socket, name: str, close: Callable[[], Awaitable[None]]
 ) -> int:
-    gateway = Gateway(executive, credentials)
-    sock = _bind(host, port)
-    app = build_app(gateway, examples)
+    """Serve `app` on the bound `sock` until SIGINT/SIGTERM: print "<name> listening on URL"
+    once it serves, then `close` what the app holds. 0 when it served, 1 when it never did."""
     config = uvicorn.Config(
         app,
         log_level="warning",
@@ -75,12 +76,26 @@ async def serve(
     await asyncio.wait({task, ready}, return_when=asyncio.FIRST_COMPLETED)
     ready.cancel()
     if server.started:
-        print(f"btexec web listening on {url_of(sock)}", flush=True)
+        print(f"{name} listening on {url_of(sock)}", flush=True)
     try:
         await task
     finally:
-        await app.state.camera.stop()
-        await gateway.close()
+        await close()
         sock.close()
     print("btexec web stopped", flush=True)
     return 0 if server.started else 1
+
+
+async def serve(
+    host: str, port: int, executive: str, credentials: Credentials, examples: Path | None
+) -> int:
+    """`btexec web`: one executive's view on HOST:PORT (OSError when it cannot listen)."""
+    gateway = Gateway(executive, credentials)
+    sock = bind(host, port)
+    app = build_app(gateway, examples)
+
+    async def close() -> None:
+        await app.state.camera.stop()
+        await gateway.close()
+
+    return await run_app(app, sock, "btexec web", close)

@@ -6,6 +6,18 @@ export const ICONS = {
   WAITING: "⧗", // a Task waiting for equipment another Task holds
 };
 
+// The operation states a listing filters by (the API's names, in lifecycle order).
+export const OPERATION_STATES = [
+  "ACCEPTED", "RUNNING", "SUSPENDING", "SUSPENDED", "CANCELING", "SUCCEEDED", "FAILED", "CANCELED",
+];
+
+// A listing's state filter: "all", then every operation state (one list for every page).
+export function stateFilter(select) {
+  select.replaceChildren(el("option", { value: "", text: "all" }),
+    ...OPERATION_STATES.map((state) => el("option", { text: state })));
+  return select;
+}
+
 export async function api(path, options = {}) {
   const answer = await fetch(path, { credentials: "same-origin", ...options });
   const body = answer.headers.get("content-type")?.includes("json") ? await answer.json() : null;

@@ -1,6 +1,6 @@
 // The fleet page: every cell's health and every cell's operations, kept current by one SSE
 // stream over the shared record; an operation opens on its cell's own web view.
-import { badge, duration, el, time } from "/static/common.js";
+import { badge, duration, el, stateFilter, time } from "/static/common.js";
 
 const HEALTH_ICONS = {
   SERVING: "✔", NOT_SERVING: "✖", UNREACHABLE: "⚠", NO_ADDRESS: "?", SERVICE_UNKNOWN: "?",
@@ -9,7 +9,7 @@ const HEALTH_ICONS = {
 const cellsBody = document.getElementById("cells");
 const body = document.getElementById("operations");
 const cellFilter = document.getElementById("cell-filter");
-const stateFilter = document.getElementById("state-filter");
+const states = stateFilter(document.getElementById("state-filter"));
 const status = document.getElementById("status");
 const record = document.getElementById("record");
 let source = null;
@@ -60,7 +60,7 @@ function keepCellChoices(cells) {
 function listen() {
   source?.close();
   const query = new URLSearchParams();
-  if (stateFilter.value) query.set("state", stateFilter.value);
+  if (states.value) query.set("state", states.value);
   if (cellFilter.value) query.set("cell", cellFilter.value);
   source = new EventSource(`/api/fleet-stream?${query}`);
   source.onmessage = (message) => {
@@ -80,6 +80,6 @@ function listen() {
   source.onerror = () => { status.textContent = "reconnecting…"; };
 }
 
-stateFilter.addEventListener("change", listen);
+states.addEventListener("change", listen);
 cellFilter.addEventListener("change", listen);
 listen();

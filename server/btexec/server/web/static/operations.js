@@ -1,8 +1,8 @@
 // The operations page: every operation, newest first, kept current by an SSE stream.
-import { badge, duration, el, session, time } from "/static/common.js";
+import { badge, duration, el, session, stateFilter, time } from "/static/common.js";
 
 const body = document.getElementById("operations");
-const filter = document.getElementById("state-filter");
+const filter = stateFilter(document.getElementById("state-filter"));
 const status = document.getElementById("status");
 let source = null;
 
