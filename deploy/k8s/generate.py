@@ -266,6 +266,55 @@ def http_probes(port: int) -> Doc:
     }
 
 
+def container_port(name: str, number: int) -> Doc:
+    return {"name": name, "containerPort": number, "protocol": "TCP"}
+
+
+def grpc_ports(number: int, settings: Settings) -> list[Doc]:
+    """A gRPC server's TLS port, and its health-only port with native probes."""
+    return [container_port("grpc", number), *health_port(settings)]
+
+
+def container(
+    name: str,
+    image: str,
+    args: list[str],
+    variables: list[Doc],
+    ports: list[Doc],
+    probes: Doc,
+    limits: Doc,
+    *,
+    command: list[str] | None = None,
+    volume_mounts: list[Doc] | None = None,
+) -> Doc:
+    """Every container the same way: the image as built (never pulled over it), bounded
+    (`limits` from resources()), unprivileged on a read-only root, and by default the
+    secrets and /tmp mounts."""
+    found: Doc = {"name": name, "image": image, "imagePullPolicy": "IfNotPresent"}
+    if command is not None:
+        found["command"] = command
+    return {
+        **found,
+        "args": args,
+        "env": variables,
+        "ports": ports,
+        **probes,
+        "resources": limits,
+        "securityContext": container_security(),
+        "volumeMounts": mounts() if volume_mounts is None else volume_mounts,
+    }
+
+
+def server_volumes(token_files: Sequence[str]) -> list[Doc]:
+    """A TLS server's volumes: its certificate and key with the CA, its token files, /tmp."""
+    return [
+        secret_volume(
+            [(TLS_SECRET, ("ca.pem", "server.pem", "server.key")), (TOKENS_SECRET, token_files)]
+        ),
+        tmp_volume(),
+    ]
+
+
 def service(name: str, namespace: str, the_labels: dict[str, str], port: int) -> Doc:
     return {
         "apiVersion": "v1",
@@ -305,6 +354,16 @@ def deployment(name: str, namespace: str, the_labels: dict[str, str], spec: Doc)
     }
 
 
+def served(
+    name: str, namespace: str, the_labels: dict[str, str], spec: Doc, port_number: int
+) -> list[Doc]:
+    """One replica of a pod (a Deployment) and its Service on `port_number`."""
+    return [
+        deployment(name, namespace, the_labels, spec),
+        service(name, namespace, the_labels, port_number),
+    ]
+
+
 def postgres_url(user: str) -> str:
     """No password here: libpq takes it from PGPASSWORD (a Secret), so it is in no argv."""
     return f"postgresql://{user}@postgres.{FLEET_NAMESPACE}.svc:{POSTGRES_PORT}/btexec"
@@ -339,49 +398,36 @@ def executive(cell: Cell, settings: Settings) -> list[Doc]:
         {"BTEXEC_WORLD_TOKEN_FILE": f"{SECRETS_DIR}/executive.token"} if cell.world else {}
     )
     skill_addresses = ",".join(f"{s}:{SKILL_SERVERS[s][1]}" for s in cell.skill_servers)
-    container = {
-        "name": "executive",
-        "image": settings.executive_image,
-        "imagePullPolicy": "IfNotPresent",
-        "args": args,
-        "env": [
-            *env(
-                BTEXEC_LISTEN=f"0.0.0.0:{EXECUTIVE_PORT}",
-                BTEXEC_ADDRESS=f"127.0.0.1:{EXECUTIVE_PORT}",
-                # What the executive announces in the record: the fleet view checks its
-                # health there (the server certificate names it).
-                BTEXEC_ADVERTISE=f"executive.{cell.namespace}:{EXECUTIVE_PORT}",
-                BTEXEC_DB=postgres_url("btexec"),
-                BTEXEC_TLS_CERT=f"{SECRETS_DIR}/server.pem",
-                BTEXEC_TLS_KEY=f"{SECRETS_DIR}/server.key",
-                BTEXEC_TOKENS=f"{SECRETS_DIR}/tokens",
-                BTEXEC_SKILL_TLS_CA=f"{SECRETS_DIR}/ca.pem",
-                BTEXEC_SKILL_TOKEN_FILE=f"{SECRETS_DIR}/executive.token",
-                **world_token,
-                BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem",
-                BTEXEC_SKILL_SERVERS=skill_addresses,
-                **health_env("BTEXEC", settings),
-            ),
-            secret_env("PGPASSWORD", POSTGRES_SECRET, "password"),
-        ],
-        "ports": [
-            {"name": "grpc", "containerPort": EXECUTIVE_PORT, "protocol": "TCP"},
-            *health_port(settings),
-        ],
-        **grpc_probes(["btexec", "health"], settings),
-        "resources": resources("250m", "256Mi", "2", "1Gi"),
-        "securityContext": container_security(),
-        "volumeMounts": mounts(),
-    }
-    volumes = [
-        secret_volume(
-            [
-                (TLS_SECRET, ("ca.pem", "server.pem", "server.key")),
-                (TOKENS_SECRET, ("tokens", "executive.token")),
-            ]
+    variables = [
+        *env(
+            BTEXEC_LISTEN=f"0.0.0.0:{EXECUTIVE_PORT}",
+            BTEXEC_ADDRESS=f"127.0.0.1:{EXECUTIVE_PORT}",
+            # What the executive announces in the record: the fleet view checks its
+            # health there (the server certificate names it).
+            BTEXEC_ADVERTISE=f"executive.{cell.namespace}:{EXECUTIVE_PORT}",
+            BTEXEC_DB=postgres_url("btexec"),
+            BTEXEC_TLS_CERT=f"{SECRETS_DIR}/server.pem",
+            BTEXEC_TLS_KEY=f"{SECRETS_DIR}/server.key",
+            BTEXEC_TOKENS=f"{SECRETS_DIR}/tokens",
+            BTEXEC_SKILL_TLS_CA=f"{SECRETS_DIR}/ca.pem",
+            BTEXEC_SKILL_TOKEN_FILE=f"{SECRETS_DIR}/executive.token",
+            **world_token,
+            BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem",
+            BTEXEC_SKILL_SERVERS=skill_addresses,
+            **health_env("BTEXEC", settings),
         ),
-        tmp_volume(),
+        secret_env("PGPASSWORD", POSTGRES_SECRET, "password"),
     ]
+    the_container = container(
+        "executive",
+        settings.executive_image,
+        args,
+        variables,
+        grpc_ports(EXECUTIVE_PORT, settings),
+        grpc_probes(["btexec", "health"], settings),
+        resources("250m", "256Mi", "2", "1Gi"),
+    )
+    volumes = server_volumes(("tokens", "executive.token"))
     # A StatefulSet of one: at most one executive per cell at any time, also during an upgrade
     # (the old pod is gone before the new one starts), which the record's per-cell advisory
     # lock would otherwise refuse with a crash loop. The record is PostgreSQL: no volume.
@@ -395,7 +441,7 @@ def executive(cell: Cell, settings: Settings) -> list[Doc]:
             "selector": {"matchLabels": selector("executive")},
             "template": {
                 "metadata": {"labels": the_labels},
-                "spec": pod_spec([container], volumes, grace=30),
+                "spec": pod_spec([the_container], volumes, grace=30),
             },
         },
     }
@@ -420,99 +466,58 @@ def skill_server(cell: Cell, name: str, settings: Settings) -> list[Doc]:
         variables["BTEXEC_SKILLS_WORLD_TLS_CA"] = f"{SECRETS_DIR}/ca.pem"
         variables["BTEXEC_SKILLS_WORLD_TOKEN_FILE"] = f"{SECRETS_DIR}/skills.token"
         token_files += ("skills.token",)
-    container = {
-        "name": name,
-        "image": settings.skill_image,
-        "imagePullPolicy": "IfNotPresent",
-        "command": ["python", f"examples/skills/{script}"],
-        "args": ["--listen", f"0.0.0.0:{port}"],
-        "env": env(**variables),
-        "ports": [
-            {"name": "grpc", "containerPort": port, "protocol": "TCP"},
-            *health_port(settings),
-        ],
-        **grpc_probes(["python", "-m", "btexec.skills.health"], settings),
-        "resources": resources("50m", "96Mi", "1", "256Mi"),
-        "securityContext": container_security(),
-        "volumeMounts": mounts(),
-    }
-    volumes = [
-        secret_volume(
-            [
-                (TLS_SECRET, ("ca.pem", "server.pem", "server.key")),
-                (TOKENS_SECRET, token_files),
-            ]
-        ),
-        tmp_volume(),
-    ]
-    return [
-        deployment(name, cell.namespace, the_labels, pod_spec([container], volumes)),
-        service(name, cell.namespace, the_labels, port),
-    ]
+    the_container = container(
+        name,
+        settings.skill_image,
+        ["--listen", f"0.0.0.0:{port}"],
+        env(**variables),
+        grpc_ports(port, settings),
+        grpc_probes(["python", "-m", "btexec.skills.health"], settings),
+        resources("50m", "96Mi", "1", "256Mi"),
+        command=["python", f"examples/skills/{script}"],
+    )
+    spec = pod_spec([the_container], server_volumes(token_files))
+    return served(name, cell.namespace, the_labels, spec, port)
 
 
 def world(cell: Cell, settings: Settings) -> list[Doc]:
     the_labels = labels("world", "world", cell)
-    container = {
-        "name": "world",
-        "image": settings.executive_image,
-        "imagePullPolicy": "IfNotPresent",
-        "command": ["python", "-m", "btexec.world"],
-        "args": ["--listen", f"0.0.0.0:{WORLD_PORT}", "--seed", "0"],
-        "env": env(
-            BTEXEC_WORLD_TLS_CERT=f"{SECRETS_DIR}/server.pem",
-            BTEXEC_WORLD_TLS_KEY=f"{SECRETS_DIR}/server.key",
-            # Who may call: the executive (admin) and the robot skill server (operator).
-            BTEXEC_WORLD_TOKENS=f"{SECRETS_DIR}/world.tokens",
-            BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem",
-            **health_env("BTEXEC_WORLD", settings),
-        ),
-        "ports": [
-            {"name": "grpc", "containerPort": WORLD_PORT, "protocol": "TCP"},
-            *health_port(settings),
-        ],
-        **grpc_probes(["btexec", "health", "--address", f"127.0.0.1:{WORLD_PORT}"], settings),
-        "resources": resources("250m", "256Mi", "1", "768Mi"),
-        "securityContext": container_security(),
-        "volumeMounts": mounts(),
-    }
-    volumes = [
-        secret_volume(
-            [
-                (TLS_SECRET, ("ca.pem", "server.pem", "server.key")),
-                (TOKENS_SECRET, ("world.tokens",)),
-            ]
-        ),
-        tmp_volume(),
-    ]
+    variables = env(
+        BTEXEC_WORLD_TLS_CERT=f"{SECRETS_DIR}/server.pem",
+        BTEXEC_WORLD_TLS_KEY=f"{SECRETS_DIR}/server.key",
+        # Who may call: the executive (admin) and the robot skill server (operator).
+        BTEXEC_WORLD_TOKENS=f"{SECRETS_DIR}/world.tokens",
+        BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem",
+        **health_env("BTEXEC_WORLD", settings),
+    )
+    the_container = container(
+        "world",
+        settings.executive_image,
+        ["--listen", f"0.0.0.0:{WORLD_PORT}", "--seed", "0"],
+        variables,
+        grpc_ports(WORLD_PORT, settings),
+        grpc_probes(["btexec", "health", "--address", f"127.0.0.1:{WORLD_PORT}"], settings),
+        resources("250m", "256Mi", "1", "768Mi"),
+        command=["python", "-m", "btexec.world"],
+    )
     # One replica: the world is one simulated cell (PyBullet, one thread owns it).
-    spec = pod_spec([container], volumes)
-    return [
-        deployment("world", cell.namespace, the_labels, spec),
-        service("world", cell.namespace, the_labels, WORLD_PORT),
-    ]
+    spec = pod_spec([the_container], server_volumes(("world.tokens",)))
+    return served("world", cell.namespace, the_labels, spec, WORLD_PORT)
 
 
 def web(cell: Cell, settings: Settings) -> list[Doc]:
     the_labels = labels("web", "web", cell)
-    container = {
-        "name": "web",
-        "image": settings.executive_image,
-        "imagePullPolicy": "IfNotPresent",
-        "args": ["web", "--listen", f"0.0.0.0:{WEB_PORT}", "--executive",
-                 f"executive:{EXECUTIVE_PORT}"],
-        "env": env(BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem"),
-        "ports": [{"name": "http", "containerPort": WEB_PORT, "protocol": "TCP"}],
-        **http_probes(WEB_PORT),
-        "resources": resources("50m", "128Mi", "1", "384Mi"),
-        "securityContext": container_security(),
-        "volumeMounts": mounts(),
-    }  # fmt: skip
+    the_container = container(
+        "web",
+        settings.executive_image,
+        ["web", "--listen", f"0.0.0.0:{WEB_PORT}", "--executive", f"executive:{EXECUTIVE_PORT}"],
+        env(BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem"),
+        [container_port("http", WEB_PORT)],
+        http_probes(WEB_PORT),
+        resources("50m", "128Mi", "1", "384Mi"),
+    )
     volumes = [secret_volume([(TLS_SECRET, ("ca.pem",))]), tmp_volume()]
-    return [
-        deployment("web", cell.namespace, the_labels, pod_spec([container], volumes)),
-        service("web", cell.namespace, the_labels, WEB_PORT),
-    ]
+    return served("web", cell.namespace, the_labels, pod_spec([the_container], volumes), WEB_PORT)
 
 
 def ingress(
@@ -685,31 +690,24 @@ def postgres() -> list[Doc]:
     this file out and point BTEXEC_DB at it (docs/deploy.md)."""
     the_labels = labels("postgres", "database")
     ns = FLEET_NAMESPACE
-    container = {
-        "name": "postgres",
-        "image": POSTGRES_IMAGE,
-        "imagePullPolicy": "IfNotPresent",
-        "args": ["-c", "max_connections=300"],
-        "env": env(
+    ready = {"command": ["pg_isready", "-h", "127.0.0.1", "-U", "btexec", "-d", "btexec"]}
+    the_container = container(
+        "postgres",
+        POSTGRES_IMAGE,
+        ["-c", "max_connections=300"],
+        env(
             POSTGRES_USER="btexec",
             POSTGRES_DB="btexec",
             POSTGRES_PASSWORD_FILE="/run/secrets/postgres/password",
             PGDATA="/var/lib/postgresql/data/pgdata",
         ),
-        "ports": [{"name": "postgres", "containerPort": POSTGRES_PORT, "protocol": "TCP"}],
-        "readinessProbe": {
-            "exec": {"command": ["pg_isready", "-h", "127.0.0.1", "-U", "btexec", "-d", "btexec"]},
-            "periodSeconds": 5,
-            "failureThreshold": 2,
+        [container_port("postgres", POSTGRES_PORT)],
+        {
+            "readinessProbe": {"exec": ready, "periodSeconds": 5, "failureThreshold": 2},
+            "livenessProbe": {"exec": ready, "periodSeconds": 10, "failureThreshold": 6},
         },
-        "livenessProbe": {
-            "exec": {"command": ["pg_isready", "-h", "127.0.0.1", "-U", "btexec", "-d", "btexec"]},
-            "periodSeconds": 10,
-            "failureThreshold": 6,
-        },
-        "resources": resources("500m", "1Gi", "2", "4Gi"),
-        "securityContext": container_security(),
-        "volumeMounts": [
+        resources("500m", "1Gi", "2", "4Gi"),
+        volume_mounts=[
             {"name": "data", "mountPath": "/var/lib/postgresql/data"},
             {"name": "run", "mountPath": "/var/run/postgresql"},
             {"name": "tmp", "mountPath": "/tmp"},
@@ -717,7 +715,7 @@ def postgres() -> list[Doc]:
             {"name": "init", "mountPath": "/docker-entrypoint-initdb.d", "readOnly": True},
             {"name": "auth", "mountPath": "/run/secrets/postgres", "readOnly": True},
         ],
-    }
+    )
     volumes = [
         {"name": "run", "emptyDir": {"sizeLimit": "16Mi"}},
         tmp_volume(),
@@ -725,7 +723,7 @@ def postgres() -> list[Doc]:
         {"name": "init", "configMap": {"name": "postgres-init", "defaultMode": 0o444}},
         {"name": "auth", "secret": {"secretName": POSTGRES_SECRET, "defaultMode": 0o440}},
     ]
-    spec = pod_spec([container], volumes, uid=POSTGRES_UID, grace=60)
+    spec = pod_spec([the_container], volumes, uid=POSTGRES_UID, grace=60)
     return [
         {
             "apiVersion": "v1",
@@ -768,33 +766,30 @@ def postgres() -> list[Doc]:
 
 def fleet_web(settings: Settings) -> list[Doc]:
     the_labels = labels("fleet-web", "web")
-    container = {
-        "name": "fleet-web",
-        "image": settings.executive_image,
-        "imagePullPolicy": "IfNotPresent",
-        "args": [
-            "web", "--listen", f"0.0.0.0:{WEB_PORT}",
-            "--fleet-db", postgres_url("btexec_fleet"),
-            # Each cell's web view, where an operation's link opens it. Each cell's health
-            # is asked of the address its executive announced (BTEXEC_ADVERTISE), over TLS
-            # trusting every cell's CA (the fleet-ca Secret).
-            "--cell-web", f"https://{{cell}}.{settings.domain}",
-        ],
-        "env": [
-            *env(BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem"),
-            secret_env("PGPASSWORD", POSTGRES_SECRET, "fleet-password"),
-        ],
-        "ports": [{"name": "http", "containerPort": WEB_PORT, "protocol": "TCP"}],
-        **http_probes(WEB_PORT),
-        "resources": resources("100m", "128Mi", "1", "512Mi"),
-        "securityContext": container_security(),
-        "volumeMounts": mounts(),
-    }  # fmt: skip
-    volumes = [secret_volume([(FLEET_CA_SECRET, ("ca.pem",))]), tmp_volume()]
-    return [
-        deployment("fleet-web", FLEET_NAMESPACE, the_labels, pod_spec([container], volumes)),
-        service("fleet-web", FLEET_NAMESPACE, the_labels, WEB_PORT),
+    args = [
+        "web", "--listen", f"0.0.0.0:{WEB_PORT}",
+        "--fleet-db", postgres_url("btexec_fleet"),
+        # Each cell's web view, where an operation's link opens it. Each cell's health
+        # is asked of the address its executive announced (BTEXEC_ADVERTISE), over TLS
+        # trusting every cell's CA (the fleet-ca Secret).
+        "--cell-web", f"https://{{cell}}.{settings.domain}",
+    ]  # fmt: skip
+    variables = [
+        *env(BTEXEC_CA_CERT=f"{SECRETS_DIR}/ca.pem"),
+        secret_env("PGPASSWORD", POSTGRES_SECRET, "fleet-password"),
     ]
+    the_container = container(
+        "fleet-web",
+        settings.executive_image,
+        args,
+        variables,
+        [container_port("http", WEB_PORT)],
+        http_probes(WEB_PORT),
+        resources("100m", "128Mi", "1", "512Mi"),
+    )
+    volumes = [secret_volume([(FLEET_CA_SECRET, ("ca.pem",))]), tmp_volume()]
+    spec = pod_spec([the_container], volumes)
+    return served("fleet-web", FLEET_NAMESPACE, the_labels, spec, WEB_PORT)
 
 
 def fleet_policies(settings: Settings) -> list[Doc]:
