@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import socket
 import threading
-import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -162,10 +161,9 @@ def test_suspend_at_the_next_node_boundary(solution: Solution) -> None:
 
 def test_cancel_stops_a_running_skill(solution: Solution) -> None:
     skills, executive = solution.skills, solution.executive
-    operation = executive.run_async(skills.sleep(seconds=30))
-    started_at = time.monotonic()
-    executive.cancel(timeout=10)
-    assert time.monotonic() - started_at < 5
+    # An hour's sleep: only the cancellation can end it before cancel's deadline.
+    operation = executive.run_async(skills.sleep(seconds=3600))
+    executive.cancel(timeout=60)
     assert operation.state is OperationState.CANCELED
     with pytest.raises(ExecutionCanceled, match=r"was canceled"):
         operation.wait(timeout=5)

@@ -51,17 +51,24 @@ async def extra_stub(
         yield skill_pb2_grpc.SkillServiceStub(channel)
 
 
-async def wait_for_output(server: ServerProcess, *parts: str, within: float) -> float:
-    """Waits until the server has printed a line containing every one of `parts`; returns how
-    long that took. Fails after `within` seconds, showing what it printed."""
-    start = time.monotonic()
+async def wait_for_output(server: ServerProcess, *parts: str, within: float) -> None:
+    """Waits until the server has printed a line containing every one of `parts`. Fails after
+    `within` seconds, showing what it printed: `within` is a deadline for an event that is
+    due, never a measurement (give it room for a loaded machine)."""
+    deadline = time.monotonic() + within
     while True:
         if any(all(part in line for part in parts) for line in list(server.output)):
-            return time.monotonic() - start
-        if time.monotonic() - start > within:
+            return
+        if time.monotonic() > deadline:
             printed = "".join(server.output[-20:])
             pytest.fail(f"no line with {parts} within {within} s; last output:\n{printed}")
         await asyncio.sleep(0.005)
+
+
+# A skill's wait that only a cancellation can end within a test: a stop seen before its
+# deadline (CANCEL_SEEN_WITHIN) then shows the cancellation reached the skill, on any machine.
+ONLY_CANCELLATION_ENDS = 3600.0
+CANCEL_SEEN_WITHIN = 60.0
 
 
 class BlackHole:

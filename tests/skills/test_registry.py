@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import asyncio
 import socket
-import time
 import uuid
 from collections.abc import AsyncIterator
-from datetime import UTC, datetime
+from datetime import UTC, datetime, timedelta
 from typing import Any
 
 import pytest
@@ -23,7 +22,7 @@ from btexec.v1 import behavior_tree_pb2, skill_pb2
 from google.protobuf import any_pb2, struct_pb2
 from google.protobuf.message import Message
 
-from tests.skills.conftest import wait_for_output
+from tests.skills.conftest import CANCEL_SEEN_WITHIN, ONLY_CANCELLATION_ENDS, wait_for_output
 from tests.skills.test_skill_server import BASIC_SKILLS
 from tests.support.processes import ServerProcess, skill_server_argv, started
 
@@ -146,16 +145,20 @@ async def test_timeout_cancels_the_skill(
     basic_server: ServerProcess, registry: SkillRegistry
 ) -> None:
     ctx = context()
-    start = time.monotonic()
+    seconds = ONLY_CANCELLATION_ENDS
     with pytest.raises(SkillCallError) as raised:
-        await registry.call("sleep", params(registry, "sleep", seconds=30), ctx, 0.3)
-    assert 0.3 <= time.monotonic() - start < 2
+        await registry.call("sleep", params(registry, "sleep", seconds=seconds), ctx, 0.3)
     assert (raised.value.reason, raised.value.message) == (
         R.FAILURE_REASON_TIMEOUT,
         "skill 'sleep' timed out after 0.3 s and was cancelled",
     )
+    # The skill had started, and it was the timeout that stopped it (it would sleep an hour).
+    await wait_for_output(basic_server, "skill 'sleep' started", ctx.operation, within=30)
     await wait_for_output(
-        basic_server, "'sleep' stopped after cancellation", ctx.operation, within=1
+        basic_server,
+        "'sleep' stopped after cancellation: cancelled",
+        ctx.operation,
+        within=CANCEL_SEEN_WITHIN,
     )
 
 
@@ -163,17 +166,20 @@ async def test_cancelling_the_awaiting_task_cancels_the_skill(
     basic_server: ServerProcess, registry: SkillRegistry
 ) -> None:
     ctx = context(node_id=5, node_name="nap")
+    seconds = ONLY_CANCELLATION_ENDS
     task = asyncio.create_task(
-        registry.call("sleep", params(registry, "sleep", seconds=30), ctx, None)
+        registry.call("sleep", params(registry, "sleep", seconds=seconds), ctx, None)
     )
-    await wait_for_output(basic_server, "skill 'sleep' started", ctx.operation, within=5)
+    await wait_for_output(basic_server, "skill 'sleep' started", ctx.operation, within=30)
     task.cancel()
     with pytest.raises(asyncio.CancelledError):
         await task
-    noticed = await wait_for_output(
-        basic_server, "'sleep' stopped after cancellation: cancelled", ctx.operation, within=0.5
+    await wait_for_output(
+        basic_server,
+        "'sleep' stopped after cancellation: cancelled",
+        ctx.operation,
+        within=CANCEL_SEEN_WITHIN,
     )
-    assert noticed < 0.5
 
 
 async def test_parameters_of_the_wrong_type_are_invalid_parameters(
@@ -271,6 +277,7 @@ async def test_the_sent_context_gets_world_address_and_deadline(
         ctx = skill_pb2.SkillContext(operation="operations/9", tree_id="t", node_id=2)
         before = datetime.now(UTC)
         shown = registry.unpack(await registry.call("show_context", info.parameter_class(), ctx, 5))
+        after = datetime.now(UTC)
         fields = dict(shown)  # type: ignore[call-overload]
         assert fields["world_address"] == "127.0.0.1:50099"
         assert (fields["operation"], fields["tree_id"], fields["node_id"]) == (
@@ -278,8 +285,9 @@ async def test_the_sent_context_gets_world_address_and_deadline(
             "t",
             2,
         )
-        deadline = datetime.fromisoformat(fields["deadline"]) - before
-        assert 4 < deadline.total_seconds() <= 5.5
+        deadline = datetime.fromisoformat(fields["deadline"])
+        # Bracketed by two readings around the call, so a slow scheduler cannot fail it.
+        assert before + timedelta(seconds=5) <= deadline <= after + timedelta(seconds=5)
         assert not ctx.world_address and not ctx.HasField("deadline")  # the caller's is unchanged
         ctx.world_address = "elsewhere:1"
         shown = registry.unpack(

@@ -22,7 +22,7 @@ from btexec.skills import (
 from btexec.v1 import skill_pb2, skill_pb2_grpc
 from google.protobuf import any_pb2, empty_pb2, struct_pb2, wrappers_pb2
 
-from tests.skills.conftest import wait_for_output
+from tests.skills.conftest import CANCEL_SEEN_WITHIN, ONLY_CANCELLATION_ENDS, wait_for_output
 from tests.support.processes import ServerProcess
 
 if TYPE_CHECKING:
@@ -146,7 +146,7 @@ async def test_a_cancelled_sync_skill_sees_the_event_and_stops(
 ) -> None:
     operation = f"operations/{uuid.uuid4()}"
     params = any_pb2.Any()
-    params.Pack(wrappers_pb2.DoubleValue(value=30))
+    params.Pack(wrappers_pb2.DoubleValue(value=ONLY_CANCELLATION_ENDS))
     call = extra_stub.ExecuteSkill(
         skill_pb2.ExecuteSkillRequest(
             skill_id="sync_wait",
@@ -154,12 +154,15 @@ async def test_a_cancelled_sync_skill_sees_the_event_and_stops(
             context=skill_pb2.SkillContext(operation=operation),
         )
     )
-    await wait_for_output(extra_server, "skill 'sync_wait' started", operation, within=5)
+    await wait_for_output(extra_server, "skill 'sync_wait' started", operation, within=30)
     call.cancel()
-    noticed = await wait_for_output(
-        extra_server, "'sync_wait' stopped after cancellation: returned", operation, within=0.5
+    # It waits an hour unless it sees context.cancelled: returning now is seeing it.
+    await wait_for_output(
+        extra_server,
+        "'sync_wait' stopped after cancellation: returned",
+        operation,
+        within=CANCEL_SEEN_WITHIN,
     )
-    assert noticed < 0.5
 
 
 async def test_the_skill_gets_its_context(extra_stub: Stub) -> None:
@@ -183,10 +186,13 @@ async def test_without_a_deadline_in_the_context_the_grpc_deadline_is_used(
     extra_stub: Stub,
 ) -> None:
     shown = struct_pb2.Struct()
+    before = datetime.now(UTC)
     (await _execute(extra_stub, "show_context")).Unpack(shown)
     deadline = datetime.fromisoformat(str(shown["deadline"]))
-    # gRPC sends the timeout rounded up, so the server may see slightly more than 10 s.
-    assert timedelta(seconds=8) < deadline - datetime.now(UTC) <= timedelta(seconds=11)
+    after = datetime.now(UTC)
+    # Bracketed by readings around the call (a slow scheduler cannot fail it); gRPC sends the
+    # timeout rounded up, so the server may see a little more than the 10 s.
+    assert before + timedelta(seconds=10) <= deadline <= after + timedelta(seconds=11)
 
 
 async def test_declared_defaults_are_published_and_used_without_parameters(

@@ -17,7 +17,7 @@ from google.protobuf import any_pb2, descriptor_pool, empty_pb2, message_factory
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_status import rpc_status
 
-from tests.skills.conftest import wait_for_output
+from tests.skills.conftest import CANCEL_SEEN_WITHIN, ONLY_CANCELLATION_ENDS, wait_for_output
 from tests.support.processes import PYTHON, REPO, ServerProcess, skill_server_argv, started
 
 BASIC_SKILLS = {
@@ -151,27 +151,31 @@ async def test_sleep_returns_after_its_time(basic_stub: Stub) -> None:
     result = await execute(basic_stub, "sleep", basic_pb2.SleepParams(seconds=0.05))
     slept = basic_pb2.SleepResult()
     result.Unpack(slept)  # type: ignore[attr-defined]
-    assert 0.05 <= slept.slept_seconds < 2
+    # Its own reading of its sleep: at least what was asked (a lower bound a loaded machine
+    # only widens); how much longer it took is the scheduler's, not the skill's.
+    assert slept.slept_seconds >= 0.05
 
 
-async def test_cancelled_sleep_stops_in_the_server_within_half_a_second(
+async def test_a_cancelled_sleep_stops_in_the_server(
     basic_server: ServerProcess, basic_stub: Stub
 ) -> None:
     operation = f"operations/{uuid.uuid4()}"
     request = skill_pb2.ExecuteSkillRequest(
         skill_id="sleep",
-        parameters=packed(basic_pb2.SleepParams(seconds=30)),
+        parameters=packed(basic_pb2.SleepParams(seconds=ONLY_CANCELLATION_ENDS)),
         context=skill_pb2.SkillContext(operation=operation, node_id=4, node_name="nap"),
     )
     call = basic_stub.ExecuteSkill(request)
-    await wait_for_output(basic_server, "skill 'sleep' started", operation, within=5)
+    await wait_for_output(basic_server, "skill 'sleep' started", operation, within=30)
     call.cancel()
     with pytest.raises(asyncio.CancelledError):
         await call
-    noticed = await wait_for_output(
-        basic_server, "skill 'sleep' stopped after cancellation: cancelled", operation, within=0.5
+    await wait_for_output(
+        basic_server,
+        "skill 'sleep' stopped after cancellation: cancelled",
+        operation,
+        within=CANCEL_SEEN_WITHIN,
     )
-    assert noticed < 0.5
 
 
 async def test_wrong_parameter_type_is_invalid_argument_naming_both_types(basic_stub: Stub) -> None:

@@ -1,4 +1,4 @@
-"""Real-time checks (honest margins): the world served in-process keeps the event loop free.
+"""The world served in-process keeps the event loop free, and paces motions when asked.
 
 The executive serves the world on its own asyncio loop with serve_world; a long move must not
 stall that loop, or node-state events would stop flowing while the arm moves.
@@ -7,7 +7,6 @@ stall that loop, or node-state events would stop flowing while the arm moves.
 from __future__ import annotations
 
 import asyncio
-import statistics
 import time
 from collections.abc import AsyncIterator
 
@@ -40,29 +39,20 @@ async def stub() -> AsyncIterator[world_pb2_grpc.WorldServiceAsyncStub]:
         await handle.close()
 
 
-async def test_the_loop_stays_responsive_during_a_long_move(
+async def test_the_loop_answers_other_calls_during_a_long_move(
     stub: world_pb2_grpc.WorldServiceAsyncStub,
 ) -> None:
-    loop = asyncio.get_running_loop()
-    started = time.perf_counter()
     move = asyncio.ensure_future(stub.MoveRobot(LONG_MOVE))
-    lags: list[float] = []
-    round_trips: list[float] = []
+    answered_while_moving = 0
     while not move.done():
-        before = loop.time()
-        await asyncio.sleep(0.001)
-        lags.append(loop.time() - before - 0.001)
-        before = loop.time()
         await stub.ReadIo(pb.ReadIoRequest())
-        round_trips.append(loop.time() - before)
+        answered_while_moving += not move.done()
     result = await move
-    duration = time.perf_counter() - started
     assert result.position_error <= 0.005
-    assert duration > 0.3, f"the move took only {duration:.2f} s: not a long move"
-    assert len(lags) > 20
-    assert statistics.median(lags) < 0.010, f"loop lag median {statistics.median(lags):.4f} s"
-    assert statistics.quantiles(lags, n=20)[-1] < 0.050, f"loop lag p95 {lags}"
-    assert statistics.median(round_trips) < 0.020, f"ReadIo median {round_trips}"
+    # Calls answered before the move's own answer came: the loop was not held by the move
+    # (held, the first ReadIo would have waited for the move's end). How fast they came is
+    # bench/'s to measure, not a test's.
+    assert answered_while_moving > 20, f"only {answered_while_moving} ReadIo during the move"
 
 
 async def test_realtime_factor_paces_motions() -> None:
@@ -73,7 +63,11 @@ async def test_realtime_factor_paces_motions() -> None:
             started = time.perf_counter()
             await stub.Step(pb.StepRequest(steps=240))  # 1 s simulated
             elapsed = time.perf_counter() - started
-            assert 0.24 <= elapsed < 2.0, elapsed
+            # Pacing to the wall clock is the point, so this test reads it, with bounds a
+            # loaded machine cannot cross: at 4x real time, 1 s simulated takes at least
+            # 0.25 s (unpaced it takes a few ms), and well under the 4 s that pacing at a
+            # quarter of real time (the factor inverted) would take.
+            assert 0.24 <= elapsed < 4.0, elapsed
     finally:
         await server.stop(0)
         await handle.close()

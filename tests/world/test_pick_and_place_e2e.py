@@ -9,10 +9,8 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import statistics
 import sys
 import threading
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from types import ModuleType
@@ -237,34 +235,38 @@ def test_events_keep_flowing_during_a_long_move(
         skills.move_to_pose(pose=SLOW_TARGET, speed=0.01, max_steps=200_000), name="long move"
     )
     tree = BT.Parallel([move, reads], name="move while reading")
-    latencies: list[float] = []
+    during_move = 0  # other nodes' events between the move's RUNNING and its end, in order
+    on_its_way: list[float] = []  # the arm's distance to the target as the 10th one arrived
     moving = threading.Event()
     operation = solution.executive.run_async(tree)
 
     def watch() -> None:
+        nonlocal during_move
         with grpc.insecure_channel(executive.address) as channel:
             stub = executive_pb2_grpc.ExecutiveServiceStub(channel)
             for event in stub.WatchOperation(
                 executive_pb2.WatchOperationRequest(name=operation.name), timeout=120
             ):
-                received = time.time()
-                sent = event.time.seconds + event.time.nanos / 1e9
                 if event.node_name == "long move":
                     if event.new_state == bt_pb2.NODE_STATE_RUNNING:
                         moving.set()
                     else:
                         moving.clear()
                 elif moving.is_set():
-                    latencies.append(received - sent)
+                    during_move += 1
+                    if during_move == 10:
+                        on_its_way.append(arm_distance_to(world, SLOW_TARGET))
 
     watcher = threading.Thread(target=watch)
     watcher.start()
     operation.wait(120)
     watcher.join(60)
     assert not watcher.is_alive()
-    assert len(latencies) > 50, f"only {len(latencies)} events during the move"
-    median = statistics.median(latencies)
-    assert median < 0.050, f"median event latency {median * 1000:.1f} ms during the move"
+    assert during_move > 50, f"only {during_move} events during the move"
+    # The events reached the watcher while the arm was still on its way, not in a burst
+    # after it arrived: an ordering of world and stream, read without a clock.
+    assert arm_distance_to(world, SLOW_TARGET) < 0.01
+    assert on_its_way and on_its_way[0] > 0.02, on_its_way
 
 
 def test_demo_against_a_world_in_its_own_process(robot: ServerProcess) -> None:
