@@ -14,6 +14,7 @@ import enum
 from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING, Union
 
+from btexec.client.choices import choice
 from btexec.client.errors import InvalidRequest
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2
@@ -76,11 +77,7 @@ def breakpoint_type(
     """A breakpoint type from the enum or its name ("before", "after"); 0 for None."""
     if value is None:
         return bt_pb2.BREAKPOINT_TYPE_UNSPECIFIED
-    if isinstance(value, str):
-        try:
-            value = BreakpointType[value.upper()]
-        except KeyError:
-            raise ValueError(f"{where}: breakpoint type {value!r} is not BEFORE or AFTER") from None
+    value = choice(BreakpointType, value, f"{where}: breakpoint type")
     if isinstance(value, BreakpointType):
         return bt_pb2.BreakpointType.ValueType(value)
     raise TypeError(f"{where}: a breakpoint type is BT.BreakpointType, not {value!r}")
@@ -96,13 +93,7 @@ def execution_settings(
     )
     if result_state is None:
         return settings
-    if isinstance(result_state, str):
-        try:
-            result_state = DisabledResultState[result_state.upper()]
-        except KeyError:
-            raise ValueError(
-                f"{where}: result state {result_state!r} is not SUCCEEDED or FAILED"
-            ) from None
+    result_state = choice(DisabledResultState, result_state, f"{where}: result state")
     if not isinstance(result_state, DisabledResultState):
         raise TypeError(f"{where}: a result state is BT.DisabledResultState, not {result_state!r}")
     settings.disabled_result_state = bt_pb2.ExecutionSettings.DisabledResultState.ValueType(

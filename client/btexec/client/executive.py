@@ -8,7 +8,7 @@ cancel/suspend/resume act on the latest operation this object started.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Unpack
 
 import grpc
 from btexec.client.blackboard import ValueRef
@@ -21,7 +21,7 @@ from btexec.client.errors import InvalidRequest, NoOperation
 from btexec.client.operation import Operation
 from btexec.client.states import OperationState
 from btexec.client.tree import as_tree
-from btexec.client.trees import Fields, TreeRegistry
+from btexec.client.trees import RegisterOptions, TreeRegistry
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import executive_pb2
 from btexec.v1 import tree_registry_pb2 as tr_pb2
@@ -141,27 +141,14 @@ class Executive:
         return operation
 
     def register_tree(
-        self,
-        tree: object,
-        *,
-        tree_id: str | None = None,
-        parameters: Fields | None = None,
-        results: Fields | None = None,
-        return_value: object = None,
-        description: str = "",
+        self, tree: object, **options: Unpack[RegisterOptions]
     ) -> tr_pb2.RegisteredTree:
         """Register a tree for Tasks to call by id like a skill (docs/trees.md), e.g.
         ``register_tree(pick, tree_id="pick", parameters={"object": "string"},
-        results={"pose": "btexec.v1.Pose"}, return_value="{'pose': estimate.pose}")``.
-        ``solution.register_tree`` does this and reloads the skills catalog."""
-        return self.trees.register(
-            tree,
-            tree_id=tree_id,
-            parameters=parameters,
-            results=results,
-            return_value=return_value,
-            description=description,
-        )
+        results={"pose": "btexec.v1.Pose"}, return_value="{'pose': estimate.pose}")``
+        (the keywords: TreeRegistry.register). ``solution.register_tree`` does this and
+        reloads the skills catalog."""
+        return self.trees.register(tree, **options)
 
     def list_trees(self) -> list[tr_pb2.RegisteredTree]:
         return self.trees.list()

@@ -14,6 +14,7 @@ from datetime import timedelta
 from typing import Self
 
 from btexec.client.blackboard_value import BlackboardValue, CelExpression, check_key
+from btexec.client.choices import choice
 from btexec.client.conditions import Condition, ConditionLike, as_condition
 from btexec.client.ids import Build
 from btexec.client.nodes import Node, as_node, optional_node
@@ -93,14 +94,9 @@ class Parallel(_Composite):
         node_id: int | None = None,
     ) -> None:
         super().__init__(children, name, node_id=node_id)
-        if isinstance(failure_policy, str):
-            try:
-                failure_policy = Parallel.FailurePolicy[failure_policy.upper()]
-            except KeyError:
-                raise ValueError(
-                    f"{self.label}: failure_policy {failure_policy!r} is not CANCEL_SIBLINGS "
-                    "or WAIT_FOR_ALL"
-                ) from None
+        failure_policy = choice(
+            Parallel.FailurePolicy, failure_policy, f"{self.label}: failure_policy"
+        )
         self.failure_policy = Parallel.FailurePolicy(failure_policy)
 
     def _fill(self, message: bt_pb2.Node, build: Build) -> None:

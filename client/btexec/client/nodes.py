@@ -18,6 +18,7 @@ from btexec.client.blackboard_value import (
     check_key,
     descriptor_of,
 )
+from btexec.client.choices import choice
 from btexec.client.conditions import ConditionLike, as_condition
 from btexec.client.debugging import (
     BreakpointType,
@@ -231,13 +232,7 @@ class Data(Node):
         node_id: int | None = None,
     ) -> None:
         super().__init__(name, node_id=node_id)
-        if isinstance(operation, str):
-            try:
-                operation = Data.OperationType[operation.upper()]
-            except KeyError:
-                raise ValueError(
-                    f"BT.Data: operation {operation!r} is not CREATE_OR_UPDATE or REMOVE"
-                ) from None
+        operation = choice(Data.OperationType, operation, "BT.Data: operation")
         self.operation = Data.OperationType(operation)
         self.blackboard_key = check_key(blackboard_key, "BT.Data blackboard_key")
         given = [

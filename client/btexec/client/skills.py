@@ -27,6 +27,13 @@ from google.protobuf.descriptor import Descriptor
 from google.protobuf.message import Message
 
 
+def _unpublished(skill: skill_pb2.Skill, what: str, full_name: str) -> ValueError:
+    """A skill whose descriptors lack one of its own types: the catalog cannot build it."""
+    return ValueError(
+        f"skill {skill.id}: its {what} type {full_name} is not in its file_descriptor_set"
+    )
+
+
 @dataclass(frozen=True)
 class SkillInfo:
     """What the catalog knows of one skill."""
@@ -51,19 +58,13 @@ class SkillInfo:
         if skill.parameter_type:
             parameter_class = registry.message_class(skill.parameter_type, pool)
             if parameter_class is None:
-                raise ValueError(
-                    f"skill {skill.id}: its parameter type {skill.parameter_type} is not in "
-                    "its file_descriptor_set"
-                )
+                raise _unpublished(skill, "parameter", skill.parameter_type)
         assert parameter_class is not None
         return_type = None
         if skill.return_type:
             return_type = registry.find_descriptor(skill.return_type, pool)
             if return_type is None:
-                raise ValueError(
-                    f"skill {skill.id}: its return type {skill.return_type} is not in its "
-                    "file_descriptor_set"
-                )
+                raise _unpublished(skill, "return", skill.return_type)
         defaults = parameter_class()
         if skill.HasField("default_parameters"):
             if skill.default_parameters.TypeName() != descriptor_of(parameter_class).full_name:

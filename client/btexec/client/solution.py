@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from types import TracebackType
-from typing import Self
+from typing import Self, Unpack
 
 import grpc
 from btexec.client.connection import unary
@@ -11,7 +11,7 @@ from btexec.client.credentials import Credentials, Pem
 from btexec.client.errors import ExecutiveUnavailable
 from btexec.client.executive import Executive
 from btexec.client.skills import SkillCall, Skills
-from btexec.client.trees import Fields, listed_trees
+from btexec.client.trees import RegisterOptions, listed_trees
 from btexec.v1 import skill_pb2, skill_pb2_grpc
 from google.protobuf.message import Message
 
@@ -43,26 +43,10 @@ class Solution:
         unary(f"RegisterSkillServer {address}", stub.RegisterSkillServer, request, self._timeout)
         return self.update_skills()
 
-    def register_tree(
-        self,
-        tree: object,
-        *,
-        tree_id: str | None = None,
-        parameters: Fields | None = None,
-        results: Fields | None = None,
-        return_value: object = None,
-        description: str = "",
-    ) -> type[SkillCall]:
-        """Register a tree (Executive.register_tree), reload the catalog, and return the
-        tree's class there (``solution.skills.<id>``)."""
-        registered = self.executive.register_tree(
-            tree,
-            tree_id=tree_id,
-            parameters=parameters,
-            results=results,
-            return_value=return_value,
-            description=description,
-        )
+    def register_tree(self, tree: object, **options: Unpack[RegisterOptions]) -> type[SkillCall]:
+        """Register a tree (Executive.register_tree, the same keywords), reload the catalog,
+        and return the tree's class there (``solution.skills.<id>``)."""
+        registered = self.executive.register_tree(tree, **options)
         return self.update_skills()[registered.tree.tree_id]
 
     def message_class(self, full_name: str) -> type[Message]:

@@ -12,7 +12,7 @@ Field types are written as the executive takes them: a scalar name ("double", "s
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping
-from typing import Any, TypeAlias
+from typing import Any, TypeAlias, TypedDict
 
 import grpc
 from btexec.client.blackboard_value import BlackboardValue
@@ -30,6 +30,17 @@ PARAMS = BlackboardValue("params")
 
 FieldType: TypeAlias = str | type[Message]
 Fields: TypeAlias = Mapping[str, FieldType] | Iterable[tuple[str, FieldType]]
+
+
+class RegisterOptions(TypedDict, total=False):
+    """The keywords of register_tree, which Executive and Solution pass on to
+    TreeRegistry.register unchanged (its docstring says what each means)."""
+
+    tree_id: str | None
+    parameters: Fields | None
+    results: Fields | None
+    return_value: object
+    description: str
 
 
 def fields(declared: Fields | None) -> list[bt_pb2.TreeField]:
