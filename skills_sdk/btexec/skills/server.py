@@ -7,6 +7,7 @@ import logging
 import signal
 from collections.abc import Callable, Iterable
 from types import TracebackType
+from typing import TypedDict, Unpack
 
 import grpc
 from btexec.skills.callers import ExecutiveOnly, read_token_hashes
@@ -170,26 +171,22 @@ class SkillServer:
         await self.stop()
 
 
+class ServerOptions(TypedDict, total=False):
+    """SkillServer's keyword options, which serve() passes on unchanged (SkillServer's
+    docstring says what each means)."""
+
+    tls: ServerTls | None
+    insecure: bool
+    callers: Iterable[str]
+    executive_token_hashes: Iterable[bytes]
+    executive_token_file: str
+    health_port: HealthListen | None
+
+
 def serve(
     skills: Iterable[SkillDefinition],
     listen: str = "127.0.0.1:0",
-    *,
-    tls: ServerTls | None = None,
-    insecure: bool = False,
-    callers: Iterable[str] = (),
-    executive_token_hashes: Iterable[bytes] = (),
-    executive_token_file: str = "",
-    health_port: HealthListen | None = None,
+    **options: Unpack[ServerOptions],
 ) -> None:
     """Runs a skill server in this process until SIGINT/SIGTERM (blocks)."""
-    server = SkillServer(
-        skills,
-        listen,
-        tls=tls,
-        insecure=insecure,
-        callers=callers,
-        executive_token_hashes=executive_token_hashes,
-        executive_token_file=executive_token_file,
-        health_port=health_port,
-    )
-    asyncio.run(server.run())
+    asyncio.run(SkillServer(skills, listen, **options).run())
