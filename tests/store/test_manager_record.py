@@ -127,8 +127,8 @@ async def test_after_a_transient_write_error_the_end_is_recorded_with_its_events
     the FAILED end reaches the record with its row (no gap, row and events agree)."""
     manager = manager_on(durable, ScriptedSkills())
     store: Any = manager.store
-    # The step that checks and inserts a commit's batches (SQLite) or builds them (PostgreSQL).
-    step = "_insert_batches" if hasattr(store, "_insert_batches") else "_new_batches"
+    # The step that checks a commit's batches before they are written (sql_store.py, both).
+    step = "_new_batches"
     original = getattr(store, step)
     calls: list[int] = []
 

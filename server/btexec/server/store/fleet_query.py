@@ -24,10 +24,9 @@ from btexec.server.store import postgres_schema
 from btexec.server.store.errors import StoreError
 from btexec.server.store.postgres import describe, is_postgres_url
 from btexec.server.store.postgres_cells import LOCK_CLASS
-from btexec.server.store.postgres_link import Conn, connect
+from btexec.server.store.postgres_link import Conn, connect, lost, one_line, read_error, read_rows
 from btexec.server.store.sql_dialect import POSTGRES, Where
-from btexec.server.store.sql_rows import events_from_rows
-from psycopg.rows import dict_row
+from btexec.server.store.sql_rows import events_from_rows, filter_operations
 
 
 @dataclass(frozen=True)
@@ -89,8 +88,9 @@ class FleetReader:
             try:
                 self._conn = connect(self.url)
             except psycopg.OperationalError as error:
-                reason = " ".join(str(error).split())
-                raise StoreError(f"cannot reach the record {self.where}: {reason}") from None
+                raise StoreError(
+                    f"cannot reach the record {self.where}: {one_line(error)}"
+                ) from None
         return self._conn
 
     def _query(self, what: str, sql: str, parameters: Sequence[Any]) -> list[dict[str, Any]]:
@@ -99,16 +99,12 @@ class FleetReader:
             try:
                 if not self._checked:
                     self._check(conn)
-                with conn.cursor(row_factory=dict_row) as cursor:
-                    return list(cursor.execute(sql.encode(), parameters))
-            except psycopg.OperationalError as error:
-                if (conn.broken or conn.closed) and attempt == 1:
+                return read_rows(conn, sql, parameters)
+            except psycopg.Error as error:
+                if attempt == 1 and lost(conn, error):
                     self.close()
                     continue
-                reason = " ".join(str(error).split())
-                raise StoreError(f"cannot read {what} from {self.where}: {reason}") from None
-            except psycopg.Error as error:
-                raise StoreError(f"cannot read {what} from {self.where}: {error}") from None
+                raise read_error(what, self.where, error) from None
         raise AssertionError("unreachable")
 
     def _check(self, conn: Conn) -> None:
@@ -140,14 +136,7 @@ class FleetReader:
     ) -> list[FleetOperation]:
         """Operations of every cell (or of `cell`), oldest first (or newest first), at most
         `limit` (0: all)."""
-        where = Where(POSTGRES)
-        if cell:
-            where.add("cell = %s", cell)
-        wanted = sorted(set(states))
-        if wanted:
-            where.among("state", wanted)
-        if creator is not None:
-            where.add("creator = %s", creator)
+        where = filter_operations(Where(POSTGRES, {"cell": cell} if cell else {}), states, creator)
         order = "DESC" if newest_first else ""
         rows = self._query(
             "the operations",
@@ -179,13 +168,9 @@ class FleetReader:
             counts.setdefault(row["cell"], {})[row["state"]] = row["n"]
         return [
             CellStatus(
-                name=row["name"],
                 live=bool(row["live"]),
-                address=row["address"],
-                host=row["host"],
-                pid=row["pid"],
-                started=row["started"],
                 operations=counts.get(row["name"], {}),
+                **{name: row[name] for name in ("name", "address", "host", "pid", "started")},
             )
             for row in rows
         ]

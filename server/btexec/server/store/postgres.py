@@ -52,7 +52,16 @@ from btexec.server.events import EventRecord
 from btexec.server.store import postgres_cells, postgres_schema
 from btexec.server.store.base import OperationRecord
 from btexec.server.store.errors import StoreError
-from btexec.server.store.postgres_link import OUTAGE_LIMIT, Conn, Link, connect
+from btexec.server.store.postgres_link import (
+    OUTAGE_LIMIT,
+    Conn,
+    Link,
+    connect,
+    lost,
+    one_line,
+    read_error,
+    read_rows,
+)
 from btexec.server.store.sql_dialect import POSTGRES
 from btexec.server.store.sql_rows import (
     ACTIVE,
@@ -64,7 +73,6 @@ from btexec.server.store.sql_rows import (
 from btexec.server.store.sql_store import RowWrite, SqlStore
 from btexec.v1 import behavior_tree_pb2, executive_pb2
 from psycopg import conninfo
-from psycopg.rows import dict_row
 
 log = logging.getLogger(__name__)
 R = TypeVar("R")
@@ -128,7 +136,7 @@ class PostgresStore(SqlStore[Conn]):
         try:
             self._link = Link(url, where, outage_limit, self._open, self._reopen)
         except psycopg.OperationalError as error:
-            reason = " ".join(str(error).split())
+            reason = one_line(error)
             raise StoreError(f"cannot reach the record {where}: {reason}; check --db") from None
         except psycopg.Error as error:
             raise StoreError(f"cannot open the record {where}: {error}") from None
@@ -171,8 +179,8 @@ class PostgresStore(SqlStore[Conn]):
         work: Callable[[Conn], R],
         *,
         operation: str = "",
-        size: int = 0,
         transaction: bool = True,
+        **_: object,  # size: nothing here depends on it
     ) -> R:
         """`work` in one transaction on the writer connection. A write of `operation` that
         failed because the record stayed unreachable past the bound is remembered, and once
@@ -195,15 +203,11 @@ class PostgresStore(SqlStore[Conn]):
         for attempt in (1, 2):
             with self._reading() as conn:
                 try:
-                    with conn.cursor(row_factory=dict_row) as cursor:
-                        return list(cursor.execute(query.encode(), parameters))
-                except psycopg.OperationalError as error:
-                    if (conn.broken or conn.closed) and attempt == 1:
-                        continue
-                    reason = " ".join(str(error).split())
-                    raise StoreError(f"cannot read {what} from {self.where}: {reason}") from None
+                    return read_rows(conn, query, parameters)
                 except psycopg.Error as error:
-                    raise StoreError(f"cannot read {what} from {self.where}: {error}") from None
+                    if attempt == 1 and lost(conn, error):
+                        continue
+                    raise read_error(what, self.where, error) from None
         raise AssertionError("unreachable")
 
     def _execute_many(self, conn: Conn, query: str, rows: Sequence[Sequence[Any]]) -> None:
@@ -348,8 +352,9 @@ class PostgresStore(SqlStore[Conn]):
                 with self._readers_free:
                     self._reader_count -= 1
                     self._readers_free.notify()
-                reason = " ".join(str(error).split())
-                raise StoreError(f"cannot reach the record {self.where}: {reason}") from None
+                raise StoreError(
+                    f"cannot reach the record {self.where}: {one_line(error)}"
+                ) from None
         try:
             yield conn
         finally:

@@ -26,11 +26,12 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 import psycopg
 from btexec.server.store.errors import StoreError
+from psycopg.rows import dict_row
 
 log = logging.getLogger("btexec.server.store.postgres")
 R = TypeVar("R")
@@ -69,6 +70,28 @@ def connect(url: str) -> Conn:
         keepalives_count=count,
         application_name="btexec",
     )
+
+
+def one_line(error: BaseException) -> str:
+    """libpq's message (which spans lines) on one line, for a StoreError or the log."""
+    return " ".join(str(error).split())
+
+
+def read_rows(conn: Conn, query: str, parameters: Sequence[Any]) -> list[dict[str, Any]]:
+    """The rows of one query as dicts (a reader's connection, autocommit)."""
+    with conn.cursor(row_factory=dict_row) as cursor:
+        return list(cursor.execute(query.encode(), parameters))
+
+
+def lost(conn: Conn, error: psycopg.Error) -> bool:
+    """Whether `error` means the connection is gone (a new one may succeed)."""
+    return isinstance(error, psycopg.OperationalError) and (conn.broken or conn.closed)
+
+
+def read_error(what: str, where: str, error: psycopg.Error) -> StoreError:
+    """A read that failed, naming what was read and from which record."""
+    reason = one_line(error) if isinstance(error, psycopg.OperationalError) else str(error)
+    return StoreError(f"cannot read {what} from {where}: {reason}")
 
 
 class Link:
@@ -143,7 +166,7 @@ class Link:
             return result
 
     def _lost(self, error: Exception) -> None:
-        message = " ".join(str(error).split()) or type(error).__name__
+        message = one_line(error) or type(error).__name__
         if self.down_since is None:
             self.down_since = time.monotonic()
             log.error("lost the connection to the record %s: %s; retrying", self.where, message)

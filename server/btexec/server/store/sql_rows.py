@@ -18,6 +18,7 @@ from btexec.server.store import schema
 from btexec.server.store.base import OperationRecord
 from btexec.server.store.errors import StoreError
 from btexec.server.store.event_batches import PICKLE_PROTOCOL, WIDTH, batches, decode_events
+from btexec.server.store.sql_dialect import Where
 from btexec.v1 import behavior_tree_pb2, executive_pb2
 from btexec.v1.enums import OPERATION_ENDS
 from google.protobuf.message import DecodeError
@@ -118,6 +119,17 @@ def events_from_rows(
         skip = max(0, after_sequence - row["first_sequence"] + 1)
         events.extend(batch[skip:] if skip else batch)
     return events
+
+
+def filter_operations(where: Where, states: Iterable[int], creator: str | None) -> Where:
+    """Only operations in `states` (none: in any), of `creator` (None: anyone's): the filter
+    of ListOperations, on one store's rows or across a fleet's (fleet_query.py)."""
+    wanted = sorted(set(states))
+    if wanted:
+        where.among("state", wanted)
+    if creator is not None:
+        where.add("creator = %s", creator)
+    return where
 
 
 def tree_from_row(data: bytes, what: str) -> behavior_tree_pb2.BehaviorTree:

@@ -45,6 +45,7 @@ from btexec.server.store.sql_rows import (
     BatchRow,
     events_from_rows,
     failure_columns,
+    filter_operations,
     tree_from_row,
 )
 from btexec.server.store.stored_record import record_from_row
@@ -493,13 +494,11 @@ class SqlStore(Generic[C]):
         )
 
     def trees(self) -> list[TreeRecord]:
-        where = self._where()
-        rows = self._read(
+        rows = self._select(
             "the registered trees",
-            self._sql(
-                f"SELECT id, tree, register_time FROM btexec.trees{where.clause} ORDER BY id"
-            ),
-            where.parameters,
+            "SELECT id, tree, register_time FROM btexec.trees",
+            self._where(),
+            "ORDER BY id",
         )
         return [
             TreeRecord(
@@ -512,12 +511,19 @@ class SqlStore(Generic[C]):
 
     # -- reads (any thread) ---------------------------------------------------------------
 
+    def _select(
+        self, what: str, select: str, where: Where, tail: str = "", *tail_parameters: Any
+    ) -> list[dict[str, Any]]:
+        """The rows `select` (SELECT ... FROM btexec.TABLE) gives where `where` holds, then
+        `tail` (ORDER BY, LIMIT) with its parameters."""
+        query = self._sql(f"{select}{where.clause} {tail}")
+        return self._read(what, query, [*where.parameters, *tail_parameters])
+
     def get_operation(self, operation_id: str) -> OperationRecord | None:
-        where = self._where().add("id = %s", operation_id)
-        rows = self._read(
+        rows = self._select(
             f"operation {operation_id}",
-            self._sql(f"SELECT {OPERATION_COLUMNS} FROM btexec.operations{where.clause}"),
-            where.parameters,
+            f"SELECT {OPERATION_COLUMNS} FROM btexec.operations",
+            self._where().add("id = %s", operation_id),
         )
         return record_from_row(self.path, rows[0]) if rows else None
 
@@ -528,12 +534,7 @@ class SqlStore(Generic[C]):
         after_id: str = "",
         creator: str | None = None,
     ) -> list[OperationRecord]:
-        where = self._where()
-        wanted = sorted(set(states))
-        if wanted:
-            where.among("state", wanted)
-        if creator is not None:
-            where.add("creator = %s", creator)
+        where = filter_operations(self._where(), states, creator)
         if after_id:
             after = self._where().add("id = %s", after_id)
             where.add(
@@ -541,13 +542,12 @@ class SqlStore(Generic[C]):
                 f"{after.clause})",
                 *after.parameters,
             )
-        rows = self._read(
+        rows = self._select(
             "the list of operations",
-            self._sql(
-                f"SELECT {OPERATION_COLUMNS} FROM btexec.operations{where.clause} "
-                "ORDER BY create_time, id LIMIT %s"
-            ),
-            [*where.parameters, limit],
+            f"SELECT {OPERATION_COLUMNS} FROM btexec.operations",
+            where,
+            "ORDER BY create_time, id LIMIT %s",
+            limit,
         )
         return [record_from_row(self.path, row) for row in rows]
 
@@ -559,37 +559,31 @@ class SqlStore(Generic[C]):
             where.add("principal = %s", principal)
         if since:
             where.add("time >= %s", since)
-        rows = self._read(
+        rows = self._select(
             "the audit entries",
-            self._sql(
-                f"SELECT seq, {', '.join(AUDIT_COLUMNS)} FROM btexec.audit{where.clause} "
-                "ORDER BY seq LIMIT %s"
-            ),
-            [*where.parameters, limit],
+            f"SELECT seq, {', '.join(AUDIT_COLUMNS)} FROM btexec.audit",
+            where,
+            "ORDER BY seq LIMIT %s",
+            limit,
         )
         return [AuditRecord(**row) for row in rows]
 
     def events(self, operation_id: str, after_sequence: int = 0) -> list[EventRecord]:
         where = self._where().add("operation_id = %s", operation_id)
-        where.add("last_sequence > %s", after_sequence)
-        rows = self._read(
+        rows = self._select(
             f"the events of operation {operation_id}",
-            self._sql(
-                "SELECT first_sequence, count, format, data FROM btexec.event_batches"
-                f"{where.clause} ORDER BY first_sequence"
-            ),
-            where.parameters,
+            "SELECT first_sequence, count, format, data FROM btexec.event_batches",
+            where.add("last_sequence > %s", after_sequence),
+            "ORDER BY first_sequence",
         )
         return events_from_rows(f"operations/{operation_id}", rows, after_sequence)
 
     def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]:
-        where = self._where().add("operation_id = %s", operation_id)
-        rows = self._read(
+        rows = self._select(
             f"the blackboard of operation {operation_id}",
-            self._sql(
-                f"SELECT key, type_url, value FROM btexec.blackboards{where.clause} ORDER BY key"
-            ),
-            where.parameters,
+            "SELECT key, type_url, value FROM btexec.blackboards",
+            self._where().add("operation_id = %s", operation_id),
+            "ORDER BY key",
         )
         return {
             row["key"]: any_pb2.Any(type_url=row["type_url"], value=bytes(row["value"]))

@@ -257,11 +257,10 @@ class SqliteStore(SqlStore[Database]):
         what: str,
         work: Callable[[Database], R],
         *,
-        operation: str = "",
         size: int = 0,
-        transaction: bool = True,
+        **_: object,  # always one transaction (SQLite has no round trips to save); no outage
     ) -> R:
-        """`work` in one transaction (always: SQLite has no round trips to save)."""
+        """`work` in one transaction of about `size` bytes (for the WAL's checkpoints)."""
         with self._writing(what, size) as db:
             return work(db)
 

@@ -55,6 +55,10 @@ class StoredRecord(OperationRecord):
     # Unhashable (mutable), as the dataclass it extends: defining __eq__ sets __hash__ to None.
 
 
+_SAME_NAMES = ("state", "create_time", "start_time", "end_time", "execution", "last_sequence")
+"""OperationRecord fields kept as they are, in the row's columns of the same names."""
+
+
 def record_from_row(path: str, row: Mapping[str, Any]) -> OperationRecord:
     """An operation's row (SQLite's or PostgreSQL's: bytea may come as a buffer) as a record
     whose tree is parsed when first used; StoreError naming `path` when it is damaged."""
@@ -72,13 +76,8 @@ def record_from_row(path: str, row: Mapping[str, Any]) -> OperationRecord:
         path,
         bytes(row["tree"]),
         operation_id=ident,
-        state=row["state"],
-        create_time=row["create_time"],
-        start_time=row["start_time"],
-        end_time=row["end_time"],
-        execution=row["execution"],
-        last_sequence=row["last_sequence"],
         failure=failure,
+        **{name: row[name] for name in _SAME_NAMES},
         blackboard_keys=list(keys),
         creator=row.get("creator") or "",
     )
