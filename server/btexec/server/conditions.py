@@ -13,7 +13,7 @@ has spent its inline share (see ``cel.Expression.evaluate_async``), within the c
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Protocol
+from typing import TYPE_CHECKING, ClassVar, Protocol
 
 from btexec.server.cel import CelError, Expression
 
@@ -50,36 +50,39 @@ class CelCondition:
         return f"'{self.expression.text}'"
 
 
-class AllOf:
+class _Junction:
+    """all_of and any_of: in order, stopping at the first condition that holds `decisive`
+    (all_of: one false, any_of: one true), which is then the answer; else `not decisive`
+    (empty: all_of true, any_of false)."""
+
     __slots__ = ("conditions",)
+    decisive: ClassVar[bool]
+    word: ClassVar[str]
 
     def __init__(self, conditions: Sequence[Condition]) -> None:
         self.conditions = tuple(conditions)
 
     async def holds(self, ctx: ExecutionContext) -> bool:
+        decisive = self.decisive
         for condition in self.conditions:
-            if not await condition.holds(ctx):
-                return False
-        return True
+            if bool(await condition.holds(ctx)) is decisive:
+                return decisive
+        return not decisive
 
     def describe(self) -> str:
-        return "all_of(" + ", ".join(c.describe() for c in self.conditions) + ")"
+        return f"{self.word}(" + ", ".join(c.describe() for c in self.conditions) + ")"
 
 
-class AnyOf:
-    __slots__ = ("conditions",)
+class AllOf(_Junction):
+    __slots__ = ()
+    decisive = False
+    word = "all_of"
 
-    def __init__(self, conditions: Sequence[Condition]) -> None:
-        self.conditions = tuple(conditions)
 
-    async def holds(self, ctx: ExecutionContext) -> bool:
-        for condition in self.conditions:
-            if await condition.holds(ctx):
-                return True
-        return False
-
-    def describe(self) -> str:
-        return "any_of(" + ", ".join(c.describe() for c in self.conditions) + ")"
+class AnyOf(_Junction):
+    __slots__ = ()
+    decisive = True
+    word = "any_of"
 
 
 class Not:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import grpc
@@ -124,26 +124,25 @@ class Security:
         """The token presented to skill servers, from now on (rotation: skill servers list
         the new hash first, then the executive switches, then the old hash goes)."""
         path = self.config.skill_tls.token_file
-        if not path:
-            return
-        try:
-            dialing.set_token(read_token(path, "--skill-token-file"))
-        except TokenFileError as error:
-            log.error("SIGHUP: kept the previous skill token: %s", error)
-            return
-        log.warning("SIGHUP: skill token reloaded from %s", path)
+        _reload_token(path, "--skill-token-file", dialing.set_token, "skill token")
 
     def _reload_world_token(self) -> None:
         """The token presented to a standalone world, from now on (rotation as above)."""
         path = self.config.skill_tls.world_token_file
-        if not path:
-            return
-        try:
-            dialing.set_world_token(read_token(path, "--world-token-file"))
-        except TokenFileError as error:
-            log.error("SIGHUP: kept the previous world token: %s", error)
-            return
-        log.warning("SIGHUP: world token reloaded from %s", path)
+        _reload_token(path, "--world-token-file", dialing.set_world_token, "world token")
+
+
+def _reload_token(path: str, flag: str, present: Callable[[str], None], what: str) -> None:
+    """Re-reads the token file of `flag` (none given: nothing to do) into `present`; a bad
+    file keeps the token in force, logged."""
+    if not path:
+        return
+    try:
+        present(read_token(path, flag))
+    except TokenFileError as error:
+        log.error("SIGHUP: kept the previous %s: %s", what, error)
+        return
+    log.warning("SIGHUP: %s reloaded from %s", what, path)
 
 
 def add_serve_flags(parser: argparse.ArgumentParser) -> None:
