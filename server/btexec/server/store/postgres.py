@@ -27,7 +27,9 @@ The same rules as the SQLite record:
 - One executive per cell: an advisory lock (postgres_cells.py); a second executive for the
   same cell is refused with who holds it.
 - Restart: `recover_interrupted` ends only this cell's operations that were running, as
-  SQLite does for its file; another cell's running operations are never touched.
+  SQLite does for its file; another cell's running operations are never touched. That, and
+  retention, audit, trees and the reads, is the SQLite record's own code (sql_store.py),
+  scoped to the cell.
 - Versioned schema, migrated at start, a newer one refused (postgres_schema.py).
 - Retention: `prune` deletes only this cell's finished operations.
 - A lost connection is ridden out within a bound (postgres_link.py).

@@ -28,7 +28,7 @@ Version 2 (issue 9: ownership and audit):
   tokens are off, and for every operation of a version-1 file), indexed with
   the creation order for `ListOperations(creator=...)`.
 - ``audit``: one row per call that is not a read (security/audit.py), ``seq``
-  an increasing integer key; bounded (sqlite.py: `AUDIT_KEEP`, and --keep-for).
+  an increasing integer key; bounded (sql_rows.py: `AUDIT_KEEP`, and --keep-for).
 
 Version 3 (issue 13: reusable parameterised trees):
 
