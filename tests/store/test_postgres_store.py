@@ -107,6 +107,10 @@ def test_cells_in_one_database_see_and_touch_only_their_own_rows(postgres_url: s
         assert [r.operation_id for r in b.list_operations()] == ["b-run", "b-done"]
         assert a.get_operation("b-run") is None and a.events("b-run") == []
         assert a.list_operations(after_id="b-run") == []
+        assert b.blackboard("a-done") == {} and a.blackboard("a-done") != {}
+        b.delete_operation("a-done")  # another cell's: nothing happens to it
+        assert a.get_operation("a-done") is not None and len(a.events("a-done")) == 2
+        assert b.prune(keep_operations=1) == []  # b's newest is b-done; a-done is not b's
 
         # Restart recovery and pruning: this cell's rows only.
         assert a.recover_interrupted() == ["a-run"]
