@@ -59,6 +59,8 @@ AUDIT_COLUMNS = ("time", "principal", "role", "rpc", "operation", "code", "messa
 
 
 class Cursor(Protocol):
+    """What the shared code reads of a statement's result (sqlite3's and psycopg's)."""
+
     def fetchone(self) -> Any: ...
 
     def fetchall(self) -> list[Any]: ...
