@@ -3,11 +3,14 @@
 Starts a real skill server (examples/skills/basic.py) and a real executive with the SQLite
 record in a temporary folder. Client processes (--processes, asyncio + grpc.aio each) keep
 --slots operations running for --seconds: each slot creates a Sequence of --tasks `noop`
-Tasks, opens --watchers WatchOperation streams on it, starts it and waits until every
-stream has seen its end, then the next. Each received event's latency is the receipt time
-minus the event's own `time` (one machine, one clock). Once the executive has stopped,
-every operation's events are read back from the record (SqliteStore) and each stream is
-checked against them: lost (in the record, never received), duplicated, out of order.
+Tasks, opens --watchers WatchOperation streams on it, waits until each is in place (its
+initial metadata, which the executive sends once the stream is subscribed), starts it and
+waits until every stream has seen its end, then the next. Each live event's latency is the
+receipt time minus the event's own `time` (one machine, one clock); events created before
+the stream was in place (CreateOperation's, sent as history) are checked but not timed.
+Once the executive has stopped, every operation's events are read back from the record
+(SqliteStore) and each stream is checked against them: lost (in the record, never
+received), duplicated, out of order.
 
 Printed per load: operations/s, events delivered/s (all streams together), latency
 p50/p90/p99, lost/duplicated/out-of-order, the executive's CPU (% of one core, user+system
@@ -84,25 +87,19 @@ async def _watch(
     """One stream until the operation's terminal event: the sequences received, in order."""
     sequences: list[int] = []
     request = ex.WatchOperationRequest(name=name)
-    if batched:
-        call = stub.WatchOperationBatches(request)
-        ready.set()
-        async for batch in call:
-            now = time.time_ns()
-            for event in batch.events:
-                sequences.append(event.sequence)
-                latencies.append((now - event.time.ToNanoseconds()) / 1e6)
-                if event.operation_state in TERMINAL:
-                    return sequences
-        return sequences
-    call = stub.WatchOperation(request)
+    call = (stub.WatchOperationBatches if batched else stub.WatchOperation)(request)
+    await call.initial_metadata()  # the executive sends it once the stream is in place
+    opened = time.time_ns()
     ready.set()
-    async for event in call:
+    async for message in call:
         now = time.time_ns()
-        sequences.append(event.sequence)
-        latencies.append((now - event.time.ToNanoseconds()) / 1e6)
-        if event.operation_state in TERMINAL:
-            break
+        for event in message.events if batched else (message,):
+            sequences.append(event.sequence)
+            created = event.time.ToNanoseconds()
+            if created >= opened:  # live; older ones (CreateOperation's) are history
+                latencies.append((now - created) / 1e6)
+            if event.operation_state in TERMINAL:
+                return sequences
     return sequences
 
 

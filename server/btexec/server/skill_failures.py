@@ -28,9 +28,21 @@ def call_failure(
 ) -> SkillCallError:
     """The SkillCallError for an ExecuteSkill call that ended with `error`."""
     code = error.code()
-    details = error.details() or ""
+    skill_error = _skill_error(error) if code == grpc.StatusCode.ABORTED else None
+    return failure(code, error.details() or "", skill_error, skill_id, address, timeout)
+
+
+def failure(
+    code: grpc.StatusCode,
+    details: str,
+    skill_error: skill_pb2.SkillError | None,
+    skill_id: str,
+    address: str,
+    timeout: float | None,
+) -> SkillCallError:
+    """The SkillCallError for a skill call that ended with this status, however it was
+    carried (a unary call's status, an ExecuteSkillCalls outcome)."""
     if code == grpc.StatusCode.ABORTED:
-        skill_error = _skill_error(error)
         if skill_error is not None:
             return SkillErrorCall(
                 f"skill '{skill_id}' failed (code {skill_error.code}): {skill_error.message}",
@@ -60,6 +72,14 @@ def call_failure(
     return SkillCallError(
         R.FAILURE_REASON_SKILL_ERROR, f"skill '{skill_id}' failed ({code.name}): {details}"
     )
+
+
+def status_code(number: int) -> grpc.StatusCode:
+    """The StatusCode of a google.rpc.Code number (UNKNOWN for one gRPC does not define)."""
+    return _CODES.get(number, grpc.StatusCode.UNKNOWN)
+
+
+_CODES = {code.value[0]: code for code in grpc.StatusCode}
 
 
 def _skill_error(error: grpc.aio.AioRpcError) -> skill_pb2.SkillError | None:

@@ -3,7 +3,8 @@ and calling them.
 
 The call path is lean on purpose (the per-Task overhead is measured against a raw unary
 round trip): one reused channel per skill server, classes and type URLs resolved at
-registration, nothing but packing and one RPC per call.
+registration, nothing but packing and an entry on the server's call stream per call
+(skill_call_stream.py; ExecuteSkill for a server without one).
 """
 
 from __future__ import annotations
@@ -20,6 +21,12 @@ from typing import Any
 import grpc
 from btexec.server.security import allowlist
 from btexec.server.security.dialing import dial, skill_metadata
+from btexec.server.skill_call_stream import (
+    CallTimedOut,
+    SkillCalls,
+    StreamBroken,
+    StreamUnsupported,
+)
 from btexec.server.skill_errors import (
     InvalidSkillServerAddress,
     SkillCallError,
@@ -27,7 +34,7 @@ from btexec.server.skill_errors import (
     SkillServerUnavailable,
     UnknownMessageType,
 )
-from btexec.server.skill_failures import call_failure
+from btexec.server.skill_failures import call_failure, failure, status_code
 from btexec.server.skill_types import SkillTypes
 from btexec.server.skill_watch import watch
 from btexec.skills.quoting import quote
@@ -100,6 +107,10 @@ class _Server:
     last_error: str = ""
     skill_set_change: str = ""
     watcher: asyncio.Task[None] | None = field(default=None, repr=False)
+    calls: SkillCalls = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        self.calls = SkillCalls(self.stub)
 
     def describe(self) -> skill_pb2.SkillServer:
         described = skill_pb2.SkillServer(
@@ -459,7 +470,10 @@ class SkillRegistry:
             raise SkillCallError(
                 R.FAILURE_REASON_SKILL_UNAVAILABLE, route.server.unavailable_message(skill_id)
             )
-        request = skill_pb2.ExecuteSkillRequest(skill_id=skill_id, context=context)
+        call = skill_pb2.SkillCall()
+        request = call.request  # filled in place: no copy for the stream's message
+        request.skill_id = skill_id
+        request.context.CopyFrom(context)
         if isinstance(parameters, any_pb2.Any):
             request.parameters.CopyFrom(parameters)
         elif parameters.DESCRIPTOR.full_name != route.info.skill.parameter_type:
@@ -477,8 +491,33 @@ class SkillRegistry:
             deadline_ns = time.time_ns() + int(timeout * 1e9)
             request.context.deadline.seconds = deadline_ns // 1_000_000_000
             request.context.deadline.nanos = deadline_ns % 1_000_000_000
+        server = route.server
+        if server.calls.supported:
+            try:
+                outcome = await server.calls.call(call, timeout)
+            except StreamUnsupported:
+                pass  # not run there: ExecuteSkill below
+            except CallTimedOut:
+                raise failure(
+                    grpc.StatusCode.DEADLINE_EXCEEDED, "", None, skill_id, server.address, timeout
+                ) from None
+            except StreamBroken as broken:
+                raise failure(
+                    broken.code, broken.details, None, skill_id, server.address, timeout
+                ) from None
+            else:
+                if outcome.code == 0:
+                    return outcome.response.result
+                raise failure(
+                    status_code(outcome.code),
+                    outcome.message,
+                    outcome.skill_error if outcome.HasField("skill_error") else None,
+                    skill_id,
+                    server.address,
+                    timeout,
+                )
         try:
-            response = await route.server.stub.ExecuteSkill(
+            response = await server.stub.ExecuteSkill(
                 request, timeout=timeout, metadata=skill_metadata()
             )
         except grpc.aio.AioRpcError as error:
@@ -497,4 +536,5 @@ class SkillRegistry:
         servers, self._servers = list(self._servers.values()), {}
         self._routes.clear()
         for server in servers:
+            await server.calls.close()
             await server.channel.close()

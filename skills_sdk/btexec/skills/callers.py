@@ -18,7 +18,7 @@ import hashlib
 import hmac
 import inspect
 import string
-from collections.abc import Awaitable, Callable, Iterable, Mapping
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeVar, cast
 
@@ -26,7 +26,11 @@ import grpc
 from btexec.skills.tls import TlsConfigError
 from btexec.v1 import skill_pb2
 
-EXECUTE = "/" + skill_pb2.DESCRIPTOR.services_by_name["SkillService"].full_name + "/ExecuteSkill"
+_SERVICE = "/" + skill_pb2.DESCRIPTOR.services_by_name["SkillService"].full_name + "/"
+EXECUTE = _SERVICE + "ExecuteSkill"
+EXECUTE_CALLS = _SERVICE + "ExecuteSkillCalls"
+GUARDED = {EXECUTE: "ExecuteSkill", EXECUTE_CALLS: "ExecuteSkillCalls"}
+"""The methods that run skills, by their short names (what a refusal names)."""
 Req = TypeVar("Req")
 Resp = TypeVar("Resp")
 if TYPE_CHECKING:
@@ -100,9 +104,9 @@ class ExecutiveOnly(grpc.aio.ServerInterceptor):
         handler_call_details: grpc.HandlerCallDetails,
     ) -> Handler[Req, Resp] | None:
         handler = await continuation(handler_call_details)
-        if handler is None or handler_call_details.method != EXECUTE:
+        method = GUARDED.get(handler_call_details.method) if handler is not None else None
+        if handler is None or method is None:
             return handler
-        inner: Any = handler.unary_unary
         subjects, hashes = self.subjects, self.token_hashes
         if hashes:
             token = _bearer(handler_call_details.invocation_metadata)
@@ -111,23 +115,46 @@ class ExecutiveOnly(grpc.aio.ServerInterceptor):
             for expected in hashes:  # every one compared: no early exit
                 known |= hmac.compare_digest(digest, expected)
             if not known:
-                return cast("Handler[Req, Resp]", _refusal(handler, bool(token)))
+                return cast("Handler[Req, Resp]", _refusal(handler, method, bool(token)))
         if not subjects:
             return handler
 
-        async def guarded(request: Any, context: grpc.aio.ServicerContext[Any, Any]) -> Any:
+        async def check(context: grpc.aio.ServicerContext[Any, Any]) -> None:
             names = peer_names(context.auth_context())
             if not names:
                 await context.abort(
                     grpc.StatusCode.UNAUTHENTICATED,
-                    "ExecuteSkill needs the executive's client certificate (mTLS)",
+                    f"{method} needs the executive's client certificate (mTLS)",
                 )
             if not names & subjects:
                 await context.abort(
                     grpc.StatusCode.PERMISSION_DENIED,
-                    f"ExecuteSkill is only for {', '.join(sorted(subjects))}; "
+                    f"{method} is only for {', '.join(sorted(subjects))}; "
                     f"the caller's certificate names {', '.join(sorted(names))[:200]}",
                 )
+
+        if handler.request_streaming:
+            streams: Any = handler.stream_stream
+
+            async def guarded_stream(
+                requests: Any, context: grpc.aio.ServicerContext[Any, Any]
+            ) -> AsyncIterator[Any]:
+                await check(context)
+                async for response in streams(requests, context):
+                    yield response
+
+            return cast(
+                "Handler[Req, Resp]",
+                grpc.stream_stream_rpc_method_handler(
+                    guarded_stream,
+                    request_deserializer=handler.request_deserializer,
+                    response_serializer=handler.response_serializer,
+                ),
+            )
+        inner: Any = handler.unary_unary
+
+        async def guarded(request: Any, context: grpc.aio.ServicerContext[Any, Any]) -> Any:
+            await check(context)
             result = inner(request, context)
             return await result if inspect.isawaitable(result) else result
 
@@ -141,19 +168,28 @@ class ExecutiveOnly(grpc.aio.ServerInterceptor):
         )
 
 
-def _refusal(handler: Any, presented: bool) -> Any:
-    """ExecuteSkill answered UNAUTHENTICATED: no token, or not the executive's."""
+def _refusal(handler: Any, method: str, presented: bool) -> Any:
+    """`method` answered UNAUTHENTICATED: no token, or not the executive's."""
     details = (
-        "ExecuteSkill needs the executive's token: this one is not it"
+        f"{method} needs the executive's token: this one is not it"
         if presented
-        else "ExecuteSkill needs the executive's token ('authorization: Bearer TOKEN')"
+        else f"{method} needs the executive's token ('authorization: Bearer TOKEN')"
     )
 
     async def refuse(request: Any, context: grpc.aio.ServicerContext[Any, Any]) -> None:
         await context.abort(grpc.StatusCode.UNAUTHENTICATED, details)
 
-    return grpc.unary_unary_rpc_method_handler(
-        refuse,
+    async def refuse_stream(requests: Any, context: grpc.aio.ServicerContext[Any, Any]) -> Any:
+        await context.abort(grpc.StatusCode.UNAUTHENTICATED, details)
+        yield  # pragma: no cover  (abort raises: never reached, but makes this a stream)
+
+    make = (
+        grpc.stream_stream_rpc_method_handler
+        if handler.request_streaming
+        else grpc.unary_unary_rpc_method_handler
+    )
+    return make(
+        refuse_stream if handler.request_streaming else refuse,
         request_deserializer=handler.request_deserializer,
         response_serializer=handler.response_serializer,
     )

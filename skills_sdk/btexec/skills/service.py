@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import AsyncIterator, Iterable
 from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias, cast
 
 import grpc
+from btexec.skills.call_stream import Refusal, serve_calls
 from btexec.skills.context import SkillContext
 from btexec.skills.definition import SkillDefinition
 from btexec.skills.descriptors import describe
@@ -61,23 +62,46 @@ class SkillServicer(skill_pb2_grpc.SkillServiceServicer):
     async def ExecuteSkill(
         self, request: skill_pb2.ExecuteSkillRequest, context: Context
     ) -> skill_pb2.ExecuteSkillResponse:
+        outcome = await self.execute(request, context.time_remaining())
+        if isinstance(outcome, Refusal):
+            if outcome.skill_error is not None:
+                await context.abort_with_status(_skill_error_status(outcome.skill_error))
+                raise AssertionError("ServicerContext.abort_with_status returned")
+            await _abort(context, outcome.code, outcome.message)
+        return outcome
+
+    async def ExecuteSkillCalls(
+        self, requests: AsyncIterator[skill_pb2.ExecuteSkillCallsRequest], context: Context
+    ) -> AsyncIterator[skill_pb2.ExecuteSkillCallsResponse]:
+        """ExecuteSkill's calls multiplexed on one stream (btexec.skills.call_stream)."""
+        async for response in serve_calls(self.execute, requests):
+            yield response
+
+    async def execute(
+        self, request: skill_pb2.ExecuteSkillRequest, time_remaining: float | None
+    ) -> skill_pb2.ExecuteSkillResponse | Refusal:
+        """One call, as ExecuteSkill and ExecuteSkillCalls both run it: the response, or
+        the status the call ends with. Cancelling the awaiting task cancels the skill."""
         entry = self._entries.get(request.skill_id)
         if entry is None:
             known = ", ".join(sorted(self._entries)) or "none"
             message = f"unknown skill '{request.skill_id}' (this server has: {known})"
-            await _abort(context, grpc.StatusCode.NOT_FOUND, message)
+            return Refusal(grpc.StatusCode.NOT_FOUND, message)
         try:
             params = _unpack(entry, request.parameters)
         except ValueError as error:
-            await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, str(error))
-        skill_context = SkillContext.from_proto(request.context, context.time_remaining())
+            return Refusal(grpc.StatusCode.INVALID_ARGUMENT, str(error))
+        skill_context = SkillContext.from_proto(request.context, time_remaining)
         outcome = await self.runs.run(entry.definition, params, skill_context)
         if isinstance(outcome, SkillError):
-            await context.abort_with_status(_skill_error_status(outcome))
-            raise AssertionError("ServicerContext.abort_with_status returned")
+            message = bounded(outcome.message)
+            return Refusal(
+                grpc.StatusCode.ABORTED,
+                message,
+                skill_pb2.SkillError(code=outcome.code, message=message),
+            )
         if isinstance(outcome, Failed):
-            code = _FAILURE_CODES[outcome.kind]
-            await _abort(context, code, outcome.message)
+            return Refusal(_FAILURE_CODES[outcome.kind], outcome.message)
         return skill_pb2.ExecuteSkillResponse(
             result=any_pb2.Any(type_url=entry.return_type_url, value=outcome.SerializeToString())
         )
@@ -107,11 +131,10 @@ def _unpack(entry: _Entry, value: any_pb2.Any) -> Message:
         ) from None
 
 
-def _skill_error_status(error: SkillError) -> grpc.Status:
-    """ABORTED with the SkillError as detail; its message bounded, since a status over gRPC's
-    metadata limit never reaches the caller (it would get RESOURCE_EXHAUSTED instead)."""
-    message = bounded(error.message)
+def _skill_error_status(error: skill_pb2.SkillError) -> grpc.Status:
+    """ABORTED with the SkillError (its message already bounded, since a status over gRPC's
+    metadata limit never reaches the caller: it would get RESOURCE_EXHAUSTED) as detail."""
     detail = any_pb2.Any()
-    detail.Pack(skill_pb2.SkillError(code=error.code, message=message))
-    status = status_pb2.Status(code=code_pb2.ABORTED, message=message, details=[detail])
+    detail.Pack(error)
+    status = status_pb2.Status(code=code_pb2.ABORTED, message=error.message, details=[detail])
     return cast(grpc.Status, rpc_status.to_status(status))

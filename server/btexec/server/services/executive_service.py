@@ -235,6 +235,10 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
                 stored = await self.manager.stored_events(ident, request.after_sequence)
         except OperationError as error:
             await abort(context, error)
+        # The stream's headers go out now, before any event: a client that waits for them
+        # (call.initial_metadata()) knows its stream is in place, so it can start the
+        # operation and see every event live instead of as a replay.
+        await context.send_initial_metadata(())
         if operation is None:
             if request.after_sequence == 0 and stored:
                 last = stored[-1].execution  # the current (last) execution only, as documented
