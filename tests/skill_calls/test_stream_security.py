@@ -4,7 +4,9 @@ as ExecuteSkill does, and is refused before any call on it runs."""
 
 from __future__ import annotations
 
+import queue
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import grpc
@@ -15,6 +17,7 @@ from btexec.v1 import skill_pb2, skill_pb2_grpc
 from google.protobuf import any_pb2
 
 from tests.security.conftest import Kit, bearer, kit, tls_skill_server_argv
+from tests.security.test_skill_token import _digest, _hangup
 from tests.support.processes import ServerProcess, started
 
 __all__ = ["kit"]  # the security kit fixture, shared
@@ -78,3 +81,32 @@ def test_a_stream_from_another_certificate_is_permission_denied(kit: Kit) -> Non
         with kit.channel(server.address, client_cert=True) as channel:
             (outcome,) = _outcomes(channel)
         assert outcome.code == 0
+
+
+def test_a_token_removed_on_sighup_stops_a_stream_it_opened(kit: Kit, tmp_path: Path) -> None:
+    """A stream is checked when it opens and again on each message: after the skill server
+    drops the token's hash (SIGHUP), the next message on the open stream ends it
+    UNAUTHENTICATED, as a new call with that token would be refused."""
+    token = kit.read("executive.token").decode().strip()
+    hash_file = tmp_path / "executive.token.sha256"
+    hash_file.write_text(_digest(token) + "\n")
+    argv = tls_skill_server_argv(kit, False, "--executive-token-hash", str(hash_file))
+    with started(argv) as server, kit.channel(server.address) as channel:
+        stub = skill_pb2_grpc.SkillServiceStub(channel)
+        requests: queue.SimpleQueue[skill_pb2.ExecuteSkillCallsRequest | None] = queue.SimpleQueue()
+        responses = stub.ExecuteSkillCalls(
+            iter(requests.get, None), metadata=bearer(token), timeout=60
+        )
+        requests.put(_calls())
+        (first,) = next(responses).outcomes
+        assert first.code == 0
+        hash_file.write_text(_digest("another-" + token) + "\n")
+        _hangup(server, "SIGHUP: 1 executive token hashes")
+        requests.put(_calls())
+        with pytest.raises(grpc.RpcError) as revoked:
+            next(responses)
+        requests.put(None)
+    assert revoked.value.code() == grpc.StatusCode.UNAUTHENTICATED
+    assert revoked.value.details() == (
+        "ExecuteSkillCalls: the executive's token was revoked (the hash file no longer holds it)"
+    )

@@ -98,6 +98,14 @@ class ExecutiveOnly(grpc.aio.ServerInterceptor):
             return f"SIGHUP: kept the previous executive token hashes: {error}"
         return f"SIGHUP: {len(self.token_hashes)} executive token hashes from {self.token_file}"
 
+    def _knows(self, digest: bytes) -> bool:
+        """Whether `digest` is one of the hashes in force, every one compared (no early
+        exit, so the time taken says nothing about which matched)."""
+        known = False
+        for expected in self.token_hashes:
+            known |= hmac.compare_digest(digest, expected)
+        return known
+
     async def intercept_service(
         self,
         continuation: Callable[[grpc.HandlerCallDetails], Awaitable[Handler[Req, Resp] | None]],
@@ -107,19 +115,19 @@ class ExecutiveOnly(grpc.aio.ServerInterceptor):
         method = GUARDED.get(handler_call_details.method) if handler is not None else None
         if handler is None or method is None:
             return handler
-        subjects, hashes = self.subjects, self.token_hashes
-        if hashes:
+        subjects = self.subjects
+        digest = None
+        if self.token_hashes:
             token = _bearer(handler_call_details.invocation_metadata)
             digest = hashlib.sha256(token.encode()).digest()
-            known = False
-            for expected in hashes:  # every one compared: no early exit
-                known |= hmac.compare_digest(digest, expected)
-            if not known:
+            if not self._knows(digest):
                 return cast("Handler[Req, Resp]", _refusal(handler, method, bool(token)))
-        if not subjects:
+        if not subjects and not (digest is not None and handler.request_streaming):
             return handler
 
         async def check(context: grpc.aio.ServicerContext[Any, Any]) -> None:
+            if not subjects:
+                return
             names = peer_names(context.auth_context())
             if not names:
                 await context.abort(
@@ -136,11 +144,25 @@ class ExecutiveOnly(grpc.aio.ServerInterceptor):
         if handler.request_streaming:
             streams: Any = handler.stream_stream
 
+            async def still_allowed(
+                requests: AsyncIterator[Any], context: grpc.aio.ServicerContext[Any, Any]
+            ) -> AsyncIterator[Any]:
+                """A stream outlives a token rotation: each message is checked against the
+                hashes in force now, so a token removed by SIGHUP stops its stream too."""
+                async for request in requests:
+                    if digest is not None and not self._knows(digest):
+                        await context.abort(
+                            grpc.StatusCode.UNAUTHENTICATED,
+                            f"{method}: the executive's token was revoked (the hash file no"
+                            " longer holds it)",
+                        )
+                    yield request
+
             async def guarded_stream(
                 requests: Any, context: grpc.aio.ServicerContext[Any, Any]
             ) -> AsyncIterator[Any]:
                 await check(context)
-                async for response in streams(requests, context):
+                async for response in streams(still_allowed(requests, context), context):
                     yield response
 
             return cast(
