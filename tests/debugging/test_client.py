@@ -10,16 +10,13 @@ import pytest
 from btexec.client import BT, ExecutionFailed, InvalidRequest, OperationState, Solution, connect
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 
-from tests.support.processes import executive_argv, skill_server_argv, started
+from tests.integration.conftest import Cell
 
 
 @pytest.fixture(scope="module")
-def solution() -> Iterator[Solution]:
-    with (
-        started(skill_server_argv()) as skill_server,
-        started(executive_argv(skill_server.address, extra=["--no-world"])) as executive,
-        connect(executive.address) as solution,
-    ):
+def solution(cell: Cell) -> Iterator[Solution]:
+    """A client of the package's executive (tests/debugging/conftest.py)."""
+    with connect(cell.executive.address) as solution:
         yield solution
 
 

@@ -1,4 +1,6 @@
-"""Real processes: one example skill server and one executive for the module."""
+"""Real processes: one example skill server and one executive for the package's modules
+(each test makes its own operations; a test that kills or restarts a server, or needs other
+flags, starts its own)."""
 
 from __future__ import annotations
 
@@ -35,7 +37,7 @@ class Cell:
         return skill_pb2_grpc.SkillRegistryStub(self.channel)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="package")
 def cell() -> Iterator[Cell]:
     with (
         started(skill_server_argv()) as skills,

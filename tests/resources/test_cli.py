@@ -10,11 +10,17 @@ from btexec.client import BT
 from btexec.client.solution import Solution
 
 from tests.resources.conftest import S, drill, node_is, watch_until
+from tests.support.cli import run_cli
 from tests.support.processes import BTEXEC, ServerProcess
 
 
-def btexec(*argv: str) -> str:
-    done = subprocess.run([BTEXEC, *argv], capture_output=True, text=True, timeout=60)
+def btexec(*argv: str, process: bool = False) -> str:
+    """`btexec ARGV`'s output: in this process (tests/support/cli.py), or with `process` the
+    installed executable as a subprocess."""
+    if process:
+        done = subprocess.run([BTEXEC, *argv], capture_output=True, text=True, timeout=60)
+    else:
+        done = run_cli(argv)
     assert done.returncode == 0, done
     return done.stdout
 
@@ -53,7 +59,8 @@ def test_events_show_the_waiting_task_and_its_holder(
         BT.Task(skills.move_joints(named_pose="home"), name="waiter")
     )
     watch_until(executive.address, waiting, node_is("waiter", S.NODE_STATE_WAITING))
-    lines = btexec("events", waiting.name, "--address", executive.address).splitlines()
+    shown = btexec("events", waiting.name, "--address", executive.address, process=True)
+    lines = shown.splitlines()
     (line,) = [text for text in lines if "-> WAITING" in text]
     assert "'waiter' RUNNING -> WAITING (waiting for arm 'panda' (slot arm) held by " in line
     assert f"{holding.name} tree '{holding.tree.tree_id}' node 1 'holder')" in line

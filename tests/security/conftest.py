@@ -63,12 +63,14 @@ def write_kit(directory: Path, *extra: str) -> Kit:
     return Kit(directory, tokens, done.stdout)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def kit(tmp_path_factory: pytest.TempPathFactory) -> Kit:
+    """One kit for the whole run: its files are only read (a test adds its own certificates
+    beside them, under new names), and each `dev-certs` is a process and key generation."""
     return write_kit(tmp_path_factory.mktemp("kit") / "dev")
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def other_kit(tmp_path_factory: pytest.TempPathFactory) -> Kit:
     """A second, unrelated CA: a client trusting it must not accept the first kit's server."""
     return write_kit(tmp_path_factory.mktemp("other") / "dev")

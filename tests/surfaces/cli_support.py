@@ -17,6 +17,7 @@ from btexec.v1 import executive_pb2_grpc
 from google.longrunning import operations_pb2
 from google.protobuf import json_format
 
+from tests.support.cli import run_cli
 from tests.support.processes import BTEXEC, REPO
 
 TREES = REPO / "examples" / "trees"
@@ -39,8 +40,16 @@ def cli_env(address: str) -> dict[str, str]:
     return env
 
 
-def btexec(address: str, *args: str, timeout: float = 60, cwd: Path = REPO) -> Result:
-    """Runs `btexec ARGS` with stdout and stderr captured (so not a terminal)."""
+def btexec(address: str, *args: str, cwd: Path = REPO) -> Result:
+    """Runs `btexec ARGS` with stdout and stderr captured (so not a terminal), in this process
+    (tests/support/cli.py: the same entry point and environment, without a second's start-up
+    per call); `btexec_process` runs the real executable."""
+    done = run_cli(args, env=cli_env(address), cwd=cwd)
+    return Result(done.returncode, done.stdout, done.stderr)
+
+
+def btexec_process(address: str, *args: str, timeout: float = 60, cwd: Path = REPO) -> Result:
+    """Runs the installed `btexec ARGS` as a subprocess, stdout and stderr captured."""
     done = subprocess.run(
         [BTEXEC, *args],
         env=cli_env(address),

@@ -20,6 +20,7 @@ from tests.support.processes import BTEXEC, REPO, ServerProcess
 from .cli_support import (
     TREES,
     btexec,
+    btexec_process,
     cli_env,
     free_port_address,
     operation_state,
@@ -76,7 +77,8 @@ def test_skills_lists_parameter_and_return_fields(executive: ServerProcess) -> N
 
 
 def test_run_prints_one_line_per_event_when_not_a_terminal(executive: ServerProcess) -> None:
-    result = btexec(executive.address, "run", str(TREES / "greet.json"))
+    # The real executable with its output on a pipe (the other tests run the CLI in-process).
+    result = btexec_process(executive.address, "run", str(TREES / "greet.json"))
     assert result.status == 0, result.stderr
     title, *events, summary = result.lines
     assert re.fullmatch(r"operations/\w+: tree 'greet' from .*greet\.json, 3 nodes", title)

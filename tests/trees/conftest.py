@@ -1,5 +1,6 @@
 """Real processes for the registered-tree tests: the basic skill server and an executive
-(in-memory record; the persistence test starts its own on an SQLite file)."""
+(in-memory record; the persistence test starts its own on an SQLite file), shared by the
+package's modules: `registry` deletes every tree a test registered."""
 
 from __future__ import annotations
 
@@ -15,13 +16,13 @@ from btexec.v1 import tree_registry_pb2_grpc as tr_grpc
 from tests.support.processes import ServerProcess, executive_argv, skill_server_argv, started
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="package")
 def basic() -> Iterator[ServerProcess]:
     with started(skill_server_argv("basic.py")) as server:
         yield server
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="package")
 def executive(basic: ServerProcess) -> Iterator[ServerProcess]:
     with started(executive_argv(basic.address)) as server:
         yield server

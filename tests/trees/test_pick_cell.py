@@ -17,6 +17,7 @@ from btexec.client import BT, connect
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from btexec.v1 import world_pb2, world_pb2_grpc
 
+from tests.support.cli import run_cli
 from tests.support.processes import (
     BTEXEC,
     REPO,
@@ -54,6 +55,12 @@ def world(cell: ServerProcess) -> Iterator[world_pb2_grpc.WorldServiceStub]:
 
 
 def btexec(address: str, *args: str) -> subprocess.CompletedProcess[str]:
+    """`btexec ARGS --address ADDRESS` in this process (tests/support/cli.py)."""
+    return run_cli([*args, "--address", address])
+
+
+def btexec_process(address: str, *args: str) -> subprocess.CompletedProcess[str]:
+    """The installed `btexec ARGS --address ADDRESS` as a subprocess."""
     return subprocess.run(
         [BTEXEC, *args, "--address", address], capture_output=True, text=True, timeout=120
     )
@@ -109,8 +116,8 @@ def test_btexec_run_reads_the_cell_file_with_the_tree_parameters_type(
     registered: str, world: world_pb2_grpc.WorldServiceStub
 ) -> None:
     """pick_cell.json's static parameters are btexec.trees.pick.Parameters: `btexec run`
-    gets that type from the registry, as it gets a skill's."""
-    done = btexec(registered, "run", str(CELL))
+    gets that type from the registry, as it gets a skill's (the real executable)."""
+    done = btexec_process(registered, "run", str(CELL))
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr
     assert "SUCCEEDED" in done.stdout.splitlines()[-1]
     assert in_tray(world) == dict.fromkeys(CUBES, True)
