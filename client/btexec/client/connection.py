@@ -9,6 +9,7 @@ from typing import TypeVar
 import grpc
 from btexec.client.descriptors import ProtoRegistry
 from btexec.client.errors import rejected
+from btexec.client.watching import Watching
 from btexec.v1 import blackboard_pb2_grpc, executive_pb2_grpc
 
 Response = TypeVar("Response")
@@ -24,22 +25,26 @@ def unary(rpc: str, method: Callable[..., Response], request: object, timeout: f
 
 @dataclass(frozen=True)
 class Connection:
-    """ExecutiveService and BlackboardService on one channel, the catalog's types, a timeout."""
+    """ExecutiveService and BlackboardService on one channel, the catalog's types, a timeout,
+    and how the channel follows events (`watching`: batches or per-event, learnt once)."""
 
     executive: executive_pb2_grpc.ExecutiveServiceStub
     blackboard: blackboard_pb2_grpc.BlackboardServiceStub
     registry: ProtoRegistry
     rpc_timeout: float
+    watching: Watching
 
     @classmethod
     def on(
         cls, channel: grpc.Channel, registry: ProtoRegistry, rpc_timeout: float = 30.0
     ) -> Connection:
+        executive = executive_pb2_grpc.ExecutiveServiceStub(channel)
         return cls(
-            executive_pb2_grpc.ExecutiveServiceStub(channel),
+            executive,
             blackboard_pb2_grpc.BlackboardServiceStub(channel),
             registry,
             rpc_timeout,
+            Watching(executive),
         )
 
     def call(self, rpc: str, method: Callable[..., Response], request: object) -> Response:

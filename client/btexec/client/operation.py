@@ -1,6 +1,7 @@
 """One operation on the executive: its state, its events, waiting for it, steering it.
 
-Waiting follows WatchOperation (pushed events, no polling). The stream ends
+Waiting follows the operation's event stream (pushed events, no polling;
+WatchOperationBatches, else WatchOperation: btexec.client.watching). The stream ends
 after the execution's last event; if the connection drops, the client
 reconnects with after_sequence set to the last event it saw, so it loses
 nothing and sees nothing twice.
@@ -227,8 +228,7 @@ class Operation(OperationDebugging):
         end when None: for a live one, that waits until it ends). Node state changes and
         blackboard writes, in order."""
         events: list[executive_pb2.NodeStateEvent] = []
-        request = executive_pb2.WatchOperationRequest(name=self.name)
-        stream = self._connection.executive.WatchOperation(request)
+        stream = self._connection.watching.events(self.name)
         try:
             for event in stream:
                 if until is not None and event.sequence > until:
@@ -305,10 +305,9 @@ class Operation(OperationDebugging):
             remaining = None if deadline is None else deadline - time.monotonic()
             if remaining is not None and remaining <= 0:
                 raise self._timeout()
-            request = executive_pb2.WatchOperationRequest(
-                name=self.name, after_sequence=self._last_sequence
+            stream = self._connection.watching.events(
+                self.name, self._last_sequence, timeout=remaining
             )
-            stream = self._connection.executive.WatchOperation(request, timeout=remaining)
             try:
                 for event in stream:
                     unavailable_since = None

@@ -33,6 +33,7 @@ from btexec.client.tree_files import (
     descriptor_pool_for,
     load_tree,
 )
+from btexec.client.watching import Watching
 from btexec.v1 import (
     behavior_tree_pb2,
     blackboard_pb2_grpc,
@@ -242,13 +243,15 @@ def failure_reason_name(value: int) -> str:
 
 @dataclass
 class Client:
-    """Stubs for one executive, sharing one channel."""
+    """Stubs for one executive, sharing one channel, and how it follows events (`watching`:
+    batches or per-event, learnt once: btexec.client.watching)."""
 
     address: str
     channel: grpc.Channel
     executive: executive_pb2_grpc.ExecutiveServiceStub
     blackboard: blackboard_pb2_grpc.BlackboardServiceStub
     skills: skill_pb2_grpc.SkillRegistryStub
+    watching: Watching
     _pool: descriptor_pool.DescriptorPool | None = None
     _skills: list[skill_pb2.Skill] | None = None
 
@@ -256,12 +259,14 @@ class Client:
     def connect(cls, address: str, credentials: Credentials | None = None) -> Client:
         """Stubs on one channel; `credentials` default to the running command's flags."""
         channel = open_channel(address, credentials)
+        executive = executive_pb2_grpc.ExecutiveServiceStub(channel)
         return cls(
             address,
             channel,
-            executive_pb2_grpc.ExecutiveServiceStub(channel),
+            executive,
             blackboard_pb2_grpc.BlackboardServiceStub(channel),
             skill_pb2_grpc.SkillRegistryStub(channel),
+            Watching(executive),
         )
 
     def close(self) -> None:

@@ -32,7 +32,6 @@ from btexec.client.progress import event_line
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1.enums import OPERATION_ENDS, short_name
-from google.longrunning import operations_pb2
 from google.protobuf.message import Message
 
 PROMPT = "[Enter] step  [n] next  [c] continue  [q] cancel > "
@@ -192,8 +191,7 @@ def _restart(args: argparse.Namespace) -> int:
             request.recovery_nodes.add(tree_id=tree_id, node_id=node_id)
         started = client.executive.StartOperation(request, timeout=CALL_TIMEOUT)
         print(f"{name}: execution {metadata(started).execution} from {' '.join(args.nodes)}")
-        stream = client.executive.WatchOperation(ex.WatchOperationRequest(name=name))
-        return _until_stop(stream, name, print)
+        return _until_stop(client.watching.events(name), name, print)
 
     return _with_client(args, action)
 
@@ -218,10 +216,7 @@ def _go_on(client: Client, name: str, mode: ex.ResumeMode.ValueType, wait: bool)
         print(f"{name} {operation_state_name(metadata(resumed).state)}")
         return EXIT_OK
     after = metadata(resumed).last_sequence
-    stream = client.executive.WatchOperation(
-        ex.WatchOperationRequest(name=name, after_sequence=after)
-    )
-    return _until_stop(stream, name, print)
+    return _until_stop(client.watching.events(name, after), name, print)
 
 
 def _until_stop(stream: Iterator[ex.NodeStateEvent], name: str, show: Callable[[str], None]) -> int:
@@ -248,14 +243,16 @@ def _stopped(name: str, event: ex.NodeStateEvent) -> str:
 def run_stepping(client: Client, path: str) -> int:
     """`btexec run FILE --step`: start step-wise, stop before every node and ask what next."""
     name = create_operation(client, path)
-    started: operations_pb2.Operation = client.executive.StartOperation(
-        ex.StartOperationRequest(name=name, execution_mode=ex.EXECUTION_MODE_STEP_WISE),
-        timeout=CALL_TIMEOUT,
+    stream, started = client.watching.around_start(
+        name,
+        lambda: client.executive.StartOperation(
+            ex.StartOperationRequest(name=name, execution_mode=ex.EXECUTION_MODE_STEP_WISE),
+            timeout=CALL_TIMEOUT,
+        ),
     )
     print(
         f"{name}: tree {metadata(started).behavior_tree.name!r} from {path}, step-wise", flush=True
     )
-    stream = client.executive.WatchOperation(ex.WatchOperationRequest(name=name))
     while True:
         status = _until_stop(stream, name, lambda line: print(line, flush=True))
         state = metadata(client.get_operation(name)).state

@@ -49,9 +49,7 @@ def handle(args: argparse.Namespace) -> int:
         last = meta.last_sequence
         if not args.follow and last <= args.after:
             return EXIT_OK
-        call = client.executive.WatchOperation(
-            ex.WatchOperationRequest(name=name, after_sequence=args.after)
-        )
+        call = client.watching.events(name, args.after)
         pool: descriptor_pool.DescriptorPool | None = None
         try:
             for event in call:

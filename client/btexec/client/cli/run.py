@@ -37,6 +37,7 @@ from btexec.client.cli._common import (
 from btexec.client.cli._model import build, walk
 from btexec.client.cli._view import LiveTree, format_duration
 from btexec.client.progress import event_line
+from btexec.client.watching import EventStream
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from google.longrunning import operations_pb2
@@ -81,18 +82,23 @@ def handle(args: argparse.Namespace) -> int:
 
 def _run(client: Client, path: str, plain: bool) -> int:
     name = create_operation(client, path)
-    started = client.executive.StartOperation(
-        ex.StartOperationRequest(name=name), timeout=CALL_TIMEOUT
+    events, started = client.watching.around_start(
+        name,
+        lambda: client.executive.StartOperation(
+            ex.StartOperationRequest(name=name), timeout=CALL_TIMEOUT
+        ),
     )
     tree = metadata(started).behavior_tree
-    follower = _Follower(client, name, tree, plain)
+    follower = _Follower(client, name, tree, plain, events)
     return follower.follow(path)
 
 
 class _Follower:
     """Reads the event stream on a thread; the main thread draws, and handles Ctrl-C."""
 
-    def __init__(self, client: Client, name: str, tree: bt.BehaviorTree, plain: bool) -> None:
+    def __init__(
+        self, client: Client, name: str, tree: bt.BehaviorTree, plain: bool, events: EventStream
+    ) -> None:
         self.client = client
         self.name = name
         self.tree = tree
@@ -100,7 +106,7 @@ class _Follower:
         self.live = LiveTree(tree, name)
         self.console = Console(highlight=False)
         self.queue: queue.Queue[object] = queue.Queue()
-        self.call = client.executive.WatchOperation(ex.WatchOperationRequest(name=name))
+        self.call = events
         self.cancelled_by_us = False
 
     def _pump(self) -> None:
