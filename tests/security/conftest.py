@@ -11,6 +11,7 @@ from pathlib import Path
 import grpc
 import pytest
 
+from tests.support.cli import run_cli
 from tests.support.processes import BTEXEC, PYTHON, REPO
 
 
@@ -81,6 +82,12 @@ def tls_skill_server_argv(kit: Kit, mtls: bool = True, *extra: str) -> list[str]
     script = str(REPO / "examples" / "skills" / "basic.py")
     argv = [PYTHON, script, "--listen", "127.0.0.1:0", *kit.server_flags(mtls), *extra]
     return [*argv, "--allow-client-subject", "btexec-executive"] if mtls else argv
+
+
+def cli(args: Sequence[str], env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
+    """`btexec ARGS` in this process (tests/support/cli.py), with `env` over os.environ as
+    `run` gives it: the credential flags and variables are read by the same code."""
+    return run_cli(args, env={**os.environ, **(env or {})})
 
 
 def run(

@@ -30,9 +30,8 @@ from btexec.v1 import executive_pb2 as ex
 from google.longrunning import operations_pb2
 from google.protobuf import any_pb2, wrappers_pb2
 
-from tests.security.conftest import Kit, bearer, run
+from tests.security.conftest import Kit, bearer, cli
 from tests.support.processes import (
-    BTEXEC,
     ServerProcess,
     executive_argv,
     skill_server_argv,
@@ -210,7 +209,7 @@ def test_viewer_controls_nothing(callers: dict[str, Caller]) -> None:
 
 def _cli(kit: Kit, executive: ServerProcess, token: str, *args: str) -> list[dict[str, Any]]:
     env = {"BTEXEC_CA_CERT": kit.path("ca.pem"), "BTEXEC_TOKEN": token}
-    done = run([BTEXEC, *args, "--address", executive.address, "--json"], env=env)
+    done = cli([*args, "--address", executive.address, "--json"], env=env)  # in-process
     assert done.returncode == 0, done.stderr
     return [json.loads(line) for line in done.stdout.splitlines()]
 

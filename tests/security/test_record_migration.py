@@ -6,10 +6,10 @@ from __future__ import annotations
 import json
 import sqlite3
 import time
+from collections import deque
 from pathlib import Path
 
 import pytest
-from btexec.server.store import memory as memory_module
 from btexec.server.store import schema
 from btexec.server.store import sqlite as sqlite_module
 from btexec.server.store.base import AuditRecord
@@ -17,8 +17,8 @@ from btexec.server.store.memory import MemoryStore
 from btexec.server.store.sqlite import SqliteStore
 from btexec.v1 import executive_pb2 as ex
 
-from tests.security.conftest import Kit, run
-from tests.support.processes import BTEXEC, executive_argv, skill_server_argv, started
+from tests.security.conftest import Kit, cli
+from tests.support.processes import executive_argv, skill_server_argv, started
 from tests.surfaces.cli_support import sleep_tree
 
 # The layout of record schema 1 exactly as that btexec created it (sqlite_master of such a file).
@@ -67,15 +67,15 @@ def test_a_record_from_before_owners_opens_with_creator_empty(kit: Kit, tmp_path
     with started(skill_server_argv()) as skills:
         argv = executive_argv(skills.address, extra=["--no-world", "--db", str(db), *tokens])
         with started(argv) as server:
-            listed = run([BTEXEC, "ops", "--json", "--address", server.address], env=env)
+            listed = cli(["ops", "--json", "--address", server.address], env=env)
             assert listed.returncode == 0, listed.stderr
             rows = [json.loads(line) for line in listed.stdout.splitlines()]
             assert rows == [rows[0]] and rows[0]["operation"] == "operations/old1"
             assert rows[0]["creator"] == ""
             # An operation without an owner: only admin may control it.
             operator = {**env, "BTEXEC_TOKEN": kit.tokens["operator"]}
-            cancel = [BTEXEC, "cancel", "operations/old1", "--address", server.address]
-            refused = run(cancel, env=operator)
+            cancel = ["cancel", "operations/old1", "--address", server.address]
+            refused = cli(cancel, env=operator)
             assert refused.returncode == 3 and "no owner" in refused.stderr, refused.stderr
     conn = sqlite3.connect(db)
     assert conn.execute("PRAGMA user_version").fetchone() == (schema.VERSION,)
@@ -113,6 +113,6 @@ def test_sqlite_audit_keeps_its_bound_and_drops_by_age(
 
 def test_memory_audit_is_bounded(monkeypatch: pytest.MonkeyPatch) -> None:
     store = MemoryStore()
-    monkeypatch.setattr(store, "_audit", memory_module.deque(maxlen=5))
+    monkeypatch.setattr(store, "_audit", deque(maxlen=5))
     store.append_audit([_entry("p", time.time()) for _ in range(12)])
     assert [e.seq for e in store.audit_entries(limit=100)] == [8, 9, 10, 11, 12]

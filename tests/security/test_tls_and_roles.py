@@ -12,7 +12,7 @@ from btexec.v1 import executive_pb2, executive_pb2_grpc, skill_pb2, skill_pb2_gr
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 from grpc_reflection.v1alpha import reflection_pb2, reflection_pb2_grpc
 
-from tests.security.conftest import Kit, bearer, run, tls_skill_server_argv
+from tests.security.conftest import Kit, bearer, cli, run, tls_skill_server_argv
 from tests.support.processes import BTEXEC, ServerProcess, executive_argv, started
 
 HEALTH = health_pb2.HealthCheckRequest()
@@ -139,14 +139,15 @@ def test_skill_server_refuses_clients_without_the_executive_certificate(
 
 
 def test_cli_with_flags_and_environment(executive: ServerProcess, kit: Kit) -> None:
-    base = [BTEXEC, "ops", "--address", executive.address, "--ca-cert", kit.path("ca.pem")]
-    refused = run(base)
+    """In-process (tests/support/cli.py); the health test below runs the real executable."""
+    base = ["ops", "--address", executive.address, "--ca-cert", kit.path("ca.pem")]
+    refused = cli(base)
     assert refused.returncode == 3
     assert "UNAUTHENTICATED" in refused.stderr and "--token" in refused.stderr
-    assert run([*base, "--token", kit.tokens["viewer"]]).returncode == 0
+    assert cli([*base, "--token", kit.tokens["viewer"]]).returncode == 0
     env = {"BTEXEC_CA_CERT": kit.path("ca.pem"), "BTEXEC_TOKEN": kit.tokens["viewer"]}
-    assert run([BTEXEC, "ops", "--address", executive.address], env=env).returncode == 0
-    wrong = run([*base, "--token", kit.tokens["viewer"]], env={"BTEXEC_TOKEN": "x"})
+    assert cli(["ops", "--address", executive.address], env=env).returncode == 0
+    wrong = cli([*base, "--token", kit.tokens["viewer"]], env={"BTEXEC_TOKEN": "x"})
     assert wrong.returncode == 0  # the flag wins over the environment
 
 
