@@ -16,7 +16,7 @@ from btexec.client.solution import Solution
 from btexec.v1 import behavior_tree_pb2 as bt_pb2
 
 from tests.docs.markdown import blocks
-from tests.support.processes import REPO, executive_argv, skill_server_argv, started
+from tests.support.processes import REPO, ServerProcess
 from tests.surfaces.doc_commands import extract
 
 DOC = REPO / "docs" / "debugging.md"
@@ -45,12 +45,10 @@ def test_every_block_is_run_or_marked_output_only() -> None:
 
 
 @pytest.fixture(scope="module")
-def solution() -> Iterator[Solution]:
-    with (
-        started(skill_server_argv("basic.py")) as skills,
-        started(executive_argv(skills.address)) as executive,
-    ):
-        yield connect(executive.address)
+def solution(basic_executive: ServerProcess) -> Iterator[Solution]:
+    """A client of the package's executive (tests/docs/conftest.py)."""
+    with connect(basic_executive.address) as solution:
+        yield solution
 
 
 def test_the_python_session_runs_as_its_comments_say(solution: Solution) -> None:

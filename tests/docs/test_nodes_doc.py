@@ -16,7 +16,7 @@ from btexec.v1 import behavior_tree_pb2 as bt_pb2
 from tests.docs.markdown import Block, blocks
 from tests.docs.nodes_doc import DOC, node_kinds, regenerate
 from tests.docs.nodes_doc import blocks as proto_blocks
-from tests.support.processes import executive_argv, skill_server_argv, started
+from tests.support.processes import ServerProcess
 
 EXPECTED = re.compile(r"^# -> (SUCCEEDED|SUSPENDED|FAILED, ([A-Z_]+))$")
 EXAMPLES = blocks(DOC, "python")
@@ -51,12 +51,10 @@ def test_every_example_says_how_it_ends() -> None:
 
 
 @pytest.fixture(scope="module")
-def solution() -> Iterator[Solution]:
-    with (
-        started(skill_server_argv("basic.py")) as skills,
-        started(executive_argv(skills.address)) as executive,
-    ):
-        yield connect(executive.address)
+def solution(basic_executive: ServerProcess) -> Iterator[Solution]:
+    """A client of the package's executive (tests/docs/conftest.py)."""
+    with connect(basic_executive.address) as solution:
+        yield solution
 
 
 @pytest.mark.parametrize("block", EXAMPLES, ids=[f"line{b.line}" for b in EXAMPLES])
