@@ -1,0 +1,48 @@
+"""A real executive in front of the example skill server, and the recording proxy in front of
+it: as it is (the executive offers WatchOperationBatches) or refusing the batch stream (an
+executive that predates it, answering UNIMPLEMENTED)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import grpc
+import pytest
+from btexec.v1 import executive_pb2 as ex
+from btexec.v1 import executive_pb2_grpc
+
+from tests.support.processes import ServerProcess, executive_argv, skill_server_argv, started
+from tests.watching.proxy import BATCHES, RecordingProxy, recording_proxy
+
+
+@pytest.fixture(scope="package")
+def executive() -> Iterator[ServerProcess]:
+    with (
+        started(skill_server_argv("basic.py")) as skill_server,
+        started(executive_argv(skill_server.address, extra=["--no-world"])) as server,
+    ):
+        yield server
+
+
+@pytest.fixture(params=["batches", "older executive"])
+def proxy(request: pytest.FixtureRequest, executive: ServerProcess) -> Iterator[RecordingProxy]:
+    """The executive through the proxy: as it is, or without WatchOperationBatches."""
+    refused = frozenset({BATCHES}) if request.param == "older executive" else frozenset()
+    with recording_proxy(executive.address, refused) as proxy:
+        yield proxy
+
+
+def per_event(address: str, name: str) -> list[ex.NodeStateEvent]:
+    """The operation's events as WatchOperation sends them, straight from the executive:
+    what every client path must show, in this order."""
+    with grpc.insecure_channel(address) as channel:
+        stub = executive_pb2_grpc.ExecutiveServiceStub(channel)
+        return list(stub.WatchOperation(ex.WatchOperationRequest(name=name), timeout=60))
+
+
+def expected_watches(proxy: RecordingProxy, count: int) -> list[str]:
+    """The watch calls `count` watches on one connection make: batches each time, or (the
+    batch stream refused) one try, then WatchOperation each time."""
+    if BATCHES in proxy.refused:
+        return ["WatchOperationBatches"] + ["WatchOperation"] * count
+    return ["WatchOperationBatches"] * count
