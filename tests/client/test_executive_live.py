@@ -216,14 +216,16 @@ def test_watch_reconnects_after_a_dropped_connection(executive_process: ServerPr
         done = skills.echo(text="done")
         operation = solution.executive.run_async([skills.sleep(seconds=1.5), done])
         stub = operation._connection.executive
-        watch = stub.WatchOperation
-        watches: list[executive_pb2.WatchOperationRequest] = []
+        watch = stub.WatchOperationBatches  # what the client follows events on
+        watches: list[executive_pb2.WatchOperationBatchesRequest] = []
 
-        def counting_watch(request: executive_pb2.WatchOperationRequest, **kwargs: Any) -> Any:
+        def counting_watch(
+            request: executive_pb2.WatchOperationBatchesRequest, **kwargs: Any
+        ) -> Any:
             watches.append(request)
             return watch(request, **kwargs)
 
-        stub.WatchOperation = counting_watch  # type: ignore[assignment]
+        stub.WatchOperationBatches = counting_watch  # type: ignore[assignment]
         dropper = threading.Timer(0.5, proxy.drop)
         dropper.start()
         try:
