@@ -32,12 +32,14 @@ def proxy(request: pytest.FixtureRequest, executive: ServerProcess) -> Iterator[
         yield proxy
 
 
-def per_event(address: str, name: str) -> list[ex.NodeStateEvent]:
+def per_event(address: str, name: str, token: str = "") -> list[ex.NodeStateEvent]:
     """The operation's events as WatchOperation sends them, straight from the executive:
     what every client path must show, in this order."""
+    metadata = (("authorization", f"Bearer {token}"),) if token else None
     with grpc.insecure_channel(address) as channel:
         stub = executive_pb2_grpc.ExecutiveServiceStub(channel)
-        return list(stub.WatchOperation(ex.WatchOperationRequest(name=name), timeout=60))
+        request = ex.WatchOperationRequest(name=name)
+        return list(stub.WatchOperation(request, timeout=60, metadata=metadata))
 
 
 def expected_watches(proxy: RecordingProxy, count: int) -> list[str]:
