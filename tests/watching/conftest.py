@@ -4,6 +4,8 @@ executive that predates it, answering UNIMPLEMENTED)."""
 
 from __future__ import annotations
 
+import os
+import subprocess
 from collections.abc import Iterator
 
 import grpc
@@ -11,7 +13,14 @@ import pytest
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1 import executive_pb2_grpc
 
-from tests.support.processes import ServerProcess, executive_argv, skill_server_argv, started
+from tests.support.processes import (
+    BTEXEC,
+    REPO,
+    ServerProcess,
+    executive_argv,
+    skill_server_argv,
+    started,
+)
 from tests.watching.proxy import BATCHES, RecordingProxy, recording_proxy
 
 
@@ -48,3 +57,21 @@ def expected_watches(proxy: RecordingProxy, count: int) -> list[str]:
     if BATCHES in proxy.refused:
         return ["WatchOperationBatches"] + ["WatchOperation"] * count
     return ["WatchOperationBatches"] * count
+
+
+def btexec(
+    address: str, *args: str, answers: str | None = None, token: str = ""
+) -> subprocess.CompletedProcess[str]:
+    """The real `btexec ARGS` against `address` (stdin `answers`, BTEXEC_TOKEN `token`)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("BTEXEC_")}
+    if token:
+        env["BTEXEC_TOKEN"] = token
+    return subprocess.run(
+        [BTEXEC, *args, "--address", address],
+        env=env,
+        input=answers,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=REPO,
+    )

@@ -4,35 +4,17 @@ events in the same order either way. The real `btexec` executable, through the p
 
 from __future__ import annotations
 
-import os
-import subprocess
-
 import grpc
 from btexec.client.cli._common import Client
 from btexec.client.progress import event_line
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1 import executive_pb2_grpc
 
-from tests.support.processes import BTEXEC, REPO, ServerProcess
-from tests.watching.conftest import per_event
+from tests.support.processes import REPO, ServerProcess
+from tests.watching.conftest import btexec, per_event
 from tests.watching.proxy import BATCHES, RecordingProxy
 
 GREET = REPO / "examples" / "trees" / "greet.json"
-
-
-def btexec(
-    address: str, *args: str, answers: str | None = None
-) -> subprocess.CompletedProcess[str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("BTEXEC_")}
-    return subprocess.run(
-        [BTEXEC, *args, "--address", address],
-        env=env,
-        input=answers,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=REPO,
-    )
 
 
 def expected_lines(address: str, name: str) -> list[str]:

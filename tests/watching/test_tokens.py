@@ -5,8 +5,6 @@ the batch stream is open to its role or the client falls back (btexec.client.wat
 from __future__ import annotations
 
 import hashlib
-import os
-import subprocess
 from collections.abc import Iterator
 
 import pytest
@@ -14,14 +12,12 @@ from btexec.client import OperationState, connect
 from btexec.client.progress import event_line
 
 from tests.support.processes import (
-    BTEXEC,
-    REPO,
     ServerProcess,
     executive_argv,
     skill_server_argv,
     started,
 )
-from tests.watching.conftest import per_event
+from tests.watching.conftest import btexec, per_event
 
 TOKENS = {role: f"{role}-token-{'x' * 24}" for role in ("viewer", "operator", "admin")}
 
@@ -56,16 +52,7 @@ def test_each_role_follows_its_runs_and_a_viewer_reads_them(
         tree_id = operation.tree.tree_id
     with connect(guarded.address, token=TOKENS["viewer"]) as viewer:
         assert viewer.executive.get_operation(operation.name).history() == expected
-    env = {k: v for k, v in os.environ.items() if not k.startswith("BTEXEC_")}
-    env["BTEXEC_TOKEN"] = TOKENS["viewer"]
-    done = subprocess.run(
-        [BTEXEC, "events", operation.name, "--follow", "--address", guarded.address],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=REPO,
-    )
+    done = btexec(guarded.address, "events", operation.name, "--follow", token=TOKENS["viewer"])
     assert done.returncode == 0, done.stderr
     lines = done.stdout.splitlines()
     assert [line.split()[0] for line in lines] == [str(e.sequence) for e in expected]
