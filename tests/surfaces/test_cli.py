@@ -122,7 +122,7 @@ def test_run_on_a_terminal_shows_the_live_tree(executive: ServerProcess) -> None
     child.expect(r"✔ \S*say hello\S* \S*\[task\]")
     child.expect(r"▶ \S*nap\S*\s*\S*\[task\]\S*\s*\S*sleep -> nap\S*\s*\S*RUNNING\S* \S*\d+\.\d s")
     # ... then it finishes and the summary follows.
-    child.expect(r"✔ \S*nap.*SUCCEEDED")
+    child.expect(r"✔ \S*nap.*?SUCCEEDED")  # lazy: not the summary's SUCCEEDED further on
     child.expect(r"SUCCEEDED\S* in \d+\.\d\d s, 3/3 nodes finished")
     child.expect(pexpect.EOF)
     child.close()
