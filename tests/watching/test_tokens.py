@@ -7,9 +7,11 @@ from __future__ import annotations
 import hashlib
 from collections.abc import Iterator
 
+import grpc
 import pytest
 from btexec.client import OperationState, connect
 from btexec.client.progress import event_line
+from btexec.v1 import executive_pb2, executive_pb2_grpc
 
 from tests.support.processes import (
     ServerProcess,
@@ -57,3 +59,24 @@ def test_each_role_follows_its_runs_and_a_viewer_reads_them(
     lines = done.stdout.splitlines()
     assert [line.split()[0] for line in lines] == [str(e.sequence) for e in expected]
     assert lines[-1] == event_line(expected[-1], tree_id)  # the operation's end
+
+
+def test_a_viewer_opens_the_batch_stream_and_a_bad_token_is_refused_cleanly(
+    guarded: ServerProcess,
+) -> None:
+    """WatchOperationBatches is the viewer's as WatchOperation is (the role table names
+    both), and a refusal of the stream is a clean UNAUTHENTICATED, not an UNKNOWN from the
+    audit iterating a refusal that was no stream."""
+    with connect(guarded.address, token=TOKENS["operator"]) as solution:
+        operation = solution.executive.run(solution.skills.noop(), timeout=60)
+    expected = per_event(guarded.address, operation.name, TOKENS["admin"])
+    with grpc.insecure_channel(guarded.address) as channel:
+        stub = executive_pb2_grpc.ExecutiveServiceStub(channel)
+        request = executive_pb2.WatchOperationRequest(name=operation.name)
+        viewer = (("authorization", f"Bearer {TOKENS['viewer']}"),)
+        batches = list(stub.WatchOperationBatches(request, metadata=viewer, timeout=30))
+        assert [e for batch in batches for e in batch.events] == expected
+        forged = (("authorization", "Bearer not-a-token-of-this-executive"),)
+        with pytest.raises(grpc.RpcError) as refused:
+            list(stub.WatchOperationBatches(request, metadata=forged, timeout=30))
+        assert refused.value.code() == grpc.StatusCode.UNAUTHENTICATED

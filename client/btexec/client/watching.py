@@ -10,10 +10,7 @@ here, so callers keep iterating events and this is the one place that knows abou
 
 Why a fallback: an older executive has no WatchOperationBatches and answers UNIMPLEMENTED;
 one that checks tokens denies a method its role table does not name to any caller below
-admin (PERMISSION_DENIED) before it could say UNIMPLEMENTED. And an executive whose
-interceptors fail the batch stream before it sends anything (UNKNOWN: today's executive
-with tokens, whose role table does not name WatchOperationBatches, so the audit wraps its
-refusal as a stream it is not) still serves WatchOperation. Any of these answers, before
+admin (PERMISSION_DENIED) before it could say UNIMPLEMENTED. Either answer, before
 any event, sends the same request to WatchOperation instead, and the connection remembers
 it (`Watching.batches`), so later watches on it go straight to WatchOperation: tried once
 per connection. Were WatchOperation refused too, its own error is what the caller gets, as
@@ -35,9 +32,7 @@ Started = TypeVar("Started")
 
 # What the batch stream answers, before any event, when this caller cannot have it but may
 # have WatchOperation (see the module's docstring).
-PER_EVENT_ONLY = frozenset(
-    {grpc.StatusCode.UNIMPLEMENTED, grpc.StatusCode.PERMISSION_DENIED, grpc.StatusCode.UNKNOWN}
-)
+PER_EVENT_ONLY = frozenset({grpc.StatusCode.UNIMPLEMENTED, grpc.StatusCode.PERMISSION_DENIED})
 
 
 class Watching:

@@ -158,6 +158,12 @@ def refusal(
     async def refuse(request: Any, context: grpc.aio.ServicerContext[Any, Any]) -> None:
         await context.abort(code, details)
 
+    async def refuse_stream(request: Any, context: grpc.aio.ServicerContext[Any, Any]) -> Any:
+        """A streaming method's refusal is a stream too (an async generator), so whatever
+        wraps it (the audit's `async for`) sees the abort, not a coroutine to iterate."""
+        await context.abort(code, details)
+        yield  # never reached: abort raises
+
     request_streaming = handler is not None and handler.request_streaming
     response_streaming = handler is not None and handler.response_streaming
     make: Any = grpc.unary_unary_rpc_method_handler
@@ -167,7 +173,7 @@ def refusal(
         make = grpc.stream_unary_rpc_method_handler
     elif response_streaming:
         make = grpc.unary_stream_rpc_method_handler
-    return cast("Handler[Req, Resp]", make(refuse))
+    return cast("Handler[Req, Resp]", make(refuse_stream if response_streaming else refuse))
 
 
 NO_TOKEN = "a valid token is required: send 'authorization: Bearer TOKEN'"

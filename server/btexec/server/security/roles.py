@@ -21,7 +21,11 @@ _TREES = "btexec.v1.TreeRegistry"
 ROLE_OF: dict[str, str] = {
     **COMMON,  # health open to all, reflection to any valid token (btexec.skills.roles)
     "/btexec.v1.DiagnosticsService/GetDiagnostics": VIEWER,
-    **methods(_EXECUTIVE, VIEWER, "GetOperation ListOperations WaitOperation WatchOperation"),
+    **methods(
+        _EXECUTIVE,
+        VIEWER,
+        "GetOperation ListOperations WaitOperation WatchOperation WatchOperationBatches",
+    ),
     **methods(
         _EXECUTIVE,
         OPERATOR,
