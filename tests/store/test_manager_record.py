@@ -211,6 +211,9 @@ async def test_a_pruning_backlog_goes_a_batch_per_writer_job(
     while not calls or calls[-1] == 2:
         await manager.writer.drain()
         await asyncio.sleep(0)
+    # The thread counts the last prune before the loop has forgotten what it removed: one
+    # more drain puts the loop past that job's report (scheduled before the drain's).
+    await manager.writer.drain()
     assert calls == [2, 2, 1]
     assert [r.operation_id for r in store.list_operations()] == [finished[-1].id]
     assert set(manager.operations) == {finished[-1].id}
