@@ -166,6 +166,13 @@ def handles_errors(name: str, handler: Handler) -> Handler:
     def run(args: argparse.Namespace) -> int:
         global _credentials
         try:
+            return _run(args)
+        finally:  # the command's credentials are the command's: main() may run again
+            _credentials = Credentials()
+
+    def _run(args: argparse.Namespace) -> int:
+        global _credentials
+        try:
             _credentials = credentials_from(args)
             return handler(args)
         except CommandError as error:
