@@ -70,15 +70,10 @@ class AuditLog:
             self._pending.append(entry)
             first = len(self._pending) == 1
         if first:  # one writer job, soon, takes every entry queued until it runs
-            asyncio.get_running_loop().call_later(FLUSH_DELAY, self._flush_unordered)
+            asyncio.get_running_loop().call_later(FLUSH_DELAY, self._writer.run, self._flush)
         if self._keep_seconds and entry.time - self._last_prune >= PRUNE_SECONDS:
             self._last_prune = entry.time
             self._writer.run(lambda: self._store.prune_audit(self._keep_seconds))
-
-    def _flush_unordered(self) -> None:
-        """The periodic flush: audit entries depend on no operation's events, so batches
-        committed on the loop meanwhile need not wait for it (StoreWriter.run)."""
-        self._writer.run(self._flush, ordered=False)
 
     def _flush(self) -> None:
         with self._lock:

@@ -10,7 +10,7 @@ event, so a crash can never leave a row and its events disagreeing.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import NamedTuple, Protocol
 
@@ -66,13 +66,6 @@ class Store(Protocol):
         """True when event batches of several operations may share one transaction
         (`append_events` of their concatenation); the writer then groups what is queued
         together (store/writer.py). False keeps one transaction per batch."""
-
-    def write_now(self, work: Callable[[], None]) -> bool:
-        """Run `work` (this store's writes) at once on the calling thread, the event loop,
-        when it cannot wait on anything there; False (nothing done) when it might, or the
-        store never writes on the loop. The writer uses it while its thread is idle
-        (store/writer.py): SQLite commits take well under a millisecond, and the thread's
-        round trip under load far more."""
 
     def recover_interrupted(self) -> list[str]:
         """At start, before anything runs: end what a previous executive left running

@@ -18,7 +18,7 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Collection, Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from itertools import islice
 from typing import Any
 
@@ -40,10 +40,6 @@ MAX_AUDIT_ENTRIES = 10_000
 
 class MemoryStore:
     group_commit = False  # a batch appended under the lock costs no transaction to share
-
-    def write_now(self, work: Callable[[], None]) -> bool:
-        """Never: its writer runs every job on the loop already (writer._Inline)."""
-        return False
 
     def __init__(self) -> None:
         self._lock = threading.RLock()  # commit() holds it across its two writes

@@ -112,10 +112,6 @@ class PostgresStore(SqlStore[Conn]):
     dialect = POSTGRES
     group_commit = False  # one transaction per batch, as before the Store protocol said so
 
-    def write_now(self, work: Callable[[], None]) -> bool:
-        """Never: a write is a network round trip: never on the event loop."""
-        return False
-
     def __init__(self, url: str, cell: str, outage_limit: float = OUTAGE_LIMIT) -> None:
         self.url = url
         self.where = where = describe(url)

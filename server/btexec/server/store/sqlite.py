@@ -70,12 +70,7 @@ from btexec.server.store.errors import StoreError
 from btexec.server.store.event_batches import FIELDS, PICKLE_PROTOCOL, WIDTH
 from btexec.server.store.event_batches import decode_events as decode_events
 from btexec.server.store.event_batches import encode_events as encode_events
-from btexec.server.store.maintenance import (
-    CHECKPOINT_BYTES,
-    LATE_TREE_DELAY,
-    WAL_BOUND_CHECKPOINTS,
-    Background,
-)
+from btexec.server.store.maintenance import CHECKPOINT_BYTES, LATE_TREE_DELAY, Background
 from btexec.server.store.opening import SQLITE_HEADER
 from btexec.server.store.sql_dialect import SQLITE
 from btexec.server.store.sql_rows import (
@@ -118,15 +113,6 @@ __all__ = [
 COMMIT_OVERHEAD = 3 * 4096
 """What a commit adds to the WAL beyond its rows (index, table and header pages)."""
 
-INLINE_WAL_LIMIT = WAL_BOUND_CHECKPOINTS * CHECKPOINT_BYTES - (1 << 20)
-"""write_now leaves the writing to the writer thread once the WAL is this close to its
-bound, so a commit on the event loop never has to truncate it (maintenance.py)."""
-
-INLINE_TREE_BYTES = 64 << 10
-"""write_now writes ready final trees up to this size with its commit (a few UPDATEs), so a
-finished run's node states are in the record as soon as before; larger ones are left to
-the background thread, off the loop."""
-
 log = logging.getLogger(__name__)
 P = ParamSpec("P")
 R = TypeVar("R")
@@ -166,7 +152,6 @@ class SqliteStore(SqlStore[Database]):
         self._readers_lock = threading.Lock()
         self._late_trees: dict[str, behavior_tree_pb2.BehaviorTree] = {}  # final, not yet
         self._late_ready: set[str] = set()  # of those, the ones whose last events are in
-        self._trees_deferred = False  # in write_now: ready trees wait for the background
         self._closed = False
         self._lock_file = file_lock.lock(self.path)
         try:
@@ -313,43 +298,13 @@ class SqliteStore(SqlStore[Database]):
             row.write(db)
         row.committed()
 
-    def write_now(self, work: Callable[[], None]) -> bool:
-        """Run `work` (appends and commits of this store) at once, on the caller's thread (the
-        event loop), if nothing could make it wait: the write lock is free (the background
-        thread takes it for a truncating checkpoint, up to TRUNCATE_BUSY_MS) and the WAL is
-        below its bound (past it a commit truncates the WAL itself). Large ready final trees
-        are left to the background thread meanwhile. False: nothing was done (queue it).
-
-        Why: a commit here takes ~0.1-1 ms without fsync (synchronous=NORMAL, checkpoints
-        off the commit path), while the hop to the writer thread and back, its GIL
-        hand-overs with a busy loop, cost tens of ms under load (bench/load.py)."""
-        if self._closed or self._background.wal_bytes() > INLINE_WAL_LIMIT:
-            return False
-        if not self._write_lock.acquire(blocking=False):
-            return False
-        try:
-            self._trees_deferred = True
-            work()
-        finally:
-            self._trees_deferred = False
-            self._write_lock.release()
-        return True
-
     @_serialized
     def _write_late_trees(self, also: str = "", everything: bool = False) -> None:
-        """The final trees whose run's last events are committed (or `also`'s, or all);
-        during write_now the large ones wait for the background thread (but `also`'s: a
-        rerun's row must follow its previous tree)."""
-        deferred = self._trees_deferred and not everything
+        """The final trees whose run's last events are committed (or `also`'s, or all)."""
         ready = [
             ident
             for ident in self._late_trees
-            if everything
-            or ident == also
-            or (
-                ident in self._late_ready
-                and not (deferred and self._late_trees[ident].ByteSize() > INLINE_TREE_BYTES)
-            )
+            if everything or ident == also or ident in self._late_ready
         ]
         if not ready:
             return

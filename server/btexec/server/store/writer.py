@@ -1,5 +1,4 @@
-"""One thread that performs every store write, in order, off the event loop, unless the
-store can commit events on the loop without waiting (SQLite: `Store.write_now`).
+"""One thread that performs every store write, in order, off the event loop.
 
 Event batches (with the operation row they carry, if any) and created rows
 report back to the loop once committed, so the executive answers only for what
@@ -7,21 +6,11 @@ the record holds; a failed write is reported to `on_error` with the operation
 it concerned, so the executive can fail that operation with a clear reason.
 After a failed batch, that operation's later batches are dropped until
 `resume` (the executive renumbers its events from the last committed one).
-
-On the loop, when the thread is idle. Under load the thread's round trip was most of an
-event's way to its watchers: a batch waited for the thread to get the GIL from a busy loop
-at each SQLite call, then for the loop's turn (bench/load.py: an event's commit p50 8-51 ms,
-p99 190-230 ms at 30 operations). So while no job is queued for the thread, event batches
-are gathered for the rest of the loop's turn and committed together at its end, on the loop,
-if the store says it can do so without waiting; otherwise, or while the thread has work
-(whatever else is queued stays in order behind it), they go to the thread as before. Rows on
-their own, blackboards, deletes and pruning always go to the thread.
 """
 
 from __future__ import annotations
 
 import asyncio
-import functools
 import logging
 import queue
 import threading
@@ -92,45 +81,6 @@ def _nothing() -> None:
 _NOTHING = _nothing
 
 
-_UNORDERED = "(unordered)"
-"""The operation name an unordered job (StoreWriter.run(ordered=False)) is counted under."""
-
-
-class _For:
-    """A thread job about one operation: what it owes the loop once done."""
-
-    __slots__ = ("call", "operation")
-
-    def __init__(self, operation: str, call: Callable[[], None]) -> None:
-        self.operation, self.call = operation, call
-
-    def __call__(self) -> None:
-        self.call()
-
-
-def _operation_of(job: Callable[[], None]) -> str:
-    """The operation a finished thread job concerned ('' for one ordered with all)."""
-    if type(job) is _Commit:
-        return job.batch[0].operation
-    if type(job) is _For:
-        return job.operation
-    return ""
-
-
-HEAVY_BYTES = 256 << 10
-"""A batch carrying more blackboard bytes than this is committed by the thread: written on
-the loop it could hold it past a few milliseconds."""
-
-
-def _heavy(batch: list[EventRecord]) -> bool:
-    size = 0
-    for record in batch:
-        value = record.value
-        if type(value) is bytes:
-            size += len(value)
-    return size > HEAVY_BYTES
-
-
 def _report_all(dones: list[tuple[Callable[[int], None], int]]) -> None:
     for done, sequence in dones:
         done(sequence)
@@ -170,17 +120,9 @@ class StoreWriter:
         self._failed: set[str] = set()  # operations whose events stopped being recorded
         self._jobs: queue.SimpleQueue[Callable[[], None] | None] | _Inline
         self._thread: threading.Thread | None = None
-        # Jobs given to the thread and not yet reported done: per operation, and those that
-        # must stay in order with every other write (deletes, pruning, drains).
-        self._queued_for: dict[str, int] = {}
-        self._barriers = 0
-        self._soon: list[_Commit | _For] = []  # to write on the loop at the end of its turn
-        self._soon_scheduled = False
-        self._on_loop = False  # may commit on the loop (a thread-backed store that says so)
         if type(store) is MemoryStore:
             self._jobs = _Inline()
         else:
-            self._on_loop = store.group_commit
             jobs: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
             self._jobs = jobs
             self._thread = threading.Thread(
@@ -212,82 +154,6 @@ class StoreWriter:
             if job is None:
                 return
             job()
-            if self._on_loop:  # after the jobs' own reports: what the thread no longer owes
-                owed = [commit.batch[0].operation for commit in group]
-                if job is not _NOTHING:
-                    owed.append(_operation_of(job))
-                self._loop.call_soon_threadsafe(self._thread_did, owed)
-
-    def _thread_did(self, operations: list[str]) -> None:
-        queued = self._queued_for
-        for operation in operations:
-            if not operation:
-                self._barriers -= 1
-            elif queued[operation] == 1:
-                del queued[operation]
-            else:
-                queued[operation] -= 1
-
-    def _put(self, job: Callable[[], None], operation: str = "") -> None:
-        """A job for the thread (concerning `operation`; '' for one that stays in order with
-        every write), behind every batch still waiting for this loop turn's end."""
-        if self._soon:
-            self._commit_soon()
-        if self._on_loop:
-            if operation:
-                self._queued_for[operation] = self._queued_for.get(operation, 0) + 1
-            else:
-                self._barriers += 1
-        self._jobs.put(job)
-
-    def _may_commit_here(self, operation: str) -> bool:
-        """Whether a batch of `operation` may be committed on the loop now: nothing it must
-        follow is still queued for the thread."""
-        return not self._barriers and operation not in self._queued_for
-
-    def _commit_soon(self) -> None:
-        """This turn's batches: committed here if the thread is idle and the store can write
-        without waiting, else queued for the thread in order."""
-        self._soon_scheduled = False
-        soon, self._soon = self._soon, []
-        if not soon:
-            return
-        if self.store.write_now(lambda: self._commit_all(soon)):
-            return
-        for job in soon:
-            operation = _operation_of(job)
-            self._queued_for[operation] = self._queued_for.get(operation, 0) + 1
-            self._jobs.put(job)
-
-    def _commit_all(self, jobs: list[_Commit | _For]) -> None:
-        """Jobs in order as the thread would run them: runs of row-less batches of distinct
-        operations (at most MAX_GROUP) as one group, anything else on its own."""
-        group: list[_Commit] = []
-        operations: set[str] = set()
-        for commit in jobs:
-            if type(commit) is _For:
-                if group:
-                    self._commit_group(group)
-                    group, operations = [], set()
-                commit()
-                continue
-            assert type(commit) is _Commit
-            operation = commit.batch[0].operation
-            joins = commit.row is None and operation not in operations
-            if joins and len(group) < MAX_GROUP:
-                group.append(commit)
-                operations.add(operation)
-                continue
-            if group:
-                self._commit_group(group)
-                group, operations = [], set()
-            if commit.row is None:
-                group.append(commit)
-                operations.add(operation)
-            else:
-                commit()
-        if group:
-            self._commit_group(group)
 
     def _commit_group(self, group: list[_Commit]) -> None:
         """Event batches queued together (of any operations), committed in one transaction
@@ -325,15 +191,7 @@ class StoreWriter:
         row: OperationRecord | None = None,
     ) -> None:
         """Commit a batch, and with it (one transaction) the row of a state it holds."""
-        commit = _Commit(self, batch, done, row)
-        operation = batch[0].operation
-        if self._on_loop and self._may_commit_here(operation) and not _heavy(batch):
-            self._soon.append(commit)
-            if not self._soon_scheduled:
-                self._soon_scheduled = True
-                self._loop.call_soon(self._commit_soon)
-            return
-        self._put(commit, operation)
+        self._jobs.put(_Commit(self, batch, done, row))
 
     def recorder(
         self, take_row: Callable[[], OperationRecord | None], committed: Callable[[int], None]
@@ -343,20 +201,13 @@ class StoreWriter:
 
     def resume(self, operation: str) -> None:
         """The operation's batches queued from now on are written again (after a failure)."""
-        self._put(_For(operation, lambda: self._failed.discard(operation)), operation)
+        self._jobs.put(lambda: self._failed.discard(operation))
 
     def _write(
         self, operation: str, call: Callable[[], Any], done: Callable[[], None] | None = None
     ) -> None:
         """Queue a write; its failure is reported to the operation it concerns, and `done`
         is called on the loop after it either way (after the failure's report)."""
-
-        self._put(_For(operation, self._job(operation, call, done)), operation)
-
-    def _job(
-        self, operation: str, call: Callable[[], Any], done: Callable[[], None] | None
-    ) -> Callable[[], None]:
-        """`call` as a job: its failure reported for `operation`, then `done` on the loop."""
 
         def job() -> None:
             try:
@@ -366,27 +217,15 @@ class StoreWriter:
             if done is not None:
                 self._loop.call_soon_threadsafe(done)
 
-        return job
+        self._jobs.put(job)
 
     def save_operation(
         self, record: OperationRecord, done: Callable[[], None] | None = None
     ) -> None:
-        """A row on its own (a created operation); state changes come with their events.
-        A small one is written on the loop like an event batch (the batches that follow
-        it would otherwise wait behind it for the thread)."""
-        operation = f"operations/{record.operation_id}"
-        call = functools.partial(self.store.save_operation, record)
-        if (
-            self._on_loop
-            and self._may_commit_here(operation)
-            and record.tree.ByteSize() <= HEAVY_BYTES
-        ):
-            self._soon.append(_For(operation, self._job(operation, call, done)))
-            if not self._soon_scheduled:
-                self._soon_scheduled = True
-                self._loop.call_soon(self._commit_soon)
-            return
-        self._write(operation, call, done)
+        """A row on its own (a created operation); state changes come with their events."""
+        self._write(
+            f"operations/{record.operation_id}", lambda: self.store.save_operation(record), done
+        )
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
@@ -396,10 +235,8 @@ class StoreWriter:
             lambda: self.store.save_blackboard(operation_id, execution, values),
         )
 
-    def run(self, call: Callable[[], Any], *, ordered: bool = True) -> None:
-        """Any other write (delete, prune) in order with the rest; a failure is logged.
-        `ordered=False`: a write no event batch depends on (the audit log), which batches
-        committed on the loop need not wait for."""
+    def run(self, call: Callable[[], Any]) -> None:
+        """Any other write (delete, prune) in order with the rest; a failure is logged."""
 
         def job() -> None:
             try:
@@ -407,7 +244,7 @@ class StoreWriter:
             except Exception as error:
                 log.error("store job failed: %s", error)
 
-        self._put(job if ordered else _For(_UNORDERED, job), "" if ordered else _UNORDERED)
+        self._jobs.put(job)
 
     async def drain(self) -> None:
         """Wait until every job queued so far is done."""
@@ -416,12 +253,12 @@ class StoreWriter:
         def signal() -> None:
             self._loop.call_soon_threadsafe(done.set)
 
-        self._put(signal)
+        self._jobs.put(signal)
         await done.wait()
 
     async def close(self) -> None:
         await self.drain()
-        self._jobs.put(None)  # the end: nothing follows it
+        self._jobs.put(None)
         if self._thread is not None:
             await asyncio.to_thread(self._thread.join)
         self.store.close()
