@@ -92,7 +92,7 @@ def test_disabling_a_not_yet_selected_node_at_run_time_takes_effect(cell: Cell) 
     ids = Counter()
     root = seq(
         ids,
-        task(ids, "sleep", basic_pb2.SleepParams(seconds=0.4), name="nap"),
+        task(ids, "sleep", basic_pb2.SleepParams(seconds=2.0), name="nap"),  # outlasts the RPCs
         counted(ids, "runtime-off", "later"),
         counted(ids, "runtime-off", "check", key="check_result"),
         name="root",
