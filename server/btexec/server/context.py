@@ -190,11 +190,6 @@ class ExecutionContext:
         self.report()
         self.suspend_cause = None
 
-    def pace_due(self) -> bool:
-        """Whether `pace` would yield now: a node checks this first and awaits `pace` only
-        then, so the usual case (no yield) costs a call, not a coroutine per node."""
-        return time.monotonic() - self._last_yield > PACE_SECONDS
-
     async def pace(self) -> None:
         """Let the event loop run if this execution has had it for a while.
 

@@ -263,7 +263,7 @@ class EventLog:
         self.records: list[EventRecord] = []
         self.last_sequence = 0
         self.committed_sequence = 0
-        self._flushed = 0  # the last sequence handed to the recorder (_flush)
+        self._pending: list[EventRecord] = []
         self._flush_scheduled = False
         self._loop = asyncio.get_running_loop()
         self.closed = False  # True when no more events will come (terminal state committed)
@@ -289,12 +289,12 @@ class EventLog:
         failure_message: str = "",
         operation_state: OperationState.ValueType = executive_pb2.OPERATION_STATE_UNSPECIFIED,
     ) -> EventRecord:
-        self.last_sequence = sequence = self.last_sequence + 1
+        self.last_sequence += 1
         record = _new_record(
             EventRecord,
             (
                 self.operation,
-                sequence,
+                self.last_sequence,
                 execution,
                 tree_id,
                 node_id,
@@ -310,12 +310,13 @@ class EventLog:
                 None,
             ),
         )
-        self.records.append(record)  # the events after _flushed are the next batch
+        self.records.append(record)
+        self._pending.append(record)
         if self.budget is not None:
             self.budget.charge(failure_message)
         if operation_state:
             terminal = operation_state in OPERATION_ENDS
-            self._terminal_sequence = sequence if terminal else 0
+            self._terminal_sequence = self.last_sequence if terminal else 0
         if not self._flush_scheduled:
             self._flush_scheduled = True
             self._loop.call_soon(self._flush)
@@ -336,12 +337,12 @@ class EventLog:
         As cheap as a state change: a plain tuple, no protobuf (to_proto builds one for
         a reader). `size` (key and value bytes) is charged to the record budget.
         """
-        self.last_sequence = sequence = self.last_sequence + 1
+        self.last_sequence += 1
         record = _new_record(
             EventRecord,
             (
                 self.operation,
-                sequence,
+                self.last_sequence,
                 self.execution,
                 tree_id,
                 node_id,
@@ -358,6 +359,7 @@ class EventLog:
             ),
         )
         self.records.append(record)
+        self._pending.append(record)
         if type(value) is bytes:
             self.value_bytes += len(value)
         if self.budget is not None:
@@ -365,17 +367,13 @@ class EventLog:
         if not self._flush_scheduled:
             self._flush_scheduled = True
             self._loop.call_soon(self._flush)
-        return sequence
+        return self.last_sequence
 
     def _flush(self) -> None:
-        """The events emitted since the last flush, to the recorder as one batch: taken from
-        `records` in one slice (they are never trimmed before they are committed) rather
-        than also appended to a list of their own one by one."""
         self._flush_scheduled = False
-        if self._flushed == self.last_sequence:
+        if not self._pending:
             return
-        batch = self.records[self._index_after(self._flushed) :]
-        self._flushed = self.last_sequence
+        batch, self._pending = self._pending, []
         self.recorder.on_events(batch)
 
     def subscribe(self, subscriber: EventSubscriber) -> None:
@@ -418,13 +416,9 @@ class EventLog:
         committed = self._index_after(self.committed_sequence)  # those uncommitted stay too
         drop = min(len(self.records) - max(keep, 1), committed)  # follow() starts from the last
         if drop > 0:
-            if self.value_bytes and drop > len(self.records) // 2:  # count the fewer
-                del self.records[:drop]
-                self.value_bytes = _value_bytes(self.records)
-            else:
-                if self.value_bytes:
-                    self.value_bytes -= _value_bytes(self.records[:drop])
-                del self.records[:drop]
+            if self.value_bytes:
+                self.value_bytes -= _value_bytes(self.records[:drop])
+            del self.records[:drop]
             if self._wire:  # the wire forms of dropped events go with them
                 first = max(self.records[0].sequence, self.committed_sequence - WIRE_KEPT)
                 self._wire = {k: v for k, v in self._wire.items() if k >= first}
@@ -557,7 +551,8 @@ class EventLog:
         keep = self._index_after(self.committed_sequence)
         del self.records[keep:]
         self.value_bytes = _value_bytes(self.records)
-        self.last_sequence = self._flushed = self.committed_sequence
+        self._pending = []
+        self.last_sequence = self.committed_sequence
         if self._terminal_sequence > self.committed_sequence:
             self._terminal_sequence = 0
         self.live.wake()  # watchers raise RecordBroken; the run's FAILED end may follow

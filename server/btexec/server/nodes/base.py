@@ -97,8 +97,7 @@ class RuntimeNode:
         one awaited, which cost every node of a large tree a coroutine creation and an
         await for nothing.
         """
-        if ctx.pace_due():  # before the suspend check: no await between it and SELECTED
-            await ctx.pace()
+        await ctx.pace()  # before the suspend check: no await between it and SELECTED
         # `while`, not `if`: a node woken by a resume may find a new suspension already begun
         # by a sibling that woke first (a Parallel's Debug child); it joins that one.
         while ctx.suspend_requested:
@@ -117,10 +116,7 @@ class RuntimeNode:
                 outcome = self.execute_now(ctx) if self.instant else await self.execute(ctx)
                 if self.state == CANCELING:  # marked by CancelOperation before its cancel
                     raise asyncio.CancelledError
-                if outcome is None:  # _finish's common case, without the call
-                    self.transition(ctx, SUCCEEDED)
-                else:
-                    outcome = self._finish(ctx, outcome)
+                outcome = self._finish(ctx, outcome)
         except asyncio.CancelledError:
             if self.state != CANCELING:
                 self.transition(ctx, CANCELING)
