@@ -32,7 +32,7 @@ from btexec.server.nodes.base import RuntimeNode
 from btexec.server.nodes.building import TreeError as TreeError  # callers import it from here
 from btexec.server.nodes.for_each import ForEachLoop
 from btexec.server.nodes.kinds import KINDS
-from btexec.server.nodes.leaves import RemoveValue, SetExpression, SetValue
+from btexec.server.nodes.leaves import RemoveValue, SetValue
 from btexec.server.nodes.task import Task
 from btexec.server.nodes.tree_call import TreeCall
 from btexec.server.resources.binding import BindingError, TaskEquipment, bind, equipment_of
@@ -91,44 +91,21 @@ class CompiledTree:
     root: RuntimeNode
     messages: list[bt.Node] = field(default_factory=list)
     runtimes: list[RuntimeNode] = field(default_factory=list)  # runtimes[i] runs messages[i]
-    # What each message's state, failure_reason and failure_message hold now (render).
-    _shown: list[tuple[int, int, str]] = field(default_factory=list, repr=False)
-    _ran = False  # a node may have left ACCEPTED since the last reset
-
-    def __post_init__(self) -> None:
-        self._shown = [(m.state, m.failure_reason, m.failure_message) for m in self.messages]
 
     def nodes(self) -> list[RuntimeNode]:
         return self.runtimes
 
     def render(self) -> bt.BehaviorTree:
-        """The tree with each node's current state, reason and message.
-
-        Only the fields that changed since the last render are written: a protobuf field
-        set from Python costs ~0.1 us, and the final row of every run renders the whole
-        tree (at 100 nodes, three writes a node were a tenth of a run's time)."""
-        shown = self._shown
-        messages = self.messages
-        for index, runtime in enumerate(self.runtimes):
-            now = (runtime.state, runtime.failure_reason, runtime.failure_message)
-            before = shown[index]
-            if now != before:
-                shown[index] = now
-                message = messages[index]
-                if now[0] != before[0]:
-                    message.state = now[0]
-                if now[1] != before[1]:
-                    message.failure_reason = now[1]
-                if now[2] != before[2]:
-                    message.failure_message = now[2]
+        """The tree with each node's current state, reason and message."""
+        for message, runtime in zip(self.messages, self.runtimes, strict=True):
+            message.state = runtime.state
+            message.failure_reason = runtime.failure_reason
+            message.failure_message = runtime.failure_message
         return self.tree
 
     def reset(self) -> None:
-        """Every node ACCEPTED again, for an execution; a tree that never ran is already."""
-        if self._ran:
-            for runtime in self.runtimes:
-                runtime.reset()
-        self._ran = True
+        for runtime in self.nodes():
+            runtime.reset()
 
 
 AnyResolver = Callable[[any_pb2.Any], Message]
@@ -531,9 +508,9 @@ class _Compiler:
                 self.resolve(write.proto)
             except (KeyError, ValueError, DecodeError) as error:
                 raise TreeError(f"{wpath}.proto", _unquote(error)) from None
-            return SetValue(*args, write.blackboard_key, write.proto)
+            return SetValue(*args, write.blackboard_key, write.proto, None)
         expression = self.expression(write.cel_expression, f"{wpath}.cel_expression")
-        return SetExpression(*args, write.blackboard_key, expression)
+        return SetValue(*args, write.blackboard_key, None, expression)
 
     # -- conditions ----------------------------------------------------------
 

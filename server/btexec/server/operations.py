@@ -391,13 +391,10 @@ class OperationManager:
         operation.debug.step_wise = step_wise
         operation.debug.over = None
         context.debugger = operation.debug if operation.debug.active() else None
-        # The task first: its first step comes before the flush that RUNNING schedules, so
-        # RUNNING goes to the record in one batch with what the tree does at once (all of a
-        # tree without Tasks), one commit and loop turn fewer (bench/control_flow.py).
+        self._set_state(operation, OP_RUNNING)
         task = operation.task = asyncio.create_task(
             self._run(operation, context), name=f"operation {operation_id}"
         )
-        self._set_state(operation, OP_RUNNING)
         # A cancel that lands before the task's first step never enters _run: finish there;
         # but only this execution (a rerun started meanwhile has a task of its own).
         task.add_done_callback(

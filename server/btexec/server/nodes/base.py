@@ -85,18 +85,13 @@ class RuntimeNode:
         """A failure that starts at this node."""
         return Failure(reason, message, self.tree_id, self.node_id, self.name, message, reason)
 
-    instant = False
-    """True for a leaf whose work never waits (a Data node writing a literal, a Fail): `run`
-    calls its `execute_now` directly instead of creating and awaiting an `execute`
-    coroutine, a third of a Data node's cost in bench/control_flow.py."""
-
     async def run(self, ctx: ExecutionContext) -> Failure | None:
-        """The node's whole lifecycle, then its AFTER breakpoint (before the parent goes on).
+        outcome = await self._lifecycle(ctx)
+        if ctx.debugger is not None:  # an AFTER breakpoint, before the parent goes on
+            await ctx.debugger.finished(self, ctx)
+        return outcome
 
-        One coroutine per node run: the lifecycle used to be a second coroutine that this
-        one awaited, which cost every node of a large tree a coroutine creation and an
-        await for nothing.
-        """
+    async def _lifecycle(self, ctx: ExecutionContext) -> Failure | None:
         await ctx.pace()  # before the suspend check: no await between it and SELECTED
         # `while`, not `if`: a node woken by a resume may find a new suspension already begun
         # by a sibling that woke first (a Parallel's Debug child); it joins that one.
@@ -108,15 +103,26 @@ class RuntimeNode:
         try:
             # BEFORE breakpoints, steps, disabled nodes (debugging.py)
             if ctx.debugger is not None and await ctx.debugger.selected(self, ctx):
-                outcome = ctx.debugger.skip(self, ctx)
-            elif self.condition is not None and (failure := await self._check(ctx)) is not None:
-                outcome = self._finish(ctx, failure)
-            else:
-                self.transition(ctx, RUNNING)
-                outcome = self.execute_now(ctx) if self.instant else await self.execute(ctx)
-                if self.state == CANCELING:  # marked by CancelOperation before its cancel
-                    raise asyncio.CancelledError
-                outcome = self._finish(ctx, outcome)
+                return ctx.debugger.skip(self, ctx)
+            if self.condition is not None:
+                self.transition(ctx, EVALUATING)
+                try:
+                    holds = await self.condition.holds(ctx)
+                except ConditionError as error:
+                    return self._finish(
+                        ctx, self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
+                    )
+                if not holds:
+                    failure = self.fail(
+                        R.FAILURE_REASON_FAILED_CONDITION,
+                        f"decorator condition {self.condition.describe()} is false",
+                    )
+                    return self._finish(ctx, failure)
+            self.transition(ctx, RUNNING)
+            outcome = await self.execute(ctx)
+            if self.state == CANCELING:  # marked by CancelOperation before its cancel got here
+                raise asyncio.CancelledError
+            return self._finish(ctx, outcome)
         except asyncio.CancelledError:
             if self.state != CANCELING:
                 self.transition(ctx, CANCELING)
@@ -125,25 +131,7 @@ class RuntimeNode:
         except Exception as error:  # a bug or a bad value: this node fails, the rest goes on
             log.exception("node %s of %s crashed", self.label(), self.tree_id)
             failure = self.fail(R.FAILURE_REASON_UNSPECIFIED, f"internal error: {error!r}")
-            outcome = self._finish(ctx, failure)
-        if ctx.debugger is not None:  # an AFTER breakpoint, before the parent goes on
-            await ctx.debugger.finished(self, ctx)
-        return outcome
-
-    async def _check(self, ctx: ExecutionContext) -> Failure | None:
-        """The decorator condition (EVALUATING_CONDITION): None if it holds, else why not."""
-        assert self.condition is not None
-        self.transition(ctx, EVALUATING)
-        try:
-            holds = await self.condition.holds(ctx)
-        except ConditionError as error:
-            return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
-        if holds:
-            return None
-        return self.fail(
-            R.FAILURE_REASON_FAILED_CONDITION,
-            f"decorator condition {self.condition.describe()} is false",
-        )
+            return self._finish(ctx, failure)
 
     def _finish(self, ctx: ExecutionContext, failure: Failure | None) -> Failure | None:
         if failure is None:
@@ -164,8 +152,4 @@ class RuntimeNode:
         )
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
-        return self.execute_now(ctx)  # an instant node's; the others override this
-
-    def execute_now(self, ctx: ExecutionContext) -> Failure | None:
-        """An `instant` node's work, done at once."""
         raise NotImplementedError

@@ -26,34 +26,27 @@ R = bt.FailureReason
 
 
 class SetValue(RuntimeNode):
-    """A Data node writing a given proto: instant (base.RuntimeNode.instant)."""
-
-    __slots__ = ("key", "value")
-    instant = True
-
-    def __init__(self, tree_id: str, node_id: int, name: str, key: str, value: any_pb2.Any) -> None:
-        super().__init__(tree_id, node_id, name)
-        self.key = key
-        self.value = value
-
-    def execute_now(self, ctx: ExecutionContext) -> Failure | None:
-        ctx.blackboard.set_any(self.key, self.value, node=self)
-        return None
-
-
-class SetExpression(RuntimeNode):
-    """A Data node writing a CEL expression's result (evaluated in slices when costly)."""
-
-    __slots__ = ("expression", "key")
+    __slots__ = ("expression", "key", "value")
 
     def __init__(
-        self, tree_id: str, node_id: int, name: str, key: str, expression: Expression
+        self,
+        tree_id: str,
+        node_id: int,
+        name: str,
+        key: str,
+        value: any_pb2.Any | None,
+        expression: Expression | None,
     ) -> None:
         super().__init__(tree_id, node_id, name)
         self.key = key
+        self.value = value
         self.expression = expression
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        if self.value is not None:
+            ctx.blackboard.set_any(self.key, self.value, node=self)
+            return None
+        assert self.expression is not None
         try:
             result = await self.expression.evaluate_async(ctx.blackboard)  # costly: in slices
         except CelError as error:
@@ -73,26 +66,24 @@ class SetExpression(RuntimeNode):
 
 class RemoveValue(RuntimeNode):
     __slots__ = ("key",)
-    instant = True
 
     def __init__(self, tree_id: str, node_id: int, name: str, key: str) -> None:
         super().__init__(tree_id, node_id, name)
         self.key = key
 
-    def execute_now(self, ctx: ExecutionContext) -> Failure | None:
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
         ctx.blackboard.remove(self.key, node=self)
         return None
 
 
 class Fail(RuntimeNode):
     __slots__ = ("message",)
-    instant = True
 
     def __init__(self, tree_id: str, node_id: int, name: str, message: str) -> None:
         super().__init__(tree_id, node_id, name)
         self.message = message or "Fail node"
 
-    def execute_now(self, ctx: ExecutionContext) -> Failure | None:
+    async def execute(self, ctx: ExecutionContext) -> Failure | None:
         return self.fail(R.FAILURE_REASON_FAIL_NODE, self.message)
 
 
