@@ -32,7 +32,7 @@ from google.protobuf import any_pb2, wrappers_pb2
 
 from bench import results
 
-TARGET = 1.0
+TARGET = 0.6  # issue 10: at 10,000 nodes, 0.6 of py_trees per node
 TARGET_SMALL = 1.0  # at 100 nodes: the fixed per-operation cost dominates there
 
 
