@@ -22,7 +22,14 @@ from btexec.server.app import Config, Executive, StartupError
 from btexec.server.budget import add_serve_flags as add_budget_flags
 from btexec.server.budget import budget_limits
 from btexec.server.compiler import DECODABLE_DEPTH, Limits
-from btexec.server.flag_types import count, positive
+from btexec.server.flag_types import (
+    count,
+    duration,
+    env_flag,
+    positive,
+    positive_duration,
+    refusing,
+)
 from btexec.server.operations import Retention
 from btexec.server.resources.cell import CellError, cell_of
 from btexec.server.security.config import add_serve_flags, security_config
@@ -30,33 +37,29 @@ from btexec.server.skill_registry import DEFAULT_REGISTER_TIMEOUT, MAX_REGISTER_
 from btexec.skills.health_port import HealthPortError, add_health_flags, health_from_args
 
 
-def _register_timeout(text: str) -> float:
+def _seconds(text: str) -> float:
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not 0 < value <= MAX_REGISTER_TIMEOUT:
-        raise argparse.ArgumentTypeError(
-            f"must be above 0 and at most {MAX_REGISTER_TIMEOUT} s, got {text}"
-        )
-    return value
 
 
-def _depth(text: str) -> int:
-    """A depth protobuf can decode: deeper trees could never arrive (DECODABLE_DEPTH)."""
-    value = positive(text)
-    if value > DECODABLE_DEPTH:
-        raise argparse.ArgumentTypeError(
-            f"at most {DECODABLE_DEPTH} (protobuf decodes no deeper request), got {value}"
-        )
-    return value
-
-
-def _cel_cost(text: str) -> int:
-    value = positive(text)
-    if value < cel.INLINE_COST:
-        raise argparse.ArgumentTypeError(f"must be at least {cel.INLINE_COST}, got {value}")
-    return value
+_register_timeout = refusing(
+    _seconds,
+    lambda value: not 0 < value <= MAX_REGISTER_TIMEOUT,
+    f"must be above 0 and at most {MAX_REGISTER_TIMEOUT} s, got {{text}}",
+)
+_depth = refusing(
+    positive,
+    lambda value: value > DECODABLE_DEPTH,
+    f"at most {DECODABLE_DEPTH} (protobuf decodes no deeper request), got {{value}}",
+)
+"""A depth protobuf can decode: deeper trees could never arrive (DECODABLE_DEPTH)."""
+_cel_cost = refusing(
+    positive,
+    lambda value: value < cel.INLINE_COST,
+    f"must be at least {cel.INLINE_COST}, got {{value}}",
+)
 
 
 _LIMIT_FLAGS: tuple[tuple[str, Callable[[str], int], str | None, str], ...] = (
@@ -123,12 +126,13 @@ def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         description="Start the executive: every service on one gRPC port.",
     )
     serve.set_defaults(handler=run_serve)
-    serve.add_argument(
+    env_flag(
+        serve,
         "--listen",
-        default=os.environ.get("BTEXEC_LISTEN", "127.0.0.1:50051"),
+        "BTEXEC_LISTEN",
+        "127.0.0.1:50051",
+        "address to listen on, port 0 picking a free one",
         metavar="HOST:PORT",
-        help="address to listen on (port 0 picks a free "
-        "one; env BTEXEC_LISTEN; default %(default)s)",
     )
     env_servers = [s for s in os.environ.get("BTEXEC_SKILL_SERVERS", "").split(",") if s]
     serve.add_argument(
@@ -139,44 +143,54 @@ def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         help="a skill server to register (repeatable; env BTEXEC_SKILL_SERVERS, comma-separated)",
     )
     serve.set_defaults(env_skill_servers=env_servers)
-    serve.add_argument(
+    env_flag(
+        serve,
         "--db",
-        default=os.environ.get("BTEXEC_DB", "var/btexec.db"),
-        help="SQLite file for the record, :memory:, or a PostgreSQL URL shared by a fleet "
-        "(postgresql://USER@HOST:PORT/DB, with --cell) (env BTEXEC_DB; default %(default)s)",
+        "BTEXEC_DB",
+        "var/btexec.db",
+        "SQLite file for the record, :memory:, or a PostgreSQL URL shared by a fleet "
+        "(postgresql://USER@HOST:PORT/DB, with --cell)",
     )
-    serve.add_argument(
+    env_flag(
+        serve,
         "--cell",
-        default=os.environ.get("BTEXEC_CELL", ""),
+        "BTEXEC_CELL",
+        "",
+        "the cell this executive drives, in a PostgreSQL --db: every row it writes "
+        "carries it, and only one executive per cell may run",
+        shown=None,
         metavar="NAME",
-        help="the cell this executive drives, in a PostgreSQL --db: every row it writes "
-        "carries it, and only one executive per cell may run (env BTEXEC_CELL)",
     )
-    serve.add_argument(
+    env_flag(
+        serve,
         "--db-outage-limit",
-        type=_outage,
-        default=os.environ.get("BTEXEC_DB_OUTAGE_LIMIT", "30"),
+        "BTEXEC_DB_OUTAGE_LIMIT",
+        "30",
+        "how long a lost connection to a PostgreSQL --db is retried while trees keep "
+        "running; past it, operations fail with the reason",
+        type=positive_duration,
         metavar="SECONDS",
-        help="how long a lost connection to a PostgreSQL --db is retried while trees keep "
-        "running; past it, operations fail with the reason (env BTEXEC_DB_OUTAGE_LIMIT; "
-        "default %(default)s)",
     )
     serve.add_argument(
         "--no-world", action="store_true", help="do not serve the PyBullet world in this process"
     )
-    serve.add_argument(
+    env_flag(
+        serve,
         "--world-address",
-        default=os.environ.get("BTEXEC_WORLD_ADDRESS", ""),
+        "BTEXEC_WORLD_ADDRESS",
+        "",
+        "use a WorldService running elsewhere",
+        shown=None,
         metavar="HOST:PORT",
-        help="use a WorldService running elsewhere",
     )
-    serve.add_argument(
+    env_flag(
+        serve,
         "--advertise",
-        default=os.environ.get("BTEXEC_ADVERTISE", ""),
+        "BTEXEC_ADVERTISE",
+        "",
+        "the address skill servers reach this executive's world at",
+        shown="the listen address, 0.0.0.0 as 127.0.0.1",
         metavar="HOST:PORT",
-        help="the address skill servers reach this "
-        "executive's world at (env BTEXEC_ADVERTISE; default: the listen address, "
-        "0.0.0.0 as 127.0.0.1)",
     )
     serve.add_argument("--seed", type=int, default=0, help="world seed (default 0)")
     for flag, kind, metavar, text in _LIMIT_FLAGS:
@@ -214,21 +228,26 @@ def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
         help="how long one RegisterSkillServer may dial before it gives up, unless the request "
         f"says (at most {MAX_REGISTER_TIMEOUT} s; default %(default)s)",
     )
-    serve.add_argument(
+    env_flag(
+        serve,
         "--keep-operations",
+        "BTEXEC_KEEP_OPERATIONS",
+        "0",
+        "keep the N most recent operations in the record; older finished ones are deleted",
+        shown="0: keep all",
         type=count,
-        default=os.environ.get("BTEXEC_KEEP_OPERATIONS", "0"),
         metavar="N",
-        help="keep the N most recent operations in the record; older finished ones are "
-        "deleted (env BTEXEC_KEEP_OPERATIONS; default 0: keep all)",
     )
-    serve.add_argument(
+    env_flag(
+        serve,
         "--keep-for",
-        type=_duration,
-        default=os.environ.get("BTEXEC_KEEP_FOR", "0"),
+        "BTEXEC_KEEP_FOR",
+        "0",
+        "delete finished operations that ended longer ago than this: seconds, or a "
+        "number with s, m, h or d, e.g. 12h",
+        shown="0: forever",
+        type=duration,
         metavar="DURATION",
-        help="delete finished operations that ended longer ago than this: seconds, or a "
-        "number with s, m, h or d, e.g. 12h (env BTEXEC_KEEP_FOR; default 0: forever)",
     )
     serve.add_argument(
         "--resource",
@@ -250,32 +269,6 @@ def _serve_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     add_serve_flags(serve)  # TLS, tokens, skill-server TLS (btexec/server/security/config.py)
     add_budget_flags(serve)  # per-operation budgets (btexec/server/budget.py)
     add_health_flags(serve, env_prefix="BTEXEC")  # plaintext health-only port (probes)
-
-
-_UNITS = {"s": 1.0, "m": 60.0, "h": 3600.0, "d": 86400.0}
-
-
-def _duration(text: str) -> float:
-    """'3600', '90m', '12h', '30d' -> seconds (retention ages)."""
-    number, scale = text.strip(), 1.0
-    if number[-1:].lower() in _UNITS:
-        number, scale = number[:-1], _UNITS[number[-1].lower()]
-    try:
-        value = float(number) * scale
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"'{text}' is not a duration (seconds, or a number with s, m, h or d)"
-        ) from None
-    if value < 0 or value != value or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"'{text}' is not a finite positive duration")
-    return value
-
-
-def _outage(text: str) -> float:
-    seconds = _duration(text)
-    if seconds <= 0:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a duration > 0")
-    return seconds
 
 
 def _config(args: argparse.Namespace) -> Config:

@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import os
 import sys
 from pathlib import Path
 
 from btexec.client.cli._common import (
+    ADDRESS_ENV,
+    DEFAULT_ADDRESS,
     EXIT_USAGE,
     add_credential_flags,
     credentials_from,
 )
 from btexec.client.credentials import CredentialsError
+from btexec.server.flag_types import env_flag
 
 DEFAULT_LISTEN = "127.0.0.1:8080"
 
@@ -32,27 +34,34 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         description="Serve the on-prem web frontend: operations, live trees, the world camera, "
         "blackboards and controls. It is a gRPC client of the executive, like the CLI.",
     )
-    parser.add_argument(
+    env_flag(
+        parser,
         "--listen",
+        "BTEXEC_WEB_LISTEN",
+        DEFAULT_LISTEN,
+        "where to serve HTTP, port 0 picking a free one",
+        shown="%(default)s, loopback only",
         type=_address,
-        default=os.environ.get("BTEXEC_WEB_LISTEN", DEFAULT_LISTEN),
         metavar="HOST:PORT",
-        help="where to serve HTTP (port 0 picks a free one; env BTEXEC_WEB_LISTEN; "
-        "default %(default)s, loopback only)",
     )
-    parser.add_argument(
+    env_flag(
+        parser,
         "--executive",
-        default=os.environ.get("BTEXEC_ADDRESS", "127.0.0.1:50051"),
+        ADDRESS_ENV,
+        DEFAULT_ADDRESS,
+        "the executive",
         metavar="HOST:PORT",
-        help="the executive (env BTEXEC_ADDRESS; default %(default)s)",
     )
-    parser.add_argument(
+    env_flag(
+        parser,
         "--fleet-db",
-        default=os.environ.get("BTEXEC_FLEET_DB", ""),
+        "BTEXEC_FLEET_DB",
+        "",
+        "serve the fleet page instead, --executive then not used: every cell's operations "
+        "and health, read from the fleet's PostgreSQL record (postgresql://USER@HOST:PORT/DB; "
+        "the password from PGPASSWORD or ~/.pgpass)",
+        shown=None,
         metavar="POSTGRESQL_URL",
-        help="serve the fleet page instead: every cell's operations and health, read from "
-        "the fleet's PostgreSQL record (postgresql://USER@HOST:PORT/DB; the password from "
-        "PGPASSWORD or ~/.pgpass; env BTEXEC_FLEET_DB); --executive is then not used",
     )
     parser.add_argument(
         "--cell-web",
