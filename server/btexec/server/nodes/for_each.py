@@ -14,11 +14,13 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from btexec.server.cel import CelError, Expression
+from btexec.server.cel import Expression
 from btexec.server.cel_values import ConversionError, cel_type_name
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RuntimeNode
 from btexec.server.nodes.counter import Counter
+from btexec.server.nodes.evaluation import evaluated
+from btexec.server.nodes.repeats import CountedLoop, repeat_failed
 from btexec.skills.quoting import quote
 from btexec.v1 import behavior_tree_pb2 as bt
 from google.protobuf import any_pb2
@@ -29,8 +31,8 @@ if TYPE_CHECKING:
 R = bt.FailureReason
 
 
-class ForEachLoop(RuntimeNode):
-    __slots__ = ("counter_key", "do", "generator", "protos", "value_key")
+class ForEachLoop(CountedLoop):
+    __slots__ = ("generator", "protos", "value_key")
 
     def __init__(
         self,
@@ -43,27 +45,22 @@ class ForEachLoop(RuntimeNode):
         value_key: str,
         counter_key: str,
     ) -> None:
-        super().__init__(tree_id, node_id, name)
-        self.do = do
+        super().__init__(tree_id, node_id, name, do, counter_key)
         self.generator = generator
         self.protos = protos
         self.value_key = value_key
-        self.counter_key = counter_key
 
     async def _items(self, ctx: ExecutionContext) -> list[Any] | Failure:
         if self.generator is None:
             return list(self.protos)
-        text = quote(self.generator.text)
-        try:
-            value = await self.generator.evaluate_async(ctx.blackboard)
-        except CelError as error:
-            return self.fail(
-                R.FAILURE_REASON_EXPRESSION_ERROR, f"for_each generator {text}: {error}"
-            )
+        what = f"for_each generator {quote(self.generator.text)}"
+        value = await evaluated(self, self.generator, ctx.blackboard, what)
+        if isinstance(value, Failure):
+            return value
         if not isinstance(value, list):
             return self.fail(
                 R.FAILURE_REASON_EXPRESSION_ERROR,
-                f"for_each generator {text} is {cel_type_name(value)}, not a list",
+                f"{what} is {cel_type_name(value)}, not a list",
             )
         return list(value)
 
@@ -92,8 +89,7 @@ class ForEachLoop(RuntimeNode):
                         )
                     failure = await self.do.run(ctx)
                     if failure is not None:
-                        failed = self.child_failed(self.do, failure)
-                        return failed.passed_up(failed.reason, f"item {index}: {failed.message}")
+                        return repeat_failed(self, self.do, failure, f"item {index}:")
                     counter.advance()
         finally:
             board.remove(self.value_key, node=self)

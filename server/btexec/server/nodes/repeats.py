@@ -73,10 +73,7 @@ class Retry(RuntimeNode):
                     return None
                 tries = counter.read() + 1
                 if self.max_tries and tries >= self.max_tries:
-                    failed = self.child_failed(self.child, failure)
-                    return failed.passed_up(
-                        failed.reason, f"{tries} tries failed; {failed.message}"
-                    )
+                    return repeat_failed(self, self.child, failure, f"{tries} tries failed;")
                 if self.recovery is not None:
                     recovery_failure = await self.recovery.run(ctx)
                     if recovery_failure is not None:
@@ -87,8 +84,29 @@ class Retry(RuntimeNode):
                     await wait(ctx, next(delays))
 
 
-class Loop(RuntimeNode):
-    __slots__ = ("counter_key", "do", "max_times", "while_condition")
+def repeat_failed(node: RuntimeNode, child: RuntimeNode, failure: Failure, lead: str) -> Failure:
+    """`node` fails because one run of `child` did: the child's failure, passed up, its
+    message led by which run it was (`lead`: "3 tries failed;", "iteration 2:")."""
+    failed = node.child_failed(child, failure)
+    return failed.passed_up(failed.reason, f"{lead} {failed.message}")
+
+
+class CountedLoop(RuntimeNode):
+    """What a while Loop and a for-each Loop (nodes/for_each.py) are made of: the `do` child
+    run once per iteration and the key of the counter that numbers the iterations."""
+
+    __slots__ = ("counter_key", "do")
+
+    def __init__(
+        self, tree_id: str, node_id: int, name: str, do: RuntimeNode, counter_key: str
+    ) -> None:
+        super().__init__(tree_id, node_id, name)
+        self.do = do
+        self.counter_key = counter_key
+
+
+class Loop(CountedLoop):
+    __slots__ = ("max_times", "while_condition")
 
     def __init__(
         self,
@@ -100,11 +118,9 @@ class Loop(RuntimeNode):
         max_times: int,
         counter_key: str,
     ) -> None:
-        super().__init__(tree_id, node_id, name)
-        self.do = do
+        super().__init__(tree_id, node_id, name, do, counter_key)
         self.while_condition = while_condition
         self.max_times = max_times
-        self.counter_key = counter_key
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         with Counter(ctx.blackboard, self.counter_key, self) as counter:
@@ -120,10 +136,7 @@ class Loop(RuntimeNode):
                         return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
                 failure = await self.do.run(ctx)
                 if failure is not None:
-                    failed = self.child_failed(self.do, failure)
-                    return failed.passed_up(
-                        failed.reason, f"iteration {iteration}: {failed.message}"
-                    )
+                    return repeat_failed(self, self.do, failure, f"iteration {iteration}:")
                 counter.advance()
 
 

@@ -7,7 +7,8 @@ the wrong type (INVALID_PARAMETERS), an assignment expression that fails
 (EXPRESSION_ERROR), a timeout (TIMEOUT: the call is cancelled; the compiler
 has checked it is positive and at most 30 days, so the call's deadline cannot
 overflow), or an unreachable skill server (SKILL_UNAVAILABLE). Assignments are evaluated when
-the Task starts and written into a copy of the parameters.
+the Task starts and written into a copy of the parameters (nodes/call.py, shared with
+TreeCall).
 
 A Task whose skill declares resources reserves them after its assignments and holds them for
 the whole call (resources/binding.py): it is WAITING while another Task holds one, or fails
@@ -18,11 +19,9 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from btexec.server.assignments import AssignmentError, ParameterPath, assign
-from btexec.server.cel import CelError, Expression
 from btexec.server.extended_status import skill_status
 from btexec.server.failures import Failure
-from btexec.server.nodes.base import RuntimeNode
+from btexec.server.nodes.call import Assignments, Call
 from btexec.server.skill_errors import SkillCallError
 from btexec.server.skill_failures import SkillErrorCall
 from btexec.v1 import behavior_tree_pb2 as bt
@@ -36,38 +35,8 @@ if TYPE_CHECKING:
 R = bt.FailureReason
 
 
-async def build_parameters(
-    node: RuntimeNode,
-    static: Message,
-    assignments: tuple[tuple[str, ParameterPath, Expression], ...],
-    ctx: ExecutionContext,
-) -> Message | Failure:
-    """The call's parameters: `static`, or a copy with the assignments written into it, or
-    the node's failure naming the assignment (shared with TreeCall: one wording)."""
-    if not assignments:
-        return static
-    parameters = type(static)()
-    parameters.CopyFrom(static)
-    for text, path, expression in assignments:
-        try:
-            value = await expression.evaluate_async(ctx.blackboard)
-        except CelError as error:
-            return node.fail(
-                R.FAILURE_REASON_EXPRESSION_ERROR,
-                f"assignment to '{text}' from '{expression.text}': {error}",
-            )
-        try:
-            assign(parameters, path, value)
-        except AssignmentError as error:
-            return node.fail(
-                R.FAILURE_REASON_INVALID_PARAMETERS,
-                f"assignment to '{text}' from '{expression.text}': {error}",
-            )
-    return parameters
-
-
-class Task(RuntimeNode):
-    __slots__ = ("assignments", "equipment", "parameters", "return_key", "skill_id", "timeout")
+class Task(Call):
+    __slots__ = ("equipment", "skill_id", "timeout")
 
     def __init__(
         self,
@@ -76,24 +45,20 @@ class Task(RuntimeNode):
         name: str,
         skill_id: str,
         parameters: Message,
-        assignments: tuple[tuple[str, ParameterPath, Expression], ...],
+        assignments: Assignments,
         return_key: str,
         timeout: float | None,
         equipment: TaskEquipment | None = None,
     ) -> None:
-        super().__init__(tree_id, node_id, name)
+        super().__init__(
+            tree_id, node_id, name, f"skill {skill_id}", parameters, assignments, return_key
+        )
         self.equipment = equipment  # the resources it reserves around its call, if any
         self.skill_id = skill_id
-        self.parameters = parameters
-        self.assignments = assignments
-        self.return_key = return_key
         self.timeout = timeout
 
-    def label(self) -> str:
-        return f"{super().label()} [skill {self.skill_id}]"
-
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
-        parameters = await build_parameters(self, self.parameters, self.assignments, ctx)
+        parameters = await self.call_parameters(ctx)
         if isinstance(parameters, Failure):
             return parameters
         context = skill_pb2.SkillContext(

@@ -1,7 +1,7 @@
 """TreeCall: a Task whose skill_id names a registered tree (docs/trees.md).
 
 It takes parameters like a skill call (the static message plus assignments, evaluated when
-it starts, with the Task's own code and wording: task.build_parameters), then runs its own
+it starts, with the Task's own code and wording: nodes/call.py), then runs its own
 copy of the tree (compiled into the operation at CreateOperation: TaskNode.called_tree) in a
 blackboard scope of its own (tree_scope.py), emptied at every start (but for a restart from a
 node inside it, debugging.py): the parameters are at `params` there. When the tree's root
@@ -15,11 +15,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from btexec.server.assignments import AssignmentError, ParameterPath, message_from_cel
-from btexec.server.cel import CelError, Expression
+from btexec.server.assignments import AssignmentError, message_from_cel
+from btexec.server.cel import Expression
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RuntimeNode
-from btexec.server.nodes.task import build_parameters
+from btexec.server.nodes.call import Assignments, Call
+from btexec.server.nodes.evaluation import evaluated, expression_failed
 from btexec.server.tree_scope import scoped_context
 from btexec.v1 import behavior_tree_pb2 as bt
 from google.protobuf.descriptor import Descriptor
@@ -32,17 +33,8 @@ R = bt.FailureReason
 PARAMS_KEY = "params"
 
 
-class TreeCall(RuntimeNode):
-    __slots__ = (
-        "assignments",
-        "called_id",
-        "parameters",
-        "result",
-        "result_type",
-        "return_key",
-        "root",
-        "scope",
-    )
+class TreeCall(Call):
+    __slots__ = ("called_id", "result", "root", "scope")
 
     def __init__(
         self,
@@ -51,26 +43,22 @@ class TreeCall(RuntimeNode):
         name: str,
         called_id: str,
         parameters: Message,
-        assignments: tuple[tuple[str, ParameterPath, Expression], ...],
+        assignments: Assignments,
         return_key: str,
         root: RuntimeNode,
         scope: str,
         result: tuple[Expression, Descriptor] | None,
     ) -> None:
-        super().__init__(tree_id, node_id, name)
+        super().__init__(
+            tree_id, node_id, name, f"tree {called_id}", parameters, assignments, return_key
+        )
         self.called_id = called_id  # the registered tree's id
-        self.parameters = parameters
-        self.assignments = assignments
-        self.return_key = return_key
         self.root = root
         self.scope = scope  # also the called copy's tree_id
         self.result = result
 
-    def label(self) -> str:
-        return f"{super().label()} [tree {self.called_id}]"
-
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
-        parameters = await build_parameters(self, self.parameters, self.assignments, ctx)
+        parameters = await self.call_parameters(ctx)
         if isinstance(parameters, Failure):
             return parameters
         inner = scoped_context(ctx, self.scope)
@@ -86,20 +74,14 @@ class TreeCall(RuntimeNode):
         if self.result is None:
             return None
         expression, result_type = self.result
-        try:
-            value = await expression.evaluate_async(inner.blackboard)
-        except CelError as error:
-            return self.fail(
-                R.FAILURE_REASON_EXPRESSION_ERROR,
-                f"tree '{self.called_id}' return_value_expression {expression.text!r}: {error}",
-            )
+        what = f"tree '{self.called_id}' return_value_expression {expression.text!r}"
+        value = await evaluated(self, expression, inner.blackboard, what)
+        if isinstance(value, Failure):
+            return value
         try:
             message = message_from_cel(result_type, value, "result")
         except AssignmentError as error:
-            return self.fail(
-                R.FAILURE_REASON_EXPRESSION_ERROR,
-                f"tree '{self.called_id}' return_value_expression {expression.text!r}: {error}",
-            )
+            return expression_failed(self, what, error)
         if self.return_key:
             ctx.blackboard.set_message(self.return_key, message, node=self)
         return None
