@@ -93,6 +93,15 @@ def bind(server: grpc.aio.Server, listen: str, tls: ServerTls | None, insecure: 
     return server.add_secure_port(listen, server_credentials(tls))
 
 
+# The certificate flags: (flag, help). The env name is the flag's, upper-cased (--tls-cert:
+# PREFIX_TLS_CERT), so a flag and its variable cannot drift apart.
+_PEM_FLAGS = (
+    ("--tls-cert", "serve TLS with this certificate chain"),
+    ("--tls-key", "its private key"),
+    ("--tls-client-ca", "require client certificates signed by this CA (mTLS)"),
+)
+
+
 def add_server_flags(parser: argparse.ArgumentParser, env_prefix: str = "") -> None:
     """--tls-cert, --tls-key, --tls-client-ca and --insecure (env PREFIX_TLS_CERT, ... when
     `env_prefix` is given, e.g. BTEXEC)."""
@@ -104,21 +113,9 @@ def add_server_flags(parser: argparse.ArgumentParser, env_prefix: str = "") -> N
         return f"; env {env_prefix}_{name}" if env_prefix else ""
 
     group = parser.add_argument_group("TLS")
-    group.add_argument(
-        "--tls-cert",
-        default=env("TLS_CERT"),
-        metavar="PEM",
-        help="serve TLS with this certificate chain" + note("TLS_CERT"),
-    )
-    group.add_argument(
-        "--tls-key", default=env("TLS_KEY"), metavar="PEM", help="its private key" + note("TLS_KEY")
-    )
-    group.add_argument(
-        "--tls-client-ca",
-        default=env("TLS_CLIENT_CA"),
-        metavar="PEM",
-        help="require client certificates signed by this CA (mTLS)" + note("TLS_CLIENT_CA"),
-    )
+    for flag, help_text in _PEM_FLAGS:
+        name = flag.removeprefix("--").replace("-", "_").upper()
+        group.add_argument(flag, default=env(name), metavar="PEM", help=help_text + note(name))
     group.add_argument(
         "--insecure",
         action="store_true",

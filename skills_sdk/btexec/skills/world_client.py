@@ -29,7 +29,7 @@ import os
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Any, TypeVar
+from typing import Any, TypedDict, TypeVar, Unpack
 
 import grpc
 from btexec.skills import tokens
@@ -136,6 +136,15 @@ class WorldCallError(SkillError):
         self.details = details
 
 
+class MoveLimits(TypedDict, total=False):
+    """How move_to and move_joints may move, once for both: MoveRobotRequest's fields of the
+    same names (one left out is the proto's 0, which the world reads as its default)."""
+
+    tolerance: float  # done within this (metres; radians for joints); 0: 0.005 m / 0.01 rad
+    max_steps: int  # the step budget (1/240 s each); 0: 2400
+    speed: float  # fraction of each joint's maximum velocity, in (0, 1]; 0: 1
+
+
 class WorldClient:
     """WorldService on one channel. Methods return the response messages; each takes an
     optional timeout in seconds (None: no deadline)."""
@@ -217,35 +226,21 @@ class WorldClient:
         return await self._call("MoveRobot", self.stub.MoveRobot, request, timeout)
 
     async def move_to(
-        self,
-        pose: pb.Pose,
-        *,
-        tolerance: float = 0.0,
-        max_steps: int = 0,
-        speed: float = 0.0,
-        timeout: float | None = None,
+        self, pose: pb.Pose, *, timeout: float | None = None, **limits: Unpack[MoveLimits]
     ) -> pb.MoveRobotResponse:
-        request = pb.MoveRobotRequest(
-            pose=pose, tolerance=tolerance, max_steps=max_steps, speed=speed
-        )
-        return await self.move(request, timeout)
+        """Moves the end effector to `pose` (MoveRobotRequest.pose), within `limits`."""
+        return await self.move(pb.MoveRobotRequest(pose=pose, **limits), timeout)
 
     async def move_joints(
         self,
         positions: Sequence[float],
         *,
-        tolerance: float = 0.0,
-        max_steps: int = 0,
-        speed: float = 0.0,
         timeout: float | None = None,
+        **limits: Unpack[MoveLimits],
     ) -> pb.MoveRobotResponse:
-        request = pb.MoveRobotRequest(
-            joints=pb.JointPositions(positions=list(positions)),
-            tolerance=tolerance,
-            max_steps=max_steps,
-            speed=speed,
-        )
-        return await self.move(request, timeout)
+        """Moves the arm's joints to `positions` (MoveRobotRequest.joints), within `limits`."""
+        joints = pb.JointPositions(positions=list(positions))
+        return await self.move(pb.MoveRobotRequest(joints=joints, **limits), timeout)
 
     async def grasp(self, force: float = 0.0, timeout: float | None = None) -> pb.GraspResponse:
         return await self._call("Grasp", self.stub.Grasp, pb.GraspRequest(force=force), timeout)

@@ -1,6 +1,6 @@
-"""How the listing commands (`ops`, `audit`) print their rows: one JSON object a line with
---json, a rich table on a terminal, and tab-separated columns under an upper-case header
-otherwise, so that scripts can `cut` them and people can read them."""
+"""How the listing commands (`ops`, `audit`, the server's `ops --db`) print their rows: one
+JSON object a line with --json, a rich table on a terminal, and tab-separated columns under
+an upper-case header otherwise, so that scripts can `cut` them and people can read them."""
 
 from __future__ import annotations
 
@@ -21,10 +21,10 @@ def print_rows(
     what: str,
     as_json: bool,
     wrapped: str,
-    style: Callable[[Row], str],
+    style: Callable[[Row], str] | None = None,
 ) -> None:
     """`rows` (every key with --json, else `columns`); the table is titled "N `what`", wraps
-    only the `wrapped` column (the long free text) and styles each row by `style`."""
+    only the `wrapped` column (the long free text) and styles each row by `style` (none: plain)."""
     if as_json:
         for row in rows:
             print(json.dumps(row))
@@ -33,7 +33,7 @@ def print_rows(
         for column in columns:
             table.add_column(column, no_wrap=column != wrapped)
         for row in rows:
-            table.add_row(*(str(row[c]) for c in columns), style=style(row))
+            table.add_row(*(str(row[c]) for c in columns), style=style(row) if style else None)
         Console().print(table)
     else:
         print("\t".join(c.upper() for c in columns))

@@ -8,8 +8,6 @@ so a cell whose executive is down is listed too. The same filters and output as 
 from __future__ import annotations
 
 import argparse
-import json
-import sys
 from datetime import UTC, datetime
 from typing import Any
 
@@ -19,12 +17,11 @@ from btexec.client.cli._common import (
     CommandError,
     operation_state_name,
 )
+from btexec.client.cli._rows import print_rows
 from btexec.client.cli._view import format_duration
 from btexec.server.store.errors import StoreError
 from btexec.server.store.fleet_query import FleetOperation, FleetReader
 from btexec.server.store.postgres_cells import check_name
-from rich.console import Console
-from rich.table import Table
 
 COLUMNS = (
     "cell",
@@ -87,19 +84,6 @@ def handle(args: argparse.Namespace, states: list[int]) -> int:
     rows = [row_of(op) for op in operations if not args.tree or args.tree in op.tree_name]
     if args.limit:
         rows = rows[-args.limit :]
-    if args.json:
-        for row in rows:
-            print(json.dumps(row))
-    elif sys.stdout.isatty():
-        where = f"cell {cell}" if cell else "every cell"
-        table = Table(title=f"{len(rows)} operations, {where}")
-        for column in COLUMNS:
-            table.add_column(column, no_wrap=column != "error")
-        for row in rows:
-            table.add_row(*(str(row[c]) for c in COLUMNS))
-        Console().print(table)
-    else:
-        print("\t".join(c.upper() for c in COLUMNS))
-        for row in rows:
-            print("\t".join(str(row[c]) for c in COLUMNS))
+    where = f"cell {cell}" if cell else "every cell"
+    print_rows(rows, COLUMNS, what=f"operations, {where}", as_json=args.json, wrapped="error")
     return EXIT_OK
