@@ -59,7 +59,11 @@ class TreeRecord(NamedTuple):
 
 class Store(Protocol):
     """Every method the executive calls on its record, and nothing it must probe for: the
-    memory, SQLite and PostgreSQL stores all implement the whole of it."""
+    memory, SQLite and PostgreSQL stores all implement the whole of it.
+
+    What each method does is said here, once; an implementation repeats only its signature
+    (mypy holds each to this one) and says what is its own. tests/store/test_store_contract.py
+    holds all three to the same behaviour."""
 
     @property
     def group_commit(self) -> bool:

@@ -395,11 +395,10 @@ class SqlStore(Generic[C]):
         protect: Collection[str] = (),
         limit: int = 0,
     ) -> list[str]:
-        """Delete finished operations beyond the newest `keep_operations` or ended more
-        than `keep_seconds` ago (0 = no limit), oldest first; returns their ids.
+        """The retention limits of Store.prune (base.py), in SQL over this store's rows.
 
-        Never touches an operation that is not finished, is in `protect`, or is not this
-        store's. Deletes at most `limit` (0: all) in one transaction: with a batch row per
+        Never touches an operation that is not this store's (a fleet's shared PostgreSQL
+        record). Deletes at most `limit` (0: all) in one transaction: with a batch row per
         event batch an operation is a handful of rows, so a call of 100 takes milliseconds,
         and the executive calls again (after whatever it queued meanwhile) while a call
         returns a full `limit`.
