@@ -603,36 +603,33 @@ def _default_for(field: FieldDescriptor) -> Any:
 # --------------------------------------------------------------------------- CEL -> proto
 
 
+_CEL_TYPE_NAMES: tuple[tuple[type | tuple[type, ...], str], ...] = (
+    ((bool, celtypes.BoolType), "bool"),  # before int: both are ints in Python
+    (celtypes.UintType, "uint"),  # likewise
+    (int, "int"),
+    (float, "double"),
+    (str, "string"),
+    (bytes, "bytes"),
+    (list, "list"),
+    (OpaqueAny, "google.protobuf.Any"),  # before dict: a message is a celpy map
+    (dict, "map"),
+    (datetime.datetime, "google.protobuf.Timestamp"),
+    (datetime.timedelta, "google.protobuf.Duration"),
+    (type, "type"),
+)
+"""(Python types, CEL type name) in the order they are tried: the first that matches names
+the value, so a subclass comes before its base."""
+
+
 def cel_type_name(value: Any) -> str:
     """The CEL type name of a celpy value, for messages: 'int', 'map', 'btexec.v1.Node' ..."""
     if value is None:
         return "null_type"
-    if isinstance(value, bool | celtypes.BoolType):
-        return "bool"
-    if isinstance(value, celtypes.UintType):
-        return "uint"
-    if isinstance(value, int):
-        return "int"
-    if isinstance(value, float):
-        return "double"
-    if isinstance(value, str):
-        return "string"
-    if isinstance(value, bytes):
-        return "bytes"
-    if isinstance(value, list):
-        return "list"
-    if isinstance(value, MessageValue):
+    if isinstance(value, MessageValue):  # a message type is named by its value
         return value.type_name
-    if isinstance(value, OpaqueAny):
-        return "google.protobuf.Any"
-    if isinstance(value, dict):
-        return "map"
-    if isinstance(value, datetime.datetime):
-        return "google.protobuf.Timestamp"
-    if isinstance(value, datetime.timedelta):
-        return "google.protobuf.Duration"
-    if isinstance(value, type):
-        return "type"
+    for types, name in _CEL_TYPE_NAMES:
+        if isinstance(value, types):
+            return name
     return type(value).__name__
 
 

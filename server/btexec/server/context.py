@@ -9,8 +9,8 @@ from __future__ import annotations
 import asyncio
 import time
 import weakref
-from collections.abc import Callable
-from typing import TYPE_CHECKING, Protocol
+from collections.abc import Callable, Coroutine
+from typing import TYPE_CHECKING, Any, ParamSpec, Protocol, TypeVar
 
 from btexec.server.blackboard import Blackboard
 from btexec.server.events import EventLog
@@ -23,6 +23,8 @@ if TYPE_CHECKING:
     from btexec.server.debugging import Debugger
 
 PACE_SECONDS = 0.005
+P = ParamSpec("P")
+R = TypeVar("R")
 
 Cause = tuple[str, int, str, str]
 """Why a suspension began at a node: tree_id, node_id, node name, reason ("step")."""
@@ -58,37 +60,41 @@ SUSPENDED = ex.OPERATION_STATE_SUSPENDED
 class _CountingSkills:
     """The skill invoker, counting the calls in flight: a suspension is SUSPENDING until the
     last of them ends, then SUSPENDED (the Task that made it is terminal by then). It refers
-    to its context weakly: no reference cycle, an ended operation is freed by refcounting."""
+    to its context weakly: no reference cycle, an ended operation is freed by refcounting.
+    Its `call` is the invoker's, wrapped (_counted): the signature is SkillInvoker's alone."""
 
-    __slots__ = ("_context", "_skills")
+    __slots__ = ("_skills", "call")
 
     def __init__(self, skills: SkillInvoker, context: ExecutionContext) -> None:
         self._skills = skills
-        self._context = weakref.ref(context)
+        self.call = _counted(skills.call, weakref.ref(context))
 
     def get(self, skill_id: str) -> SkillInfoLike | None:
         return self._skills.get(skill_id)
 
-    async def call(
-        self,
-        skill_id: str,
-        parameters: Message,
-        context: skill_pb2.SkillContext,
-        timeout: float | None,
-    ) -> any_pb2.Any:
-        ctx = self._context()
+
+def _counted(
+    call: Callable[P, Coroutine[Any, Any, R]], context: weakref.ref[ExecutionContext]
+) -> Callable[P, Coroutine[Any, Any, R]]:
+    """`call`, counted in its context's in_flight while it runs (any arguments: it does not
+    look at them)."""
+
+    async def counted(*args: P.args, **kwargs: P.kwargs) -> R:
+        ctx = context()
         if ctx is None:  # its execution is gone; nothing to count for
-            return await self._skills.call(skill_id, parameters, context, timeout)
+            return await call(*args, **kwargs)
         ctx.in_flight += 1
         if ctx.suspend_requested:  # a suspension requested while this Task was on its way
             ctx.report()
         try:
-            return await self._skills.call(skill_id, parameters, context, timeout)
+            return await call(*args, **kwargs)
         finally:
             ctx.in_flight -= 1
             if ctx.in_flight == 0:
                 # After the calling Task's step: its terminal event comes before SUSPENDED.
                 asyncio.get_running_loop().call_soon(ctx.report)
+
+    return counted
 
 
 class _Suspension:

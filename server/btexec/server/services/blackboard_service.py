@@ -11,7 +11,9 @@ its own event is committed; if the record breaks first, the answer is UNAVAILABL
 from __future__ import annotations
 
 import asyncio
-from typing import TYPE_CHECKING, Any, TypeAlias
+import functools
+from collections.abc import Awaitable, Callable
+from typing import Any, Protocol, TypeVar
 
 import grpc
 from btexec.server import cel_values
@@ -28,6 +30,7 @@ from btexec.server.cel.slicing import sliced
 from btexec.server.operations import ACCEPTED, ErrorKind, OperationError, OperationManager
 from btexec.server.security.ownership import require_owner
 from btexec.server.services.errors import (
+    Context,
     blackboard_key,
     operation_id,
     request_timeout,
@@ -40,9 +43,34 @@ from btexec.v1.enums import OPERATION_ENDS
 from google.protobuf import any_pb2, empty_pb2, struct_pb2
 from google.protobuf.message import DecodeError, Message
 
-if TYPE_CHECKING:
-    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 MAX_VALUE_BYTES = 4 * 1024 * 1024
+
+
+class _AboutOperation(Protocol):
+    """A Blackboard request: each names its operation."""
+
+    @property
+    def operation(self) -> str: ...
+
+
+Q = TypeVar("Q", bound=_AboutOperation)
+R = TypeVar("R")
+
+
+def _committed_first(
+    handler: Callable[[BlackboardService, Q, Context], Awaitable[R]],
+) -> Callable[[BlackboardService, Q, Context], Awaitable[R]]:
+    """A Blackboard RPC answers only once what its answer says (values read, written,
+    deleted, or computed from) is in the record (DESIGN §10: nothing told before it is
+    durable): its handler's answer, then _committed. A refusal goes out at once."""
+
+    @functools.wraps(handler)
+    async def answer(self: BlackboardService, request: Q, context: Context) -> R:
+        answered = await handler(self, request, context)
+        await self._committed(request.operation)
+        return answered
+
+    return answer
 
 
 class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
@@ -104,6 +132,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         return operation.blackboard
 
     @translated
+    @_committed_first
     async def GetValue(self, request: bb.GetValueRequest, context: Context) -> bb.BlackboardValue:
         blackboard_key(request.key)
         board = await self._board(request.operation)
@@ -111,25 +140,23 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             raise OperationError(
                 ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}' in {request.operation}"
             )
-        value = self._value(board, request.key)
-        await self._committed(request.operation)
-        return value
+        return self._value(board, request.key)
 
     @translated
+    @_committed_first
     async def ListValues(
         self, request: bb.ListValuesRequest, context: Context
     ) -> bb.ListValuesResponse:
         board = await self._board(request.operation)
-        page = page_of_values(
+        return page_of_values(
             board,
             lambda key: self._value(board, key, request.include_values),
             request.page_size,
             request.page_token,
         )
-        await self._committed(request.operation)
-        return page
 
     @translated
+    @_committed_first
     async def UpdateValue(
         self, request: bb.UpdateValueRequest, context: Context
     ) -> bb.BlackboardValue:
@@ -143,9 +170,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         # with its parsed message: a read does not parse the value again
         board.set_any(request.key, request.value, message=message)
         self._keep_final(request.operation)
-        value = self._value(board, request.key)
-        await self._committed(request.operation)
-        return value
+        return self._value(board, request.key)
 
     def _check_write(self, key: str, value: any_pb2.Any) -> None:
         blackboard_key(key)
@@ -171,6 +196,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             raise OperationError(ErrorKind.INVALID, f"value: not a valid {name}") from None
 
     @translated
+    @_committed_first
     async def DeleteValue(
         self, request: bb.DeleteValueRequest, context: Context
     ) -> empty_pb2.Empty:
@@ -178,10 +204,10 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         if not (await self._owned_board(request.operation, context)).remove(request.key):
             raise OperationError(ErrorKind.NOT_FOUND, f"no blackboard key '{request.key}'")
         self._keep_final(request.operation)
-        await self._committed(request.operation)
         return empty_pb2.Empty()
 
     @translated
+    @_committed_first
     async def AwaitValue(
         self, request: bb.AwaitValueRequest, context: Context
     ) -> bb.BlackboardValue:
@@ -203,11 +229,10 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
                 grpc.StatusCode.DEADLINE_EXCEEDED,
                 f"blackboard key '{request.key}' did not appear within {timeout} s",
             )
-        value = self._value(board, request.key)
-        await self._committed(request.operation)
-        return value
+        return self._value(board, request.key)
 
     @translated
+    @_committed_first
     async def Evaluate(self, request: bb.EvaluateRequest, context: Context) -> bb.EvaluateResponse:
         board = await self._board(request.operation)
         try:  # parsing 4 KB takes celpy ~0.3 s: in slices, the loop running between them
@@ -233,7 +258,6 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
             await sliced(_fill_and_free, answer.value, box)
         else:
             cel_values.fill_value(answer.value, result)
-        await self._committed(request.operation)  # the values it was computed from
         return answer
 
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, TypeAlias, TypeVar
+from typing import TypeVar
 
 from btexec.server.debugging import DebugError
 from btexec.server.operations import (
@@ -20,15 +20,10 @@ from btexec.server.operations import (
     state_name,
 )
 from btexec.server.security.ownership import check_owner
-from btexec.server.services.errors import operation_id, translated
+from btexec.server.services.errors import Context, operation_id, translated
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from google.protobuf import empty_pb2
-
-if TYPE_CHECKING:
-    import grpc
-
-    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -168,11 +163,13 @@ class DebugHandlers:
             )
         return operation
 
-    def _controlled(self, name: str) -> Operation:
-        """An operation the caller may change: an operator only its own (admin any)."""
+    def _changed(self, name: str, change: Callable[[Operation], T]) -> T:
+        """`change` made to the debugger of an operation the caller may change (an operator
+        only its own, admin any): NOT_FOUND, PERMISSION_DENIED, then the change's own
+        refusals, as `debugged` turns them."""
         operation = self._held(name)
         check_owner(operation.id, operation.creator)
-        return operation
+        return debugged(operation, lambda: change(operation))
 
     @staticmethod
     def _point(request: ex.CreateBreakpointRequest | ex.DeleteBreakpointRequest) -> bt.Breakpoint:
@@ -184,17 +181,17 @@ class DebugHandlers:
     async def CreateBreakpoint(
         self, request: ex.CreateBreakpointRequest, context: Context
     ) -> bt.Breakpoint:
-        operation = self._controlled(request.name)
-        point = self._point(request)
-        return debugged(operation, lambda: operation.debug.add_breakpoint(point))
+        return self._changed(
+            request.name, lambda operation: operation.debug.add_breakpoint(self._point(request))
+        )
 
     @translated
     async def DeleteBreakpoint(
         self, request: ex.DeleteBreakpointRequest, context: Context
     ) -> empty_pb2.Empty:
-        operation = self._controlled(request.name)
-        point = self._point(request)
-        debugged(operation, lambda: operation.debug.delete_breakpoint(point))
+        self._changed(
+            request.name, lambda operation: operation.debug.delete_breakpoint(self._point(request))
+        )
         return empty_pb2.Empty()
 
     @translated
@@ -212,18 +209,16 @@ class DebugHandlers:
     async def DeleteAllBreakpoints(
         self, request: ex.DeleteAllBreakpointsRequest, context: Context
     ) -> empty_pb2.Empty:
-        operation = self._controlled(request.name)
-        debugged(operation, operation.debug.runtime_breakpoints.clear)
+        self._changed(request.name, lambda operation: operation.debug.runtime_breakpoints.clear())
         return empty_pb2.Empty()
 
     @translated
     async def SetNodeExecutionSettings(
         self, request: ex.SetNodeExecutionSettingsRequest, context: Context
     ) -> ex.SetNodeExecutionSettingsResponse:
-        operation = self._controlled(request.name)
-        debugged(
-            operation,
-            lambda: operation.debug.set_settings(
+        self._changed(
+            request.name,
+            lambda operation: operation.debug.set_settings(
                 request.tree_id, request.node_id, request.execution_settings
             ),
         )

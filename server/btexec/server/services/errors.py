@@ -45,9 +45,15 @@ def translated(
     return run
 
 
-async def abort(context: grpc.aio.ServicerContext[Any, Any], error: OperationError) -> NoReturn:
-    await context.abort(CODES[error.kind], error.message)
-    raise AssertionError("unreachable")
+async def abort(context: Context, error: OperationError) -> NoReturn:
+    await abort_code(context, CODES[error.kind], error.message)
+
+
+async def abort_code(context: Context, code: grpc.StatusCode, message: str) -> NoReturn:
+    """Ends the call with `code` and `message`; for the services that answer a code directly
+    (the registries: ALREADY_EXISTS has no ErrorKind). context.abort raises; never returns."""
+    await context.abort(code, message)
+    raise AssertionError("ServicerContext.abort returned")
 
 
 def short(value: str, field: str, limit: int = MAX_NAME_CHARS) -> str:

@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias
-
 import grpc
 from btexec.server import durations
 from btexec.server.names import MAX_NAME_CHARS
 from btexec.server.security.allowlist import skill_server_refusal
+from btexec.server.services.errors import Context, abort_code
 from btexec.server.skill_registry import (
     MAX_REGISTER_TIMEOUT,
     InvalidSkillServerAddress,
@@ -17,9 +16,6 @@ from btexec.server.skill_registry import (
     TooManyRegistrations,
 )
 from btexec.v1 import skill_pb2, skill_pb2_grpc
-
-if TYPE_CHECKING:
-    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 
 SERVICE_NAME = skill_pb2.DESCRIPTOR.services_by_name["SkillRegistry"].full_name
 
@@ -32,18 +28,18 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
         self, request: skill_pb2.RegisterSkillServerRequest, context: Context
     ) -> skill_pb2.RegisterSkillServerResponse:
         if (refusal := skill_server_refusal(request.address)) is not None:  # never dialed
-            await _abort(context, grpc.StatusCode.PERMISSION_DENIED, refusal)
+            await abort_code(context, grpc.StatusCode.PERMISSION_DENIED, refusal)
         timeout = await _timeout(request, context, self._registry.register_timeout)
         try:
             skills = await self._registry.add_server(request.address, timeout)
         except InvalidSkillServerAddress as error:
-            await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, f"address: {error}")
+            await abort_code(context, grpc.StatusCode.INVALID_ARGUMENT, f"address: {error}")
         except SkillServerRejected as error:
-            await _abort(context, grpc.StatusCode.FAILED_PRECONDITION, str(error))
+            await abort_code(context, grpc.StatusCode.FAILED_PRECONDITION, str(error))
         except SkillServerUnavailable as error:
-            await _abort(context, grpc.StatusCode.UNAVAILABLE, str(error))
+            await abort_code(context, grpc.StatusCode.UNAVAILABLE, str(error))
         except TooManyRegistrations as error:
-            await _abort(context, grpc.StatusCode.RESOURCE_EXHAUSTED, str(error))
+            await abort_code(context, grpc.StatusCode.RESOURCE_EXHAUSTED, str(error))
         return skill_pb2.RegisterSkillServerResponse(
             skills=skills, server=self._registry.server(request.address)
         )
@@ -59,9 +55,9 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
         self, request: skill_pb2.GetSkillRequest, context: Context
     ) -> skill_pb2.Skill:
         if not request.id:
-            await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, "id: required")
+            await abort_code(context, grpc.StatusCode.INVALID_ARGUMENT, "id: required")
         if len(request.id) > MAX_NAME_CHARS:
-            await _abort(
+            await abort_code(
                 context,
                 grpc.StatusCode.INVALID_ARGUMENT,
                 f"id is {len(request.id):,} characters; the limit is {MAX_NAME_CHARS}",
@@ -69,7 +65,7 @@ class SkillRegistryServicer(skill_pb2_grpc.SkillRegistryServicer):
         info = self._registry.get(request.id)
         if info is None:
             known = ", ".join(skill.id for skill in self._registry.skills()) or "none"
-            await _abort(
+            await abort_code(
                 context,
                 grpc.StatusCode.NOT_FOUND,
                 f"skill '{request.id}' not found (registered: {known})",
@@ -89,16 +85,11 @@ async def _timeout(
                 request.timeout, "timeout", positive=True, longest=MAX_REGISTER_TIMEOUT
             )
         except durations.DurationError as error:
-            await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, str(error))
+            await abort_code(context, grpc.StatusCode.INVALID_ARGUMENT, str(error))
     remaining = context.time_remaining()
     if remaining is not None and remaining < timeout:
         timeout = max(remaining, 0.001)
     return timeout
-
-
-async def _abort(context: Context, code: grpc.StatusCode, message: str) -> NoReturn:
-    await context.abort(code, message)
-    raise AssertionError("ServicerContext.abort returned")
 
 
 def add_skill_registry_service(server: grpc.aio.Server, registry: SkillRegistry) -> str:

@@ -12,13 +12,14 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections.abc import Awaitable, Callable
-from typing import TYPE_CHECKING, Any, NoReturn, TypeAlias, cast
+from typing import cast
 
 import grpc
 from btexec.server.compiler import TreeError, compile_tree
 from btexec.server.debugging import check_tree
 from btexec.server.names import too_long
 from btexec.server.operations import OperationManager
+from btexec.server.services.errors import Context, abort_code
 from btexec.server.skill_registry import SkillRegistry
 from btexec.server.store.base import Store, TreeRecord
 from btexec.server.tree_registry import (
@@ -31,9 +32,6 @@ from btexec.server.tree_registry import (
 from btexec.v1 import tree_registry_pb2 as tr
 from btexec.v1 import tree_registry_pb2_grpc as tr_grpc
 from google.protobuf.descriptor import Descriptor
-
-if TYPE_CHECKING:
-    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 
 log = logging.getLogger(__name__)
 SERVICE_NAME = tr.DESCRIPTOR.services_by_name["TreeRegistry"].full_name
@@ -83,13 +81,13 @@ class TreeRegistryServicer(tr_grpc.TreeRegistryServicer):
         self, request: tr.RegisterTreeRequest, context: Context
     ) -> tr.RegisteredTree:
         if not request.HasField("tree"):
-            await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, "tree: required")
+            await abort_code(context, grpc.StatusCode.INVALID_ARGUMENT, "tree: required")
         tree_id = request.tree.tree_id
         if problem := check_tree_id(tree_id):
-            await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, f"tree.{problem}")
+            await abort_code(context, grpc.StatusCode.INVALID_ARGUMENT, f"tree.{problem}")
         skill = self._skills.get(tree_id)
         if skill is not None:
-            await _abort(
+            await abort_code(
                 context,
                 grpc.StatusCode.ALREADY_EXISTS,
                 f"tree_id '{tree_id}' is a skill of the server at {skill.address}; a Task "
@@ -98,11 +96,11 @@ class TreeRegistryServicer(tr_grpc.TreeRegistryServicer):
         try:
             registered = build(request.tree, descriptor_lookup(self._skills))
         except SignatureError as error:
-            await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, str(error))
+            await abort_code(context, grpc.StatusCode.INVALID_ARGUMENT, str(error))
         async with self._lock:
             problem = await asyncio.to_thread(self._validate, registered)
             if problem:
-                await _abort(
+                await abort_code(
                     context, grpc.StatusCode.INVALID_ARGUMENT, f"tree '{tree_id}': {problem}"
                 )
             record = TreeRecord(tree_id, registered.tree, registered.register_time)
@@ -149,13 +147,13 @@ class TreeRegistryServicer(tr_grpc.TreeRegistryServicer):
 
     async def _find(self, tree_id: str, context: Context) -> RegisteredTree:
         if not tree_id:
-            await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, "id: required")
+            await abort_code(context, grpc.StatusCode.INVALID_ARGUMENT, "id: required")
         if problem := too_long(tree_id, "id"):
-            await _abort(context, grpc.StatusCode.INVALID_ARGUMENT, problem)
+            await abort_code(context, grpc.StatusCode.INVALID_ARGUMENT, problem)
         registered = self._trees.get(tree_id)
         if registered is None:
             known = ", ".join(self._trees.ids()) or "none"
-            await _abort(
+            await abort_code(
                 context,
                 grpc.StatusCode.NOT_FOUND,
                 f"tree '{tree_id}' not found (registered: {known})",
@@ -168,12 +166,7 @@ class TreeRegistryServicer(tr_grpc.TreeRegistryServicer):
         try:
             await write
         except Exception as error:  # the store's errors name the file
-            await _abort(context, grpc.StatusCode.UNAVAILABLE, f"cannot record {what}: {error}")
-
-
-async def _abort(context: Context, code: grpc.StatusCode, message: str) -> NoReturn:
-    await context.abort(code, message)
-    raise AssertionError("ServicerContext.abort returned")
+            await abort_code(context, grpc.StatusCode.UNAVAILABLE, f"cannot record {what}: {error}")
 
 
 def add_tree_registry_service(
