@@ -119,23 +119,28 @@ class Executive:
         else:
             message = as_tree(tree, "run").proto()
         message = named(message)  # `btexec ops` names it: its root, or the call site
+        mode = (
+            executive_pb2.EXECUTION_MODE_STEP_WISE
+            if step_wise
+            else executive_pb2.EXECUTION_MODE_UNSPECIFIED
+        )
+        # Created and started in one call (start): an executive older than that field
+        # ignores it and answers ACCEPTED, and is then asked to start it as before.
         created = self._connection.call(
             "CreateOperation",
             self._connection.executive.CreateOperation,
-            executive_pb2.CreateOperationRequest(behavior_tree=message),
+            executive_pb2.CreateOperationRequest(
+                behavior_tree=message, start=True, execution_mode=mode
+            ),
         )
         operation = Operation(self._connection, created)
         self._operation = operation
-        operation.proto = self._connection.call(
-            "StartOperation",
-            self._connection.executive.StartOperation,
-            executive_pb2.StartOperationRequest(
-                name=operation.name,
-                execution_mode=executive_pb2.EXECUTION_MODE_STEP_WISE
-                if step_wise
-                else executive_pb2.EXECUTION_MODE_UNSPECIFIED,
-            ),
-        )
+        if operation.state == OperationState.ACCEPTED:
+            operation.proto = self._connection.call(
+                "StartOperation",
+                self._connection.executive.StartOperation,
+                executive_pb2.StartOperationRequest(name=operation.name, execution_mode=mode),
+            )
         if show_progress:
             operation.print_progress_in_background()
         return operation

@@ -261,7 +261,6 @@ class Operation(OperationDebugging):
         while True:
             if refresh:
                 self.update()
-            refresh = True  # after following the stream, the state is always read again
             state = self.state
             history_end = self.metadata.last_sequence
             if state in TERMINAL:
@@ -273,13 +272,17 @@ class Operation(OperationDebugging):
                     self._follow(deadline, show_progress, None, stop_at=history_end)
                 return
             seen = self._last_sequence
+            before = self.proto
             suspended = self._follow(
                 deadline, show_progress, history_end if return_on_suspend else None
             )
             if suspended:
                 self.update()
                 return
-            if self._last_sequence == seen:
+            # The stream's last message may have brought the operation as it ended
+            # (with_operation): then it is read without a GetOperation.
+            refresh = self.proto is before
+            if self._last_sequence == seen and (refresh or self.state not in TERMINAL):
                 # The stream ended without news while the operation is not done (the
                 # executive closed it): do not spin.
                 self._sleep(0.2, deadline)
@@ -306,7 +309,7 @@ class Operation(OperationDebugging):
             if remaining is not None and remaining <= 0:
                 raise self._timeout()
             stream = self._connection.watching.events(
-                self.name, self._last_sequence, timeout=remaining
+                self.name, self._last_sequence, timeout=remaining, with_operation=True
             )
             try:
                 for event in stream:
@@ -322,6 +325,8 @@ class Operation(OperationDebugging):
                     ):
                         stream.cancel()
                         return True
+                if stream.operation is not None:  # how it ended, no GetOperation needed
+                    self.proto = stream.operation
                 return False
             except grpc.RpcError as error:
                 code = error.code()

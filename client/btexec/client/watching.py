@@ -27,6 +27,7 @@ from typing import TypeVar
 
 import grpc
 from btexec.v1 import executive_pb2, executive_pb2_grpc
+from google.longrunning import operations_pb2
 
 Started = TypeVar("Started")
 
@@ -44,12 +45,19 @@ class Watching:
         self.batches = True
 
     def events(
-        self, name: str, after_sequence: int = 0, timeout: float | None = None
+        self,
+        name: str,
+        after_sequence: int = 0,
+        timeout: float | None = None,
+        *,
+        with_operation: bool = False,
     ) -> EventStream:
         """The events of `name` after `after_sequence` (0: the current execution's whole
         history), until the execution ends; `timeout` (seconds) bounds the whole stream,
-        a fallback included, as it bounded one WatchOperation call."""
-        return EventStream(self, name, after_sequence, timeout)
+        a fallback included, as it bounded one WatchOperation call. With `with_operation`
+        the executive may end the stream with the operation as it ended
+        (EventStream.operation), which saves the caller a GetOperation."""
+        return EventStream(self, name, after_sequence, timeout, with_operation)
 
     def around_start(self, name: str, start: Callable[[], Started]) -> tuple[EventStream, Started]:
         """Watch `name` from its start: the stream is in place (wait_subscribed) before
@@ -73,7 +81,12 @@ class EventStream(Iterator[executive_pb2.NodeStateEvent]):
     fallback starts when the refusal is read, on the first iteration."""
 
     def __init__(
-        self, watching: Watching, name: str, after_sequence: int, timeout: float | None
+        self,
+        watching: Watching,
+        name: str,
+        after_sequence: int,
+        timeout: float | None,
+        with_operation: bool = False,
     ) -> None:
         self._watching = watching
         self._name = name
@@ -83,10 +96,13 @@ class EventStream(Iterator[executive_pb2.NodeStateEvent]):
         self._cancelled = False
         self._batched = watching.batches
         self._call: grpc.Call | None = None  # the call now open, to cancel it
+        # The operation as it ended, when the stream's last message held it (with_operation
+        # asked for it; an executive older than that field, or WatchOperation, never sends it).
+        self.operation: operations_pb2.Operation | None = None
         batches = None
         if self._batched:
             request = executive_pb2.WatchOperationBatchesRequest(
-                name=name, after_sequence=after_sequence
+                name=name, after_sequence=after_sequence, with_operation=with_operation
             )
             batches = watching.executive.WatchOperationBatches(request, timeout=timeout)
             self._call = batches
@@ -130,6 +146,8 @@ class EventStream(Iterator[executive_pb2.NodeStateEvent]):
             try:
                 for batch in batches:
                     received = True
+                    if batch.HasField("operation"):  # the last message (with_operation)
+                        self.operation = batch.operation
                     yield from batch.events
                 return
             except grpc.RpcError as error:

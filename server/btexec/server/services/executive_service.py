@@ -69,10 +69,22 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
     ) -> operations_pb2.Operation:
         if not request.HasField("behavior_tree"):
             raise OperationError(ErrorKind.INVALID, "behavior_tree: missing")
+        # With start, the mode is checked before anything is created (start_with raises).
+        start = (
+            start_with(
+                self.manager, ex.StartOperationRequest(execution_mode=request.execution_mode)
+            )
+            if request.start
+            else None
+        )
         self.manager.check_room()  # before compiling a tree that could not be held anyway
         # Compiling a large tree (CEL above all) takes a while: not on the event loop.
         compiled = await asyncio.to_thread(self.manager.compile, request.behavior_tree)
         operation = self.manager.add(compiled, creator=creator_name())
+        if start is not None:
+            # Started as StartOperation would start it, answered once both the creation
+            # and the start are committed: one round trip and one commit wait less.
+            return await self._told(start(operation.id))
         await asyncio.sleep(0)  # adding copied the tree: the loop runs before the answer
         return await self._told(operation)
 
@@ -104,7 +116,10 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
     async def GetOperation(
         self, request: ex.GetOperationRequest, context: Context
     ) -> operations_pb2.Operation:
-        ident = operation_id(request.name)
+        return await self._answer(operation_id(request.name))
+
+    async def _answer(self, ident: str) -> operations_pb2.Operation:
+        """GetOperation's answer: live as committed, else as the record holds it."""
         operation = self.manager.held(ident)
         if operation is not None:
             return await self._told(operation)
@@ -195,7 +210,8 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
     ) -> AsyncIterator[ex.NodeStateEventBatch]:
         """WatchOperation's events, as many to a message as were committed meanwhile: under
         load (many watchers, a slow client) the stream sends fewer, larger messages, and
-        watchers at the same place share one message (EventLog.wire_batch)."""
+        watchers at the same place share one message (EventLog.wire_batch). With
+        with_operation, a last message holds the operation as it ended."""
         ident = await self._acquire(request, context)
         try:
             async with contextlib.aclosing(self._watch(ident, request, context)) as parts:
@@ -204,6 +220,12 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
                         yield ex.NodeStateEventBatch(events=[to_proto(r) for r in records])
                     else:
                         yield log.wire_batch(records)
+            if request.with_operation:
+                # GetOperation's answer now, on the stream the client already has open:
+                # the round trip it would take after the last event. Were that answer an
+                # error, the stream just ends: the client's GetOperation then meets it.
+                with contextlib.suppress(OperationError):
+                    yield ex.NodeStateEventBatch(operation=await self._answer(ident))
         finally:
             self.watchers.release(ident)
 
