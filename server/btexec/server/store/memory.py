@@ -20,6 +20,7 @@ import time
 from collections import deque
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from itertools import islice
+from operator import itemgetter
 from typing import Any
 
 from btexec.server.events import KEEP_IN_MEMORY, EventRecord
@@ -29,6 +30,8 @@ from google.protobuf import any_pb2
 
 SEQUENCE = EventRecord._fields.index("sequence")
 VALUE = EventRecord._fields.index("value")
+_OPERATION = itemgetter(EventRecord._fields.index("operation"))
+_VALUE = itemgetter(VALUE)
 MAX_VALUE_BYTES_PER_OPERATION = 64 * 1024 * 1024
 """Bytes of written blackboard values kept per operation: past them the oldest events go too,
 so a Loop writing large values keeps a bounded history however few its events."""
@@ -56,27 +59,36 @@ class MemoryStore:
             self._operations[record.operation_id] = record
 
     def append_events(self, events: Sequence[EventRecord]) -> None:
+        """A batch at a time: the writer's batches each hold one operation's events (one
+        log's), thousands of them when a tree runs without waiting, so the copies and the
+        value accounting are done per batch, not per event (bench/control_flow.py)."""
+        if not events:
+            return
         with self._lock:
-            for event in events:
-                name = event.operation
-                kept = self._events.get(name)
-                if kept is None:
-                    kept = self._events[name] = deque(maxlen=MAX_EVENTS_PER_OPERATION)
-                value = event.value
-                if type(value) is bytes or self._value_bytes.get(name):
-                    self._append_value(name, kept, tuple(event), value)
-                else:
-                    kept.append(tuple(event))
+            names = set(map(_OPERATION, events))
+            if len(names) == 1:
+                self._append(names.pop(), list(map(tuple, events)))
+                return
+            for event in events:  # a group of several operations' batches
+                self._append(event.operation, [tuple(event)])
 
-    def _append_value(
-        self, name: str, kept: deque[tuple[Any, ...]], event: tuple[Any, ...], value: Any
-    ) -> None:
-        """Append an event to an operation that holds written values, within both bounds."""
+    def _append(self, name: str, rows: list[tuple[Any, ...]]) -> None:
+        """Append one operation's events, within both of its bounds."""
+        kept = self._events.get(name)
+        if kept is None:
+            kept = self._events[name] = deque(maxlen=MAX_EVENTS_PER_OPERATION)
         held = self._value_bytes.get(name, 0)
-        if len(kept) == kept.maxlen:
-            held -= _size(kept[0][VALUE])  # the deque drops it
-        kept.append(event)
-        held += _size(value)
+        added = sum([len(v) for v in map(_VALUE, rows) if type(v) is bytes])
+        if not held and not added:
+            kept.extend(rows)
+            return
+        overflow = len(kept) + len(rows) - (kept.maxlen or 0)  # what the deque drops
+        if overflow > 0:
+            dropped = min(overflow, len(kept))
+            held -= sum(_size(row[VALUE]) for row in islice(kept, dropped))
+            added -= sum(_size(row[VALUE]) for row in rows[: overflow - dropped])
+        kept.extend(rows)
+        held += added
         while held > MAX_VALUE_BYTES_PER_OPERATION and len(kept) > 1:
             held -= _size(kept.popleft()[VALUE])
         self._value_bytes[name] = held
