@@ -10,6 +10,8 @@ import pytest
 from btexec.server.events import EventRecord
 from btexec.server.store import memory
 from btexec.server.store.memory import MemoryStore
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import executive_pb2 as ex
 
 MAX_EVENTS = 40
 MAX_BYTES = 3_000
@@ -18,7 +20,21 @@ MAX_BYTES = 3_000
 def _event(operation: str, sequence: int, value: bytes | int | None) -> EventRecord:
     key = "k" if value is not None else ""
     return EventRecord(
-        f"operations/{operation}", sequence, 1, "t", 1, "n", 0, 0, 0, "", 0, 0, key, "u", value
+        f"operations/{operation}",
+        sequence,
+        1,
+        "t",
+        1,
+        "n",
+        bt.NODE_STATE_UNSPECIFIED,
+        bt.NODE_STATE_UNSPECIFIED,
+        bt.FAILURE_REASON_UNSPECIFIED,
+        "",
+        0,
+        ex.OPERATION_STATE_UNSPECIFIED,
+        key,
+        "u",
+        value,
     )
 
 
