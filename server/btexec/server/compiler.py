@@ -91,16 +91,33 @@ class CompiledTree:
     root: RuntimeNode
     messages: list[bt.Node] = field(default_factory=list)
     runtimes: list[RuntimeNode] = field(default_factory=list)  # runtimes[i] runs messages[i]
+    _failed: list[int] = field(default_factory=list)  # nodes rendered with a failure
 
     def nodes(self) -> list[RuntimeNode]:
         return self.runtimes
 
     def render(self) -> bt.BehaviorTree:
-        """The tree with each node's current state, reason and message."""
-        for message, runtime in zip(self.messages, self.runtimes, strict=True):
+        """The tree with each node's current state, reason and message.
+
+        Most nodes have no failure: their reason and message are written only when they
+        have one, or had one at the previous render (`_failed`), not three fields for every
+        node (each write is a protobuf call: at 10,000 nodes, ~9 ms of a finished run's
+        ~70 ms went to rendering its row, bench/control_flow.py)."""
+        failed_before, failed = self._failed, []
+        messages = self.messages
+        for index, runtime in enumerate(self.runtimes):
+            message = messages[index]
             message.state = runtime.state
-            message.failure_reason = runtime.failure_reason
-            message.failure_message = runtime.failure_message
+            if runtime.failure_reason or runtime.failure_message:
+                message.failure_reason = runtime.failure_reason
+                message.failure_message = runtime.failure_message
+                failed.append(index)
+        for index in failed_before:
+            runtime = self.runtimes[index]
+            if not (runtime.failure_reason or runtime.failure_message):
+                messages[index].failure_reason = runtime.failure_reason
+                messages[index].failure_message = runtime.failure_message
+        self._failed = failed
         return self.tree
 
     def reset(self) -> None:
@@ -244,6 +261,9 @@ class _Compiler:
             if problem:
                 raise TreeError(f"{path}.decorators.on_failure.{field_name}", problem)
             runtime.on_failure = emit
+        if node.failure_reason or node.failure_message:  # output only: a tree sent back
+            node.ClearField("failure_reason")  # (CompiledTree.render writes them only
+            node.ClearField("failure_message")  # where a node has or had a failure)
         self.messages.append(node)
         self.runtimes.append(runtime)
         return runtime

@@ -196,6 +196,11 @@ class ExecutionContext:
         self.report()
         self.suspend_cause = None
 
+    def pace_due(self) -> bool:
+        """Whether pace() would yield now: a call, where awaiting pace() in every node
+        cost a coroutine per node (~0.3 us) for a yield every 5 ms."""
+        return time.monotonic() - self._last_yield > PACE_SECONDS
+
     async def pace(self) -> None:
         """Let the event loop run if this execution has had it for a while.
 

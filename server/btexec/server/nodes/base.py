@@ -6,14 +6,16 @@ the node never runs) -> RUNNING -> SUCCEEDED | FAILED. Cancellation shows
 CANCELING -> CANCELED. A node run again (Loop, Retry) goes round again; each
 transition is one event.
 
-`run` returns None on success or a Failure; subclasses implement `execute`.
+`run` returns None on success or a Failure; subclasses implement `execute`, and a node that
+never waits (`instant`) `execute_now`, which `run_now` calls without a coroutine.
 """
 
 from __future__ import annotations
 
 import asyncio
+import enum
 import logging
-from typing import TYPE_CHECKING, TypeAlias
+from typing import TYPE_CHECKING, Final, TypeAlias
 
 from btexec.server.conditions import ConditionError
 from btexec.server.failures import NO_REASON, Failure, Reason
@@ -40,6 +42,16 @@ State: TypeAlias = bt.NodeState.ValueType
 """A node state: the proto enum's value type, so the wire message takes it as it is."""
 
 
+class Later(enum.Enum):
+    """run_now's answer 'this node must run through run()' (an enum so that `is LATER`
+    narrows the type)."""
+
+    LATER = enum.auto()
+
+
+LATER: Final = Later.LATER
+
+
 class RuntimeNode:
     """A node of a loaded tree, with its current state."""
 
@@ -47,6 +59,7 @@ class RuntimeNode:
         "condition",
         "failure_message",
         "failure_reason",
+        "instant",
         "name",
         "node_id",
         "on_failure",
@@ -63,6 +76,8 @@ class RuntimeNode:
         self.state: State = ACCEPTED
         self.failure_reason: Reason = NO_REASON
         self.failure_message = ""
+        # Never waits: execute_now does all of execute (literal Data, Remove, Fail): run_now.
+        self.instant = False
 
     def label(self) -> str:
         return f"'{self.name}' (id {self.node_id})" if self.name else f"id {self.node_id}"
@@ -86,13 +101,11 @@ class RuntimeNode:
         return Failure(reason, message, self.tree_id, self.node_id, self.name, message, reason)
 
     async def run(self, ctx: ExecutionContext) -> Failure | None:
-        outcome = await self._lifecycle(ctx)
-        if ctx.debugger is not None:  # an AFTER breakpoint, before the parent goes on
-            await ctx.debugger.finished(self, ctx)
-        return outcome
-
-    async def _lifecycle(self, ctx: ExecutionContext) -> Failure | None:
-        await ctx.pace()  # before the suspend check: no await between it and SELECTED
+        """The whole lifecycle in one coroutine: a node run is the executive's unit of work,
+        and each further coroutine frame per node (a separate lifecycle, a pace() call that
+        rarely yields) cost ~0.3 us of the ~7 us a node costs (bench/control_flow.py)."""
+        if ctx.pace_due():  # before the suspend check: no await between it and SELECTED
+            await ctx.pace()
         # `while`, not `if`: a node woken by a resume may find a new suspension already begun
         # by a sibling that woke first (a Parallel's Debug child); it joins that one.
         while ctx.suspend_requested:
@@ -101,37 +114,75 @@ class RuntimeNode:
         self.failure_message = ""
         self.transition(ctx, SELECTED)
         try:
-            # BEFORE breakpoints, steps, disabled nodes (debugging.py)
-            if ctx.debugger is not None and await ctx.debugger.selected(self, ctx):
-                return ctx.debugger.skip(self, ctx)
-            if self.condition is not None:
-                self.transition(ctx, EVALUATING)
-                try:
-                    holds = await self.condition.holds(ctx)
-                except ConditionError as error:
-                    return self._finish(
-                        ctx, self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
-                    )
-                if not holds:
-                    failure = self.fail(
-                        R.FAILURE_REASON_FAILED_CONDITION,
-                        f"decorator condition {self.condition.describe()} is false",
-                    )
-                    return self._finish(ctx, failure)
-            self.transition(ctx, RUNNING)
-            outcome = await self.execute(ctx)
-            if self.state == CANCELING:  # marked by CancelOperation before its cancel got here
-                raise asyncio.CancelledError
-            return self._finish(ctx, outcome)
+            debugger = ctx.debugger  # BEFORE breakpoints, steps, disabled nodes (debugging.py)
+            if debugger is not None and await debugger.selected(self, ctx):
+                outcome = debugger.skip(self, ctx)
+            else:
+                refusal = None
+                if self.condition is not None:
+                    self.transition(ctx, EVALUATING)
+                    refusal = await self._condition_refusal(self.condition, ctx)
+                if refusal is not None:
+                    outcome = self._finish(ctx, refusal)
+                else:
+                    self.transition(ctx, RUNNING)
+                    outcome = await self.execute(ctx)
+                    if self.state == CANCELING:  # marked by CancelOperation before its cancel
+                        raise asyncio.CancelledError
+                    outcome = self._finish(ctx, outcome)
         except asyncio.CancelledError:
             if self.state != CANCELING:
                 self.transition(ctx, CANCELING)
             self.transition(ctx, CANCELED)
             raise
         except Exception as error:  # a bug or a bad value: this node fails, the rest goes on
-            log.exception("node %s of %s crashed", self.label(), self.tree_id)
-            failure = self.fail(R.FAILURE_REASON_UNSPECIFIED, f"internal error: {error!r}")
-            return self._finish(ctx, failure)
+            outcome = self._crashed(ctx, error)
+        if ctx.debugger is not None:  # an AFTER breakpoint, before the parent goes on
+            await ctx.debugger.finished(self, ctx)
+        return outcome
+
+    def run_now(self, ctx: ExecutionContext) -> Failure | Later | None:
+        """The run of a node that never waits (`instant`), done without a coroutine; LATER
+        when it must go through `run` instead: a node that can wait, a decorator
+        condition, a debugger attached, a suspension requested, or the loop due a yield.
+        Callers: `failure = child.run_now(ctx)`, then `await child.run(ctx)` on LATER.
+        The same events, in the same order, as `run`."""
+        if (
+            not self.instant
+            or self.condition is not None
+            or ctx.debugger is not None
+            or ctx.suspend_requested
+            or ctx.pace_due()
+        ):
+            return LATER
+        self.failure_reason = NO_REASON
+        self.failure_message = ""
+        self.transition(ctx, SELECTED)
+        try:
+            self.transition(ctx, RUNNING)
+            return self._finish(ctx, self.execute_now(ctx))
+        except Exception as error:  # a bug or a bad value: this node fails, the rest goes on
+            return self._crashed(ctx, error)
+
+    async def _condition_refusal(
+        self, condition: Condition, ctx: ExecutionContext
+    ) -> Failure | None:
+        """Why the decorator condition stops this node (false, or an error), else None."""
+        try:
+            holds = await condition.holds(ctx)
+        except ConditionError as error:
+            return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
+        if holds:
+            return None
+        return self.fail(
+            R.FAILURE_REASON_FAILED_CONDITION,
+            f"decorator condition {condition.describe()} is false",
+        )
+
+    def _crashed(self, ctx: ExecutionContext, error: Exception) -> Failure | None:
+        log.exception("node %s of %s crashed", self.label(), self.tree_id)
+        failure = self.fail(R.FAILURE_REASON_UNSPECIFIED, f"internal error: {error!r}")
+        return self._finish(ctx, failure)
 
     def _finish(self, ctx: ExecutionContext, failure: Failure | None) -> Failure | None:
         if failure is None:
@@ -152,4 +203,8 @@ class RuntimeNode:
         )
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        """An instant node's execute is its execute_now; every other kind overrides this."""
+        return self.execute_now(ctx)
+
+    def execute_now(self, ctx: ExecutionContext) -> Failure | None:
         raise NotImplementedError

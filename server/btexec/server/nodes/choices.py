@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING, cast
 
 from btexec.server.conditions import Condition, ConditionError
 from btexec.server.failures import Failure
-from btexec.server.nodes.base import RuntimeNode
+from btexec.server.nodes.base import LATER, RuntimeNode
 from btexec.server.nodes.building import Site, TreeError
 from btexec.v1 import behavior_tree_pb2 as bt
 
@@ -131,7 +131,9 @@ class Branch(RuntimeNode):
         node = self.then_node if holds else self.else_node
         if node is None:
             return None
-        failure = await node.run(ctx)
+        failure = node.run_now(ctx)
+        if failure is LATER:
+            failure = await node.run(ctx)
         return (
             None
             if failure is None

@@ -15,7 +15,7 @@ import asyncio
 from typing import TYPE_CHECKING
 
 from btexec.server.failures import Failure
-from btexec.server.nodes.base import RuntimeNode
+from btexec.server.nodes.base import LATER, RuntimeNode
 from btexec.server.nodes.building import Site, TreeError
 from btexec.v1 import behavior_tree_pb2 as bt
 
@@ -36,7 +36,9 @@ class Sequence(RuntimeNode):
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         for child in self.nodes:
-            failure = await child.run(ctx)
+            failure = child.run_now(ctx)
+            if failure is LATER:
+                failure = await child.run(ctx)
             if failure is not None:
                 return self.child_failed(child, failure)
         return None

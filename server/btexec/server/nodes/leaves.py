@@ -41,11 +41,16 @@ class SetValue(RuntimeNode):
         self.key = key
         self.value = value
         self.expression = expression
+        self.instant = value is not None
+
+    def execute_now(self, ctx: ExecutionContext) -> Failure | None:
+        assert self.value is not None
+        ctx.blackboard.set_any(self.key, self.value, node=self)
+        return None
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         if self.value is not None:
-            ctx.blackboard.set_any(self.key, self.value, node=self)
-            return None
+            return self.execute_now(ctx)
         assert self.expression is not None
         try:
             result = await self.expression.evaluate_async(ctx.blackboard)  # costly: in slices
@@ -70,8 +75,9 @@ class RemoveValue(RuntimeNode):
     def __init__(self, tree_id: str, node_id: int, name: str, key: str) -> None:
         super().__init__(tree_id, node_id, name)
         self.key = key
+        self.instant = True
 
-    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+    def execute_now(self, ctx: ExecutionContext) -> Failure | None:
         ctx.blackboard.remove(self.key, node=self)
         return None
 
@@ -82,8 +88,9 @@ class Fail(RuntimeNode):
     def __init__(self, tree_id: str, node_id: int, name: str, message: str) -> None:
         super().__init__(tree_id, node_id, name)
         self.message = message or "Fail node"
+        self.instant = True
 
-    async def execute(self, ctx: ExecutionContext) -> Failure | None:
+    def execute_now(self, ctx: ExecutionContext) -> Failure | None:
         return self.fail(R.FAILURE_REASON_FAIL_NODE, self.message)
 
 

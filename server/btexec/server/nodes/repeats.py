@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING
 from btexec.server.conditions import Condition, ConditionError
 from btexec.server.failures import Failure
 from btexec.server.nodes.backoff import Backoff, BackoffError, backoff_of, wait
-from btexec.server.nodes.base import RuntimeNode
+from btexec.server.nodes.base import LATER, RuntimeNode
 from btexec.server.nodes.building import Site, TreeError
 from btexec.server.nodes.counter import Counter
 from btexec.v1 import behavior_tree_pb2 as bt
@@ -134,7 +134,9 @@ class Loop(CountedLoop):
                             return None
                     except ConditionError as error:
                         return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
-                failure = await self.do.run(ctx)
+                failure = self.do.run_now(ctx)
+                if failure is LATER:
+                    failure = await self.do.run(ctx)
                 if failure is not None:
                     return repeat_failed(self, self.do, failure, f"iteration {iteration}:")
                 counter.advance()

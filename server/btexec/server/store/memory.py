@@ -61,16 +61,18 @@ class MemoryStore:
     def append_events(self, events: Sequence[EventRecord]) -> None:
         """A batch at a time: the writer's batches each hold one operation's events (one
         log's), thousands of them when a tree runs without waiting, so the copies and the
-        value accounting are done per batch, not per event (bench/control_flow.py)."""
+        value accounting are done per batch, not per event (bench/control_flow.py). A copy
+        is `event[:]`: a plain tuple (which the collector stops tracking), made by the
+        tuple slice in C, ~25% cheaper than tuple(event), which iterates a subclass."""
         if not events:
             return
         with self._lock:
             names = set(map(_OPERATION, events))
             if len(names) == 1:
-                self._append(names.pop(), list(map(tuple, events)))
+                self._append(names.pop(), [event[:] for event in events])
                 return
             for event in events:  # a group of several operations' batches
-                self._append(event.operation, [tuple(event)])
+                self._append(event.operation, [event[:]])
 
     def _append(self, name: str, rows: list[tuple[Any, ...]]) -> None:
         """Append one operation's events, within both of its bounds."""

@@ -59,7 +59,7 @@ class _Commit:
             writer._failed.add(operation)
             writer._report(operation, error)
             return
-        writer._loop.call_soon_threadsafe(self.done, batch[-1].sequence)
+        writer._call_soon(self.done, batch[-1].sequence)
 
 
 class _Inline:
@@ -120,8 +120,12 @@ class StoreWriter:
         self._failed: set[str] = set()  # operations whose events stopped being recorded
         self._jobs: queue.SimpleQueue[Callable[[], None] | None] | _Inline
         self._thread: threading.Thread | None = None
+        # A done callback from the thread must wake the loop (its self-pipe: two system
+        # calls); one from an inline job is already on the loop and is only queued.
+        self._call_soon: Callable[..., object] = self._loop.call_soon_threadsafe
         if type(store) is MemoryStore:
             self._jobs = _Inline()
+            self._call_soon = self._loop.call_soon
         else:
             jobs: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
             self._jobs = jobs
