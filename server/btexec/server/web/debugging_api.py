@@ -15,7 +15,7 @@ from starlette.requests import Request
 from starlette.responses import JSONResponse, Response
 from starlette.routing import Route
 
-# How many past runs of a tree the per-node profile reads (each is one WatchOperation).
+# How many past runs of a tree the per-node profile reads (each is one watch, web/watching.py).
 PROFILE_RUNS = 50
 
 
@@ -82,18 +82,20 @@ async def profile(request: Request) -> Response:
     durations: dict[str, list[float]] = {}
     for run in runs[:PROFILE_RUNS]:
         started: dict[str, float] = {}
-        stream = gateway_of(request).executive.WatchOperation(
-            executive_pb2.WatchOperationRequest(name=run["name"]), metadata=metadata
-        )
-        async for event in stream:
-            if event.operation_state or event.HasField("blackboard"):
-                continue
-            key = f"{event.tree_id}/{event.node_id}"
-            at = views.millis(event.time) or 0.0
-            if event.new_state == bt.NODE_STATE_RUNNING:
-                started.setdefault(key, at)
-            elif event.new_state in NODE_ENDS and key in started:
-                durations.setdefault(key, []).append(at - started.pop(key))
+        watch = gateway_of(request).watching.watch(run["name"], metadata=metadata)
+        try:
+            async for events in watch:
+                for event in events:
+                    if event.operation_state or event.HasField("blackboard"):
+                        continue
+                    key = f"{event.tree_id}/{event.node_id}"
+                    at = views.millis(event.time) or 0.0
+                    if event.new_state == bt.NODE_STATE_RUNNING:
+                        started.setdefault(key, at)
+                    elif event.new_state in NODE_ENDS and key in started:
+                        durations.setdefault(key, []).append(at - started.pop(key))
+        finally:
+            await watch.close()
     return JSONResponse({"runs": min(len(runs), PROFILE_RUNS), "durations": durations})
 
 

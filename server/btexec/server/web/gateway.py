@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import grpc
 from btexec.client.credentials import Credentials, CredentialsError
 from btexec.client.tree_files import TreeFileError, descriptor_pool_for
+from btexec.server.web.watching import Watching
 from btexec.v1 import (
     blackboard_pb2_grpc,
     executive_pb2_grpc,
@@ -63,6 +64,8 @@ class Gateway:
         self.address = address
         self.channel = open_aio_channel(address, credentials)
         self.executive = executive_pb2_grpc.ExecutiveServiceStub(self.channel)
+        # How this connection follows operations (batches, or WatchOperation once refused).
+        self.watching = Watching(self.executive)
         self.blackboard = blackboard_pb2_grpc.BlackboardServiceStub(self.channel)
         self.skills = skill_pb2_grpc.SkillRegistryStub(self.channel)
         self.world = world_pb2_grpc.WorldServiceStub(self.channel)

@@ -1,10 +1,11 @@
 """/api/operations: the listing (and its stream), one operation's detail and summary, its
 event stream, its blackboard and its controls, each a thin translation of one executive call.
 
-An operation's event stream maps SSE ids onto WatchOperation sequence numbers: the browser
+An operation's event stream maps SSE ids onto the events' sequence numbers: the browser
 sends the last id it saw as `Last-Event-ID` when it reconnects, and that becomes
 `after_sequence`, so a reconnect (even to a restarted web process) resumes exactly where it
-stopped.
+stopped. The events come from WatchOperationBatches, or WatchOperation from an executive
+without it (web/watching.py); the browser gets one SSE message per event either way.
 """
 
 from __future__ import annotations
@@ -124,21 +125,21 @@ async def events(request: Request) -> Response:
     metadata = metadata_of(request)
     gateway = gateway_of(request)
     pool = await gateway.pool(metadata)
-    call = gateway.executive.WatchOperation(
-        executive_pb2.WatchOperationRequest(name=operation_name(request), after_sequence=after),
-        metadata=metadata,
-    )
+    watch = gateway.watching.watch(operation_name(request), after, metadata)
 
     async def body() -> AsyncIterator[str]:
         yield f"retry: {RETRY_MS}\n\n"
         try:
-            async for event in call:
-                yield sse(views.event_json(event, pool), event_id=event.sequence)
+            async for events in watch:
+                # One write per message from the executive, each event its own SSE message.
+                yield "".join(
+                    sse(views.event_json(event, pool), event_id=event.sequence) for event in events
+                )
             yield sse({}, event="end")
         except grpc.RpcError as failure:
             yield sse({"error": failure.details(), "code": failure.code().name}, "failure")
         finally:
-            call.cancel()
+            await watch.close()
 
     return stream(body())
 
