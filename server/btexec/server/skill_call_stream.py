@@ -151,9 +151,12 @@ def _requests(
     starts: list[skill_pb2.SkillCall], cancels: list[int]
 ) -> list[skill_pb2.ExecuteSkillCallsRequest]:
     """The messages carrying these calls and cancellations: one, unless the calls together
-    pass MAX_REQUEST_BYTES."""
-    if len(starts) <= 1:
-        return [skill_pb2.ExecuteSkillCallsRequest(calls=starts, cancel=cancels)]
+    pass MAX_REQUEST_BYTES. The one message is built and measured whole (one copy of each
+    call, one ByteSize in C): measuring and appending call by call cost 3x as much, 0.4 ms
+    for a Parallel's 100 calls, on the event loop before the skill server had any."""
+    request = skill_pb2.ExecuteSkillCallsRequest(calls=starts, cancel=cancels)
+    if len(starts) <= 1 or request.ByteSize() <= MAX_REQUEST_BYTES:
+        return [request]
     requests = [skill_pb2.ExecuteSkillCallsRequest(cancel=cancels)]
     size = 0
     for call in starts:

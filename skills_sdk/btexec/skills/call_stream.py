@@ -51,7 +51,8 @@ class _Calls:
         self._running: dict[int, asyncio.Task[None]] = {}
         self._expired: set[int] = set()
         self._timers: dict[int, asyncio.TimerHandle] = {}
-        self._outbox: list[skill_pb2.SkillCallOutcome] = []
+        # The next message: each outcome is written in place there (no copy on sending).
+        self._outbox = skill_pb2.ExecuteSkillCallsResponse()
         self._ready = asyncio.Event()
         self.reading = True
         self.reader_error: BaseException | None = None
@@ -76,13 +77,9 @@ class _Calls:
         call_id = call.call_id
         if call_id == 0 or call_id in self._running:
             why = "call_id 0" if call_id == 0 else f"call_id {call_id} is already running"
-            self._finish(
-                skill_pb2.SkillCallOutcome(
-                    call_id=call_id,
-                    code=grpc.StatusCode.INVALID_ARGUMENT.value[0],
-                    message=f"ExecuteSkillCalls: {why} (each call needs its own non-zero id)",
-                )
-            )
+            outcome = self._outcome(call_id)
+            outcome.code = grpc.StatusCode.INVALID_ARGUMENT.value[0]
+            outcome.message = f"ExecuteSkillCalls: {why} (each call needs its own non-zero id)"
             return
         remaining: float | None = None
         if call.request.context.HasField("deadline"):
@@ -100,15 +97,16 @@ class _Calls:
 
     async def _run(self, call: skill_pb2.SkillCall, remaining: float | None) -> None:
         call_id = call.call_id
-        outcome = skill_pb2.SkillCallOutcome(call_id=call_id)
         try:
             result = await self._execute(call.request, remaining)
         except asyncio.CancelledError:
             expired = call_id in self._expired
             code = grpc.StatusCode.DEADLINE_EXCEEDED if expired else grpc.StatusCode.CANCELLED
+            outcome = self._outcome(call_id)
             outcome.code = code.value[0]
             outcome.message = "Deadline Exceeded" if expired else "cancelled by the caller"
         else:
+            outcome = self._outcome(call_id)
             if isinstance(result, Refusal):
                 outcome.code = result.code.value[0]
                 outcome.message = result.message
@@ -122,20 +120,20 @@ class _Calls:
             timer = self._timers.pop(call_id, None)
             if timer is not None:
                 timer.cancel()
-        self._finish(outcome)
 
-    def _finish(self, outcome: skill_pb2.SkillCallOutcome) -> None:
-        self._outbox.append(outcome)
+    def _outcome(self, call_id: int) -> skill_pb2.SkillCallOutcome:
+        """The call's outcome, to fill in: an entry of the next message already."""
         self._ready.set()
+        return self._outbox.outcomes.add(call_id=call_id)
 
-    async def outcomes(self) -> AsyncIterator[list[skill_pb2.SkillCallOutcome]]:
+    async def responses(self) -> AsyncIterator[skill_pb2.ExecuteSkillCallsResponse]:
         """What ended since the last message, until the caller has closed its side and
         every call it started has ended."""
         while True:
-            if self._outbox:
-                batch, self._outbox = self._outbox, []
-                for part in _sized(batch):
-                    yield part
+            if self._outbox.outcomes:
+                batch, self._outbox = self._outbox, skill_pb2.ExecuteSkillCallsResponse()
+                for response in _responses(batch):
+                    yield response
                 continue
             if not self.reading and not self._running:
                 return
@@ -147,18 +145,23 @@ class _Calls:
             task.cancel()
 
 
-def _sized(outcomes: list[skill_pb2.SkillCallOutcome]) -> list[list[skill_pb2.SkillCallOutcome]]:
-    """`outcomes` in runs of at most MAX_RESPONSE_BYTES (each at least one outcome)."""
-    if len(outcomes) == 1:
-        return [outcomes]
-    parts: list[list[skill_pb2.SkillCallOutcome]] = [[]]
+def _responses(
+    batch: skill_pb2.ExecuteSkillCallsResponse,
+) -> list[skill_pb2.ExecuteSkillCallsResponse]:
+    """`batch` as it is, unless its outcomes together pass MAX_RESPONSE_BYTES: then runs of
+    at most that size (each at least one outcome). Measured whole (one ByteSize in C), not
+    outcome by outcome, and sent without copying: for 100 outcomes the copies and sizes
+    were most of the time between the skills' ends and the message leaving."""
+    if len(batch.outcomes) <= 1 or batch.ByteSize() <= MAX_RESPONSE_BYTES:
+        return [batch]
+    parts = [skill_pb2.ExecuteSkillCallsResponse()]
     size = 0
-    for outcome in outcomes:
+    for outcome in batch.outcomes:
         bytes_ = outcome.ByteSize()
-        if parts[-1] and size + bytes_ > MAX_RESPONSE_BYTES:
-            parts.append([])
+        if parts[-1].outcomes and size + bytes_ > MAX_RESPONSE_BYTES:
+            parts.append(skill_pb2.ExecuteSkillCallsResponse())
             size = 0
-        parts[-1].append(outcome)
+        parts[-1].outcomes.append(outcome)
         size += bytes_
     return parts
 
@@ -171,8 +174,8 @@ async def serve_calls(
     calls = _Calls(execute)
     reader = asyncio.create_task(calls.read(requests))
     try:
-        async for batch in calls.outcomes():
-            yield skill_pb2.ExecuteSkillCallsResponse(outcomes=batch)
+        async for response in calls.responses():
+            yield response
         await reader
         if calls.reader_error is not None:
             raise calls.reader_error

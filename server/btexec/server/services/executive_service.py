@@ -32,6 +32,9 @@ from google.protobuf import empty_pb2
 if TYPE_CHECKING:
     Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 MAX_PAGE = 1000
+FINAL_ANSWER_SECONDS = 10.0
+"""How long a watch with with_operation waits, after the last event, for the operation's
+answer (committed: it waits for the record) before it ends without it."""
 
 
 class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceServicer):
@@ -223,9 +226,12 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
             if request.with_operation:
                 # GetOperation's answer now, on the stream the client already has open:
                 # the round trip it would take after the last event. Were that answer an
-                # error, the stream just ends: the client's GetOperation then meets it.
-                with contextlib.suppress(OperationError):
-                    yield ex.NodeStateEventBatch(operation=await self._answer(ident))
+                # error, or slower than FINAL_ANSWER_SECONDS (a stuck record), the stream
+                # just ends: the client's GetOperation then meets it, under its own timeout.
+                with contextlib.suppress(OperationError, TimeoutError):
+                    async with asyncio.timeout(FINAL_ANSWER_SECONDS):
+                        final = await self._answer(ident)
+                    yield ex.NodeStateEventBatch(operation=final)
         finally:
             self.watchers.release(ident)
 
