@@ -41,6 +41,18 @@ class Enum(Protocol):
 
 
 _WORD = re.compile(r"(?<!^)(?=[A-Z])")
+_KNOWN: dict[str, frozenset[int]] = {}
+
+
+def known(enum: Enum) -> frozenset[int]:
+    """The numbers ``enum`` defines, for checking a request's value: built once per enum.
+    The generated ``values()`` walks the descriptor and builds a list at every call, and
+    StartOperation asked it on every start."""
+    name = enum.DESCRIPTOR.full_name
+    numbers = _KNOWN.get(name)
+    if numbers is None:
+        numbers = _KNOWN[name] = frozenset(v.number for v in enum.DESCRIPTOR.values)
+    return numbers
 
 
 def prefix(enum: Enum) -> str:

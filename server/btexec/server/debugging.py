@@ -27,7 +27,7 @@ from btexec.server.nodes.choices import Branch, Selector
 from btexec.server.nodes.repeats import Loop, Retry
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
-from btexec.v1.enums import short_name
+from btexec.v1.enums import known, short_name
 from google.protobuf.message import Message
 
 if TYPE_CHECKING:
@@ -69,7 +69,7 @@ def check_tree(compiled: CompiledTree) -> str:
             continue
         decorators = message.decorators
         where = f"node {runtime.node_id} of tree '{runtime.tree_id}': decorators"
-        if decorators.breakpoint not in bt.BreakpointType.values():
+        if decorators.breakpoint not in known(bt.BreakpointType):
             return f"{where}.breakpoint: unknown type {decorators.breakpoint} (BEFORE or AFTER)"
         if decorators.HasField("execution_settings"):
             problem = check_settings(decorators.execution_settings)
@@ -79,9 +79,9 @@ def check_tree(compiled: CompiledTree) -> str:
 
 
 def check_settings(settings: bt.ExecutionSettings) -> str:
-    if settings.mode not in bt.ExecutionSettings.Mode.values():
+    if settings.mode not in known(bt.ExecutionSettings.Mode):
         return f"mode: unknown mode {settings.mode} (NORMAL or DISABLED)"
-    if settings.disabled_result_state not in bt.ExecutionSettings.DisabledResultState.values():
+    if settings.disabled_result_state not in known(bt.ExecutionSettings.DisabledResultState):
         return (
             f"disabled_result_state: unknown state {settings.disabled_result_state} "
             "(SUCCEEDED or FAILED)"

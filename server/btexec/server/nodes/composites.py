@@ -18,6 +18,7 @@ from btexec.server.failures import Failure
 from btexec.server.nodes.base import LATER, RuntimeNode
 from btexec.server.nodes.building import Site, TreeError
 from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1.enums import known
 
 if TYPE_CHECKING:
     from btexec.server.context import ExecutionContext
@@ -101,7 +102,7 @@ def build_sequence(node: bt.Node, site: Site) -> RuntimeNode:
 def build_parallel(node: bt.Node, site: Site) -> RuntimeNode:
     here, parallel = site.here, node.parallel
     policy = parallel.failure_policy
-    if policy not in bt.ParallelNode.FailurePolicy.values():
+    if policy not in known(bt.ParallelNode.FailurePolicy):
         raise TreeError(f"{here}.failure_policy", f"unknown failure policy {policy}")
     children = tuple(
         site.child(c, f"{here}.children[{i}]") for i, c in enumerate(parallel.children)

@@ -27,7 +27,7 @@ from btexec.server.resources.reservations import (
     ResourceConflict,
 )
 from btexec.v1 import behavior_tree_pb2 as bt
-from btexec.v1 import skill_pb2
+from btexec.v1 import enums, skill_pb2
 
 if TYPE_CHECKING:
     from btexec.server.context import ExecutionContext
@@ -95,7 +95,7 @@ def bind(
                 f"(its slots: {declared})",
             )
     mode = call.conflict_handling_mode
-    if mode not in bt.ConflictHandlingMode.values():
+    if mode not in enums.known(bt.ConflictHandlingMode):
         raise BindingError(
             "conflict_handling_mode", f"{node}: unknown conflict handling mode {mode}"
         )

@@ -23,6 +23,7 @@ from btexec.server.security.ownership import check_owner
 from btexec.server.services.errors import Context, operation_id, translated
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
+from btexec.v1.enums import known
 from google.protobuf import empty_pb2
 
 log = logging.getLogger(__name__)
@@ -52,7 +53,7 @@ def start_with(
     """StartOperation's action: rerun, execution_mode (an unknown mode is INVALID_ARGUMENT),
     and a restart from recovery_nodes, checked and planned before anything is reset."""
     mode = request.execution_mode
-    if mode not in ex.ExecutionMode.values():
+    if mode not in known(ex.ExecutionMode):
         raise OperationError(
             ErrorKind.INVALID, f"execution_mode: unknown mode {mode} (NORMAL or STEP_WISE)"
         )
@@ -138,7 +139,7 @@ def resume_with(
 ) -> Callable[[str], Operation]:
     """ResumeOperation's action with its mode (an unknown mode is INVALID_ARGUMENT)."""
     mode = request.mode
-    if mode not in ex.ResumeMode.values():
+    if mode not in known(ex.ResumeMode):
         raise OperationError(
             ErrorKind.INVALID, f"mode: unknown resume mode {mode} (CONTINUE, STEP or NEXT)"
         )
