@@ -11,10 +11,11 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from btexec.server.cel import CelError, Expression
+from btexec.server.cel import Expression
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RUNNING, SUSPENDED, RuntimeNode
 from btexec.server.nodes.building import Site
+from btexec.server.nodes.evaluation import evaluated, expression_failed
 from btexec.skills.quoting import quote
 from btexec.v1 import behavior_tree_pb2 as bt
 from google.protobuf import any_pb2
@@ -52,20 +53,14 @@ class SetValue(RuntimeNode):
         if self.value is not None:
             return self.execute_now(ctx)
         assert self.expression is not None
-        try:
-            result = await self.expression.evaluate_async(ctx.blackboard)  # costly: in slices
-        except CelError as error:
-            return self.fail(
-                R.FAILURE_REASON_EXPRESSION_ERROR,
-                f"expression {quote(self.expression.text)}: {error}",
-            )
+        what = f"expression {quote(self.expression.text)}"
+        result = await evaluated(self, self.expression, ctx.blackboard, what)  # in slices
+        if isinstance(result, Failure):
+            return result
         try:
             ctx.blackboard.set_cel(self.key, result, node=self)
         except (TypeError, ValueError) as error:
-            return self.fail(
-                R.FAILURE_REASON_EXPRESSION_ERROR,
-                f"expression {quote(self.expression.text)}: cannot store result: {error}",
-            )
+            return expression_failed(self, what, f"cannot store result: {error}")
         return None
 
 
