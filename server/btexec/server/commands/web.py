@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from btexec.client.cli._common import (
@@ -89,28 +90,37 @@ def _run(args: argparse.Namespace) -> int:
     if args.fleet_db:
         return _run_fleet(args, host, port)
     examples = Path(args.examples).resolve()
-    try:
+
+    def start() -> int:
         credentials = credentials_from(args)
         return asyncio.run(
             serve(host, port, args.executive, credentials, examples if examples.is_dir() else None)
         )
-    except CredentialsError as error:
-        print(f"btexec web: {error}", file=sys.stderr)
-        return EXIT_USAGE
-    except OSError as error:
-        print(f"btexec web: cannot listen on {host}:{port}: {error.strerror}", file=sys.stderr)
-        return EXIT_USAGE
+
+    return _until_stopped(host, port, start)
 
 
 def _run_fleet(args: argparse.Namespace, host: str, port: int) -> int:
     from btexec.server.web.fleet import CellLinks, CellLinksError, serve_fleet
     from btexec.server.web.fleet_query import FleetRecordError
 
-    try:
+    def start() -> int:
         links = CellLinks.parse(args.cell_web)
         credentials = credentials_from(args)
         return asyncio.run(serve_fleet(host, port, args.fleet_db, credentials, links))
-    except (CellLinksError, CredentialsError, FleetRecordError) as error:
+
+    return _until_stopped(host, port, start, CellLinksError, FleetRecordError)
+
+
+def _until_stopped(
+    host: str, port: int, start: Callable[[], int], *refusals: type[Exception]
+) -> int:
+    """`start()`'s exit status; bad credentials (or `refusals`: other bad input) and a port
+    it cannot listen on are one line on stderr and EXIT_USAGE, never a traceback."""
+    bad_input: tuple[type[Exception], ...] = (CredentialsError, *refusals)
+    try:
+        return start()
+    except bad_input as error:
         print(f"btexec web: {error}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as error:
