@@ -88,8 +88,9 @@ def test_batches_or_a_fallback_send_the_browser_the_same_stream(
     executive: ServerProcess, stub: Any
 ) -> None:
     """Two web processes, one in front of the executive as it is, one in front of it without
-    WatchOperationBatches: each SSE stream (whole, resumed, the profile) is the same text."""
-    seen: dict[str, tuple[str, str, Any]] = {}
+    WatchOperationBatches: each SSE stream (whole, resumed, the profile, an unknown operation's
+    one error) is the same text."""
+    seen: dict[str, tuple[str, str, Any, str]] = {}
     op, recorded = "", []
     for label, refused in (("batches", frozenset()), ("fallback", frozenset({BATCHES}))):
         with (
@@ -112,7 +113,10 @@ def test_batches_or_a_fallback_send_the_browser_the_same_stream(
                 assert proxy.watches() == ["WatchOperationBatches"] + ["WatchOperation"] * 3
             else:
                 assert proxy.watches() == ["WatchOperationBatches"] * 3
-            seen[label] = (whole, rest, profile)
+            unknown = sse_text(f"{web.address}/api/operations/no-such-op/events")
+            assert "event: failure" in unknown and '"code":"NOT_FOUND"' in unknown, label
+            assert "no-such-op" in unknown, label
+            seen[label] = (whole, rest, profile, unknown)
     assert seen["batches"] == seen["fallback"]
 
 
