@@ -19,8 +19,6 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
-from btexec.server.security.dev_ca import SERVICE_FILES, DevCertsError, write_kit
-
 
 def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     parser: argparse.ArgumentParser = sub.add_parser(
@@ -48,6 +46,11 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 
 def handle(args: argparse.Namespace) -> int:
+    # The CA (cryptography) is needed only when the command runs: imported at module load it
+    # cost every `btexec` invocation, `--help` included, its import time (entry points load
+    # each command's register).
+    from btexec.server.security.dev_ca import SERVICE_FILES, DevCertsError, write_kit
+
     try:
         issued = write_kit(Path(args.directory), args.host, force=args.force)
     except DevCertsError as error:
