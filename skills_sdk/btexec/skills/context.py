@@ -9,6 +9,42 @@ from datetime import UTC, datetime, timedelta
 from btexec.v1 import skill_pb2
 
 
+class Cancellation(asyncio.Event):
+    """`SkillContext.cancelled`: an asyncio.Event that, when set, also wakes the context's
+    sleeps at once. Each sleep is a future and a loop timer, not a task waiting on the
+    event under wait_for (a task, a timeout and their loop passes per sleeping call: most
+    of a skill server's CPU per call in a 100-Task Parallel of sleeps)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._sleepers: set[asyncio.Future[bool]] = set()
+
+    def set(self) -> None:
+        super().set()
+        for sleeper in self._sleepers:
+            if not sleeper.done():
+                sleeper.set_result(True)
+
+    async def sleep(self, seconds: float) -> bool:
+        """Waits `seconds` or until set: True when it was set (the sleep is cut short)."""
+        if self.is_set():
+            return True
+        loop = asyncio.get_running_loop()
+        sleeper: asyncio.Future[bool] = loop.create_future()
+        timer = loop.call_later(max(seconds, 0.0), _wake, sleeper)
+        self._sleepers.add(sleeper)
+        try:
+            return await sleeper
+        finally:  # also when the sleeping task is cancelled: no timer is left behind
+            timer.cancel()
+            self._sleepers.discard(sleeper)
+
+
+def _wake(sleeper: asyncio.Future[bool]) -> None:
+    if not sleeper.done():
+        sleeper.set_result(False)
+
+
 @dataclass
 class SkillContext:
     """The call that runs a skill: who asked (operation, tree, node), until when, and whether
@@ -25,7 +61,7 @@ class SkillContext:
     node_name: str = ""
     world_address: str = ""
     deadline: datetime | None = None
-    cancelled: asyncio.Event = field(default_factory=asyncio.Event)
+    cancelled: asyncio.Event = field(default_factory=Cancellation)
 
     @classmethod
     def from_proto(
@@ -48,10 +84,16 @@ class SkillContext:
         )
 
     async def sleep(self, seconds: float) -> None:
-        """Sleeps, but raises asyncio.CancelledError as soon as the call is cancelled."""
-        if self.cancelled.is_set():
+        """Sleeps, but raises asyncio.CancelledError as soon as the call is cancelled
+        (`cancelled` set, or the sleeping task cancelled)."""
+        cancelled = self.cancelled
+        if cancelled.is_set():
             raise asyncio.CancelledError("the skill call was cancelled")
-        try:
+        if isinstance(cancelled, Cancellation):
+            if await cancelled.sleep(seconds):
+                raise asyncio.CancelledError("the skill call was cancelled")
+            return
+        try:  # a plain asyncio.Event given by the caller
             await asyncio.wait_for(self.cancelled.wait(), max(seconds, 0.0))
         except TimeoutError:
             return

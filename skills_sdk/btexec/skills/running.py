@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import enum
 import logging
+from collections.abc import Awaitable
 from dataclasses import dataclass
 from functools import partial
 
@@ -49,11 +50,16 @@ class SkillRuns:
             return Failed(Failure.STOPPING, "the skill server is stopping")
         if log.isEnabledFor(logging.DEBUG):
             log.debug("skill '%s' started (%s)", definition.name, who(context))
-        task = asyncio.ensure_future(definition.run(params, context))
+        # The skill's task hands its end to `ended` itself; the caller awaits that, not the
+        # task, so cancelling the caller does not reach the skill before `context.cancelled`
+        # (as asyncio.shield would, at one more future, callback and loop pass per call).
+        loop = asyncio.get_running_loop()
+        ended: asyncio.Future[Message] = loop.create_future()
+        task = loop.create_task(_ending_into(ended, definition.run(params, context)))
         self._running[task] = (definition.name, context)
-        task.add_done_callback(self._running.pop)
+        task.add_done_callback(self._finished)
         try:
-            return await asyncio.shield(task)
+            return await ended
         except asyncio.CancelledError:
             current = asyncio.current_task()
             if current is not None and current.cancelling():
@@ -78,6 +84,11 @@ class SkillRuns:
                 Failure.BROKEN, f"skill '{definition.name}' raised {type(error).__name__}: {error}"
             )
 
+    def _finished(self, task: asyncio.Future[Message]) -> None:
+        self._running.pop(task)
+        if not task.cancelled():
+            task.exception()  # its outcome went to the caller through `ended`: seen
+
     async def wait_idle(self, timeout: float) -> None:
         """Waits up to `timeout` seconds for the calls in flight to end."""
         if self._running and timeout > 0:
@@ -90,6 +101,23 @@ class SkillRuns:
             context.cancelled.set()
             task.cancel()
             task.add_done_callback(partial(_log_stopped, name, context))
+
+
+async def _ending_into(ended: asyncio.Future[Message], run: Awaitable[Message]) -> Message:
+    """Runs the skill and gives how it ended to `ended` (unless the caller, cancelled, has
+    stopped waiting); the task ends the same way, for the log of a cancelled call."""
+    try:
+        result = await run
+    except asyncio.CancelledError:
+        ended.cancel()
+        raise
+    except BaseException as error:
+        if not ended.done():
+            ended.set_exception(error)
+        raise
+    if not ended.done():
+        ended.set_result(result)
+    return result
 
 
 def _cancel(
