@@ -9,11 +9,14 @@ from __future__ import annotations
 
 import asyncio
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from btexec.server.events import EventRecord
+from btexec.server.store.base import OperationRecord
 from btexec.server.store.memory import MemoryStore
 from btexec.server.store.writer import StoreWriter
+from btexec.v1 import behavior_tree_pb2 as bt
+from btexec.v1 import executive_pb2 as ex
 
 
 def event(operation: str, sequence: int) -> EventRecord:
@@ -38,6 +41,26 @@ class GatedStore(MemoryStore):
         if self.failing in operations:
             raise OSError("injected write error")
         super().append_events(events)
+
+    def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
+        self.commit_group([(events, row)])
+
+    def commit_group(
+        self, commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]]
+    ) -> None:
+        """One call, all or nothing (as SQLite's one transaction)."""
+        assert self.gate.wait(10), "the test never opened the gate"
+        names = [
+            batch[0].operation.removeprefix("operations/") + ("+row" if row else "")
+            for batch, row in commits
+        ]
+        self.calls.append(names)
+        if any(name.split("+")[0] == self.failing for name in names):
+            raise OSError("injected write error")
+        for batch, row in commits:
+            MemoryStore.append_events(self, batch)
+            if row is not None:
+                self.save_operation(row)
 
 
 async def queued_behind_a_held_batch(
@@ -88,7 +111,7 @@ async def test_a_failing_group_is_retried_one_by_one_and_only_the_failing_one_fa
     await writer.close()
 
 
-async def test_a_group_holds_one_batch_of_each_operation() -> None:
+async def test_a_group_holds_every_queued_batch_of_one_operation_in_order() -> None:
     store = GatedStore()
     errors: list[str] = []
     writer = StoreWriter(store, lambda operation, error: errors.append(operation))
@@ -98,7 +121,68 @@ async def test_a_group_holds_one_batch_of_each_operation() -> None:
         writer.commit_events([event("x", sequence)], lambda sequence: None)
     store.gate.set()
     await writer.drain()
-    assert store.calls == [["x"], ["x"], ["x"], ["x"]]  # as before: one batch a transaction
+    assert store.calls == [["x"], ["x", "x", "x"]]
+    assert [e.sequence for e in store.events("x")] == [1, 2, 3, 4]
+    assert errors == []
+    await writer.close()
+
+
+def row(operation: str, sequence: int) -> OperationRecord:
+    return OperationRecord(
+        operation, bt.BehaviorTree(), ex.OPERATION_STATE_RUNNING, 0.0, last_sequence=sequence
+    )
+
+
+async def test_rows_join_the_group_one_per_operation() -> None:
+    """A batch with its row (a state change) is grouped too; a second row of an operation
+    already in the group starts the next group, so each row meets its own batch."""
+    store = GatedStore()
+    errors: list[str] = []
+    committed: list[tuple[str, int]] = []
+    writer = StoreWriter(store, lambda operation, error: errors.append(operation))
+
+    def done(operation: str) -> Callable[[int], None]:
+        return lambda sequence: committed.append((operation, sequence))
+
+    writer.commit_events([event("a", 1)], done("a"))
+    assert await asyncio.to_thread(store.entered.wait, 10)
+    writer.commit_events([event("a", 2)], done("a"), row("a", 2))
+    writer.commit_events([event("b", 1)], done("b"), row("b", 1))
+    writer.commit_events([event("a", 3)], done("a"))
+    writer.commit_events([event("a", 4)], done("a"), row("a", 4))  # a's second row
+    writer.commit_events([event("b", 2)], done("b"))
+    store.gate.set()
+    await writer.drain()
+    await asyncio.sleep(0)
+    assert store.calls == [["a"], ["a+row", "b+row", "a"], ["a+row", "b"]]
+    assert committed == [("a", 1), ("a", 2), ("b", 1), ("a", 3), ("a", 4), ("b", 2)]
+    assert errors == []
+    assert [e.sequence for e in store.events("a")] == [1, 2, 3, 4]
+    stored = store.get_operation("a")
+    assert stored is not None and stored.last_sequence == 4
+    await writer.close()
+
+
+async def test_a_failing_group_with_rows_is_retried_one_by_one() -> None:
+    store = GatedStore()
+    store.failing = "b"
+    errors: list[str] = []
+    writer = StoreWriter(store, lambda operation, error: errors.append(operation))
+    writer.commit_events([event("a", 1)], lambda sequence: None)
+    assert await asyncio.to_thread(store.entered.wait, 10)
+    writer.commit_events([event("a", 2)], lambda sequence: None, row("a", 2))
+    writer.commit_events([event("b", 1)], lambda sequence: None, row("b", 1))
+    writer.commit_events([event("b", 2)], lambda sequence: None)
+    store.gate.set()
+    await writer.drain()
+    await asyncio.sleep(0)
+    # the group fails on b; then a's batch with its row alone, b's first (fails), and b's
+    # second is never tried (it would leave a gap)
+    assert store.calls == [["a"], ["a+row", "b+row", "b"], ["a+row"], ["b+row"]]
+    assert errors == ["operations/b"]
+    assert [e.sequence for e in store.events("a")] == [1, 2]
+    assert store.events("b") == []
+    assert store.get_operation("b") is None
     await writer.close()
 
 

@@ -101,6 +101,15 @@ class Store(Protocol):
         """Commit a batch of events and the operation's row in one transaction (all or
         nothing): the row's state change is among these events. Raise if not durable."""
 
+    def commit_group(
+        self, commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]]
+    ) -> None:
+        """Commit several batches, each with the row of a state among its events or None,
+        in order; at most one row per operation. Each batch and its row are all or nothing
+        together, as with `commit`; a `group_commit` store writes the whole group in one
+        transaction. Raise if not durable: the writer then commits them one by one, and a
+        batch the record already holds is left out (so a retry never repeats one)."""
+
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
     ) -> None:

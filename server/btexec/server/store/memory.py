@@ -101,6 +101,16 @@ class MemoryStore:
             self.append_events(events)
             self.save_operation(row)
 
+    def commit_group(
+        self, commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]]
+    ) -> None:
+        """Each batch and its row in order, all under the lock (Store.commit_group)."""
+        with self._lock:
+            for events, row in commits:
+                self.append_events(events)
+                if row is not None:
+                    self.save_operation(row)
+
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
     ) -> None:

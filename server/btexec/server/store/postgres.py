@@ -314,6 +314,18 @@ class PostgresStore(SqlStore[Conn]):
             write.committed()
             self._inserted(rows)
 
+    def commit_group(
+        self, commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]]
+    ) -> None:
+        """Each batch with its row as `commit` writes it, one statement each (this store
+        does not `group_commit`: the writer sends its batches one by one, and a group only
+        ever comes from a caller that has several at once)."""
+        for events, row in commits:
+            if row is None:
+                self.append_events(events)
+            else:
+                self.commit(events, row)
+
     def _batch_insert(self, batches: list[BatchRow]) -> tuple[str, list[Any]]:
         """One INSERT of every batch row, with its cell ('' when there is none): all or
         nothing on its own."""

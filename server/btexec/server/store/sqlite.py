@@ -341,6 +341,28 @@ class SqliteStore(SqlStore[Database]):
         write.committed()
         self._inserted(rows)
 
+    @_serialized
+    def commit_group(
+        self, commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]]
+    ) -> None:
+        """Every batch and row of the group in one transaction (Store.commit_group): under
+        load the writer found hundreds of batches queued, and a transaction each (with the
+        GIL to win back from a busy loop for each) kept events waiting for the record."""
+        events = [event for batch, _ in commits for event in batch]
+        rows, size = batch_rows(events) if events else ([], 0)
+        records = [row for _, row in commits if row is not None]
+        for record in records:
+            self._write_late_trees(record.operation_id)
+        writes = [_RowWrite(self, record) for record in records]
+        what = f"events of {len(commits)} batches"
+        with self._writing(what, size + sum(write.size for write in writes)) as db:
+            self._insert_batches(db, rows)
+            for write in writes:
+                write.write(db)
+        for write in writes:
+            write.committed()
+        self._inserted(rows)
+
     def _insert_batches(self, db: Database, rows: list[BatchRow]) -> None:
         """Insert batch rows in the caller's transaction, refusing overlaps and gaps."""
         db.conn.executemany(

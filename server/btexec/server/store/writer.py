@@ -136,28 +136,31 @@ class StoreWriter:
 
     def _work(self, jobs: queue.SimpleQueue[Callable[[], None] | None]) -> None:
         grouping = self.store.group_commit
+        job = jobs.get()
         while True:
-            job = jobs.get()
             group: list[_Commit] = []
-            operations: set[str] = set()
+            with_row: set[str] = set()  # operations whose row the group holds (one each)
             while (
                 grouping
                 and type(job) is _Commit
-                and job.row is None
-                and job.batch[0].operation not in operations  # one batch of each at most
                 and len(group) < MAX_GROUP
+                and (job.row is None or job.batch[0].operation not in with_row)
             ):
                 group.append(job)
-                operations.add(job.batch[0].operation)
+                if job.row is not None:
+                    with_row.add(job.batch[0].operation)
                 try:
                     job = jobs.get_nowait()
                 except queue.Empty:
                     job = _NOTHING
             if group:
                 self._commit_group(group)
+                if type(job) is _Commit:
+                    continue  # the batch the group had no room for starts the next one
             if job is None:
                 return
             job()
+            job = jobs.get()
 
     def _commit_group(self, group: list[_Commit]) -> None:
         """Event batches queued together (of any operations), committed in one transaction
@@ -165,16 +168,23 @@ class StoreWriter:
         at once) a transaction and a loop wake-up per batch kept this thread and the loop
         handing the GIL back and forth, and events waited their turn (bench/load.py). If the
         group fails, its batches are retried one by one, so only the failing operation's
-        are lost (a store's append is all or nothing). Only stores that say so
-        (`group_commit`) are grouped, and a group holds one batch of each operation, so an
-        operation's batches still meet a failure one by one, as they did before."""
+        are lost (a store's append is all or nothing), and an operation's batches after its
+        failing one are not written (a gap). Only stores that say so (`group_commit`) are
+        grouped. A group takes every batch queued, several of one operation too, and the
+        rows that come with them (Store.commit_group), one per operation: a group holding
+        one batch of each operation and none with a row was ~3 batches long under the 30 x
+        1 load while ~300 waited behind it, each first event ~200 ms (p90) old before this
+        thread took it (instrumented bench/load.py)."""
         live = [commit for commit in group if commit.batch[0].operation not in self._failed]
         if len(live) <= 1:
             for commit in live:
                 commit()
             return
         try:
-            self.store.append_events([event for commit in live for event in commit.batch])
+            if any(commit.row is not None for commit in live):
+                self.store.commit_group([(commit.batch, commit.row) for commit in live])
+            else:
+                self.store.append_events([event for commit in live for event in commit.batch])
         except Exception:
             for commit in live:
                 commit()
