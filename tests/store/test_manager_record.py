@@ -81,8 +81,10 @@ async def test_a_write_error_fails_the_operation_and_keeps_what_was_committed(
     victim = manager.create(bt.BehaviorTree(name="t", root=seq(task("echo"), task("block"))))
     await manager.writer.drain()  # the writer is idle: the test may touch the file
     store.db.execute(
+        # Any write holding an event past its first (the start's RUNNING) fails, however the
+        # writer groups the batches: a group holding both fails, and its retry keeps the first.
         "CREATE TRIGGER full_disk BEFORE INSERT ON event_batches "
-        f"WHEN NEW.operation_id = '{victim.id}' AND NEW.first_sequence > 1 "
+        f"WHEN NEW.operation_id = '{victim.id}' AND NEW.last_sequence > 1 "
         "BEGIN SELECT RAISE(ABORT, 'injected write error'); END"
     )
     manager.start(victim.id)
@@ -124,7 +126,11 @@ async def test_after_a_transient_write_error_the_end_is_recorded_with_its_events
     durable: Backend, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """One failed batch: its events are dropped, numbering goes on from the last commit, and
-    the FAILED end reaches the record with its row (no gap, row and events agree)."""
+    the FAILED end reaches the record with its row (no gap, row and events agree).
+
+    One batch per write: a failed group is retried batch by batch (test_group_commit.py),
+    which would succeed this time, so the second write must be one batch to be the one lost."""
+    monkeypatch.setattr(SqliteStore, "group_commit", False)
     manager = manager_on(durable, ScriptedSkills())
     store: Any = manager.store
     # The step that checks a commit's batches before they are written (sql_store.py, both).
