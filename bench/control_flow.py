@@ -152,6 +152,10 @@ async def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 300, 1000, 3000, 10_000])
     results.add_argument(parser)
     args = parser.parse_args()
+    # As the executive does once start-up has loaded everything (cli._settle): what is
+    # loaded (modules, descriptors, the CEL grammar) is frozen, so each full collection
+    # does not walk it all again. Both sides run with it.
+    gc.freeze()
     with tempfile.TemporaryDirectory() as folder:
         print(
             f"store: {args.store}; median of {args.repeats} runs each "
