@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import time
 from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -23,6 +22,7 @@ from btexec.server.web.fleet_health import FleetHealth, Health
 from btexec.server.web.fleet_query import CellRow, FleetRecord, FleetRecordError, state_value
 from btexec.server.web.replies import LIST_POLL, STATIC, error, page, polled_stream
 from btexec.server.web.serve import bind, run_app
+from btexec.server.web.shared_answers import SharedAnswers
 from starlette.applications import Starlette
 from starlette.requests import Request
 from starlette.responses import JSONResponse, Response
@@ -75,24 +75,13 @@ class SharedSnapshots:
 
     def __init__(self, make: Callable[[list[int], str], Awaitable[dict[str, Any]]]) -> None:
         self._make = make
-        self._made: dict[tuple[tuple[int, ...], str], tuple[float, str]] = {}
-        self._pending: dict[tuple[tuple[int, ...], str], asyncio.Task[str]] = {}
+        self._texts = SharedAnswers(self._text, LIST_POLL)
 
     async def text(self, states: list[int], cell: str) -> str:
-        key = (tuple(sorted(states)), cell)
-        made = self._made.get(key)
-        if made is not None and time.monotonic() - made[0] < LIST_POLL:
-            return made[1]
-        task = self._pending.get(key)
-        if task is None:
-            task = self._pending[key] = asyncio.create_task(self._run(key))
-            task.add_done_callback(lambda _: self._pending.pop(key, None))
-        return await asyncio.shield(task)
+        return await self._texts.get((tuple(sorted(states)), cell))
 
-    async def _run(self, key: tuple[tuple[int, ...], str]) -> str:
-        text = json.dumps(await self._make(list(key[0]), key[1]), separators=(",", ":"))
-        self._made[key] = (time.monotonic(), text)
-        return text
+    async def _text(self, key: tuple[tuple[int, ...], str]) -> str:
+        return json.dumps(await self._make(list(key[0]), key[1]), separators=(",", ":"))
 
 
 def _filters(request: Request) -> tuple[list[int], str] | JSONResponse:

@@ -12,13 +12,12 @@ many pages watch (the answer is shared), each bounded by CHECK_TIMEOUT.
 
 from __future__ import annotations
 
-import asyncio
-import time
 from dataclasses import dataclass
 
 import grpc
 from btexec.client.credentials import Credentials, CredentialsError
 from btexec.server.web.gateway import open_aio_channel
+from btexec.server.web.shared_answers import SharedAnswers
 from grpc_health.v1 import health_pb2, health_pb2_grpc
 
 CHECK_EVERY = 1.0
@@ -40,20 +39,12 @@ class FleetHealth:
             client_key=credentials.client_key,
         )
         self._channels: dict[str, grpc.aio.Channel] = {}
-        self._answers: dict[str, tuple[float, Health]] = {}
-        self._pending: dict[str, asyncio.Task[Health]] = {}
+        self._answers = SharedAnswers(self._check, CHECK_EVERY)
 
     async def check(self, address: str) -> Health:
         if not address:
             return Health("NO_ADDRESS", "the executive has not announced where it listens")
-        known = self._answers.get(address)
-        if known is not None and time.monotonic() - known[0] < CHECK_EVERY:
-            return known[1]
-        task = self._pending.get(address)
-        if task is None:
-            task = self._pending[address] = asyncio.create_task(self._check(address))
-            task.add_done_callback(lambda _: self._pending.pop(address, None))
-        return await asyncio.shield(task)
+        return await self._answers.get(address)
 
     async def _check(self, address: str) -> Health:
         try:
@@ -71,7 +62,6 @@ class FleetHealth:
             found = Health("UNREACHABLE", f"{address}: {details}")
         except CredentialsError as error:
             found = Health("UNREACHABLE", f"{address}: {error}")
-        self._answers[address] = (time.monotonic(), found)
         return found
 
     async def close(self) -> None:
