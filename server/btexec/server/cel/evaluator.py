@@ -42,6 +42,7 @@ _QUANTIFIERS = frozenset({"all", "exists", "exists_one"})
 _TRAVERSING = frozenset({"contains", "startsWith", "endsWith", "string", "bytes"})
 _MISSING = object()
 _NO_NAMES = Names()
+_NO_CALLS: Mapping[str, Any] = {}  # a method call has no btexec-defined replacements
 _QUANTIFIERS_2 = frozenset({"all", "exists", "exists_one", "existsOne"})
 _TWO_VARIABLE = _QUANTIFIERS_2 | {"transformList", "transformMap", "transformMapEntry"}
 
@@ -598,23 +599,24 @@ class _Evaluator(Evaluator):
             return CELEvalError(f"{name}(): {detail[:120]}", type(ex), token=token)
 
     def function_eval(self, name_token: Any, exprlist: Any = None) -> Any:
-        name = name_token.value
-        function = self.activation.functions.get(name)
-        if function is None:
-            return CELEvalError(f"unknown function {name!r}", KeyError, (name,), token=name_token)
-        if isinstance(exprlist, CELEvalError):
-            return exprlist
-        function = CALLS.get(name, function)  # type(), int(): btexec's, not the type class
-        return self._call(function, name, list(exprlist or []), name_token)
+        return self._named_call(name_token, (), exprlist, CALLS)
 
     def method_eval(self, object: Any, method_ident: Any, exprlist: Any = None) -> Any:
-        name = method_ident.value
+        return self._named_call(method_ident, (object,), exprlist, _NO_CALLS)
+
+    def _named_call(
+        self, token: Any, target: tuple[Any, ...], exprlist: Any, own: Mapping[str, Any]
+    ) -> Any:
+        """A call by name, `f(x)` (no target) or `x.f()` (target x): an unknown name or an
+        error among the arguments is the result; `own` holds the functions btexec defines
+        in place of celpy's for that form (CALLS: type(), int(), not the type class)."""
+        name = token.value
         function = self.activation.functions.get(name)
         if function is None:
-            return CELEvalError(f"unknown function {name!r}", KeyError, (name,), token=method_ident)
+            return CELEvalError(f"unknown function {name!r}", KeyError, (name,), token=token)
         if isinstance(exprlist, CELEvalError):
             return exprlist
-        return self._call(function, name, [object, *(exprlist or [])], method_ident)
+        return self._call(own.get(name, function), name, [*target, *(exprlist or [])], token)
 
 
 class _Runner(celpy.InterpretedRunner):
