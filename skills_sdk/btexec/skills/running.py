@@ -6,9 +6,9 @@ from __future__ import annotations
 import asyncio
 import enum
 import logging
-from collections.abc import Awaitable
 from dataclasses import dataclass
 from functools import partial
+from typing import NamedTuple
 
 from btexec.skills.context import SkillContext
 from btexec.skills.definition import SkillDefinition, WrongResultType
@@ -32,11 +32,19 @@ class Failed:
 Outcome = Message | SkillError | Failed
 
 
+class _Call(NamedTuple):
+    """A call in flight: its skill, its context, and the future its caller awaits."""
+
+    name: str
+    context: SkillContext
+    ended: asyncio.Future[Message]
+
+
 class SkillRuns:
     """The skill calls in flight on one server."""
 
     def __init__(self) -> None:
-        self._running: dict[asyncio.Future[Message], tuple[str, SkillContext]] = {}
+        self._running: dict[asyncio.Task[Message | None], _Call] = {}
         self.stopping = False
 
     async def run(
@@ -55,15 +63,14 @@ class SkillRuns:
         # (as asyncio.shield would, at one more future, callback and loop pass per call).
         loop = asyncio.get_running_loop()
         ended: asyncio.Future[Message] = loop.create_future()
-        task = loop.create_task(_ending_into(ended, definition.run(params, context)))
-        self._running[task] = (definition.name, context)
-        task.add_done_callback(self._finished)
+        task = loop.create_task(self._ending_into(ended, definition, params, context))
+        self._running[task] = _Call(definition.name, context, ended)
         try:
             return await ended
         except asyncio.CancelledError:
             current = asyncio.current_task()
             if current is not None and current.cancelling():
-                _cancel(definition, task, context)
+                self._cancel(definition, task, context)
                 raise
             if self.stopping:
                 return Failed(
@@ -84,10 +91,35 @@ class SkillRuns:
                 Failure.BROKEN, f"skill '{definition.name}' raised {type(error).__name__}: {error}"
             )
 
-    def _finished(self, task: asyncio.Future[Message]) -> None:
-        self._running.pop(task)
-        if not task.cancelled():
-            task.exception()  # its outcome went to the caller through `ended`: seen
+    async def _ending_into(
+        self,
+        ended: asyncio.Future[Message],
+        definition: SkillDefinition,
+        params: Message,
+        context: SkillContext,
+    ) -> Message | None:
+        """Runs the skill and gives how it ended to `ended`. Once the caller, cancelled, has
+        stopped waiting, the task ends as the skill did instead (for _log_stopped). The task
+        leaves `_running` itself: no done callback, no loop pass for it."""
+        try:
+            result = await definition.run(params, context)
+        except asyncio.CancelledError:
+            ended.cancel()
+            raise
+        except Exception as error:
+            if ended.cancelled():
+                raise
+            ended.set_exception(error)
+            return None
+        except BaseException as error:  # KeyboardInterrupt, SystemExit: the loop's to see
+            if not ended.done():
+                ended.set_exception(error)
+            raise
+        finally:
+            self._running.pop(asyncio.current_task(), None)  # type: ignore[arg-type]
+        if not ended.done():
+            ended.set_result(result)
+        return result
 
     async def wait_idle(self, timeout: float) -> None:
         """Waits up to `timeout` seconds for the calls in flight to end."""
@@ -97,43 +129,37 @@ class SkillRuns:
     def cancel_all(self) -> None:
         """Cancels every call in flight (their callers get a STOPPING failure)."""
         self.stopping = True
-        for task, (name, context) in list(self._running.items()):
-            context.cancelled.set()
+        for task, call in list(self._running.items()):
+            call.context.cancelled.set()
             task.cancel()
-            task.add_done_callback(partial(_log_stopped, name, context))
+            task.add_done_callback(partial(_log_stopped, call.name, call.context))
+            task.add_done_callback(self._stopped)
 
+    def _cancel(
+        self,
+        definition: SkillDefinition,
+        task: asyncio.Task[Message | None],
+        context: SkillContext,
+    ) -> None:
+        context.cancelled.set()
+        if definition.is_async:
+            task.cancel()
+        task.add_done_callback(partial(_log_stopped, definition.name, context))
+        task.add_done_callback(self._stopped)
 
-async def _ending_into(ended: asyncio.Future[Message], run: Awaitable[Message]) -> Message:
-    """Runs the skill and gives how it ended to `ended` (unless the caller, cancelled, has
-    stopped waiting); the task ends the same way, for the log of a cancelled call."""
-    try:
-        result = await run
-    except asyncio.CancelledError:
-        ended.cancel()
-        raise
-    except BaseException as error:
-        if not ended.done():
-            ended.set_exception(error)
-        raise
-    if not ended.done():
-        ended.set_result(result)
-    return result
-
-
-def _cancel(
-    definition: SkillDefinition, task: asyncio.Future[Message], context: SkillContext
-) -> None:
-    context.cancelled.set()
-    if definition.is_async:
-        task.cancel()
-    task.add_done_callback(partial(_log_stopped, definition.name, context))
+    def _stopped(self, task: asyncio.Future[Message | None]) -> None:
+        """A cancelled call's end. A task cancelled before its first step never ran
+        _ending_into: it is forgotten, and its caller stops waiting, here."""
+        call = self._running.pop(task, None)  # type: ignore[call-overload]
+        if call is not None:
+            call.ended.cancel()
 
 
 def who(context: SkillContext) -> str:
     return f"operation '{context.operation}', node {context.node_id} '{context.node_name}'"
 
 
-def _log_stopped(name: str, context: SkillContext, task: asyncio.Future[Message]) -> None:
+def _log_stopped(name: str, context: SkillContext, task: asyncio.Future[Message | None]) -> None:
     """Logs that a cancelled skill has stopped, and how (consuming its outcome)."""
     if task.cancelled():
         how = "cancelled"
