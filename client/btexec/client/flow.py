@@ -9,9 +9,9 @@ from __future__ import annotations
 import enum
 import math
 import uuid
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from datetime import timedelta
-from typing import Self
+from typing import Any, Self, TypeVar
 
 from btexec.client.blackboard_value import BlackboardValue, CelExpression, check_key
 from btexec.client.choices import choice
@@ -23,6 +23,7 @@ from google.protobuf import duration_pb2, wrappers_pb2
 from google.protobuf.message import Message
 
 _COUNTER_TYPE = wrappers_pb2.Int64Value.DESCRIPTOR
+E = TypeVar("E")
 
 
 def _node_list(items: tuple[object, ...] | object, where: str) -> list[Node]:
@@ -34,6 +35,29 @@ def _node_list(items: tuple[object, ...] | object, where: str) -> list[Node]:
     if not isinstance(items, list | tuple):
         items = (items,)
     return [as_node(item, f"{where} child {index}") for index, item in enumerate(items)]
+
+
+def _entries(
+    given: tuple[object, ...],
+    entry: type[E],
+    where: str,
+    pair: Callable[[Any, Any], E] | None = None,
+) -> list[E]:
+    """A Selector's branches or a Fallback's tries, given one by one or as one list: each
+    must be an `entry` (with `pair`, a (condition, node) tuple is made into one by it),
+    else one TypeError naming `where` and its index."""
+    items = tuple(given[0]) if len(given) == 1 and isinstance(given[0], list) else given
+    checked: list[E] = []
+    for index, item in enumerate(items):
+        if pair is not None and isinstance(item, tuple) and len(item) == 2:
+            item = pair(*item)
+        if not isinstance(item, entry):
+            raise TypeError(
+                f"{where} {index}: expected {entry.__qualname__}(condition, node), "
+                f"not {type(item).__name__}"
+            )
+        checked.append(item)
+    return checked
 
 
 def _count(value: int, what: str) -> int:
@@ -133,20 +157,7 @@ class Selector(Node):
 
     def set_branches(self, *branches: Selector.Branch | tuple[ConditionLike, object]) -> Self:
         """Replace the branches (Selector.Branch objects or (condition, node) pairs)."""
-        items: tuple[object, ...] = branches
-        if len(items) == 1 and isinstance(items[0], list):
-            items = tuple(items[0])
-        result = []
-        for index, branch in enumerate(items):
-            if isinstance(branch, tuple) and len(branch) == 2:
-                branch = Selector.Branch(*branch)
-            if not isinstance(branch, Selector.Branch):
-                raise TypeError(
-                    f"{self.label} branch {index}: expected Selector.Branch(condition, node), "
-                    f"not {type(branch).__name__}"
-                )
-            result.append(branch)
-        self.branches = result
+        self.branches = _entries(branches, Selector.Branch, f"{self.label} branch", Selector.Branch)
         return self
 
     def _fill(self, message: bt_pb2.Node, build: Build) -> None:
@@ -196,18 +207,8 @@ class Fallback(Node):
         return self
 
     def set_tries(self, *tries: Fallback.Try) -> Self:
-        items: tuple[object, ...] = tries
-        if len(items) == 1 and isinstance(items[0], list):
-            items = tuple(items[0])
-        checked: list[Fallback.Try] = []
-        for index, attempt in enumerate(items):
-            if not isinstance(attempt, Fallback.Try):
-                raise TypeError(
-                    f"{self.label} try {index}: expected Fallback.Try(condition, node), "
-                    f"not {type(attempt).__name__}"
-                )
-            checked.append(attempt)
-        self.tries = checked
+        """Replace the tries (Fallback.Try objects)."""
+        self.tries = _entries(tries, Fallback.Try, f"{self.label} try")
         return self
 
     @property
