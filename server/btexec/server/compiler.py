@@ -92,6 +92,9 @@ class CompiledTree:
     messages: list[bt.Node] = field(default_factory=list)
     runtimes: list[RuntimeNode] = field(default_factory=list)  # runtimes[i] runs messages[i]
     _failed: list[int] = field(default_factory=list)  # nodes rendered with a failure
+    # The nodes that carry decorators (indices into messages): the debugger's checks and its
+    # breakpoints read these instead of asking every node of a large tree at each start.
+    decorated: list[int] = field(default_factory=list)
 
     def nodes(self) -> list[RuntimeNode]:
         return self.runtimes
@@ -188,6 +191,7 @@ class _Compiler:
         self.resolve = resolve
         self.limits = limits
         self.messages: list[bt.Node] = []
+        self.decorated: list[int] = []  # indices into messages (CompiledTree.decorated)
         self.runtimes: list[RuntimeNode] = []
         self.tree_ids: dict[str, str] = {}
         self.count = 0
@@ -252,11 +256,12 @@ class _Compiler:
             )
         site = _Site(self, f"{path}.{kind}", (tree_id, node.id, node.name), ids, depth)
         runtime = KINDS[kind](node, site)
-        if node.HasField("decorators") and node.decorators.HasField("condition"):
+        decorated = node.HasField("decorators")
+        if decorated and node.decorators.HasField("condition"):
             runtime.condition = self.condition(
                 node.decorators.condition, f"{path}.decorators.condition", tree_id, node.id, depth
             )
-        if node.HasField("decorators") and node.decorators.HasField("on_failure"):
+        if decorated and node.decorators.HasField("on_failure"):
             emit, field_name, problem = emit_settings(node.decorators.on_failure)
             if problem:
                 raise TreeError(f"{path}.decorators.on_failure.{field_name}", problem)
@@ -264,6 +269,8 @@ class _Compiler:
         if node.failure_reason or node.failure_message:  # output only: a tree sent back
             node.ClearField("failure_reason")  # (CompiledTree.render writes them only
             node.ClearField("failure_message")  # where a node has or had a failure)
+        if decorated:
+            self.decorated.append(len(self.messages))
         self.messages.append(node)
         self.runtimes.append(runtime)
         return runtime
@@ -640,4 +647,6 @@ def compile_tree(
     finally:
         if count >= LARGE_TREE_NODES:
             release_free_memory()  # the compiler's scratch (paths, ids), or a refused tree
-    return CompiledTree(copy, root, compiler.messages, compiler.runtimes)
+    return CompiledTree(
+        copy, root, compiler.messages, compiler.runtimes, decorated=compiler.decorated
+    )

@@ -64,9 +64,8 @@ def type_name(kind: int) -> str:
 def check_tree(compiled: CompiledTree) -> str:
     """The first bad debugging decorator of a compiled tree ("" when all are valid): an
     unknown breakpoint type or execution mode arrives as a plain number on the wire."""
-    for message, runtime in zip(compiled.messages, compiled.runtimes, strict=True):
-        if not message.HasField("decorators"):
-            continue
+    for index in compiled.decorated:
+        message, runtime = compiled.messages[index], compiled.runtimes[index]
         decorators = message.decorators
         where = f"node {runtime.node_id} of tree '{runtime.tree_id}': decorators"
         if decorators.breakpoint not in known(bt.BreakpointType):
@@ -116,14 +115,14 @@ class Debugger:
     # -- what is set -----------------------------------------------------------
 
     def decorated(self) -> tuple[dict[Key, set[BreakpointKind]], dict[Key, bt.ExecutionSettings]]:
-        """The decorators' breakpoints and settings, read once (about 60 ns a node)."""
+        """The decorators' breakpoints and settings, read once from the nodes that carry
+        decorators (CompiledTree.decorated)."""
         if self._decorated is None:
             points: dict[Key, set[BreakpointKind]] = {}
             settings: dict[Key, bt.ExecutionSettings] = {}
-            pairs = zip(self.compiled.messages, self.compiled.runtimes, strict=True)
-            for message, runtime in pairs:
-                if not message.HasField("decorators"):
-                    continue
+            compiled = self.compiled
+            for index in compiled.decorated:
+                message, runtime = compiled.messages[index], compiled.runtimes[index]
                 key = (runtime.tree_id, runtime.node_id)
                 if message.decorators.breakpoint:
                     points[key] = {message.decorators.breakpoint}

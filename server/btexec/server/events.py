@@ -416,8 +416,11 @@ class EventLog:
         committed = self._index_after(self.committed_sequence)  # those uncommitted stay too
         drop = min(len(self.records) - max(keep, 1), committed)  # follow() starts from the last
         if drop > 0:
-            if self.value_bytes:
-                self.value_bytes -= _value_bytes(self.records[:drop])
+            if self.value_bytes:  # counted over the shorter side (a finished log keeps 100)
+                if drop <= len(self.records) - drop:
+                    self.value_bytes -= _value_bytes(self.records[:drop])
+                else:
+                    self.value_bytes = _value_bytes(self.records[drop:])
             del self.records[:drop]
             if self._wire:  # the wire forms of dropped events go with them
                 first = max(self.records[0].sequence, self.committed_sequence - WIRE_KEPT)
