@@ -57,6 +57,7 @@ async def test_sleeps_end_on_their_timer_and_each_is_woken_by_one_cancellation()
     context = SkillContext()
     assert await context.sleep(0) is None
     assert await context.sleep(-1) is None  # a negative time is no time
+    assert await context.sleep(float("nan")) is None  # nor is NaN (no timer out of order)
     assert await context.sleep(0.001) is None
     sleeps = [asyncio.ensure_future(context.sleep(ONLY_CANCELLATION_ENDS)) for _ in range(3)]
     await asyncio.sleep(0)

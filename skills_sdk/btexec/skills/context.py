@@ -31,7 +31,8 @@ class Cancellation(asyncio.Event):
             return True
         loop = asyncio.get_running_loop()
         sleeper: asyncio.Future[bool] = loop.create_future()
-        timer = loop.call_later(max(seconds, 0.0), _wake, sleeper)
+        # Not max(seconds, 0): a NaN would pass and break the order of the loop's timers.
+        timer = loop.call_later(seconds if seconds > 0 else 0.0, _wake, sleeper)
         self._sleepers.add(sleeper)
         try:
             return await sleeper
