@@ -7,18 +7,14 @@ next call lists.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, TypeAlias
-
 import grpc
 from btexec.server.operations import ErrorKind, OperationError
 from btexec.server.security.audit import AuditLog
-from btexec.server.services.errors import short, store_read, translated
+from btexec.server.services.errors import Context, short, store_read, translated
 from btexec.server.store.base import AuditRecord, Store
 from btexec.v1 import audit_pb2, audit_pb2_grpc
 from google.protobuf import timestamp_pb2
 
-if TYPE_CHECKING:
-    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 MAX_PAGE = 1000
 SERVICE = audit_pb2.DESCRIPTOR.services_by_name["AuditService"].full_name
 

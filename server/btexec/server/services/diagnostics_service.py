@@ -9,15 +9,12 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from typing import TYPE_CHECKING, Any, TypeAlias
 
 import grpc
 from btexec.server.loop_lag import LoopLagMonitor
 from btexec.server.operations import OperationManager
+from btexec.server.services.errors import Context
 from btexec.v1 import diagnostics_pb2, diagnostics_pb2_grpc
-
-if TYPE_CHECKING:
-    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 
 SERVICE_NAME = diagnostics_pb2.DESCRIPTOR.services_by_name["DiagnosticsService"].full_name
 _PAGE = os.sysconf("SC_PAGE_SIZE")

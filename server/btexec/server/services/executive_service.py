@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 from collections.abc import AsyncGenerator, AsyncIterator, Callable
-from typing import TYPE_CHECKING, Any, TypeAlias
 
 import grpc
 from btexec.server.events import EventLog, EventRecord, RecordBroken, message_sized, to_proto
@@ -13,6 +12,7 @@ from btexec.server.operations import ErrorKind, Operation, OperationError, Opera
 from btexec.server.security.ownership import check_owner, creator_name, listed_creator
 from btexec.server.services.debug_service import DebugHandlers, resume_with, start_with
 from btexec.server.services.errors import (
+    Context,
     abort,
     operation_id,
     request_timeout,
@@ -29,8 +29,6 @@ from btexec.v1 import executive_pb2_grpc
 from google.longrunning import operations_pb2
 from google.protobuf import empty_pb2
 
-if TYPE_CHECKING:
-    Context: TypeAlias = grpc.aio.ServicerContext[Any, Any]
 MAX_PAGE = 1000
 FINAL_ANSWER_SECONDS = 10.0
 """How long a watch with with_operation waits, after the last event, for the operation's
