@@ -290,6 +290,12 @@ class OperationManager:
             "committed state (an executive restart marks it FAILED)",
         )
 
+    async def events_durable(self, operation: Operation) -> bool:
+        """Until every event the operation has now (its blackboard's writes among them) is
+        committed (True), or one of its writes fails (False): what a Blackboard answer
+        waits for before it tells a value."""
+        return await self._durable(operation, operation.log.last_sequence, 0)
+
     @staticmethod
     async def _durable(operation: Operation, sequence: int, rows: int) -> bool:
         """Until events up to `sequence` and `rows` rows are committed (True), or a write
@@ -301,6 +307,11 @@ class OperationManager:
                 return False
             await log_.changed()
         return operation.write_failures == failures
+
+    def in_memory(self) -> int:
+        """How many operations the executive holds (live ones and the finished ones kept,
+        --keep-in-memory): Diagnostics.operations_in_memory."""
+        return len(self.operations)
 
     def live(self) -> list[Operation]:
         """The live operations: those not finished (ACCEPTED, RUNNING, SUSPENDING,

@@ -102,8 +102,7 @@ class BlackboardService(blackboard_pb2_grpc.BlackboardServiceServicer):
         operation = self.manager.held(operation_id(name, "operation"))
         if operation is None:
             return
-        sequence = operation.log.last_sequence
-        if not await self.manager._durable(operation, sequence, 0):
+        if not await self.manager.events_durable(operation):
             raise OperationError(
                 ErrorKind.UNAVAILABLE,
                 f"operation '{operation.id}': {operation.log.broken or 'a write failed'}; "

@@ -41,9 +41,8 @@ class DiagnosticsService(diagnostics_pb2_grpc.DiagnosticsServiceServicer):
         self, request: diagnostics_pb2.GetDiagnosticsRequest, context: Context
     ) -> diagnostics_pb2.Diagnostics:
         monitor = self._monitor
-        operations = self._manager.operations.values()
         answer = diagnostics_pb2.Diagnostics(
-            operations_in_memory=len(operations),
+            operations_in_memory=self._manager.in_memory(),
             live_operations=len(self._manager.live()),
             watchers=self._watchers(),
             rss_bytes=resident_bytes(),
