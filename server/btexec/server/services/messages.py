@@ -15,8 +15,8 @@ from google.rpc import code_pb2, status_pb2
 def _timestamp(seconds: float | None) -> timestamp_pb2.Timestamp | None:
     if seconds is None:
         return None
-    stamp = timestamp_pb2.Timestamp()
-    stamp.FromNanoseconds(int(seconds * 1e9))
+    stamp = timestamp_pb2.Timestamp()  # fields set directly: FromNanoseconds is Python code
+    stamp.seconds, stamp.nanos = divmod(int(seconds * 1e9), 1_000_000_000)
     return stamp
 
 
