@@ -42,6 +42,10 @@ class GatedStore(MemoryStore):
             raise OSError("injected write error")
         super().append_events(events)
 
+    def save_operation(self, record: OperationRecord) -> None:
+        self.calls.append([f"save {record.operation_id}"])
+        super().save_operation(record)
+
     def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
         self.commit_group([(events, row)])
 
@@ -60,7 +64,7 @@ class GatedStore(MemoryStore):
         for batch, row in commits:
             MemoryStore.append_events(self, batch)
             if row is not None:
-                self.save_operation(row)
+                MemoryStore.save_operation(self, row)
 
 
 async def queued_behind_a_held_batch(
@@ -196,4 +200,45 @@ async def test_the_plain_memory_store_is_written_on_the_loop_in_order() -> None:
     writer.commit_events([event("m", 2)], committed.append)
     await writer.drain()
     assert committed == [1, 2]
+    await writer.close()
+
+
+async def test_other_jobs_wait_behind_the_group_and_keep_their_order() -> None:
+    """A job queued among the batches (another operation's created row, a delete, a drain)
+    does not cut the group: it runs once the group is committed, in its order."""
+    store = GatedStore()
+    writer = StoreWriter(store)
+    ran: list[str] = []
+    writer.commit_events([event("a", 1)], lambda sequence: None)
+    assert await asyncio.to_thread(store.entered.wait, 10)
+    writer.commit_events([event("a", 2)], lambda sequence: None)
+    writer.save_operation(row("n", 0))  # a created operation's row
+    writer.run(lambda: ran.append("delete"))
+    writer.commit_events([event("b", 1)], lambda sequence: None)
+    writer.commit_events([event("a", 3)], lambda sequence: None)
+    store.gate.set()
+    await writer.drain()
+    assert store.calls == [["a"], ["a", "b", "a"], ["save n"]]
+    assert ran == ["delete"]
+    assert [e.sequence for e in store.events("a")] == [1, 2, 3]
+    await writer.close()
+
+
+async def test_a_job_of_an_operation_keeps_that_operations_later_batches_after_it() -> None:
+    """An operation's own job (here its created row) stops its later batches from joining
+    the group, so its writes stay in order; the other operations' batches still join."""
+    store = GatedStore()
+    writer = StoreWriter(store)
+    writer.commit_events([event("a", 1)], lambda sequence: None)
+    assert await asyncio.to_thread(store.entered.wait, 10)
+    writer.commit_events([event("a", 2)], lambda sequence: None)
+    writer.save_operation(row("c", 0))
+    writer.commit_events([event("b", 1)], lambda sequence: None)
+    writer.commit_events([event("c", 1)], lambda sequence: None, row("c", 1))  # after its row
+    writer.commit_events([event("b", 2)], lambda sequence: None)
+    store.gate.set()
+    await writer.drain()
+    assert store.calls == [["a"], ["a", "b"], ["save c"], ["c+row", "b"]]
+    stored = store.get_operation("c")
+    assert stored is not None and stored.last_sequence == 1  # the state row, not the created
     await writer.close()

@@ -74,6 +74,19 @@ class _Inline:
             job()
 
 
+class _OperationJob:
+    """A job that is part of one operation's writes (its created row, its blackboard, its
+    resume after a failure): that operation's batches queued after it wait for it."""
+
+    __slots__ = ("call", "operation")
+
+    def __init__(self, operation: str, call: Callable[[], None]) -> None:
+        self.operation, self.call = operation, call
+
+    def __call__(self) -> None:
+        self.call()
+
+
 def _nothing() -> None:
     """Stands for 'no further job' in StoreWriter._work."""
 
@@ -135,28 +148,48 @@ class StoreWriter:
             self._thread.start()
 
     def _work(self, jobs: queue.SimpleQueue[Callable[[], None] | None]) -> None:
+        """Jobs in order, except that a group of batches is not cut by the other jobs
+        queued among them: those wait until the group is committed, then run in their
+        order. A job of one operation (its created row, its blackboard, its resume) stops
+        that operation's later batches from joining, so each operation's writes keep
+        their order; other jobs (a delete, a prune, the audit, a drain's signal) only ask
+        to run after what was queued before them, which they still do. Under the 30 x 1
+        load about one job in ten was such a job, and cutting the group there kept groups
+        ~9 batches long with ~250 jobs waiting behind them (instrumented bench/load.py)."""
         grouping = self.store.group_commit
         job = jobs.get()
         while True:
+            if job is _NOTHING:
+                job = jobs.get()
             group: list[_Commit] = []
+            deferred: list[Callable[[], None]] = []
             with_row: set[str] = set()  # operations whose row the group holds (one each)
-            while (
-                grouping
-                and type(job) is _Commit
-                and len(group) < MAX_GROUP
-                and (job.row is None or job.batch[0].operation not in with_row)
-            ):
-                group.append(job)
-                if job.row is not None:
-                    with_row.add(job.batch[0].operation)
+            blocked: set[str] = set()  # operations with a deferred job: no later batches
+            while grouping and job is not None and job is not _NOTHING:
+                if type(job) is _Commit:
+                    operation = job.batch[0].operation
+                    if len(group) >= MAX_GROUP or operation in blocked:
+                        break
+                    if job.row is not None:
+                        if operation in with_row:
+                            break
+                        with_row.add(operation)
+                    group.append(job)
+                elif not group or len(deferred) >= MAX_GROUP:
+                    break  # nothing to wait behind: it runs now, as it comes
+                else:
+                    deferred.append(job)
+                    if type(job) is _OperationJob:
+                        blocked.add(job.operation)
                 try:
                     job = jobs.get_nowait()
                 except queue.Empty:
                     job = _NOTHING
             if group:
                 self._commit_group(group)
-                if type(job) is _Commit:
-                    continue  # the batch the group had no room for starts the next one
+                for later in deferred:
+                    later()
+                continue  # `job` (not taken, or none yet) comes next
             if job is None:
                 return
             job()
@@ -215,7 +248,7 @@ class StoreWriter:
 
     def resume(self, operation: str) -> None:
         """The operation's batches queued from now on are written again (after a failure)."""
-        self._jobs.put(lambda: self._failed.discard(operation))
+        self._jobs.put(_OperationJob(operation, lambda: self._failed.discard(operation)))
 
     def _write(
         self, operation: str, call: Callable[[], Any], done: Callable[[], None] | None = None
@@ -231,7 +264,7 @@ class StoreWriter:
             if done is not None:
                 self._loop.call_soon_threadsafe(done)
 
-        self._jobs.put(job)
+        self._jobs.put(_OperationJob(operation, job))
 
     def save_operation(
         self, record: OperationRecord, done: Callable[[], None] | None = None
