@@ -12,6 +12,7 @@ fails; WAIT_FOR_ALL lets them finish, then fails with the first failure.
 from __future__ import annotations
 
 import asyncio
+from collections import deque
 from typing import TYPE_CHECKING
 
 from btexec.server.failures import Failure
@@ -61,16 +62,35 @@ class Parallel(RuntimeNode):
         self.wait_for_all = policy == WAIT_FOR_ALL
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
+        """Every child as a task; each one's end is handed over once, by its own done
+        callback. (asyncio.wait in a loop put a callback on every pending child and took
+        it off again at each wake-up: quadratic in the children, and most of a 100-Task
+        Parallel's loop work once the calls were cheap: bench/parallel_skills.py.)"""
         if not self.nodes:
             return None
-        tasks = {asyncio.create_task(child.run(ctx)): child for child in self.nodes}
+        ended: deque[asyncio.Task[Failure | None]] = deque()
+        woken = asyncio.Event()
+
+        def end(task: asyncio.Task[Failure | None]) -> None:
+            ended.append(task)
+            woken.set()
+
+        tasks: dict[asyncio.Task[Failure | None], RuntimeNode] = {}
+        for child in self.nodes:
+            task = asyncio.create_task(child.run(ctx))
+            task.add_done_callback(end)
+            tasks[task] = child
         pending = set(tasks)
         order = {task: index for index, task in enumerate(tasks)}
         first: tuple[RuntimeNode, Failure] | None = None
         try:
             while pending:
-                done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
-                for task in sorted(done, key=lambda t: order[t]):  # tree order, if several
+                await woken.wait()
+                woken.clear()
+                done = [task for task in ended if task in pending]
+                ended.clear()
+                pending.difference_update(done)
+                for task in sorted(done, key=order.__getitem__):  # tree order, if several
                     failure = task.result()
                     if failure is not None and first is None:
                         first = (tasks[task], failure)
