@@ -68,10 +68,7 @@ RPCS: dict[str, tuple[Rpc, Callable[[Message], bool]]] = {
 async def cell() -> Any:
     made = Cell()
     yield made
-    made.release.set()
-    made.finish.set()
-    made.store.gate.set()
-    await made.manager.close()
+    await made.close()
 
 
 @pytest.mark.parametrize("rpc", list(RPCS))

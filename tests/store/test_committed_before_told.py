@@ -135,6 +135,13 @@ class Cell:
         self.store.gate.set()
         return answer
 
+    async def close(self) -> None:
+        """Lets everything held go, then stops the manager (a fixture's teardown)."""
+        self.release.set()
+        self.finish.set()
+        self.store.gate.set()
+        await self.manager.close()
+
     def recorded(self, ident: str) -> OperationRecord:
         record = self.store.get_operation(ident)
         assert record is not None
@@ -145,10 +152,7 @@ class Cell:
 async def cell() -> Any:
     made = Cell()
     yield made
-    made.release.set()
-    made.finish.set()
-    made.store.gate.set()
-    await made.manager.close()
+    await made.close()
 
 
 async def test_create_answers_once_its_row_is_committed(cell: Cell) -> None:
