@@ -248,5 +248,6 @@ async def test_large_written_values_are_held_in_memory_within_a_byte_bound(
     assert log.value_bytes <= 3_000 + 1_010 and len(log.records) <= 4
     assert log.value_bytes == sum(len(r.value) for r in log.records if r.value)
     kept = store.events("x")
-    assert 1 <= len(kept) <= 5 and kept[-1].sequence == 20
-    assert sum(len(r.value) for r in kept if r.value) <= 5_000
+    # The longest tail of whole values within the store's 5,000 bytes, ending at the last.
+    assert len(kept) == 5_000 // len(value.value)
+    assert [r.sequence for r in kept] == list(range(21 - len(kept), 21))
