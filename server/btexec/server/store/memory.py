@@ -97,9 +97,7 @@ class MemoryStore:
 
     def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
         """Events and the row of the state they hold, seen together (Store.commit)."""
-        with self._lock:
-            self.append_events(events)
-            self.save_operation(row)
+        self.commit_group([(events, row)])
 
     def commit_group(
         self, commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]]

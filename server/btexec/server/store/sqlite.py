@@ -332,14 +332,7 @@ class SqliteStore(SqlStore[Database]):
     def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
         """The batch holding a state event and the row saying that state: one transaction,
         so after any crash the row and its events agree."""
-        rows, size = batch_rows(events) if events else ([], 0)
-        self._write_late_trees(row.operation_id)
-        write = _RowWrite(self, row)
-        with self._writing(f"events of operations/{row.operation_id}", size + write.size) as db:
-            self._insert_batches(db, rows)
-            write.write(db)
-        write.committed()
-        self._inserted(rows)
+        self._commit_rows(events, [row], f"events of operations/{row.operation_id}")
 
     @_serialized
     def commit_group(
@@ -349,12 +342,17 @@ class SqliteStore(SqlStore[Database]):
         load the writer found hundreds of batches queued, and a transaction each (with the
         GIL to win back from a busy loop for each) kept events waiting for the record."""
         events = [event for batch, _ in commits for event in batch]
-        rows, size = batch_rows(events) if events else ([], 0)
         records = [row for _, row in commits if row is not None]
+        self._commit_rows(events, records, f"events of {len(commits)} batches")
+
+    def _commit_rows(
+        self, events: Sequence[EventRecord], records: Sequence[OperationRecord], what: str
+    ) -> None:
+        """Events and operation rows in one transaction, then the caches (under the lock)."""
+        rows, size = batch_rows(events) if events else ([], 0)
         for record in records:
             self._write_late_trees(record.operation_id)
         writes = [_RowWrite(self, record) for record in records]
-        what = f"events of {len(commits)} batches"
         with self._writing(what, size + sum(write.size for write in writes)) as db:
             self._insert_batches(db, rows)
             for write in writes:

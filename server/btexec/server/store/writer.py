@@ -155,7 +155,9 @@ class StoreWriter:
         their order; other jobs (a delete, a prune, the audit, a drain's signal) only ask
         to run after what was queued before them, which they still do. Under the 30 x 1
         load about one job in ten was such a job, and cutting the group there kept groups
-        ~9 batches long with ~250 jobs waiting behind them (instrumented bench/load.py)."""
+        ~9 batches long with ~250 jobs waiting behind them (instrumented bench/load.py).
+        A group takes every batch queued, several of one operation too, and the rows that
+        come with them (Store.commit_group), one per operation."""
         grouping = self.store.group_commit
         job = jobs.get()
         while True:
@@ -203,11 +205,7 @@ class StoreWriter:
         group fails, its batches are retried one by one, so only the failing operation's
         are lost (a store's append is all or nothing), and an operation's batches after its
         failing one are not written (a gap). Only stores that say so (`group_commit`) are
-        grouped. A group takes every batch queued, several of one operation too, and the
-        rows that come with them (Store.commit_group), one per operation: a group holding
-        one batch of each operation and none with a row was ~3 batches long under the 30 x
-        1 load while ~300 waited behind it, each first event ~200 ms (p90) old before this
-        thread took it (instrumented bench/load.py)."""
+        grouped; what a group holds is _work's to say."""
         live = [commit for commit in group if commit.batch[0].operation not in self._failed]
         if len(live) <= 1:
             for commit in live:
