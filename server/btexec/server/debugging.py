@@ -21,13 +21,15 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import TYPE_CHECKING, TypeAlias
 
+from btexec.server.events import INT64_TYPE_URL
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import FAILED, SELECTED, SUCCEEDED, RuntimeNode
 from btexec.server.nodes.choices import Branch, Selector
-from btexec.server.nodes.repeats import Loop, Retry
+from btexec.server.nodes.repeats import CountedLoop, Retry
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1.enums import known, short_name
+from google.protobuf import wrappers_pb2
 from google.protobuf.message import Message
 
 if TYPE_CHECKING:
@@ -104,10 +106,13 @@ class Debugger:
         self._nodes: dict[Key, RuntimeNode] | None = None
         self._parents: dict[Key, tuple[Key, str]] | None = None
         # A restart from nodes (recovery_nodes): those not reached yet, their strict
-        # ancestors, the Retry/Loop counters to set again, the nodes skipped as done.
+        # ancestors, the Retry/Loop counters to start from, the nodes skipped as done.
         self.pending: set[Key] = set()
         self._paths: set[Key] = set()
         self._counters: dict[Key, int] = {}
+        # The counters a restart started from, and in which execution: the count of a node
+        # without a counter key in that execution is its start plus its runs since.
+        self._started: tuple[int, dict[Key, int]] = (0, {})
         self._done: set[Key] = set()
         self._counted_done: set[Key] = set()  # skipped as done, until their AFTER boundary
         self._choices: dict[Key, Key] = {}  # a Selector/Branch on a path -> its child to take
@@ -300,6 +305,7 @@ class Debugger:
         self._paths = set(paths)
         self._done = set()
         self._counters = self._counters_from(history)
+        self._started = (0, {})
         self._choices = {
             ancestor: child
             for ancestor, (child, _) in via.items()
@@ -355,29 +361,58 @@ class Debugger:
         child = self._choices.pop((node.tree_id, node.node_id), None)
         return None if child is None else self.node(*child)
 
+    def restored_count(self, node: RuntimeNode, execution: int) -> int:
+        """The count a Retry or Loop on a restart path starts from (nodes/counter.py), once:
+        its next run (an enclosing Loop's next iteration) starts from 0 again."""
+        key = (node.tree_id, node.node_id)
+        if key not in self._counters or key not in self._paths:
+            return 0
+        count = self._counters.pop(key)
+        if self._started[0] != execution:
+            self._started = (execution, {})
+        self._started[1][key] = count
+        return count
+
     def _counters_from(self, history: list[EventRecord]) -> dict[Key, int]:
-        """For each Retry/Loop with a counter key on a restart path: its counter as it stood
-        when its child last ran (the child's SELECTED events since the node's last, minus 1)."""
+        """For each Retry and Loop (while or for-each) on a restart path: its count as it
+        stood when its child last started, so that run is the one run again (a for-each's
+        item with it) and none before it. With a counter key, the key's last write before
+        that start (the node's own, one from outside, or a restart's); without, the runs of
+        the child since the node's last SELECTED, counted on from where a restart started
+        it (a node SELECTED first in an execution that was itself a restart)."""
+        execution = history[0].execution if history else 0
+        started = self._started[1] if self._started[0] == execution else {}
         counters: dict[Key, int] = {}
         for key in self._paths:
             runtime = self.node(*key)
             if isinstance(runtime, Retry):
                 child = runtime.child
-            elif isinstance(runtime, Loop):
+            elif isinstance(runtime, CountedLoop):
                 child = runtime.do
             else:
                 continue
-            if not runtime.counter_key:
-                continue
-            runs = 0
+            child_key = (child.tree_id, child.node_id)
+            counter_key = runtime.counter_key
+            entries = runs = 0
+            base = 0
+            written: int | None = None  # the counter key's value, once written
+            at_start: int | None = None  # its value when the child last started
             for event in history:
+                if counter_key and event.key == counter_key:
+                    written = _count(event)
+                    continue
                 if event.new_state != SELECTED or event.operation_state:
                     continue
-                if (event.tree_id, event.node_id) == key:
+                here = (event.tree_id, event.node_id)
+                if here == key:
+                    base = started.get(key, 0) if entries == 0 else 0
+                    entries += 1
                     runs = 0
-                elif (event.tree_id, event.node_id) == (child.tree_id, child.node_id):
+                    written = at_start = None
+                elif here == child_key:
                     runs += 1
-            counters[key] = max(runs - 1, 0)
+                    at_start = written
+            counters[key] = at_start if at_start is not None else base + max(runs - 1, 0)
         return counters
 
     def _fast_forward(self, node: RuntimeNode, key: Key, ctx: ExecutionContext) -> bool:
@@ -386,12 +421,10 @@ class Debugger:
         if key in self.pending:
             self.pending.discard(key)
             self._paths = {ancestor for ancestor in self._paths if self._leads_to_pending(ancestor)}
-            self._restore(parent, key, ctx)
             return False
         if parent is None or parent[0] not in self._paths:
             return False
         if key in self._paths:
-            self._restore(parent, key, ctx)
             return False
         self._done.add(key)
         return True
@@ -409,14 +442,6 @@ class Debugger:
             up = parents.get(up[0])
         return False
 
-    def _restore(self, parent: tuple[Key, str] | None, key: Key, ctx: ExecutionContext) -> None:
-        """The Retry/Loop counter above a path child, as it stood (the node set it to 0)."""
-        if parent is None or parent[0] not in self._counters:
-            return
-        runtime = self.node(*parent[0])
-        if isinstance(runtime, (Retry, Loop)):
-            ctx.blackboard.set_counter(runtime.counter_key, self._counters.pop(parent[0]))
-
     def _skip_done(self, node: RuntimeNode, key: Key, ctx: ExecutionContext) -> Failure | None:
         """Done before the restart node: SUCCEEDED, or FAILED where only a failure moves the
         parent on (a Fallback try; a Retry's child when the restart is in its recovery)."""
@@ -429,8 +454,6 @@ class Debugger:
             fails = parent[1] == "fallback" or (
                 isinstance(runtime, Retry) and runtime.child is node
             )
-            if fails and isinstance(runtime, Retry):
-                self._restore(parent, key, ctx)
         node.failure_message = DONE
         if fails:
             node.transition(ctx, FAILED, bt.FAILURE_REASON_UNSPECIFIED, DONE)
@@ -507,6 +530,16 @@ def _options(node: RuntimeNode) -> list[RuntimeNode]:
     if isinstance(node, Branch):
         return [child for child in (node.then_node, node.else_node) if child is not None]
     return []
+
+
+def _count(event: EventRecord) -> int | None:
+    """A counter's value from the write of its key: an int from the node's own counter, an
+    Int64Value from another writer (a Data node); None when removed or not an int."""
+    if isinstance(event.value, int):
+        return event.value
+    if isinstance(event.value, bytes) and event.type_url == INT64_TYPE_URL:
+        return wrappers_pb2.Int64Value.FromString(event.value).value
+    return None
 
 
 def _name(node: RuntimeNode) -> str:

@@ -18,7 +18,7 @@ from btexec.server.cel import Expression
 from btexec.server.cel_values import ConversionError, cel_type_name
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RuntimeNode
-from btexec.server.nodes.counter import Counter
+from btexec.server.nodes.counter import Counter, first_count
 from btexec.server.nodes.evaluation import evaluated
 from btexec.server.nodes.repeats import CountedLoop, repeat_failed
 from btexec.skills.quoting import quote
@@ -70,7 +70,7 @@ class ForEachLoop(CountedLoop):
             return items
         board = ctx.blackboard
         try:
-            with Counter(board, self.counter_key, self) as counter:
+            with Counter(board, self.counter_key, self, first_count(ctx, self)) as counter:
                 while True:
                     index = counter.read()
                     if not 0 <= index < len(items):

@@ -34,7 +34,7 @@ from btexec.server.failures import Failure
 from btexec.server.nodes.backoff import Backoff, BackoffError, backoff_of, wait
 from btexec.server.nodes.base import LATER, RuntimeNode
 from btexec.server.nodes.building import Site, TreeError
-from btexec.server.nodes.counter import Counter
+from btexec.server.nodes.counter import Counter, first_count
 from btexec.v1 import behavior_tree_pb2 as bt
 
 if TYPE_CHECKING:
@@ -66,7 +66,7 @@ class Retry(RuntimeNode):
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         delays = self.backoff.delays() if self.backoff is not None else None
-        with Counter(ctx.blackboard, self.counter_key, self) as counter:
+        with Counter(ctx.blackboard, self.counter_key, self, first_count(ctx, self)) as counter:
             while True:
                 failure = await self.child.run(ctx)
                 if failure is None:
@@ -123,7 +123,7 @@ class Loop(CountedLoop):
         self.max_times = max_times
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
-        with Counter(ctx.blackboard, self.counter_key, self) as counter:
+        with Counter(ctx.blackboard, self.counter_key, self, first_count(ctx, self)) as counter:
             while True:
                 iteration = counter.read()
                 if self.max_times and iteration >= self.max_times:
