@@ -10,6 +10,7 @@ import grpc
 from btexec.server.events import EventLog, EventRecord, RecordBroken, message_sized, to_proto
 from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
 from btexec.server.security.ownership import check_owner, creator_name, listed_creator
+from btexec.server.services.atomic_start import taken_back
 from btexec.server.services.debug_service import DebugHandlers, resume_with, start_with
 from btexec.server.services.errors import (
     Context,
@@ -84,8 +85,12 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
         operation = self.manager.add(compiled, creator=creator_name())
         if start is not None:
             # Started as StartOperation would start it, answered once both the creation
-            # and the start are committed: one round trip and one commit wait less.
-            return await self._told(start(operation.id))
+            # and the start are committed: one round trip and one commit wait less. A start
+            # that fails takes the creation back (atomic_start.py).
+            try:
+                return await self._told(start(operation.id))
+            except OperationError as error:
+                raise await taken_back(self.manager, operation, error) from None
         await asyncio.sleep(0)  # adding copied the tree: the loop runs before the answer
         return await self._told(operation)
 
