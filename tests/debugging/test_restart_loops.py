@@ -191,3 +191,41 @@ def test_restart_in_a_loop_without_a_counter_key_runs_only_the_iterations_left(
         ("op", "SUCCEEDED"),
     ]
     assert visited(cell, session) == [0, 1, 2]
+
+
+def test_restart_late_in_a_long_loop_counts_iterations_the_memory_no_longer_holds(
+    cell: Cell,
+) -> None:
+    """A finished operation keeps only its last events in memory (the record has them
+    all): a Loop without a counter key restarted in iteration 20 of 30 runs 20 to 29, its
+    count read from the whole execution, not from the events memory still holds."""
+    ids = Counter()
+    step = task(
+        ids,
+        "fail_n_times",
+        assign={
+            "tag": '"restart-long-" + string(size(visited))',
+            "n": "size(visited) == 20 ? 1 : 0",
+        },
+        name="step",
+    )
+    body = seq(ids, step, data(ids, "visit", "visited", "visited + [size(visited)]"), name="body")
+    loop = bt.Node(id=ids(), name="loop", loop=bt.LoopNode(do=body, max_times=30))
+    session = Session(cell, in_a_tree(ids, loop, data(ids, "init", "visited", "[]")))
+    session.start()
+    first = session.until_stop()
+    assert first[-len(FAILED_STEP) :] == FAILED_STEP
+    assert first.count(("step", "RUNNING")) == 21
+    assert loop_failure(session).startswith("iteration 20:")
+    tree_id = session.metadata().behavior_tree.tree_id
+
+    session.restart((tree_id, step.id))
+    events = session.until_stop()
+    assert events[: len(RESTARTED)] == RESTARTED
+    assert events[len(RESTARTED) :] == [
+        *ITERATION * 10,
+        ("loop", "SUCCEEDED"),
+        ("root", "SUCCEEDED"),
+        ("op", "SUCCEEDED"),
+    ]
+    assert visited(cell, session) == list(range(30))

@@ -9,6 +9,7 @@ from collections.abc import Callable
 from typing import TypeVar
 
 from btexec.server.debugging import DebugError
+from btexec.server.events import EventRecord
 from btexec.server.operations import (
     ACTIVE,
     SUSPENDED,
@@ -47,11 +48,37 @@ def debugged(operation: Operation, change: Callable[[], T]) -> T:
     return result
 
 
+async def execution_history(manager: OperationManager, operation: Operation) -> list[EventRecord]:
+    """The events of the operation's last execution, whole, for a restart's plan (its
+    counters and replayed choices): memory keeps only the last ones of a long execution
+    (events.py drops what the record has, down to 100 once finished), so the beginning
+    comes from the record then. A record that cannot be read is UNAVAILABLE."""
+    execution = operation.execution
+    records = operation.log.records
+    held = [r for r in records if r.execution == execution]
+    if not records or records[0].sequence == 1 or records[0].execution < execution:
+        return held  # memory still holds the execution's first event
+    stored = [r for r in await manager.stored_events(operation.id, 0) if r.execution == execution]
+    last = stored[-1].sequence if stored else 0
+    return stored + [r for r in held if r.sequence > last]
+
+
+def _history(operation: Operation, fetched: list[EventRecord] | None) -> list[EventRecord]:
+    """`fetched` (execution_history) if it is still of the last execution, else what memory
+    holds of it."""
+    if fetched and fetched[0].execution == operation.execution:
+        return fetched
+    return [r for r in operation.log.records if r.execution == operation.execution]
+
+
 def start_with(
-    manager: OperationManager, request: ex.StartOperationRequest
+    manager: OperationManager,
+    request: ex.StartOperationRequest,
+    history: list[EventRecord] | None = None,
 ) -> Callable[[str], Operation]:
     """StartOperation's action: rerun, execution_mode (an unknown mode is INVALID_ARGUMENT),
-    and a restart from recovery_nodes, checked and planned before anything is reset."""
+    and a restart from recovery_nodes, checked and planned before anything is reset, from
+    `history` (execution_history, read before) when it is of the last execution."""
     mode = request.execution_mode
     if mode not in known(ex.ExecutionMode):
         raise OperationError(
@@ -63,7 +90,9 @@ def start_with(
     def start(ident: str) -> Operation:
         operation = manager.get(ident)
         if operation.state == SUSPENDED and points:
-            return restart_suspended(manager, operation, points, step_wise, request)
+            return restart_suspended(
+                manager, operation, points, step_wise, request, _history(operation, history)
+            )
         if operation.state in ACTIVE and points:
             raise OperationError(
                 ErrorKind.PRECONDITION,
@@ -85,8 +114,8 @@ def start_with(
                 ErrorKind.PRECONDITION,
                 f"operation '{ident}' has not run yet; recovery_nodes restart a finished one",
             )
-        history = [r for r in operation.log.records if r.execution == operation.execution]
-        debugged(operation, lambda: operation.debug.plan_restart(points, history))
+        last = _history(operation, history)
+        debugged(operation, lambda: operation.debug.plan_restart(points, last))
         return manager.start(ident, True, step_wise, request.keep_blackboard)
 
     return start
@@ -98,6 +127,7 @@ def restart_suspended(
     points: list[tuple[str, int]],
     step_wise: bool,
     request: ex.StartOperationRequest,
+    history: list[EventRecord],
 ) -> Operation:
     """A restart from nodes of a SUSPENDED operation: the nodes are checked and the restart
     planned first (bad input leaves the suspension as it was); then the suspended execution
@@ -107,7 +137,6 @@ def restart_suspended(
     the nodes. Each execution keeps its own number in the record. Answers about the
     operation wait meanwhile (Operation.turning), so StartOperation answers RUNNING. A
     CancelOperation in between (the operation is CANCELING then) calls the restart off."""
-    history = [r for r in operation.log.records if r.execution == operation.execution]
     debugged(operation, lambda: operation.debug.plan_restart(points, history))
     old = operation.context
     assert old is not None

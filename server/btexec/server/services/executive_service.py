@@ -11,7 +11,12 @@ from btexec.server.events import EventLog, EventRecord, RecordBroken, message_si
 from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
 from btexec.server.security.ownership import check_owner, creator_name, listed_creator
 from btexec.server.services.atomic_start import taken_back
-from btexec.server.services.debug_service import DebugHandlers, resume_with, start_with
+from btexec.server.services.debug_service import (
+    DebugHandlers,
+    execution_history,
+    resume_with,
+    start_with,
+)
 from btexec.server.services.errors import (
     Context,
     abort,
@@ -98,7 +103,14 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
     async def StartOperation(
         self, request: ex.StartOperationRequest, context: Context
     ) -> operations_pb2.Operation:
-        return await self._control(request.name, "started", start_with(self.manager, request))
+        history = None
+        held = self.manager.held(operation_id(request.name))
+        if request.recovery_nodes and held is not None and held.execution:
+            check_owner(held.id, held.creator)  # before reading the record for it
+            history = await execution_history(self.manager, held)  # the plan's, read first
+        return await self._control(
+            request.name, "started", start_with(self.manager, request, history)
+        )
 
     @translated
     async def CancelOperation(
