@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import blackboard_pb2 as bb
+from btexec.v1 import executive_pb2 as ex
 from google.protobuf import json_format, struct_pb2
 
 from tests.integration.conftest import Cell
@@ -229,3 +230,39 @@ def test_restart_late_in_a_long_loop_counts_iterations_the_memory_no_longer_hold
         ("op", "SUCCEEDED"),
     ]
     assert visited(cell, session) == list(range(30))
+
+
+def test_restart_from_a_breakpoint_in_the_second_item_of_a_for_each_reruns_that_item(
+    cell: Cell,
+) -> None:
+    """SUSPENDED before the body's Task with item "b": the restart ends that execution and
+    runs "b" again, then "c"; "a" is not repeated."""
+    ids = Counter()
+    step = task(ids, "noop", name="step")
+    body = seq(ids, step, data(ids, "visit", "visited", "visited + [item]"), name="body")
+    each = bt.LoopNode(do=body, loop_counter_key="i")
+    each.for_each.generator_cel_expression = '["a", "b", "c"]'
+    each.for_each.value_blackboard_key = "item"
+    loop = bt.Node(id=ids(), name="loop", loop=each)
+    session = Session(cell, in_a_tree(ids, loop, data(ids, "init", "visited", "[]")))
+    tree_id = session.metadata().behavior_tree.tree_id
+    session.add_breakpoint(tree_id, step.id, bt.BREAKPOINT_TYPE_BEFORE)
+    session.start()
+    assert session.until_stop()[-1] == ("op", "SUSPENDED", "step", "breakpoint BEFORE")  # a
+    session.resume()
+    assert session.until_stop()[-1] == ("op", "SUSPENDED", "step", "breakpoint BEFORE")  # b
+    assert visited(cell, session) == ["a"]
+    session.restart((tree_id, step.id))
+    assert session.until_stop() == [
+        *RESTARTED,
+        ("body", "SELECTED"),
+        ("body", "RUNNING"),
+        ("step", "SELECTED"),
+        ("op", "SUSPENDED", "step", "breakpoint BEFORE"),  # b again
+    ]
+    cell.ops.DeleteAllBreakpoints(ex.DeleteAllBreakpointsRequest(name=session.name))
+    session.resume()
+    events = session.until_stop()
+    assert events[-1] == ("op", "SUCCEEDED")
+    assert events.count(("step", "RUNNING")) == 2  # b, then c
+    assert visited(cell, session) == ["a", "b", "c"]
