@@ -9,14 +9,15 @@ from __future__ import annotations
 
 import asyncio
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 from btexec.server.events import EventRecord
-from btexec.server.store.base import OperationRecord
+from btexec.server.store.base import BlackboardSave, OperationRecord
 from btexec.server.store.memory import MemoryStore
 from btexec.server.store.writer import StoreWriter
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
+from google.protobuf import any_pb2
 
 
 def event(operation: str, sequence: int) -> EventRecord:
@@ -44,27 +45,44 @@ class GatedStore(MemoryStore):
 
     def save_operation(self, record: OperationRecord) -> None:
         self.calls.append([f"save {record.operation_id}"])
+        if record.operation_id == self.failing:
+            raise OSError("injected write error")
         super().save_operation(record)
+
+    def save_blackboard(
+        self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
+    ) -> None:
+        self.calls.append([f"board {operation_id}"])
+        super().save_blackboard(operation_id, execution, values)
 
     def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
         self.commit_group([(events, row)])
 
     def commit_group(
-        self, commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]]
+        self,
+        commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]],
+        created: Sequence[OperationRecord] = (),
+        blackboards: Sequence[BlackboardSave] = (),
     ) -> None:
         """One call, all or nothing (as SQLite's one transaction)."""
         assert self.gate.wait(10), "the test never opened the gate"
-        names = [
+        names = [f"save {record.operation_id}" for record in created]
+        names += [
             batch[0].operation.removeprefix("operations/") + ("+row" if row else "")
             for batch, row in commits
         ]
+        names += [f"board {save.operation_id}" for save in blackboards]
         self.calls.append(names)
-        if any(name.split("+")[0] == self.failing for name in names):
+        if any(name.split("+")[0].split(" ")[-1] == self.failing for name in names):
             raise OSError("injected write error")
+        for record in created:
+            MemoryStore.save_operation(self, record)
         for batch, row in commits:
             MemoryStore.append_events(self, batch)
             if row is not None:
                 MemoryStore.save_operation(self, row)
+        for save in blackboards:
+            MemoryStore.save_blackboard(self, *save)
 
 
 async def queued_behind_a_held_batch(
@@ -204,41 +222,115 @@ async def test_the_plain_memory_store_is_written_on_the_loop_in_order() -> None:
 
 
 async def test_other_jobs_wait_behind_the_group_and_keep_their_order() -> None:
-    """A job queued among the batches (another operation's created row, a delete, a drain)
-    does not cut the group: it runs once the group is committed, in its order."""
+    """A job queued among the batches (a delete, a drain) does not cut the group: it runs
+    once the group is committed, in its order. A created row queued before it joins the
+    group (in its transaction, before any batch); a blackboard queued after it waits
+    behind it, so a delete and a save of one operation keep their order."""
     store = GatedStore()
     writer = StoreWriter(store)
-    ran: list[str] = []
     writer.commit_events([event("a", 1)], lambda sequence: None)
     assert await asyncio.to_thread(store.entered.wait, 10)
     writer.commit_events([event("a", 2)], lambda sequence: None)
     writer.save_operation(row("n", 0))  # a created operation's row
-    writer.run(lambda: ran.append("delete"))
+    writer.run(lambda: store.calls.append(["delete"]))
+    writer.save_blackboard("n", 1, {})
     writer.commit_events([event("b", 1)], lambda sequence: None)
     writer.commit_events([event("a", 3)], lambda sequence: None)
     store.gate.set()
     await writer.drain()
-    assert store.calls == [["a"], ["a", "b", "a"], ["save n"]]
-    assert ran == ["delete"]
+    assert store.calls == [["a"], ["save n", "a", "b", "a"], ["delete"], ["board n"]]
     assert [e.sequence for e in store.events("a")] == [1, 2, 3]
+    assert store.get_operation("n") is not None
+    await writer.close()
+
+
+async def test_a_created_row_and_a_blackboard_share_the_groups_transaction() -> None:
+    """An operation's created row, its first batch with the row of its state, and another
+    one's blackboard are one call: the created row first, so the state row wins. Their
+    done callbacks all come, once the call has returned."""
+    store = GatedStore()
+    writer = StoreWriter(store)
+    saved: list[str] = []
+    writer.commit_events([event("a", 1)], lambda sequence: None)
+    assert await asyncio.to_thread(store.entered.wait, 10)
+    writer.commit_events([event("c", 1)], lambda sequence: None, row("c", 1))
+    writer.save_operation(row("d", 0), lambda: saved.append("d"))
+    writer.save_blackboard("a", 1, {"k": any_pb2.Any(type_url="t/x", value=b"1")})
+    writer.commit_events([event("d", 1)], lambda sequence: None, row("d", 1))
+    store.gate.set()
+    await writer.drain()
+    await asyncio.sleep(0)
+    assert store.calls == [["a"], ["save d", "c+row", "d+row", "board a"]]
+    stored = store.get_operation("d")
+    assert stored is not None and stored.last_sequence == 1  # the state row, not the created
+    assert store.blackboard("a") == {"k": any_pb2.Any(type_url="t/x", value=b"1")}
+    assert saved == ["d"]
+    await writer.close()
+
+
+async def test_a_failing_group_retries_its_created_rows_and_blackboards_one_by_one() -> None:
+    store = GatedStore()
+    store.failing = "f"
+    errors: list[str] = []
+    saved: list[str] = []
+    writer = StoreWriter(store, lambda operation, error: errors.append(operation))
+    writer.commit_events([event("a", 1)], lambda sequence: None)
+    assert await asyncio.to_thread(store.entered.wait, 10)
+    writer.save_operation(row("f", 0), lambda: saved.append("f"))  # fails
+    writer.save_operation(row("g", 0), lambda: saved.append("g"))
+    writer.save_blackboard("g", 1, {})
+    store.gate.set()
+    await writer.drain()
+    await asyncio.sleep(0)
+    assert store.calls == [
+        ["a"],
+        ["save f", "save g", "board g"],
+        ["save f"],
+        ["save g"],
+        ["board g"],
+    ]
+    assert errors == ["operations/f"]
+    assert saved == ["f", "g"]  # done is called after a failure too (after its report)
+    assert store.get_operation("f") is None
+    assert store.get_operation("g") is not None
     await writer.close()
 
 
 async def test_a_job_of_an_operation_keeps_that_operations_later_batches_after_it() -> None:
-    """An operation's own job (here its created row) stops its later batches from joining
-    the group, so its writes stay in order; the other operations' batches still join."""
+    """An operation's own job (here its resume after a failure) stops its later batches
+    from joining the group, so its writes stay in order; the other operations' batches
+    still join."""
     store = GatedStore()
     writer = StoreWriter(store)
     writer.commit_events([event("a", 1)], lambda sequence: None)
     assert await asyncio.to_thread(store.entered.wait, 10)
     writer.commit_events([event("a", 2)], lambda sequence: None)
-    writer.save_operation(row("c", 0))
+    writer.resume("operations/c")
     writer.commit_events([event("b", 1)], lambda sequence: None)
-    writer.commit_events([event("c", 1)], lambda sequence: None, row("c", 1))  # after its row
+    writer.commit_events([event("c", 1)], lambda sequence: None, row("c", 1))  # after it
     writer.commit_events([event("b", 2)], lambda sequence: None)
     store.gate.set()
     await writer.drain()
-    assert store.calls == [["a"], ["a", "b"], ["save c"], ["c+row", "b"]]
+    assert store.calls == [["a"], ["a", "b"], ["c+row", "b"]]
     stored = store.get_operation("c")
-    assert stored is not None and stored.last_sequence == 1  # the state row, not the created
+    assert stored is not None and stored.last_sequence == 1
+    await writer.close()
+
+
+async def test_a_barrier_lets_later_record_writes_join_and_runs_after_the_group() -> None:
+    """`after` writes nothing: a created row queued behind it still joins the group, and
+    its callback comes once the group (everything queued before it) is committed."""
+    store = GatedStore()
+    writer = StoreWriter(store)
+    seen: list[list[list[str]]] = []
+    writer.commit_events([event("a", 1)], lambda sequence: None)
+    assert await asyncio.to_thread(store.entered.wait, 10)
+    writer.commit_events([event("a", 2)], lambda sequence: None)
+    writer.after(lambda: seen.append(list(store.calls)))
+    writer.save_operation(row("n", 0))
+    writer.commit_events([event("b", 1)], lambda sequence: None)
+    store.gate.set()
+    await writer.drain()
+    assert store.calls == [["a"], ["save n", "a", "b"]]
+    assert seen == [[["a"], ["save n", "a", "b"]]]
     await writer.close()

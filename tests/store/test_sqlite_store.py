@@ -9,6 +9,7 @@ import pytest
 from btexec.server.events import EventRecord
 from btexec.server.store import schema
 from btexec.server.store import sqlite as store_module
+from btexec.server.store.base import BlackboardSave
 from btexec.server.store.sqlite import FIELDS, SqliteStore, StoreError, decode_events
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
@@ -196,3 +197,93 @@ def test_the_final_tree_goes_in_after_the_runs_last_events(store: SqliteStore, p
         assert got is not None and got.tree == rendered
     finally:
         reopened.close()
+
+
+def test_a_refused_group_keeps_none_of_it(store: SqliteStore) -> None:
+    """A group is one transaction (group_commit): a batch with a gap in it leaves no
+    created row, no other batch and no blackboard of the group behind."""
+    assert store.group_commit
+    with pytest.raises(StoreError, match=r"lacks events 1\.\.2"):
+        store.commit_group(
+            [(events("b", 1, 1), None), (events("d", 3, 1), None)],
+            [record("d", ACCEPTED)],
+            [BlackboardSave("b", 1, {"x": packed(1)})],
+        )
+    assert store.get_operation("d") is None
+    assert store.events("b") == [] and store.events("d") == []
+    assert store.blackboard("b") == {}
+
+
+def test_a_groups_batches_are_rows_like_those_written_one_by_one(
+    store: SqliteStore, path: Path
+) -> None:
+    """Several batches go in one INSERT (their data sliced from one blob): each row has the
+    same values and column types as a batch inserted on its own."""
+    store.append_events(events("solo", 1, 3))
+    g1, g2, g1_more = events("g1", 1, 2), events("g2", 1, 4), events("g1", 3, 1)
+    store.commit_group([(g1, None), (g2, None), (g1_more, None)])
+    conn = sqlite3.connect(path)
+    try:
+        rows = conn.execute(
+            "SELECT operation_id, first_sequence, last_sequence, count, format, typeof(data), "
+            "typeof(operation_id), typeof(first_sequence) FROM event_batches "
+            "ORDER BY operation_id, first_sequence"
+        ).fetchall()
+    finally:
+        conn.close()
+    assert rows == [
+        ("g1", 1, 2, 2, schema.EVENTS_FORMAT, "blob", "text", "integer"),
+        ("g1", 3, 3, 1, schema.EVENTS_FORMAT, "blob", "text", "integer"),
+        ("g2", 1, 4, 4, schema.EVENTS_FORMAT, "blob", "text", "integer"),
+        ("solo", 1, 3, 3, schema.EVENTS_FORMAT, "blob", "text", "integer"),
+    ]
+    assert store.events("g1") == g1 + g1_more
+    assert store.events("g2") == g2
+    assert store.events("g1", 2) == g1_more
+
+
+def wide_tree(name: str, children: int) -> bt.BehaviorTree:
+    nodes = [bt.Node(id=i + 2, name=f"child {i:05d}", fail=bt.FailNode()) for i in range(children)]
+    return bt.BehaviorTree(
+        name=name, root=bt.Node(id=1, name="root", sequence=bt.SequenceNode(children=nodes))
+    )
+
+
+def with_states(tree: bt.BehaviorTree) -> bt.BehaviorTree:
+    """The run's final tree: a new object with node states (as the executive renders it)."""
+    final = bt.BehaviorTree()
+    final.CopyFrom(tree)
+    final.root.state = bt.NodeState.NODE_STATE_SUCCEEDED
+    return final
+
+
+@pytest.mark.parametrize("children", [2, 4000], ids=["small", "large"])
+def test_a_final_tree_reaches_the_record_with_a_later_write(
+    store: SqliteStore, children: int
+) -> None:
+    """A run's final tree is written after its last events: in the transaction of the next
+    write when it is small (store_module.LATE_TREES_INLINE), in its own when it is not."""
+    started = record("f", RUNNING, tree=wide_tree("f", children), last_sequence=1)
+    store.save_operation(started)
+    store.append_events(events("f", 1, 1))
+    final = record("f", SUCCEEDED, tree=with_states(started.tree), last_sequence=2)
+    assert (len(final.tree.SerializeToString()) > store_module.LATE_TREES_INLINE) == (children > 2)
+    store.commit(events("f", 2, 1), final)
+    store.append_events(events("other", 1, 1))  # the next write takes it
+    got = store.get_operation("f")
+    assert got is not None and got.state == SUCCEEDED and got.tree == final.tree
+
+
+def test_a_final_tree_taken_by_a_refused_write_is_written_by_the_next(
+    store: SqliteStore,
+) -> None:
+    started = record("f", RUNNING, last_sequence=1)
+    store.save_operation(started)
+    store.append_events(events("f", 1, 1))
+    final = record("f", SUCCEEDED, tree=with_states(started.tree), last_sequence=2)
+    store.commit(events("f", 2, 1), final)
+    with pytest.raises(StoreError, match="lacks events"):
+        store.append_events(events("other", 5, 1))  # a gap: refused, rolled back
+    store.append_events(events("other", 1, 1))
+    got = store.get_operation("f")
+    assert got is not None and got.tree == final.tree

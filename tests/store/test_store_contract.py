@@ -9,7 +9,7 @@ from __future__ import annotations
 import threading
 
 import pytest
-from btexec.server.store.base import Store
+from btexec.server.store.base import BlackboardSave, Store
 from btexec.server.store.errors import StoreError
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1 import executive_pb2 as ex
@@ -325,3 +325,38 @@ def test_audit_entries_are_kept_in_order_and_filtered(backend: Backend) -> None:
     assert [e.operation for e in store.audit_entries(principal="p1")] == ["o1", "o3"]
     assert [e.operation for e in store.audit_entries(after_seq=kept[2].seq)] == ["o3", "o4"]
     assert [e.operation for e in store.audit_entries(since=103.0, limit=1)] == ["o3"]
+
+
+def test_a_group_commits_created_rows_batches_rows_and_blackboards(backend: Backend) -> None:
+    """Store.commit_group: a created row, the batch with its first state's row, another
+    operation created and finished in the same group (its final tree differs), and
+    blackboards (the later of one operation's wins) are all kept as if written apart."""
+    store = backend.open()
+    created_a, created_c = record("a", ACCEPTED, execution=0), record("c", ACCEPTED)
+    started = events("a", 1, 2)
+    started[0] = started[0]._replace(node_id=0, operation_state=RUNNING)
+    running = record("a", RUNNING, tree=created_a.tree, last_sequence=2)
+    final_tree = bt.BehaviorTree()
+    final_tree.CopyFrom(created_c.tree)
+    final_tree.name = "c, with its node states"
+    finished = record("c", SUCCEEDED, tree=final_tree, last_sequence=1)
+    ended = events("c", 1, 1)
+    store.commit_group(
+        [(started, running), (ended, finished)],
+        [created_a, created_c],
+        [BlackboardSave("a", 1, {"x": packed(1)}), BlackboardSave("a", 1, {"y": packed(2)})],
+    )
+    store.close()
+    reopened = backend.open()
+    try:
+        got = reopened.get_operation("a")
+        assert got is not None and (got.state, got.last_sequence) == (RUNNING, 2)
+        assert got.tree == created_a.tree
+        assert reopened.events("a") == started
+        assert reopened.blackboard("a") == {"y": packed(2)}
+        got = reopened.get_operation("c")
+        assert got is not None and (got.state, got.last_sequence) == (SUCCEEDED, 1)
+        assert got.tree == final_tree
+        assert reopened.events("c") == ended
+    finally:
+        reopened.close()

@@ -679,8 +679,7 @@ class OperationManager:
         keep = self.retention.keep_in_memory
         if sum(1 for op in self.operations.values() if op.finished) <= keep:
             return
-        loop = asyncio.get_running_loop()
-        self.writer.run(lambda: loop.call_soon_threadsafe(self._forget_beyond, keep))
+        self.writer.after(lambda: self._forget_beyond(keep))
 
     def _forget_beyond(self, keep: int) -> None:
         finished = [op for op in self.operations.values() if op.finished]

@@ -49,6 +49,14 @@ class AuditRecord(NamedTuple):
     message: str
 
 
+class BlackboardSave(NamedTuple):
+    """A blackboard to keep (Store.save_blackboard's arguments), as a group carries it."""
+
+    operation_id: str
+    execution: int
+    values: Mapping[str, any_pb2.Any]
+
+
 class TreeRecord(NamedTuple):
     """One registered tree (TreeRegistry, docs/trees.md) as the record keeps it."""
 
@@ -102,13 +110,19 @@ class Store(Protocol):
         nothing): the row's state change is among these events. Raise if not durable."""
 
     def commit_group(
-        self, commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]]
+        self,
+        commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]],
+        created: Sequence[OperationRecord] = (),
+        blackboards: Sequence[BlackboardSave] = (),
     ) -> None:
         """Commit several batches, each with the row of a state among its events or None,
         in order; at most one row per operation. Each batch and its row are all or nothing
         together, as with `commit`; a `group_commit` store writes the whole group in one
-        transaction. Raise if not durable: the writer then commits them one by one, and a
-        batch the record already holds is left out (so a retry never repeats one)."""
+        transaction. With them go `created` rows (`save_operation`'s, written before any
+        batch: none of their operations has an event yet) and `blackboards`
+        (`save_blackboard`'s, after the batches, in order). Raise if not durable: the writer
+        then writes them one by one, and a batch the record already holds is left out (so a
+        retry never repeats one)."""
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]

@@ -24,7 +24,7 @@ from operator import itemgetter
 from typing import Any
 
 from btexec.server.events import KEEP_IN_MEMORY, EventRecord
-from btexec.server.store.base import AuditRecord, OperationRecord, TreeRecord
+from btexec.server.store.base import AuditRecord, BlackboardSave, OperationRecord, TreeRecord
 from btexec.v1.enums import OPERATION_ENDS
 from google.protobuf import any_pb2
 
@@ -100,14 +100,22 @@ class MemoryStore:
         self.commit_group([(events, row)])
 
     def commit_group(
-        self, commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]]
+        self,
+        commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]],
+        created: Sequence[OperationRecord] = (),
+        blackboards: Sequence[BlackboardSave] = (),
     ) -> None:
-        """Each batch and its row in order, all under the lock (Store.commit_group)."""
+        """Created rows, each batch and its row, then blackboards, in order, all under the
+        lock (Store.commit_group)."""
         with self._lock:
+            for record in created:
+                self.save_operation(record)
             for events, row in commits:
                 self.append_events(events)
                 if row is not None:
                     self.save_operation(row)
+            for save in blackboards:
+                self.save_blackboard(*save)
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]

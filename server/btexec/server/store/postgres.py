@@ -52,7 +52,7 @@ from typing import Any, TypeVar
 import psycopg
 from btexec.server.events import EventRecord
 from btexec.server.store import postgres_cells, postgres_schema
-from btexec.server.store.base import OperationRecord
+from btexec.server.store.base import BlackboardSave, OperationRecord
 from btexec.server.store.errors import StoreError
 from btexec.server.store.postgres_link import (
     OUTAGE_LIMIT,
@@ -315,16 +315,24 @@ class PostgresStore(SqlStore[Conn]):
             self._inserted(rows)
 
     def commit_group(
-        self, commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]]
+        self,
+        commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]],
+        created: Sequence[OperationRecord] = (),
+        blackboards: Sequence[BlackboardSave] = (),
     ) -> None:
-        """Each batch with its row as `commit` writes it, one statement each (this store
-        does not `group_commit`: the writer sends its batches one by one, and a group only
-        ever comes from a caller that has several at once)."""
+        """Created rows, each batch with its row as `commit` writes it, then blackboards,
+        one statement or transaction each (this store does not `group_commit`: the writer
+        sends its writes one by one, and a group only ever comes from a caller that has
+        several at once)."""
+        for record in created:
+            self.save_operation(record)
         for events, row in commits:
             if row is None:
                 self.append_events(events)
             else:
                 self.commit(events, row)
+        for save in blackboards:
+            self.save_blackboard(*save)
 
     def _batch_insert(self, batches: list[BatchRow]) -> tuple[str, list[Any]]:
         """One INSERT of every batch row, with its cell ('' when there is none): all or

@@ -27,7 +27,7 @@ from typing import Any, ClassVar, Generic, Protocol, TypeVar
 from btexec.server.events import EventRecord
 from btexec.server.replay import replay
 from btexec.server.store import schema
-from btexec.server.store.base import AuditRecord, OperationRecord, TreeRecord
+from btexec.server.store.base import AuditRecord, BlackboardSave, OperationRecord, TreeRecord
 from btexec.server.store.errors import StoreError
 from btexec.server.store.event_batches import decode_events, encode_events
 from btexec.server.store.sql_dialect import Dialect, Where
@@ -163,6 +163,7 @@ class SqlStore(Generic[C]):
         already (`_holds_batch`) is left out."""
         pending: dict[str, int] = {}
         written: set[tuple[str, int]] = set()
+        self._learn_sequences(conn, {row[0] for row in rows} - self._last_sequence.keys())
         for ident, first, last, *_ in rows:
             known = pending[ident] if ident in pending else self._known_sequence(conn, ident)
             if first <= known:
@@ -189,6 +190,23 @@ class SqlStore(Generic[C]):
         for row in rows:
             self._last_sequence[row[0]] = max(self._last_sequence.get(row[0], 0), row[2])
         self._restartable.difference_update(row[0] for row in rows)
+
+    def _learn_sequences(self, conn: C, idents: Collection[str]) -> None:
+        """The last recorded event of each of these operations, into the cache, in one
+        query: a group holds the first batch of many new operations, and a query each
+        cost the writer a statement each (see SqliteStore._insert_batches)."""
+        if len(idents) <= 1:
+            return  # _known_sequence asks for one on its own
+        found = dict.fromkeys(idents, 0)
+        marks = ", ".join(["%s"] * len(found))
+        for ident, last in self._fetch(
+            conn,
+            "SELECT operation_id, max(last_sequence) FROM btexec.event_batches "
+            f"WHERE operation_id IN ({marks}) GROUP BY operation_id",
+            list(found),
+        ):
+            found[str(ident)] = int(last or 0)
+        self._last_sequence.update(found)
 
     def _known_sequence(self, conn: C, ident: str) -> int:
         known = self._last_sequence.get(ident)
@@ -218,13 +236,25 @@ class SqlStore(Generic[C]):
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
     ) -> None:
+        work, size = self._blackboards_write([BlackboardSave(operation_id, execution, values)])
+        with self._write_lock:
+            self._write(f"the blackboard of operation {operation_id}", work, size=size)
+
+    def _blackboards_write(
+        self, saves: Sequence[BlackboardSave]
+    ) -> tuple[Callable[[C], None], int]:
+        """The statements that replace these operations' kept blackboards (the last save
+        of each wins), for the caller's transaction (save_blackboard's own, or a group's):
+        one DELETE and one INSERT however many there are; and about how many bytes."""
+        last = {save.operation_id: save for save in saves}
         rows = [
-            self._scoped((operation_id, key, execution, value.type_url, value.value))
-            for key, value in values.items()
+            self._scoped((ident, key, save.execution, value.type_url, value.value))
+            for ident, save in last.items()
+            for key, value in save.values.items()
         ]
         columns = ("operation_id", "key", "execution", "type_url", "value")
         insert = self._insert("blackboards", columns, binary={"value"})
-        where = self._where().add("operation_id = %s", operation_id)
+        where = self._where().among("operation_id", last)
 
         def work(conn: C) -> None:
             conn.execute(
@@ -233,9 +263,8 @@ class SqlStore(Generic[C]):
             if rows:
                 self._execute_many(conn, insert, rows)
 
-        size = sum(value.ByteSize() for value in values.values())
-        with self._write_lock:
-            self._write(f"the blackboard of operation {operation_id}", work, size=size)
+        size = sum(value.ByteSize() for save in last.values() for value in save.values.values())
+        return work, size
 
     def delete_operation(self, operation_id: str) -> None:
         with self._write_lock:
@@ -597,10 +626,19 @@ class RowWrite:
     the executive passes the same tree object until a run ends, so a row whose tree is the
     one last written (`unchanged`) need not carry it again."""
 
-    def __init__(self, store: SqlStore[Any], record: OperationRecord) -> None:
+    def __init__(
+        self,
+        store: SqlStore[Any],
+        record: OperationRecord,
+        earlier: Mapping[str, behavior_tree_pb2.BehaviorTree] | None = None,
+    ) -> None:
+        """`earlier`: trees of rows written before this one in the same transaction (a
+        created row and the first state change, committed together by a group)."""
         self.trees = store._trees
         self.record = record
-        self.unchanged = store._trees.get(record.operation_id) is record.tree
+        ident = record.operation_id
+        written = earlier[ident] if earlier and ident in earlier else store._trees.get(ident)
+        self.unchanged = written is record.tree
 
     def committed(self) -> None:
         ident = self.record.operation_id

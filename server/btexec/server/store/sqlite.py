@@ -41,10 +41,12 @@ importable from here too, as they were before the split.
 
 Where this goes below sqlite-utils, and why:
 
-- Batch rows are inserted with the connection's `executemany` inside
-  `db.atomic()`: `Table.insert` costs about 34 us a call (it rebuilds its SQL
-  and inspects the table each time) against 2.3 us, once per batch, and there
-  are hundreds of batches a second when skills return quickly.
+- Batch rows, blackboards and audit entries are inserted with plain multi-row
+  INSERT statements inside `db.atomic()` (`_insert_rows`), and a new operation's
+  row with a plain INSERT OR REPLACE: `Table.insert` costs about 34 us a call (it
+  rebuilds its SQL and inspects the table each time, five statements) against
+  2.3 us, and there are hundreds of batches a second when skills return quickly.
+  Every statement costs the writer thread the GIL, won back from the busy loop.
 - Operation rows whose tree has not changed, and final trees, are written with
   a plain UPDATE: `Table.update` first reads the whole row back, tree and all
   (400 KB for a 10,000-node tree).
@@ -60,12 +62,12 @@ import logging
 import os
 import sqlite3
 import threading
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, Sequence
 from typing import Any, Concatenate, ParamSpec, TypeVar
 
 from btexec.server.events import EventRecord
 from btexec.server.store import file_lock, opening, schema
-from btexec.server.store.base import OperationRecord
+from btexec.server.store.base import BlackboardSave, OperationRecord
 from btexec.server.store.errors import StoreError
 from btexec.server.store.event_batches import FIELDS, PICKLE_PROTOCOL, WIDTH
 from btexec.server.store.event_batches import decode_events as decode_events
@@ -109,6 +111,79 @@ __all__ = [
     "decode_events",
     "encode_events",
 ]
+
+_INSERT_BATCH = (
+    "INSERT INTO event_batches (operation_id, first_sequence, last_sequence, count, format, "
+    "data) VALUES (?, ?, ?, ?, ?, ?)"
+)
+MAX_VARIABLES = 32766
+"""SQLite's limit on the parameters of one statement (SQLITE_MAX_VARIABLE_NUMBER)."""
+
+
+def _insert_rows(conn: sqlite3.Connection, insert: str, rows: Sequence[Sequence[Any]]) -> None:
+    """Rows of `insert` ('INSERT ... VALUES (?, ...)') in as few statements as the
+    parameter limit allows, not one each: `executemany` steps once per row, and each step
+    lets go of the GIL and then waits to win it back from the busy event loop (up to its 5
+    ms switch interval). Under the 30 x 1 load the writer's groups took ~5x their CPU time
+    in wall time, at ~14 statements per operation (instrumented bench/load.py)."""
+    if not rows:
+        return
+    marks = insert[insert.rindex("(") :]
+    per_statement = max(1, MAX_VARIABLES // len(rows[0]))
+    for start in range(0, len(rows), per_statement):
+        chunk = rows[start : start + per_statement]
+        query = insert if len(chunk) == 1 else insert + f", {marks}" * (len(chunk) - 1)
+        conn.execute(query, [value for row in chunk for value in row])
+
+
+def _write_rows(conn: sqlite3.Connection, writes: Sequence[_RowWrite]) -> None:
+    """Operation rows in the caller's transaction, in three statements however many:
+    those that are UPDATEs in one (whichever finds no row is written whole after), the
+    whole rows in one INSERT OR REPLACE. The caller writes the rows an operation's later
+    rows update (its created row) in an earlier call."""
+    updates = [write for write in writes if write.updates]
+    if updates:
+        rows = [write.row(whole=False) for write in updates]
+        names = list(rows[0])
+        found = _update_rows(conn, "operations", names, [list(row.values()) for row in rows])
+        for write in updates:
+            write.updated = write.record.operation_id in found
+    whole = [write.row(whole=True) for write in writes if not write.updates or not write.updated]
+    if whole:
+        names = list(whole[0])
+        insert = (
+            f"INSERT OR REPLACE INTO operations ({', '.join(names)}) "
+            f"VALUES ({', '.join('?' * len(names))})"
+        )
+        _insert_rows(conn, insert, [list(row.values()) for row in whole])
+
+
+def _update_rows(
+    conn: sqlite3.Connection, table: str, names: Sequence[str], rows: Sequence[Sequence[Any]]
+) -> set[str]:
+    """UPDATE `table` rows by id (`names[0]`, each row's first value) with the other
+    columns, in as few statements as the parameter limit allows; the ids found."""
+    sets = ", ".join(f"{name} = v.column{i + 1}" for i, name in enumerate(names) if i)
+    marks = f"({', '.join('?' * len(names))})"
+    found: set[str] = set()
+    per_statement = max(1, MAX_VARIABLES // len(names))
+    for start in range(0, len(rows), per_statement):
+        chunk = rows[start : start + per_statement]
+        cursor = conn.execute(
+            f"UPDATE {table} SET {sets} FROM (VALUES {', '.join([marks] * len(chunk))}) AS v "
+            f"WHERE {table}.{names[0]} = v.column1 RETURNING {table}.{names[0]}",
+            [value for row in chunk for value in row],
+        )
+        found.update(str(row[0]) for row in cursor.fetchall())
+    return found
+
+
+LATE_TREES_INLINE = 64 * 1024
+"""Final trees due, up to this many bytes in all, are written in the transaction of the write
+that finds them due rather than in one of their own: each transaction costs the writer
+thread the GIL, won back from the busy loop, for each of its statements (under the 30 x 1
+load it was one more transaction per operation). Larger ones keep their own."""
+
 
 COMMIT_OVERHEAD = 3 * 4096
 """What a commit adds to the WAL beyond its rows (index, table and header pages)."""
@@ -274,7 +349,7 @@ class SqliteStore(SqlStore[Database]):
             raise StoreError(f"cannot read {what} from {self.path}: {error}") from None
 
     def _execute_many(self, conn: Database, query: str, rows: Sequence[Sequence[Any]]) -> None:
-        conn.conn.executemany(query, rows)
+        _insert_rows(conn.conn, query, rows)
 
     def _trim_audit(self, conn: Database, keep: int) -> None:
         """A range delete on the key: the file holds one executive's entries."""
@@ -292,41 +367,44 @@ class SqliteStore(SqlStore[Database]):
     @_serialized
     def save_operation(self, record: OperationRecord) -> None:
         """A row on its own (a created operation): no state event comes with it."""
-        self._write_late_trees(record.operation_id)
-        row = _RowWrite(self, record)
-        with self._writing(f"operation {record.operation_id}", row.size) as db:
-            row.write(db)
-        row.committed()
+        self._commit_rows([], [], f"operation {record.operation_id}", created=[record])
 
     @_serialized
-    def _write_late_trees(self, also: str = "", everything: bool = False) -> None:
-        """The final trees whose run's last events are committed (or `also`'s, or all)."""
-        ready = [
-            ident
-            for ident in self._late_trees
-            if everything or ident == also or ident in self._late_ready
-        ]
-        if not ready:
+    def _write_late_trees(self, also: Collection[str] = (), everything: bool = False) -> None:
+        """The final trees whose run's last events are committed (or `also`'s, or all), in
+        a transaction of their own."""
+        self._write_trees(self._take_late_trees(also, everything))
+
+    def _write_trees(self, late: list[tuple[str, behavior_tree_pb2.BehaviorTree, bytes]]) -> None:
+        """Final trees taken from the queue, in a transaction of their own."""
+        if not late:
             return
-        rows = []
-        for ident in ready:
-            rows.append((self._late_trees.pop(ident).SerializeToString(), ident))
-            self._late_ready.discard(ident)
         try:
-            with self._writing("final trees", sum(len(row[0]) for row in rows)) as db:
-                db.conn.executemany("UPDATE operations SET tree = ? WHERE id = ?", rows)
+            with self._writing("final trees", sum(len(data) for _, _, data in late)) as db:
+                _update_rows(db.conn, "operations", ("id", "tree"), [(i, d) for i, _, d in late])
         except StoreError as error:  # the record keeps the tree without node states
             log.warning("%s", error)
 
+    def _take_late_trees(
+        self, also: Collection[str] = (), everything: bool = False
+    ) -> list[tuple[str, behavior_tree_pb2.BehaviorTree, bytes]]:
+        """Take the final trees due (or `also`'s, or all) out of the queue, serialized."""
+        ready = [
+            ident
+            for ident in self._late_trees
+            if everything or ident in also or ident in self._late_ready
+        ]
+        late = []
+        for ident in ready:
+            tree = self._late_trees.pop(ident)
+            late.append((ident, tree, tree.SerializeToString()))
+            self._late_ready.discard(ident)
+        return late
+
     @_serialized
     def append_events(self, events: Sequence[EventRecord]) -> None:
-        if not events:
-            return
-        rows, size = batch_rows(events)
-        self._write_late_trees()
-        with self._writing(f"events of {events[0].operation}", size) as db:
-            self._insert_batches(db, rows)
-        self._inserted(rows)
+        if events:
+            self._commit_rows(events, [], f"events of {events[0].operation}")
 
     @_serialized
     def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
@@ -336,38 +414,64 @@ class SqliteStore(SqlStore[Database]):
 
     @_serialized
     def commit_group(
-        self, commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]]
+        self,
+        commits: Sequence[tuple[Sequence[EventRecord], OperationRecord | None]],
+        created: Sequence[OperationRecord] = (),
+        blackboards: Sequence[BlackboardSave] = (),
     ) -> None:
-        """Every batch and row of the group in one transaction (Store.commit_group): under
-        load the writer found hundreds of batches queued, and a transaction each (with the
-        GIL to win back from a busy loop for each) kept events waiting for the record."""
+        """Every created row, batch, row and blackboard of the group in one transaction
+        (Store.commit_group): under load the writer found hundreds of batches queued, and
+        a transaction each (with the GIL to win back from a busy loop for each statement)
+        kept events waiting for the record."""
         events = [event for batch, _ in commits for event in batch]
         records = [row for _, row in commits if row is not None]
-        self._commit_rows(events, records, f"events of {len(commits)} batches")
+        what = f"events of {len(commits)} batches" if commits else "operations"
+        self._commit_rows(events, records, what, created, blackboards)
 
     def _commit_rows(
-        self, events: Sequence[EventRecord], records: Sequence[OperationRecord], what: str
+        self,
+        events: Sequence[EventRecord],
+        records: Sequence[OperationRecord],
+        what: str,
+        created: Sequence[OperationRecord] = (),
+        blackboards: Sequence[BlackboardSave] = (),
     ) -> None:
-        """Events and operation rows in one transaction, then the caches (under the lock)."""
+        """Created rows, events, operation rows and blackboards in one transaction, then
+        the caches (under the lock)."""
         rows, size = batch_rows(events) if events else ([], 0)
-        for record in records:
-            self._write_late_trees(record.operation_id)
-        writes = [_RowWrite(self, record) for record in records]
-        with self._writing(what, size + sum(write.size for write in writes)) as db:
-            self._insert_batches(db, rows)
-            for write in writes:
-                write.write(db)
-        for write in writes:
+        # Final trees due, and those of these operations (before their new rows), first.
+        late = self._take_late_trees({record.operation_id for record in (*created, *records)})
+        if sum(len(data) for _, _, data in late) > LATE_TREES_INLINE:
+            self._write_trees(late)
+            late = []
+        earlier = {record.operation_id: record.tree for record in created}
+        new = [_RowWrite(self, record) for record in created]
+        writes = [_RowWrite(self, record, earlier) for record in records]
+        boards, board_size = self._blackboards_write(blackboards) if blackboards else (None, 0)
+        size += sum(write.size for write in (*new, *writes)) + board_size
+        size += sum(len(data) for _, _, data in late)
+        try:
+            with self._writing(what, size) as db:
+                if late:
+                    trees = [(ident, data) for ident, _, data in late]
+                    _update_rows(db.conn, "operations", ("id", "tree"), trees)
+                _write_rows(db.conn, new)
+                self._insert_batches(db, rows)
+                _write_rows(db.conn, writes)
+                if boards is not None:
+                    boards(db)
+        except BaseException:
+            for ident, tree, _ in late:  # due still: the next write takes them
+                self._late_trees.setdefault(ident, tree)
+                self._late_ready.add(ident)
+            raise
+        for write in (*new, *writes):
             write.committed()
         self._inserted(rows)
 
     def _insert_batches(self, db: Database, rows: list[BatchRow]) -> None:
         """Insert batch rows in the caller's transaction, refusing overlaps and gaps."""
-        db.conn.executemany(
-            "INSERT INTO event_batches (operation_id, first_sequence, last_sequence, "
-            "count, format, data) VALUES (?, ?, ?, ?, ?, ?)",
-            self._new_batches(db, rows),
-        )
+        _insert_rows(db.conn, _INSERT_BATCH, self._new_batches(db, rows))
 
     def _inserted(self, rows: list[BatchRow]) -> None:
         """After the commit: the caches, and final trees now due (their last events are in)."""
@@ -409,28 +513,33 @@ class _RowWrite(RowWrite):
     one only once the run's last events are committed (maintenance.py writes it).
     """
 
-    def __init__(self, store: SqliteStore, record: OperationRecord) -> None:
-        super().__init__(store, record)
+    def __init__(
+        self,
+        store: SqliteStore,
+        record: OperationRecord,
+        earlier: Mapping[str, behavior_tree_pb2.BehaviorTree] | None = None,
+    ) -> None:
+        super().__init__(store, record, earlier)
         self.late_trees = store._late_trees
         ident = record.operation_id
-        self.late = not self.unchanged and record.state in TERMINAL and ident in store._trees
+        known = ident in store._trees or bool(earlier and ident in earlier)
+        self.late = not self.unchanged and record.state in TERMINAL and known
         self.data = b"" if self.unchanged or self.late else record.tree.SerializeToString()
         self.size = len(self.data)
         self.updated = False
 
-    def write(self, db: Database) -> None:
-        record = self.record
-        row: dict[str, Any] = {"id": record.operation_id, **operation_values(record)}
-        if self.unchanged or self.late:  # sqlite-utils' update() would read the whole row
-            columns = [column for column in row if column != "id"]
-            cursor = db.execute(
-                f"UPDATE operations SET {', '.join(f'{c} = ?' for c in columns)} WHERE id = ?",
-                [*(row[c] for c in columns), record.operation_id],
-            )
-            self.updated = cursor.rowcount == 1
-        if not self.updated:
-            row["tree"] = self.data or record.tree.SerializeToString()
-            db.table("operations").insert(row, replace=True)
+    @property
+    def updates(self) -> bool:
+        """Whether the row is an UPDATE without its tree (the record has that tree, or
+        gets the final one late); else the whole row is written."""
+        return self.unchanged or self.late
+
+    def row(self, whole: bool) -> dict[str, Any]:
+        """Its columns, id first; the tree too for the `whole` row."""
+        row: dict[str, Any] = {"id": self.record.operation_id, **operation_values(self.record)}
+        if whole:
+            row["tree"] = self.data or self.record.tree.SerializeToString()
+        return row
 
     def committed(self) -> None:
         super().committed()

@@ -18,7 +18,7 @@ from collections.abc import Callable, Mapping
 from typing import Any
 
 from btexec.server.events import EventRecord
-from btexec.server.store.base import OperationRecord, Store
+from btexec.server.store.base import BlackboardSave, OperationRecord, Store
 from btexec.server.store.memory import MemoryStore
 from google.protobuf import any_pb2
 
@@ -74,9 +74,43 @@ class _Inline:
             job()
 
 
+class _RecordWrite:
+    """A created row or a blackboard to keep: one of an operation's writes that a group
+    takes into its transaction (Store.commit_group), like a batch, when nothing else waits
+    in the group; called, it is written on its own. Under the 30 x 1 load these were two
+    transactions per operation, each with the GIL to win back from the busy loop for every
+    statement: 2,132 of them took 7.8 s of the writer's 15 s (instrumented bench/load.py)."""
+
+    __slots__ = ("blackboard", "created", "done", "operation", "writer")
+
+    def __init__(
+        self,
+        writer: StoreWriter,
+        operation: str,
+        created: OperationRecord | None = None,
+        blackboard: BlackboardSave | None = None,
+        done: Callable[[], None] | None = None,
+    ) -> None:
+        self.writer, self.operation, self.done = writer, operation, done
+        self.created, self.blackboard = created, blackboard
+
+    def __call__(self) -> None:
+        writer = self.writer
+        try:
+            if self.created is not None:
+                writer.store.save_operation(self.created)
+            if self.blackboard is not None:
+                writer.store.save_blackboard(*self.blackboard)
+        except Exception as error:
+            writer._report(self.operation, error)
+        if self.done is not None:
+            writer._loop.call_soon_threadsafe(self.done)
+
+
 class _OperationJob:
-    """A job that is part of one operation's writes (its created row, its blackboard, its
-    resume after a failure): that operation's batches queued after it wait for it."""
+    """A job that is part of one operation's writes (its resume after a failure, or a
+    record write that could not join a group): that operation's batches queued after it
+    wait for it."""
 
     __slots__ = ("call", "operation")
 
@@ -87,6 +121,20 @@ class _OperationJob:
         self.call()
 
 
+class _Barrier:
+    """A callback for the loop once every write queued before it is committed (`after`):
+    it writes nothing, so the record writes queued after it may still join the group it
+    waits behind."""
+
+    __slots__ = ("call", "loop")
+
+    def __init__(self, loop: asyncio.AbstractEventLoop, call: Callable[[], object]) -> None:
+        self.loop, self.call = loop, call
+
+    def __call__(self) -> None:
+        self.loop.call_soon_threadsafe(self.call)
+
+
 def _nothing() -> None:
     """Stands for 'no further job' in StoreWriter._work."""
 
@@ -94,9 +142,9 @@ def _nothing() -> None:
 _NOTHING = _nothing
 
 
-def _report_all(dones: list[tuple[Callable[[int], None], int]]) -> None:
-    for done, sequence in dones:
-        done(sequence)
+def _report_all(dones: list[tuple[Callable[..., None], tuple[int, ...]]]) -> None:
+    for done, arguments in dones:
+        done(*arguments)
 
 
 class OperationRecorder:
@@ -150,23 +198,28 @@ class StoreWriter:
     def _work(self, jobs: queue.SimpleQueue[Callable[[], None] | None]) -> None:
         """Jobs in order, except that a group of batches is not cut by the other jobs
         queued among them: those wait until the group is committed, then run in their
-        order. A job of one operation (its created row, its blackboard, its resume) stops
-        that operation's later batches from joining, so each operation's writes keep
-        their order; other jobs (a delete, a prune, the audit, a drain's signal) only ask
-        to run after what was queued before them, which they still do. Under the 30 x 1
-        load about one job in ten was such a job, and cutting the group there kept groups
-        ~9 batches long with ~250 jobs waiting behind them (instrumented bench/load.py).
-        A group takes every batch queued, several of one operation too, and the rows that
-        come with them (Store.commit_group), one per operation."""
+        order. Under the 30 x 1 load about one job in ten was such a job, and cutting the
+        group there kept groups ~9 batches long with ~250 jobs waiting behind them
+        (instrumented bench/load.py).
+
+        A group takes every batch queued, several of one operation too, the rows that come
+        with them (one per operation), and the created rows and blackboards queued
+        (_RecordWrite), all in one transaction (Store.commit_group). A record write queued
+        after a deferred job that may write (a delete, a prune, the audit) is deferred too,
+        so a delete and a save of one operation keep their order; a barrier (`after`, a
+        drain) writes nothing and lets later writes join. A deferred job of one operation
+        (its resume, or such a record write) stops that operation's later batches from
+        joining, so each operation's writes keep their order."""
         grouping = self.store.group_commit
         job = jobs.get()
         while True:
             if job is _NOTHING:
                 job = jobs.get()
-            group: list[_Commit] = []
+            group: list[_Commit | _RecordWrite] = []
             deferred: list[Callable[[], None]] = []
             with_row: set[str] = set()  # operations whose row the group holds (one each)
             blocked: set[str] = set()  # operations with a deferred job: no later batches
+            writes_deferred = 0  # deferred jobs that may write (not barriers)
             while grouping and job is not None and job is not _NOTHING:
                 if type(job) is _Commit:
                     operation = job.batch[0].operation
@@ -177,12 +230,18 @@ class StoreWriter:
                             break
                         with_row.add(operation)
                     group.append(job)
+                elif type(job) is _RecordWrite and writes_deferred == 0:
+                    if len(group) >= MAX_GROUP or job.operation in blocked:
+                        break
+                    group.append(job)
                 elif not group or len(deferred) >= MAX_GROUP:
                     break  # nothing to wait behind: it runs now, as it comes
                 else:
                     deferred.append(job)
-                    if type(job) is _OperationJob:
+                    if type(job) is _OperationJob or type(job) is _RecordWrite:
                         blocked.add(job.operation)
+                    if type(job) is not _Barrier:
+                        writes_deferred += 1
                 try:
                     job = jobs.get_nowait()
                 except queue.Empty:
@@ -197,7 +256,7 @@ class StoreWriter:
             job()
             job = jobs.get()
 
-    def _commit_group(self, group: list[_Commit]) -> None:
+    def _commit_group(self, group: list[_Commit | _RecordWrite]) -> None:
         """Event batches queued together (of any operations), committed in one transaction
         and reported to the loop in one call: under load (30 operations whose skills return
         at once) a transaction and a loop wake-up per batch kept this thread and the loop
@@ -205,24 +264,40 @@ class StoreWriter:
         group fails, its batches are retried one by one, so only the failing operation's
         are lost (a store's append is all or nothing), and an operation's batches after its
         failing one are not written (a gap). Only stores that say so (`group_commit`) are
-        grouped; what a group holds is _work's to say."""
-        live = [commit for commit in group if commit.batch[0].operation not in self._failed]
+        grouped; what a group holds is _work's to say. Its created rows and blackboards
+        (_RecordWrite) go in the same transaction, and are retried one by one too."""
+        failed = self._failed
+        live = [
+            job
+            for job in group
+            if isinstance(job, _RecordWrite) or job.batch[0].operation not in failed
+        ]
         if len(live) <= 1:
-            for commit in live:
-                commit()
+            for job in live:
+                job()
             return
+        commits = [job for job in live if type(job) is _Commit]
+        writes = [job for job in live if type(job) is _RecordWrite]
         try:
-            if any(commit.row is not None for commit in live):
-                self.store.commit_group([(commit.batch, commit.row) for commit in live])
+            if writes or any(commit.row is not None for commit in commits):
+                self.store.commit_group(
+                    [(commit.batch, commit.row) for commit in commits],
+                    [write.created for write in writes if write.created is not None],
+                    [write.blackboard for write in writes if write.blackboard is not None],
+                )
             else:
-                self.store.append_events([event for commit in live for event in commit.batch])
+                self.store.append_events([event for commit in commits for event in commit.batch])
         except Exception:
-            for commit in live:
-                commit()
+            for job in live:
+                job()
             return
-        self._loop.call_soon_threadsafe(
-            _report_all, [(commit.done, commit.batch[-1].sequence) for commit in live]
-        )
+        dones: list[tuple[Callable[..., None], tuple[int, ...]]] = []
+        for job in live:
+            if type(job) is _Commit:
+                dones.append((job.done, (job.batch[-1].sequence,)))
+            elif job.done is not None:
+                dones.append((job.done, ()))
+        self._loop.call_soon_threadsafe(_report_all, dones)
 
     def _report(self, operation: str, error: Exception) -> None:
         log.error("store write for %s failed: %s", operation, error)
@@ -248,37 +323,20 @@ class StoreWriter:
         """The operation's batches queued from now on are written again (after a failure)."""
         self._jobs.put(_OperationJob(operation, lambda: self._failed.discard(operation)))
 
-    def _write(
-        self, operation: str, call: Callable[[], Any], done: Callable[[], None] | None = None
-    ) -> None:
-        """Queue a write; its failure is reported to the operation it concerns, and `done`
-        is called on the loop after it either way (after the failure's report)."""
-
-        def job() -> None:
-            try:
-                call()
-            except Exception as error:
-                self._report(operation, error)
-            if done is not None:
-                self._loop.call_soon_threadsafe(done)
-
-        self._jobs.put(_OperationJob(operation, job))
-
     def save_operation(
         self, record: OperationRecord, done: Callable[[], None] | None = None
     ) -> None:
-        """A row on its own (a created operation); state changes come with their events."""
-        self._write(
-            f"operations/{record.operation_id}", lambda: self.store.save_operation(record), done
-        )
+        """A row on its own (a created operation); state changes come with their events.
+        Its failure is reported to the operation; `done` is called on the loop after it
+        either way (after the failure's report)."""
+        operation = f"operations/{record.operation_id}"
+        self._jobs.put(_RecordWrite(self, operation, created=record, done=done))
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
     ) -> None:
-        self._write(
-            f"operations/{operation_id}",
-            lambda: self.store.save_blackboard(operation_id, execution, values),
-        )
+        save = BlackboardSave(operation_id, execution, values)
+        self._jobs.put(_RecordWrite(self, f"operations/{operation_id}", blackboard=save))
 
     def run(self, call: Callable[[], Any]) -> None:
         """Any other write (delete, prune) in order with the rest; a failure is logged."""
@@ -291,14 +349,14 @@ class StoreWriter:
 
         self._jobs.put(job)
 
+    def after(self, call: Callable[[], object]) -> None:
+        """Call `call` on the loop once every job queued so far is done."""
+        self._jobs.put(_Barrier(self._loop, call))
+
     async def drain(self) -> None:
         """Wait until every job queued so far is done."""
         done = asyncio.Event()
-
-        def signal() -> None:
-            self._loop.call_soon_threadsafe(done.set)
-
-        self._jobs.put(signal)
+        self.after(done.set)
         await done.wait()
 
     async def close(self) -> None:
