@@ -287,3 +287,41 @@ def test_a_final_tree_taken_by_a_refused_write_is_written_by_the_next(
     store.append_events(events("other", 1, 1))
     got = store.get_operation("f")
     assert got is not None and got.tree == final.tree
+
+
+def test_a_group_refused_by_sqlite_itself_keeps_none_of_it(store: SqliteStore, path: Path) -> None:
+    """The group's one statement is one transaction: when SQLite refuses one of its writes
+    (here a trigger refuses operation b's batches), the created row, the other batches and
+    the blackboards of the group are not kept either; the store goes on writing."""
+    conn = sqlite3.connect(path)
+    conn.execute(
+        "CREATE TRIGGER refuse_b BEFORE INSERT ON event_batches WHEN NEW.operation_id = 'b' "
+        "BEGIN SELECT RAISE(ABORT, 'b is refused'); END"
+    )
+    conn.commit()
+    conn.close()
+    with pytest.raises(StoreError, match="b is refused"):
+        store.commit_group(
+            [(events("a", 1, 2), None), (events("b", 1, 1), None)],
+            [record("c", ACCEPTED)],
+            [BlackboardSave("a", 1, {"x": packed(1)})],
+        )
+    assert store.get_operation("c") is None
+    assert store.events("a") == [] and store.blackboard("a") == {}
+    kept = events("a", 1, 2)
+    store.commit_group([(kept, None)], [record("c", ACCEPTED)])
+    assert store.events("a") == kept and store.get_operation("c") is not None
+
+
+def test_a_row_missing_under_an_update_is_written_whole(store: SqliteStore, path: Path) -> None:
+    """A row the store would UPDATE (its tree unchanged) that is no longer in the file is
+    written whole, tree included, instead of the update finding nothing."""
+    started = record("m", RUNNING, last_sequence=0)
+    store.save_operation(started)
+    conn = sqlite3.connect(path)
+    conn.execute("DELETE FROM operations WHERE id = 'm'")
+    conn.commit()
+    conn.close()
+    store.commit(events("m", 1, 1), record("m", RUNNING, tree=started.tree, last_sequence=1))
+    got = store.get_operation("m")
+    assert got is not None and got.tree == started.tree and got.last_sequence == 1

@@ -66,7 +66,7 @@ from collections.abc import Callable, Collection, Iterable, Iterator, Mapping, S
 from typing import Any, Concatenate, ParamSpec, TypeVar
 
 from btexec.server.events import EventRecord
-from btexec.server.store import file_lock, opening, schema
+from btexec.server.store import file_lock, opening, schema, sqlite_group
 from btexec.server.store.base import BlackboardSave, OperationRecord
 from btexec.server.store.errors import StoreError
 from btexec.server.store.event_batches import FIELDS, PICKLE_PROTOCOL, WIDTH
@@ -296,6 +296,10 @@ class SqliteStore(SqlStore[Database]):
         if db.journal_mode != "wal":
             raise StoreError(f"{path}: cannot switch the record to WAL mode")
         db.execute("PRAGMA synchronous = NORMAL")
+        # Autocommit: a group's one statement is its own transaction (sqlite_group.py);
+        # every other write opens its own with db.atomic() (BEGIN ... COMMIT).
+        db.conn.isolation_level = None
+        sqlite_group.install(db.conn)
         db.execute("PRAGMA wal_autocheckpoint = 0")  # maintenance.py does it off the commit path
 
     def _reader(self) -> sqlite3.Connection:
@@ -451,15 +455,16 @@ class SqliteStore(SqlStore[Database]):
         size += sum(write.size for write in (*new, *writes)) + board_size
         size += sum(len(data) for _, _, data in late)
         try:
-            with self._writing(what, size) as db:
-                if late:
-                    trees = [(ident, data) for ident, _, data in late]
-                    _update_rows(db.conn, "operations", ("id", "tree"), trees)
-                _write_rows(db.conn, new)
-                self._insert_batches(db, rows)
-                _write_rows(db.conn, writes)
-                if boards is not None:
-                    boards(db)
+            if not self._in_one_statement(what, size, late, new, rows, writes, blackboards):
+                with self._writing(what, size) as db:
+                    if late:
+                        trees = [(ident, data) for ident, _, data in late]
+                        _update_rows(db.conn, "operations", ("id", "tree"), trees)
+                    _write_rows(db.conn, new)
+                    self._insert_batches(db, rows)
+                    _write_rows(db.conn, writes)
+                    if boards is not None:
+                        boards(db)
         except BaseException:
             for ident, tree, _ in late:  # due still: the next write takes them
                 self._late_trees.setdefault(ident, tree)
@@ -468,6 +473,51 @@ class SqliteStore(SqlStore[Database]):
         for write in (*new, *writes):
             write.committed()
         self._inserted(rows)
+
+    def _in_one_statement(
+        self,
+        what: str,
+        size: int,
+        late: list[tuple[str, behavior_tree_pb2.BehaviorTree, bytes]],
+        new: list[_RowWrite],
+        rows: list[BatchRow],
+        writes: list[_RowWrite],
+        blackboards: Sequence[BlackboardSave],
+    ) -> bool:
+        """The writes of _commit_rows as one statement (sqlite_group.py), in the same
+        order; False, with nothing written, when they do not fit one or an UPDATE finds no
+        row (the caller then writes them the long way, in several)."""
+        group = sqlite_group.GroupWrites()
+        for ident, _, data in late:
+            group.add(sqlite_group.TREE, (ident, data))
+        for write in new:
+            group.add_row(write.updates, write.row(whole=not write.updates))
+        try:
+            batches = self._new_batches(self.db, rows)
+        except sqlite3.Error as error:
+            raise StoreError(f"cannot record {what} in {self.path}: {error}") from None
+        for batch in batches:
+            group.add(sqlite_group.BATCH, batch)
+        for write in writes:
+            group.add_row(write.updates, write.row(whole=not write.updates))
+        group.add_blackboards(blackboards)
+        if not group.one_statement:
+            return False
+        with self._write_lock:
+            if self._closed:
+                raise StoreError(f"the record {self.path} is closed")
+            try:
+                group.execute(self.db.conn)
+            except sqlite3.IntegrityError as error:
+                if sqlite_group.MISSING_ROW in str(error):
+                    return False
+                raise StoreError(f"cannot record {what} in {self.path}: {error}") from None
+            except sqlite3.Error as error:
+                raise StoreError(f"cannot record {what} in {self.path}: {error}") from None
+            self._background.wrote(size + COMMIT_OVERHEAD, self.db.conn)
+        for write in (*new, *writes):
+            write.updated = write.updates  # each UPDATE found its row, or none was made
+        return True
 
     def _insert_batches(self, db: Database, rows: list[BatchRow]) -> None:
         """Insert batch rows in the caller's transaction, refusing overlaps and gaps."""
