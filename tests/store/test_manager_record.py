@@ -224,3 +224,33 @@ async def test_a_pruning_backlog_goes_a_batch_per_writer_job(
     assert [r.operation_id for r in store.list_operations()] == [finished[-1].id]
     assert set(manager.operations) == {finished[-1].id}
     await manager.close()
+
+
+async def test_a_refused_created_row_fails_the_operation_and_the_record_agrees(
+    tmp_path: Path,
+) -> None:
+    """Only the created row's write fails (a trigger refuses ACCEPTED rows): the run's later
+    batches must not be recorded past it, or the record would say SUCCEEDED while the
+    executive says FAILED (they did, before: its FAILED end was numbered from a stale
+    commit and refused). The operation ends FAILED, in memory and in the record alike."""
+    path = tmp_path / "record.db"
+    manager = manager_on(path, ScriptedSkills())
+    assert isinstance(manager.store, SqliteStore)
+    manager.store.db.execute(
+        "CREATE TRIGGER refuse_accepted BEFORE INSERT ON operations WHEN NEW.state = "
+        f"{ex.OPERATION_STATE_ACCEPTED} BEGIN SELECT RAISE(ABORT, 'no room for it'); END"
+    )
+    operation = await run(manager, two_echoes())
+    assert operation.state == FAILED
+    assert operation.failure is not None and "no room for it" in operation.failure.message
+    held = list(operation.log.records)
+    await manager.close()
+
+    store = SqliteStore(path)
+    try:
+        got = store.get_operation(operation.id)
+        assert got is not None and got.state == FAILED
+        assert store.events(operation.id) == held
+        assert held[-1].operation_state == FAILED
+    finally:
+        store.close()

@@ -287,7 +287,8 @@ class OperationManager:
         raise OperationError(
             ErrorKind.DATA_LOSS,
             f"operation '{operation.id}': {operation.log.broken}; the record keeps its last "
-            "committed state (an executive restart marks it FAILED)",
+            "committed state (a restarted executive ends it FAILED if that state is a running "
+            "one; an operation never started stays ACCEPTED)",
         )
 
     async def events_durable(self, operation: Operation) -> bool:

@@ -102,6 +102,10 @@ class _RecordWrite:
             if self.blackboard is not None:
                 writer.store.save_blackboard(*self.blackboard)
         except Exception as error:
+            # As after a failed batch: the operation's later batches are not written until
+            # the executive has renumbered them (resume), or the record would go on past a
+            # write it lacks (a run recorded SUCCEEDED whose executive said FAILED).
+            writer._failed.add(self.operation)
             writer._report(self.operation, error)
         if self.done is not None:
             writer._loop.call_soon_threadsafe(self.done)
