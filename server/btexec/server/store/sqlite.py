@@ -41,12 +41,15 @@ importable from here too, as they were before the split.
 
 Where this goes below sqlite-utils, and why:
 
-- Batch rows, blackboards and audit entries are inserted with plain multi-row
-  INSERT statements inside `db.atomic()` (`_insert_rows`), and a new operation's
-  row with a plain INSERT OR REPLACE: `Table.insert` costs about 34 us a call (it
-  rebuilds its SQL and inspects the table each time, five statements) against
-  2.3 us, and there are hundreds of batches a second when skills return quickly.
-  Every statement costs the writer thread the GIL, won back from the busy loop.
+- A group's writes (batches, operation rows, final trees, blackboards) are one
+  statement of plain SQL (sqlite_group.py); when that cannot be, batch rows,
+  blackboards and audit entries are plain multi-row INSERT statements inside
+  `db.atomic()` (`_insert_rows`), and operation rows a plain UPDATE ... FROM
+  VALUES and INSERT OR REPLACE (`_write_rows`). `Table.insert` costs about 34 us
+  a call (it rebuilds its SQL and inspects the table each time, five statements)
+  against 2.3 us, there are hundreds of batches a second when skills return
+  quickly, and every statement costs the writer thread the GIL, won back from
+  the busy loop.
 - Operation rows whose tree has not changed, and final trees, are written with
   a plain UPDATE: `Table.update` first reads the whole row back, tree and all
   (400 KB for a 10,000-node tree).
