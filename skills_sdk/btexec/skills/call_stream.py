@@ -5,9 +5,10 @@ call on both sides: in a 100-Task Parallel that set-up, not the skills, is most 
 work (bench/parallel_skills.py). On this stream each call is an entry of a message, its
 outcome an entry of another, and whatever is ready together travels together.
 
-Each call runs exactly as ExecuteSkill runs it (`execute`, the servicer's one call
-path) in its own task: cancelling it (the caller's `cancel` entry, its deadline in
-`context.deadline`, the stream ending) is what cancelling a unary call is to the skill.
+Each call runs as ExecuteSkill runs it (SkillServicer.start: the same skill lookup,
+parameters, context and skill task as `execute`), and cancelling it (the caller's `cancel`
+entry, its deadline in `context.deadline`, the stream ending) is what cancelling a unary
+call is to the skill.
 A bad entry (call id 0, an id already running) gets its own INVALID_ARGUMENT outcome
 and the stream goes on.
 """
@@ -16,8 +17,10 @@ from __future__ import annotations
 
 import asyncio
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
+from functools import partial
+from typing import Any, Protocol
 
 import grpc
 from btexec.v1 import skill_pb2
@@ -37,19 +40,36 @@ class Refusal:
     skill_error: skill_pb2.SkillError | None = None
 
 
-Execute = Callable[
-    [skill_pb2.ExecuteSkillRequest, float | None],
-    Awaitable[skill_pb2.ExecuteSkillResponse | Refusal],
-]
+class Running(Protocol):
+    """A started call (btexec.skills.service.RunningCall)."""
+
+    @property
+    def ended(self) -> asyncio.Future[Any]:
+        """Done when the skill is."""
+        ...
+
+    def outcome(self) -> skill_pb2.ExecuteSkillResponse | Refusal:
+        """Once `ended` is done: the response, or the status the call ends with."""
+        ...
+
+    def cancel(self) -> None:
+        """The caller gave up: cancels the skill as a cancelled ExecuteSkill's is."""
+        ...
+
+
+Start = Callable[[skill_pb2.ExecuteSkillRequest, float | None], "Running | Refusal"]
+"""Starts one call (SkillServicer.start): it runs, or it ends at once with a status."""
 
 
 class _Calls:
-    """The calls running on one stream and the outcomes not yet sent."""
+    """The calls running on one stream and the outcomes not yet sent. A call is its skill's
+    task alone: its end is handed over by a callback on the skill's future, not by a task
+    awaiting it (a task, its steps and a loop pass per call: a third of the server's work
+    on a 100-call message, in the start and end that bound a Parallel's wall time)."""
 
-    def __init__(self, execute: Execute) -> None:
-        self._execute = execute
-        self._running: dict[int, asyncio.Task[None]] = {}
-        self._expired: set[int] = set()
+    def __init__(self, start: Start) -> None:
+        self._begin = start
+        self._running: dict[int, Running] = {}
         self._timers: dict[int, asyncio.TimerHandle] = {}
         # The next message: each outcome is written in place there (no copy on sending).
         self._outbox = skill_pb2.ExecuteSkillCallsResponse()
@@ -64,9 +84,7 @@ class _Calls:
                 for call in request.calls:
                     self._start(call)
                 for call_id in request.cancel:
-                    task = self._running.get(call_id)
-                    if task is not None:
-                        task.cancel()
+                    self._stop(call_id, grpc.StatusCode.CANCELLED, "cancelled by the caller")
         except Exception as error:  # an undecodable request (RequestDecoding aborts)
             self.reader_error = error
         finally:
@@ -84,42 +102,57 @@ class _Calls:
         remaining: float | None = None
         if call.request.context.HasField("deadline"):
             remaining = call.request.context.deadline.ToNanoseconds() / 1e9 - time.time()
+        running = self._begin(call.request, remaining)
+        if isinstance(running, Refusal):
+            self._refused(self._outcome(call_id), running)
+            return
+        self._running[call_id] = running
+        running.ended.add_done_callback(partial(self._ended, call_id, running))
+        if remaining is not None:
             loop = asyncio.get_running_loop()
-            self._timers[call_id] = loop.call_later(max(remaining, 0.0), self._expire, call_id)
-        self._running[call_id] = asyncio.create_task(self._run(call, remaining))
+            self._timers[call_id] = loop.call_later(
+                max(remaining, 0.0),
+                self._stop,
+                call_id,
+                grpc.StatusCode.DEADLINE_EXCEEDED,
+                "Deadline Exceeded",
+            )
 
-    def _expire(self, call_id: int) -> None:
-        """The call's deadline passed: cancelled like a unary call past its deadline."""
-        task = self._running.get(call_id)
-        if task is not None:
-            self._expired.add(call_id)
-            task.cancel()
+    def _stop(self, call_id: int, code: grpc.StatusCode, message: str) -> None:
+        """The caller cancelled the call, or its deadline passed: the skill is cancelled
+        and the call ends with `code` now, as a unary call would."""
+        running = self._running.pop(call_id, None)
+        if running is None:
+            return
+        self._forget_timer(call_id)
+        running.cancel()
+        outcome = self._outcome(call_id)
+        outcome.code = code.value[0]
+        outcome.message = message
 
-    async def _run(self, call: skill_pb2.SkillCall, remaining: float | None) -> None:
-        call_id = call.call_id
-        try:
-            result = await self._execute(call.request, remaining)
-        except asyncio.CancelledError:
-            expired = call_id in self._expired
-            code = grpc.StatusCode.DEADLINE_EXCEEDED if expired else grpc.StatusCode.CANCELLED
-            outcome = self._outcome(call_id)
-            outcome.code = code.value[0]
-            outcome.message = "Deadline Exceeded" if expired else "cancelled by the caller"
+    def _ended(self, call_id: int, running: Running, ended: asyncio.Future[Any]) -> None:
+        if self._running.get(call_id) is not running:
+            return  # stopped already (its outcome sent), or the stream has ended
+        del self._running[call_id]
+        self._forget_timer(call_id)
+        result = running.outcome()
+        outcome = self._outcome(call_id)
+        if isinstance(result, Refusal):
+            self._refused(outcome, result)
         else:
-            outcome = self._outcome(call_id)
-            if isinstance(result, Refusal):
-                outcome.code = result.code.value[0]
-                outcome.message = result.message
-                if result.skill_error is not None:
-                    outcome.skill_error.CopyFrom(result.skill_error)
-            else:
-                outcome.response.CopyFrom(result)
-        finally:
-            self._running.pop(call_id, None)
-            self._expired.discard(call_id)
-            timer = self._timers.pop(call_id, None)
-            if timer is not None:
-                timer.cancel()
+            outcome.response.CopyFrom(result)
+
+    def _forget_timer(self, call_id: int) -> None:
+        timer = self._timers.pop(call_id, None)
+        if timer is not None:
+            timer.cancel()
+
+    @staticmethod
+    def _refused(outcome: skill_pb2.SkillCallOutcome, refusal: Refusal) -> None:
+        outcome.code = refusal.code.value[0]
+        outcome.message = refusal.message
+        if refusal.skill_error is not None:
+            outcome.skill_error.CopyFrom(refusal.skill_error)
 
     def _outcome(self, call_id: int) -> skill_pb2.SkillCallOutcome:
         """The call's outcome, to fill in: an entry of the next message already."""
@@ -141,8 +174,11 @@ class _Calls:
             await self._ready.wait()
 
     def cancel_all(self) -> None:
-        for task in self._running.values():
-            task.cancel()
+        """The stream has ended: every call still running is cancelled (no outcome)."""
+        running, self._running = self._running, {}
+        for call_id, call in running.items():
+            self._forget_timer(call_id)
+            call.cancel()
 
 
 def _responses(
@@ -167,11 +203,11 @@ def _responses(
 
 
 async def serve_calls(
-    execute: Execute, requests: AsyncIterator[skill_pb2.ExecuteSkillCallsRequest]
+    start: Start, requests: AsyncIterator[skill_pb2.ExecuteSkillCallsRequest]
 ) -> AsyncIterator[skill_pb2.ExecuteSkillCallsResponse]:
     """The ExecuteSkillCalls stream: its responses, while the calls run. However the stream
     ends (the caller closes or cancels it, the server stops), no call is left running."""
-    calls = _Calls(execute)
+    calls = _Calls(start)
     reader = asyncio.create_task(calls.read(requests))
     try:
         async for response in calls.responses():

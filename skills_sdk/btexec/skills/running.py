@@ -40,6 +40,13 @@ class _Call(NamedTuple):
     ended: asyncio.Future[Message]
 
 
+class Started(NamedTuple):
+    """A started call: the future its end goes to, and the skill's task."""
+
+    ended: asyncio.Future[Message]
+    task: asyncio.Task[Message | None]
+
+
 class SkillRuns:
     """The skill calls in flight on one server."""
 
@@ -54,6 +61,27 @@ class SkillRuns:
         task is cancelled (the client cancelled, or the deadline passed) `context.cancelled`
         is set, an async skill is cancelled (a sync one, in its thread, cannot be: it should
         poll `context.cancelled`) and the CancelledError propagates."""
+        started = self.start(definition, params, context)
+        if isinstance(started, Failed):
+            return started
+        try:
+            await started.ended
+        except asyncio.CancelledError:
+            current = asyncio.current_task()
+            if current is not None and current.cancelling():
+                self.cancel(definition, started.task, context)
+                raise
+        except Exception:  # how the skill ended: ended_outcome reads it from the future
+            pass
+        return self.ended_outcome(definition, context, started.ended)
+
+    def start(
+        self, definition: SkillDefinition, params: Message, context: SkillContext
+    ) -> Started | Failed:
+        """Starts the skill in its own task: `ended` is done when it is (read it with
+        ended_outcome), and `cancel` stops it. Without a coroutine of its own, so that
+        ExecuteSkillCalls starts a call and hands its end over without a task per call
+        besides the skill's (call_stream.py)."""
         if self.stopping:
             return Failed(Failure.STOPPING, "the skill server is stopping")
         if log.isEnabledFor(logging.DEBUG):
@@ -65,13 +93,15 @@ class SkillRuns:
         ended: asyncio.Future[Message] = loop.create_future()
         task = loop.create_task(self._ending_into(ended, definition, params, context))
         self._running[task] = _Call(definition.name, context, ended)
-        try:
-            return await ended
-        except asyncio.CancelledError:
-            current = asyncio.current_task()
-            if current is not None and current.cancelling():
-                self._cancel(definition, task, context)
-                raise
+        return Started(ended, task)
+
+    def ended_outcome(
+        self, definition: SkillDefinition, context: SkillContext, ended: asyncio.Future[Message]
+    ) -> Outcome:
+        """How a started call ended (its `ended` done, and not by the caller's cancel):
+        the result, the SkillError, or why it failed. A BaseException that is not an
+        Exception (KeyboardInterrupt, SystemExit) is raised again: the loop's to see."""
+        if ended.cancelled():
             if self.stopping:
                 return Failed(
                     Failure.STOPPING,
@@ -81,15 +111,19 @@ class SkillRuns:
                 Failure.BROKEN,
                 f"skill '{definition.name}' raised CancelledError without being cancelled",
             )
-        except SkillError as error:
+        error = ended.exception()
+        if error is None:
+            return ended.result()
+        if isinstance(error, SkillError):
             return error
-        except WrongResultType as error:
+        if isinstance(error, WrongResultType):
             return Failed(Failure.BROKEN, str(error))
-        except Exception as error:
-            log.exception("skill '%s' raised (%s)", definition.name, who(context))
-            return Failed(
-                Failure.BROKEN, f"skill '{definition.name}' raised {type(error).__name__}: {error}"
-            )
+        if not isinstance(error, Exception):
+            raise error
+        log.error("skill '%s' raised (%s)", definition.name, who(context), exc_info=error)
+        return Failed(
+            Failure.BROKEN, f"skill '{definition.name}' raised {type(error).__name__}: {error}"
+        )
 
     async def _ending_into(
         self,
@@ -135,12 +169,14 @@ class SkillRuns:
             task.add_done_callback(partial(_log_stopped, call.name, call.context))
             task.add_done_callback(self._stopped)
 
-    def _cancel(
+    def cancel(
         self,
         definition: SkillDefinition,
         task: asyncio.Task[Message | None],
         context: SkillContext,
     ) -> None:
+        """The caller gave up on a started call: `context.cancelled` first, then (async
+        skills) the CancelledError; how the skill stops is logged."""
         context.cancelled.set()
         if definition.is_async:
             task.cancel()

@@ -12,7 +12,7 @@ from btexec.skills.definition import SkillDefinition
 from btexec.skills.descriptors import describe
 from btexec.skills.errors import SkillError
 from btexec.skills.quoting import bounded
-from btexec.skills.running import Failed, Failure, SkillRuns
+from btexec.skills.running import Failed, Failure, Outcome, SkillRuns, Started
 from btexec.v1 import skill_pb2, skill_pb2_grpc
 from google.protobuf import any_pb2
 from google.protobuf.message import DecodeError, Message
@@ -74,14 +74,39 @@ class SkillServicer(skill_pb2_grpc.SkillServiceServicer):
         self, requests: AsyncIterator[skill_pb2.ExecuteSkillCallsRequest], context: Context
     ) -> AsyncIterator[skill_pb2.ExecuteSkillCallsResponse]:
         """ExecuteSkill's calls multiplexed on one stream (btexec.skills.call_stream)."""
-        async for response in serve_calls(self.execute, requests):
+        async for response in serve_calls(self.start, requests):
             yield response
 
     async def execute(
         self, request: skill_pb2.ExecuteSkillRequest, time_remaining: float | None
     ) -> skill_pb2.ExecuteSkillResponse | Refusal:
-        """One call, as ExecuteSkill and ExecuteSkillCalls both run it: the response, or
-        the status the call ends with. Cancelling the awaiting task cancels the skill."""
+        """One ExecuteSkill call: the response, or the status the call ends with.
+        Cancelling the awaiting task cancels the skill."""
+        prepared = self._prepare(request, time_remaining)
+        if isinstance(prepared, Refusal):
+            return prepared
+        entry, params, skill_context = prepared
+        return _answer(entry, await self.runs.run(entry.definition, params, skill_context))
+
+    def start(
+        self, request: skill_pb2.ExecuteSkillRequest, time_remaining: float | None
+    ) -> RunningCall | Refusal:
+        """One ExecuteSkillCalls call, started (its skill in its own task, as ExecuteSkill
+        runs it), or the status it ends with at once. No coroutine: the stream hands the
+        call's end over from the skill's future, not from a task awaiting it."""
+        prepared = self._prepare(request, time_remaining)
+        if isinstance(prepared, Refusal):
+            return prepared
+        entry, params, skill_context = prepared
+        started = self.runs.start(entry.definition, params, skill_context)
+        if isinstance(started, Failed):
+            return Refusal(_FAILURE_CODES[started.kind], started.message)
+        return RunningCall(self.runs, entry, skill_context, started)
+
+    def _prepare(
+        self, request: skill_pb2.ExecuteSkillRequest, time_remaining: float | None
+    ) -> tuple[_Entry, Message, SkillContext] | Refusal:
+        """The call's skill, parameters and context, or why it cannot run."""
         entry = self._entries.get(request.skill_id)
         if entry is None:
             known = ", ".join(sorted(self._entries)) or "none"
@@ -91,20 +116,47 @@ class SkillServicer(skill_pb2_grpc.SkillServiceServicer):
             params = _unpack(entry, request.parameters)
         except ValueError as error:
             return Refusal(grpc.StatusCode.INVALID_ARGUMENT, str(error))
-        skill_context = SkillContext.from_proto(request.context, time_remaining)
-        outcome = await self.runs.run(entry.definition, params, skill_context)
-        if isinstance(outcome, SkillError):
-            message = bounded(outcome.message)
-            return Refusal(
-                grpc.StatusCode.ABORTED,
-                message,
-                skill_pb2.SkillError(code=outcome.code, message=message),
-            )
-        if isinstance(outcome, Failed):
-            return Refusal(_FAILURE_CODES[outcome.kind], outcome.message)
-        return skill_pb2.ExecuteSkillResponse(
-            result=any_pb2.Any(type_url=entry.return_type_url, value=outcome.SerializeToString())
+        return entry, params, SkillContext.from_proto(request.context, time_remaining)
+
+
+class RunningCall:
+    """A call started by SkillServicer.start: `ended` is done when the skill is."""
+
+    __slots__ = ("_context", "_entry", "_runs", "_started", "ended")
+
+    def __init__(
+        self, runs: SkillRuns, entry: _Entry, context: SkillContext, started: Started
+    ) -> None:
+        self._runs = runs
+        self._entry = entry
+        self._context = context
+        self._started = started
+        self.ended = started.ended
+
+    def outcome(self) -> skill_pb2.ExecuteSkillResponse | Refusal:
+        """Once `ended` is done: the response, or the status the call ends with."""
+        definition = self._entry.definition
+        return _answer(self._entry, self._runs.ended_outcome(definition, self._context, self.ended))
+
+    def cancel(self) -> None:
+        """The caller gave up: the skill is cancelled as a cancelled ExecuteSkill's is."""
+        self._runs.cancel(self._entry.definition, self._started.task, self._context)
+
+
+def _answer(entry: _Entry, outcome: Outcome) -> skill_pb2.ExecuteSkillResponse | Refusal:
+    """The response to a call that ended with `outcome`, or its status."""
+    if isinstance(outcome, SkillError):
+        message = bounded(outcome.message)
+        return Refusal(
+            grpc.StatusCode.ABORTED,
+            message,
+            skill_pb2.SkillError(code=outcome.code, message=message),
         )
+    if isinstance(outcome, Failed):
+        return Refusal(_FAILURE_CODES[outcome.kind], outcome.message)
+    return skill_pb2.ExecuteSkillResponse(
+        result=any_pb2.Any(type_url=entry.return_type_url, value=outcome.SerializeToString())
+    )
 
 
 async def _abort(context: Context, code: grpc.StatusCode, message: str) -> NoReturn:
