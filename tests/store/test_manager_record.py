@@ -133,16 +133,17 @@ async def test_after_a_transient_write_error_the_end_is_recorded_with_its_events
     monkeypatch.setattr(SqliteStore, "group_commit", False)
     manager = manager_on(durable, ScriptedSkills())
     store: Any = manager.store
-    # The step that checks a commit's batches before they are written (sql_store.py, both).
-    step = "_new_batches"
+    # The step that checks a commit's batches before they are written: SQLite's one-statement
+    # group (sqlite.py) or the shared one (sql_store.py, PostgreSQL).
+    step = "_checked_batches" if isinstance(store, SqliteStore) else "_new_batches"
     original = getattr(store, step)
     calls: list[int] = []
 
-    def fail_the_second(db: Any, rows: Any) -> Any:
+    def fail_the_second(*args: Any) -> Any:
         calls.append(1)
         if len(calls) == 2:
             raise StoreError("injected I/O error")
-        return original(db, rows)
+        return original(*args)
 
     monkeypatch.setattr(store, step, fail_the_second)
     operation = await run(manager, seq(*[task("sleep", seconds=0.01) for _ in range(4)]))

@@ -325,3 +325,54 @@ def test_a_row_missing_under_an_update_is_written_whole(store: SqliteStore, path
     store.commit(events("m", 1, 1), record("m", RUNNING, tree=started.tree, last_sequence=1))
     got = store.get_operation("m")
     assert got is not None and got.tree == started.tree and got.last_sequence == 1
+
+
+def test_a_group_is_one_statement_new_operations_included(store: SqliteStore) -> None:
+    """A group's writes go to SQLite as one statement (store/sqlite_group.py): a created row,
+    a new operation's first batch (its sequence checked by the statement, with no query of
+    its own), another one's batch with its row, and a blackboard."""
+    store.save_operation(record("k", ACCEPTED))
+    store.commit(events("k", 1, 1), record("k", RUNNING, last_sequence=1))
+    statements: list[str] = []
+    store.db.conn.set_trace_callback(statements.append)
+    try:
+        store.commit_group(
+            [(events("n", 1, 2), record("n", RUNNING, last_sequence=2)), (events("k", 2, 1), None)],
+            [record("n", ACCEPTED)],
+            [BlackboardSave("k", 1, {"x": packed(1)})],
+        )
+    finally:
+        store.db.conn.set_trace_callback(None)
+    # (the callback is told the statement again for each trigger it fires)
+    ran = {s for s in statements if not s.startswith("--")}
+    assert len(ran) == 1 and ran.pop().startswith("INSERT INTO temp.group_writes VALUES")
+    got = store.get_operation("n")
+    assert got is not None and (got.state, got.last_sequence) == (RUNNING, 2)
+    assert [e.sequence for e in store.events("n")] == [1, 2]
+    assert [e.sequence for e in store.events("k")] == [1, 2]
+    assert store.blackboard("k") == {"x": packed(1)}
+
+
+def test_a_new_operations_first_batch_must_follow_the_record(
+    store: SqliteStore, path: Path
+) -> None:
+    """The statement's own check refuses a first batch that does not follow what the file
+    holds for an operation the store has not written since it opened (a gap, or events it
+    has already); the long way then says which, and nothing of the group is kept."""
+    with pytest.raises(StoreError, match=r"lacks events 1\.\.2"):
+        store.commit_group([(events("g", 3, 1), None)], [record("g", ACCEPTED)])
+    assert store.get_operation("g") is None and store.events("g") == []
+    g = events("g", 1, 1)
+    store.commit_group([(g, None)], [record("g", ACCEPTED)])
+    store.close()
+    reopened = SqliteStore(path)  # it knows no operation's last event: each is checked
+    try:
+        with pytest.raises(StoreError, match=r"already has them up to 1"):
+            reopened.commit_group([(events("h", 1, 2), None), (events("g", 1, 1), None)])
+        assert reopened.events("h") == [] and reopened.events("g") == g
+        h = events("h", 1, 2)
+        reopened.commit_group([(h, None), (events("g", 2, 1), None)])
+        assert reopened.events("h") == h
+        assert [e.sequence for e in reopened.events("g")] == [1, 2]
+    finally:
+        reopened.close()

@@ -495,12 +495,11 @@ class SqliteStore(SqlStore[Database]):
             group.add(sqlite_group.TREE, (ident, data))
         for write in new:
             group.add_row(write.updates, write.row(whole=not write.updates))
-        try:
-            batches = self._new_batches(self.db, rows)
-        except sqlite3.Error as error:
-            raise StoreError(f"cannot record {what} in {self.path}: {error}") from None
-        for batch in batches:
-            group.add(sqlite_group.BATCH, batch)
+        batches = self._checked_batches(rows)
+        if batches is None:
+            return False
+        for kind, batch in batches:
+            group.add(kind, batch)
         for write in writes:
             group.add_row(write.updates, write.row(whole=not write.updates))
         group.add_blackboards(blackboards)
@@ -512,7 +511,7 @@ class SqliteStore(SqlStore[Database]):
             try:
                 group.execute(self.db.conn)
             except sqlite3.IntegrityError as error:
-                if sqlite_group.MISSING_ROW in str(error):
+                if sqlite_group.REFUSED in str(error):
                     return False
                 raise StoreError(f"cannot record {what} in {self.path}: {error}") from None
             except sqlite3.Error as error:
@@ -521,6 +520,27 @@ class SqliteStore(SqlStore[Database]):
         for write in (*new, *writes):
             write.updated = write.updates  # each UPDATE found its row, or none was made
         return True
+
+    def _checked_batches(self, rows: list[BatchRow]) -> list[tuple[int, BatchRow]] | None:
+        """The group statement's batch rows, checked as `_new_batches` checks them but
+        without a query: the first batch of an operation whose last recorded event is not
+        known here is checked by the statement (FIRST_BATCH). None when a check fails, or
+        for an operation recorded anew after a pruning: the long way says why, or knows."""
+        known = self._last_sequence
+        pending: dict[str, int] = {}
+        checked: list[tuple[int, BatchRow]] = []
+        for row in rows:
+            ident, first, last = row[0], row[1], row[2]
+            if ident in self._restartable:
+                return None
+            if ident in pending or ident in known:
+                if first != pending.get(ident, known.get(ident, 0)) + 1:
+                    return None
+                checked.append((sqlite_group.BATCH, row))
+            else:
+                checked.append((sqlite_group.FIRST_BATCH, row))
+            pending[ident] = last
+        return checked
 
     def _insert_batches(self, db: Database, rows: list[BatchRow]) -> None:
         """Insert batch rows in the caller's transaction, refusing overlaps and gaps."""

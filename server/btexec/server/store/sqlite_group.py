@@ -7,11 +7,13 @@ switch interval (5 ms). Under the 30 x 1 load (bench/load.py) the writer held th
 ten statements a group, and events waited for the writer. Here a group's batches,
 operation rows, final trees and blackboards are the rows of one INSERT into a temporary
 view whose INSTEAD OF triggers make each write; SQLite runs the whole statement in one
-step, and in autocommit mode one statement is one transaction: all or nothing.
+step, and in autocommit mode one statement is one transaction: all or nothing. Even the
+check that a new operation's first batch follows what the record holds is the statement's.
 
 Each view row is (kind, c1 .. cN); the triggers say what each kind writes. An UPDATE of an
-operation row whose row is missing aborts the statement (MISSING_ROW): the store then
-writes the group the long way, which writes such a row whole (sqlite.py).
+operation row whose row is missing, or a first batch that does not follow the record, aborts
+the statement (REFUSED): the store then writes the group the long way, whose checks say what
+is wrong, and which writes a missing row whole (sqlite.py).
 
 The view and its triggers are TEMP objects of the writer's connection only (`install`):
 nothing of them is in the file, so the record's layout (schema.py) is unchanged.
@@ -26,9 +28,11 @@ from typing import Any
 from btexec.server.store.base import BlackboardSave
 from btexec.server.store.sql_rows import BATCH_COLUMNS, COLUMNS
 
-BATCH, WHOLE_ROW, ROW_UPDATE, TREE, BOARD_CLEAR, BOARD_VALUE = range(1, 7)
+BATCH, WHOLE_ROW, ROW_UPDATE, TREE, BOARD_CLEAR, BOARD_VALUE, FIRST_BATCH = range(1, 8)
 """The kinds of view rows: an event batch; an operation row with its tree (INSERT OR
-REPLACE); one without it (UPDATE); a final tree; a blackboard's removal; one of its values."""
+REPLACE); one without it (UPDATE); a final tree; a blackboard's removal; one of its values;
+the batch of an operation whose last recorded event the store does not know yet, which must
+come right after it (the statement checks, instead of a query of its own before it)."""
 
 ROW_COLUMNS = ("id", *COLUMNS, "tree")
 """An operation row's columns as WHOLE_ROW and ROW_UPDATE rows give them (ROW_UPDATE
@@ -36,7 +40,11 @@ without the tree)."""
 WIDTH = len(ROW_COLUMNS)
 """Columns of a view row besides its kind: the widest kind's."""
 BOARD_COLUMNS = ("operation_id", "key", "execution", "type_url", "value")
-MISSING_ROW = "btexec: no operation row to update"
+REFUSED = "btexec group: "
+"""How the statement's own checks begin their errors: the store then writes the group the
+long way, whose checks say what is wrong (or, for a missing row, write it whole)."""
+MISSING_ROW = REFUSED + "no operation row to update"
+NOT_NEXT = REFUSED + "a batch that does not follow the recorded events"
 MAX_VARIABLES = 32766
 """SQLite's limit on the parameters of one statement (SQLITE_MAX_VARIABLE_NUMBER)."""
 
@@ -63,6 +71,13 @@ INSTALL = [
     _trigger(
         "group_batch",
         BATCH,
+        f"INSERT INTO event_batches ({', '.join(BATCH_COLUMNS)}) VALUES ({_new(BATCH_COLUMNS)})",
+    ),
+    _trigger(
+        "group_first_batch",
+        FIRST_BATCH,
+        f"SELECT RAISE(ABORT, '{NOT_NEXT}') WHERE NEW.c2 != 1 + coalesce("
+        "(SELECT max(last_sequence) FROM main.event_batches WHERE operation_id = NEW.c1), 0); "
         f"INSERT INTO event_batches ({', '.join(BATCH_COLUMNS)}) VALUES ({_new(BATCH_COLUMNS)})",
     ),
     _trigger(

@@ -59,7 +59,7 @@ class _Commit:
             writer._failed.add(operation)
             writer._report(operation, error)
             return
-        writer._call_soon(self.done, batch[-1].sequence)
+        writer._tell(self.done, batch[-1].sequence)
 
 
 class _Inline:
@@ -108,7 +108,7 @@ class _RecordWrite:
             writer._failed.add(self.operation)
             writer._report(self.operation, error)
         if self.done is not None:
-            writer._loop.call_soon_threadsafe(self.done)
+            writer._tell(self.done)
 
 
 class _OperationJob:
@@ -130,13 +130,44 @@ class _Barrier:
     it writes nothing, so the record writes queued after it may still join the group it
     waits behind."""
 
-    __slots__ = ("call", "loop")
+    __slots__ = ("call", "tell")
 
-    def __init__(self, loop: asyncio.AbstractEventLoop, call: Callable[[], object]) -> None:
-        self.loop, self.call = loop, call
+    def __init__(self, tell: Callable[..., object], call: Callable[[], object]) -> None:
+        self.tell, self.call = tell, call
 
     def __call__(self) -> None:
-        self.loop.call_soon_threadsafe(self.call)
+        self.tell(self.call)
+
+
+class _LoopCalls:
+    """Calls for the loop from the writer thread, run in the order told, with one wake-up
+    for all those told until the loop runs them. Each wake-up is a write to the loop's
+    self-pipe, and each such system call costs the writer thread the GIL, won back from the
+    busy loop (see sqlite_group.py); under load the loop is slower to run them than the
+    writer is to tell them, so most need none."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop) -> None:
+        self._loop = loop
+        self._lock = threading.Lock()
+        self._calls: list[tuple[Callable[..., object], tuple[Any, ...]]] = []
+
+    def __call__(self, call: Callable[..., object], *args: Any) -> None:
+        with self._lock:
+            self._calls.append((call, args))
+            if len(self._calls) > 1:
+                return  # the wake-up for the first is on its way
+        self._loop.call_soon_threadsafe(self._run)
+
+    def _run(self) -> None:
+        with self._lock:
+            calls, self._calls = self._calls, []
+        for call, args in calls:
+            try:
+                call(*args)
+            except Exception as error:  # as the loop would for a callback of its own
+                self._loop.call_exception_handler(
+                    {"message": f"store writer callback {call!r} failed", "exception": error}
+                )
 
 
 def _nothing() -> None:
@@ -185,12 +216,13 @@ class StoreWriter:
         self._failed: set[str] = set()  # operations whose events stopped being recorded
         self._jobs: queue.SimpleQueue[Callable[[], None] | None] | _Inline
         self._thread: threading.Thread | None = None
-        # A done callback from the thread must wake the loop (its self-pipe: two system
-        # calls); one from an inline job is already on the loop and is only queued.
-        self._call_soon: Callable[..., object] = self._loop.call_soon_threadsafe
+        # What the writer tells the loop, in order: from the thread through _LoopCalls (one
+        # wake-up for all it told meanwhile); from an inline job, already on the loop, it is
+        # only queued.
+        self._tell: Callable[..., object] = _LoopCalls(self._loop)
         if type(store) is MemoryStore:
             self._jobs = _Inline()
-            self._call_soon = self._loop.call_soon
+            self._tell = self._loop.call_soon
         else:
             jobs: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
             self._jobs = jobs
@@ -301,12 +333,12 @@ class StoreWriter:
                 dones.append((job.done, (job.batch[-1].sequence,)))
             elif job.done is not None:
                 dones.append((job.done, ()))
-        self._loop.call_soon_threadsafe(_report_all, dones)
+        self._tell(_report_all, dones)
 
     def _report(self, operation: str, error: Exception) -> None:
         log.error("store write for %s failed: %s", operation, error)
         if self._on_error is not None:
-            self._loop.call_soon_threadsafe(self._on_error, operation, error)
+            self._tell(self._on_error, operation, error)
 
     def commit_events(
         self,
@@ -355,7 +387,7 @@ class StoreWriter:
 
     def after(self, call: Callable[[], object]) -> None:
         """Call `call` on the loop once every job queued so far is done."""
-        self._jobs.put(_Barrier(self._loop, call))
+        self._jobs.put(_Barrier(self._tell, call))
 
     async def drain(self) -> None:
         """Wait until every job queued so far is done."""
