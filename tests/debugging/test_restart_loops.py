@@ -117,22 +117,12 @@ def test_restart_in_the_second_iteration_of_a_for_each_reruns_its_item_only(cell
     assert session.metadata().execution == 3
 
 
-def test_restart_in_the_second_iteration_of_a_while_loop_reruns_that_iteration(
-    cell: Cell,
+def fails_in_iteration_1_then_restarts_twice(
+    cell: Cell, ids: Counter, loop: bt.Node, step: bt.Node
 ) -> None:
-    """A Loop with a counter key and a `while` over it: the restarted iteration is 1 for
-    the condition, the body and the failure message alike, twice in a row."""
-    ids = Counter()
-    step = task(
-        ids,
-        "fail_n_times",
-        assign={"tag": '"restart-while-" + string(i)', "n": "i == 1 ? 2 : 0"},
-        name="step",
-    )
-    body = seq(ids, step, data(ids, "visit", "visited", "visited + [i]"), name="body")
-    counted = bt.LoopNode(do=body, loop_counter_key="i")
-    getattr(counted, "while").CopyFrom(cel("i < 3"))
-    loop = bt.Node(id=ids(), name="loop", loop=counted)
+    """The Loop (0, 1, 2) runs with its step failing twice in iteration 1: a restart at the
+    step reruns iteration 1 (it fails again), a second one runs iterations 1 and 2 to the end;
+    iteration 0 is never run again."""
     session = Session(cell, in_a_tree(ids, loop, data(ids, "init", "visited", "[]")))
     session.start()
     assert session.until_stop()[-len(FAILED_STEP) :] == FAILED_STEP
@@ -153,6 +143,25 @@ def test_restart_in_the_second_iteration_of_a_while_loop_reruns_that_iteration(
         ("op", "SUCCEEDED"),
     ]
     assert visited(cell, session) == [0, 1, 2]
+
+
+def test_restart_in_the_second_iteration_of_a_while_loop_reruns_that_iteration(
+    cell: Cell,
+) -> None:
+    """A Loop with a counter key and a `while` over it: the restarted iteration is 1 for
+    the condition, the body and the failure message alike, twice in a row."""
+    ids = Counter()
+    step = task(
+        ids,
+        "fail_n_times",
+        assign={"tag": '"restart-while-" + string(i)', "n": "i == 1 ? 2 : 0"},
+        name="step",
+    )
+    body = seq(ids, step, data(ids, "visit", "visited", "visited + [i]"), name="body")
+    counted = bt.LoopNode(do=body, loop_counter_key="i")
+    getattr(counted, "while").CopyFrom(cel("i < 3"))
+    loop = bt.Node(id=ids(), name="loop", loop=counted)
+    fails_in_iteration_1_then_restarts_twice(cell, ids, loop, step)
 
 
 def test_restart_in_a_loop_without_a_counter_key_runs_only_the_iterations_left(
@@ -172,26 +181,7 @@ def test_restart_in_a_loop_without_a_counter_key_runs_only_the_iterations_left(
     )
     body = seq(ids, step, data(ids, "visit", "visited", "visited + [size(visited)]"), name="body")
     loop = bt.Node(id=ids(), name="loop", loop=bt.LoopNode(do=body, max_times=3))
-    session = Session(cell, in_a_tree(ids, loop, data(ids, "init", "visited", "[]")))
-    session.start()
-    assert session.until_stop()[-len(FAILED_STEP) :] == FAILED_STEP
-    assert loop_failure(session).startswith("iteration 1:")
-    tree_id = session.metadata().behavior_tree.tree_id
-
-    session.restart((tree_id, step.id))
-    assert session.until_stop() == RESTARTED + FAILED_STEP
-    assert loop_failure(session).startswith("iteration 1:")
-
-    session.restart((tree_id, step.id))
-    assert session.until_stop() == [
-        *RESTARTED,
-        *ITERATION,  # 1
-        *ITERATION,  # 2
-        ("loop", "SUCCEEDED"),
-        ("root", "SUCCEEDED"),
-        ("op", "SUCCEEDED"),
-    ]
-    assert visited(cell, session) == [0, 1, 2]
+    fails_in_iteration_1_then_restarts_twice(cell, ids, loop, step)
 
 
 def test_restart_late_in_a_long_loop_counts_iterations_the_memory_no_longer_holds(
