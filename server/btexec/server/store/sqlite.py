@@ -119,8 +119,6 @@ _INSERT_BATCH = (
     "INSERT INTO event_batches (operation_id, first_sequence, last_sequence, count, format, "
     "data) VALUES (?, ?, ?, ?, ?, ?)"
 )
-MAX_VARIABLES = 32766
-"""SQLite's limit on the parameters of one statement (SQLITE_MAX_VARIABLE_NUMBER)."""
 
 
 def _insert_rows(conn: sqlite3.Connection, insert: str, rows: Sequence[Sequence[Any]]) -> None:
@@ -132,9 +130,7 @@ def _insert_rows(conn: sqlite3.Connection, insert: str, rows: Sequence[Sequence[
     if not rows:
         return
     marks = insert[insert.rindex("(") :]
-    per_statement = max(1, MAX_VARIABLES // len(rows[0]))
-    for start in range(0, len(rows), per_statement):
-        chunk = rows[start : start + per_statement]
+    for chunk in sqlite_group.chunks(rows):
         query = insert if len(chunk) == 1 else insert + f", {marks}" * (len(chunk) - 1)
         conn.execute(query, [value for row in chunk for value in row])
 
@@ -169,9 +165,7 @@ def _update_rows(
     sets = ", ".join(f"{name} = v.column{i + 1}" for i, name in enumerate(names) if i)
     marks = f"({', '.join('?' * len(names))})"
     found: set[str] = set()
-    per_statement = max(1, MAX_VARIABLES // len(names))
-    for start in range(0, len(rows), per_statement):
-        chunk = rows[start : start + per_statement]
+    for chunk in sqlite_group.chunks(rows):
         cursor = conn.execute(
             f"UPDATE {table} SET {sets} FROM (VALUES {', '.join([marks] * len(chunk))}) AS v "
             f"WHERE {table}.{names[0]} = v.column1 RETURNING {table}.{names[0]}",
@@ -488,8 +482,10 @@ class SqliteStore(SqlStore[Database]):
         blackboards: Sequence[BlackboardSave],
     ) -> bool:
         """The writes of _commit_rows as one statement (sqlite_group.py), in the same
-        order; False, with nothing written, when they do not fit one or an UPDATE finds no
-        row (the caller then writes them the long way, in several)."""
+        order; False, with nothing written, when they do not fit one, a batch cannot be
+        checked here, or one of the statement's own checks refuses them (an UPDATE finding
+        no row, a first batch not following the record): the caller then writes them the
+        long way, in several, whose checks say what is wrong."""
         group = sqlite_group.GroupWrites()
         for ident, _, data in late:
             group.add(sqlite_group.TREE, (ident, data))

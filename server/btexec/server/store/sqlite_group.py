@@ -22,7 +22,7 @@ nothing of them is in the file, so the record's layout (schema.py) is unchanged.
 from __future__ import annotations
 
 import sqlite3
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any
 
 from btexec.server.store.base import BlackboardSave
@@ -133,20 +133,25 @@ class GroupWrites:
             for key, value in save.values.items():
                 self.add(BOARD_VALUE, (ident, key, save.execution, value.type_url, value.value))
 
+    @property
+    def one_statement(self) -> bool:
+        """Whether the rows fit one statement's parameters (else the long way writes them)."""
+        return len(self.rows) <= MAX_VARIABLES // (WIDTH + 1)
+
     def execute(self, conn: sqlite3.Connection) -> None:
-        """Every row in one INSERT (one transaction on its own, in autocommit mode), or in
-        several inside the caller's transaction when the parameters do not fit one."""
+        """Every row in one INSERT: in autocommit mode, one transaction on its own. Only
+        when they fit one statement (`one_statement`)."""
         if not self.rows:
             return
         marks = f"({', '.join('?' * (WIDTH + 1))})"
-        per_statement = MAX_VARIABLES // (WIDTH + 1)
-        for start in range(0, len(self.rows), per_statement):
-            chunk = self.rows[start : start + per_statement]
-            conn.execute(
-                f"INSERT INTO temp.group_writes VALUES {', '.join([marks] * len(chunk))}",
-                [value for row in chunk for value in row],
-            )
+        conn.execute(
+            f"INSERT INTO temp.group_writes VALUES {', '.join([marks] * len(self.rows))}",
+            [value for row in self.rows for value in row],
+        )
 
-    @property
-    def one_statement(self) -> bool:
-        return len(self.rows) <= MAX_VARIABLES // (WIDTH + 1)
+
+def chunks(rows: Sequence[Sequence[Any]]) -> Iterator[Sequence[Sequence[Any]]]:
+    """`rows` in runs whose values fit one statement's parameters (MAX_VARIABLES)."""
+    per_statement = max(1, MAX_VARIABLES // len(rows[0])) if rows else 1
+    for start in range(0, len(rows), per_statement):
+        yield rows[start : start + per_statement]
