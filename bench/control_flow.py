@@ -6,6 +6,10 @@ recorded (numbered, committed to the store, visible to watchers); µs per node
 is compared with py_trees ticking a Sequence of N Success behaviours in the
 same process. Also shows how the per-node time changes from 100 to 10,000.
 
+Both sides are timed in process CPU time (time.process_time: every thread of this
+process, so the SQLite store's writer thread counts too), not wall time: the machine is
+shared, and wall time moved with whatever else ran (a run of 100 nodes takes ~1 ms).
+
     .venv/bin/python bench/control_flow.py [--repeats 7] [--store memory|sqlite]
 """
 
@@ -82,11 +86,11 @@ async def btexec_run_seconds(manager: OperationManager, tree: bt.BehaviorTree) -
     operation = manager.create(tree)
     await manager.writer.drain()
     gc.collect()
-    started = time.perf_counter()
+    started = time.process_time()
     manager.start(operation.id)
     await operation.done.wait()
     await operation.log.wait_committed(operation.log.last_sequence)
-    elapsed = time.perf_counter() - started
+    elapsed = time.process_time() - started
     assert operation.failure is None, operation.failure
     events = operation.log.last_sequence  # the log keeps only its last events in memory
     manager.delete(operation.id)
@@ -103,9 +107,9 @@ def py_trees_run_seconds(
     tree: py_trees.trees.BehaviourTree, root: py_trees.behaviour.Behaviour
 ) -> float:
     gc.collect()
-    started = time.perf_counter()
+    started = time.process_time()
     tree.tick()
-    elapsed = time.perf_counter() - started
+    elapsed = time.process_time() - started
     assert root.status == py_trees.common.Status.SUCCESS
     return elapsed
 
@@ -158,7 +162,7 @@ async def main() -> None:
     gc.freeze()
     with tempfile.TemporaryDirectory() as folder:
         print(
-            f"store: {args.store}; median of {args.repeats} runs each "
+            f"store: {args.store}; process CPU time; median of {args.repeats} runs each "
             f"({repeats_for(args.sizes[0], args.repeats)} at {args.sizes[0]} nodes)"
         )
         print(

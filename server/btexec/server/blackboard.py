@@ -122,6 +122,25 @@ class _Entry:
         return self._cel is not _UNSET or self.size <= CACHE_MAX_BYTES
 
 
+class Prepared:
+    """A write made again and again as it is (a Data node's literal value): its entry, type,
+    bytes and size are worked out once, when the tree is compiled, instead of at every write
+    (each was a protobuf call and the entry an object: ~0.4 us of a ~5 us node run,
+    bench/control_flow.py). The one entry is shared by every write of it: what it caches
+    (the unpacked message, the CEL form) is the same for each, and nobody modifies either."""
+
+    __slots__ = ("entry", "key", "payload", "size", "type_url", "value")
+
+    def __init__(self, key: str, value: any_pb2.Any, message: Message | None = None) -> None:
+        """``message``: ``value`` unpacked, when the caller has it (not parsed again)."""
+        self.key = key
+        self.value = value
+        self.type_url = value.type_url
+        self.payload = value.value
+        self.size = len(key) + value.ByteSize()
+        self.entry = _Entry(self.type_url, message, value, _UNSET, self.size)
+
+
 class Frozen(Mapping[str, Any]):
     """Some keys' values as they are now, converted to CEL when read (a sliced evaluation's
     view: the loop may write the blackboard between its slices)."""
@@ -191,6 +210,25 @@ class Blackboard(Mapping[str, Any]):
             else:
                 log.emit_write(key, url, value.value, size, node.tree_id, node.node_id, node.name)
 
+    def set_prepared(self, write: Prepared, node: Writer | None = None) -> None:
+        """``set_any`` of a prepared write: the same value, the same event."""
+        key = write.key
+        self._put(key, write.entry)
+        log = self.log
+        if log is not None:
+            if node is None:
+                log.emit_write(key, write.type_url, write.payload, write.size)
+            else:
+                log.emit_write(
+                    key,
+                    write.type_url,
+                    write.payload,
+                    write.size,
+                    node.tree_id,
+                    node.node_id,
+                    node.name,
+                )
+
     def set_counter(self, key: str, value: int, node: Writer | None = None) -> None:
         """Loop and Retry counters: stored as Int64Value, seen by CEL as int."""
         size = len(key) + COUNTER_BYTES
@@ -247,11 +285,12 @@ class Blackboard(Mapping[str, Any]):
         self.version += 1
         if self.max_bytes and self.bytes > self.max_bytes and self.on_full is not None:
             self.on_full(budget.blackboard_message(self.max_bytes, self.bytes))
-        waiters = self._waiters.pop(key, None)
-        if waiters:
-            for waiter in waiters:
-                if not waiter.done():
-                    waiter.set_result(None)
+        if self._waiters:  # rarely anyone: one test instead of a pop per write
+            waiters = self._waiters.pop(key, None)
+            if waiters:
+                for waiter in waiters:
+                    if not waiter.done():
+                        waiter.set_result(None)
 
     # -- reads ---------------------------------------------------------------
 

@@ -8,6 +8,10 @@
 A CEL error at run time raises ConditionError; the node that evaluated the
 condition fails with it. A costly CEL condition continues off the event loop once it
 has spent its inline share (see ``cel.Expression.evaluate_async``), within the cost limit.
+
+`holds_now` answers without a coroutine when the condition is a bare blackboard key or a
+literal (a Branch on a flag, a Loop's while): the evaluation `holds` would do, less the
+three coroutines around it (~1 us of a Branch's run, bench/control_flow.py).
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, ClassVar, Protocol
 
-from btexec.server.cel import CelError, Expression
+from btexec.server.cel import CelCostError, CelError, Expression
 
 if TYPE_CHECKING:
     from btexec.server.context import ExecutionContext
@@ -34,11 +38,18 @@ class Condition(Protocol):
     def describe(self) -> str: ...
 
 
+INLINE_ESTIMATE = 1.0
+"""The cost estimate (cel/estimate.py) of an expression of one node: a bare key or a literal,
+whose evaluation `holds_now` may do without a coroutine. It reads one value at most, so it
+never spends the inline cost; a value too big to read inline raises CelCostError at once."""
+
+
 class CelCondition:
-    __slots__ = ("expression",)
+    __slots__ = ("expression", "inline")
 
     def __init__(self, expression: Expression) -> None:
         self.expression = expression
+        self.inline = expression.cost_estimate <= INLINE_ESTIMATE
 
     async def holds(self, ctx: ExecutionContext) -> bool:
         try:
@@ -46,8 +57,30 @@ class CelCondition:
         except CelError as error:
             raise ConditionError(f"condition '{self.expression.text}': {error}") from None
 
+    def holds_now(self, ctx: ExecutionContext) -> bool | None:
+        """What `holds` answers, when it can be answered on the spot; None when `holds` must
+        be awaited instead (a costly expression, or a value only read in slices: `holds`
+        then starts the same evaluation again, as evaluate_bool_async does after its inline
+        try)."""
+        if not self.inline:
+            return None
+        try:
+            return self.expression.evaluate_bool(ctx.blackboard)
+        except CelCostError:
+            return None
+        except CelError as error:
+            raise ConditionError(f"condition '{self.expression.text}': {error}") from None
+
     def describe(self) -> str:
         return f"'{self.expression.text}'"
+
+
+def holds_now(condition: Condition, ctx: ExecutionContext) -> bool | None:
+    """`condition.holds(ctx)` answered without a coroutine, or None: await `holds` instead.
+    Raises ConditionError as `holds` does."""
+    if type(condition) is CelCondition:
+        return condition.holds_now(ctx)
+    return None
 
 
 class _Junction:

@@ -61,6 +61,10 @@ def is_write(record: EventRecord) -> bool:
 
 
 _new_record = tuple.__new__  # skips NamedTuple's Python-level __new__ on the hot path
+_time_ns = time.time_ns  # one global lookup per event instead of a module attribute too
+SELECTED = behavior_tree_pb2.NODE_STATE_SELECTED
+RUNNING = behavior_tree_pb2.NODE_STATE_RUNNING
+NO_REASON = behavior_tree_pb2.FAILURE_REASON_UNSPECIFIED
 
 
 def to_proto(record: EventRecord) -> executive_pb2.NodeStateEvent:
@@ -266,13 +270,19 @@ class EventLog:
         self.records: list[EventRecord] = []
         self.last_sequence = 0
         self.committed_sequence = 0
-        self._pending: list[EventRecord] = []
+        # The last sequence handed to the recorder: the events after it (the tail of
+        # `records`, which never drops an uncommitted one) are the next batch. A second
+        # list of them cost an append per event.
+        self._flushed_sequence = 0
         self._flush_scheduled = False
         self._loop = asyncio.get_running_loop()
         self.closed = False  # True when no more events will come (terminal state committed)
         self._terminal_sequence = 0
         self.broken = ""  # why events stopped being committed, if they did
-        self.budget: EventBudget | None = None  # this execution's (budget.py), set at start
+        self._budget: EventBudget | None = None  # this execution's (budget.py), set at start
+        # Its two charges, bound once: looked up per event they cost ~20 ns each time.
+        self._charge: Callable[[str], None] | None = None
+        self._charge_write: Callable[[int], None] | None = None
         self.execution = 0  # the current execution (reopen), which blackboard writes name
         self.value_bytes = 0  # of the written values in self.records (VALUE_BYTES_KEPT)
         self._wire: dict[int, executive_pb2.NodeStateEvent] = {}  # sequence -> (WIRE_KEPT)
@@ -292,6 +302,8 @@ class EventLog:
         failure_message: str = "",
         operation_state: OperationState.ValueType = executive_pb2.OPERATION_STATE_UNSPECIFIED,
     ) -> EventRecord:
+        """Any state change (a node's or the operation's); `node_event` is the same for a
+        node, without the operation state and the record returned (the hot path)."""
         self.last_sequence += 1
         record = _new_record(
             EventRecord,
@@ -306,7 +318,7 @@ class EventLog:
                 new_state,
                 failure_reason,
                 failure_message,
-                time.time_ns(),
+                _time_ns(),
                 operation_state,
                 "",
                 "",
@@ -314,9 +326,8 @@ class EventLog:
             ),
         )
         self.records.append(record)
-        self._pending.append(record)
-        if self.budget is not None:
-            self.budget.charge(failure_message)
+        if self._charge is not None:
+            self._charge(failure_message)
         if operation_state:
             terminal = operation_state in OPERATION_ENDS
             self._terminal_sequence = self.last_sequence if terminal else 0
@@ -324,6 +335,115 @@ class EventLog:
             self._flush_scheduled = True
             self._loop.call_soon(self._flush)
         return record
+
+    def node_event(
+        self,
+        execution: int,
+        tree_id: str,
+        node_id: int,
+        node_name: str,
+        old_state: NodeState.ValueType,
+        new_state: NodeState.ValueType,
+        failure_reason: behavior_tree_pb2.FailureReason.ValueType = NO_REASON,
+        failure_message: str = "",
+    ) -> None:
+        """A node's state change: the same record as `emit` makes, by the shortest path
+        (each node run makes three or more of them; bench/control_flow.py)."""
+        sequence = self.last_sequence = self.last_sequence + 1
+        self.records.append(
+            _new_record(
+                EventRecord,
+                (
+                    self.operation,
+                    sequence,
+                    execution,
+                    tree_id,
+                    node_id,
+                    node_name,
+                    old_state,
+                    new_state,
+                    failure_reason,
+                    failure_message,
+                    _time_ns(),
+                    0,
+                    "",
+                    "",
+                    None,
+                ),
+            )
+        )
+        charge = self._charge
+        if charge is not None:
+            charge(failure_message)
+        if not self._flush_scheduled:
+            self._flush_scheduled = True
+            self._loop.call_soon(self._flush)
+
+    def node_started(
+        self,
+        execution: int,
+        tree_id: str,
+        node_id: int,
+        node_name: str,
+        old_state: NodeState.ValueType,
+    ) -> None:
+        """SELECTED, then RUNNING: the start of a node without a decorator condition or a
+        debugger, two `node_event`s in one call (each its own sequence, time and charge)."""
+        records, operation = self.records, self.operation
+        sequence = self.last_sequence + 1
+        self.last_sequence = sequence + 1
+        charge = self._charge
+        records.append(
+            _new_record(
+                EventRecord,
+                (
+                    operation,
+                    sequence,
+                    execution,
+                    tree_id,
+                    node_id,
+                    node_name,
+                    old_state,
+                    SELECTED,
+                    NO_REASON,
+                    "",
+                    _time_ns(),
+                    0,
+                    "",
+                    "",
+                    None,
+                ),
+            )
+        )
+        if charge is not None:
+            charge("")
+        records.append(
+            _new_record(
+                EventRecord,
+                (
+                    operation,
+                    sequence + 1,
+                    execution,
+                    tree_id,
+                    node_id,
+                    node_name,
+                    SELECTED,
+                    RUNNING,
+                    NO_REASON,
+                    "",
+                    _time_ns(),
+                    0,
+                    "",
+                    "",
+                    None,
+                ),
+            )
+        )
+        if charge is not None:
+            charge("")
+        if not self._flush_scheduled:
+            self._flush_scheduled = True
+            self._loop.call_soon(self._flush)
 
     def emit_write(
         self,
@@ -362,22 +482,33 @@ class EventLog:
             ),
         )
         self.records.append(record)
-        self._pending.append(record)
         if type(value) is bytes:
             self.value_bytes += len(value)
-        if self.budget is not None:
-            self.budget.charge_write(size)
+        if self._charge_write is not None:
+            self._charge_write(size)
         if not self._flush_scheduled:
             self._flush_scheduled = True
             self._loop.call_soon(self._flush)
         return self.last_sequence
 
+    @property
+    def budget(self) -> EventBudget | None:
+        """The current execution's event budget (set at its start), charged per event."""
+        return self._budget
+
+    @budget.setter
+    def budget(self, budget: EventBudget | None) -> None:
+        self._budget = budget
+        self._charge = None if budget is None else budget.charge
+        self._charge_write = None if budget is None else budget.charge_write
+
     def _flush(self) -> None:
         self._flush_scheduled = False
-        if not self._pending:
+        count = self.last_sequence - self._flushed_sequence
+        if count <= 0:
             return
-        batch, self._pending = self._pending, []
-        self.recorder.on_events(batch)
+        self._flushed_sequence = self.last_sequence
+        self.recorder.on_events(self.records[-count:])
 
     def subscribe(self, subscriber: EventSubscriber) -> None:
         """Show `subscriber` every batch committed from now on (after those before it)."""
@@ -542,7 +673,7 @@ class EventLog:
         instead of a full garbage collection later (Operation.release)."""
         self.recorder = _FORGOTTEN
         self._subscribers = [self.live]
-        self.budget = None
+        self.budget = None  # and its bound charges
         self._wire = {}
         self._batches = {}
 
@@ -557,8 +688,7 @@ class EventLog:
         keep = self._index_after(self.committed_sequence)
         del self.records[keep:]
         self.value_bytes = _value_bytes(self.records)
-        self._pending = []
-        self.last_sequence = self.committed_sequence
+        self.last_sequence = self._flushed_sequence = self.committed_sequence
         if self._terminal_sequence > self.committed_sequence:
             self._terminal_sequence = 0
         self.live.wake()  # watchers raise RecordBroken; the run's FAILED end may follow

@@ -23,7 +23,7 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING, Any, cast
 
-from btexec.server.blackboard import Blackboard, Frozen, Writer
+from btexec.server.blackboard import Blackboard, Frozen, Prepared, Writer
 from google.protobuf import any_pb2
 from google.protobuf.message import Message
 
@@ -103,6 +103,10 @@ class ScopedBlackboard(Blackboard):
         message: Message | None = None,
     ) -> None:
         self.parent.set_any(self._prefix + key, value, node, message)
+
+    def set_prepared(self, write: Prepared, node: Writer | None = None) -> None:
+        """Its entry is sized for the unscoped key: written as the plain value it holds."""
+        self.parent.set_any(self._prefix + write.key, write.value, node)
 
     def set_counter(self, key: str, value: int, node: Writer | None = None) -> None:
         self.parent.set_counter(self._prefix + key, value, node)

@@ -17,7 +17,7 @@ import enum
 import logging
 from typing import TYPE_CHECKING, Final, TypeAlias
 
-from btexec.server.conditions import ConditionError
+from btexec.server.conditions import ConditionError, holds_now
 from btexec.server.failures import NO_REASON, Failure, Reason
 from btexec.v1 import behavior_tree_pb2 as bt
 
@@ -92,7 +92,7 @@ class RuntimeNode:
     ) -> None:
         old = self.state
         self.state = new
-        ctx.log.emit(
+        ctx.log.node_event(
             ctx.execution, self.tree_id, self.node_id, self.name, old, new, reason, message
         )
 
@@ -112,24 +112,33 @@ class RuntimeNode:
             await ctx.hold()
         self.failure_reason = NO_REASON
         self.failure_message = ""
-        self.transition(ctx, SELECTED)
+        debugger = ctx.debugger  # BEFORE breakpoints, steps, disabled nodes (debugging.py)
         try:
-            debugger = ctx.debugger  # BEFORE breakpoints, steps, disabled nodes (debugging.py)
-            if debugger is not None and await debugger.selected(self, ctx):
-                outcome = debugger.skip(self, ctx)
+            if debugger is None and self.condition is None:
+                old = self.state  # SELECTED and RUNNING in one call: nothing is between them
+                self.state = RUNNING
+                ctx.log.node_started(ctx.execution, self.tree_id, self.node_id, self.name, old)
+                outcome = await self.execute(ctx)
+                if self.state == CANCELING:  # marked by CancelOperation before its cancel
+                    raise asyncio.CancelledError
+                outcome = self._finish(ctx, outcome)
             else:
-                refusal = None
-                if self.condition is not None:
-                    self.transition(ctx, EVALUATING)
-                    refusal = await self._condition_refusal(self.condition, ctx)
-                if refusal is not None:
-                    outcome = self._finish(ctx, refusal)
+                self.transition(ctx, SELECTED)
+                if debugger is not None and await debugger.selected(self, ctx):
+                    outcome = debugger.skip(self, ctx)
                 else:
-                    self.transition(ctx, RUNNING)
-                    outcome = await self.execute(ctx)
-                    if self.state == CANCELING:  # marked by CancelOperation before its cancel
-                        raise asyncio.CancelledError
-                    outcome = self._finish(ctx, outcome)
+                    refusal = None
+                    if self.condition is not None:
+                        self.transition(ctx, EVALUATING)
+                        refusal = await self._condition_refusal(self.condition, ctx)
+                    if refusal is not None:
+                        outcome = self._finish(ctx, refusal)
+                    else:
+                        self.transition(ctx, RUNNING)
+                        outcome = await self.execute(ctx)
+                        if self.state == CANCELING:  # marked by CancelOperation before its cancel
+                            raise asyncio.CancelledError
+                        outcome = self._finish(ctx, outcome)
         except asyncio.CancelledError:
             if self.state != CANCELING:
                 self.transition(ctx, CANCELING)
@@ -157,9 +166,10 @@ class RuntimeNode:
             return LATER
         self.failure_reason = NO_REASON
         self.failure_message = ""
-        self.transition(ctx, SELECTED)
+        old = self.state
+        self.state = RUNNING
+        ctx.log.node_started(ctx.execution, self.tree_id, self.node_id, self.name, old)
         try:
-            self.transition(ctx, RUNNING)
             return self._finish(ctx, self.execute_now(ctx))
         except Exception as error:  # a bug or a bad value: this node fails, the rest goes on
             return self._crashed(ctx, error)
@@ -169,7 +179,9 @@ class RuntimeNode:
     ) -> Failure | None:
         """Why the decorator condition stops this node (false, or an error), else None."""
         try:
-            holds = await condition.holds(ctx)
+            holds = holds_now(condition, ctx)
+            if holds is None:
+                holds = await condition.holds(ctx)
         except ConditionError as error:
             return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
         if holds:

@@ -22,7 +22,7 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import TYPE_CHECKING, cast
 
-from btexec.server.conditions import Condition, ConditionError
+from btexec.server.conditions import Condition, ConditionError, holds_now
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import LATER, RuntimeNode
 from btexec.server.nodes.building import Site, TreeError
@@ -54,7 +54,9 @@ class Selector(RuntimeNode):
             return None if failure is None else self.child_failed(replay, failure, "branch")
         for condition, node in self.branches:
             try:
-                holds = await condition.holds(ctx)
+                holds = holds_now(condition, ctx)
+                if holds is None:
+                    holds = await condition.holds(ctx)
             except ConditionError as error:
                 return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
             if holds:
@@ -84,7 +86,10 @@ class Fallback(RuntimeNode):
         for condition, node in self.tries:
             if condition is not None:
                 try:
-                    if not await condition.holds(ctx):
+                    holds = holds_now(condition, ctx)
+                    if holds is None:
+                        holds = await condition.holds(ctx)
+                    if not holds:
                         continue
                 except ConditionError as error:
                     return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
@@ -125,7 +130,8 @@ class Branch(RuntimeNode):
             holds = replay is self.then_node
         else:
             try:
-                holds = await self.if_condition.holds(ctx)
+                answer = holds_now(self.if_condition, ctx)
+                holds = await self.if_condition.holds(ctx) if answer is None else answer
             except ConditionError as error:
                 return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
         node = self.then_node if holds else self.else_node

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from btexec.server.blackboard import Prepared
 from btexec.server.cel import Expression
 from btexec.server.failures import Failure
 from btexec.server.nodes.base import RUNNING, SUSPENDED, RuntimeNode
@@ -27,7 +28,7 @@ R = bt.FailureReason
 
 
 class SetValue(RuntimeNode):
-    __slots__ = ("expression", "key", "value")
+    __slots__ = ("expression", "key", "prepared", "value")
 
     def __init__(
         self,
@@ -43,10 +44,16 @@ class SetValue(RuntimeNode):
         self.value = value
         self.expression = expression
         self.instant = value is not None
+        # A literal is written as it is every time: prepared at its first write, not when
+        # the tree is compiled (most nodes of a large tree may never run).
+        self.prepared: Prepared | None = None
 
     def execute_now(self, ctx: ExecutionContext) -> Failure | None:
-        assert self.value is not None
-        ctx.blackboard.set_any(self.key, self.value, node=self)
+        prepared = self.prepared
+        if prepared is None:
+            assert self.value is not None
+            prepared = self.prepared = Prepared(self.key, self.value)
+        ctx.blackboard.set_prepared(prepared, node=self)
         return None
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:

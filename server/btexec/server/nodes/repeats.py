@@ -29,7 +29,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from btexec.server.conditions import Condition, ConditionError
+from btexec.server.conditions import Condition, ConditionError, holds_now
 from btexec.server.failures import Failure
 from btexec.server.nodes.backoff import Backoff, BackoffError, backoff_of, wait
 from btexec.server.nodes.base import LATER, RuntimeNode
@@ -123,23 +123,40 @@ class Loop(CountedLoop):
         self.max_times = max_times
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
-        with Counter(ctx.blackboard, self.counter_key, self, first_count(ctx, self)) as counter:
+        # Without a counter key the count is a local: no Counter (its enter, exit, read and
+        # advance were five calls per iteration that did nothing else).
+        counter = None
+        iteration = first_count(ctx, self)
+        if self.counter_key:
+            counter = Counter(ctx.blackboard, self.counter_key, self, iteration)
+            counter.__enter__()
+        try:
             while True:
-                iteration = counter.read()
+                if counter is not None:
+                    iteration = counter.read()
                 if self.max_times and iteration >= self.max_times:
                     return None
                 if self.while_condition is not None:
                     try:
-                        if not await self.while_condition.holds(ctx):
-                            return None
+                        holds = holds_now(self.while_condition, ctx)
+                        if holds is None:
+                            holds = await self.while_condition.holds(ctx)
                     except ConditionError as error:
                         return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, error.message)
+                    if not holds:
+                        return None
                 failure = self.do.run_now(ctx)
                 if failure is LATER:
                     failure = await self.do.run(ctx)
                 if failure is not None:
                     return repeat_failed(self, self.do, failure, f"iteration {iteration}:")
-                counter.advance()
+                if counter is not None:
+                    counter.advance()
+                else:
+                    iteration += 1
+        finally:
+            if counter is not None:
+                counter.__exit__(None, None, None)
 
 
 def build_retry(node: bt.Node, site: Site) -> RuntimeNode:
