@@ -95,6 +95,7 @@ class CompiledTree:
     # The nodes that carry decorators (indices into messages): the debugger's checks and its
     # breakpoints read these instead of asking every node of a large tree at each start.
     decorated: list[int] = field(default_factory=list)
+    fresh: bool = True  # no node has run yet: each is as built, reset has nothing to do
 
     def nodes(self) -> list[RuntimeNode]:
         return self.runtimes
@@ -124,7 +125,12 @@ class CompiledTree:
         return self.tree
 
     def reset(self) -> None:
-        for runtime in self.nodes():
+        """Every node ACCEPTED, without a failure, before an execution starts (a new
+        operation's tree is so already: 1-2% of a short run went to resetting it)."""
+        if self.fresh:
+            self.fresh = False
+            return
+        for runtime in self.runtimes:
             runtime.reset()
 
 

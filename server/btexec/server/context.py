@@ -133,7 +133,9 @@ class ExecutionContext:
         self.suspend_cause: Cause | None = None
         # Breakpoints, steps, disabled nodes (debugging.py); None: nothing to debug.
         self.debugger: Debugger | None = None
-        self._last_yield = time.monotonic()
+        # When the next pace() yields (monotonic seconds): nodes compare the clock with it
+        # directly (nodes/base.py), a call less per node than pace_due().
+        self.pace_deadline = time.monotonic() + PACE_SECONDS
 
     def request_suspend(self) -> None:
         """SuspendOperation: every branch stops at its next node boundary. The operation is
@@ -199,7 +201,7 @@ class ExecutionContext:
     def pace_due(self) -> bool:
         """Whether pace() would yield now: a call, where awaiting pace() in every node
         cost a coroutine per node (~0.3 us) for a yield every 5 ms."""
-        return time.monotonic() - self._last_yield > PACE_SECONDS
+        return time.monotonic() > self.pace_deadline
 
     async def pace(self) -> None:
         """Let the event loop run if this execution has had it for a while.
@@ -208,7 +210,6 @@ class ExecutionContext:
         Fail) would otherwise keep the loop to itself: no cancel, no health check, no
         event delivery. Checking the clock costs ~50 ns; yielding happens every 5 ms.
         """
-        now = time.monotonic()
-        if now - self._last_yield > PACE_SECONDS:
+        if time.monotonic() > self.pace_deadline:
             await asyncio.sleep(0)
-            self._last_yield = time.monotonic()
+            self.pace_deadline = time.monotonic() + PACE_SECONDS

@@ -13,8 +13,10 @@ shown an event that is not committed. Protobuf messages are built only for a rea
 from __future__ import annotations
 
 import asyncio
+import itertools
+import operator
 import time
-from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Iterator
 from typing import TYPE_CHECKING, NamedTuple, Protocol
 
 from btexec.v1 import behavior_tree_pb2, executive_pb2
@@ -247,9 +249,13 @@ class _Forgotten:
 _FORGOTTEN = _Forgotten()
 
 
-def _value_bytes(records: list[EventRecord]) -> int:
-    """Bytes of the written values among these events."""
-    return sum(len(r.value) for r in records if type(r.value) is bytes)
+_VALUE = operator.itemgetter(EventRecord._fields.index("value"))
+
+
+def _value_bytes(records: Iterable[EventRecord]) -> int:
+    """Bytes of the written values among these events (a list and an itemgetter: half the
+    time of a generator over the attribute, and this runs over every trimmed event)."""
+    return sum([len(v) for v in map(_VALUE, records) if type(v) is bytes])
 
 
 class EventLog:
@@ -552,7 +558,7 @@ class EventLog:
         if drop > 0:
             if self.value_bytes:  # counted over the shorter side (a finished log keeps 100)
                 if drop <= len(self.records) - drop:
-                    self.value_bytes -= _value_bytes(self.records[:drop])
+                    self.value_bytes -= _value_bytes(itertools.islice(self.records, drop))
                 else:
                     self.value_bytes = _value_bytes(self.records[drop:])
             del self.records[:drop]

@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import enum
 import logging
+import time
 from typing import TYPE_CHECKING, Final, TypeAlias
 
 from btexec.server.conditions import ConditionError, holds_now
@@ -27,6 +28,7 @@ if TYPE_CHECKING:
     from btexec.server.extended_status import EmitStatus
 
 log = logging.getLogger(__name__)
+_monotonic = time.monotonic  # the pace check (ExecutionContext.pace_deadline) of every node
 S = bt.NodeState
 R = bt.FailureReason
 ACCEPTED = S.NODE_STATE_ACCEPTED
@@ -104,7 +106,8 @@ class RuntimeNode:
         """The whole lifecycle in one coroutine: a node run is the executive's unit of work,
         and each further coroutine frame per node (a separate lifecycle, a pace() call that
         rarely yields) cost ~0.3 us of the ~7 us a node costs (bench/control_flow.py)."""
-        if ctx.pace_due():  # before the suspend check: no await between it and SELECTED
+        # ctx.pace_due(), inlined; before the suspend check: no await between it and SELECTED
+        if _monotonic() > ctx.pace_deadline:
             await ctx.pace()
         # `while`, not `if`: a node woken by a resume may find a new suspension already begun
         # by a sibling that woke first (a Parallel's Debug child); it joins that one.
@@ -161,16 +164,23 @@ class RuntimeNode:
             or self.condition is not None
             or ctx.debugger is not None
             or ctx.suspend_requested
-            or ctx.pace_due()
+            or _monotonic() > ctx.pace_deadline  # ctx.pace_due()
         ):
             return LATER
         self.failure_reason = NO_REASON
         self.failure_message = ""
         old = self.state
         self.state = RUNNING
-        ctx.log.node_started(ctx.execution, self.tree_id, self.node_id, self.name, old)
+        log, execution = ctx.log, ctx.execution
+        log.node_started(execution, self.tree_id, self.node_id, self.name, old)
         try:
-            return self._finish(ctx, self.execute_now(ctx))
+            failure = self.execute_now(ctx)
+            if failure is not None:
+                return self._finish(ctx, failure)
+            old = self.state  # _finish's success, inlined: most runs end here
+            self.state = SUCCEEDED
+            log.node_event(execution, self.tree_id, self.node_id, self.name, old, SUCCEEDED)
+            return None
         except Exception as error:  # a bug or a bad value: this node fails, the rest goes on
             return self._crashed(ctx, error)
 

@@ -44,16 +44,23 @@ class SetValue(RuntimeNode):
         self.value = value
         self.expression = expression
         self.instant = value is not None
-        # A literal is written as it is every time: prepared at its first write, not when
-        # the tree is compiled (most nodes of a large tree may never run).
-        self.prepared: Prepared | None = None
+        # A literal is written as it is every time: prepared (blackboard.Prepared) at its
+        # second write, when it turns out to be written again (a Loop's); False: never
+        # written, True: written once. Not when compiled, nor at a first write: most nodes
+        # run once, or never, and a kept Prepared is two more objects for the collector.
+        self.prepared: Prepared | bool = False
 
     def execute_now(self, ctx: ExecutionContext) -> Failure | None:
+        assert self.value is not None
         prepared = self.prepared
-        if prepared is None:
-            assert self.value is not None
-            prepared = self.prepared = Prepared(self.key, self.value)
-        ctx.blackboard.set_prepared(prepared, node=self)
+        if isinstance(prepared, Prepared):
+            ctx.blackboard.set_prepared(prepared, node=self)
+        elif prepared:
+            self.prepared = prepared = Prepared(self.key, self.value)
+            ctx.blackboard.set_prepared(prepared, node=self)
+        else:
+            self.prepared = True
+            ctx.blackboard.set_any(self.key, self.value, node=self)
         return None
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
