@@ -14,7 +14,8 @@ received), duplicated, out of order.
 
 Printed per load: operations/s, events delivered/s (all streams together), latency
 p50/p90/p99, lost/duplicated/out-of-order, the executive's CPU (% of one core, user+system
-over the run) and RSS (end and peak), the skill server's CPU, the load average. The 30 x 1
+over the run) and its record writer process's, the executive's RSS (end and peak), the skill
+server's CPU, the load average. The 30 x 1
 load prints `bench fanout_single: ratio X (target 1.0)` (X = p99 / 50 ms); last comes
 `bench fanout: ratio X (target 1.0)` for 30 x 10 (X = p99 / 100 ms), issue 10's targets.
 
@@ -151,6 +152,14 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def children(pid: int) -> list[int]:
+    """The processes `pid` started (the executive's record writer, writer_process.py)."""
+    found: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        found += [int(child) for child in (task / "children").read_text().split()]
+    return found
+
+
 def status_kb(pid: int, key: str) -> int:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith(key + ":"):
@@ -236,7 +245,9 @@ def run_load(args: argparse.Namespace, watchers: int) -> dict[str, Any]:
             with started(argv) as exe:
                 pid = exe.process.pid
                 spy = profiler(args, pid, watchers)
+                writers = children(pid)
                 cpu0, skill_cpu0 = cpu_seconds(pid), cpu_seconds(skills.process.pid)
+                writer_cpu0 = sum(cpu_seconds(child) for child in writers)
                 began = time.monotonic()
                 shares = [args.slots // args.processes] * args.processes
                 for i in range(args.slots % args.processes):
@@ -249,6 +260,7 @@ def run_load(args: argparse.Namespace, watchers: int) -> dict[str, Any]:
                     parts = pool.map(client_process, jobs)
                 elapsed = time.monotonic() - began
                 cpu = (cpu_seconds(pid) - cpu0) / elapsed
+                writer_cpu = (sum(cpu_seconds(child) for child in writers) - writer_cpu0) / elapsed
                 skill_cpu = (cpu_seconds(skills.process.pid) - skill_cpu0) / elapsed
                 rss_mb, peak_mb = status_kb(pid, "VmRSS") / 1e3, status_kb(pid, "VmHWM") / 1e3
                 if spy is not None:
@@ -280,6 +292,7 @@ def run_load(args: argparse.Namespace, watchers: int) -> dict[str, Any]:
         "out_of_order": disordered,
         "failed": failed,
         "executive_cpu": cpu,
+        "record_writer_cpu": writer_cpu,
         "skill_server_cpu": skill_cpu,
         "client_cpu": client_cpu,
         "rss_mb": rss_mb,
@@ -308,7 +321,8 @@ def run_load(args: argparse.Namespace, watchers: int) -> dict[str, Any]:
         f"duplicated {duplicated}, out of order {disordered}"
     )
     print(
-        f"  executive CPU {cpu * 100:.0f}% of a core, RSS {rss_mb:.0f} MB (peak {peak_mb:.0f}); "
+        f"  executive CPU {cpu * 100:.0f}% of a core and its record writer process "
+        f"{writer_cpu * 100:.0f}%, RSS {rss_mb:.0f} MB (peak {peak_mb:.0f}); "
         f"skill server CPU {skill_cpu * 100:.0f}%; clients {client_cpu * 100:.0f}%"
     )
     return figures

@@ -95,11 +95,13 @@ class Backend:
     def durable(self) -> bool:
         return self.name != "memory"
 
-    def open(self, cell: str = "") -> Any:
-        """A store on this record (typed Any: each backend has its own extra methods)."""
+    def open(self, cell: str = "", writer_process: bool = True) -> Any:
+        """A store on this record (typed Any: each backend has its own extra methods).
+        `writer_process=False`: an SQLite record's writes stay in this process, where a
+        test can patch them (writer_process.py)."""
         opened: Store
         if self.name == "sqlite":
-            opened = SqliteStore(self.path)
+            opened = SqliteStore(self.path, writer_process=writer_process)
         elif self.name == "postgres":
             from btexec.server.store.postgres import PostgresStore
 

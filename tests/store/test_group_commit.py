@@ -12,7 +12,7 @@ import threading
 from collections.abc import Callable, Mapping, Sequence
 
 from btexec.server.events import EventRecord
-from btexec.server.store.base import BlackboardSave, OperationRecord
+from btexec.server.store.base import BlackboardSave, OperationRecord, Store
 from btexec.server.store.memory import MemoryStore
 from btexec.server.store.writer import StoreWriter
 from btexec.v1 import behavior_tree_pb2 as bt
@@ -54,6 +54,10 @@ class GatedStore(MemoryStore):
     ) -> None:
         self.calls.append([f"board {operation_id}"])
         super().save_blackboard(operation_id, execution, values)
+
+    def delete_operation(self, operation_id: str) -> None:
+        self.calls.append([f"delete {operation_id}"])
+        super().delete_operation(operation_id)
 
     def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
         self.commit_group([(events, row)])
@@ -232,13 +236,13 @@ async def test_other_jobs_wait_behind_the_group_and_keep_their_order() -> None:
     assert await asyncio.to_thread(store.entered.wait, 10)
     writer.commit_events([event("a", 2)], lambda sequence: None)
     writer.save_operation(row("n", 0))  # a created operation's row
-    writer.run(lambda: store.calls.append(["delete"]))
+    writer.call(Store.delete_operation, "gone")
     writer.save_blackboard("n", 1, {})
     writer.commit_events([event("b", 1)], lambda sequence: None)
     writer.commit_events([event("a", 3)], lambda sequence: None)
     store.gate.set()
     await writer.drain()
-    assert store.calls == [["a"], ["save n", "a", "b", "a"], ["delete"], ["board n"]]
+    assert store.calls == [["a"], ["save n", "a", "b", "a"], ["delete gone"], ["board n"]]
     assert [e.sequence for e in store.events("a")] == [1, 2, 3]
     assert store.get_operation("n") is not None
     await writer.close()

@@ -22,8 +22,15 @@ FAILED = ex.OPERATION_STATE_FAILED
 RUNNING = ex.OPERATION_STATE_RUNNING
 
 
-def manager_on(path: Path | Backend, skills: ScriptedSkills, **kw: Any) -> OperationManager:
-    store = SqliteStore(path) if isinstance(path, Path) else path.open()
+def manager_on(
+    path: Path | Backend, skills: ScriptedSkills, patched: bool = False, **kw: Any
+) -> OperationManager:
+    """`patched`: the test patches the store's methods, so its writes must stay in this
+    process (an SQLite record's are otherwise in a writer process, writer_process.py)."""
+    if isinstance(path, Path):
+        store = SqliteStore(path, writer_process=not patched)
+    else:
+        store = path.open(writer_process=not patched)
     return OperationManager(skills, resolve, store, **kw)  # type: ignore[arg-type]
 
 
@@ -131,7 +138,7 @@ async def test_after_a_transient_write_error_the_end_is_recorded_with_its_events
     One batch per write: a failed group is retried batch by batch (test_group_commit.py),
     which would succeed this time, so the second write must be one batch to be the one lost."""
     monkeypatch.setattr(SqliteStore, "group_commit", False)
-    manager = manager_on(durable, ScriptedSkills())
+    manager = manager_on(durable, ScriptedSkills(), patched=True)
     store: Any = manager.store
     # The step that checks a commit's batches before they are written: SQLite's one-statement
     # group (sqlite.py) or the shared one (sql_store.py, PostgreSQL).
@@ -201,7 +208,7 @@ async def test_a_pruning_backlog_goes_a_batch_per_writer_job(
 ) -> None:
     """Turning retention on over many old operations: small jobs, each behind what was queued."""
     monkeypatch.setattr(operations, "PRUNE_BATCH", 2)
-    manager = manager_on(durable, ScriptedSkills())
+    manager = manager_on(durable, ScriptedSkills(), patched=True)
     finished = [await run(manager, two_echoes()) for _ in range(6)]
     store: Any = manager.store
     calls: list[int] = []

@@ -561,7 +561,7 @@ class OperationManager:
         operation.log.close_for_good()  # watchers of a never-started operation end
         operation.blackboard.close(f"operation '{operation_id}' was deleted")
         operation.release()
-        self.writer.run(lambda: self.store.delete_operation(operation_id))
+        self.writer.call(Store.delete_operation, operation_id)
 
     def list(self, states: set[int]) -> list[Operation]:
         return [op for op in self.operations.values() if not states or op.state in states]
@@ -610,38 +610,16 @@ class OperationManager:
         if operation_id in self.operations:
             self.delete(operation_id)
         else:
-            self.writer.run(lambda: self.store.delete_operation(operation_id))
+            self.writer.call(Store.delete_operation, operation_id)
         await self.writer.drain()
 
     async def save_tree(self, record: TreeRecord) -> None:
         """RegisterTree's write, in order with the rest; raises what the store raised."""
-        await self._written(lambda: self.store.save_tree(record))
+        await self.writer.submit(Store.save_tree, record)
 
     async def delete_tree(self, tree_id: str) -> None:
         """DeleteTree's write, in order with the rest; raises what the store raised."""
-        await self._written(lambda: self.store.delete_tree(tree_id))
-
-    async def _written(self, call: Callable[[], None]) -> None:
-        """Run a store write on the writer thread and wait for it (its error raised here)."""
-        loop = asyncio.get_running_loop()
-        future: asyncio.Future[BaseException | None] = loop.create_future()
-
-        def settle(error: BaseException | None) -> None:
-            if not future.done():
-                future.set_result(error)
-
-        def job() -> None:
-            error: BaseException | None = None
-            try:
-                call()
-            except Exception as failed:  # the store's errors name the file
-                error = failed
-            loop.call_soon_threadsafe(settle, error)
-
-        self.writer.run(job)
-        error = await future
-        if error is not None:
-            raise error
+        await self.writer.submit(Store.delete_tree, tree_id)
 
     def keep_final_blackboard(self, operation: Operation) -> None:
         """A finished execution's blackboard saved again (after a client's write to it)."""
@@ -660,18 +638,23 @@ class OperationManager:
         if retention.keep_operations <= 0 and retention.keep_seconds <= 0:
             return
         protect = frozenset(i for i, op in self.operations.items() if not op.finished)
-        loop = asyncio.get_running_loop()
+        pruned = self.writer.submit(
+            Store.prune, retention.keep_operations, retention.keep_seconds, protect, PRUNE_BATCH
+        )
+        pruned.add_done_callback(self._pruned)
 
-        def job() -> None:
-            removed = self.store.prune(
-                retention.keep_operations, retention.keep_seconds, protect, PRUNE_BATCH
-            )
-            if removed:
-                loop.call_soon_threadsafe(self._forget, removed)
-            if len(removed) == PRUNE_BATCH:  # more to go, after whatever was queued meanwhile
-                loop.call_soon_threadsafe(self.prune)
-
-        self.writer.run(job)
+    def _pruned(self, pruned: asyncio.Future[builtins.list[str]]) -> None:
+        if pruned.cancelled():
+            return
+        error = pruned.exception()
+        if error is not None:
+            log.error("store job failed: %s", error)
+            return
+        removed = pruned.result()
+        if removed:
+            self._forget(removed)
+        if len(removed) == PRUNE_BATCH:  # more to go, after whatever was queued meanwhile
+            self.prune()
 
     def _trim_memory(self) -> None:
         """Forget the finished operations beyond --keep-in-memory, oldest end first, once the

@@ -7,7 +7,7 @@ are not recorded. An entry names the principal the token gave (or "unauthenticat
 without tokens), its role, the RPC, the operation it named or created, and the outcome:
 OK or the status code and message. Never a token or a request's contents.
 
-Entries go to the store on its writer thread, batched (`AuditLog`, FLUSH_DELAY): a call
+Entries go to the store through its writer, batched (`AuditLog`, FLUSH_DELAY): a call
 never waits for the disk. Retention: the store's own bound (memory.py: MAX_AUDIT_ENTRIES; sqlite.py:
 AUDIT_KEEP) and, with --keep-for, entries older than that are dropped too.
 """
@@ -17,7 +17,6 @@ from __future__ import annotations
 import asyncio
 import functools
 import logging
-import threading
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from typing import TYPE_CHECKING, Any, TypeVar, cast
@@ -55,34 +54,28 @@ def audited(method: str) -> bool:
 
 
 class AuditLog:
-    """Entries queued on the loop, written in batches by the store's writer thread."""
+    """Entries queued on the loop, written in batches by the store's writer."""
 
     def __init__(self, store: Store, writer: StoreWriter, keep_seconds: float = 0.0) -> None:
         self._store = store
         self._writer = writer
         self._keep_seconds = keep_seconds
-        self._lock = threading.Lock()  # the loop appends, the writer thread takes
         self._pending: list[AuditRecord] = []
         self._last_prune = 0.0
 
     def add(self, entry: AuditRecord) -> None:
-        with self._lock:
-            self._pending.append(entry)
-            first = len(self._pending) == 1
-        if first:  # one writer job, soon, takes every entry queued until it runs
-            asyncio.get_running_loop().call_later(FLUSH_DELAY, self._writer.run, self._flush)
+        self._pending.append(entry)
+        if len(self._pending) == 1:  # one write, soon, takes every entry added until then
+            asyncio.get_running_loop().call_later(FLUSH_DELAY, self.flush_soon)
         if self._keep_seconds and entry.time - self._last_prune >= PRUNE_SECONDS:
             self._last_prune = entry.time
-            self._writer.run(lambda: self._store.prune_audit(self._keep_seconds))
-
-    def _flush(self) -> None:
-        with self._lock:
-            entries, self._pending = self._pending, []
-        self._store.append_audit(entries)
+            self._writer.call(Store.prune_audit, self._keep_seconds)
 
     def flush_soon(self) -> None:
         """Queue the pending entries now (before the writer closes, or a read)."""
-        self._writer.run(self._flush)
+        entries, self._pending = self._pending, []
+        if entries:
+            self._writer.call(Store.append_audit, entries)
 
     async def drain(self) -> None:
         """Until every entry added so far is in the store (for a read that must see them)."""

@@ -214,8 +214,15 @@ class SqliteStore(SqlStore[Database]):
     """The writer may append batches of several operations in one transaction (one
     `append_events` call; all or nothing): StoreWriter._commit_group."""
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
-        super().__init__(scope={})  # the file is one executive's: every row is this store's
+    def __init__(
+        self, path: str | os.PathLike[str], *, prepared: bool = False, writer_process: bool = True
+    ) -> None:
+        """`prepared`: the record writer process's store (writer_child.py), for a file its
+        executive has already opened, locked, checked and migrated: it only connects.
+        `writer_process=False`: the executive's writes stay in its own process, on the
+        writer thread (where a test can patch this store's methods)."""
+        super().__init__(scope={})
+        self._writer_process = writer_process and not prepared  # the file is one executive's: every row is this store's
         self.path = os.fspath(path)
         if not self.path or self.path == ":memory:":
             raise StoreError(f"'{self.path}' is not a file for the record; give a file path")
@@ -225,28 +232,39 @@ class SqliteStore(SqlStore[Database]):
         self._late_trees: dict[str, behavior_tree_pb2.BehaviorTree] = {}  # final, not yet
         self._late_ready: set[str] = set()  # of those, the ones whose last events are in
         self._closed = False
-        self._lock_file = file_lock.lock(self.path)
+        self._lock_file = None if prepared else file_lock.lock(self.path)
         try:
-            self.db = self._open()
+            self.db = self._open(prepared)
         except BaseException:
-            self._lock_file.close()
+            if self._lock_file is not None:
+                self._lock_file.close()
             raise
         self._background = Background(self)
 
+    def process_writer(self) -> str | None:
+        """The file a record writer process may open for this store's writes
+        (writer_process.py): this store's own. None for a subclass (a test's), whose own
+        methods must do the writes, or one opened with writer_process=False."""
+        return self.path if self._writer_process and type(self) is SqliteStore else None
+
     # -- opening ---------------------------------------------------------------
 
-    def _open(self) -> Database:
+    def _open(self, prepared: bool = False) -> Database:
         path = self.path
         if os.path.isdir(path):
             raise StoreError(f"{path} is a directory; --db needs a file path")
-        opening.check_header(path)
+        if not prepared:
+            opening.check_header(path)
         try:
             conn = sqlite3.connect(path, timeout=10.0, check_same_thread=False)
         except sqlite3.Error as error:
             raise StoreError(f"cannot open the record {path}: {error}") from None
         db = Database(conn, execute_plugins=False)
         try:
-            self._prepare(db)
+            if prepared:
+                self._connect(db)
+            else:
+                self._prepare(db)
         except sqlite3.Error as error:
             conn.close()
             raise StoreError(opening.explain(path, error)) from None
@@ -292,6 +310,12 @@ class SqliteStore(SqlStore[Database]):
                 db.execute(f"PRAGMA user_version = {schema.VERSION}")
         if db.journal_mode != "wal":
             raise StoreError(f"{path}: cannot switch the record to WAL mode")
+        self._connect(db)
+
+    def _connect(self, db: Database) -> None:
+        """The write connection's settings, on a file already in WAL mode."""
+        if db.journal_mode != "wal":
+            raise StoreError(f"{self.path} is not in WAL mode: it was not opened by btexec")
         db.execute("PRAGMA synchronous = NORMAL")
         # Autocommit: a group's one statement is its own transaction (sqlite_group.py);
         # every other write opens its own with db.atomic() (BEGIN ... COMMIT).
@@ -571,7 +595,8 @@ class SqliteStore(SqlStore[Database]):
             for conn in readers:
                 conn.close()
             self.db.close()  # the last connection: SQLite checkpoints and removes the WAL
-            self._lock_file.close()
+            if self._lock_file is not None:
+                self._lock_file.close()
 
 
 class _RowWrite(RowWrite):

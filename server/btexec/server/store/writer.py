@@ -1,4 +1,4 @@
-"""One thread that performs every store write, in order, off the event loop.
+"""Every store write, in order, off the event loop: the record writer.
 
 Event batches (with the operation row they carry, if any) and created rows
 report back to the loop once committed, so the executive answers only for what
@@ -6,16 +6,23 @@ the record holds; a failed write is reported to `on_error` with the operation
 it concerned, so the executive can fail that operation with a clear reason.
 After a failed batch, that operation's later batches are dropped until
 `resume` (the executive renumbers its events from the last committed one).
+
+Where the writes run: an SQLite file's in a process of their own
+(writer_process.py: the loop sends them over a pipe, with no thread of this
+process waiting for the GIL), a plain memory store's at once on the loop, any
+other store's (PostgreSQL, a test's) on one thread here. The same WriteRunner
+groups and commits them in each case.
 """
 
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import queue
 import threading
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, Concatenate, ParamSpec, Protocol, TypeVar
 
 from btexec.server.events import EventRecord
 from btexec.server.store.base import BlackboardSave, OperationRecord, Store
@@ -23,32 +30,37 @@ from btexec.server.store.memory import MemoryStore
 from google.protobuf import any_pb2
 
 log = logging.getLogger(__name__)
+P = ParamSpec("P")
+R = TypeVar("R")
 
-ErrorHandler = Callable[[str, Exception], None]
+ErrorHandler = Callable[[str, Exception], object]
 
 
 MAX_GROUP = 256
-"""The most event batches one transaction commits (StoreWriter._commit_group)."""
+"""The most event batches one transaction commits (WriteRunner._commit_group)."""
 
 
 class _Commit:
     """A queued batch (and the row of a state it holds); called, it commits on its own."""
 
-    __slots__ = ("batch", "done", "row", "writer")
+    __slots__ = ("batch", "done", "dropped", "row", "writer")
 
     def __init__(
         self,
-        writer: StoreWriter,
+        writer: WriteRunner,
         batch: list[EventRecord],
-        done: Callable[[int], None],
+        done: Callable[[int], object],
         row: OperationRecord | None,
+        dropped: Callable[[], object] | None = None,
     ) -> None:
         self.writer, self.batch, self.done, self.row = writer, batch, done, row
+        self.dropped = dropped
 
     def __call__(self) -> None:
         writer, batch = self.writer, self.batch
         operation = batch[0].operation
         if operation in writer._failed:
+            self.drop()
             return  # after a failed batch, later ones would leave a gap in the record
         try:
             if self.row is None:
@@ -58,8 +70,16 @@ class _Commit:
         except Exception as error:
             writer._failed.add(operation)
             writer._report(operation, error)
+            self.drop()
             return
         writer._tell(self.done, batch[-1].sequence)
+
+    def drop(self) -> None:
+        """Not written (it failed, or came after a failure): `done` is never called, and
+        `dropped` is told instead, if given (the writer process's parent then stops
+        holding the batch's callback)."""
+        if self.dropped is not None:
+            self.writer._tell(self.dropped)
 
 
 class _Inline:
@@ -85,11 +105,11 @@ class _RecordWrite:
 
     def __init__(
         self,
-        writer: StoreWriter,
+        writer: WriteRunner,
         operation: str,
         created: OperationRecord | None = None,
         blackboard: BlackboardSave | None = None,
-        done: Callable[[], None] | None = None,
+        done: Callable[[], object] | None = None,
     ) -> None:
         self.writer, self.operation, self.done = writer, operation, done
         self.created, self.blackboard = created, blackboard
@@ -139,6 +159,32 @@ class _Barrier:
         self.tell(self.call)
 
 
+class _StoreCall:
+    """A Store method, by name, in order with the writes (a delete, a prune, the audit, a
+    registered tree): by name, so that the writer process can call its own store's. Its
+    result, or its error, is told to `settle` as (result, error)."""
+
+    __slots__ = ("args", "method", "settle", "writer")
+
+    def __init__(
+        self,
+        writer: WriteRunner,
+        method: str,
+        args: tuple[Any, ...],
+        settle: Callable[[Any, Exception | None], object],
+    ) -> None:
+        self.writer, self.method, self.args, self.settle = writer, method, args, settle
+
+    def __call__(self) -> None:
+        writer = self.writer
+        try:
+            result = getattr(writer.store, self.method)(*self.args)
+        except Exception as error:  # the store's errors name the file
+            writer._tell(self.settle, None, error)
+            return
+        writer._tell(self.settle, result, None)
+
+
 class _LoopCalls:
     """Calls for the loop from the writer thread, run in the order told, with one wake-up
     for all those told until the loop runs them. Each wake-up is a write to the loop's
@@ -171,13 +217,13 @@ class _LoopCalls:
 
 
 def _nothing() -> None:
-    """Stands for 'no further job' in StoreWriter._work."""
+    """Stands for 'no further job' in WriteRunner.work."""
 
 
 _NOTHING = _nothing
 
 
-def _report_all(dones: list[tuple[Callable[..., None], tuple[int, ...]]]) -> None:
+def _report_all(dones: list[tuple[Callable[..., object], tuple[int, ...]]]) -> None:
     for done, arguments in dones:
         done(*arguments)
 
@@ -208,30 +254,30 @@ class OperationRecorder:
         """Nothing to do: the end's row was committed with its batch."""
 
 
-class StoreWriter:
-    def __init__(self, store: Store, on_error: ErrorHandler | None = None) -> None:
-        self.store = store
-        self._on_error = on_error
-        self._loop = asyncio.get_running_loop()
-        self._failed: set[str] = set()  # operations whose events stopped being recorded
-        self._jobs: queue.SimpleQueue[Callable[[], None] | None] | _Inline
-        self._thread: threading.Thread | None = None
-        # What the writer tells the loop, in order: from the thread through _LoopCalls (one
-        # wake-up for all it told meanwhile); from an inline job, already on the loop, it is
-        # only queued.
-        self._tell: Callable[..., object] = _LoopCalls(self._loop)
-        if type(store) is MemoryStore:
-            self._jobs = _Inline()
-            self._tell = self._loop.call_soon
-        else:
-            jobs: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
-            self._jobs = jobs
-            self._thread = threading.Thread(
-                target=self._work, args=(jobs,), name="store-writer", daemon=True
-            )
-            self._thread.start()
+class JobQueue(Protocol):
+    """Where a WriteRunner takes its jobs from, in order; None means stop."""
 
-    def _work(self, jobs: queue.SimpleQueue[Callable[[], None] | None]) -> None:
+    def get(self) -> Callable[[], None] | None: ...
+
+    def get_nowait(self) -> Callable[[], None] | None:
+        """The next job, or queue.Empty if none is there yet."""
+        ...
+
+
+class WriteRunner:
+    """The writes' side: takes jobs in order, groups them, commits them, and tells what
+    became of each (`tell`: to the loop from this process's thread, or over the pipe from
+    the writer process)."""
+
+    def __init__(
+        self, store: Store, tell: Callable[..., object], on_error: ErrorHandler | None
+    ) -> None:
+        self.store = store
+        self._tell = tell
+        self._on_error = on_error
+        self._failed: set[str] = set()  # operations whose events stopped being recorded
+
+    def work(self, jobs: JobQueue) -> None:
         """Jobs in order, except that a group of batches is not cut by the other jobs
         queued among them: those wait until the group is committed, then run in their
         order. Under the 30 x 1 load about one job in ten was such a job, and cutting the
@@ -300,14 +346,15 @@ class StoreWriter:
         group fails, its batches are retried one by one, so only the failing operation's
         are lost (a store's append is all or nothing), and an operation's batches after its
         failing one are not written (a gap). Only stores that say so (`group_commit`) are
-        grouped; what a group holds is _work's to say. Its created rows and blackboards
+        grouped; what a group holds is `work`'s to say. Its created rows and blackboards
         (_RecordWrite) go in the same transaction, and are retried one by one too."""
         failed = self._failed
-        live = [
-            job
-            for job in group
-            if isinstance(job, _RecordWrite) or job.batch[0].operation not in failed
-        ]
+        live: list[_Commit | _RecordWrite] = []
+        for job in group:
+            if type(job) is _Commit and job.batch[0].operation in failed:
+                job.drop()
+            else:
+                live.append(job)
         if len(live) <= 1:
             for job in live:
                 job()
@@ -327,7 +374,7 @@ class StoreWriter:
             for job in live:
                 job()
             return
-        dones: list[tuple[Callable[..., None], tuple[int, ...]]] = []
+        dones: list[tuple[Callable[..., object], tuple[int, ...]]] = []
         for job in live:
             if type(job) is _Commit:
                 dones.append((job.done, (job.batch[-1].sequence,)))
@@ -335,10 +382,131 @@ class StoreWriter:
                 dones.append((job.done, ()))
         self._tell(_report_all, dones)
 
+    def resume(self, operation: str) -> None:
+        """The operation's batches are written again (its _OperationJob, in order)."""
+        self._failed.discard(operation)
+
     def _report(self, operation: str, error: Exception) -> None:
         log.error("store write for %s failed: %s", operation, error)
         if self._on_error is not None:
             self._tell(self._on_error, operation, error)
+
+
+class _LocalWrites:
+    """The writes in this process: on one thread of their own (PostgreSQL, a test's store),
+    or at once on the loop for a plain memory store (_Inline)."""
+
+    def __init__(
+        self, store: Store, on_error: ErrorHandler | None, loop: asyncio.AbstractEventLoop
+    ) -> None:
+        self._thread: threading.Thread | None = None
+        # What the runner tells the loop, in order: from the thread through _LoopCalls
+        # (one wake-up for all it told meanwhile); from an inline job, already on the loop,
+        # it is only queued.
+        if type(store) is MemoryStore:
+            self.runner = WriteRunner(store, loop.call_soon, on_error)
+            self._jobs: queue.SimpleQueue[Callable[[], None] | None] | _Inline = _Inline()
+        else:
+            self.runner = WriteRunner(store, _LoopCalls(loop), on_error)
+            jobs: queue.SimpleQueue[Callable[[], None] | None] = queue.SimpleQueue()
+            self._jobs = jobs
+            self._thread = threading.Thread(
+                target=self.runner.work, args=(jobs,), name="store-writer", daemon=True
+            )
+            self._thread.start()
+
+    def commit(
+        self, batch: list[EventRecord], done: Callable[[int], None], row: OperationRecord | None
+    ) -> None:
+        self._jobs.put(_Commit(self.runner, batch, done, row))
+
+    def record(
+        self,
+        operation: str,
+        created: OperationRecord | None,
+        blackboard: BlackboardSave | None,
+        done: Callable[[], None] | None,
+    ) -> None:
+        self._jobs.put(_RecordWrite(self.runner, operation, created, blackboard, done))
+
+    def resume(self, operation: str) -> None:
+        self._jobs.put(_OperationJob(operation, functools.partial(self.runner.resume, operation)))
+
+    def call(
+        self, method: str, args: tuple[Any, ...], settle: Callable[[Any, Exception | None], None]
+    ) -> None:
+        self._jobs.put(_StoreCall(self.runner, method, args, settle))
+
+    def barrier(self, call: Callable[[], object]) -> None:
+        self._jobs.put(_Barrier(self.runner._tell, call))
+
+    async def close(self) -> None:
+        self._jobs.put(None)
+        if self._thread is not None:
+            await asyncio.to_thread(self._thread.join)
+
+
+class _Writes(Protocol):
+    """Where StoreWriter sends its jobs: _LocalWrites, or writer_process.WriterProcess."""
+
+    def commit(
+        self, batch: list[EventRecord], done: Callable[[int], None], row: OperationRecord | None
+    ) -> None: ...
+
+    def record(
+        self,
+        operation: str,
+        created: OperationRecord | None,
+        blackboard: BlackboardSave | None,
+        done: Callable[[], None] | None,
+    ) -> None: ...
+
+    def resume(self, operation: str) -> None: ...
+
+    def call(
+        self, method: str, args: tuple[Any, ...], settle: Callable[[Any, Exception | None], None]
+    ) -> None: ...
+
+    def barrier(self, call: Callable[[], object]) -> None: ...
+
+    async def close(self) -> None: ...
+
+
+def _settle(future: asyncio.Future[Any], result: Any, error: Exception | None) -> None:
+    if future.done():
+        return
+    if error is not None:
+        future.set_exception(error)
+    else:
+        future.set_result(result)
+
+
+def _logged(future: asyncio.Future[Any]) -> None:
+    if not future.cancelled() and future.exception() is not None:
+        log.error("store job failed: %s", future.exception())
+
+
+class StoreWriter:
+    """The loop's side of the record writer: what the executive asks to be written, in
+    order; the writes run elsewhere (module docstring)."""
+
+    def __init__(
+        self, store: Store, on_error: ErrorHandler | None = None, *, process: bool | None = None
+    ) -> None:
+        """`process`: the writes in a writer process (writer_process.py), which the store
+        must allow (`process_writer`); by default whenever it does."""
+        self.store = store
+        self._loop = asyncio.get_running_loop()
+        path = _process_writer(store)
+        if process and path is None:
+            raise ValueError(f"{type(store).__name__} cannot be written by a writer process")
+        self._writes: _Writes
+        if path is not None and process is not False:
+            from btexec.server.store.writer_process import WriterProcess
+
+            self._writes = WriterProcess(path, on_error, self._loop)
+        else:
+            self._writes = _LocalWrites(store, on_error, self._loop)
 
     def commit_events(
         self,
@@ -347,7 +515,7 @@ class StoreWriter:
         row: OperationRecord | None = None,
     ) -> None:
         """Commit a batch, and with it (one transaction) the row of a state it holds."""
-        self._jobs.put(_Commit(self, batch, done, row))
+        self._writes.commit(batch, done, row)
 
     def recorder(
         self, take_row: Callable[[], OperationRecord | None], committed: Callable[[int], None]
@@ -357,7 +525,7 @@ class StoreWriter:
 
     def resume(self, operation: str) -> None:
         """The operation's batches queued from now on are written again (after a failure)."""
-        self._jobs.put(_OperationJob(operation, lambda: self._failed.discard(operation)))
+        self._writes.resume(operation)
 
     def save_operation(
         self, record: OperationRecord, done: Callable[[], None] | None = None
@@ -365,29 +533,35 @@ class StoreWriter:
         """A row on its own (a created operation); state changes come with their events.
         Its failure is reported to the operation; `done` is called on the loop after it
         either way (after the failure's report)."""
-        operation = f"operations/{record.operation_id}"
-        self._jobs.put(_RecordWrite(self, operation, created=record, done=done))
+        self._writes.record(f"operations/{record.operation_id}", record, None, done)
 
     def save_blackboard(
         self, operation_id: str, execution: int, values: Mapping[str, any_pb2.Any]
     ) -> None:
         save = BlackboardSave(operation_id, execution, values)
-        self._jobs.put(_RecordWrite(self, f"operations/{operation_id}", blackboard=save))
+        self._writes.record(f"operations/{operation_id}", None, save, None)
 
-    def run(self, call: Callable[[], Any]) -> None:
-        """Any other write (delete, prune) in order with the rest; a failure is logged."""
+    def submit(
+        self, method: Callable[Concatenate[Any, P], R], *args: P.args, **kwargs: P.kwargs
+    ) -> asyncio.Future[R]:
+        """Any other write (`method` a Store method, e.g. Store.delete_operation) in order
+        with the rest; its result or error comes in the future. By name: the writer
+        process calls its own store's."""
+        if kwargs:
+            raise TypeError("store calls through the writer take positional arguments only")
+        future: asyncio.Future[R] = self._loop.create_future()
+        self._writes.call(method.__name__, args, functools.partial(_settle, future))
+        return future
 
-        def job() -> None:
-            try:
-                call()
-            except Exception as error:
-                log.error("store job failed: %s", error)
-
-        self._jobs.put(job)
+    def call(
+        self, method: Callable[Concatenate[Any, P], object], *args: P.args, **kwargs: P.kwargs
+    ) -> None:
+        """`submit`, when nothing waits for the result: a failure is logged."""
+        self.submit(method, *args, **kwargs).add_done_callback(_logged)
 
     def after(self, call: Callable[[], object]) -> None:
         """Call `call` on the loop once every job queued so far is done."""
-        self._jobs.put(_Barrier(self._tell, call))
+        self._writes.barrier(call)
 
     async def drain(self) -> None:
         """Wait until every job queued so far is done."""
@@ -397,7 +571,11 @@ class StoreWriter:
 
     async def close(self) -> None:
         await self.drain()
-        self._jobs.put(None)
-        if self._thread is not None:
-            await asyncio.to_thread(self._thread.join)
+        await self._writes.close()
         self.store.close()
+
+
+def _process_writer(store: Store) -> str | None:
+    """The file a writer process may open for `store`'s writes, if the store allows one."""
+    allows: Callable[[], str | None] | None = getattr(store, "process_writer", None)
+    return allows() if allows is not None else None
