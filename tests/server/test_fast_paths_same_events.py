@@ -18,7 +18,7 @@ import pytest
 from btexec.server import debugging
 from btexec.server.blackboard import Blackboard, Prepared, Writer
 from btexec.server.events import EventLog, EventRecord
-from btexec.server.nodes import base, choices, repeats
+from btexec.server.nodes import base, choices, composites, repeats
 from btexec.server.operations import OperationManager
 from btexec.server.store.memory import MemoryStore
 from btexec.server.tree_scope import ScopedBlackboard
@@ -56,7 +56,8 @@ def control_flow() -> bt.Node:
     """Every kind the shortcuts touch: literal writes and removals, Branch with and without
     else, keyless and keyed Loops (max_times, while), Selector, Fallback, Retry, decorator
     conditions true and false, a condition error, a value too big to read inline, CEL
-    Data, Fail."""
+    Data, Fail; instant Sequences, Loops and Branches (nodes/base.py: inline runs), nested,
+    failing inside, and ones too big or decorated to be instant."""
     big = wrappers_pb2.BytesValue(value=b"x" * 40_000)  # over blackboard.SLICE_BYTES
     return seq(
         data_proto("flag", TRUE, name="set flag"),
@@ -66,6 +67,18 @@ def control_flow() -> bt.Node:
         branch(cel("off"), fail(name="not taken"), data_proto("x", number(2)), name="b2"),
         branch(cel("off"), fail(name="no else"), name="b3"),
         loop(data_proto("y", number(3), name="y"), max_times=3, name="keyless"),
+        loop(
+            seq(data_proto("w", number(1)), remove("w"), data_proto("w", number(2)), name="s"),
+            max_times=2,
+            name="inline sequence loop",
+        ),
+        loop(data_proto("v", number(1)), max_times=70, name="too many to be inline"),
+        branch(
+            cel("flag"),
+            seq(data_proto("u", number(1), condition=cel("flag"), name="decorated child")),
+            name="not inline: a decorated child",
+        ),
+        branch(cel("flag"), loop(seq(remove("u")), max_times=2), name="branch over a loop"),
         loop(
             seq(data_proto("z", number(4)), remove("z", name="rm")),
             max_times=4,
@@ -84,6 +97,8 @@ def control_flow() -> bt.Node:
             (None, retry(fail("always", name="f2"), max_tries=2, name="retry")),
             (None, branch(cel("missing"), data_proto("m", number(6)), name="error")),
             (None, branch(cel("big"), data_proto("m", number(7)), name="too big")),
+            (None, loop(seq(data_proto("t", number(1)), fail("inner")), max_times=3, name="l")),
+            (None, branch(cel("true"), seq(fail("deep", name="deep")), name="fails inside")),
             (cel("off"), data_proto("m", number(8), name="not tried")),
             (None, data_proto("d", number(9), condition=cel("off"), name="refused")),
             (None, data_proto("d", number(10), condition=cel("true"), name="decorated")),
@@ -149,6 +164,21 @@ Outcome = tuple[list[EventRecord], bytes, int, bytes]
 """A run's events (as `_seen`), final row's tree (serialized), state and failure."""
 
 
+class Counted:
+    """How often the inline runs of composites ran (so the fast runs are seen to use them)."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch) -> None:
+        self.calls = 0
+        for kind in (composites.Sequence, repeats.Loop, choices.Branch):
+            original = kind.execute_now
+
+            def counted(node: Any, ctx: Any, original: Any = original) -> Any:
+                self.calls += 1
+                return original(node, ctx)
+
+            monkeypatch.setattr(kind, "execute_now", counted)
+
+
 async def run_twice(root: bt.Node) -> list[Outcome]:
     """The events and final row of the tree run twice in one operation (a rerun goes over
     what the first run prepared, and over nodes that are no longer fresh)."""
@@ -180,10 +210,13 @@ async def test_shortcuts_give_the_general_paths_events(
     root: Any, final: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     message = root()  # one tree for both: the same node ids
-    fast = await run_twice(message)
+    with monkeypatch.context() as patch:
+        inline = Counted(patch)
+        fast = await run_twice(message)
     with general_path(monkeypatch):
         general = await run_twice(message)
     assert fast == general
+    assert inline.calls >= 4  # the fast runs did run composites inline
     assert [run[2] for run in fast] == [final, final]  # the runs did end as they should
 
 

@@ -8,6 +8,13 @@ transition is one event.
 
 `run` returns None on success or a Failure; subclasses implement `execute`, and a node that
 never waits (`instant`) `execute_now`, which `run_now` calls without a coroutine.
+
+A node that never waits nor evaluates a condition, and whose whole run is at most
+INLINE_RUNS_MAX node runs (`inline_runs`: literal Data, Remove, Fail, and a Sequence or
+keyless max_times Loop of such nodes), also runs inline inside another instant node's run
+(`run_inline`): no checks of its own, since nothing can change them within one synchronous
+run, and no yield to the loop until the outermost one ends (at most INLINE_RUNS_MAX node
+runs, well under a millisecond, past the 5 ms pace).
 """
 
 from __future__ import annotations
@@ -28,7 +35,7 @@ if TYPE_CHECKING:
     from btexec.server.extended_status import EmitStatus
 
 log = logging.getLogger(__name__)
-_monotonic = time.monotonic  # the pace check (ExecutionContext.pace_deadline) of every node
+monotonic = time.monotonic  # the pace check (ExecutionContext.pace_deadline) of every node
 S = bt.NodeState
 R = bt.FailureReason
 ACCEPTED = S.NODE_STATE_ACCEPTED
@@ -53,6 +60,10 @@ class Later(enum.Enum):
 
 LATER: Final = Later.LATER
 
+INLINE_RUNS_MAX = 64
+"""The most node runs one inline run may make (`RuntimeNode.inline_runs`): bounds how long
+an instant subtree keeps the loop past its pace (~5 us a node run)."""
+
 
 class RuntimeNode:
     """A node of a loaded tree, with its current state."""
@@ -61,6 +72,7 @@ class RuntimeNode:
         "condition",
         "failure_message",
         "failure_reason",
+        "inline_runs",
         "instant",
         "name",
         "node_id",
@@ -80,6 +92,8 @@ class RuntimeNode:
         self.failure_message = ""
         # Never waits: execute_now does all of execute (literal Data, Remove, Fail): run_now.
         self.instant = False
+        # The node runs of one inline run of it (module docstring); 0: it cannot run inline.
+        self.inline_runs = 0
 
     def label(self) -> str:
         return f"'{self.name}' (id {self.node_id})" if self.name else f"id {self.node_id}"
@@ -107,7 +121,7 @@ class RuntimeNode:
         and each further coroutine frame per node (a separate lifecycle, a pace() call that
         rarely yields) cost ~0.3 us of the ~7 us a node costs (bench/control_flow.py)."""
         # ctx.pace_due(), inlined; before the suspend check: no await between it and SELECTED
-        if _monotonic() > ctx.pace_deadline:
+        if monotonic() > ctx.pace_deadline:
             await ctx.pace()
         # `while`, not `if`: a node woken by a resume may find a new suspension already begun
         # by a sibling that woke first (a Parallel's Debug child); it joins that one.
@@ -164,9 +178,14 @@ class RuntimeNode:
             or self.condition is not None
             or ctx.debugger is not None
             or ctx.suspend_requested
-            or _monotonic() > ctx.pace_deadline  # ctx.pace_due()
+            or monotonic() > ctx.pace_deadline  # ctx.pace_due()
         ):
             return LATER
+        return self.run_inline(ctx)
+
+    def run_inline(self, ctx: ExecutionContext) -> Failure | None:
+        """`run_now` without its checks: an instant node's run once they passed, or a child
+        of an inline run (`inline_runs`, which makes sure it needs none)."""
         self.failure_reason = NO_REASON
         self.failure_message = ""
         old = self.state
@@ -230,3 +249,23 @@ class RuntimeNode:
 
     def execute_now(self, ctx: ExecutionContext) -> Failure | None:
         raise NotImplementedError
+
+
+def runs_inline(node: RuntimeNode) -> int:
+    """`node.inline_runs`, or 0 when a decorator condition must be evaluated first (set by
+    the compiler after the node is built, before its parent is)."""
+    return node.inline_runs if node.condition is None else 0
+
+
+def inline_total(*children: RuntimeNode | None, times: int = 1) -> int:
+    """The `inline_runs` of a node that runs each of `children` (None: absent) `times`
+    times, inside its own run: 0 unless every child can run inline and the total is at most
+    INLINE_RUNS_MAX."""
+    total = 1
+    for child in children:
+        if child is not None:
+            runs = runs_inline(child)
+            if not runs:
+                return 0
+            total += times * runs
+    return total if total <= INLINE_RUNS_MAX else 0

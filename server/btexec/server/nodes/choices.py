@@ -22,9 +22,9 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import TYPE_CHECKING, cast
 
-from btexec.server.conditions import Condition, ConditionError, holds_now
+from btexec.server.conditions import CelCondition, Condition, ConditionError, holds_now
 from btexec.server.failures import Failure
-from btexec.server.nodes.base import LATER, RuntimeNode
+from btexec.server.nodes.base import LATER, Later, RuntimeNode, inline_total, monotonic
 from btexec.server.nodes.building import Site, TreeError
 from btexec.v1 import behavior_tree_pb2 as bt
 
@@ -108,7 +108,12 @@ class Fallback(RuntimeNode):
 
 
 class Branch(RuntimeNode):
-    __slots__ = ("else_node", "if_condition", "then_node")
+    """Instant (`run_now`) when its condition is a bare key or a literal and its children
+    run inline: the condition is answered before SELECTED, without a coroutine, or the
+    Branch goes through `run` (a value too big to read inline); it is never run inline
+    inside another node (its condition may read what that node wrote)."""
+
+    __slots__ = ("_answer", "else_node", "if_condition", "then_node")
 
     def __init__(
         self,
@@ -123,6 +128,13 @@ class Branch(RuntimeNode):
         self.if_condition = if_condition
         self.then_node = then_node
         self.else_node = else_node
+        # What run_now found the condition to be, for execute_now (an error: raised there).
+        self._answer: bool | Exception = False
+        self.instant = (
+            type(if_condition) is CelCondition
+            and if_condition.inline
+            and inline_total(then_node, else_node) > 0
+        )
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         replay = ctx.debugger.choice(self) if ctx.debugger is not None else None
@@ -144,6 +156,45 @@ class Branch(RuntimeNode):
             None
             if failure is None
             else self.child_failed(node, failure, "then" if holds else "else")
+        )
+
+    def run_now(self, ctx: ExecutionContext) -> Failure | Later | None:
+        """RuntimeNode.run_now's checks, then the condition's answer now or LATER. Answered
+        before SELECTED and RUNNING rather than after them, as `execute` does: nothing
+        between the two can change what it reads (no await, and neither event writes)."""
+        if (
+            not self.instant
+            or self.condition is not None
+            or ctx.debugger is not None
+            or ctx.suspend_requested
+            or monotonic() > ctx.pace_deadline
+        ):
+            return LATER
+        answer: bool | Exception | None
+        try:
+            answer = holds_now(self.if_condition, ctx)
+        except Exception as error:  # a ConditionError, or a bug: raised in its place below
+            answer = error
+        if answer is None:
+            return LATER
+        self._answer = answer
+        return self.run_inline(ctx)
+
+    def execute_now(self, ctx: ExecutionContext) -> Failure | None:
+        answer = self._answer
+        self._answer = False  # holds nothing (an error's traceback) past this run
+        if isinstance(answer, ConditionError):
+            return self.fail(R.FAILURE_REASON_EXPRESSION_ERROR, answer.message)
+        if isinstance(answer, Exception):
+            raise answer  # run_inline fails the node with it, as run would have
+        node = self.then_node if answer else self.else_node
+        if node is None:
+            return None
+        failure = node.run_inline(ctx)
+        return (
+            None
+            if failure is None
+            else self.child_failed(node, failure, "then" if answer else "else")
         )
 
 

@@ -16,7 +16,7 @@ from collections import deque
 from typing import TYPE_CHECKING
 
 from btexec.server.failures import Failure
-from btexec.server.nodes.base import LATER, RuntimeNode
+from btexec.server.nodes.base import LATER, RuntimeNode, inline_total
 from btexec.server.nodes.building import Site, TreeError
 from btexec.v1 import behavior_tree_pb2 as bt
 from btexec.v1.enums import known
@@ -35,12 +35,21 @@ class Sequence(RuntimeNode):
     ) -> None:
         super().__init__(tree_id, node_id, name)
         self.nodes = nodes
+        self.inline_runs = inline_total(*nodes)  # a few instant children: run_now
+        self.instant = self.inline_runs > 0
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         for child in self.nodes:
             failure = child.run_now(ctx)
             if failure is LATER:
                 failure = await child.run(ctx)
+            if failure is not None:
+                return self.child_failed(child, failure)
+        return None
+
+    def execute_now(self, ctx: ExecutionContext) -> Failure | None:
+        for child in self.nodes:
+            failure = child.run_inline(ctx)
             if failure is not None:
                 return self.child_failed(child, failure)
         return None

@@ -44,6 +44,7 @@ class SetValue(RuntimeNode):
         self.value = value
         self.expression = expression
         self.instant = value is not None
+        self.inline_runs = 1 if self.instant else 0
         # A literal is written as it is every time: prepared (blackboard.Prepared) at its
         # second write, when it turns out to be written again (a Loop's); False: never
         # written, True: written once. Not when compiled, nor at a first write: most nodes
@@ -85,6 +86,7 @@ class RemoveValue(RuntimeNode):
         super().__init__(tree_id, node_id, name)
         self.key = key
         self.instant = True
+        self.inline_runs = 1
 
     def execute_now(self, ctx: ExecutionContext) -> Failure | None:
         ctx.blackboard.remove(self.key, node=self)
@@ -98,6 +100,7 @@ class Fail(RuntimeNode):
         super().__init__(tree_id, node_id, name)
         self.message = message or "Fail node"
         self.instant = True
+        self.inline_runs = 1
 
     def execute_now(self, ctx: ExecutionContext) -> Failure | None:
         return self.fail(R.FAILURE_REASON_FAIL_NODE, self.message)

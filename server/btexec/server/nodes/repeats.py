@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING
 from btexec.server.conditions import Condition, ConditionError, holds_now
 from btexec.server.failures import Failure
 from btexec.server.nodes.backoff import Backoff, BackoffError, backoff_of, wait
-from btexec.server.nodes.base import LATER, RuntimeNode
+from btexec.server.nodes.base import LATER, RuntimeNode, inline_total
 from btexec.server.nodes.building import Site, TreeError
 from btexec.server.nodes.counter import Counter, first_count
 from btexec.v1 import behavior_tree_pb2 as bt
@@ -121,6 +121,11 @@ class Loop(CountedLoop):
         super().__init__(tree_id, node_id, name, do, counter_key)
         self.while_condition = while_condition
         self.max_times = max_times
+        # Keyless (a written key could move it on without end), no while, max_times: a
+        # bounded run of its `do` (nodes/base.py), inline when that is small enough.
+        if not counter_key and while_condition is None and max_times > 0:
+            self.inline_runs = inline_total(do, times=max_times)
+            self.instant = self.inline_runs > 0
 
     async def execute(self, ctx: ExecutionContext) -> Failure | None:
         # Without a counter key the count is a local: no Counter (its enter, exit, read and
@@ -157,6 +162,17 @@ class Loop(CountedLoop):
         finally:
             if counter is not None:
                 counter.__exit__(None, None, None)
+
+    def execute_now(self, ctx: ExecutionContext) -> Failure | None:
+        """An instant Loop's run (keyless, max_times, no while): `execute` without what
+        it does not need."""
+        iteration = first_count(ctx, self)
+        while iteration < self.max_times:
+            failure = self.do.run_inline(ctx)
+            if failure is not None:
+                return repeat_failed(self, self.do, failure, f"iteration {iteration}:")
+            iteration += 1
+        return None
 
 
 def build_retry(node: bt.Node, site: Site) -> RuntimeNode:
