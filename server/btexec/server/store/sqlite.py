@@ -221,8 +221,8 @@ class SqliteStore(SqlStore[Database]):
         executive has already opened, locked, checked and migrated: it only connects.
         `writer_process=False`: the executive's writes stay in its own process, on the
         writer thread (where a test can patch this store's methods)."""
-        super().__init__(scope={})
-        self._writer_process = writer_process and not prepared  # the file is one executive's: every row is this store's
+        super().__init__(scope={})  # the file is one executive's: every row is this store's
+        self._writer_process = writer_process and not prepared
         self.path = os.fspath(path)
         if not self.path or self.path == ":memory:":
             raise StoreError(f"'{self.path}' is not a file for the record; give a file path")

@@ -41,6 +41,7 @@ from btexec.server.store.writer_process import (
 log = logging.getLogger("btexec.record_writer")
 
 PR_SET_PDEATHSIG = 1
+_event = EventRecord._make
 
 
 def _die_with(parent: int) -> None:
@@ -161,7 +162,7 @@ class PipeJobs:
         runner, kind = self._runner, job[0]
         if kind == COMMIT:
             _, ident, events, row = job
-            batch: list[EventRecord] = events
+            batch = [_event(fields) for fields in events]
             return writer._Commit(
                 runner, batch, _Reply(ident), self._trees.decode(row), _Dropped(ident)
             )

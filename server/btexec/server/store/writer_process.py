@@ -21,7 +21,7 @@ no writer behind that could still commit while the next one starts on the file.
 
 Wire: frames of a 4-byte little-endian length and a pickle of a list.
 Executive to writer:
-    ("c", id, events, row)                  a batch and the row of its state, or None
+    ("c", id, events, row)                  a batch (plain tuples) and its state's row, or None
     ("w", id, operation, created, board)    a created row or a blackboard
     ("r", operation)                        resume
     ("b", id)                               a barrier (StoreWriter.after)
@@ -263,8 +263,8 @@ class WriterProcess:
             return job
         ident = next(self._ids)
         self._pending[ident] = self._register(job)
-        if kind == COMMIT:
-            return COMMIT, ident, job[1], self._trees.encode(job[2])
+        if kind == COMMIT:  # events as plain tuples: a third of the pickling time
+            return COMMIT, ident, [tuple(event) for event in job[1]], self._trees.encode(job[2])
         if kind == RECORD:
             return RECORD, ident, job[1], self._trees.encode(job[2]), job[3]
         if kind == BARRIER:
