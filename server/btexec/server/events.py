@@ -180,12 +180,18 @@ class EventSubscriber(Protocol):
 class LiveEdge:
     """The watchers' subscription: one wake-up shared by every follower of a log
     (follow_batches, and answers waiting for a commit), set once per committed batch
-    rather than once per watcher; followers read the events from the log itself."""
+    rather than once per watcher; followers read the events from the log itself.
 
-    __slots__ = ("_changed",)
+    Each waiter gets a future of the loop the edge first ran on, not an asyncio.Event's:
+    Event.wait looks the running loop up each time, and in Python 3.11 that lookup makes a
+    getpid() system call, which took 3.6% of the loop under the 30 x 10 load (py-spy
+    --native, bench/load.py)."""
+
+    __slots__ = ("_loop", "_waiters")
 
     def __init__(self) -> None:
-        self._changed = asyncio.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._waiters: list[asyncio.Future[None]] = []
 
     def on_events(self, batch: list[EventRecord]) -> None:
         self.wake()
@@ -195,11 +201,26 @@ class LiveEdge:
 
     def wake(self) -> None:
         """Wake whoever waits now (those that wait later wait for the next wake)."""
-        self._changed.set()
-        self._changed = asyncio.Event()
+        waiters, self._waiters = self._waiters, []
+        for waiter in waiters:
+            if not waiter.done():  # a cancelled waiter is done
+                waiter.set_result(None)
 
     async def wait(self) -> None:
-        await self._changed.wait()
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            loop = self._loop = asyncio.get_running_loop()
+        waiters = self._waiters
+        if len(waiters) >= MAX_IDLE_WAITERS:  # cancelled ones, with no wake since
+            waiters[:] = [waiter for waiter in waiters if not waiter.done()]
+        waiter = loop.create_future()
+        waiters.append(waiter)
+        await waiter
+
+
+MAX_IDLE_WAITERS = 64
+"""Waiters a LiveEdge holds before it drops those cancelled since its last wake (watchers
+that left an idle operation); a wake drops them all."""
 
 
 History = Callable[[int], Awaitable[list[EventRecord]]]
