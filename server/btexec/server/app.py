@@ -209,7 +209,7 @@ class Executive:
                 RequestDecoding(),
             ],
         )
-        executive_service = ExecutiveService(manager)
+        executive_service = ExecutiveService(manager, self.loop_lag)
         executive_pb2_grpc.add_ExecutiveServiceServicer_to_server(executive_service, server)
         blackboard_pb2_grpc.add_BlackboardServiceServicer_to_server(
             BlackboardService(manager), server

@@ -8,6 +8,7 @@ from collections.abc import AsyncGenerator, AsyncIterator, Callable
 
 import grpc
 from btexec.server.events import EventLog, EventRecord, RecordBroken, message_sized, to_proto
+from btexec.server.loop_lag import LoopLagMonitor
 from btexec.server.operations import ErrorKind, Operation, OperationError, OperationManager
 from btexec.server.security.ownership import check_owner, creator_name, listed_creator
 from btexec.server.services.atomic_start import taken_back
@@ -28,10 +29,12 @@ from btexec.server.services.errors import (
 from btexec.server.services.list_view import listed
 from btexec.server.services.messages import record_message
 from btexec.server.services.operation_answers import operation_answer
+from btexec.server.services.watch_pacing import WatchPacing
 from btexec.server.services.watchers import Watchers
 from btexec.server.store.base import OperationRecord
 from btexec.v1 import executive_pb2 as ex
 from btexec.v1 import executive_pb2_grpc
+from btexec.v1.enums import OPERATION_ENDS
 from google.longrunning import operations_pb2
 from google.protobuf import empty_pb2
 
@@ -42,10 +45,13 @@ answer (committed: it waits for the record) before it ends without it."""
 
 
 class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceServicer):
-    def __init__(self, manager: OperationManager) -> None:
+    def __init__(self, manager: OperationManager, loop_lag: LoopLagMonitor | None = None) -> None:
+        """`loop_lag`: the executive's probe; with it, the streams of an operation watched
+        several times are paced while the loop runs late (watch_pacing.py)."""
         self.manager = manager
         limits = manager.limits
         self.watchers = Watchers(limits.max_watchers, limits.max_watchers_per_operation)
+        self.pacing = None if loop_lag is None else WatchPacing(loop_lag, self.watchers)
 
     async def _told(self, operation: Operation) -> operations_pb2.Operation:
         """Every answer about a live operation: what the record holds (DESIGN §10), once
@@ -293,9 +299,13 @@ class ExecutiveService(DebugHandlers, executive_pb2_grpc.ExecutiveServiceService
         if after == 0 and operation.execution > 1:
             after = operation.log.first_sequence_of_execution(operation.execution)
         log = operation.log
+        pacing = self.pacing if isinstance(request, ex.WatchOperationBatchesRequest) else None
         try:
             async for batch in log.follow_batches(after):
                 for part in message_sized(batch):
                     yield log, part
+                ended = batch[-1].operation_state in OPERATION_ENDS
+                if pacing is not None and not ended and (delay := pacing.delay(ident)):
+                    await asyncio.sleep(delay)  # what is committed meanwhile joins the next
         except RecordBroken as broken:
             await context.abort(grpc.StatusCode.DATA_LOSS, str(broken))

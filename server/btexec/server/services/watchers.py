@@ -40,6 +40,10 @@ class Watchers:
         self.total += 1
         self._per_operation[operation_id] += 1
 
+    def of(self, operation_id: str) -> int:
+        """Streams open on this operation."""
+        return self._per_operation[operation_id]
+
     def release(self, operation_id: str) -> None:
         """The stream ended (finished, cancelled by its client or failed)."""
         self.total -= 1
