@@ -60,7 +60,7 @@ async def _latencies(port: int) -> list[float]:
 async def calls(directory: Path) -> tuple[float, float]:
     store = SqliteStore(directory / "record.db")
     writer = StoreWriter(store)
-    audit = AuditLog(store, writer)
+    audit = AuditLog(writer)
     audited, audited_port = await _serve([AuditInterceptor(audit)])
     plain, plain_port = await _serve([])
     with_audit: list[float] = []

@@ -188,8 +188,8 @@ def test_rows_travel_without_the_tree_both_ends_already_hold() -> None:
         False,  # after the end, the next run's first row carries its tree again
     ]
     assert [receiver.decode(encoded) for encoded in sent] == rows
-    sender.forget("a")
-    receiver.forget("a")
+    sender.called("delete_operation", ("a",))
+    receiver.called("delete_operation", ("a",))
     again = OperationRecord("a", final, ex.OPERATION_STATE_RUNNING, execution=2)
     encoded = sender.encode(again)
     assert encoded is not None and encoded[1] is final

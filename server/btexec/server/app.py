@@ -199,7 +199,7 @@ class Executive:
             # Age-based retention also applies to an idle executive.
             self._pruner = asyncio.create_task(self._prune_every(min(config.keep_seconds, 60.0)))
         receive = max_receive_bytes(config.limits.max_tree_bytes, MAX_VALUE_BYTES)
-        audit = self._audit = AuditLog(store, manager.writer, config.keep_seconds)
+        audit = self._audit = AuditLog(manager.writer, config.keep_seconds)
         self.server = server = grpc.aio.server(
             options=[("grpc.max_receive_message_length", receive)],
             interceptors=[

@@ -56,8 +56,7 @@ def audited(method: str) -> bool:
 class AuditLog:
     """Entries queued on the loop, written in batches by the store's writer."""
 
-    def __init__(self, store: Store, writer: StoreWriter, keep_seconds: float = 0.0) -> None:
-        self._store = store
+    def __init__(self, writer: StoreWriter, keep_seconds: float = 0.0) -> None:
         self._writer = writer
         self._keep_seconds = keep_seconds
         self._pending: list[AuditRecord] = []

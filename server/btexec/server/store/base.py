@@ -1,7 +1,8 @@
 """The store interface the executive writes its record through.
 
-Methods are synchronous and called from one writer thread (never from the
-event loop), so an implementation may block on disk. The executive tells a
+Methods are synchronous and called from one writer (a thread, or the writer
+process: store/writer.py; never from the event loop), so an implementation may
+block on disk. The executive tells a
 client nothing (an event, a state, an answer) before the write that holds it
 has returned (DESIGN §10). A state change reaches the store through `commit`:
 the operation's row in the same transaction as the batch holding its state

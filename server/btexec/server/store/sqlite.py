@@ -9,8 +9,9 @@ same transaction as the batch holding its state event: after any crash, each
 row agrees with its events (`recover_interrupted` then ends what was running,
 and brings into line finished rows of files written before this rule).
 
-Threads: every write comes from the executive's one writer thread (and the
-start-up recovery), on one connection under `_write_lock`. Reads come from any
+Threads: every write comes from the record's one writer (the writer process's
+store, writer_process.py, or the executive's writer thread) and the start-up
+recovery, each on its one connection under `_write_lock`. Reads come from any
 thread (the services call them through asyncio.to_thread); each thread gets its
 own query-only connection, so a read never waits for a write and sees the last
 commit.
@@ -212,7 +213,7 @@ class SqliteStore(SqlStore[Database]):
     dialect = SQLITE
     group_commit = True
     """The writer may append batches of several operations in one transaction (one
-    `append_events` call; all or nothing): StoreWriter._commit_group."""
+    `append_events` call; all or nothing): WriteRunner._commit_group."""
 
     def __init__(
         self, path: str | os.PathLike[str], *, prepared: bool = False, writer_process: bool = True
@@ -262,6 +263,8 @@ class SqliteStore(SqlStore[Database]):
         db = Database(conn, execute_plugins=False)
         try:
             if prepared:
+                if db.journal_mode != "wal":
+                    raise StoreError(f"{path} is not in WAL mode: it was not opened by btexec")
                 self._connect(db)
             else:
                 self._prepare(db)
@@ -314,8 +317,6 @@ class SqliteStore(SqlStore[Database]):
 
     def _connect(self, db: Database) -> None:
         """The write connection's settings, on a file already in WAL mode."""
-        if db.journal_mode != "wal":
-            raise StoreError(f"{self.path} is not in WAL mode: it was not opened by btexec")
         db.execute("PRAGMA synchronous = NORMAL")
         # Autocommit: a group's one statement is its own transaction (sqlite_group.py);
         # every other write opens its own with db.atomic() (BEGIN ... COMMIT).

@@ -174,8 +174,7 @@ class PipeJobs:
             return writer._Barrier(runner._tell, _Reply(job[1]))
         if kind == CALL:
             _, ident, method, args = job
-            if method == "delete_operation":
-                self._trees.forget(args[0])
+            self._trees.called(method, args)
             return writer._StoreCall(runner, method, args, _Settled(ident))
         operation = job[1]  # "r": resume
         return writer._OperationJob(operation, lambda: runner.resume(operation))

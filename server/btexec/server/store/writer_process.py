@@ -106,8 +106,10 @@ class Trees:
         self._keep(ident, record.state, tree)
         return record
 
-    def forget(self, ident: str) -> None:
-        self._last.pop(ident, None)
+    def called(self, method: str, args: tuple[Any, ...]) -> None:
+        """A store call passing through: a deleted operation's next row carries its tree."""
+        if method == "delete_operation":
+            self._last.pop(args[0], None)
 
     def clear(self) -> None:
         self._last.clear()
@@ -221,7 +223,7 @@ class WriterProcess:
                 self._start()  # the next writes go to a new one
             elif not self._closing:
                 self._broken = error  # it would fail again: every write fails with this
-            self._fail(sorted(lost.items()), error)
+            self._fail([lost[ident] for ident in sorted(lost)], error)
         if self._closing:
             if not self._closed.done():
                 self._closed.set_result(None)
@@ -241,8 +243,7 @@ class WriterProcess:
         if not queued:
             return
         if self._broken is not None:
-            jobs = [(0, self._register(job)) for job in queued if job[0] != "r"]
-            self._fail(jobs, self._broken)
+            self._fail([self._register(job) for job in queued if job[0] != "r"], self._broken)
             return
         self._out.append(memoryview(frame([self._encode(job) for job in queued])))
         self._send()
@@ -270,8 +271,7 @@ class WriterProcess:
         if kind == BARRIER:
             return BARRIER, ident
         method, args = job[1], job[2]
-        if method == "delete_operation":
-            self._trees.forget(args[0])
+        self._trees.called(method, args)
         return CALL, ident, method, args
 
     def _send(self) -> None:
@@ -341,11 +341,11 @@ class WriterProcess:
         elif kind == "ready":
             self._ready = True
 
-    def _fail(self, jobs: list[tuple[int, _Pending]], error: StoreError) -> None:
+    def _fail(self, jobs: list[_Pending], error: StoreError) -> None:
         """Jobs that will never be answered: their operations are told the write failed
         (once each), barriers pass, store calls raise."""
         told: set[str] = set()
-        for _, (kind, operation, callback) in jobs:
+        for kind, operation, callback in jobs:
             try:
                 if kind in (COMMIT, RECORD):
                     if operation not in told and self._on_error is not None:
