@@ -156,8 +156,10 @@ async def test_a_never_ending_loop_fails_resource_exhausted_with_status_resource
         last = operation.log.records[-1]
         assert last.operation_state == ex.OPERATION_STATE_FAILED
         assert last.failure_reason == R.FAILURE_REASON_RESOURCE_EXHAUSTED
-        # Stopped promptly: the window's events plus what ran until the next await.
-        assert operation.log.last_sequence < 1000 + 5000
+        # Stopped promptly: the window's events, then the next node boundary awaits
+        # (ExecutionContext.yield_soon); before, up to 5 ms more of Data nodes ran (~5,000
+        # events on this machine, more on a faster one).
+        assert operation.log.last_sequence < 1000 + 500
         error = record_message(operation.record()).error
         assert error.code == code_pb2.RESOURCE_EXHAUSTED
         assert "RESOURCE_EXHAUSTED" in error.message and "events per second" in error.message

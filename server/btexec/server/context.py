@@ -203,6 +203,12 @@ class ExecutionContext:
         cost a coroutine per node (~0.3 us) for a yield every 5 ms."""
         return time.monotonic() > self.pace_deadline
 
+    def yield_soon(self) -> None:
+        """The next node boundary awaits (pace is due at once): a cancel of the running
+        task from inside the run (a budget running out while an event is emitted) lands
+        there, not after up to PACE_SECONDS more of nodes that never await."""
+        self.pace_deadline = 0.0
+
     async def pace(self) -> None:
         """Let the event loop run if this execution has had it for a while.
 

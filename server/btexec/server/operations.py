@@ -690,6 +690,8 @@ class OperationManager:
         operation.failure = Failure(bt.FAILURE_REASON_RESOURCE_EXHAUSTED, message)
         if operation.task is not None and not operation.task.done():
             operation.task.cancel()
+            if operation.context is not None:  # called from inside the run, mostly
+                operation.context.yield_soon()
 
     def _store_failed(self, operation_name: str, error: Exception) -> None:
         """A write for this operation failed: it cannot go on unrecorded.
