@@ -27,6 +27,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import py_trees
+from btexec.server import collector
 from btexec.server.cel_values import unpack_any
 from btexec.server.operations import OperationManager
 from btexec.server.store.base import Store
@@ -158,8 +159,9 @@ async def main() -> None:
     args = parser.parse_args()
     # As the executive does once start-up has loaded everything (cli._settle): what is
     # loaded (modules, descriptors, the CEL grammar) is frozen, so each full collection
-    # does not walk it all again. Both sides run with it.
-    gc.freeze()
+    # does not walk it all again, and the thresholds are the executive's. Both sides run
+    # with it.
+    collector.settle()
     with tempfile.TemporaryDirectory() as folder:
         print(
             f"store: {args.store}; process CPU time; median of {args.repeats} runs each "

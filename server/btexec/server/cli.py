@@ -10,14 +10,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import gc
 import os
 import signal
 import sys
 from collections.abc import Callable, Sequence
 
 from btexec.client.cli import main as client_cli
-from btexec.server import cel
+from btexec.server import cel, collector
 from btexec.server.app import Config, Executive, StartupError
 from btexec.server.budget import add_serve_flags as add_budget_flags
 from btexec.server.budget import budget_limits
@@ -301,14 +300,15 @@ def _settle() -> None:
     lark builds the CEL parser on its first compile (~130 ms of CPU): built here, not on the
     loop while serving a request. What start-up loaded (modules, descriptors, the CEL
     grammar) never becomes garbage; left to the collector, each full collection walks it
-    all while holding the loop (~50 ms here), so it is frozen. Frozen before gRPC serves,
-    never after: the server's waiting per-call states (grpc's RPCState) would be frozen
-    too, and the cycle a refused call leaves (its abort exception's frames hold its context
-    and so its RPCState, which holds the exception) could then never be collected, keeping
-    the refused request with it (a 50,001-node tree, ~15 MB: test_limits.py).
+    all while holding the loop (~50 ms here), so it is frozen (collector.py, which also sets
+    the thresholds). Frozen before gRPC serves, never after: the server's waiting per-call
+    states (grpc's RPCState) would be frozen too, and the cycle a refused call leaves (its
+    abort exception's frames hold its context and so its RPCState, which holds the exception)
+    could then never be collected, keeping what it holds with it (audit.py cuts the request
+    loose; test_limits.py).
     """
     cel.compile_expression("k == 1")
-    gc.freeze()
+    collector.settle()
 
 
 async def serve(config: Config) -> int:
