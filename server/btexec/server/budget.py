@@ -30,8 +30,10 @@ motions (0.1 s or more) ~30/s. So the rate (10,000/s) leaves such Loops a 3x mar
 stops an instant-node flood (100,000s/s) after 20,000 events, a fraction of a second. The
 totals stop what stays just under the rate before it fills the disk, and let even the
 echo Loop run for about two days (32 GiB of record at ~64 bytes an event; a billion
-events), a Loop of motions for months. Each check costs the hot path two integer
-comparisons per event.
+events), a Loop of motions for months. The hot path pays one integer comparison per
+event: EventLog counts the events by their sequence numbers and charges them in bulk
+(`charge_events`) at the event where a charge per event would have had a limit to check
+(`room`), or at one that adds bytes of its own (a failure message, a write).
 """
 
 from __future__ import annotations
@@ -77,7 +79,7 @@ Exhausted = Callable[[str], None]
 
 
 class EventBudget:
-    """The events of one execution, charged by EventLog.emit."""
+    """The events of one execution, charged by its EventLog (in bulk: `charge_events`)."""
 
     __slots__ = (
         "_exhausted",
@@ -120,6 +122,26 @@ class EventBudget:
         self.record_bytes += EVENT_RECORD_BYTES + size
         if self.events >= self._next_check or self.record_bytes > self._max_bytes:
             self._check()
+
+    def charge_events(self, events: int, extra_bytes: int) -> tuple[int, int]:
+        """`events` events at once, the last of them the latest, with `extra_bytes` beyond
+        their EVENT_RECORD_BYTES each (messages, blackboard writes): the same as charging
+        each of them in turn, when none of the others would have had a limit to check
+        (`room` says when that is). Returns `room()` after them."""
+        self.events += events
+        self.record_bytes += EVENT_RECORD_BYTES * events + extra_bytes
+        if self.events >= self._next_check or self.record_bytes > self._max_bytes:
+            self._check()
+        return self.room()
+
+    def room(self) -> tuple[int, int]:
+        """(events, extra): the `events`-th event from now is the first a charge per event
+        would check a limit at, given no bytes beyond EVENT_RECORD_BYTES each; and any fewer
+        events may add up to `extra` bytes more without one to check (EventLog charges
+        when either is reached). At least 1 event: past a limit every event is checked."""
+        left = self._max_bytes - self.record_bytes  # passed once an event takes it below 0
+        events = max(1, min(self._next_check - self.events, left // EVENT_RECORD_BYTES + 1))
+        return events, left - EVENT_RECORD_BYTES * (events - 1)
 
     def _next(self) -> int:
         """The event count at which a count limit must be looked at again."""

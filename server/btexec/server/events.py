@@ -15,6 +15,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import operator
+import sys
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterable, Iterator
 from typing import TYPE_CHECKING, NamedTuple, Protocol
@@ -55,6 +56,8 @@ class EventRecord(NamedTuple):
 WRITE_FIELDS = 3
 """The fields a blackboard write adds; a record written before them has the others only."""
 INT64_TYPE_URL = "type.googleapis.com/google.protobuf.Int64Value"
+NEVER = sys.maxsize
+"""A sequence, or a count of bytes, never reached: no budget to charge."""
 
 
 def is_write(record: EventRecord) -> bool:
@@ -307,9 +310,18 @@ class EventLog:
         self._terminal_sequence = 0
         self.broken = ""  # why events stopped being committed, if they did
         self._budget: EventBudget | None = None  # this execution's (budget.py), set at start
-        # Its two charges, bound once: looked up per event they cost ~20 ns each time.
-        self._charge: Callable[[str], None] | None = None
-        self._charge_write: Callable[[int], None] | None = None
+        # The budget is charged in bulk (`_charge`), not once per event: the events since the
+        # last charge are the sequences after `_charged`, and the bytes they add to their
+        # EVENT_RECORD_BYTES each (failure messages, written keys and values) are `_extra`.
+        # A charge is due at the event numbered `_charge_at` or once `_extra` passes
+        # `_extra_room` (EventBudget.room): the very event at which a charge per event would
+        # first have found a limit to check, so a budget runs out where it always did. An
+        # event without a message costs one comparison (a call per event was ~0.3 us of a
+        # node's ~5, bench/control_flow.py).
+        self._charged = 0
+        self._extra = 0
+        self._charge_at = NEVER
+        self._extra_room = NEVER
         self.execution = 0  # the current execution (reopen), which blackboard writes name
         self.value_bytes = 0  # of the written values in self.records (VALUE_BYTES_KEPT)
         self._wire: dict[int, executive_pb2.NodeStateEvent] = {}  # sequence -> (WIRE_KEPT)
@@ -353,8 +365,8 @@ class EventLog:
             ),
         )
         self.records.append(record)
-        if self._charge is not None:
-            self._charge(failure_message)
+        if failure_message or self.last_sequence >= self._charge_at:
+            self._pend(self.last_sequence, len(failure_message))
         if operation_state:
             terminal = operation_state in OPERATION_ENDS
             self._terminal_sequence = self.last_sequence if terminal else 0
@@ -399,9 +411,8 @@ class EventLog:
                 ),
             )
         )
-        charge = self._charge
-        if charge is not None:
-            charge(failure_message)
+        if failure_message or sequence >= self._charge_at:
+            self._pend(sequence, len(failure_message))
         if not self._flush_scheduled:
             self._flush_scheduled = True
             self._loop.call_soon(self._flush)
@@ -419,7 +430,6 @@ class EventLog:
         records, operation = self.records, self.operation
         sequence = self.last_sequence + 1
         self.last_sequence = sequence + 1
-        charge = self._charge
         records.append(
             _new_record(
                 EventRecord,
@@ -442,8 +452,6 @@ class EventLog:
                 ),
             )
         )
-        if charge is not None:
-            charge("")
         records.append(
             _new_record(
                 EventRecord,
@@ -466,8 +474,12 @@ class EventLog:
                 ),
             )
         )
-        if charge is not None:
-            charge("")
+        charge_at = self._charge_at
+        if sequence + 1 >= charge_at:  # each charged as its own event would have been
+            if sequence >= charge_at:
+                self._charge(sequence)
+            if sequence + 1 >= self._charge_at:
+                self._charge(sequence + 1)
         if not self._flush_scheduled:
             self._flush_scheduled = True
             self._loop.call_soon(self._flush)
@@ -487,12 +499,12 @@ class EventLog:
         As cheap as a state change: a plain tuple, no protobuf (to_proto builds one for
         a reader). `size` (key and value bytes) is charged to the record budget.
         """
-        self.last_sequence += 1
+        sequence = self.last_sequence = self.last_sequence + 1
         record = _new_record(
             EventRecord,
             (
                 self.operation,
-                self.last_sequence,
+                sequence,
                 self.execution,
                 tree_id,
                 node_id,
@@ -511,12 +523,13 @@ class EventLog:
         self.records.append(record)
         if type(value) is bytes:
             self.value_bytes += len(value)
-        if self._charge_write is not None:
-            self._charge_write(size)
+        extra = self._extra = self._extra + size
+        if extra > self._extra_room or sequence >= self._charge_at:
+            self._charge(sequence)
         if not self._flush_scheduled:
             self._flush_scheduled = True
             self._loop.call_soon(self._flush)
-        return self.last_sequence
+        return sequence
 
     @property
     def budget(self) -> EventBudget | None:
@@ -526,8 +539,29 @@ class EventLog:
     @budget.setter
     def budget(self, budget: EventBudget | None) -> None:
         self._budget = budget
-        self._charge = None if budget is None else budget.charge
-        self._charge_write = None if budget is None else budget.charge_write
+        self._charged, self._extra = self.last_sequence, 0  # it counts from the next event
+        if budget is None:
+            self._charge_at = self._extra_room = NEVER
+        else:
+            room, self._extra_room = budget.room()
+            self._charge_at = self.last_sequence + room
+
+    def _pend(self, sequence: int, extra: int) -> None:
+        """An event of sequence `sequence` adding `extra` bytes (its failure message)."""
+        extra = self._extra = self._extra + extra
+        if extra > self._extra_room or sequence >= self._charge_at:
+            self._charge(sequence)
+
+    def _charge(self, sequence: int) -> None:
+        """Charge the budget with the events up to `sequence` (the latest one, being
+        emitted) not charged yet, and their extra bytes; learn when the next charge is due."""
+        budget = self._budget
+        if budget is None:
+            return
+        events, self._charged = sequence - self._charged, sequence
+        extra, self._extra = self._extra, 0
+        room, extra_room = budget.charge_events(events, extra)
+        self._charge_at, self._extra_room = sequence + room, extra_room
 
     def _flush(self) -> None:
         self._flush_scheduled = False
@@ -700,7 +734,7 @@ class EventLog:
         instead of a full garbage collection later (Operation.release)."""
         self.recorder = _FORGOTTEN
         self._subscribers = [self.live]
-        self.budget = None  # and its bound charges
+        self.budget = None  # it closes over the operation
         self._wire = {}
         self._batches = {}
 
@@ -712,6 +746,9 @@ class EventLog:
         without a gap, and the record never holds events no one could have been shown.
         """
         self.broken = message
+        renumbered = self.last_sequence - self.committed_sequence
+        self._charged -= renumbered  # the events not charged yet stay pending
+        self._charge_at -= renumbered
         keep = self._index_after(self.committed_sequence)
         del self.records[keep:]
         self.value_bytes = _value_bytes(self.records)
