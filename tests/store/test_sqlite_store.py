@@ -171,8 +171,32 @@ def test_the_file_is_in_wal_mode_with_the_btexec_header(store: SqliteStore, path
     assert raw.execute("PRAGMA journal_mode").fetchone() == ("wal",)
     assert raw.execute("PRAGMA application_id").fetchone() == (schema.APPLICATION_ID,)
     assert raw.execute("PRAGMA user_version").fetchone() == (schema.VERSION,)
+    assert raw.execute("PRAGMA page_size").fetchone() == (schema.PAGE_BYTES,)
     raw.close()
     assert store.db.execute("PRAGMA synchronous").fetchone() == (1,)  # NORMAL
+
+
+def test_a_record_with_another_page_size_keeps_it_and_takes_writes(tmp_path: Path) -> None:
+    """Only a new file gets PAGE_BYTES: one an older btexec made (4 KB pages) opens as it is."""
+    path = tmp_path / "old.db"
+    first = SqliteStore(path)
+    first.close()
+    raw = sqlite3.connect(path)
+    raw.execute("PRAGMA journal_mode = DELETE")  # the page size changes only outside WAL
+    raw.execute("PRAGMA page_size = 4096")
+    raw.execute("VACUUM")
+    raw.close()
+    reopened = SqliteStore(path)
+    written = events("a", 1, 2)
+    reopened.commit_group([(written, None)], [record("a", ACCEPTED)])
+    reopened.close()
+    raw = sqlite3.connect(path)
+    assert raw.execute("PRAGMA page_size").fetchone() == (4096,)
+    assert raw.execute("PRAGMA journal_mode").fetchone() == ("wal",)
+    raw.close()
+    again = SqliteStore(path)
+    assert again.events("a") == written and again.get_operation("a") is not None
+    again.close()
 
 
 def test_the_final_tree_goes_in_after_the_runs_last_events(store: SqliteStore, path: Path) -> None:

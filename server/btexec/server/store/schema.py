@@ -44,6 +44,14 @@ from sqlite_utils import Database
 
 APPLICATION_ID = 0x62746578  # "btex"
 VERSION = 3
+PAGE_BYTES = 1024
+"""The page size of a new record file (SQLite's default: 4096). Each commit writes every page
+it changed to the WAL whole, and a checkpoint writes it again: a 20-Task operation (about
+11 KB of rows: its tree, ~34 event batches, its blackboard) caused ~307 KB of writes with 4 KB
+pages, ~171 KB with 1 KB pages, and under bench/load.py's 30 x 1 load the WAL filled
+correspondingly slower, so the checkpoint that starts it over (maintenance.py), which holds
+the writer 20-60 ms each time, came less often. Set before the first table; a file created
+with another page size keeps it."""
 EVENTS_FORMAT = 1
 """event_batches.format: 1 = pickle (protocol 5) of the flat field list (event_batches.FIELDS)."""
 

@@ -282,7 +282,8 @@ class SqliteStore(SqlStore[Database]):
         version = db.execute("PRAGMA user_version").fetchone()[0]
         tables = set(db.table_names())
         if application_id == 0 and not tables:
-            db.execute("PRAGMA auto_vacuum = INCREMENTAL")  # only possible before any table
+            db.execute(f"PRAGMA page_size = {schema.PAGE_BYTES}")  # both before any table
+            db.execute("PRAGMA auto_vacuum = INCREMENTAL")
             db.enable_wal()
             with db.atomic():
                 schema.create(db)
