@@ -8,9 +8,13 @@ that much of values) per operation, never the process. The SQLite store keeps ev
 The audit keeps its last MAX_AUDIT_ENTRIES entries (a flood of refused calls costs a
 bounded ~3 MB).
 
-Events are kept as plain tuples: the garbage collector stops tracking those, while every
-EventRecord (a tuple subclass) it keeps scanning adds ~0.5 us to each full collection,
-which at 100,000 kept events would hold the event loop for 50 ms.
+Events are kept a batch at a time, by field (`_Kept`): a batch is the tuple of its fields'
+columns, each a plain tuple of one field of every event (`zip`), made in C. The garbage
+collector stops tracking a plain tuple of plain values, while every EventRecord (a tuple
+subclass) it keeps scanning adds ~0.5 us to each full collection (100,000 kept events held
+the event loop 50 ms); and a batch is ~16 such tuples, not one per event: a copy per event
+was an object per event for the young collections to see first (35,000 for a 10,000-node
+run, half of its young collections: bench/control_flow.py).
 """
 
 from __future__ import annotations
@@ -18,10 +22,10 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
-from collections.abc import Collection, Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
 from itertools import islice
 from operator import itemgetter
-from typing import Any
+from typing import Any, TypeAlias
 
 from btexec.server.events import KEEP_IN_MEMORY, EventRecord
 from btexec.server.store.base import AuditRecord, BlackboardSave, OperationRecord, TreeRecord
@@ -31,7 +35,6 @@ from google.protobuf import any_pb2
 SEQUENCE = EventRecord._fields.index("sequence")
 VALUE = EventRecord._fields.index("value")
 _OPERATION = itemgetter(EventRecord._fields.index("operation"))
-_VALUE = itemgetter(VALUE)
 MAX_VALUE_BYTES_PER_OPERATION = 64 * 1024 * 1024
 """Bytes of written blackboard values kept per operation: past them the oldest events go too,
 so a Loop writing large values keeps a bounded history however few its events."""
@@ -40,6 +43,35 @@ MAX_EVENTS_PER_OPERATION = 2 * KEEP_IN_MEMORY
 memory before it drops the oldest half, so what a log has dropped is still here to read."""
 MAX_AUDIT_ENTRIES = 10_000
 
+Columns: TypeAlias = tuple[tuple[Any, ...], ...]
+"""A batch of events by field: columns[f][i] is field f of its i-th event."""
+
+
+class _Kept:
+    """One operation's kept events: its batches as columns, oldest first, the first
+    `offset` events of the oldest one dropped already (a drop inside a batch moves the
+    offset rather than copying the rest, unless it frees written values: `_trim`)."""
+
+    __slots__ = ("batches", "count", "offset", "value_bytes")
+
+    def __init__(self) -> None:
+        self.batches: deque[Columns] = deque()
+        self.offset = 0
+        self.count = 0  # events kept
+        self.value_bytes = 0  # of the written values among them
+
+    def rows(self, start: int) -> Iterator[tuple[Any, ...]]:
+        """The kept events from the `start`-th on, as plain tuples."""
+        offset = self.offset
+        for columns in self.batches:
+            length = len(columns[0]) - offset
+            if start < length:
+                yield from islice(zip(*columns, strict=True), offset + start, None)
+                start = 0
+            else:
+                start -= length
+            offset = 0
+
 
 class MemoryStore:
     group_commit = False  # a batch appended under the lock costs no transaction to share
@@ -47,8 +79,7 @@ class MemoryStore:
     def __init__(self) -> None:
         self._lock = threading.RLock()  # commit() holds it across its two writes
         self._operations: dict[str, OperationRecord] = {}
-        self._events: dict[str, deque[tuple[Any, ...]]] = {}
-        self._value_bytes: dict[str, int] = {}  # of the values in each operation's events
+        self._events: dict[str, _Kept] = {}
         self._blackboards: dict[str, dict[str, any_pb2.Any]] = {}
         self._audit: deque[AuditRecord] = deque(maxlen=MAX_AUDIT_ENTRIES)
         self._audit_seq = 0
@@ -60,40 +91,36 @@ class MemoryStore:
 
     def append_events(self, events: Sequence[EventRecord]) -> None:
         """A batch at a time: the writer's batches each hold one operation's events (one
-        log's), thousands of them when a tree runs without waiting, so the copies and the
-        value accounting are done per batch, not per event (bench/control_flow.py). A copy
-        is `event[:]`: a plain tuple (which the collector stops tracking), made by the
-        tuple slice in C, ~25% cheaper than tuple(event), which iterates a subclass."""
+        log's), thousands of them when a tree runs without waiting, so the columns and the
+        value accounting are made per batch, not per event (bench/control_flow.py)."""
         if not events:
             return
         with self._lock:
             names = set(map(_OPERATION, events))
             if len(names) == 1:
-                self._append(names.pop(), [event[:] for event in events])
+                self._append(names.pop(), events)
                 return
-            for event in events:  # a group of several operations' batches
-                self._append(event.operation, [event[:]])
+            each: dict[str, list[EventRecord]] = {}  # a group of several operations' batches
+            for event in events:
+                each.setdefault(event.operation, []).append(event)
+            for name, batch in each.items():
+                self._append(name, batch)
 
-    def _append(self, name: str, rows: list[tuple[Any, ...]]) -> None:
+    def _append(self, name: str, events: Sequence[EventRecord]) -> None:
         """Append one operation's events, within both of its bounds."""
         kept = self._events.get(name)
         if kept is None:
-            kept = self._events[name] = deque(maxlen=MAX_EVENTS_PER_OPERATION)
-        held = self._value_bytes.get(name, 0)
-        added = sum([len(v) for v in map(_VALUE, rows) if type(v) is bytes])
-        if not held and not added:
-            kept.extend(rows)
-            return
-        overflow = len(kept) + len(rows) - (kept.maxlen or 0)  # what the deque drops
-        if overflow > 0:
-            dropped = min(overflow, len(kept))
-            held -= sum(_size(row[VALUE]) for row in islice(kept, dropped))
-            added -= sum(_size(row[VALUE]) for row in rows[: overflow - dropped])
-        kept.extend(rows)
-        held += added
-        while held > MAX_VALUE_BYTES_PER_OPERATION and len(kept) > 1:
-            held -= _size(kept.popleft()[VALUE])
-        self._value_bytes[name] = held
+            kept = self._events[name] = _Kept()
+        # Its columns stop being tracked at their first collection, it at its next one.
+        columns = tuple(zip(*events, strict=True))
+        kept.batches.append(columns)
+        kept.count += len(events)
+        kept.value_bytes += sum([len(v) for v in columns[VALUE] if type(v) is bytes])
+        if (
+            kept.count > MAX_EVENTS_PER_OPERATION
+            or kept.value_bytes > MAX_VALUE_BYTES_PER_OPERATION
+        ):
+            _trim(kept)
 
     def commit(self, events: Sequence[EventRecord], row: OperationRecord) -> None:
         """Events and the row of the state they hold, seen together (Store.commit)."""
@@ -177,10 +204,11 @@ class MemoryStore:
         name = f"operations/{operation_id}"
         with self._lock:
             kept = self._events.get(name)
-            if not kept:
+            if kept is None or not kept.count:
                 return []
-            start = max(0, after_sequence - kept[0][SEQUENCE] + 1)  # sequences are contiguous
-            return list(map(EventRecord._make, islice(kept, start, None)))
+            first = kept.batches[0][SEQUENCE][kept.offset]
+            start = max(0, after_sequence - first + 1)  # sequences are contiguous
+            return list(map(EventRecord._make, kept.rows(start)))
 
     def blackboard(self, operation_id: str) -> dict[str, any_pb2.Any]:
         with self._lock:
@@ -190,7 +218,6 @@ class MemoryStore:
         with self._lock:
             self._operations.pop(operation_id, None)
             self._events.pop(f"operations/{operation_id}", None)
-            self._value_bytes.pop(f"operations/{operation_id}", None)
             self._blackboards.pop(operation_id, None)
 
     def announce(self, address: str) -> None:
@@ -252,3 +279,47 @@ class MemoryStore:
 
 def _size(value: Any) -> int:
     return len(value) if type(value) is bytes else 0
+
+
+def _value_bytes(values: Iterable[Any]) -> int:
+    return sum([len(v) for v in values if type(v) is bytes])
+
+
+def _trim(kept: _Kept) -> None:
+    """Drop the oldest events until both bounds hold, the newest one always kept: what
+    appending them one by one to a bounded deque (the count) and dropping from its left
+    while the values were over (the bytes) kept."""
+    batches = kept.batches
+    freed = False  # written values dropped from a batch still kept
+    excess = kept.count - MAX_EVENTS_PER_OPERATION
+    while excess > 0:
+        columns, start = batches[0], kept.offset
+        length = len(columns[0]) - start
+        if length <= excess:  # the whole oldest batch goes
+            batches.popleft()
+            kept.offset = 0
+            kept.value_bytes -= _value_bytes(islice(columns[VALUE], start, None))
+            kept.count -= length
+            excess -= length
+        else:
+            dropped = _value_bytes(islice(columns[VALUE], start, start + excess))
+            kept.value_bytes -= dropped
+            freed = freed or dropped > 0
+            kept.offset = start + excess
+            kept.count -= excess
+            excess = 0
+    while kept.value_bytes > MAX_VALUE_BYTES_PER_OPERATION and kept.count > 1:
+        columns, start = batches[0], kept.offset
+        size = _size(columns[VALUE][start])
+        kept.value_bytes -= size
+        kept.count -= 1
+        if start + 1 == len(columns[0]):
+            batches.popleft()
+            kept.offset = 0
+        else:
+            kept.offset = start + 1
+            freed = freed or size > 0
+    if freed and kept.offset:  # let the dropped values go: the rest of the batch, copied
+        start = kept.offset
+        batches[0] = tuple(column[start:] for column in batches[0])
+        kept.offset = 0
