@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 from btexec.server.events import EventRecord
-from btexec.server.store import schema
+from btexec.server.store import maintenance, schema
 from btexec.server.store import sqlite as store_module
 from btexec.server.store.base import BlackboardSave
 from btexec.server.store.sqlite import FIELDS, SqliteStore, StoreError, decode_events
@@ -174,6 +174,9 @@ def test_the_file_is_in_wal_mode_with_the_btexec_header(store: SqliteStore, path
     assert raw.execute("PRAGMA page_size").fetchone() == (schema.PAGE_BYTES,)
     raw.close()
     assert store.db.execute("PRAGMA synchronous").fetchone() == (1,)  # NORMAL
+    # A WAL started over in place (maintenance.py's RESTART) is cut back to this.
+    limit = store.db.execute("PRAGMA journal_size_limit").fetchone()
+    assert limit == (maintenance.wal_size_limit(),)
 
 
 def test_a_record_with_another_page_size_keeps_it_and_takes_writes(tmp_path: Path) -> None:

@@ -34,6 +34,12 @@ next one tries again); the writer waits as long at most."""
 log = logging.getLogger("btexec.server.store.sqlite")  # the store's logger, as before the split
 
 
+def wal_size_limit() -> int:
+    """The writer's journal_size_limit: a WAL started over in place (a RESTART checkpoint)
+    that had grown past this is cut back to it at the next commit."""
+    return WAL_LIMIT_CHECKPOINTS * CHECKPOINT_BYTES
+
+
 class Background:
     """The store's second thread: WAL checkpoints and final trees, off the writer's path.
 
@@ -52,7 +58,8 @@ class Background:
     CHECKPOINT_BYTES, and after IDLE_SECONDS without a write, a TRUNCATE checkpoint runs
     with the store's write lock held: the PASSIVE one before it copied nearly everything,
     so the writer waits only for the rest (a few ms here; `longest_hold`) and the WAL
-    starts again from nothing. Should this thread fall behind a fast writer (it competes
+    starts again from its beginning (RESTART: reused in place, cut to `wal_size_limit()`;
+    when idle, TRUNCATE empties it). Should this thread fall behind a fast writer (it competes
     for the GIL), the writer truncates the WAL itself once it passes WAL_BOUND_CHECKPOINTS x
     CHECKPOINT_BYTES (16 MB), the bound the file keeps to.
     """
@@ -116,10 +123,10 @@ class Background:
                 if self._checkpoint_due:
                     self._checkpoint_due = False
                     self._checkpoint(conn, "PASSIVE")
-                    if self.wal_bytes() > WAL_LIMIT_CHECKPOINTS * CHECKPOINT_BYTES:
-                        self._truncate(conn)
+                    if self.wal_bytes() > wal_size_limit():
+                        self._truncate(conn, "RESTART")
                 elif not woke and self._unsettled and self._idle():
-                    self._truncate(conn)
+                    self._truncate(conn, "TRUNCATE")
         finally:
             conn.close()
 
@@ -143,15 +150,23 @@ class Background:
                 return False
         return not busy
 
-    def _truncate(self, conn: sqlite3.Connection) -> None:
-        """Checkpoint everything and empty the WAL, the writer waiting meanwhile."""
+    def _truncate(self, conn: sqlite3.Connection, mode: str) -> None:
+        """Checkpoint everything so that the WAL starts over, the writer waiting meanwhile.
+
+        Under load (RESTART) the next write starts the file over from its beginning, in
+        place, cut to `wal_size_limit()` if it grew past it; when writes have stopped
+        (TRUNCATE) it is emptied. Under bench/load.py's 30 x 1 load the writer waited
+        7-12 ms (median) for a RESTART against 22-32 ms for a TRUNCATE, which also cut the
+        file to nothing only for the writes to grow it again block by block, and the WAL
+        no longer reached the bound where the writer truncates it itself (47-80 ms each,
+        2-11 times in 15 s)."""
         store = self._store
         with store._write_lock:
             if store._closed:
                 return
             began = time.perf_counter()
             self._unsettled = False  # a write from now on restarts the idle timer
-            done = self._checkpoint(conn, "TRUNCATE")
+            done = self._checkpoint(conn, mode)
             held = time.perf_counter() - began
         self.longest_hold = max(self.longest_hold, held)
         if done:

@@ -76,7 +76,12 @@ from btexec.server.store.errors import StoreError
 from btexec.server.store.event_batches import FIELDS, PICKLE_PROTOCOL, WIDTH
 from btexec.server.store.event_batches import decode_events as decode_events
 from btexec.server.store.event_batches import encode_events as encode_events
-from btexec.server.store.maintenance import CHECKPOINT_BYTES, LATE_TREE_DELAY, Background
+from btexec.server.store.maintenance import (
+    CHECKPOINT_BYTES,
+    LATE_TREE_DELAY,
+    Background,
+    wal_size_limit,
+)
 from btexec.server.store.opening import SQLITE_HEADER
 from btexec.server.store.sql_dialect import SQLITE
 from btexec.server.store.sql_rows import (
@@ -324,6 +329,7 @@ class SqliteStore(SqlStore[Database]):
         db.conn.isolation_level = None
         sqlite_group.install(db.conn)
         db.execute("PRAGMA wal_autocheckpoint = 0")  # maintenance.py does it off the commit path
+        db.execute(f"PRAGMA journal_size_limit = {wal_size_limit()}")
 
     def _reader(self) -> sqlite3.Connection:
         """This thread's query-only connection (reads run on arbitrary threads)."""
