@@ -241,7 +241,13 @@ held the loop 50 ms. Watchers at the live edge read from memory; those further b
 the store, once, in one piece."""
 VALUE_BYTES_KEPT = 16 * 1024 * 1024
 """Bytes of written values (blackboard write events) a log keeps in memory: past them it keeps
-only its last committed event, so a Loop writing 1 MB images holds 16 MB, not WINDOW of them."""
+only its last committed event, so a Loop writing 1 MB images holds 16 MB, not WINDOW of them.
+Only values of COUNTED_VALUE_BYTES or more count."""
+COUNTED_VALUE_BYTES = 256
+"""The smallest written value VALUE_BYTES_KEPT counts. Smaller ones are bounded by the count
+of events kept (2 x WINDOW committed ones hold at most 512 KB of them), and a log whose values
+are all small (counters, flags, numbers) then has none to count: its trims skip the pass over
+every event they drop (~0.1 us a node of bench/control_flow.py)."""
 FINISHED_KEEP = 100
 """Committed events a finished log keeps (its last ones); watchers read the rest from the
 store. --keep-in-memory finished operations are held, each with its log."""
@@ -277,9 +283,10 @@ _VALUE = operator.itemgetter(EventRecord._fields.index("value"))
 
 
 def _value_bytes(records: Iterable[EventRecord]) -> int:
-    """Bytes of the written values among these events (a list and an itemgetter: half the
-    time of a generator over the attribute, and this runs over every trimmed event)."""
-    return sum([len(v) for v in map(_VALUE, records) if type(v) is bytes])
+    """Bytes of the written values that count (COUNTED_VALUE_BYTES) among these events (a
+    list and an itemgetter: half the time of a generator over the attribute)."""
+    counted = COUNTED_VALUE_BYTES
+    return sum([len(v) for v in map(_VALUE, records) if type(v) is bytes and len(v) >= counted])
 
 
 class EventLog:
@@ -323,7 +330,7 @@ class EventLog:
         self._charge_at = NEVER
         self._extra_room = NEVER
         self.execution = 0  # the current execution (reopen), which blackboard writes name
-        self.value_bytes = 0  # of the written values in self.records (VALUE_BYTES_KEPT)
+        self.value_bytes = 0  # of the written values in self.records that count (_value_bytes)
         self._wire: dict[int, executive_pb2.NodeStateEvent] = {}  # sequence -> (WIRE_KEPT)
         self._batches: dict[tuple[int, int], executive_pb2.NodeStateEventBatch] = {}
 
@@ -521,7 +528,7 @@ class EventLog:
             ),
         )
         self.records.append(record)
-        if type(value) is bytes:
+        if type(value) is bytes and len(value) >= COUNTED_VALUE_BYTES:
             self.value_bytes += len(value)
         extra = self._extra = self._extra + size
         if extra > self._extra_room or sequence >= self._charge_at:
