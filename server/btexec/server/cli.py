@@ -300,12 +300,12 @@ def _settle() -> None:
     lark builds the CEL parser on its first compile (~130 ms of CPU): built here, not on the
     loop while serving a request. What start-up loaded (modules, descriptors, the CEL
     grammar) never becomes garbage; left to the collector, each full collection walks it
-    all while holding the loop (~50 ms here), so it is frozen (collector.py, which also sets
-    the thresholds). Frozen before gRPC serves, never after: the server's waiting per-call
-    states (grpc's RPCState) would be frozen too, and the cycle a refused call leaves (its
-    abort exception's frames hold its context and so its RPCState, which holds the exception)
-    could then never be collected, keeping what it holds with it (audit.py cuts the request
-    loose; test_limits.py).
+    all while holding the loop (~50 ms here), so it is frozen (collector.py, which says why
+    the thresholds are CPython's). Frozen before gRPC serves, never after: the server's
+    waiting per-call states (grpc's RPCState) would be frozen too, and the cycle a refused
+    call leaves (its abort exception's frames hold its context and so its RPCState, which
+    holds the exception) could then never be collected, keeping what it holds with it
+    (audit.py cuts the request loose; test_limits.py).
     """
     cel.compile_expression("k == 1")
     collector.settle()

@@ -2,29 +2,27 @@
 
 What start-up loaded (modules, descriptors, the CEL grammar) never becomes garbage; left to
 the collector, each full collection walks it all while holding the loop (~50 ms here), so it
-is frozen once start-up is done (cli._settle). The young generation's threshold is raised from
-CPython's 700 to 10,000 allocations: every node state change allocates an event and its
-record copy, so at 700 a 10,000-node run spent 11-22% of its time in the collector, and
-under the 30 x 1 load (bench/load.py) the executive ran ~500 young and ~45 middle collections
-in 15 s, the middle ones up to 22 ms each. A young collection of 10,000 objects takes about a
-millisecond, far inside the 50 ms the loop may be held.
+is frozen once start-up is done (cli._settle). The thresholds stay CPython's (700, 10, 10).
 
-What the raise delays is garbage in cycles that outlived a young collection: the older
-generations are collected ten times less often. The one such cycle that was large, a refused
-call's (its request held by its abort's frames), is cut where it forms (security/audit.py
-`_let_go`), so a refused 50,001-node tree is freed at once (test_limits.py).
+Measured and not adopted: a young threshold of 10,000. Every node state change allocates an
+event, so at 700 a 10,000-node run spends 11-22% of its time in the collector, and the raise
+read control_flow 0.80 -> 0.68 and control_flow_small 0.92 -> 0.84 (bench/control_flow.py).
+But under bench/load.py's 30 x 10 load a young collection then took up to 14-33 ms (700: up to
+5 ms) and the p99 latency of seven 15 s runs was 124-500 ms (median 311) against 143-201 ms
+(median 174) for six at 700, alternated on a loaded machine. The fan-out is what a cell
+watches, so the executive and the bench both keep 700.
+
+The raise first failed tests/integration/test_limits.py: a refused call's request lived in a
+cycle with grpc's call state until an older generation's collection. That cycle is now cut
+where it forms (security/audit.py `_let_go`), whatever the thresholds.
 """
 
 from __future__ import annotations
 
 import gc
 
-YOUNG_THRESHOLD = 10_000
-"""Allocations (net of frees) between young-generation collections (CPython's default: 700)."""
-
 
 def settle() -> None:
-    """Freeze what is loaded and set the thresholds: once, before the executive serves."""
+    """Freeze what is loaded: once, before the executive serves (and in bench/control_flow.py,
+    which measures what the executive runs)."""
     gc.freeze()
-    _, middle, old = gc.get_threshold()
-    gc.set_threshold(YOUNG_THRESHOLD, middle, old)
