@@ -304,8 +304,8 @@ def _settle() -> None:
     the thresholds are CPython's). Frozen before gRPC serves, never after: the server's
     waiting per-call states (grpc's RPCState) would be frozen too, and the cycle a refused
     call leaves (its abort exception's frames hold its context and so its RPCState, which
-    holds the exception) could then never be collected, keeping what it holds with it
-    (audit.py cuts the request loose; test_limits.py).
+    holds the exception) could then never be collected, keeping the refused request with
+    it (a 50,001-node tree, ~15 MB: test_limits.py).
     """
     cel.compile_expression("k == 1")
     collector.settle()

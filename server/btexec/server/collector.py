@@ -12,9 +12,10 @@ But under bench/load.py's 30 x 10 load a young collection then took up to 14-33 
 (median 174) for six at 700, alternated on a loaded machine. The fan-out is what a cell
 watches, so the executive and the bench both keep 700.
 
-The raise first failed tests/integration/test_limits.py: a refused call's request lived in a
-cycle with grpc's call state until an older generation's collection. That cycle is now cut
-where it forms (security/audit.py `_let_go`), whatever the thresholds.
+It also needs the refused call's cycle (cli._settle) collected some other way: at 10,000 three
+refused 50,001-node trees left +31-34 MB (tests/integration/test_limits.py). Cutting that
+cycle where it forms (clearing the abort's traceback in the audit interceptor) was tried: at
+700 it made the same test's growth worse (+6-15 MB against +2-5 MB), so it was not kept.
 """
 
 from __future__ import annotations

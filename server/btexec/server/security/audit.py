@@ -113,18 +113,6 @@ def _operation_of(method: str, message: Any) -> str:
     return ""
 
 
-def _let_go(refusal: grpc.aio.AbortError) -> None:
-    """A refused call keeps nothing it was given: grpc keeps its abort exception in the
-    call's state, the exception's frames (and the error it was raised while handling, with
-    the compiler's frames) hold the request and the call's context, and the context holds
-    the state, so the request (a refused 50,001-node tree, ~15 MB) lived until a collection of
-    the older generations. Only the refusal is cut loose: an unexpected error keeps its
-    traceback for grpc's log. test_limits.py's refused-tree test watches the memory."""
-    refusal.__traceback__ = None
-    refusal.__context__ = None
-    refusal.__cause__ = None
-
-
 class AuditInterceptor(grpc.aio.ServerInterceptor):
     """Records the outcome of every audited call (first in the server's interceptors)."""
 
@@ -193,9 +181,6 @@ class AuditInterceptor(grpc.aio.ServerInterceptor):
                 response = await behavior(request, context)
             except BaseException as error:
                 self._record(method, operation, context, error)
-                if isinstance(error, grpc.aio.AbortError):
-                    del request
-                    _let_go(error)
                 raise
             self._record(method, operation or _operation_of(method, response), context, None)
             return response
