@@ -157,10 +157,9 @@ async def main() -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[100, 300, 1000, 3000, 10_000])
     results.add_argument(parser)
     args = parser.parse_args()
-    # As the executive does once start-up has loaded everything (cli._settle): what is
-    # loaded (modules, descriptors, the CEL grammar) is frozen, so each full collection
-    # does not walk it all again, and the thresholds are the executive's. Both sides run
-    # with it.
+    # As the executive does once start-up has loaded everything (cli._settle, with the same
+    # collector.settle): what is loaded (modules, descriptors, the CEL grammar) is frozen,
+    # so each full collection does not walk it all again. Both sides run with it.
     collector.settle()
     with tempfile.TemporaryDirectory() as folder:
         print(

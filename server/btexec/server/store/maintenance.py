@@ -54,14 +54,13 @@ class Background:
     The WAL's bound. A PASSIVE checkpoint beside a writer that never pauses never catches
     up with it, and SQLite starts the WAL over only at a write that finds it wholly
     checkpointed: under load the file grew by 40-100 KB per operation (0.5 GB in 30 s of
-    bench/memory_load.py) and never shrank. So once the WAL holds more than WAL_LIMIT_CHECKPOINTS x
-    CHECKPOINT_BYTES, and after IDLE_SECONDS without a write, a TRUNCATE checkpoint runs
-    with the store's write lock held: the PASSIVE one before it copied nearly everything,
-    so the writer waits only for the rest (a few ms here; `longest_hold`) and the WAL
-    starts again from its beginning (RESTART: reused in place, cut to `wal_size_limit()`;
-    when idle, TRUNCATE empties it). Should this thread fall behind a fast writer (it competes
-    for the GIL), the writer truncates the WAL itself once it passes WAL_BOUND_CHECKPOINTS x
-    CHECKPOINT_BYTES (16 MB), the bound the file keeps to.
+    bench/memory_load.py) and never shrank. So once the WAL holds more than
+    `wal_size_limit()`, a RESTART checkpoint runs with the store's write lock held (the
+    PASSIVE one before it copied nearly everything, so the writer waits only for the rest;
+    `longest_hold`) and the next write starts the WAL over from its beginning, in place; after
+    IDLE_SECONDS without a write a TRUNCATE checkpoint empties it. Should this thread fall
+    behind a fast writer (it competes for the GIL), the writer truncates the WAL itself once
+    it passes WAL_BOUND_CHECKPOINTS x CHECKPOINT_BYTES (16 MB), the bound the file keeps to.
     """
 
     def __init__(self, store: SqliteStore) -> None:
