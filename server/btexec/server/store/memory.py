@@ -115,7 +115,7 @@ class MemoryStore:
         columns = tuple(zip(*events, strict=True))
         kept.batches.append(columns)
         kept.count += len(events)
-        kept.value_bytes += sum([len(v) for v in columns[VALUE] if type(v) is bytes])
+        kept.value_bytes += _value_bytes(columns[VALUE])
         if (
             kept.count > MAX_EVENTS_PER_OPERATION
             or kept.value_bytes > MAX_VALUE_BYTES_PER_OPERATION
